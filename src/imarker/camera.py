@@ -1,0 +1,158 @@
+"""Reading and writing camera intrinsics: OpenCV FileStorage (YAML/XML) and ROS ``camera_info`` YAML.
+
+The format is detected from the content, so ``--camera`` accepts either. Both writers produce
+files that load back to identical intrinsics.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+import yaml
+
+from .types import CameraIntrinsics, ImarkerError
+
+__all__ = ["load_intrinsics", "save_intrinsics", "intrinsics_from_camera_info"]
+
+
+def _read_opencv(path: Path) -> CameraIntrinsics:
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:
+        if not fs.isOpened():
+            raise ImarkerError(f"cannot read camera file {path}")
+        k_node = fs.getNode("camera_matrix")
+        if k_node.empty():
+            k_node = fs.getNode("K")
+        if k_node.empty():
+            raise ImarkerError(
+                f"camera file {path} has no camera_matrix; expected OpenCV keys camera_matrix and "
+                "distortion_coefficients, or a ROS camera_info YAML"
+            )
+        k = k_node.mat()
+        d_node = fs.getNode("distortion_coefficients")
+        if d_node.empty():
+            d_node = fs.getNode("D")
+        d = d_node.mat() if not d_node.empty() else np.zeros(5)
+        if d is None:
+            d = np.zeros(5)
+        w = fs.getNode("image_width")
+        h = fs.getNode("image_height")
+        width = int(w.real()) if not w.empty() else 0
+        height = int(h.real()) if not h.empty() else 0
+    finally:
+        fs.release()
+    if k is None:
+        raise ImarkerError(f"camera file {path}: camera_matrix is not a matrix")
+    return CameraIntrinsics(np.asarray(k, dtype=np.float64), np.asarray(d, dtype=np.float64).reshape(-1), width, height)
+
+
+def intrinsics_from_camera_info(
+    k: list[float] | np.ndarray,
+    d: list[float] | np.ndarray,
+    width: int,
+    height: int,
+    p: list[float] | np.ndarray | None = None,
+    rectified: bool = False,
+) -> CameraIntrinsics:
+    """Intrinsics from ROS camera_info fields (K row-major 9, D, P row-major 12).
+
+    With ``rectified`` the projection matrix P gives the camera matrix and distortion is zero,
+    as image_proc's rectified images require.
+    """
+    if rectified:
+        if p is None or len(p) != 12:
+            raise ImarkerError("rectified images need a 12-element projection matrix P in camera_info")
+        pm = np.asarray(p, dtype=np.float64).reshape(3, 4)
+        return CameraIntrinsics(pm[:, :3].copy(), np.zeros(5), int(width), int(height))
+    km = np.asarray(k, dtype=np.float64)
+    if km.size != 9:
+        raise ImarkerError(f"camera_info K must have 9 elements, got {km.size}")
+    dv = np.asarray(d, dtype=np.float64).reshape(-1)
+    if dv.size == 0:
+        dv = np.zeros(5)
+    return CameraIntrinsics(km.reshape(3, 3), dv, int(width), int(height))
+
+
+def _read_ros(path: Path, data: dict) -> CameraIntrinsics:
+    try:
+        k = data["camera_matrix"]["data"]
+        d = data.get("distortion_coefficients", {}).get("data", [])
+        width = int(data.get("image_width", 0))
+        height = int(data.get("image_height", 0))
+    except (KeyError, TypeError) as exc:
+        raise ImarkerError(f"camera file {path} is not a valid ROS camera_info YAML (missing {exc})") from None
+    return intrinsics_from_camera_info(k, d, width, height)
+
+
+def load_intrinsics(path: str | Path) -> CameraIntrinsics:
+    """Load intrinsics from an OpenCV FileStorage YAML/XML or a ROS camera_info YAML.
+
+    Raises
+    ------
+    ImarkerError
+        If the file is missing or unreadable, or holds NaN or a non-positive focal length.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ImarkerError(f"camera file not found: {p}; create one with imarker calibrate camera")
+    text = p.read_text(encoding="utf-8", errors="replace")
+    head = text.lstrip()[:64]
+    if p.suffix.lower() == ".xml" or head.startswith("%YAML") or head.startswith("<?xml") or "!!opencv-matrix" in text:
+        try:
+            return _read_opencv(p)
+        except cv2.error as exc:
+            raise ImarkerError(f"camera file {p} could not be parsed: {exc.msg if hasattr(exc, 'msg') else exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ImarkerError(f"camera file {p} is not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ImarkerError(f"camera file {p} holds no camera calibration")
+    if isinstance(data.get("camera_matrix"), dict):
+        return _read_ros(p, data)
+    raise ImarkerError(
+        f"camera file {p} is neither OpenCV FileStorage nor ROS camera_info; "
+        "expected a camera_matrix entry"
+    )
+
+
+def save_intrinsics(
+    intrinsics: CameraIntrinsics,
+    path: str | Path,
+    fmt: Literal["opencv", "ros"] = "opencv",
+    camera_name: str = "camera",
+    reprojection_error: float | None = None,
+) -> Path:
+    """Write ``intrinsics`` as OpenCV FileStorage YAML (``fmt="opencv"``) or ROS camera_info YAML."""
+    p = Path(path)
+    if fmt == "opencv":
+        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_WRITE)
+        fs.write("image_width", int(intrinsics.width))
+        fs.write("image_height", int(intrinsics.height))
+        fs.write("camera_matrix", intrinsics.matrix)
+        fs.write("distortion_coefficients", intrinsics.distortion.reshape(1, -1))
+        if reprojection_error is not None:
+            fs.write("avg_reprojection_error", float(reprojection_error))
+        fs.release()
+        return p
+    if fmt == "ros":
+        d = intrinsics.distortion.reshape(-1)
+        model = "rational_polynomial" if d.size == 8 else "plumb_bob"
+        k = intrinsics.matrix
+        proj = np.hstack([k, np.zeros((3, 1))])
+        data = {
+            "image_width": int(intrinsics.width),
+            "image_height": int(intrinsics.height),
+            "camera_name": camera_name,
+            "camera_matrix": {"rows": 3, "cols": 3, "data": [float(v) for v in k.reshape(-1)]},
+            "distortion_model": model,
+            "distortion_coefficients": {"rows": 1, "cols": int(d.size), "data": [float(v) for v in d]},
+            "rectification_matrix": {"rows": 3, "cols": 3, "data": [float(v) for v in np.eye(3).reshape(-1)]},
+            "projection_matrix": {"rows": 3, "cols": 4, "data": [float(v) for v in proj.reshape(-1)]},
+        }
+        p.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+        return p
+    raise ImarkerError(f"fmt must be 'opencv' or 'ros', got {fmt!r}")

@@ -1,0 +1,452 @@
+"""Typed, validated parameters for every pipeline stage, nested into one configuration.
+
+Every field states its unit and default where it is declared. Models are frozen: a runtime edit
+(GUI slider, ROS parameter, CLI flag) makes a new value with :func:`with_overrides` instead of
+mutating shared state. Unknown keys are an error that lists the valid keys.
+
+Example
+-------
+>>> cfg = PipelineConfig()
+>>> cfg = with_overrides(cfg, {"mode": "thresholding", "postprocess.blur_kernel": 5})
+>>> cfg.postprocess.blur_kernel
+5
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal, Mapping
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .types import ImarkerError, Mode
+
+__all__ = [
+    "COLOR_PRESETS",
+    "MaskingParams",
+    "ThresholdingParams",
+    "TemporalParams",
+    "SpatialParams",
+    "RevealParams",
+    "RoiParams",
+    "PostprocessParams",
+    "MarkerParams",
+    "RecognitionParams",
+    "PipelineConfig",
+    "load_config",
+    "dump_config",
+    "default_config_yaml",
+    "with_overrides",
+    "config_from_dict",
+    "flatten_config",
+]
+
+#: Named HSV ranges (OpenCV scale: H 0-179, S and V 0-255) of common CSR/background colours.
+#: A range whose lower hue exceeds its upper hue wraps around 0 (red).
+COLOR_PRESETS: dict[str, tuple[tuple[int, int, int], tuple[int, int, int]]] = {
+    "green": ((35, 50, 40), (95, 255, 255)),
+    "blue": ((95, 60, 40), (130, 255, 255)),
+    "red": ((170, 70, 50), (10, 255, 255)),
+    "yellow": ((18, 70, 60), (35, 255, 255)),
+    "orange": ((8, 90, 60), (20, 255, 255)),
+    "cyan": ((80, 60, 40), (100, 255, 255)),
+    "magenta": ((140, 60, 40), (170, 255, 255)),
+    "purple": ((125, 50, 30), (150, 255, 255)),
+}
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+def _odd_or_zero(name: str, v: int) -> int:
+    if v != 0 and (v < 1 or v % 2 == 0):
+        raise ValueError(f"{name} must be 0 (off) or an odd integer >= 1, got {v}")
+    return v
+
+
+def _check_hsv(name: str, v: tuple[int, int, int] | None) -> tuple[int, int, int] | None:
+    if v is None:
+        return v
+    h, s, val = v
+    if not 0 <= h <= 179:
+        raise ValueError(f"{name} hue must be in 0-179 (OpenCV scale: degrees / 2), got {h}")
+    if not (0 <= s <= 255 and 0 <= val <= 255):
+        raise ValueError(f"{name} saturation and value must be in 0-255, got S={s}, V={val}")
+    return v
+
+
+class MaskingParams(_Model):
+    """Static single-vision, visible range: pixels outside the target colour range are revealed."""
+
+    color: str = Field("green", description="named preset of the target colour (see COLOR_PRESETS)")
+    hsv_lower: tuple[int, int, int] | None = Field(
+        None, description="explicit lower HSV bound (H 0-179, S, V 0-255); overrides color"
+    )
+    hsv_upper: tuple[int, int, int] | None = Field(
+        None, description="explicit upper HSV bound; lower H > upper H wraps around red"
+    )
+
+    @field_validator("color")
+    @classmethod
+    def _color(cls, v: str) -> str:
+        name = v.strip().lower()
+        if name not in COLOR_PRESETS:
+            raise ValueError(f"unknown color {v!r}; valid presets: {', '.join(COLOR_PRESETS)}")
+        return name
+
+    @field_validator("hsv_lower", "hsv_upper")
+    @classmethod
+    def _hsv(cls, v, info):
+        return _check_hsv(info.field_name, v)
+
+    @model_validator(mode="after")
+    def _both(self) -> "MaskingParams":
+        if (self.hsv_lower is None) != (self.hsv_upper is None):
+            raise ValueError("hsv_lower and hsv_upper must be given together")
+        if self.hsv_lower is not None and self.hsv_upper is not None:
+            if self.hsv_lower[1] > self.hsv_upper[1] or self.hsv_lower[2] > self.hsv_upper[2]:
+                raise ValueError(
+                    f"hsv_lower S,V must not exceed hsv_upper S,V, got {self.hsv_lower} > {self.hsv_upper}"
+                )
+        return self
+
+    @property
+    def bounds(self) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+        """The effective (lower, upper) HSV bounds."""
+        if self.hsv_lower is not None and self.hsv_upper is not None:
+            return tuple(self.hsv_lower), tuple(self.hsv_upper)  # type: ignore[return-value]
+        return COLOR_PRESETS[self.color]
+
+
+class ThresholdingParams(_Model):
+    """Static single-vision, UV/IR: a grey-level range on one channel."""
+
+    channel: Literal["gray", "blue", "green", "red"] = Field("gray", description="channel to threshold")
+    method: Literal["otsu", "adaptive"] = Field(
+        "adaptive", description="automatic range when `range` is not given"
+    )
+    range: tuple[int, int] | None = Field(None, description="fixed grey-level range LOW,HIGH (0-255), inclusive")
+    adaptive_block_size: int = Field(0, description="adaptive window, odd px; 0 = automatic (~1/12 of the short side)")
+    adaptive_c: float = Field(4.0, description="adaptive offset, grey levels below the local mean")
+
+    @field_validator("range")
+    @classmethod
+    def _range(cls, v):
+        if v is None:
+            return v
+        lo, hi = v
+        if not (0 <= lo <= 255 and 0 <= hi <= 255 and lo <= hi):
+            raise ValueError(f"range must be LOW,HIGH with 0 <= LOW <= HIGH <= 255, got {lo},{hi}")
+        return v
+
+    @field_validator("adaptive_block_size")
+    @classmethod
+    def _block(cls, v: int) -> int:
+        if v != 0 and (v < 3 or v % 2 == 0):
+            raise ValueError(f"adaptive_block_size must be 0 (auto) or odd >= 3, got {v}")
+        return v
+
+
+class TemporalParams(_Model):
+    """Dynamic single-vision: difference of consecutive, oppositely polarized frames."""
+
+    align: Literal["auto", "off", "phase", "ecc"] = Field(
+        "auto", description="camera-motion compensation; auto = phase correlation, applied only when it helps"
+    )
+    max_shift_px: float = Field(25.0, gt=0, description="largest inter-frame motion to compensate, px")
+    undefined_ratio: float = Field(
+        0.45, gt=0, lt=1, description="a pair is undefined when its signal is below this fraction of the typical signal"
+    )
+    history: int = Field(8, ge=2, le=256, description="pairs remembered for the typical signal")
+    use_polarization_flags: bool = Field(
+        True, description="trust the source's ON/OFF/undefined flags when it provides them"
+    )
+
+
+class SpatialParams(_Model):
+    """Dual-vision: subtraction of the second view after homography alignment."""
+
+    rig: str | None = Field(None, description="rig file from `imarker calibrate rig`; None = estimate from the pair")
+    mirrored: Literal["auto", "yes", "no"] = Field(
+        "auto", description="the reflected view is mirrored; auto tries both and keeps the better registration"
+    )
+    gain_normalize: bool = Field(True, description="match the second camera's gain to the first before subtracting")
+    requalify_drop: float = Field(
+        0.25, gt=0, lt=1, description="re-estimate the homography when registration quality falls by this fraction"
+    )
+    check_every: int = Field(10, ge=1, description="frames between registration-quality checks")
+    max_features: int = Field(3000, ge=100, description="ORB features for automatic alignment")
+    resize_second: bool = Field(False, description="resize the second view to the first when sizes differ")
+
+
+class RevealParams(_Model):
+    masking: MaskingParams = MaskingParams()
+    thresholding: ThresholdingParams = ThresholdingParams()
+    temporal: TemporalParams = TemporalParams()
+    spatial: SpatialParams = SpatialParams()
+
+
+class RoiParams(_Model):
+    """Region of interest in pixels of the first view; outside it the binary image is cleared."""
+
+    shape: Literal["rect", "circle"] = "rect"
+    x: int = Field(0, ge=0, description="rect: left, px; circle: centre x, px")
+    y: int = Field(0, ge=0, description="rect: top, px; circle: centre y, px")
+    width: int = Field(0, ge=0, description="rect width, px")
+    height: int = Field(0, ge=0, description="rect height, px")
+    radius: int = Field(0, ge=0, description="circle radius, px")
+
+    @model_validator(mode="after")
+    def _size(self) -> "RoiParams":
+        if self.shape == "rect" and (self.width < 1 or self.height < 1):
+            raise ValueError("a rect roi needs width >= 1 and height >= 1")
+        if self.shape == "circle" and self.radius < 1:
+            raise ValueError("a circle roi needs radius >= 1")
+        return self
+
+
+class PostprocessParams(_Model):
+    """Enhancement of the reveal output into the binary image handed to the detector."""
+
+    threshold: Literal["auto", "none", "binary", "otsu", "adaptive"] = Field(
+        "auto", description="auto = the mode's default (none for masks, otsu for differences)"
+    )
+    threshold_value: int = Field(40, ge=0, le=255, description="binary threshold, grey levels")
+    adaptive_block_size: int = Field(31, description="adaptive threshold window, odd px >= 3")
+    adaptive_c: float = Field(-5.0, description="adaptive threshold offset, grey levels")
+    invert: bool = Field(False, description="invert the binary image (polarity is automatic anyway)")
+    open_kernel: int = Field(0, description="morphological opening kernel, odd px; 0 = off")
+    close_kernel: int = Field(0, description="morphological closing kernel, odd px; 0 = off")
+    erode_kernel: int = Field(0, description="erosion kernel, odd px; 0 = off")
+    erode_iterations: int = Field(1, ge=1, le=20, description="erosion iterations")
+    blur_kernel: int = Field(0, description="Gaussian blur kernel, odd px; 0 = off")
+    roi: RoiParams | None = Field(None, description="region of interest; None = whole frame")
+
+    @field_validator("open_kernel", "close_kernel", "erode_kernel", "blur_kernel")
+    @classmethod
+    def _kernels(cls, v: int, info) -> int:
+        return _odd_or_zero(info.field_name, v)
+
+    @field_validator("adaptive_block_size")
+    @classmethod
+    def _block(cls, v: int) -> int:
+        if v < 3 or v % 2 == 0:
+            raise ValueError(f"adaptive_block_size must be an odd integer >= 3, got {v}")
+        return v
+
+
+class MarkerParams(_Model):
+    """Which markers to look for and their physical sizes."""
+
+    dictionary: str = Field("DICT_ARUCO_ORIGINAL", description="ArUco/AprilTag dictionary, e.g. 4x4_50, apriltag_36h11")
+    size: float = Field(0.07, gt=0, description="default marker side length (black border, outer edge), metres")
+    sizes: dict[int, float] = Field(default_factory=dict, description="per-id side lengths, metres")
+    ids: list[int] = Field(default_factory=list, description="ids to report; empty = all")
+    frames: dict[int, str] = Field(default_factory=dict, description="per-id TF child frame names")
+    allow_mirrored: bool = Field(False, description="also decode mirror-image markers (seen from behind glass)")
+
+    @field_validator("dictionary")
+    @classmethod
+    def _dictionary(cls, v: str) -> str:
+        from .dictionaries import resolve_dictionary_name
+
+        return resolve_dictionary_name(v)
+
+    @field_validator("sizes")
+    @classmethod
+    def _sizes(cls, v: dict[int, float]) -> dict[int, float]:
+        for k, s in v.items():
+            if not s > 0:
+                raise ValueError(f"marker size for id {k} must be > 0 metres, got {s}")
+        return v
+
+    def size_of(self, marker_id: int) -> float:
+        """Side length of ``marker_id`` in metres."""
+        return float(self.sizes.get(int(marker_id), self.size))
+
+
+class RecognitionParams(_Model):
+    """Marker detection on the binary image."""
+
+    upscale: Literal["auto", "off"] = Field(
+        "auto", description="auto = retry small candidates at 2x when nothing decodes at 1x"
+    )
+    corner_refinement: Literal["subpix", "contour", "none"] = Field("subpix", description="sub-pixel corner refinement")
+    min_side_px: float = Field(12.0, gt=0, description="smallest marker side to accept, px")
+    reject_uniform: bool = Field(
+        True, description="reject codes whose inner bits are all equal (blob false positives), unless listed in marker.ids"
+    )
+    both_polarities: bool = Field(True, description="decode black-on-white and white-on-black markers")
+
+
+class PipelineConfig(_Model):
+    """Every pipeline parameter; the YAML file the CLI, GUI and ROS node read."""
+
+    mode: Mode = Field(Mode.MASKING, description="reveal mode: masking|thresholding|temporal|spatial|printed")
+    camera: str | None = Field(None, description="intrinsics file (OpenCV YAML/XML or ROS camera_info); None = no pose")
+    marker: MarkerParams = MarkerParams()
+    reveal: RevealParams = RevealParams()
+    postprocess: PostprocessParams = PostprocessParams()
+    recognition: RecognitionParams = RecognitionParams()
+
+    @field_validator("mode", mode="before")
+    @classmethod
+    def _mode(cls, v: Any) -> Mode:
+        return Mode.parse(v)
+
+
+def _format_validation_error(exc: ValidationError, model: type[BaseModel]) -> str:
+    msgs = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        if err["type"] == "extra_forbidden":
+            parent = _model_at(model, err["loc"][:-1])
+            valid = ", ".join(parent.model_fields) if parent is not None else "?"
+            msgs.append(f"unknown config key '{loc}'; valid keys here: {valid}")
+        else:
+            text = err["msg"]
+            if text.startswith("Value error, "):
+                text = text[len("Value error, "):]
+            msgs.append(f"{loc}: {text}" if loc else text)
+    return "; ".join(msgs)
+
+
+def _model_at(model: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
+    cur: Any = model
+    for part in loc:
+        if not (isinstance(cur, type) and issubclass(cur, BaseModel)):
+            return None
+        field = cur.model_fields.get(str(part))
+        if field is None:
+            return None
+        ann = field.annotation
+        args = getattr(ann, "__args__", None)
+        if args:
+            ann = next((a for a in args if isinstance(a, type) and issubclass(a, BaseModel)), ann)
+        cur = ann
+    return cur if isinstance(cur, type) and issubclass(cur, BaseModel) else None
+
+
+def config_from_dict(data: Mapping[str, Any]) -> PipelineConfig:
+    """Validate a nested mapping into a :class:`PipelineConfig`.
+
+    Raises
+    ------
+    ImarkerError
+        On an unknown key (the message lists the valid keys) or an invalid value.
+    """
+    if not isinstance(data, Mapping):
+        raise ImarkerError(f"configuration must be a mapping of keys to values, got {type(data).__name__}")
+    try:
+        return PipelineConfig.model_validate(dict(data))
+    except ValidationError as exc:
+        raise ImarkerError(_format_validation_error(exc, PipelineConfig)) from None
+    except ImarkerError as exc:
+        raise ImarkerError(str(exc)) from None
+
+
+def load_config(path: str | Path) -> PipelineConfig:
+    """Read a YAML configuration file.
+
+    Raises
+    ------
+    ImarkerError
+        If the file is missing, is not YAML, or holds invalid values.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ImarkerError(f"config file not found: {p}; pass an existing YAML file (imarker config --defaults prints one)")
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ImarkerError(f"config file {p} is not valid YAML: {exc}") from None
+    if data is None:
+        data = {}
+    try:
+        return config_from_dict(data)
+    except ImarkerError as exc:
+        raise ImarkerError(f"config file {p}: {exc}") from None
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Mode):
+        return value.value
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def config_to_dict(cfg: PipelineConfig) -> dict[str, Any]:
+    """The configuration as plain YAML/JSON-able types."""
+    return _plain(cfg.model_dump(mode="python"))
+
+
+def dump_config(cfg: PipelineConfig) -> str:
+    """YAML text of ``cfg`` that :func:`load_config` reads back identically."""
+    return yaml.safe_dump(config_to_dict(cfg), sort_keys=False)
+
+
+def default_config_yaml() -> str:
+    """The full default configuration, with each field's description as a comment."""
+    lines = ["# imarker pipeline configuration (all keys optional; unknown keys are an error)"]
+
+    def emit(model: type[BaseModel], values: dict[str, Any], indent: int) -> None:
+        pad = "  " * indent
+        for name, field in model.model_fields.items():
+            value = values[name]
+            sub = _model_at(model, (name,))
+            if field.description:
+                lines.append(f"{pad}# {field.description}")
+            if sub is not None and isinstance(value, dict):
+                lines.append(f"{pad}{name}:")
+                emit(sub, value, indent + 1)
+            else:
+                dumped = yaml.safe_dump({name: value}, default_flow_style=True, sort_keys=False).strip()
+                dumped = dumped[1:-1] if dumped.startswith("{") else dumped
+                lines.append(f"{pad}{dumped}")
+
+    emit(PipelineConfig, config_to_dict(PipelineConfig()), 0)
+    return "\n".join(lines) + "\n"
+
+
+def flatten_config(cfg: PipelineConfig) -> dict[str, Any]:
+    """Dotted keys to leaf values, e.g. ``{"postprocess.blur_kernel": 0, ...}``."""
+    out: dict[str, Any] = {}
+
+    def walk(prefix: str, value: Any) -> None:
+        if isinstance(value, dict) and not prefix.endswith(("sizes", "frames")):
+            for k, v in value.items():
+                walk(f"{prefix}.{k}" if prefix else k, v)
+        else:
+            out[prefix] = value
+
+    walk("", config_to_dict(cfg))
+    return out
+
+
+def with_overrides(cfg: PipelineConfig, overrides: Mapping[str, Any]) -> PipelineConfig:
+    """A new configuration with dotted-key overrides applied and validated.
+
+    ``overrides`` maps dotted keys (``"reveal.masking.color"``) to values; a value of a nested
+    model may also be a mapping. Raises :class:`ImarkerError` on unknown keys or bad values.
+    """
+    data = config_to_dict(cfg)
+    for key, value in overrides.items():
+        parts = str(key).split(".")
+        node: Any = data
+        for i, part in enumerate(parts[:-1]):
+            if not isinstance(node, dict) or part not in node:
+                raise ImarkerError(f"unknown config key '{'.'.join(parts[: i + 1])}'")
+            if node[part] is None:
+                node[part] = {}
+            node = node[part]
+        if not isinstance(node, dict):
+            raise ImarkerError(f"unknown config key '{key}'")
+        node[parts[-1]] = _plain(value)
+    return config_from_dict(data)
