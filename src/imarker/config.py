@@ -157,7 +157,7 @@ class TemporalParams(_Model):
     )
     max_shift_px: float = Field(25.0, gt=0, description="largest inter-frame motion to compensate, px")
     undefined_ratio: float = Field(
-        0.45, gt=0, lt=1, description="a pair is undefined when its signal is below this fraction of the typical signal"
+        0.6, gt=0, lt=1, description="a pair is undefined when its signal is below this fraction of the typical signal"
     )
     history: int = Field(8, ge=2, le=256, description="pairs remembered for the typical signal")
     use_polarization_flags: bool = Field(

@@ -1,0 +1,1 @@
+"""Command-line front end (``imarker``). Translates arguments into library calls, nothing more."""

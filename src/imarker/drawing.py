@@ -1,0 +1,47 @@
+"""Drawing of detections (outlines, ids, axes) on a copy of an image. Never used by the core."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .types import CameraIntrinsics, Detection, FrameResult
+
+__all__ = ["draw_detections", "to_bgr"]
+
+
+def to_bgr(image: np.ndarray) -> np.ndarray:
+    """A BGR copy of a grey or BGR image."""
+    if image.ndim == 2:
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    return image.copy()
+
+
+def draw_detections(
+    image: np.ndarray,
+    detections: list[Detection],
+    intrinsics: CameraIntrinsics | None = None,
+    axis_length: float | None = None,
+    sizes: dict[int, float] | None = None,
+    default_size: float = 0.07,
+) -> np.ndarray:
+    """Annotated BGR copy of ``image``: quad outlines, the first corner, ids and (with a pose and
+    intrinsics) the marker axes (x red, y green, z blue, half the marker side long)."""
+    out = to_bgr(image)
+    scale = max(1, round(max(out.shape[:2]) / 800))
+    for d in detections:
+        c = np.asarray(d.corners, dtype=np.float32)
+        pts = np.round(c).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(out, [pts], True, (0, 255, 0), 2 * scale, cv2.LINE_AA)
+        cv2.circle(out, tuple(int(v) for v in np.round(c[0])), 3 * scale, (0, 0, 255), -1, cv2.LINE_AA)
+        label = f"id {d.id}" + (" (mirrored)" if d.mirrored else "")
+        if d.pose is not None:
+            label += f" {d.pose.distance:.2f} m"
+        org = (int(c[:, 0].min()), int(c[:, 1].min()) - 6 * scale)
+        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale, (0, 0, 0), 3 * scale, cv2.LINE_AA)
+        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale, (255, 255, 255), scale, cv2.LINE_AA)
+        if d.pose is not None and intrinsics is not None:
+            size = (sizes or {}).get(d.id, default_size)
+            length = axis_length if axis_length is not None else 0.5 * size
+            cv2.drawFrameAxes(out, intrinsics.matrix, intrinsics.distortion, d.pose.rvec, d.pose.tvec, length, 2 * scale)
+    return out

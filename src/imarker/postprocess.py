@@ -1,0 +1,123 @@
+"""Post-processing: from the reveal output to the clean binary image the detector reads.
+
+Each step is a pure function with validated parameters; :func:`postprocess` chains them in the
+order threshold -> invert -> open -> close -> erode -> blur -> ROI.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from .config import PostprocessParams, RoiParams
+from .types import ImarkerError
+
+__all__ = [
+    "threshold_image",
+    "morphology",
+    "erode",
+    "gaussian_blur",
+    "apply_roi",
+    "postprocess",
+]
+
+
+def _check_kernel(name: str, k: int) -> int:
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1 or k % 2 == 0:
+        raise ImarkerError(f"{name} must be an odd integer >= 1, got {k!r}")
+    return int(k)
+
+
+def _check_gray(image: np.ndarray) -> np.ndarray:
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+        shape = getattr(image, "shape", None)
+        raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
+    return image
+
+
+@lru_cache(maxsize=64)
+def _kernel(k: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+
+
+def threshold_image(
+    image: np.ndarray, method: str, value: int = 40, block_size: int = 31, c: float = -5.0
+) -> np.ndarray:
+    """Binary (0/255) image: 255 where ``image`` is bright.
+
+    ``method``: ``binary`` (``> value``), ``otsu`` (automatic global level), ``adaptive``
+    (brighter than the ``block_size`` window mean minus ``c``; a negative ``c`` demands a margin).
+    """
+    image = _check_gray(image)
+    if method == "binary":
+        if not 0 <= value <= 255:
+            raise ImarkerError(f"threshold value must be in 0-255, got {value}")
+        return cv2.threshold(image, int(value), 255, cv2.THRESH_BINARY)[1]
+    if method == "otsu":
+        return cv2.threshold(image, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)[1]
+    if method == "adaptive":
+        b = _check_kernel("adaptive_block_size", block_size)
+        if b < 3:
+            raise ImarkerError(f"adaptive_block_size must be >= 3, got {b}")
+        return cv2.adaptiveThreshold(image, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, b, float(c))
+    raise ImarkerError(f"threshold method must be binary, otsu or adaptive, got {method!r}")
+
+
+def morphology(image: np.ndarray, operation: str, kernel_size: int) -> np.ndarray:
+    """Morphological ``open`` (removes specks) or ``close`` (fills holes) with a square kernel."""
+    image = _check_gray(image)
+    k = _check_kernel("kernel_size", kernel_size)
+    ops = {"open": cv2.MORPH_OPEN, "close": cv2.MORPH_CLOSE}
+    if operation not in ops:
+        raise ImarkerError(f"operation must be 'open' or 'close', got {operation!r}")
+    return cv2.morphologyEx(image, ops[operation], _kernel(k))
+
+
+def erode(image: np.ndarray, kernel_size: int, iterations: int = 1) -> np.ndarray:
+    """Erosion with a square kernel (the paper's post-processing step)."""
+    image = _check_gray(image)
+    k = _check_kernel("kernel_size", kernel_size)
+    if not isinstance(iterations, (int, np.integer)) or iterations < 1:
+        raise ImarkerError(f"iterations must be an integer >= 1, got {iterations!r}")
+    return cv2.erode(image, _kernel(k), iterations=int(iterations))
+
+
+def gaussian_blur(image: np.ndarray, kernel_size: int) -> np.ndarray:
+    """Gaussian blur with an odd ``kernel_size`` (sigma from the size, as OpenCV derives it)."""
+    image = _check_gray(image)
+    k = _check_kernel("kernel_size", kernel_size)
+    return cv2.GaussianBlur(image, (k, k), 0)
+
+
+def apply_roi(image: np.ndarray, roi: RoiParams) -> np.ndarray:
+    """Clear (set to 0) everything outside a rectangular or circular region of interest."""
+    image = _check_gray(image)
+    mask = np.zeros_like(image)
+    if roi.shape == "rect":
+        mask[roi.y : roi.y + roi.height, roi.x : roi.x + roi.width] = 255
+    else:
+        cv2.circle(mask, (roi.x, roi.y), roi.radius, 255, thickness=-1)
+    return cv2.bitwise_and(image, mask)
+
+
+def postprocess(image: np.ndarray, params: PostprocessParams, default_threshold: str = "none") -> np.ndarray:
+    """Chain every configured step; ``threshold='auto'`` uses ``default_threshold`` (the mode's)."""
+    out = _check_gray(image)
+    method = default_threshold if params.threshold == "auto" else params.threshold
+    if method != "none":
+        out = threshold_image(out, method, params.threshold_value, params.adaptive_block_size, params.adaptive_c)
+    if params.invert:
+        out = cv2.bitwise_not(out)
+    if params.open_kernel:
+        out = morphology(out, "open", params.open_kernel)
+    if params.close_kernel:
+        out = morphology(out, "close", params.close_kernel)
+    if params.erode_kernel:
+        out = erode(out, params.erode_kernel, params.erode_iterations)
+    if params.blur_kernel:
+        out = gaussian_blur(out, params.blur_kernel)
+    if params.roi is not None:
+        out = apply_roi(out, params.roi)
+    return out

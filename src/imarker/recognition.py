@@ -1,0 +1,246 @@
+"""Marker recognition on the revealed binary (or grey) image with OpenCV's ``ArucoDetector``.
+
+What this adds around the detector, and why:
+
+- Polarity is automatic: CSR cells may form the black or the white cells of the code, so
+  white-on-black markers are decoded too (``detectInvertedMarker``), and each detection says
+  which it was.
+- Mirror-image markers (seen from behind glass) are decoded on request by detecting on the
+  flipped image; the corners are mapped back and keep the marker's own order.
+- Small markers (down to ~40 px across in noisy masks) are retried: rejected candidates with a
+  short side are cropped, upscaled 3x and decoded again.
+- Degenerate decodes are dropped: codes without 2-D structure (ARUCO_ORIGINAL 0/341/682/1023,
+  what blobs decode as), non-convex or tiny quads. The same marker found twice (two polarities,
+  two scales) is reported once.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .config import MarkerParams, RecognitionParams
+from .dictionaries import get_dictionary, uniform_code_ids
+from .types import Detection, ImarkerError
+
+__all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
+
+_UPSCALE = 3
+_MAX_RETRIES = 4
+
+
+def _quad_ok(c: np.ndarray, min_side: float) -> bool:
+    sides = np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)
+    if sides.mean() < min_side or sides.min() < 3.0:
+        return False
+    return bool(cv2.isContourConvex(c.reshape(-1, 1, 2).astype(np.float32)))
+
+
+def deduplicate(detections: list[Detection]) -> list[Detection]:
+    """Keep one detection per marker: same id with centres closer than half a side."""
+    out: list[Detection] = []
+    for det in detections:
+        dup = next(
+            (i for i, o in enumerate(out) if o.id == det.id and np.linalg.norm(o.center - det.center) < 0.5 * max(o.side_px, 1.0)),
+            None,
+        )
+        if dup is None:
+            out.append(det)
+        elif out[dup].mirrored and not det.mirrored:
+            out[dup] = det
+    return out
+
+
+def _border_is_bright(image: np.ndarray, corners: np.ndarray, cells: int) -> bool:
+    """True when the marker's border cells are brighter than the quiet zone outside."""
+    c = corners.astype(np.float64)
+    centre = c.mean(axis=0)
+    inner = centre + (c - centre) * (1.0 - 1.0 / cells)  # middle of the border ring
+    outer = centre + (c - centre) * (1.0 + 0.5 / cells)
+    h, w = image.shape[:2]
+
+    def mean_on(poly: np.ndarray) -> float:
+        vals = []
+        for i in range(4):
+            a, b = poly[i], poly[(i + 1) % 4]
+            for t in (0.25, 0.5, 0.75):
+                x, y = a + (b - a) * t
+                xi, yi = int(round(x)), int(round(y))
+                if 0 <= xi < w and 0 <= yi < h:
+                    vals.append(float(image[yi, xi]))
+        return float(np.mean(vals)) if vals else 0.0
+
+    return mean_on(inner) > mean_on(outer)
+
+
+class MarkerDetector:
+    """Decodes markers of one dictionary; holds the configured OpenCV detector objects.
+
+    Parameters
+    ----------
+    marker : MarkerParams
+        Dictionary, ids to report, mirrored decoding.
+    params : RecognitionParams
+        Upscaling, corner refinement, rejection rules.
+    binary_input : bool
+        True when images are revealed binary masks (one thresholding window suffices);
+        False for grey camera frames (printed mode), which use OpenCV's default windows.
+    """
+
+    def __init__(self, marker: MarkerParams | None = None, params: RecognitionParams | None = None, binary_input: bool = True) -> None:
+        self.marker = marker or MarkerParams()
+        self.params = params or RecognitionParams()
+        self.binary_input = binary_input
+        self.dictionary = get_dictionary(self.marker.dictionary)
+        self._cells = self.dictionary.markerSize + 2
+        self._ids = frozenset(self.marker.ids)
+        self._uniform = uniform_code_ids(self.marker.dictionary) if self.params.reject_uniform else frozenset()
+        self._detectors: dict[tuple[int, int], cv2.aruco.ArucoDetector] = {}
+
+    def _params_for(self, shape: tuple[int, int]) -> cv2.aruco.DetectorParameters:
+        p = cv2.aruco.DetectorParameters()
+        p.detectInvertedMarker = bool(self.params.both_polarities)
+        # "subpix" runs after detection on the grey refine image (see _refine), with a window
+        # scaled to the marker's cell size; OpenCV's own window is capped too small for that.
+        method = {
+            "subpix": cv2.aruco.CORNER_REFINE_NONE,
+            "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
+            "none": cv2.aruco.CORNER_REFINE_NONE,
+        }[self.params.corner_refinement]
+        p.cornerRefinementMethod = method
+        longest = float(max(shape))
+        p.minMarkerPerimeterRate = max(0.001, 4.0 * 0.6 * self.params.min_side_px / longest)
+        p.maxMarkerPerimeterRate = 4.0
+        p.polygonalApproxAccuracyRate = 0.05
+        p.minCornerDistanceRate = 0.05
+        p.minDistanceToBorder = 1
+        if self.binary_input:
+            p.adaptiveThreshWinSizeMin = 15
+            p.adaptiveThreshWinSizeMax = 15
+            p.adaptiveThreshWinSizeStep = 10
+            p.adaptiveThreshConstant = 7
+        return p
+
+    def _detector(self, shape: tuple[int, int]) -> cv2.aruco.ArucoDetector:
+        key = (int(shape[0]), int(shape[1]))
+        det = self._detectors.get(key)
+        if det is None:
+            if len(self._detectors) > 16:
+                self._detectors.clear()
+            det = cv2.aruco.ArucoDetector(self.dictionary, self._params_for(shape))
+            self._detectors[key] = det
+        return det
+
+    def _raw(self, image: np.ndarray) -> tuple[list[tuple[int, np.ndarray]], list[np.ndarray]]:
+        corners, ids, rejected = self._detector(image.shape[:2]).detectMarkers(image)
+        found = [] if ids is None else [(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
+        return found, [r.reshape(4, 2) for r in rejected]
+
+    def _accept(self, marker_id: int, corners: np.ndarray) -> bool:
+        if self._ids and marker_id not in self._ids:
+            return False
+        if marker_id in self._uniform and marker_id not in self._ids:
+            return False
+        return _quad_ok(corners, self.params.min_side_px)
+
+    def _retry_small(self, image: np.ndarray, rejected: list[np.ndarray], found: list[Detection], mirrored: bool) -> list[Detection]:
+        h, w = image.shape[:2]
+        cands = []
+        for r in rejected:
+            side = float(np.mean(np.linalg.norm(r - np.roll(r, -1, axis=0), axis=1)))
+            if side > 80 or side < 0.5 * self.params.min_side_px:
+                continue
+            centre = r.mean(axis=0)
+            if any(np.linalg.norm(d.center - centre) < d.side_px for d in found):
+                continue
+            cands.append((side, r))
+        cands.sort(key=lambda t: -t[0])
+        out: list[Detection] = []
+        for side, r in cands[:_MAX_RETRIES]:
+            centre = r.mean(axis=0)
+            if any(np.linalg.norm(d.center - centre) < d.side_px for d in out):
+                continue
+            m = side * 0.75 + 4
+            x0, y0 = int(max(0, r[:, 0].min() - m)), int(max(0, r[:, 1].min() - m))
+            x1, y1 = int(min(w, r[:, 0].max() + m + 1)), int(min(h, r[:, 1].max() + m + 1))
+            crop = image[y0:y1, x0:x1]
+            if crop.shape[0] < 8 or crop.shape[1] < 8:
+                continue
+            up = cv2.resize(crop, None, fx=_UPSCALE, fy=_UPSCALE, interpolation=cv2.INTER_LINEAR)
+            got, _ = self._raw(up)
+            for marker_id, c in got:
+                c = (c + 0.5) / _UPSCALE - 0.5 + np.array([x0, y0], dtype=np.float32)
+                out.append(self._make(image, marker_id, c, mirrored))
+        return out
+
+    def _make(self, image: np.ndarray, marker_id: int, corners: np.ndarray, mirrored: bool) -> Detection:
+        corners = np.ascontiguousarray(corners, dtype=np.float32)
+        inverted = _border_is_bright(image, corners, self._cells)
+        return Detection(marker_id, corners, self.marker.dictionary, mirrored=mirrored, inverted=inverted)
+
+    def _detect_once(self, image: np.ndarray, mirrored: bool) -> list[Detection]:
+        found, rejected = self._raw(image)
+        dets = [self._make(image, i, c, mirrored) for i, c in found]
+        if self.params.upscale == "auto":
+            dets += self._retry_small(image, rejected, dets, mirrored)
+        return dets
+
+    def _refine(self, grey: np.ndarray, dets: list[Detection]) -> list[Detection]:
+        out = []
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
+        for d in dets:
+            cell = d.side_px / self._cells
+            half = int(min(10, max(2, round(0.5 * cell))))
+            c = d.corners.reshape(-1, 1, 2).astype(np.float32).copy()
+            cv2.cornerSubPix(grey, c, (half, half), (-1, -1), crit)
+            c = c.reshape(4, 2)
+            # keep the refinement only when it stayed near the detected corner
+            if np.all(np.linalg.norm(c - d.corners, axis=1) <= 1.5 * half):
+                d = Detection(d.id, c, d.dictionary, mirrored=d.mirrored, inverted=d.inverted)
+            out.append(d)
+        return out
+
+    def detect(self, image: np.ndarray, refine_image: np.ndarray | None = None) -> list[Detection]:
+        """Decode every marker in ``image``.
+
+        Parameters
+        ----------
+        image : (H, W) uint8
+            Revealed binary image (or a grey frame for printed markers).
+        refine_image : (H, W) uint8, optional
+            Grey image in which the marker's edges are soft (the difference image, the V channel):
+            corners are refined there to sub-pixel accuracy, free of the binary mask's threshold
+            bias. Defaults to ``image``.
+
+        Returns
+        -------
+        list of Detection, without poses; empty when nothing decodes.
+        """
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+            shape = getattr(image, "shape", None)
+            raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
+        dets = self._detect_once(image, mirrored=False)
+        if self.marker.allow_mirrored:
+            w = image.shape[1]
+            for d in self._detect_once(cv2.flip(image, 1), mirrored=True):
+                c = d.corners.copy()
+                c[:, 0] = (w - 1) - c[:, 0]
+                dets.append(Detection(d.id, c, d.dictionary, mirrored=True, inverted=d.inverted))
+        dets = deduplicate([d for d in dets if self._accept(d.id, d.corners)])
+        if dets and self.params.corner_refinement == "subpix":
+            grey = image if refine_image is None else refine_image
+            if grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:
+                raise ImarkerError(f"refine_image must be (H, W) uint8 like image {image.shape}, got {grey.shape} {grey.dtype}")
+            dets = self._refine(grey, dets)
+        return dets
+
+
+def detect_markers(
+    image: np.ndarray,
+    dictionary: str = "DICT_ARUCO_ORIGINAL",
+    allow_mirrored: bool = False,
+    binary_input: bool = True,
+) -> list[Detection]:
+    """One-shot convenience over :class:`MarkerDetector` (build the class once for streams)."""
+    marker = MarkerParams(dictionary=dictionary, allow_mirrored=allow_mirrored)
+    return MarkerDetector(marker, RecognitionParams(), binary_input=binary_input).detect(image)

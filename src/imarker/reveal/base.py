@@ -1,0 +1,66 @@
+"""What every revealer returns, and the small helpers they share."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+
+from ..types import Frame, ImarkerError
+
+__all__ = ["RevealOutput", "Revealer", "to_gray", "check_image"]
+
+
+@dataclass
+class RevealOutput:
+    """The processing stage's output for one frame.
+
+    ``image`` is ``(H, W) uint8``: a binary mask (0/255) or a grey difference image in which the
+    CSR pattern differs from its surroundings; None together with a non-empty ``skipped`` when the
+    frame cannot be revealed (first temporal frame, undefined polarization).
+    """
+
+    image: np.ndarray | None
+    skipped: str = ""
+    binary: bool = False  #: True when ``image`` is already 0/255
+    #: grey image with soft marker edges for sub-pixel corner refinement (None: use ``image``)
+    refine: np.ndarray | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Revealer(Protocol):
+    """A mode's reveal stage, split into the paper's preprocessing and processing stages."""
+
+    def preprocess(self, frame: Frame) -> Any: ...
+
+    def process(self, prepared: Any) -> RevealOutput: ...
+
+    def reset(self) -> None: ...
+
+
+def check_image(image: np.ndarray, name: str = "image", color: bool | None = None) -> np.ndarray:
+    """Validate an 8-bit image; ``color=True`` requires 3 channels, False requires one."""
+    if not isinstance(image, np.ndarray):
+        raise ImarkerError(f"{name} must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ImarkerError(f"{name} must be uint8, got {image.dtype}; convert with cv2.convertScaleAbs or astype")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+        raise ImarkerError(f"{name} must be (H, W) or (H, W, 3), got shape {image.shape}")
+    if image.shape[0] < 8 or image.shape[1] < 8:
+        raise ImarkerError(f"{name} is too small ({image.shape[1]}x{image.shape[0]} px); need at least 8x8")
+    if color is True and image.ndim != 3:
+        raise ImarkerError(
+            f"{name} must be a colour (H, W, 3) BGR image for masking; use mode thresholding for grey UV/IR frames"
+        )
+    return image
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 grey from a BGR or grey image (no copy for grey input)."""
+    if image.ndim == 2:
+        return image
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)

@@ -1,0 +1,89 @@
+"""Static single-vision, visible range: HSV colour masking (the paper's Algorithm 3).
+
+Through the blocking polarizer the CSR cells lose their colour (they go dark), so they fall out of
+the target colour range; the mask marks every pixel *outside* the range white (255).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..config import MaskingParams
+from ..types import Frame, ImarkerError
+from .base import RevealOutput, check_image
+
+__all__ = ["hsv_in_range", "reveal_color", "ColorRevealer"]
+
+
+def _check_bound(name: str, b) -> tuple[int, int, int]:
+    if len(b) != 3:
+        raise ImarkerError(f"{name} must be three values H,S,V, got {b!r}")
+    h, s, v = (int(x) for x in b)
+    if not 0 <= h <= 179:
+        raise ImarkerError(f"{name} hue must be in 0-179 (OpenCV scale: degrees / 2), got {h}")
+    if not (0 <= s <= 255 and 0 <= v <= 255):
+        raise ImarkerError(f"{name} saturation/value must be in 0-255, got S={s}, V={v}")
+    return h, s, v
+
+
+def hsv_in_range(hsv: np.ndarray, lower, upper) -> np.ndarray:
+    """Mask (255) of pixels of an HSV image inside ``[lower, upper]``.
+
+    Parameters
+    ----------
+    hsv : (H, W, 3) uint8
+        OpenCV HSV (H 0-179).
+    lower, upper : (h, s, v)
+        Inclusive bounds. ``lower[0] > upper[0]`` selects hues that wrap around 0 (red):
+        ``h >= lower[0] or h <= upper[0]``.
+
+    Returns
+    -------
+    (H, W) uint8, 0 or 255.
+    """
+    lo = _check_bound("lower", lower)
+    hi = _check_bound("upper", upper)
+    if lo[1] > hi[1] or lo[2] > hi[2]:
+        raise ImarkerError(f"lower S,V must not exceed upper S,V, got {lo} and {hi}")
+    if lo[0] <= hi[0]:
+        return cv2.inRange(hsv, lo, hi)
+    a = cv2.inRange(hsv, lo, (179, hi[1], hi[2]))
+    b = cv2.inRange(hsv, (0, lo[1], lo[2]), hi)
+    return cv2.bitwise_or(a, b)
+
+
+def reveal_color(image: np.ndarray, lower, upper) -> np.ndarray:
+    """Reveal mask of a BGR frame: 255 where the colour is outside the target HSV range.
+
+    >>> img = np.zeros((8, 8, 3), np.uint8); img[:] = (40, 160, 40)   # green
+    >>> int(reveal_color(img, (35, 50, 40), (95, 255, 255)).max())
+    0
+    """
+    image = check_image(image, "image", color=True)
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    return cv2.bitwise_not(hsv_in_range(hsv, lower, upper))
+
+
+class ColorRevealer:
+    """Stateless masking revealer holding validated :class:`MaskingParams`."""
+
+    default_threshold = "none"
+
+    def __init__(self, params: MaskingParams | None = None) -> None:
+        self.params = params or MaskingParams()
+        lower, upper = self.params.bounds
+        self._lower = _check_bound("hsv_lower", lower)
+        self._upper = _check_bound("hsv_upper", upper)
+
+    def preprocess(self, frame: Frame) -> np.ndarray:
+        image = check_image(frame.image, "frame", color=True)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+
+    def process(self, hsv: np.ndarray) -> RevealOutput:
+        inside = hsv_in_range(hsv, self._lower, self._upper)
+        # The blocked CSR cells differ from the board mostly in value: refine corners there.
+        return RevealOutput(cv2.bitwise_not(inside), binary=True, refine=cv2.extractChannel(hsv, 2))
+
+    def reset(self) -> None:
+        pass

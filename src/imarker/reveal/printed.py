@@ -1,0 +1,27 @@
+"""No revealing: the grey frame goes to the detector as is (the printed-marker baseline)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..types import Frame
+from .base import RevealOutput, check_image, to_gray
+
+__all__ = ["PrintedRevealer"]
+
+
+class PrintedRevealer:
+    """Pass-through: the detector's own adaptive thresholding handles printed markers."""
+
+    default_threshold = "none"
+    #: the detector should use its default multi-window thresholding on grey input
+    grey_input = True
+
+    def preprocess(self, frame: Frame) -> np.ndarray:
+        return to_gray(check_image(frame.image, "frame"))
+
+    def process(self, gray: np.ndarray) -> RevealOutput:
+        return RevealOutput(gray, binary=False)
+
+    def reset(self) -> None:
+        pass

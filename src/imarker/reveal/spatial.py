@@ -1,0 +1,305 @@
+"""Dual-vision: spatial subtraction of two synchronized, oppositely polarized views (Algorithm 1).
+
+The second (reflected) view is registered onto the first with a homography: from a rig file, or
+estimated from the pair itself (ORB + RANSAC, refined by ECC), trying the mirrored and unmirrored
+hypotheses and keeping the better registration. The homography is cached and re-estimated only
+when the registration quality (normalised cross-correlation at 1/4 resolution) drops. The second
+camera's gain is matched to the first before subtracting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..config import SpatialParams
+from ..rig import RigCalibration, load_rig
+from ..types import Frame, ImarkerError
+from .base import RevealOutput, check_image, to_gray
+
+__all__ = [
+    "AlignmentEstimate",
+    "mirror_matrix",
+    "estimate_homography",
+    "registration_quality",
+    "estimate_gain_ratio",
+    "align_second_view",
+    "spatial_difference",
+    "SpatialRevealer",
+]
+
+_DOWN = 4
+_BGR_TO_GRAY = np.array([[0.114, 0.587, 0.299]], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class AlignmentEstimate:
+    """A registration of the second view onto the first."""
+
+    homography: np.ndarray  #: (3, 3), second-view px -> first-view px
+    mirrored: bool
+    inliers: int
+    quality: float  #: normalised cross-correlation of the registered views, -1..1
+
+
+def mirror_matrix(width: int) -> np.ndarray:
+    """Homography of a horizontal flip of an image ``width`` px wide (x -> width - 1 - x)."""
+    return np.array([[-1.0, 0.0, width - 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _scale_matrix(f: float) -> np.ndarray:
+    # pixel-centre convention: x_small = (x + 0.5) * f - 0.5
+    return np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5], [0, 0, 1.0]])
+
+
+def _small(gray: np.ndarray) -> np.ndarray:
+    h, w = gray.shape
+    return cv2.resize(gray, (max(8, w // _DOWN), max(8, h // _DOWN)), interpolation=cv2.INTER_AREA)
+
+
+def registration_quality(first: np.ndarray, second: np.ndarray, homography: np.ndarray) -> float:
+    """Normalised cross-correlation (-1..1) of ``first`` and the registered ``second`` at 1/4 size.
+
+    Only pixels covered by the warped second view count.
+    """
+    first = check_image(first, "first", color=False)
+    second = check_image(second, "second", color=False)
+    a, b = _small(first), _small(second)
+    s = _scale_matrix(1.0 / _DOWN)
+    hs = s @ np.asarray(homography, dtype=np.float64) @ np.linalg.inv(s)
+    size = (a.shape[1], a.shape[0])
+    warped = cv2.warpPerspective(b, hs, size, flags=cv2.INTER_LINEAR)
+    valid = cv2.warpPerspective(np.full(b.shape, 255, np.uint8), hs, size, flags=cv2.INTER_NEAREST) > 0
+    if valid.sum() < 64:
+        return -1.0
+    x = a[valid].astype(np.float64)
+    y = warped[valid].astype(np.float64)
+    x -= x.mean()
+    y -= y.mean()
+    den = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / den) if den > 0 else -1.0
+
+
+def _orb_homography(first: np.ndarray, second: np.ndarray, max_features: int) -> tuple[np.ndarray | None, int]:
+    orb = cv2.ORB_create(nfeatures=max_features, fastThreshold=7)
+    k1, d1 = orb.detectAndCompute(first, None)
+    k2, d2 = orb.detectAndCompute(second, None)
+    if d1 is None or d2 is None or len(k1) < 8 or len(k2) < 8:
+        return None, 0
+    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(d2, d1)
+    if len(matches) < 8:
+        return None, 0
+    src = np.float32([k2[m.queryIdx].pt for m in matches])
+    dst = np.float32([k1[m.trainIdx].pt for m in matches])
+    h, inl = cv2.findHomography(src, dst, cv2.USAC_MAGSAC, 2.5, maxIters=5000, confidence=0.999)
+    if h is None:
+        return None, 0
+    return h, int(inl.sum())
+
+
+def _ecc_refine(first: np.ndarray, second: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Refine ``h`` (second -> first) by ECC at half resolution; returns ``h`` if ECC fails."""
+    s = _scale_matrix(0.5)
+    a = cv2.resize(first, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA).astype(np.float32)
+    b = cv2.resize(second, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA).astype(np.float32)
+    hs = s @ h @ np.linalg.inv(s)
+    warp = np.linalg.inv(hs).astype(np.float32)  # ECC's warp maps template (first) -> input (second)
+    warp /= warp[2, 2]
+    try:
+        _, warp = cv2.findTransformECC(
+            a, b, warp, cv2.MOTION_HOMOGRAPHY, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-5), None, 5
+        )
+    except cv2.error:
+        return h
+    refined = np.linalg.inv(s) @ np.linalg.inv(warp.astype(np.float64)) @ s
+    return refined / refined[2, 2]
+
+
+def estimate_homography(
+    first: np.ndarray,
+    second: np.ndarray,
+    mirrored: str = "auto",
+    max_features: int = 3000,
+    refine: bool = True,
+) -> AlignmentEstimate:
+    """Register ``second`` onto ``first`` from the image content.
+
+    Parameters
+    ----------
+    first, second : (H, W) uint8 grey views of one dual-vision pair.
+    mirrored : ``"auto"`` (try both, keep the better), ``"yes"`` or ``"no"``.
+
+    Raises
+    ------
+    ImarkerError
+        When neither hypothesis finds enough matching features (a textureless scene): calibrate
+        the rig once on a textured scene and pass the file with ``--rig``.
+    """
+    first = check_image(first, "first", color=False)
+    second = check_image(second, "second", color=False)
+    if mirrored not in ("auto", "yes", "no"):
+        raise ImarkerError(f"mirrored must be 'auto', 'yes' or 'no', got {mirrored!r}")
+    hypotheses = {"no": [False], "yes": [True], "auto": [False, True]}[mirrored]
+    best: AlignmentEstimate | None = None
+    for flip in hypotheses:
+        src = cv2.flip(second, 1) if flip else second
+        h, inliers = _orb_homography(first, src, max_features)
+        if h is None or inliers < 12:
+            continue
+        if flip:
+            h = h @ mirror_matrix(second.shape[1])
+        if refine:
+            h = _ecc_refine(first, second, h)
+        q = registration_quality(first, second, h)
+        cand = AlignmentEstimate(h / h[2, 2], flip, inliers, q)
+        if best is None or cand.quality > best.quality:
+            best = cand
+    if best is None:
+        raise ImarkerError(
+            "could not register the two views (too few matching features); calibrate the rig on a "
+            "textured scene with imarker calibrate rig and pass it with --rig"
+        )
+    return best
+
+
+def estimate_gain_ratio(first: np.ndarray, second_aligned: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """Factor that matches the registered second view's brightness to the first's.
+
+    The median of the per-pixel ratio over valid, well-exposed pixels: robust to the CSR regions
+    that legitimately differ between the views.
+    """
+    a = _small(first).astype(np.float32)
+    b = _small(second_aligned).astype(np.float32)
+    ok = (a > 8) & (a < 247) & (b > 8) & (b < 247)
+    if valid is not None:
+        ok &= _small(valid) > 0
+    if ok.sum() < 64:
+        return 1.0
+    return float(np.median(a[ok] / b[ok]))
+
+
+def align_second_view(second: np.ndarray, homography: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Warp the second view into the first view's pixel grid (``size`` = (width, height))."""
+    return cv2.warpPerspective(second, homography, size, flags=cv2.INTER_LINEAR)
+
+
+def spatial_difference(first: np.ndarray, second_aligned: np.ndarray) -> np.ndarray:
+    """Absolute difference of the first view and the registered second view, ``(H, W) uint8``."""
+    first = check_image(first, "first", color=False)
+    second_aligned = check_image(second_aligned, "second_aligned", color=False)
+    if first.shape != second_aligned.shape:
+        raise ImarkerError(f"views differ in size: {first.shape} vs {second_aligned.shape}")
+    return cv2.absdiff(first, second_aligned)
+
+
+class SpatialRevealer:
+    """Stateful dual-vision revealer: caches the registration and the gain ratio across frames."""
+
+    default_threshold = "otsu"
+
+    def __init__(self, params: SpatialParams | None = None, rig: RigCalibration | None = None) -> None:
+        self.params = params or SpatialParams()
+        if rig is None and self.params.rig:
+            rig = load_rig(self.params.rig)
+        self.rig = rig
+        self.reset()
+
+    def reset(self) -> None:
+        self._h: np.ndarray | None = None if self.rig is None else self.rig.homography
+        self._gain = 1.0 if self.rig is None else self.rig.gain_ratio
+        self._quality0: float | None = None
+        self._maps: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._count = 0
+        self.estimates = 0  #: times the homography was estimated from the images
+
+    @property
+    def homography(self) -> np.ndarray | None:
+        return self._h
+
+    def preprocess(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        if frame.second is None:
+            raise ImarkerError("spatial mode needs a pair of views: pass SOURCE and SOURCE2 (or a pair: source)")
+        first = check_image(frame.image, "first view")
+        second = check_image(frame.second, "second view")
+        if first.shape[:2] != second.shape[:2] and self.rig is None:
+            if not self.params.resize_second:
+                raise ImarkerError(
+                    f"the two views differ in size ({first.shape[1]}x{first.shape[0]} vs "
+                    f"{second.shape[1]}x{second.shape[0]}); pass a rig file (--rig) or set "
+                    "reveal.spatial.resize_second: true"
+                )
+            second = cv2.resize(second, (first.shape[1], first.shape[0]), interpolation=cv2.INTER_AREA)
+        if self.rig is not None:
+            self.rig.check_sizes(first.shape, second.shape)
+        g1 = to_gray(first)
+        g = self._gain if self.params.gain_normalize else 1.0
+        if second.ndim == 3:
+            g2 = cv2.transform(second, _BGR_TO_GRAY * g) if abs(g - 1.0) > 0.005 else cv2.cvtColor(second, cv2.COLOR_BGR2GRAY)
+        else:
+            g2 = cv2.convertScaleAbs(second, alpha=g) if abs(g - 1.0) > 0.005 else second
+        return g1, g2
+
+    def _set_homography(self, h: np.ndarray, shape: tuple[int, int], second_shape: tuple[int, int]) -> None:
+        self._h = h
+        hh, ww = shape
+        inv = np.linalg.inv(h)
+        xs, ys = np.meshgrid(np.arange(ww, dtype=np.float32), np.arange(hh, dtype=np.float32))
+        pts = np.stack([xs, ys], axis=-1).reshape(-1, 1, 2)
+        src = cv2.perspectiveTransform(pts, inv).reshape(hh, ww, 2)
+        m1, m2 = cv2.convertMaps(src[..., 0], src[..., 1], cv2.CV_16SC2)
+        valid = (
+            (src[..., 0] >= 0) & (src[..., 0] <= second_shape[1] - 1) & (src[..., 1] >= 0) & (src[..., 1] <= second_shape[0] - 1)
+        )
+        self._maps = (m1, m2, (valid * 255).astype(np.uint8))
+
+    def _estimate(self, g1: np.ndarray, g2_raw: np.ndarray, info: dict) -> None:
+        est = estimate_homography(g1, g2_raw, self.params.mirrored, self.params.max_features)
+        self.estimates += 1
+        self._set_homography(est.homography, g1.shape, g2_raw.shape)
+        self._quality0 = est.quality
+        info["estimated"] = {"mirrored": est.mirrored, "inliers": est.inliers, "quality": round(est.quality, 4)}
+
+    def process(self, prepared: tuple[np.ndarray, np.ndarray]) -> RevealOutput:
+        g1, g2 = prepared
+        p = self.params
+        info: dict = {}
+        g_applied = self._gain if p.gain_normalize else 1.0
+        if self._h is None:
+            raw = g2 if abs(g_applied - 1.0) <= 0.005 else cv2.convertScaleAbs(g2, alpha=1.0 / g_applied)
+            self._estimate(g1, raw, info)
+        elif self._maps is None or self._maps[0].shape[:2] != g1.shape:
+            self._set_homography(self._h, g1.shape, g2.shape)
+        assert self._maps is not None
+        m1, m2, valid = self._maps
+        aligned = cv2.remap(g2, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        self._count += 1
+        if self._count == 1 or self._count % p.check_every == 0:
+            self._check(g1, g2, aligned, valid, g_applied, info)
+            if info.get("reestimated"):
+                m1, m2, valid = self._maps
+                aligned = cv2.remap(g2, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        diff = cv2.absdiff(g1, aligned)
+        cv2.bitwise_and(diff, valid, dst=diff)
+        return RevealOutput(diff, info=info)
+
+    def _check(self, g1, g2, aligned, valid, g_applied, info) -> None:
+        p = self.params
+        if p.gain_normalize:
+            ratio = estimate_gain_ratio(g1, aligned, valid)
+            self._gain = g_applied * ratio
+            info["gain_ratio"] = round(self._gain, 4)
+        q = registration_quality(g1, aligned, np.eye(3))
+        info["registration_quality"] = round(q, 4)
+        if self._quality0 is None:
+            self._quality0 = q
+            return
+        if q < (1.0 - p.requalify_drop) * self._quality0:
+            raw = g2 if abs(g_applied - 1.0) <= 0.005 else cv2.convertScaleAbs(g2, alpha=1.0 / g_applied)
+            try:
+                self._estimate(g1, raw, info)
+            except ImarkerError as exc:
+                info["reestimate_failed"] = str(exc)
+                return
+            info["reestimated"] = True

@@ -1,0 +1,204 @@
+"""Dynamic single-vision: temporal subtraction of alternately polarized frames (Algorithm 2).
+
+Differences from the reference implementation, each deliberate:
+
+- The difference is absolute (``cv2.absdiff``), so OFF->ON and ON->OFF pairs both carry signal;
+  a saturating ``f_t - f_{t-1}`` clips every other pair to black.
+- Frames whose polarization is undefined (liquid crystal still relaxing) are skipped: a frame is
+  undefined when its difference to the reference is weak relative to the typical signal of
+  recent good pairs, or when the source flags it. A skipped frame does not become the reference,
+  so the next frame is paired with the last well-defined one.
+- Small camera motion between the two frames is compensated by a global translation from phase
+  correlation on a 4x downsampled image, applied only when it lowers the background residual.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..config import TemporalParams
+from ..types import Frame, ImarkerError, Polarization
+from .base import RevealOutput, check_image, to_gray
+
+__all__ = ["temporal_difference", "difference_signal", "estimate_shift", "TemporalRevealer"]
+
+_DOWN = 4  # downsampling factor for motion estimation
+
+
+def temporal_difference(previous: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """Absolute difference of two grey frames, ``(H, W) uint8``.
+
+    Both polarizer transitions give the same positive signal (no saturation to zero).
+    """
+    previous = check_image(previous, "previous", color=False)
+    current = check_image(current, "current", color=False)
+    if previous.shape != current.shape:
+        raise ImarkerError(f"frames differ in size: {previous.shape} vs {current.shape}; temporal mode needs one camera")
+    return cv2.absdiff(previous, current)
+
+
+def difference_signal(diff: np.ndarray) -> float:
+    """Strength of a difference image: the 99.9th percentile minus the median, grey levels.
+
+    Computed on every second pixel of every second row; a polarization flip makes the CSR
+    pattern stand out (large value), an undefined frame or a repeat of the same state does not.
+    """
+    sub = np.ascontiguousarray(diff[::2, ::2])
+    hist = cv2.calcHist([sub], [0], None, [256], [0, 256]).ravel()
+    cdf = np.cumsum(hist)
+    n = cdf[-1]
+    if n == 0:
+        return 0.0
+    p50 = int(np.searchsorted(cdf, 0.5 * n))
+    p999 = int(np.searchsorted(cdf, 0.999 * n))
+    return float(p999 - p50)
+
+
+def _small(gray: np.ndarray) -> np.ndarray:
+    h, w = gray.shape
+    return cv2.resize(gray, (max(8, w // _DOWN), max(8, h // _DOWN)), interpolation=cv2.INTER_AREA).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Shift:
+    dx: float  #: px, full resolution; current ~ previous shifted by (dx, dy)
+    dy: float
+    response: float  #: phase-correlation peak strength, 0-1
+
+
+def estimate_shift(previous: np.ndarray, current: np.ndarray) -> Shift:
+    """Global translation from ``previous`` to ``current`` by phase correlation (full-res px)."""
+    previous = check_image(previous, "previous", color=False)
+    current = check_image(current, "current", color=False)
+    a, b = _small(previous), _small(current)
+    return _shift_small(a, b, _window(a.shape))
+
+
+_WINDOWS: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _window(shape: tuple[int, int]) -> np.ndarray:
+    win = _WINDOWS.get(shape)
+    if win is None:
+        win = cv2.createHanningWindow((shape[1], shape[0]), cv2.CV_32F)
+        _WINDOWS[shape] = win
+    return win
+
+
+def _shift_small(a: np.ndarray, b: np.ndarray, win: np.ndarray) -> Shift:
+    (dx, dy), response = cv2.phaseCorrelate(a, b, win)
+    return Shift(dx * _DOWN, dy * _DOWN, float(response))
+
+
+def _translate(image: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    m = np.float32([[1, 0, dx], [0, 1, dy]])
+    return cv2.warpAffine(image, m, (image.shape[1], image.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+class TemporalRevealer:
+    """Stateful temporal subtraction holding validated :class:`TemporalParams`.
+
+    Feed frames in capture order; the first frame (and every skipped frame) yields a
+    :class:`RevealOutput` with ``image=None`` and the reason in ``skipped``.
+    """
+
+    default_threshold = "otsu"
+
+    def __init__(self, params: TemporalParams | None = None) -> None:
+        self.params = params or TemporalParams()
+        self.reset()
+
+    def reset(self) -> None:
+        self._ref: np.ndarray | None = None
+        self._ref_small: np.ndarray | None = None
+        self._ref_state = Polarization.UNKNOWN
+        self._signals: deque[float] = deque(maxlen=self.params.history)
+
+    @property
+    def typical_signal(self) -> float:
+        """Median signal of recent accepted pairs (0 before any)."""
+        return float(np.median(self._signals)) if self._signals else 0.0
+
+    def preprocess(self, frame: Frame) -> tuple[np.ndarray, np.ndarray | None, Polarization]:
+        gray = to_gray(check_image(frame.image, "frame"))
+        small = _small(gray) if self.params.align != "off" else None
+        state = frame.polarization if self.params.use_polarization_flags else Polarization.UNKNOWN
+        return gray, small, state
+
+    def _accept(self, gray: np.ndarray, small: np.ndarray | None, state: Polarization) -> None:
+        self._ref, self._ref_small, self._ref_state = gray, small, state
+
+    def _align(self, ref: np.ndarray, ref_small: np.ndarray, small: np.ndarray, info: dict) -> np.ndarray:
+        p = self.params
+        shift = _shift_small(ref_small, small, _window(small.shape))
+        mag = float(np.hypot(shift.dx, shift.dy))
+        info["shift_px"] = (round(shift.dx, 3), round(shift.dy, 3))
+        if mag < 0.5 or mag > p.max_shift_px or shift.response < 0.05:
+            return ref
+        if p.align == "auto":
+            # Apply only when it helps: compare the background residual at low resolution.
+            before = float(cv2.norm(ref_small, small, cv2.NORM_L1))
+            moved = _translate(ref_small, shift.dx / _DOWN, shift.dy / _DOWN)
+            after = float(cv2.norm(moved, small, cv2.NORM_L1))
+            if after >= 0.95 * before:
+                return ref
+        if p.align == "ecc":
+            warp = np.float32([[1, 0, shift.dx / _DOWN], [0, 1, shift.dy / _DOWN]])
+            try:
+                _, warp = cv2.findTransformECC(
+                    small, ref_small, warp, cv2.MOTION_EUCLIDEAN,
+                    (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4), None, 3,
+                )
+            except cv2.error:
+                info["ecc"] = "did not converge; used phase correlation"
+            else:
+                full = warp.copy()
+                full[:, 2] *= _DOWN
+                info["aligned"] = True
+                return cv2.warpAffine(
+                    ref, full, (ref.shape[1], ref.shape[0]),
+                    flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE,
+                )
+        info["aligned"] = True
+        return _translate(ref, shift.dx, shift.dy)
+
+    def process(self, prepared: tuple[np.ndarray, np.ndarray | None, Polarization]) -> RevealOutput:
+        gray, small, state = prepared
+        p = self.params
+        if self._ref is None:
+            if state is Polarization.UNDEFINED:
+                return RevealOutput(None, skipped="undefined polarization (flagged by the source)")
+            self._accept(gray, small, state)
+            return RevealOutput(None, skipped="first frame: temporal mode needs a previous frame")
+        if self._ref.shape != gray.shape:
+            raise ImarkerError(
+                f"frame size changed from {self._ref.shape} to {gray.shape}; temporal mode needs a fixed camera size"
+            )
+        if state is Polarization.UNDEFINED:
+            return RevealOutput(None, skipped="undefined polarization (flagged by the source)")
+        known = state is not Polarization.UNKNOWN and self._ref_state is not Polarization.UNKNOWN
+        if known and state is self._ref_state:
+            self._accept(gray, small, state)
+            return RevealOutput(None, skipped="same polarization as the previous frame")
+        info: dict = {}
+        ref = self._ref
+        if small is not None and self._ref_small is not None:
+            ref = self._align(ref, self._ref_small, small, info)
+        diff = cv2.absdiff(ref, gray)
+        signal = difference_signal(diff)
+        info["signal"] = signal
+        typical = self.typical_signal
+        if not known and len(self._signals) >= 2 and signal < p.undefined_ratio * typical:
+            info["typical_signal"] = typical
+            return RevealOutput(
+                None,
+                skipped=f"undefined polarization: weak difference ({signal:.0f} vs typical {typical:.0f})",
+                info=info,
+            )
+        self._signals.append(signal)
+        self._accept(gray, small, state)
+        return RevealOutput(diff, info=info)
