@@ -103,7 +103,7 @@ def load_intrinsics(path: str | Path) -> CameraIntrinsics:
     if p.suffix.lower() == ".xml" or head.startswith("%YAML") or head.startswith("<?xml") or "!!opencv-matrix" in text:
         try:
             return _read_opencv(p)
-        except cv2.error as exc:
+        except (cv2.error, SystemError) as exc:  # a garbled file makes FileStorage raise SystemError
             raise ImarkerError(f"camera file {p} could not be parsed: {exc.msg if hasattr(exc, 'msg') else exc}") from None
     try:
         data = yaml.safe_load(text)
