@@ -182,3 +182,28 @@ def dual_pair(marker_id=7, dictionary="DICT_ARUCO_ORIGINAL", size=0.07, distance
 def corner_error(found: np.ndarray, truth: np.ndarray) -> float:
     """Max corner distance, px."""
     return float(np.max(np.linalg.norm(np.asarray(found, np.float64) - truth, axis=1)))
+
+
+def uv_two_marker_scene(seed=0, noise=3.0, floor=0.5, peak=1.4, distance=0.6, size=0.07):
+    """Grey UV frame with two markers: id 7 in a narrow torch hot spot, id 12 in the dim surround.
+
+    Gain runs from ``peak`` at the centre of marker 7 down to ``floor``: marker 7's dark cells are
+    brighter than marker 12's white cells, so no single global grey level separates both codes.
+    Returns the image and a list of Truth (ids 7 and 12).
+    """
+    rng = np.random.default_rng(seed)
+    img = np.full((H, W), 40.0, np.float32)
+    truths = []
+    for marker_id, offset in ((7, (-0.12, 0.0)), (12, (0.16, 0.08))):
+        rvec, tvec = pose_at(distance, 0.0, 0.0, offset)
+        corners = project(size, rvec, tvec)
+        code, side, q = code_image("DICT_ARUCO_ORIGINAL", marker_id)
+        value = np.where(code < 128, 70.0, 150.0).astype(np.float32)
+        layer, cov = warp_layer(value, side, q, corners)
+        img = img * (1 - cov) + layer
+        truths.append(Truth(marker_id, corners, rvec, tvec, size))
+    yy, xx = np.mgrid[0:H, 0:W]
+    cx, cy = truths[0].corners.mean(axis=0)
+    spot = np.exp(-(((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * (0.15 * W) ** 2)))
+    img = img * (floor + (peak - floor) * spot)
+    return noisy(img, noise, rng), truths

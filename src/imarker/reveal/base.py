@@ -52,6 +52,8 @@ def check_image(image: np.ndarray, name: str = "image", color: bool | None = Non
         raise ImarkerError(f"{name} must be (H, W) or (H, W, 3), got shape {image.shape}")
     if image.shape[0] < 8 or image.shape[1] < 8:
         raise ImarkerError(f"{name} is too small ({image.shape[1]}x{image.shape[0]} px); need at least 8x8")
+    if color is False and image.ndim != 2:
+        raise ImarkerError(f"{name} must be a single-channel (H, W) grey image, got shape {image.shape}; convert with cv2.cvtColor")
     if color is True and image.ndim != 3:
         raise ImarkerError(
             f"{name} must be a colour (H, W, 3) BGR image for masking; use mode thresholding for grey UV/IR frames"
