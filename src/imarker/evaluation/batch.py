@@ -1,0 +1,199 @@
+"""Batch processing of many recordings: a local process pool, or Ray for a cluster.
+
+Each recording (any source string :func:`imarker.sources.open_source` accepts: a folder, a
+video, a bag, ``pair:A,B``, ``sim:...``) is processed by one worker with its own
+:class:`~imarker.pipeline.Pipeline`. The worker returns the detections as JSON Lines (one object
+per frame, without the timings, which are machine-dependent) and a summary; the driver writes
+``<name>.jsonl`` per recording and ``summary.json``/``summary.csv``. Both engines run the same
+function and the driver writes every file, so the outputs are byte-identical whichever engine
+ran, and Ray workers need no shared output folder (inputs must be readable on every node).
+
+Example
+-------
+>>> summaries = run_batch(["rec1/", "rec2.mp4"], PipelineConfig(mode="thresholding"), "out/")  # doctest: +SKIP
+>>> summaries = run_batch(inputs, cfg, "out/", engine="ray", address="ray://head:10001")       # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import re
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import multiprocessing
+import numpy as np
+
+from ..config import PipelineConfig, config_from_dict, config_to_dict
+from ..sources.base import missing_extra
+from ..types import ImarkerError
+
+__all__ = ["ENGINES", "RecordingSummary", "process_recording", "run_batch", "output_names"]
+
+ENGINES = ("process", "ray")
+
+
+@dataclass
+class RecordingSummary:
+    """What one recording produced (the timings are the only machine-dependent fields)."""
+
+    input: str
+    name: str
+    frames: int = 0
+    processed: int = 0  #: frames not skipped
+    detections: int = 0
+    ids: dict[str, int] = field(default_factory=dict)  #: id -> frames it was detected in
+    sha256: str = ""  #: digest of the JSON Lines output
+    median_ms: float = 0.0  #: median total stage time per frame
+    error: str = ""
+
+    def to_row(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["ids"] = json.dumps(self.ids, sort_keys=True)
+        return d
+
+
+def _frame_line(result) -> str:
+    d = result.to_dict()
+    d.pop("timings_ms", None)
+    return json.dumps(d, sort_keys=True, separators=(",", ":"))
+
+
+def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[RecordingSummary, str]:
+    """Run the pipeline over one recording; returns (summary, JSON Lines text).
+
+    Module-level and picklable: both engines call it in the worker. A recording that fails
+    with ImarkerError (unreadable file) yields a summary with ``error`` set, so one bad input
+    does not abort a long batch; any other exception propagates.
+    """
+    import cv2
+
+    from ..pipeline import Pipeline
+    from ..sources import open_source
+
+    cv2.setNumThreads(1)
+    summary = RecordingSummary(input=spec, name=name)
+    lines: list[str] = []
+    totals: list[float] = []
+    try:
+        cfg = config_from_dict(config)
+        pipe = Pipeline(cfg)
+        with open_source(spec) as src:
+            if cfg.mode.needs_pair and not src.is_pair:
+                raise ImarkerError(f"{spec}: spatial mode needs a pair source per recording (pair:A,B or sim:setup=dual)")
+            for res in pipe.run(src):
+                summary.frames += 1
+                if not res.skipped:
+                    summary.processed += 1
+                summary.detections += len(res.detections)
+                for mid in sorted({d.id for d in res.detections}):
+                    summary.ids[str(mid)] = summary.ids.get(str(mid), 0) + 1
+                totals.append(res.timings.total)
+                lines.append(_frame_line(res))
+    except ImarkerError as exc:
+        summary.error = str(exc)
+    text = "".join(line + "\n" for line in lines)
+    summary.sha256 = hashlib.sha256(text.encode()).hexdigest()
+    summary.median_ms = float(np.median(totals)) if totals else 0.0
+    return summary, text
+
+
+def output_names(inputs: Sequence[str]) -> list[str]:
+    """A distinct, file-system-safe output name per input (stem, de-duplicated with -2, -3...)."""
+    names: list[str] = []
+    seen: dict[str, int] = {}
+    for spec in inputs:
+        stem = Path(str(spec).rstrip("/\\")).stem or "recording"
+        stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem).strip("._") or "recording"
+        n = seen.get(stem, 0) + 1
+        seen[stem] = n
+        names.append(stem if n == 1 else f"{stem}-{n}")
+    return names
+
+
+def _run_process(jobs: list[tuple[str, dict, str]], workers: int) -> list[tuple[RecordingSummary, str]]:
+    # spawn: a forked child would inherit OpenCV's and Ray's threads mid-state
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [pool.submit(process_recording, *job) for job in jobs]
+        return [f.result() for f in futures]
+
+
+def _run_ray(jobs: list[tuple[str, dict, str]], workers: int, address: str | None) -> list[tuple[RecordingSummary, str]]:
+    try:
+        import ray
+    except ImportError:
+        raise missing_extra("ray", "ray", "the Ray batch engine") from None
+    started = False
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        if address:
+            kwargs["address"] = address
+        else:
+            kwargs["num_cpus"] = workers
+        try:
+            ray.init(**kwargs)
+        except ConnectionError as exc:
+            raise ImarkerError(f"cannot reach the Ray cluster at {address!r}: {exc}; start it with ray start --head") from None
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(process_recording)
+        return ray.get([remote.remote(*job) for job in jobs])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_batch(
+    inputs: Sequence[str],
+    config: PipelineConfig,
+    out_dir: str | Path,
+    *,
+    engine: str = "process",
+    workers: int | None = None,
+    address: str | None = None,
+) -> list[RecordingSummary]:
+    """Process every input and write ``<out_dir>/<name>.jsonl``, ``summary.json`` and ``summary.csv``.
+
+    Parameters
+    ----------
+    inputs : source strings, one per recording.
+    config : the pipeline configuration every worker uses.
+    engine : ``"process"`` (local process pool) or ``"ray"`` (joins ``address``, or starts a
+        local Ray instance with ``workers`` CPUs when no address is given).
+    workers : parallel workers (default: the CPU count, at most the number of inputs).
+
+    Returns the summaries in input order. Raises ImarkerError on an unknown engine, no inputs,
+    or a missing Ray installation.
+    """
+    if engine not in ENGINES:
+        raise ImarkerError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if not isinstance(config, PipelineConfig):
+        raise ImarkerError(f"config must be a PipelineConfig, got {type(config).__name__}")
+    inputs = [str(s) for s in inputs]
+    if not inputs:
+        raise ImarkerError("no inputs given; pass one or more recordings (folders, videos, bags, sim: URIs)")
+    if workers is not None and workers < 1:
+        raise ImarkerError(f"workers must be >= 1, got {workers}")
+    n = workers or max(1, min(len(inputs), multiprocessing.cpu_count()))
+    cfg = config_to_dict(config)
+    jobs = [(spec, cfg, name) for spec, name in zip(inputs, output_names(inputs))]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = _run_process(jobs, n) if engine == "process" else _run_ray(jobs, n, address)
+    summaries = []
+    for summary, text in results:
+        (out / f"{summary.name}.jsonl").write_text(text)
+        summaries.append(summary)
+    stable = [{k: v for k, v in asdict(s).items() if k != "median_ms"} for s in summaries]
+    (out / "summary.json").write_text(json.dumps(stable, indent=2, sort_keys=True) + "\n")
+    with open(out / "summary.csv", "w", newline="") as fh:
+        rows = [s.to_row() for s in summaries]
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return summaries
