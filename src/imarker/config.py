@@ -128,7 +128,9 @@ class ThresholdingParams(_Model):
         "adaptive", description="automatic range when `range` is not given"
     )
     range: tuple[int, int] | None = Field(None, description="fixed grey-level range LOW,HIGH (0-255), inclusive")
-    adaptive_block_size: int = Field(0, description="adaptive window, odd px; 0 = automatic (~1/12 of the short side)")
+    adaptive_block_size: int = Field(
+        0, description="adaptive window, odd px; 0 = several windows inside the detector (robust default)"
+    )
     adaptive_c: float = Field(4.0, description="adaptive offset, grey levels below the local mean")
 
     @field_validator("range")
@@ -153,7 +155,7 @@ class TemporalParams(_Model):
     """Dynamic single-vision: difference of consecutive, oppositely polarized frames."""
 
     align: Literal["auto", "off", "phase", "ecc"] = Field(
-        "auto", description="camera-motion compensation; auto = phase correlation, applied only when it helps"
+        "auto", description="camera-motion compensation: auto = ECC translation applied only when it helps; ecc = ECC rotation+translation; phase = phase correlation"
     )
     max_shift_px: float = Field(25.0, gt=0, description="largest inter-frame motion to compensate, px")
     undefined_ratio: float = Field(

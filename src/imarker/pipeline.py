@@ -79,8 +79,13 @@ class Pipeline:
     def _build(self, new: PipelineConfig, old: PipelineConfig | None) -> None:
         if old is None or new.mode != old.mode or new.reveal != old.reveal:
             self._revealer = make_revealer(new, self._rig)
-        if old is None or new.marker != old.marker or new.recognition != old.recognition or new.mode != old.mode:
-            self._detector = MarkerDetector(new.marker, new.recognition, binary_input=new.mode is not Mode.PRINTED)
+        if old is None or new.marker != old.marker or new.recognition != old.recognition:
+            # one detector tuned for revealed binary masks, one for grey images (printed markers,
+            # multi-window thresholding): chosen per frame by what post-processing produced
+            self._detectors = {
+                True: MarkerDetector(new.marker, new.recognition, binary_input=True),
+                False: MarkerDetector(new.marker, new.recognition, binary_input=False),
+            }
 
     def update(self, config: PipelineConfig) -> None:
         """Switch to a new configuration; stages whose parameters did not change keep their state."""
@@ -118,12 +123,15 @@ class Pipeline:
         if out.image is None:
             result.skipped = out.skipped or "nothing to reveal"
             return result
-        binary = postprocess(out.image, self._config.postprocess, self._revealer.default_threshold)
+        pp = self._config.postprocess
+        binary = postprocess(out.image, pp, self._revealer.default_threshold)
+        method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
+        is_binary = out.binary or method != "none"
         t3 = time.perf_counter()
         refine = out.refine if out.refine is not None else (None if out.binary else out.image)
         if refine is not None and refine.shape != binary.shape:
             refine = None
-        detections = self._detector.detect(binary, refine)
+        detections = self._detectors[is_binary].detect(binary, refine)
         if self.intrinsics is not None:
             marker = self._config.marker
             detections = [

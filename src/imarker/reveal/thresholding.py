@@ -1,8 +1,15 @@
 """Static single-vision, UV/IR: grey-level range thresholding (the paper's Algorithm 4).
 
 The UV/IR camera sees CSR cells brighter or darker than their surround; a grey-level range on one
-channel separates them. Without a user range the split is automatic: ``adaptive`` (local mean,
-robust to a torch's hot spot and vignetting; the default) or ``otsu`` (one global level).
+channel separates them. Without a user range the split is automatic:
+
+- ``adaptive`` (default): local thresholds at several window sizes, done inside the marker
+  detector on the grey channel. Measured on hot-spot UV scenes: any *single* adaptive window
+  fails whenever it is much larger than the marker's cells (a dark surround drags the local mean
+  down and merges the code) or much smaller (large cells go hollow), and a global Otsu level
+  fails under a torch's hot spot; several windows with bit decoding on the grey image cope with
+  both without per-image tuning.
+- ``otsu``: one global level (fast, for evenly lit frames).
 """
 
 from __future__ import annotations
@@ -84,6 +91,9 @@ class RangeRevealer:
         p = self.params
         if p.range is not None:
             return RevealOutput(reveal_range(gray, *p.range), binary=True, refine=gray)
+        if p.method == "adaptive" and p.adaptive_block_size == 0:
+            # multi-window local thresholding happens in the detector (see the module docstring)
+            return RevealOutput(gray, binary=False)
         return RevealOutput(auto_threshold(gray, p.method, p.adaptive_block_size, p.adaptive_c), binary=True, refine=gray)
 
     def reset(self) -> None:

@@ -92,6 +92,7 @@ _SCHEMES: dict[str, str | Callable[[str, dict[str, Any]], Source]] = {
     "realsense": "imarker.sources.realsense:open_realsense_source",
     "ids": "imarker.sources.ids:open_ids_source",
     "pair": "imarker.sources.pair:open_pair_uri",
+    "polarizer": "imarker.sources.polarization:open_polarizer_uri",
 }
 
 

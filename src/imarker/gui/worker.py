@@ -1,0 +1,388 @@
+"""The GUI's worker thread: owns the source iterator and the pipeline, publishes encoded views.
+
+Everything that touches the pipeline or the frames runs in this one thread (the pipeline is not
+thread-safe); other threads talk to it through :meth:`LiveSession.call`, which queues a function
+and waits for its result. Only views some client displays are JPEG-encoded.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from ..config import PipelineConfig, config_to_dict
+from ..drawing import draw_detections
+from ..pipeline import Pipeline
+from ..sources import Source
+from ..types import Frame, FrameResult, ImarkerError, Mode
+from .eyedropper import hsv_range_from_pixels
+from .files import output_path
+
+__all__ = ["VIEWS", "Packet", "LiveSession", "render_views"]
+
+log = logging.getLogger("imarker")
+
+#: the views the page can show, in display order
+VIEWS = ("raw", "mask", "binary", "detections")
+
+
+@dataclass
+class Packet:
+    """One published frame: JSON metadata and the JPEG bytes of the views being watched."""
+
+    seq: int
+    meta: dict[str, Any]
+    jpegs: dict[str, bytes] = field(default_factory=dict)
+
+
+def render_views(frame: Frame, result: FrameResult, pipe: Pipeline, views) -> dict[str, np.ndarray]:
+    """The requested views of one processed frame as uint8 images (missing ones left out)."""
+    out: dict[str, np.ndarray] = {}
+    for v in views:
+        if v == "raw":
+            out[v] = frame.image
+        elif v == "mask" and result.mask is not None:
+            out[v] = result.mask
+        elif v == "binary" and result.binary is not None:
+            out[v] = result.binary
+        elif v == "detections":
+            m = pipe.config.marker
+            out[v] = draw_detections(frame.image, result.detections, pipe.intrinsics, sizes=m.sizes, default_size=m.size)
+    return out
+
+
+def _result_meta(result: FrameResult) -> dict[str, Any]:
+    meta = result.to_dict()
+    for d, out in zip(result.detections, meta["markers"]):
+        out["distance"] = None if d.pose is None else d.pose.distance
+    meta["timings_ms"]["total"] = round(result.timings.total, 4)
+    return meta
+
+
+class LiveSession:
+    """A looping source + pipeline in a worker thread.
+
+    Parameters
+    ----------
+    open_source : callable(Mode) -> Source
+        Opens the source for a mode; called again when a finite source ends (the GUI loops it)
+        and when the mode changes (the built-in ``sim:`` scene depends on the mode).
+    config : PipelineConfig
+    max_fps : float
+        Upper bound on the processing rate (finite sources would otherwise spin); live cameras
+        set their own pace below it.
+    jpeg_quality : int
+        JPEG quality of the streamed views, 1-100.
+    on_packet : callable(Packet), optional
+        Called from the worker thread after every published frame.
+    """
+
+    def __init__(
+        self,
+        open_source: Callable[[Mode], Source],
+        config: PipelineConfig,
+        max_fps: float = 30.0,
+        jpeg_quality: int = 80,
+        on_packet: Callable[[Packet], None] | None = None,
+    ) -> None:
+        if not max_fps > 0:
+            raise ImarkerError(f"max_fps must be > 0, got {max_fps}")
+        if not 1 <= jpeg_quality <= 100:
+            raise ImarkerError(f"jpeg_quality must be in 1-100, got {jpeg_quality}")
+        self._open = open_source
+        self.max_fps = float(max_fps)
+        self.jpeg_quality = int(jpeg_quality)
+        self.on_packet = on_packet
+        self._commands: queue.Queue = queue.Queue()
+        self._views: frozenset[str] = frozenset()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.paused = False
+        self._steps = 0
+        self._seq = 0
+        self._fps = 0.0
+        self._last_t = 0.0
+        self._error = ""
+        self.failure: BaseException | None = None
+        self.packet: Packet | None = None
+        self._recent: deque[Frame] = deque(maxlen=2)  # enough to re-run a temporal pair
+        self._images: deque[tuple[int, np.ndarray]] = deque(maxlen=8)  # (seq, raw) for the eyedropper
+        self._last: tuple[Frame, FrameResult] | None = None
+        self._source = self._open(config.mode)
+        self._pipe = Pipeline(config, keep_images=True)
+        self._adopt_intrinsics()
+        self._it = iter(self._source)
+        self._frames_this_pass = 0
+
+    # -- public API (any thread) ------------------------------------------------------------
+    @property
+    def config(self) -> PipelineConfig:
+        return self._pipe.config
+
+    @property
+    def source_name(self) -> str:
+        return self._source.name
+
+    @property
+    def is_pair(self) -> bool:
+        return bool(self._source.is_pair)
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="imarker-gui-worker", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        self._commands.put(None)
+        if self._thread is not None:
+            self._thread.join(timeout)
+        self._source.close()
+
+    def call(self, fn: Callable[[], Any], timeout: float = 30.0) -> Any:
+        """Run ``fn()`` in the worker thread and return its result (or raise its exception)."""
+        if self._thread is None or not self._thread.is_alive():
+            raise ImarkerError(f"the GUI worker is not running{': ' + repr(self.failure) if self.failure else ''}")
+        fut: concurrent.futures.Future = concurrent.futures.Future()
+        self._commands.put((fn, fut))
+        return fut.result(timeout)
+
+    def set_views(self, views) -> None:
+        """Views some client displays; a paused session re-publishes its frame with them."""
+        new = frozenset(v for v in views if v in VIEWS)
+        if new != self._views:
+            grew = not new <= self._views
+            self._views = new
+            if grew and self.paused:
+                self._commands.put((self._republish, concurrent.futures.Future()))
+
+    # -- commands (run in the worker via call) ------------------------------------------------
+    def apply_config(self, cfg: PipelineConfig) -> None:
+        """Switch to ``cfg``; a mode change reopens the source. Raises ImarkerError and keeps the
+        old configuration when the new one cannot run."""
+        old = self._pipe.config
+        if cfg.mode != old.mode:
+            src = self._open(cfg.mode)  # raises on e.g. spatial without a pair: nothing changed yet
+            try:
+                pipe = Pipeline(cfg, keep_images=True)
+            except BaseException:
+                src.close()
+                raise
+            self._source.close()
+            self._source, self._pipe = src, pipe
+            self._adopt_intrinsics()
+            self._it = iter(self._source)
+            self._frames_this_pass = 0
+            self._recent.clear()
+            self._last = None
+        else:
+            try:
+                self._pipe.update(cfg)
+            except BaseException:
+                self._pipe.update(old)
+                raise
+        self._error = ""
+        if self.paused and self._recent:
+            self._reprocess()
+
+    def pause(self, paused: bool) -> None:
+        self.paused = bool(paused)
+
+    def step(self) -> None:
+        """Process one more frame while paused."""
+        self.paused = True
+        self._steps += 1
+
+    def eyedropper(self, region, seq: int | None = None, **kw) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+        """HSV range of ``region`` in the raw frame ``seq`` (the latest when None or forgotten)."""
+        image = None
+        for s, img in reversed(self._images):
+            if seq is None or s == seq:
+                image = img
+                break
+        if image is None:
+            if not self._images:
+                raise ImarkerError("no frame yet: wait for the first frame before using the eyedropper")
+            image = self._images[-1][1]
+        return hsv_range_from_pixels(image, region, **kw)
+
+    def snapshot(self, out_dir: str | Path, name: str) -> list[str]:
+        """Write every view (PNG) and the result JSON of the current frame; returns file names."""
+        if self._last is None:
+            raise ImarkerError("no frame yet: wait for the first frame before saving a snapshot")
+        frame, result = self._last
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        written = []
+        for view, img in render_views(frame, result, self._pipe, VIEWS).items():
+            path = output_path(out_dir, f"{name}_{view}", ".png")
+            if not cv2.imwrite(str(path), img):
+                raise ImarkerError(f"could not write {path}; check the output folder's permissions")
+            written.append(path.name)
+        path = output_path(out_dir, name, ".json")
+        doc = {**_result_meta(result), "config": config_to_dict(self._pipe.config)}
+        path.write_text(json.dumps(doc, indent=2), encoding="utf-8")
+        written.append(path.name)
+        return written
+
+    def current(self) -> dict[str, Any] | None:
+        """The latest published metadata (JSON-able)."""
+        return None if self.packet is None else dict(self.packet.meta)
+
+    # -- the loop -------------------------------------------------------------------------------
+    def _adopt_intrinsics(self) -> None:
+        if self._pipe.intrinsics is None and self._source.intrinsics is not None:
+            self._pipe.intrinsics = self._source.intrinsics
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                if self.paused and self._steps == 0:
+                    self._serve(timeout=0.1)
+                    continue
+                t0 = time.perf_counter()
+                frame = self._next_frame()
+                if frame is None:
+                    continue
+                if self._steps:
+                    self._steps -= 1
+                self._recent.append(frame)
+                self._process(frame)
+                # pace finite sources without delaying commands
+                remaining = 1.0 / self.max_fps - (time.perf_counter() - t0)
+                self._serve(timeout=max(0.0, remaining))
+        except BaseException as exc:  # recorded for the page and re-raised into the thread's log
+            self.failure = exc
+            self._publish_error(f"worker stopped: {exc!r}")
+            raise
+
+    def _serve(self, timeout: float) -> None:
+        """Run queued commands; wait up to ``timeout`` s for the first one."""
+        deadline = time.perf_counter() + timeout
+        while True:
+            try:
+                item = self._commands.get(timeout=max(0.0, deadline - time.perf_counter()))
+            except queue.Empty:
+                return
+            if item is None:
+                return
+            fn, fut = item
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:
+                fut.set_exception(exc)
+            if deadline - time.perf_counter() <= 0:
+                return
+
+    def _next_frame(self) -> Frame | None:
+        try:
+            frame = next(self._it)
+        except StopIteration:
+            if self._frames_this_pass == 0:
+                self.paused = True
+                self._publish_error(f"source {self._source.name!r} produced no frames")
+                return None
+            self._source.close()
+            self._source = self._open(self._pipe.config.mode)
+            self._adopt_intrinsics()
+            self._it = iter(self._source)
+            self._frames_this_pass = 0
+            self._pipe.reset()  # the loop's seam is not a real frame-to-frame step
+            self._recent.clear()
+            return None
+        self._frames_this_pass += 1
+        frame.meta = {**frame.meta, "gui_acquired": time.time()}
+        return frame
+
+    def _process(self, frame: Frame) -> None:
+        try:
+            result = self._pipe.process(frame)
+        except ImarkerError as exc:
+            # the frame does not suit the current settings (grey frame in masking mode, ...):
+            # shown in the page until the user changes them; the loop goes on
+            if str(exc) != self._error:
+                log.warning("gui: %s", exc)
+            self._publish_error(str(exc), frame)
+            return
+        self._error = ""
+        self._last = (frame, result)
+        now = time.perf_counter()
+        if self._last_t:
+            dt = now - self._last_t
+            self._fps = 1.0 / dt if not self._fps else 0.9 * self._fps + 0.1 / max(dt, 1e-6)
+        self._last_t = now
+        self._publish()
+
+    def _reprocess(self) -> None:
+        """Re-run the kept frames under the new settings (paused: show their effect at once)."""
+        self._pipe.reset()
+        for f in self._recent:
+            try:
+                result = self._pipe.process(f)
+            except ImarkerError as exc:
+                self._publish_error(str(exc), f)
+                return
+            self._last = (f, result)
+        self._publish()
+
+    def _republish(self) -> None:
+        if self._last is not None:
+            self._publish()
+
+    def _base_meta(self) -> dict[str, Any]:
+        return {
+            "mode": self._pipe.config.mode.value,
+            "source": self._source.name,
+            "paused": self.paused,
+            "fps": round(self._fps, 2),
+            "max_fps": self.max_fps,
+            "error": self._error,
+            "views": sorted(self._views),
+        }
+
+    def _publish_error(self, message: str, frame: Frame | None = None) -> None:
+        self._error = message
+        self._seq += 1
+        meta = self._base_meta()
+        meta.update(seq=self._seq, frame=None if frame is None else frame.index, markers=[], timings_ms={})
+        self._emit(Packet(self._seq, meta))
+
+    def _publish(self) -> None:
+        frame, result = self._last  # type: ignore[misc]
+        self._seq += 1
+        self._images.append((self._seq, frame.image))
+        t0 = time.perf_counter()
+        jpegs = {}
+        for view, img in render_views(frame, result, self._pipe, sorted(self._views)).items():
+            ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+            if not ok:
+                raise ImarkerError(f"JPEG encoding of the {view} view failed")
+            jpegs[view] = buf.tobytes()
+        meta = self._base_meta()
+        meta.update(_result_meta(result))
+        h, w = frame.image.shape[:2]
+        meta.update(
+            seq=self._seq,
+            width=w,
+            height=h,
+            encode_ms=round((time.perf_counter() - t0) * 1000.0, 3),
+            t_acquired=frame.meta.get("gui_acquired", time.time()),
+            t_published=time.time(),
+            skipped=result.skipped,
+            info={k: v for k, v in result.info.items() if isinstance(v, (int, float, str, bool))},
+        )
+        self._emit(Packet(self._seq, meta, jpegs))
+
+    def _emit(self, packet: Packet) -> None:
+        self.packet = packet
+        if self.on_packet is not None:
+            self.on_packet(packet)

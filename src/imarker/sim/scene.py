@@ -1,0 +1,621 @@
+"""Typed, serializable scene descriptions for the simulator, and the :func:`make_scene` builder.
+
+Every class is a frozen dataclass with ``to_dict()`` / ``from_dict()`` (plain JSON types), so a
+scene written next to rendered frames (``truth.json``) can be read back and re-rendered to the
+same bytes with the same seed. Units: metres, degrees where a name ends in ``_deg``,
+milliseconds where it ends in ``_ms``, pixels where it ends in ``_px``, lux, watts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import cv2
+import numpy as np
+
+from ..dictionaries import get_dictionary, resolve_dictionary_name, uniform_code_ids
+from ..types import CameraIntrinsics, ImarkerError
+from .optics import CSR_PRESETS, GLUE_PRESETS, CsrMaterial, Glue, matched_board_albedo
+
+__all__ = [
+    "CameraSpec",
+    "Lighting",
+    "SensorSetup",
+    "MarkerSpec",
+    "BoardSpec",
+    "Background",
+    "Occluder",
+    "Scene",
+    "make_scene",
+    "pose_facing",
+    "ALBEDO",
+    "SETUPS",
+    "VARIANTS",
+    "BACKGROUNDS",
+]
+
+Vec3 = tuple[float, float, float]
+Albedo = tuple[float, float, float, float, float]
+
+SETUPS = ("static", "dynamic", "dual", "printed")
+VARIANTS = ("visible", "uv", "ir")
+BACKGROUNDS = ("board", "pattern", "texture", "grid", "net", "clutter", "plain")
+
+#: Named albedos per band (blue, green, red, uv, nir). Paints and dyes reflect near-IR strongly
+#: and absorb near-UV; carbon ink absorbs everywhere.
+ALBEDO: dict[str, Albedo] = {
+    "white_paper": (0.84, 0.86, 0.87, 0.30, 0.85),
+    "black_ink": (0.045, 0.045, 0.045, 0.05, 0.06),
+    "grey": (0.35, 0.35, 0.35, 0.20, 0.45),
+    "light_grey": (0.60, 0.60, 0.60, 0.45, 0.65),
+    "aluminium": (0.55, 0.56, 0.57, 0.60, 0.62),
+    "dark": (0.06, 0.06, 0.06, 0.05, 0.30),
+    "wall": (0.70, 0.72, 0.70, 0.25, 0.75),
+    "wood": (0.15, 0.28, 0.42, 0.08, 0.60),
+}
+
+
+def _check_choice(name: str, value: str, valid: tuple[str, ...]) -> str:
+    if value not in valid:
+        raise ImarkerError(f"{name} must be one of {', '.join(valid)}, got {value!r}")
+    return value
+
+
+def _check_albedo(name: str, v: Any) -> Albedo:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (5,) or np.any(a < 0) or np.any(a > 1):
+        raise ImarkerError(f"{name} must be 5 albedos in [0, 1] (blue, green, red, uv, nir), got {v}")
+    return tuple(float(x) for x in a)  # type: ignore[return-value]
+
+
+class _Serial:
+    """to_dict/from_dict/JSON for frozen dataclasses (nested dataclasses, tuples, Optional)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]):
+        if not isinstance(data, Mapping):
+            raise ImarkerError(f"{cls.__name__}.from_dict needs a mapping, got {type(data).__name__}")
+        hints = typing.get_type_hints(cls)
+        names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = set(data) - names
+        if unknown:
+            raise ImarkerError(f"unknown {cls.__name__} keys {sorted(unknown)}; valid keys: {', '.join(sorted(names))}")
+        kw = {k: _convert(hints[k], v) for k, v in data.items()}
+        return cls(**kw)
+
+    @classmethod
+    def from_json(cls, text: str):
+        return cls.from_dict(json.loads(text))
+
+
+def _plain(v: Any) -> Any:
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {f.name: _plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+    if isinstance(v, (tuple, list)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _convert(tp: Any, v: Any) -> Any:
+    if v is None:
+        return None
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _convert(args[0], v) if len(args) == 1 else v
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], x) for x in v)
+        return tuple(_convert(a, x) for a, x in zip(args, v))
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        if isinstance(v, tp):
+            return v
+        hints = typing.get_type_hints(tp)
+        return tp(**{k: _convert(hints[k], x) for k, x in v.items()})
+    if tp is float:
+        return float(v)
+    if tp is int:
+        return int(v)
+    return v
+
+
+@dataclass(frozen=True)
+class CameraSpec(_Serial):
+    """Pinhole camera with OpenCV distortion, and its sensor.
+
+    The default is a RealSense D435-like RGB camera at 1024x768: 69 degrees horizontal field of
+    view (fx = fy = 745.2 px), principal point at the image centre, no distortion.
+    """
+
+    width: int = 1024  #: px
+    height: int = 768  #: px
+    hfov_deg: float = 69.0  #: horizontal field of view when ``matrix`` is None
+    matrix: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] | None = None
+    distortion: tuple[float, ...] = ()  #: OpenCV coefficients (k1, k2, p1, p2[, k3...]); () = none
+    kind: str = "rgb"  #: rgb (BGR output) | uv | ir (mono output)
+    pixel_pitch_um: float = 2.8  #: effective pixel pitch (after binning), micrometres
+    f_number: float = 2.0
+    full_well_e: float = 6000.0  #: electrons at full scale with gain 1
+    read_noise_e: float = 2.5  #: electrons RMS
+    max_exposure_ms: float = 33.0  #: auto-exposure cap
+    max_gain: float = 16.0  #: analog gain cap (x)
+    exposure_ms: float | None = None  #: fixed exposure; None = auto-exposure
+    gain: float | None = None  #: fixed analog gain; None = auto
+    ae_target: float = 0.18  #: mean linear level (0-1) the auto-exposure aims at
+    ae_metering: str = "sensor"  #: sensor (meter through the optics) | unpolarized (meter without the polarizer, then lock)
+    gamma: float = 2.2  #: output encoding exponent
+    jpeg_quality: int = 0  #: 0 = no JPEG round trip, else 1-100
+    supersample: int = 2  #: anti-aliasing factor for planar objects (1-4)
+    bayer: bool = False  #: simulate a Bayer mosaic + demosaicing (rgb only)
+
+    def __post_init__(self) -> None:
+        if self.width < 16 or self.height < 16:
+            raise ImarkerError(f"camera width and height must be >= 16 px, got {self.width}x{self.height}")
+        _check_choice("camera kind", self.kind, ("rgb", "uv", "ir"))
+        _check_choice("ae_metering", self.ae_metering, ("sensor", "unpolarized"))
+        if not 1 <= self.supersample <= 4:
+            raise ImarkerError(f"supersample must be 1-4, got {self.supersample}")
+        if not 0 <= self.jpeg_quality <= 100:
+            raise ImarkerError(f"jpeg_quality must be 0 (off) or 1-100, got {self.jpeg_quality}")
+        if self.max_exposure_ms <= 0 or self.max_gain < 1:
+            raise ImarkerError("max_exposure_ms must be > 0 and max_gain >= 1")
+        if not 0 < self.ae_target < 1:
+            raise ImarkerError(f"ae_target must be in (0, 1), got {self.ae_target}")
+        if len(self.distortion) not in (0, 4, 5, 8, 12, 14):
+            raise ImarkerError(f"distortion must have 0, 4, 5, 8, 12 or 14 coefficients, got {len(self.distortion)}")
+
+    @property
+    def channels(self) -> int:
+        return 3 if self.kind == "rgb" else 1
+
+    def intrinsics(self) -> CameraIntrinsics:
+        """The camera's :class:`CameraIntrinsics` (what ``camera.yaml`` holds)."""
+        dist = np.asarray(self.distortion, dtype=float) if self.distortion else np.zeros(5)
+        if self.matrix is not None:
+            return CameraIntrinsics(np.asarray(self.matrix, dtype=float), dist, self.width, self.height)
+        base = CameraIntrinsics.from_fov(self.width, self.height, self.hfov_deg)
+        return CameraIntrinsics(base.matrix, dist, self.width, self.height)
+
+
+@dataclass(frozen=True)
+class Lighting(_Serial):
+    """Ambient light (illuminance on the scene, lux) and an optional torch coaxial with the camera."""
+
+    lux: float = 300.0
+    illuminant: str = "led"  #: led | daylight (adds near-UV and near-IR) | incandescent
+    torch: str = "none"  #: none | uv365 | ir850
+    torch_power_w: float = 0.5  #: radiant power in the torch band, W
+    torch_half_angle_deg: float = 18.0  #: beam half angle; a soft-edged spot
+    highlights: int = 0  #: number of specular glints (unpolarized, saturating)
+    glass_reflection: float = 0.0  #: veiling reflection over transparent sheets, fraction of ambient
+
+    def __post_init__(self) -> None:
+        if self.lux < 0:
+            raise ImarkerError(f"lux must be >= 0, got {self.lux}")
+        _check_choice("illuminant", self.illuminant, ("led", "daylight", "incandescent"))
+        _check_choice("torch", self.torch, ("none", "uv365", "ir850"))
+        if self.torch_power_w < 0:
+            raise ImarkerError(f"torch_power_w must be >= 0 W, got {self.torch_power_w}")
+        if not 0 <= self.glass_reflection < 1:
+            raise ImarkerError(f"glass_reflection must be in [0, 1), got {self.glass_reflection}")
+
+
+@dataclass(frozen=True)
+class SensorSetup(_Serial):
+    """The optics in front of the camera.
+
+    - ``printed``: a plain camera, no polarizer.
+    - ``static``: a fixed circular polarizer; ``analyzer`` says whether it blocks or passes the
+      CSR handedness (or ``none``: no polarizer, e.g. an IR camera relying on retroreflection).
+    - ``dynamic``: a fixed polarizer blocking the CSR handedness plus a liquid-crystal half-wave
+      cell, switched ON (field, no retardance: CSR blocked) and OFF (relaxed, half-wave: CSR
+      passes) every ``switch_every`` frames starting ON at frame 0.
+    - ``dual``: a beamsplitter and two cameras with identical polarizers passing the CSR
+      handedness; the reflected (second) view sees the opposite handedness and is mirrored.
+    """
+
+    kind: str = "static"
+    polarizer: str = "visible"  #: polarizer design band: visible | uv | ir
+    analyzer: str = "block"  #: static only: block | pass | none
+    pass_transmission: tuple[float, float, float, float, float] | None = None  #: override preset
+    extinction: tuple[float, float, float, float, float] | None = None  #: override preset
+    fps: float = 30.0
+    lc_tau_on_ms: float = 0.5  #: OFF->ON switching time constant (fast)
+    lc_tau_off_ms: float = 4.0  #: ON->OFF relaxation time constant (slow)
+    lc_design_nm: float = 550.0  #: wavelength at which the cell is an exact half-wave plate
+    switch_every: int = 1  #: frames per LC state
+    split_ratio: float = 0.5  #: dual: transmitted fraction of the beamsplitter (reflected = rest)
+    second_gain: float = 1.0  #: dual: second camera's gain relative to the first
+    second_rotation_deg: float = 0.6  #: dual: misregistration, in-plane rotation
+    second_shift_px: tuple[float, float] = (4.0, -3.0)  #: dual: misregistration shift
+    second_scale: float = 1.006  #: dual: misregistration scale
+    second_perspective: tuple[float, float] = (2e-6, -1e-6)  #: dual: homography h31, h32
+    sync_offset_frames: float = 0.0  #: dual: second exposure delayed by this fraction of a frame
+    motion_px: float = 0.0  #: camera jitter, px per frame (random walk of small rotations)
+
+    def __post_init__(self) -> None:
+        _check_choice("setup", self.kind, SETUPS)
+        _check_choice("polarizer", self.polarizer, VARIANTS)
+        _check_choice("analyzer", self.analyzer, ("block", "pass", "none"))
+        if self.pass_transmission is not None:
+            _check_albedo("pass_transmission", self.pass_transmission)
+        if self.extinction is not None and any(e < 1 for e in self.extinction):
+            raise ImarkerError(f"extinction ratios must be >= 1, got {self.extinction}")
+        if not self.fps > 0:
+            raise ImarkerError(f"fps must be > 0, got {self.fps}")
+        if not 0 < self.split_ratio < 1:
+            raise ImarkerError(f"split_ratio must be in (0, 1), got {self.split_ratio}")
+        if self.switch_every < 1:
+            raise ImarkerError(f"switch_every must be >= 1, got {self.switch_every}")
+        if not 0 <= self.sync_offset_frames <= 1:
+            raise ImarkerError(f"sync_offset_frames must be in [0, 1], got {self.sync_offset_frames}")
+        if self.motion_px < 0:
+            raise ImarkerError(f"motion_px must be >= 0, got {self.motion_px}")
+        if self.lc_tau_on_ms <= 0 or self.lc_tau_off_ms <= 0:
+            raise ImarkerError("lc_tau_on_ms and lc_tau_off_ms must be > 0")
+
+
+@dataclass(frozen=True)
+class MarkerSpec(_Serial):
+    """One marker: code, size, pose in the camera frame (rvec, tvec, metres), material.
+
+    ``kind="imarker"``: CSR cells in transparent glue on a transparent sheet (the substrate is
+    whatever lies behind: a board or the background). ``csr_cells="black"`` fills the code's black
+    cells (border included) with CSRs; ``"white"`` fills the white cells plus a one-cell quiet
+    zone, so the revealed image still reads as a normal marker.
+    ``kind="printed"``: black ink on white paper with a one-cell white quiet zone.
+    """
+
+    id: int
+    rvec: Vec3
+    tvec: Vec3
+    size: float = 0.07  #: side length of the black border's outer edge, m
+    dictionary: str = "DICT_ARUCO_ORIGINAL"
+    kind: str = "imarker"
+    variant: str = "visible"
+    csr_cells: str = "black"
+    csr: CsrMaterial | None = None  #: None = the variant's preset
+    glue: Glue | None = None  #: None = the variant's preset
+    sheet_margin_cells: float = 0.6  #: transparent sheet beyond the glue, cells
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dictionary", resolve_dictionary_name(self.dictionary))
+        d = get_dictionary(self.dictionary)
+        n = int(d.bytesList.shape[0])
+        if not 0 <= self.id < n:
+            raise ImarkerError(f"marker id must be in 0..{n - 1} for {self.dictionary}, got {self.id}")
+        if not self.size > 0:
+            raise ImarkerError(f"marker size must be > 0 m, got {self.size}")
+        _check_choice("marker kind", self.kind, ("imarker", "printed"))
+        _check_choice("variant", self.variant, VARIANTS)
+        _check_choice("csr_cells", self.csr_cells, ("black", "white"))
+        if len(self.tvec) != 3 or len(self.rvec) != 3:
+            raise ImarkerError("marker rvec and tvec must have 3 values each")
+        if self.tvec[2] <= 0:
+            raise ImarkerError(f"marker must be in front of the camera (tvec z > 0), got z={self.tvec[2]}")
+
+    @property
+    def material(self) -> CsrMaterial:
+        return self.csr if self.csr is not None else CSR_PRESETS[self.variant]
+
+    @property
+    def glue_material(self) -> Glue:
+        return self.glue if self.glue is not None else GLUE_PRESETS[self.variant]
+
+    @property
+    def rotation(self) -> np.ndarray:
+        r, _ = cv2.Rodrigues(np.asarray(self.rvec, dtype=np.float64))
+        return r
+
+
+@dataclass(frozen=True)
+class BoardSpec(_Serial):
+    """A flat rectangular board (the surface markers sit on) of uniform albedo with grain."""
+
+    rvec: Vec3
+    tvec: Vec3
+    width: float  #: m, along the board's x
+    height: float  #: m, along the board's y
+    albedo: Albedo = ALBEDO["grey"]
+    grain: float = 0.03  #: relative albedo noise (surface texture)
+
+    def __post_init__(self) -> None:
+        _check_albedo("board albedo", self.albedo)
+        if self.width <= 0 or self.height <= 0:
+            raise ImarkerError(f"board width and height must be > 0 m, got {self.width}x{self.height}")
+
+
+@dataclass(frozen=True)
+class Background(_Serial):
+    """What fills the frame behind boards and markers, at ``distance`` m, facing the camera.
+
+    Kinds: ``board`` (uniform albedo with grain: a same-colour board), ``plain`` (uniform, no
+    grain), ``pattern`` (coloured stripes and dots, fabric-like), ``texture`` (1/f noise),
+    ``grid`` (dark grid lines on white paper: a false-positive source), ``net`` (diagonal mesh),
+    ``clutter`` (floor, furniture-like blocks, dark and marker-coloured objects).
+    """
+
+    kind: str = "board"
+    albedo: Albedo = ALBEDO["grey"]  #: base colour (board/plain); the marker colour for clutter
+    distance: float = 2.0
+    grain: float = 0.03
+
+    def __post_init__(self) -> None:
+        _check_choice("background", self.kind, BACKGROUNDS)
+        _check_albedo("background albedo", self.albedo)
+        if not self.distance > 0:
+            raise ImarkerError(f"background distance must be > 0 m, got {self.distance}")
+
+
+@dataclass(frozen=True)
+class Occluder(_Serial):
+    """A polygon in front of everything (image pixels, first view), e.g. a cable or a hand."""
+
+    points_px: tuple[tuple[float, float], ...]
+    albedo: Albedo = ALBEDO["dark"]
+
+    def __post_init__(self) -> None:
+        if len(self.points_px) < 3:
+            raise ImarkerError(f"an occluder needs >= 3 points, got {len(self.points_px)}")
+        _check_albedo("occluder albedo", self.albedo)
+
+
+@dataclass(frozen=True)
+class Scene(_Serial):
+    """Everything needed to render frames. Randomness (background content, noise) comes only from
+    the ``rng`` given to the renderer."""
+
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    setup: SensorSetup = field(default_factory=SensorSetup)
+    lighting: Lighting = field(default_factory=Lighting)
+    background: Background = field(default_factory=Background)
+    boards: tuple[BoardSpec, ...] = ()
+    markers: tuple[MarkerSpec, ...] = ()
+    occluders: tuple[Occluder, ...] = ()
+    defocus_px: float = 0.0  #: Gaussian defocus blur sigma, px
+    motion_blur: bool = True  #: blur by the camera motion during the exposure
+    name: str = "scene"
+
+    def __post_init__(self) -> None:
+        if self.defocus_px < 0:
+            raise ImarkerError(f"defocus_px must be >= 0, got {self.defocus_px}")
+        if self.setup.kind in ("dynamic", "dual", "static") and self.camera.kind == "rgb" and self.setup.polarizer != "visible":
+            pass  # allowed: e.g. a study of a mismatched polarizer
+
+    def replace(self, **changes: Any) -> "Scene":
+        return dataclasses.replace(self, **changes)
+
+    def unpolarized(self) -> "Scene":
+        """The same scene seen by the same camera with every polarizer removed (what people and
+        plain cameras see)."""
+        return dataclasses.replace(self, setup=dataclasses.replace(self.setup, kind="static", analyzer="none"))
+
+
+def pose_facing(
+    camera: CameraSpec,
+    distance: float,
+    angle_deg: float = 0.0,
+    roll_deg: float = 0.0,
+    at_px: tuple[float, float] | None = None,
+    tilt_axis_deg: float = 0.0,
+) -> tuple[Vec3, Vec3]:
+    """(rvec, tvec) of a plane whose centre is ``distance`` m from the camera along the ray
+    through pixel ``at_px`` (default: the principal point), turned by ``angle_deg`` away from
+    facing the camera (viewing angle: between the plane normal and the line of sight) about an
+    in-plane axis at ``tilt_axis_deg`` from the plane's y axis, then rolled by ``roll_deg`` about
+    its normal. The plane's x is right, y up as seen from the camera when angles are 0.
+    """
+    if not distance > 0:
+        raise ImarkerError(f"distance must be > 0 m, got {distance}")
+    if not 0 <= abs(angle_deg) < 89.5:
+        raise ImarkerError(f"viewing angle must be in [0, 89.5) degrees, got {angle_deg}")
+    k = camera.intrinsics().matrix
+    u, v = (k[0, 2], k[1, 2]) if at_px is None else at_px
+    ray = np.linalg.solve(k, np.array([u, v, 1.0]))
+    ray /= np.linalg.norm(ray)
+    t = ray * distance
+    z = -ray  # plane normal toward the camera
+    x = np.cross(np.array([0.0, -1.0, 0.0]), z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    r_face = np.stack([x, y, z], axis=1)
+    a = math.radians(tilt_axis_deg)
+    axis = np.array([math.sin(a), math.cos(a), 0.0])
+    r_tilt, _ = cv2.Rodrigues(axis * math.radians(angle_deg))
+    r_roll, _ = cv2.Rodrigues(np.array([0.0, 0.0, math.radians(roll_deg)]))
+    r = r_face @ r_tilt @ r_roll
+    rvec, _ = cv2.Rodrigues(r)
+    return tuple(float(x) for x in rvec.reshape(3)), tuple(float(x) for x in t)  # type: ignore[return-value]
+
+
+def _usable_ids(dictionary: str, first: int, count: int) -> list[int]:
+    bad = uniform_code_ids(dictionary)
+    n = int(get_dictionary(dictionary).bytesList.shape[0])
+    out, i = [], first
+    while len(out) < count:
+        if i >= n:
+            raise ImarkerError(f"not enough marker ids in {dictionary} from id {first} for {count} markers")
+        if i not in bad or (i == first and count == 1):
+            out.append(i)
+        i += 1
+    return out
+
+
+def make_scene(
+    setup: str = "static",
+    variant: str = "visible",
+    *,
+    width: int = 1024,
+    height: int = 768,
+    distance: float = 0.6,
+    angle: float = 0.0,
+    roll: float = 0.0,
+    markers: int = 1,
+    id: int = 10,
+    dictionary: str = "DICT_ARUCO_ORIGINAL",
+    size: float = 0.07,
+    lux: float | None = None,
+    background: str = "clutter",
+    fps: float = 30.0,
+    jpeg: int = 0,
+    csr_cells: str = "black",
+    motion: float = 0.0,
+    polarizer: str | None = None,
+    torch_power: float | None = None,
+    illuminant: str = "led",
+    extinction: float | None = None,
+    split_ratio: float = 0.5,
+    sync_offset: float = 0.0,
+    lc_tau_off_ms: float = 4.0,
+    occluders: int = 0,
+    highlights: int = 0,
+    defocus: float = 0.0,
+    distortion: tuple[float, ...] = (),
+    spacing: float = 1.7,
+) -> Scene:
+    """A ready-made scene for one sensor setup and iMarker variant (what ``sim:`` URIs build).
+
+    Markers (``markers`` of them, ids from ``id`` skipping codes without 2-D structure) lie on
+    one flat board ``distance`` m away, viewed at ``angle`` degrees and rolled by ``roll``; they
+    are laid out on a grid ``spacing`` x ``size`` apart. Per variant:
+
+    - visible: a dark teal-green board whose colour is matched to the CSR's unpolarized
+      appearance (the camouflage design), RGB camera, indoor LED light (300 lux).
+    - uv: the marker on a transparent sheet over an aluminium-grey board, UV camera with a 365 nm
+      torch (0.5 W), blocking UV polarizer for ``static``.
+    - ir: the marker on a transparent sheet over a grey board, IR camera with an 850 nm torch and
+      a long-pass filter, no polarizer for ``static`` (retroreflection makes CSR cells bright).
+    - setup ``printed``: a black-on-white printed marker on a grey board, RGB camera (IR/UV
+      camera for the ir/uv variants), no polarizer.
+
+    ``background`` other than ``board`` puts the board in front of that background (board width
+    = the marker layout plus a margin). Raises :class:`ImarkerError` for invalid values.
+    """
+    _check_choice("setup", setup, SETUPS)
+    _check_choice("variant", variant, VARIANTS)
+    _check_choice("background", background, BACKGROUNDS)
+    if markers < 1 or markers > 64:
+        raise ImarkerError(f"markers must be 1-64, got {markers}")
+    if fps <= 0:
+        raise ImarkerError(f"fps must be > 0, got {fps}")
+    dictionary = resolve_dictionary_name(dictionary)
+    cam_kind = {"visible": "rgb", "uv": "uv", "ir": "ir"}[variant]
+    # static visible: exposure metered without the polarizer and locked (how the real capture
+    # marker-detected-4.png was exposed: the polarized view is ~0.55x the unpolarized in 8-bit)
+    metering = "unpolarized" if (setup == "static" and variant == "visible") else "sensor"
+    camera = CameraSpec(
+        width=width, height=height, kind=cam_kind, jpeg_quality=jpeg, distortion=tuple(distortion), ae_metering=metering
+    )
+    printed = setup == "printed"
+    if polarizer is None:
+        polarizer = "none" if (printed or (variant == "ir" and setup == "static")) else "block"
+    _check_choice("polarizer", polarizer, ("block", "pass", "none"))
+    ext = None if extinction is None else tuple([float(extinction)] * 5)
+    sensor = SensorSetup(
+        kind="static" if printed else setup,
+        polarizer=variant,
+        analyzer="none" if printed else polarizer,
+        extinction=ext,
+        fps=fps,
+        motion_px=motion,
+        split_ratio=split_ratio,
+        sync_offset_frames=sync_offset,
+        lc_tau_off_ms=lc_tau_off_ms,
+    )
+    torch = {"visible": "none", "uv": "uv365", "ir": "ir850"}[variant]
+    if lux is None:
+        lux = 300.0
+    lighting = Lighting(
+        lux=lux,
+        illuminant=illuminant,
+        torch=torch,
+        torch_power_w=(0.5 if torch_power is None else torch_power) if torch != "none" else 0.0,
+        highlights=highlights,
+    )
+    csr = CSR_PRESETS[variant]
+    glue = GLUE_PRESETS[variant]
+    if printed:
+        board_albedo = ALBEDO["grey"]
+    elif variant == "visible":
+        vis = matched_board_albedo(csr, glue)
+        board_albedo = (float(vis[0]), float(vis[1]), float(vis[2]), 0.06, 0.55)
+    elif variant == "uv":
+        board_albedo = ALBEDO["aluminium"]
+    else:
+        board_albedo = ALBEDO["grey"]
+
+    # layout on the board
+    cols = int(math.ceil(math.sqrt(markers)))
+    rows = int(math.ceil(markers / cols))
+    pitch = spacing * size
+    ids = _usable_ids(dictionary, id, markers)
+    rvec_b, tvec_b = pose_facing(camera, distance, angle, roll)
+    r_b, _ = cv2.Rodrigues(np.asarray(rvec_b))
+    t_b = np.asarray(tvec_b)
+    specs = []
+    for i, mid in enumerate(ids):
+        rr, cc = divmod(i, cols)
+        ox = (cc - (cols - 1) / 2.0) * pitch
+        oy = ((rows - 1) / 2.0 - rr) * pitch
+        t = t_b + r_b @ np.array([ox, oy, 0.0])
+        specs.append(
+            MarkerSpec(
+                id=mid,
+                rvec=rvec_b,
+                tvec=tuple(float(x) for x in t),  # type: ignore[arg-type]
+                size=size,
+                dictionary=dictionary,
+                kind="printed" if printed else "imarker",
+                variant=variant,
+                csr_cells=csr_cells,
+            )
+        )
+    margin = 1.2 * size
+    board = BoardSpec(
+        rvec=rvec_b,
+        tvec=tvec_b,
+        width=cols * pitch + 2 * margin,
+        height=rows * pitch + 2 * margin,
+        albedo=board_albedo,
+    )
+    # "board": the same-colour board fills the frame (a large board behind a tilted one)
+    bg = Background(kind=background, albedo=board_albedo, distance=distance + (0.05 if background == "board" else 1.5))
+    boards: tuple[BoardSpec, ...] = (board,)
+    occ: list[Occluder] = []
+    for j in range(occluders):
+        # deterministic bars across the layout (a cable, a finger)
+        cx = width * (0.35 + 0.3 * ((j * 0.618) % 1.0))
+        occ.append(
+            Occluder(
+                points_px=((cx - 6, -5.0), (cx + 6, -5.0), (cx + 40 + 6, height + 5.0), (cx + 40 - 6, height + 5.0)),
+                albedo=ALBEDO["dark"],
+            )
+        )
+    return Scene(
+        camera=camera,
+        setup=sensor,
+        lighting=lighting,
+        background=bg,
+        boards=boards,
+        markers=tuple(specs),
+        occluders=tuple(occ),
+        defocus_px=defocus,
+        name=f"{setup}-{variant}",
+    )
