@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -29,9 +30,6 @@ __all__ = ["CaptureStats", "ThreadedCapture"]
 
 log = logging.getLogger("imarker")
 
-_END = object()
-
-
 @dataclass
 class CaptureStats:
     """Counters of a threaded capture."""
@@ -39,11 +37,6 @@ class CaptureStats:
     captured: int = 0  #: frames the source produced
     delivered: int = 0  #: frames handed to the consumer
     dropped: int = 0  #: frames discarded because the queue was full
-
-
-class _Failure:
-    def __init__(self, exc: BaseException) -> None:
-        self.exc = exc
 
 
 class ThreadedCapture(Source):
@@ -55,8 +48,9 @@ class ThreadedCapture(Source):
         Any source; it is iterated (and closed) by this wrapper.
     queue_size : int
         Frames that may wait for the consumer (>= 1).
-    drop : ``"oldest"`` or ``"newest"``
-        Which frame to discard when the queue is full.
+    drop : ``"oldest"``, ``"newest"`` or ``"never"``
+        Which frame to discard when the queue is full; ``never`` makes the capture thread wait
+        (for offline sources read in a thread, where no frame may be lost).
 
     Errors raised by the source in the capture thread are re-raised to the consumer.
     """
@@ -64,8 +58,8 @@ class ThreadedCapture(Source):
     def __init__(self, source: Source, queue_size: int = 2, drop: str = "oldest") -> None:
         if queue_size < 1:
             raise ImarkerError(f"queue_size must be >= 1, got {queue_size}")
-        if drop not in ("oldest", "newest"):
-            raise ImarkerError(f"drop must be 'oldest' or 'newest', got {drop!r}")
+        if drop not in ("oldest", "newest", "never"):
+            raise ImarkerError(f"drop must be 'oldest', 'newest' or 'never', got {drop!r}")
         super().__init__(source.name)
         self.source = source
         self.queue_size = queue_size
@@ -79,32 +73,33 @@ class ThreadedCapture(Source):
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._ended = False
+        self._done = threading.Event()
+        self._failure: BaseException | None = None
 
     @property
     def length(self) -> int | None:
         return self.source.length
 
-    def _put(self, item: object, force: bool = False) -> None:
+    def _put(self, frame: Frame) -> None:
         """Enqueue without blocking the capture thread; drop per policy when full."""
         while not self._stop.is_set():
             try:
-                self._queue.put_nowait(item)
+                if self.drop == "never":  # offline input: wait for the consumer, lose nothing
+                    self._queue.put(frame, timeout=0.05)
+                else:
+                    self._queue.put_nowait(frame)
                 return
             except queue.Full:
-                pass
-            if not force and self.drop == "newest":
-                with self._lock:
-                    self.stats.dropped += 1
-                return
-            try:
-                old = self._queue.get_nowait()
-            except queue.Empty:
-                continue
-            if isinstance(old, Frame):
-                with self._lock:
-                    self.stats.dropped += 1
-            elif old is not None:  # never lose an end marker or an error
-                self._queue.put_nowait(old)
+                if self.drop == "never":
+                    continue
+            if self.drop == "oldest":
+                try:
+                    self._queue.get_nowait()
+                except queue.Empty:
+                    continue
+            with self._lock:
+                self.stats.dropped += 1
+            if self.drop == "newest":
                 return
 
     def _run(self) -> None:
@@ -116,9 +111,9 @@ class ThreadedCapture(Source):
                     self.stats.captured += 1
                 self._put(frame)
         except BaseException as exc:  # handed to the consumer, re-raised there
-            self._put(_Failure(exc), force=True)
-            return
-        self._put(_END, force=True)
+            self._failure = exc
+        finally:
+            self._done.set()
 
     def start(self) -> "ThreadedCapture":
         """Start the capture thread (iteration starts it too)."""
@@ -135,24 +130,26 @@ class ThreadedCapture(Source):
     def poll(self, timeout: float | None = None) -> Frame | None:
         """The next frame, or None if none arrives within ``timeout`` s or the source has ended.
 
-        Re-raises an error of the source.
+        Re-raises an error of the source once the frames captured before it were taken.
         """
         self.start()
-        if self._ended:
-            return None
-        try:
-            item = self._queue.get(timeout=timeout) if timeout != 0 else self._queue.get_nowait()
-        except queue.Empty:
-            return None
-        if item is _END:
-            self._ended = True
-            return None
-        if isinstance(item, _Failure):
-            self._ended = True
-            raise item.exc
-        with self._lock:
-            self.stats.delivered += 1
-        return item
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._ended:
+            try:
+                frame = self._queue.get(timeout=0.02 if deadline is None else max(0.0, min(0.02, deadline - time.monotonic())))
+            except queue.Empty:
+                if self._done.is_set() and self._queue.empty():
+                    self._ended = True
+                    if self._failure is not None:
+                        raise self._failure
+                    return None
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                continue
+            with self._lock:
+                self.stats.delivered += 1
+            return frame
+        return None
 
     def _frames(self) -> Iterator[Frame]:
         while True:

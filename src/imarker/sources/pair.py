@@ -52,6 +52,10 @@ class TimestampMatcher:
         self.dropped = [0, 0]
         self.matched = 0
 
+    def waiting(self, side: int) -> int:
+        """Frames of ``side`` waiting for a partner."""
+        return len(self._waiting[side])
+
     def push(self, side: int, frame: Frame) -> list[tuple[Frame, Frame]]:
         if side not in (0, 1):
             raise ImarkerError(f"side must be 0 (first) or 1 (second), got {side}")
@@ -156,13 +160,15 @@ class PairSource(Source):
     def _matched_frames(self) -> Iterator[Frame]:
         from .capture import ThreadedCapture
 
-        caps = [s if isinstance(s, ThreadedCapture) else ThreadedCapture(s, queue_size=self.queue_size)
+        caps = [s if isinstance(s, ThreadedCapture) else
+                ThreadedCapture(s, queue_size=self.queue_size, drop="oldest" if getattr(s, "live", False) else "never")
                 for s in (self.first, self.second)]
         self.first, self.second = caps
         matcher = TimestampMatcher(self.max_skew_ms / 1000.0)
         n = 0
         try:
-            while not (caps[0].finished or caps[1].finished):
+            # a side that has ended and has no frame waiting can complete no more pairs
+            while not any(cap.finished and not matcher.waiting(side) for side, cap in enumerate(caps)):
                 got = False
                 for side, cap in enumerate(caps):
                     frame = cap.poll(timeout=0)
