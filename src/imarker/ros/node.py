@@ -28,8 +28,6 @@ Run with ``imarker ros [flags] [--ros-args ...]`` or ``imarker-ros``; requires
 
 from __future__ import annotations
 
-import logging
-import os
 import statistics
 import sys
 import time
@@ -49,8 +47,9 @@ from .sync import ApproximateTimePairer
 
 try:
     import rclpy
-    from rcl_interfaces.msg import ParameterDescriptor, ParameterType, ParameterValue, SetParametersResult
+    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
     from rclpy.node import Node
+    from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, qos_profile_sensor_data, qos_profile_system_default
 except ImportError as _exc:  # pragma: no cover - exercised only without the extra
     _RCLPY_ERROR: ImportError | None = _exc
@@ -63,15 +62,6 @@ __all__ = ["ImarkerNode", "run_node", "main", "DEBUG_TOPICS"]
 #: debug image topics under ``~/debug/``: raw input, reveal output, detector input, annotated
 DEBUG_TOPICS = ("raw", "mask", "revealed", "detections")
 
-_KINDS = {
-    "bool": ("PARAMETER_BOOL", "bool_value"),
-    "integer": ("PARAMETER_INTEGER", "integer_value"),
-    "double": ("PARAMETER_DOUBLE", "double_value"),
-    "string": ("PARAMETER_STRING", "string_value"),
-    "integer_array": ("PARAMETER_INTEGER_ARRAY", "integer_array_value"),
-    "double_array": ("PARAMETER_DOUBLE_ARRAY", "double_array_value"),
-    "string_array": ("PARAMETER_STRING_ARRAY", "string_array_value"),
-}
 
 
 def require_rclpy() -> None:
@@ -115,8 +105,12 @@ class ImarkerNode(Node):
                  node_name: str = "imarker", **kwargs: Any) -> None:
         require_rclpy()
         super().__init__(node_name, **kwargs)
-        self._declare(config or PipelineConfig(), options or NodeOptions())
-        self._pipe = Pipeline(self._cfg)
+        try:
+            self._declare(config or PipelineConfig(), options or NodeOptions())
+            self._pipe = Pipeline(self._cfg)
+        except ImarkerError:
+            self.destroy_node()
+            raise
         self._make = m.rclpy_factory()
         self._pairer = ApproximateTimePairer(self._opts.sync.slop_s, self._opts.sync.queue_size)
         self._info_key: tuple | None = None
@@ -143,12 +137,17 @@ class ImarkerNode(Node):
         self._cfg, self._opts = apply_parameters(cfg, opts, values)
 
     def _declare_one(self, spec: RosParameter) -> Any:
-        type_name, field = _KINDS[spec.kind]
-        ptype = getattr(ParameterType, type_name)
-        value = ParameterValue(type=ptype, **{field: spec.value})
-        desc = ParameterDescriptor(description=spec.description, type=ptype, read_only=spec.read_only)
+        ptype = Parameter.Type[spec.kind.upper()]
+        desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
         try:
-            return self.declare_parameter(spec.name, value, desc).value
+            if isinstance(spec.value, list) and not spec.value:
+                # rclpy cannot infer the type of an empty list: declare by type, then set it
+                param = self.declare_parameter(spec.name, ptype, desc)
+                if param.type_ is Parameter.Type.NOT_SET:
+                    self.set_parameters([Parameter(spec.name, ptype, [])])
+                    return []
+                return param.value
+            return self.declare_parameter(spec.name, spec.value, desc).value
         except (rclpy.exceptions.InvalidParameterTypeException, rclpy.exceptions.InvalidParameterValueException) as exc:
             raise ImarkerError(f"parameter {spec.name} must be a {spec.kind.replace('_', ' ')} ({exc})") from None
 
@@ -181,6 +180,11 @@ class ImarkerNode(Node):
     @property
     def options(self) -> NodeOptions:
         return self._opts
+
+    @property
+    def intrinsics(self):
+        """Camera model used for poses: from camera_info (or the ``camera`` file); None = no pose."""
+        return self._pipe.intrinsics
 
     # --- topics -----------------------------------------------------------------------------
     def _make_publishers(self) -> None:
@@ -278,7 +282,7 @@ class ImarkerNode(Node):
 
     def _process(self, in_header: Any, image: np.ndarray, second: np.ndarray | None, topic: str,
                  decode_ms: float, received: float) -> None:
-        if self._pipe.config != self._cfg:
+        if self._pipe.config is not self._cfg:
             self._pipe.update(self._cfg)
         debug = {name: self._pub_debug[name].get_subscription_count() > 0 for name in DEBUG_TOPICS}
         self._pipe.keep_images = debug["mask"] or debug["revealed"]

@@ -1,0 +1,298 @@
+"""The ROS 2 node on localhost: simulated images + camera_info in, poses checked against ground truth.
+
+Each test runs the node and a tester node in one private rclpy context (its own ROS_DOMAIN_ID,
+discovery limited to localhost) with a single-threaded executor spun in short steps.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseArray, PoseStamped  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
+import scenes as S  # noqa: E402
+from imarker.config import PipelineConfig, with_overrides  # noqa: E402
+from imarker.ros.node import ImarkerNode  # noqa: E402
+from imarker.ros.params import NodeOptions  # noqa: E402
+from imarker.types import ImarkerError  # noqa: E402
+
+POS_TOL = 0.03  # fraction of the distance
+ROT_TOL_DEG = 4.0
+
+
+def _domain_id() -> int:
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    return 1 + (os.getpid() * 7 + int("".join(c for c in worker if c.isdigit()) or 0)) % 100
+
+
+class Harness:
+    """The node under test plus a tester node publishing inputs and recording outputs."""
+
+    def __init__(self, ctx: rclpy.Context) -> None:
+        self.ctx = ctx
+        self.node: ImarkerNode | None = None
+        self.tester = rclpy.create_node("tester", context=ctx)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.tester)
+        self.received: dict[str, list] = {}
+        self._pubs: dict[str, object] = {}
+        self._subs: list = []
+
+    def start(self, cfg: PipelineConfig, options: NodeOptions | None = None, overrides: dict | None = None) -> ImarkerNode:
+        params = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
+        self.node = ImarkerNode(cfg, options or NodeOptions(), context=self.ctx, parameter_overrides=params)
+        self.executor.add_node(self.node)
+        return self.node
+
+    def listen(self, topic: str, msg_type) -> list:
+        out = self.received.setdefault(topic, [])
+        self._subs.append(self.tester.create_subscription(msg_type, topic, out.append, 10))
+        return out
+
+    def publisher(self, topic: str, msg_type):
+        if topic not in self._pubs:
+            self._pubs[topic] = self.tester.create_publisher(msg_type, topic, 10)
+        return self._pubs[topic]
+
+    def spin_until(self, predicate, timeout: float = 5.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(predicate())
+
+    def connect(self, timeout: float = 5.0) -> None:
+        """Wait until every tester publisher and subscription is matched with the node."""
+        ok = self.spin_until(
+            lambda: all(p.get_subscription_count() > 0 for p in self._pubs.values())
+            and all(s.get_publisher_count() > 0 for s in self._subs),
+            timeout,
+        )
+        assert ok, "node and tester did not discover each other on localhost"
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        if self.node is not None:
+            self.node.destroy_node()
+        self.tester.destroy_node()
+
+
+@pytest.fixture
+def ros():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=_domain_id())
+    h = Harness(ctx)
+    try:
+        yield h
+    finally:
+        h.close()
+        rclpy.shutdown(context=ctx)
+
+
+def image_msg(img: np.ndarray, stamp: float, frame_id: str = "cam_optical", encoding: str | None = None) -> Image:
+    msg = Image()
+    sec, nsec = int(stamp), int(round((stamp - int(stamp)) * 1e9))
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+    msg.header.frame_id = frame_id
+    if encoding == "rgb8":
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    msg.height, msg.width = img.shape[:2]
+    msg.encoding = encoding or ("mono8" if img.ndim == 2 else "bgr8")
+    msg.step = img.shape[1] * (1 if img.ndim == 2 else img.shape[2])
+    msg.data = np.ascontiguousarray(img).tobytes()
+    return msg
+
+
+def info_msg(k=S.K, frame_id: str = "cam_optical") -> CameraInfo:
+    msg = CameraInfo()
+    msg.header.frame_id = frame_id
+    msg.width, msg.height = k.width, k.height
+    msg.k = [float(v) for v in k.matrix.reshape(-1)]
+    msg.d = [float(v) for v in k.distortion]
+    msg.p = [float(v) for v in np.hstack([k.matrix, np.zeros((3, 1))]).reshape(-1)]
+    msg.distortion_model = "plumb_bob"
+    return msg
+
+
+def assert_pose_matches(pose, truth) -> None:
+    t = np.array([pose.position.x, pose.position.y, pose.position.z])
+    dist = np.linalg.norm(truth.tvec)
+    assert np.linalg.norm(t - truth.tvec) < POS_TOL * dist, (t, truth.tvec)
+    q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w])
+    r_found = cv2.Rodrigues(_quat_to_matrix(q))[0]
+    r_rel = cv2.Rodrigues(cv2.Rodrigues(r_found)[0].T @ cv2.Rodrigues(np.asarray(truth.rvec, float))[0])[0]
+    assert np.degrees(np.linalg.norm(r_rel)) < ROT_TOL_DEG
+
+
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def cfg_for(mode: str, **over) -> PipelineConfig:
+    return with_overrides(PipelineConfig(), {"mode": mode, **over})
+
+
+def send_single(ros: Harness, images: list[np.ndarray], encoding: str | None = None, stamp0: float = 100.0,
+                info: CameraInfo | None = None, expect: int | None = None) -> list[PoseArray]:
+    poses = ros.received.get("/imarker/poses") or ros.listen("/imarker/poses", PoseArray)
+    pub_img = ros.publisher("image_raw", Image)
+    pub_info = ros.publisher("camera_info", CameraInfo)
+    ros.connect()
+    pub_info.publish(info or info_msg())
+    assert ros.spin_until(lambda: ros.node.intrinsics is not None), "camera_info not received"
+    start = len(poses)
+    for i, img in enumerate(images):
+        pub_img.publish(image_msg(img, stamp0 + i / 30.0, encoding=encoding))
+        assert ros.spin_until(lambda: len(poses) >= start + i + 1), f"no PoseArray for image {i}"
+    return poses[start:]
+
+
+@pytest.mark.parametrize("encoding", ["bgr8", "rgb8"])
+def test_masking_node_publishes_ground_truth_pose_with_input_header(ros, encoding):
+    img, truth = S.masking_scene(distance=0.45, angle=25, roll=-15, seed=1)
+    ros.start(cfg_for("masking"))
+    markers = ros.listen("/imarker/markers", MarkerArray)
+    (out,) = send_single(ros, [img], encoding=encoding, stamp0=12.25)
+    assert out.header.frame_id == "cam_optical"
+    assert (out.header.stamp.sec, out.header.stamp.nanosec) == (12, 250_000_000)
+    assert len(out.poses) == 1
+    assert_pose_matches(out.poses[0], truth)
+    assert ros.spin_until(lambda: len(markers) >= 1)
+    cubes = [mk for mk in markers[-1].markers if mk.ns == "imarker"]
+    labels = [mk for mk in markers[-1].markers if mk.ns == "imarker/labels"]
+    assert [c.id for c in cubes] == [truth.id] and cubes[0].scale.x == pytest.approx(truth.size)
+    assert labels[0].text == f"id {truth.id}"
+    assert markers[-1].markers[0].action == 3  # DELETEALL clears last frame's markers
+
+
+def test_thresholding_node_on_mono8_and_per_id_pose_topic(ros):
+    img, truth = S.uv_scene(distance=0.45, angle=20, seed=2)
+    ros.start(cfg_for("thresholding", **{"marker.ids": [truth.id]}))
+    per_id = ros.listen(f"/imarker/marker_{truth.id}/pose", PoseStamped)
+    (out,) = send_single(ros, [img])
+    assert_pose_matches(out.poses[0], truth)
+    assert ros.spin_until(lambda: len(per_id) == 1)
+    assert per_id[0].header.frame_id == "cam_optical"
+    assert_pose_matches(per_id[0].pose, truth)
+
+
+def test_temporal_node_pairs_consecutive_frames_of_one_stream(ros):
+    frames, truth = S.temporal_frames(n=5, distance=0.45, angle=25, seed=3)
+    ros.start(cfg_for("temporal"))
+    outs = send_single(ros, frames)
+    assert len(outs) == 5 and outs[0].poses == []  # the first frame has no predecessor
+    found = [o for o in outs[1:] if o.poses]
+    assert len(found) >= 3
+    for o in found:
+        assert_pose_matches(o.poses[0], truth)
+
+
+def test_spatial_node_pairs_left_right_by_approximate_time(ros):
+    first, second, truth, _ = S.dual_pair(distance=0.45, angle=20, seed=4)
+    ros.start(cfg_for("spatial"), NodeOptions(sync={"slop_s": 0.01, "queue_size": 5}))
+    poses = ros.listen("/imarker/poses", PoseArray)
+    pubs = {name: ros.publisher(name, t) for name, t in [("left/image_raw", Image), ("right/image_raw", Image),
+                                                         ("left/camera_info", CameraInfo), ("right/camera_info", CameraInfo)]}
+    ros.connect()
+    pubs["left/camera_info"].publish(info_msg())
+    pubs["right/camera_info"].publish(info_msg())
+    assert ros.spin_until(lambda: ros.node.intrinsics is not None)
+    pubs["right/image_raw"].publish(image_msg(second, 50.003))  # 3 ms apart: one pair
+    ros.spin_until(lambda: False, timeout=0.2)
+    pubs["left/image_raw"].publish(image_msg(first, 50.0))
+    assert ros.spin_until(lambda: len(poses) == 1)
+    assert poses[0].header.stamp.sec == 50
+    assert_pose_matches(poses[0].poses[0], truth)
+    pubs["left/image_raw"].publish(image_msg(first, 51.0))  # no partner within slop: nothing
+    pubs["right/image_raw"].publish(image_msg(second, 51.5))
+    ros.spin_until(lambda: False, timeout=0.3)
+    assert len(poses) == 1
+
+
+def test_parameter_change_takes_effect_on_next_frame_and_bad_value_is_rejected(ros):
+    img, truth = S.masking_scene(distance=0.45, angle=10, seed=5)
+    node = ros.start(cfg_for("masking"))
+    (before,) = send_single(ros, [img])
+    res = node.set_parameters([Parameter("marker.size", value=2 * truth.size)])
+    assert res[0].successful
+    (after,) = send_single(ros, [img], stamp0=200.0)
+    assert after.poses[0].position.z == pytest.approx(2 * before.poses[0].position.z, rel=0.01)
+    bad = node.set_parameters([Parameter("postprocess.blur_kernel", value=4)])
+    assert not bad[0].successful and "odd" in bad[0].reason
+    bad = node.set_parameters([Parameter("reveal.masking.color", value="plaid")])
+    assert not bad[0].successful and "valid presets" in bad[0].reason
+    bad = node.set_parameters([Parameter("mode", value="spatial")])
+    assert not bad[0].successful and "restart" in bad[0].reason
+    assert node.get_parameter("postprocess.blur_kernel").value == 0
+    assert node.config.postprocess.blur_kernel == 0 and node.config.marker.size == 2 * truth.size
+
+
+def test_unsupported_encoding_is_logged_and_node_keeps_running(ros):
+    img, truth = S.masking_scene(distance=0.45, seed=6)
+    node = ros.start(cfg_for("masking"))
+    diag = ros.listen("/diagnostics", DiagnosticArray)
+    poses = ros.listen("/imarker/poses", PoseArray)
+    pub = ros.publisher("image_raw", Image)
+    ros.publisher("camera_info", CameraInfo)
+    ros.connect()
+    bad = image_msg(img, 1.0)
+    bad.encoding = "32FC1"
+    pub.publish(bad)
+    assert ros.spin_until(lambda: node.errors == 1)
+    assert "32FC1" in node.last_error and "not supported" in node.last_error
+    (ok,) = send_single(ros, [img], stamp0=2.0)
+    assert len(ok.poses) == 1
+    assert ros.spin_until(lambda: any(kv.key == "errors_total" and kv.value == "1"
+                                      for d in diag for s in d.status for kv in s.values), timeout=3.0)
+
+
+def test_empty_frame_id_falls_back_to_camera_frame_and_zero_k_skips_pose(ros):
+    img, _ = S.masking_scene(distance=0.45, seed=7)
+    node = ros.start(cfg_for("masking"), overrides={"camera_frame": "fallback_cam"})
+    poses = ros.listen("/imarker/poses", PoseArray)
+    pub_img, pub_info = ros.publisher("image_raw", Image), ros.publisher("camera_info", CameraInfo)
+    ros.connect()
+    zero = info_msg()
+    zero.k = [0.0] * 9
+    pub_info.publish(zero)
+    ros.spin_until(lambda: node._info_key is not None)
+    pub_img.publish(image_msg(img, 3.0, frame_id=""))
+    assert ros.spin_until(lambda: len(poses) == 1)
+    assert poses[0].header.frame_id == "fallback_cam"
+    assert poses[0].poses == [] and node.intrinsics is None
+
+
+def test_debug_images_are_published_only_to_subscribers(ros):
+    img, _ = S.masking_scene(distance=0.45, seed=8)
+    ros.start(cfg_for("masking"))
+    mask = ros.listen("/imarker/debug/mask", Image)
+    annotated = ros.listen("/imarker/debug/detections", Image)
+    send_single(ros, [img])
+    assert ros.spin_until(lambda: mask and annotated)
+    assert (mask[0].encoding, mask[0].height, mask[0].width) == ("mono8", S.H, S.W)
+    assert annotated[0].encoding == "bgr8" and annotated[0].header.frame_id == "cam_optical"
+    assert ros.node._pub_debug["raw"].get_subscription_count() == 0
+
+
+def test_wrongly_typed_parameter_override_fails_start(ros):
+    with pytest.raises(ImarkerError, match="marker.size"):
+        ros.start(cfg_for("masking"), overrides={"marker.size": "big"})
