@@ -189,8 +189,8 @@ CSR_PRESETS: dict[str, CsrMaterial] = {
     ),
     "uv": CsrMaterial(
         reflectance=(0.01, 0.0, 0.0, 0.65, 0.0),
-        transmission=(0.97, 0.97, 0.97, 0.45, 0.97),
-        scatter=(0.004, 0.004, 0.004, 0.02, 0.004),
+        transmission=(0.97, 0.97, 0.97, 0.30, 0.97),
+        scatter=(0.004, 0.004, 0.004, 0.006, 0.004),
     ),
     "ir": CsrMaterial(
         reflectance=(0.0, 0.0, 0.02, 0.0, 0.65),
@@ -228,7 +228,7 @@ def open_analyzer() -> Analyzer:
 #: quarter-wave plate is designed for green, so it is poorer in blue/red and useless in UV/NIR.
 POLARIZER_PRESETS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
     "visible": ((0.88, 0.90, 0.89, 0.30, 0.90), (60.0, 150.0, 80.0, 1.5, 2.0)),
-    "uv": ((0.50, 0.50, 0.50, 0.70, 0.50), (2.0, 2.0, 2.0, 60.0, 1.5)),
+    "uv": ((0.50, 0.50, 0.50, 0.70, 0.50), (2.0, 2.0, 2.0, 300.0, 1.5)),
     "ir": ((0.90, 0.90, 0.90, 0.30, 0.88), (1.5, 1.5, 2.0, 1.5, 80.0)),
 }
 
