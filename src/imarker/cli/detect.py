@@ -80,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
         raise ImarkerError(f"--max-frames must be >= 1, got {args.max_frames}")
     if not args.sources:
         print(f"note: no SOURCE given; using the built-in simulated scene {default_sim_uri(cfg.mode)}", file=sys.stderr)
-    options = {"topic": args.topic} if args.topic else {}
+    options: dict = {"topic": args.topic} if args.topic else {}
+    if cfg.reveal.spatial.resize_second:
+        options["resize_second"] = True
     save_dir = Path(args.save_dir) if args.save_dir else None
     if save_dir is not None:
         save_dir.mkdir(parents=True, exist_ok=True)

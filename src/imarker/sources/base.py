@@ -150,6 +150,7 @@ def open_source(spec: str | Sequence[str], **options: Any) -> Source:
     from . import files
 
     pair = bool(options.pop("pair", False))
+    resize = bool(options.pop("resize_second", False))
     if isinstance(spec, (str, bytes)) or hasattr(spec, "__fspath__"):
         specs = [str(spec)]
     else:
@@ -163,7 +164,6 @@ def open_source(spec: str | Sequence[str], **options: Any) -> Source:
             )
         from .pair import PairSource
 
-        resize = bool(options.pop("resize_second", False))
         return PairSource(open_source(specs[0], **options), open_source(specs[1], **options), resize_second=resize)
     if len(specs) > 1:
         return files.ImageListSource(specs)
