@@ -1,0 +1,164 @@
+"""Unit tests of imarker.reveal.spatial: homography estimation, mirroring, caching, gain."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+import scenes
+from imarker.config import SpatialParams
+from imarker.reveal.spatial import (
+    SpatialRevealer,
+    align_second_view,
+    estimate_gain_ratio,
+    estimate_homography,
+    mirror_matrix,
+    registration_quality,
+    spatial_difference,
+)
+from imarker.rig import RigCalibration
+from imarker.types import Frame, ImarkerError
+
+
+def _gray(img):
+    return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+
+
+def _grid_error(h, h_true) -> float:
+    """Mean distance between a 12x9 grid of second-view points mapped by h and by h_true, px."""
+    xs, ys = np.meshgrid(np.linspace(20, scenes.W - 21, 12), np.linspace(20, scenes.H - 21, 9))
+    p = np.stack([xs.ravel(), ys.ravel()], axis=1).reshape(-1, 1, 2)
+    return float(np.linalg.norm(cv2.perspectiveTransform(p, h) - cv2.perspectiveTransform(p, h_true), axis=2).mean())
+
+
+@pytest.fixture(scope="module", params=[True, False], ids=["mirrored", "unmirrored"])
+def pair(request):
+    first, second, truth, h = scenes.dual_pair(mirrored=request.param)
+    return request.param, first, second, truth, h
+
+
+def test_estimate_homography_recovers_the_known_homography_sub_pixel(pair):
+    mirrored, first, second, _, h_true = pair
+    est = estimate_homography(_gray(first), _gray(second))
+    err = _grid_error(est.homography, h_true)
+    assert err < 0.25, err  # measured ~0.03 px on both hypotheses
+    assert est.mirrored is mirrored
+    assert est.inliers > 100 and est.quality > 0.8
+
+
+def test_estimate_homography_with_the_wrong_forced_hypothesis_registers_worse(pair):
+    mirrored, first, second, _, _ = pair
+    right = estimate_homography(_gray(first), _gray(second), mirrored="yes" if mirrored else "no")
+    try:
+        wrong = estimate_homography(_gray(first), _gray(second), mirrored="no" if mirrored else "yes")
+    except ImarkerError:
+        return  # no consistent matches at all under the wrong hypothesis
+    assert wrong.quality < right.quality - 0.2
+
+
+def test_estimate_homography_rejects_bad_arguments():
+    g = np.zeros((64, 64), np.uint8)
+    with pytest.raises(ImarkerError, match="mirrored must be 'auto', 'yes' or 'no', got 'maybe'"):
+        estimate_homography(g, g, mirrored="maybe")
+    with pytest.raises(ImarkerError, match="first must be a single-channel"):
+        estimate_homography(np.zeros((64, 64, 3), np.uint8), g)
+
+
+def test_estimate_homography_on_a_textureless_pair_says_how_to_fix_it():
+    g = np.full((120, 160), 128, np.uint8)
+    with pytest.raises(ImarkerError, match="could not register the two views.*imarker calibrate rig"):
+        estimate_homography(g, g)
+
+
+def test_mirror_matrix_flips_x_about_the_image_centre():
+    m = mirror_matrix(640)
+    p = m @ np.array([0.0, 5.0, 1.0])
+    assert tuple(p) == (639.0, 5.0, 1.0)
+    np.testing.assert_allclose(m @ m, np.eye(3))
+
+
+def test_registration_quality_is_one_for_identical_views_and_lower_when_misregistered():
+    g = _gray(scenes.dual_pair()[0])
+    assert registration_quality(g, g, np.eye(3)) == pytest.approx(1.0, abs=1e-6)
+    shifted = np.array([[1.0, 0, 12], [0, 1, 0], [0, 0, 1]])
+    assert registration_quality(g, g, shifted) < 0.9
+
+
+def test_gain_ratio_matches_the_known_gain_within_three_percent(pair):
+    _, first, second, _, h_true = pair
+    aligned = align_second_view(_gray(second), h_true, (scenes.W, scenes.H))
+    assert estimate_gain_ratio(_gray(first), aligned) == pytest.approx(1.15, rel=0.03)
+
+
+def test_spatial_difference_reveals_the_csr_cells():
+    first, second, truth, h = scenes.dual_pair()
+    aligned = align_second_view(_gray(second), h, (scenes.W, scenes.H))
+    diff = spatial_difference(_gray(first), aligned)
+    layer, _ = scenes.polarized_pair_layers(truth.id, "DICT_ARUCO_ORIGINAL", truth.size, 0.5, 0.0)
+    assert diff[layer > 0.9].mean() > 100 and diff[layer < 0.1].mean() < 25
+
+
+def test_spatial_difference_rejects_different_sizes():
+    with pytest.raises(ImarkerError, match="views differ in size"):
+        spatial_difference(np.zeros((16, 16), np.uint8), np.zeros((16, 24), np.uint8))
+
+
+def _process(rev, first, second):
+    return rev.process(rev.preprocess(Frame(first, second=second)))
+
+
+def test_spatial_revealer_reuses_the_cached_homography():
+    first, second, _, h_true = scenes.dual_pair()
+    rev = SpatialRevealer(SpatialParams(check_every=1))
+    outs = [_process(rev, first, second) for _ in range(4)]
+    assert rev.estimates == 1
+    assert "estimated" in outs[0].info and all("estimated" not in o.info for o in outs[1:])
+    assert _grid_error(rev.homography, h_true) < 0.25
+
+
+def test_spatial_revealer_re_estimates_when_the_second_camera_moves():
+    first, second, _, h_true = scenes.dual_pair()
+    rev = SpatialRevealer(SpatialParams(check_every=1))
+    _process(rev, first, second)
+    bump = np.float32([[1, 0, 14], [0, 1, -9]])  # the second camera was knocked: a new registration
+    moved = cv2.warpAffine(second, bump, (scenes.W, scenes.H), borderMode=cv2.BORDER_REFLECT)
+    out = _process(rev, first, moved)
+    assert out.info.get("reestimated") is True and rev.estimates == 2
+    h_moved = h_true @ np.linalg.inv(np.vstack([bump, [0, 0, 1]]))
+    assert _grid_error(rev.homography, h_moved) < 0.5
+
+
+def test_spatial_revealer_normalises_a_known_gain():
+    first, second, _, _ = scenes.dual_pair(gain=1.3)
+    rev = SpatialRevealer()
+    out = _process(rev, first, second)
+    assert out.info["gain_ratio"] == pytest.approx(1.3, rel=0.03)
+
+
+def test_spatial_revealer_uses_a_rig_without_estimating():
+    first, second, _, h_true = scenes.dual_pair()
+    rig = RigCalibration(h_true, (scenes.W, scenes.H), (scenes.W, scenes.H), mirrored=True, gain_ratio=1.15)
+    rev = SpatialRevealer(rig=rig)
+    out = _process(rev, first, second)
+    assert rev.estimates == 0 and out.image is not None and out.image.shape == (scenes.H, scenes.W)
+
+
+def test_spatial_pair_with_different_sizes_is_an_error_or_resized_on_request():
+    first, second, _, _ = scenes.dual_pair()
+    small = cv2.resize(second, (320, 240))
+    with pytest.raises(ImarkerError, match=r"the two views differ in size \(640x480 vs 320x240\).*resize_second"):
+        SpatialRevealer().preprocess(Frame(first, second=small))
+    g1, g2 = SpatialRevealer(SpatialParams(resize_second=True)).preprocess(Frame(first, second=small))
+    assert g1.shape == g2.shape == (scenes.H, scenes.W)
+
+
+def test_spatial_revealer_needs_a_second_view():
+    with pytest.raises(ImarkerError, match="spatial mode needs a pair of views"):
+        SpatialRevealer().preprocess(Frame(np.zeros((32, 32), np.uint8)))
+
+
+def test_spatial_revealer_rig_size_mismatch_is_an_error():
+    rig = RigCalibration(np.eye(3), (320, 240), (320, 240))
+    with pytest.raises(ImarkerError, match="rig file is valid for 320x240"):
+        SpatialRevealer(rig=rig).preprocess(Frame(np.zeros((48, 64), np.uint8), second=np.zeros((48, 64), np.uint8)))
