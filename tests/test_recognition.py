@@ -1,0 +1,164 @@
+"""Unit tests of imarker.recognition: polarity, mirroring, small markers, uniform codes, dictionaries."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+import scenes
+from imarker.config import MarkerParams, RecognitionParams
+from imarker.recognition import MarkerDetector, deduplicate, detect_markers
+from imarker.types import Detection, ImarkerError
+
+
+def _binary(img) -> np.ndarray:
+    g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+    return cv2.threshold(g, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)[1]
+
+
+def _flip_corners(c: np.ndarray) -> np.ndarray:
+    out = np.asarray(c, np.float64).copy()
+    out[:, 0] = (scenes.W - 1) - out[:, 0]
+    return out
+
+
+@pytest.fixture(scope="module")
+def scene():
+    img, truth = scenes.printed_scene(marker_id=7, angle=25.0, roll=10.0)
+    return _binary(img), truth
+
+
+def test_black_on_white_marker_decodes_with_accurate_corners(scene):
+    binary, truth = scene
+    dets = MarkerDetector().detect(binary)
+    assert [d.id for d in dets] == [7]
+    assert not dets[0].inverted and not dets[0].mirrored
+    assert scenes.corner_error(dets[0].corners, truth.corners) < 1.0
+    assert dets[0].corners.dtype == np.float32 and dets[0].corners.shape == (4, 2)
+
+
+def test_inverted_marker_decodes_and_says_so(scene):
+    binary, truth = scene
+    dets = MarkerDetector().detect(cv2.bitwise_not(binary))
+    assert [d.id for d in dets] == [7] and dets[0].inverted
+    assert scenes.corner_error(dets[0].corners, truth.corners) < 1.5
+
+
+def test_inverted_marker_is_not_decoded_when_both_polarities_is_off(scene):
+    binary, _ = scene
+    assert MarkerDetector(params=RecognitionParams(both_polarities=False)).detect(cv2.bitwise_not(binary)) == []
+
+
+def test_mirrored_marker_decodes_only_with_allow_mirrored_in_true_corner_order(scene):
+    binary, truth = scene
+    flipped = cv2.flip(binary, 1)
+    plain = MarkerDetector(MarkerParams(ids=[7])).detect(flipped)
+    assert plain == []
+    # ids=[7]: ARUCO_ORIGINAL id 7 seen in a mirror is also the valid code 832 (see the next test)
+    dets = MarkerDetector(MarkerParams(allow_mirrored=True, ids=[7])).detect(flipped)
+    assert [d.id for d in dets] == [7] and dets[0].mirrored
+    # the marker's own corner order, i.e. the un-mirrored truth mapped through the flip
+    assert scenes.corner_error(dets[0].corners, _flip_corners(truth.corners)) < 1.5
+
+
+def test_small_marker_in_a_noisy_mask_decodes_through_the_upscale_retry():
+    img, truth = scenes.printed_scene(marker_id=7, distance=0.82, noise=2.0, seed=3)
+    binary = _binary(img)
+    rng = np.random.default_rng(3)
+    speck = rng.random(binary.shape) < 0.02
+    binary[speck] = 255 - binary[speck]  # 2 % salt-and-pepper
+    side = float(np.mean(np.linalg.norm(truth.corners - np.roll(truth.corners, -1, axis=0), axis=1)))
+    assert 36 < side < 44
+    dets = MarkerDetector().detect(binary)
+    assert [d.id for d in dets] == [7]
+    assert scenes.corner_error(dets[0].corners, truth.corners) < 2.0
+
+
+@pytest.mark.parametrize("marker_id", [0, 341, 682, 1023])
+def test_uniform_aruco_original_codes_are_rejected_unless_listed(marker_id):
+    img, _ = scenes.printed_scene(marker_id=marker_id)
+    binary = _binary(img)
+    assert MarkerDetector().detect(binary) == []
+    assert [d.id for d in MarkerDetector(MarkerParams(ids=[marker_id])).detect(binary)] == [marker_id]
+    assert [d.id for d in MarkerDetector(params=RecognitionParams(reject_uniform=False)).detect(binary)] == [marker_id]
+
+
+def test_ids_filter_drops_unlisted_markers(scene):
+    binary, _ = scene
+    assert MarkerDetector(MarkerParams(ids=[8])).detect(binary) == []
+
+
+def test_same_marker_is_reported_once(scene):
+    binary, _ = scene
+    dets = MarkerDetector(MarkerParams(allow_mirrored=True)).detect(binary)
+    # one physical quad is one marker: its mirror image must not add a second (mirrored) id
+    assert [(d.id, d.mirrored) for d in dets] == [(7, False)]
+
+
+def test_deduplicate_keeps_one_per_marker_and_prefers_the_unmirrored():
+    c = np.float32([[10, 10], [50, 10], [50, 50], [10, 50]])
+    a = Detection(3, c, "D", mirrored=True)
+    b = Detection(3, c + 1, "D")
+    other = Detection(3, c + 200, "D")
+    out = deduplicate([a, b, other])
+    assert len(out) == 2 and out[0] is b and out[1] is other
+
+
+@pytest.mark.parametrize(
+    "render, spelling, marker_id",
+    [
+        ("DICT_4X4_50", "4x4_50", 9),
+        ("DICT_4X4_50", "DICT_4X4_50", 9),
+        ("DICT_ARUCO_MIP_36H12", "aruco_mip_36h12", 21),
+        ("DICT_APRILTAG_36H11", "apriltag_36h11", 42),
+        ("DICT_APRILTAG_16H5", "APRILTAG_16h5", 5),
+    ],
+)
+def test_every_dictionary_spelling_decodes_its_family(render, spelling, marker_id):
+    img, truth = scenes.printed_scene(marker_id=marker_id, dictionary=render, size=0.09)
+    dets = MarkerDetector(MarkerParams(dictionary=spelling)).detect(_binary(img))
+    assert [d.id for d in dets] == [marker_id]
+    assert dets[0].dictionary == render
+    assert scenes.corner_error(dets[0].corners, truth.corners) < 1.0
+
+
+def test_grey_input_mode_decodes_a_printed_frame():
+    img, truth = scenes.printed_scene(marker_id=7, angle=40.0)
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    dets = MarkerDetector(binary_input=False).detect(gray)
+    assert [d.id for d in dets] == [7] and scenes.corner_error(dets[0].corners, truth.corners) < 1.0
+
+
+def test_refine_image_gives_sub_pixel_corners_from_the_grey_frame():
+    img, truth = scenes.printed_scene(marker_id=7, angle=30.0)
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    dets = MarkerDetector().detect(_binary(img), refine_image=gray)
+    assert scenes.corner_error(dets[0].corners, truth.corners) < 0.5
+
+
+def test_blank_image_gives_no_detections_not_none():
+    for img in (np.zeros((120, 160), np.uint8), np.full((120, 160), 255, np.uint8)):
+        assert MarkerDetector().detect(img) == []
+
+
+def test_detect_rejects_colour_and_float_images_and_mismatched_refine_image(scene):
+    binary, _ = scene
+    det = MarkerDetector()
+    with pytest.raises(ImarkerError, match=r"image must be a \(H, W\) uint8 array"):
+        det.detect(np.zeros((32, 32, 3), np.uint8))
+    with pytest.raises(ImarkerError, match=r"image must be a \(H, W\) uint8 array"):
+        det.detect(np.zeros((32, 32), np.float32))
+    with pytest.raises(ImarkerError, match="refine_image must be"):
+        det.detect(binary, refine_image=binary[:100])
+
+
+def test_unknown_dictionary_in_marker_params_lists_valid_names():
+    # constructing the pydantic model directly wraps the ImarkerError in a ValidationError (a ValueError)
+    with pytest.raises(ValueError, match="unknown dictionary 'dict_9x9'.*4x4_50"):
+        MarkerParams(dictionary="dict_9x9")
+
+
+def test_detect_markers_convenience_function(scene):
+    binary, _ = scene
+    assert [d.id for d in detect_markers(binary)] == [7]
