@@ -119,15 +119,19 @@ class AutoPhaseTagger:
         handedness and the fixed polarizer; swap it if ON/OFF come out inverted).
     undefined_ratio : float
         A frame whose change is below this fraction of the typical change of recent flips is
-        UNDEFINED.
+        UNDEFINED (a partly relaxed polarizer) ...
+    same_ratio : float
+        ... unless it is below this smaller fraction: then it is the same state as the last
+        well-defined frame (what follows a relaxing frame).
     min_change : float
         Grey levels; changes below it never count as a flip.
     history : int
         Flips remembered for the typical change.
     """
 
-    bright: str = "on"
+    bright: str = "off"
     undefined_ratio: float = 0.6
+    same_ratio: float = 0.25
     min_change: float = 4.0
     history: int = 8
     top_fraction: float = 0.01
@@ -141,6 +145,8 @@ class AutoPhaseTagger:
             raise ImarkerError(f"polarizer bright must be 'on' or 'off', got {self.bright!r}")
         if not 0 < self.undefined_ratio < 1:
             raise ImarkerError(f"undefined_ratio must be in (0, 1), got {self.undefined_ratio}")
+        if not 0 < self.same_ratio < self.undefined_ratio:
+            raise ImarkerError(f"same_ratio must be in (0, undefined_ratio), got {self.same_ratio}")
         if self.history < 2:
             raise ImarkerError(f"history must be >= 2, got {self.history}")
         self._changes = deque(maxlen=self.history)
@@ -174,10 +180,16 @@ class AutoPhaseTagger:
         change = change_sign(self._ref, small, self.top_fraction)
         mag = abs(change)
         typical = self.typical_change
-        weak = mag < self.min_change or (len(self._changes) >= 2 and mag < self.undefined_ratio * typical)
+        settled = len(self._changes) >= 2
         is_bright = change > 0
+        if self._ref_bright is not None and settled and mag < self.same_ratio * typical:
+            # no change from the last well-defined frame: the same state again (e.g. the frame
+            # after a relaxing one)
+            self._ref = small
+            return self._state(self._ref_bright)
+        weak = mag < self.min_change or (settled and mag < self.undefined_ratio * typical)
         if weak or (self._ref_bright is not None and is_bright == self._ref_bright):
-            # not a flip from the last well-defined frame: relaxing polarizer (or a repeat)
+            # part of a flip, or a flip the wrong way: relaxing polarizer
             return Polarization.UNDEFINED
         self._changes.append(mag)
         self._ref, self._ref_bright = small, is_bright
@@ -246,6 +258,7 @@ _OPTIONS: dict[str, Any] = {
     "pattern": _pattern,
     "bright": str.lower,
     "undefined_ratio": float,
+    "same_ratio": float,
     "min_change": float,
     "trigger": str,
     "baud": int,
@@ -260,7 +273,7 @@ def make_tagger(opts: dict[str, Any]) -> tuple[PolarizationTagger, str]:
     method = opts.pop("method", "parity")
     allowed = {
         "parity": {"phase", "pattern"},
-        "auto": {"bright", "undefined_ratio", "min_change"},
+        "auto": {"bright", "undefined_ratio", "same_ratio", "min_change"},
         "trigger": {"trigger", "baud", "settle_ms", "exposure_ms", "latency_ms"},
     }
     if method not in allowed:
