@@ -14,9 +14,9 @@ import queue
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import cv2
 import numpy as np
@@ -86,6 +86,13 @@ class LiveSession:
         JPEG quality of the streamed views, 1-100.
     on_packet : callable(Packet), optional
         Called from the worker thread after every published frame.
+    paused : bool
+        Start paused on the first frame.
+    cache_mb : float
+        A finite source (known length: sim with frames=N, folders, videos) whose frames fit in
+        this many megabytes is read once and then replayed from memory, so the loop runs at the
+        pipeline's speed rather than the renderer's or decoder's (replayed frames have
+        ``acquisition_ms`` 0). 0 disables the cache: the source is reopened at each loop.
     """
 
     def __init__(
@@ -95,12 +102,20 @@ class LiveSession:
         max_fps: float = 30.0,
         jpeg_quality: int = 80,
         on_packet: Callable[[Packet], None] | None = None,
+        paused: bool = False,
+        cache_mb: float = 512.0,
     ) -> None:
         if not max_fps > 0:
             raise ImarkerError(f"max_fps must be > 0, got {max_fps}")
+        if cache_mb < 0:
+            raise ImarkerError(f"cache_mb must be >= 0, got {cache_mb}")
         if not 1 <= jpeg_quality <= 100:
             raise ImarkerError(f"jpeg_quality must be in 1-100, got {jpeg_quality}")
         self._open = open_source
+        self._cache_limit = int(cache_mb * 1024 * 1024)
+        self._cache: list[Frame] | None = None
+        self._cache_bytes = 0
+        self._replaying = False
         self.max_fps = float(max_fps)
         self.jpeg_quality = int(jpeg_quality)
         self.on_packet = on_packet
@@ -108,8 +123,8 @@ class LiveSession:
         self._views: frozenset[str] = frozenset()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.paused = False
-        self._steps = 0
+        self.paused = bool(paused)
+        self._steps = 1 if paused else 0
         self._seq = 0
         self._fps = 0.0
         self._last_t = 0.0
@@ -121,9 +136,7 @@ class LiveSession:
         self._last: tuple[Frame, FrameResult] | None = None
         self._source = self._open(config.mode)
         self._pipe = Pipeline(config, keep_images=True)
-        self._adopt_intrinsics()
-        self._it = iter(self._source)
-        self._frames_this_pass = 0
+        self._begin(self._source)
 
     # -- public API (any thread) ------------------------------------------------------------
     @property
@@ -179,11 +192,8 @@ class LiveSession:
                 src.close()
                 raise
             self._source.close()
-            self._source, self._pipe = src, pipe
-            self._adopt_intrinsics()
-            self._it = iter(self._source)
-            self._frames_this_pass = 0
-            self._recent.clear()
+            self._pipe = pipe
+            self._begin(src)
             self._last = None
         else:
             try:
@@ -239,9 +249,21 @@ class LiveSession:
         return None if self.packet is None else dict(self.packet.meta)
 
     # -- the loop -------------------------------------------------------------------------------
-    def _adopt_intrinsics(self) -> None:
-        if self._pipe.intrinsics is None and self._source.intrinsics is not None:
-            self._pipe.intrinsics = self._source.intrinsics
+    def _begin(self, source: Source) -> None:
+        """Start reading ``source`` from its first frame."""
+        self._source = source
+        if self._pipe.intrinsics is None and source.intrinsics is not None:
+            self._pipe.intrinsics = source.intrinsics
+        self._it = iter(source)
+        self._frames_this_pass = 0
+        self._recent.clear()
+        self._replaying = False
+        self._cache = [] if self._cache_limit and source.length is not None else None
+        self._cache_bytes = 0
+
+    def _replay(self) -> Iterator[Frame]:
+        for f in list(self._cache or []):
+            yield replace(f, acquisition_ms=0.0, meta={k: v for k, v in f.meta.items() if k != "gui_acquired"})
 
     def _run(self) -> None:
         try:
@@ -291,15 +313,23 @@ class LiveSession:
                 self.paused = True
                 self._publish_error(f"source {self._source.name!r} produced no frames")
                 return None
-            self._source.close()
-            self._source = self._open(self._pipe.config.mode)
-            self._adopt_intrinsics()
-            self._it = iter(self._source)
-            self._frames_this_pass = 0
             self._pipe.reset()  # the loop's seam is not a real frame-to-frame step
             self._recent.clear()
+            self._frames_this_pass = 0
+            if self._cache is not None:  # the whole source is in memory: replay it
+                self._replaying = True
+                self._it = self._replay()
+            else:
+                self._source.close()
+                self._begin(self._open(self._pipe.config.mode))
             return None
         self._frames_this_pass += 1
+        if self._cache is not None and not self._replaying:
+            self._cache_bytes += frame.image.nbytes + (0 if frame.second is None else frame.second.nbytes)
+            if self._cache_bytes > self._cache_limit:
+                self._cache = None
+            else:
+                self._cache.append(frame)
         frame.meta = {**frame.meta, "gui_acquired": time.time()}
         return frame
 

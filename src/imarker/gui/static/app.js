@@ -115,7 +115,6 @@ function buildControl(spec) {
       if (list) {
         const id = "dl-" + spec.key.replace(/\W/g, "-");
         node.setAttribute("list", id);
-        node.after?.call(node);
         document.body.append(el("datalist", { id }, ...list.map((x) => el("option", { value: x }))));
       }
       node.addEventListener("change", () => send(node.value));
@@ -369,7 +368,7 @@ function showMeta(m) {
     const p = d.pose;
     const rdeg = p ? p.rvec.map((x) => fmt((x * 180) / Math.PI, 1)).join(", ") : "-";
     return el("tr", {}, el("td", {}, String(d.id) + (d.mirrored ? " (m)" : "")),
-      el("td", {}, d.corners.map((c) => `(${fmt(c[0])}, ${fmt(c[1])})`).join(" ")),
+      el("td", { class: "corners" }, d.corners.map((c) => `${fmt(c[0], 0)},${fmt(c[1], 0)}`).join(" ")),
       el("td", {}, fmt(d.distance, 3)), el("td", {}, p ? p.tvec.map((x) => fmt(x, 3)).join(", ") : "-"),
       el("td", {}, rdeg), el("td", {}, p ? fmt(p.reprojection_error_px, 2) : "-"), el("td", {}, p ? fmt(p.ambiguity, 2) : "-"));
   });
