@@ -1,0 +1,120 @@
+"""Writing detection results as a ROS 2 bag (MCAP) that opens in Foxglove, RViz or ``ros2 bag play``.
+
+No ROS installation is needed (the ``rosbags`` library serializes the messages). The topics and
+messages are exactly the node's (:mod:`imarker.ros.messages`): ``/imarker/poses``,
+``/imarker/markers``, ``/imarker/marker_<id>/pose`` for ``marker.ids``, ``/tf`` and the annotated
+image ``/imarker/debug/detections/compressed``. Stamps and frame ids come from the input messages
+when the frames were read from a bag (``Frame.meta``), else from ``Frame.timestamp`` and
+``frame_id``.
+
+Example
+-------
+>>> with BagResultWriter("out.mcap") as writer:                 # doctest: +SKIP
+...     for frame in source:
+...         writer.write(frame, pipeline.process(frame), pipeline.config)
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from .config import PipelineConfig
+from .drawing import draw_detections
+from .ros import messages as m
+from .sources.base import missing_extra
+from .types import Frame, FrameResult, ImarkerError
+
+__all__ = ["BagResultWriter", "OUTPUT_NAMESPACE"]
+
+OUTPUT_NAMESPACE = "/imarker"
+
+
+class BagResultWriter:
+    """Writes each frame's results to a ROS 2 bag.
+
+    Parameters
+    ----------
+    path : path
+        ``*.mcap``: one MCAP file; anything else: a ROS 2 bag folder (MCAP storage).
+    frame_id : str
+        Parent frame when the input carried none (frames not read from a bag).
+    images : bool
+        Also write the annotated image (JPEG) per frame.
+
+    Raises
+    ------
+    ImarkerError
+        If ``path`` exists or ``rosbags`` is missing.
+    """
+
+    def __init__(self, path: str | Path, frame_id: str = "camera", images: bool = True) -> None:
+        try:
+            from rosbags.rosbag2 import StoragePlugin, Writer
+            from rosbags.typesys import Stores, get_typestore
+        except ImportError:
+            raise missing_extra("rosbags", "bags", "writing ROS bags") from None
+        self.path = Path(path)
+        if self.path.exists():
+            raise ImarkerError(f"--write-bag target {self.path} exists; remove it or choose another path")
+        self.frame_id = frame_id
+        self.images = images
+        self._single = self.path.suffix.lower() == ".mcap"
+        self._tmp = Path(tempfile.mkdtemp(prefix="imarker-bag-")) if self._single else None
+        bag_dir = self._tmp / self.path.stem if self._tmp else self.path
+        self._bag_dir = bag_dir
+        self._typestore = get_typestore(Stores.ROS2_KILTED)
+        self._make = m.rosbags_factory(self._typestore)
+        self._writer = Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._connections: dict[str, Any] = {}
+        self.count = 0
+
+    def _put(self, topic: str, msgtype: str, msg: Any, log_ns: int) -> None:
+        conn = self._connections.get(topic)
+        if conn is None:
+            conn = self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._typestore)
+        self._writer.write(conn, log_ns, self._typestore.serialize_cdr(msg, msgtype))
+
+    def write(self, frame: Frame, result: FrameResult, config: PipelineConfig) -> None:
+        """Write the node's output messages for one processed frame."""
+        make = self._make
+        frame_id = frame.meta.get("frame_id") or self.frame_id
+        hdr = m.header(make, frame.timestamp, frame_id)
+        log_ns = int(frame.meta.get("log_time_ns") or round(frame.timestamp * 1e9))
+        ns = OUTPUT_NAMESPACE
+        self._put(f"{ns}/poses", "geometry_msgs/msg/PoseArray", m.pose_array(make, hdr, result.detections), log_ns)
+        self._put(f"{ns}/markers", "visualization_msgs/msg/MarkerArray",
+                  m.marker_array(make, hdr, result.detections, config.marker), log_ns)
+        wanted = set(config.marker.ids)
+        for d in result.detections:
+            if d.id in wanted and d.pose is not None:
+                self._put(f"{ns}/marker_{d.id}/pose", "geometry_msgs/msg/PoseStamped", m.pose_stamped(make, hdr, d), log_ns)
+        tfs = m.transforms(make, hdr, result.detections, config.marker)
+        if tfs:
+            self._put("/tf", "tf2_msgs/msg/TFMessage", make("tf2_msgs/msg/TFMessage", transforms=tfs), log_ns)
+        if self.images:
+            annotated = draw_detections(frame.image, result.detections, None,
+                                        sizes=config.marker.sizes, default_size=config.marker.size)
+            self._put(f"{ns}/debug/detections/compressed", "sensor_msgs/msg/CompressedImage",
+                      m.compressed_image_msg(make, hdr, annotated), log_ns)
+        self.count += 1
+
+    def close(self) -> None:
+        """Finish the bag (and move the single MCAP file into place); safe to call twice."""
+        if self._writer is None:
+            return
+        self._writer.close()
+        self._writer = None
+        if self._tmp is not None:
+            produced = next(self._bag_dir.glob("*.mcap"))
+            shutil.move(str(produced), str(self.path))
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self) -> "BagResultWriter":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
