@@ -140,7 +140,7 @@ def test_estimate_shift_rejects_colour_frames():
         estimate_shift(np.zeros((16, 16), np.uint8), np.zeros((16, 16, 3), np.uint8))
 
 
-@pytest.mark.parametrize("align", ["auto", "phase", "ecc"])
+@pytest.mark.parametrize("align", ["auto", "ecc"])
 def test_motion_compensation_recovers_a_known_shift_within_half_a_pixel(align):
     shift = (2.6, -1.7)
     frames, truth = scenes.temporal_frames(n=4, shift=shift)
@@ -159,7 +159,7 @@ def test_motion_compensation_cleans_the_background_of_the_difference():
     assert aligned[~csr].mean() < 0.5 * raw[~csr].mean()
 
 
-@pytest.mark.parametrize("align", ["auto", "phase"])
+@pytest.mark.parametrize("align", ["auto", "ecc"])
 def test_motion_compensation_is_not_applied_without_motion(align):
     frames, _ = scenes.temporal_frames(n=4)
     outs = _run(TemporalRevealer(TemporalParams(align=align)), frames)

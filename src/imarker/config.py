@@ -154,8 +154,8 @@ class ThresholdingParams(_Model):
 class TemporalParams(_Model):
     """Dynamic single-vision: difference of consecutive, oppositely polarized frames."""
 
-    align: Literal["auto", "off", "phase", "ecc"] = Field(
-        "auto", description="camera-motion compensation: auto = ECC translation applied only when it helps; ecc = ECC rotation+translation; phase = phase correlation"
+    align: Literal["auto", "off", "ecc"] = Field(
+        "auto", description="camera-motion compensation: auto = ECC translation, applied only when it helps; ecc = ECC rotation+translation"
     )
     max_shift_px: float = Field(25.0, gt=0, description="largest inter-frame motion to compensate, px")
     undefined_ratio: float = Field(

@@ -16,6 +16,8 @@ What this adds around the detector, and why:
 
 from __future__ import annotations
 
+import logging
+
 import cv2
 import numpy as np
 
@@ -25,6 +27,7 @@ from .types import Detection, ImarkerError
 
 __all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
 
+_log = logging.getLogger("imarker")
 _UPSCALE = 3
 _MAX_RETRIES = 4
 
@@ -96,6 +99,7 @@ class MarkerDetector:
         self._ids = frozenset(self.marker.ids)
         self._uniform = uniform_code_ids(self.marker.dictionary) if self.params.reject_uniform else frozenset()
         self._detectors: dict[tuple[int, int], cv2.aruco.ArucoDetector] = {}
+        self._warned_twins: set[tuple[int, int]] = set()
 
     def _params_for(self, shape: tuple[int, int]) -> cv2.aruco.DetectorParameters:
         p = cv2.aruco.DetectorParameters()
@@ -200,6 +204,26 @@ class MarkerDetector:
             out.append(d)
         return out
 
+    def _resolve_mirror_twins(self, dets: list[Detection]) -> list[Detection]:
+        """One reading per place when a code and its mirror image are both valid ids.
+
+        Some dictionaries (ARUCO_ORIGINAL) contain mirror twins: id 832 is the mirror image of
+        id 7. Where both readings land on the same quad, the unmirrored one is kept and a warning
+        says how to resolve it (list the ids in ``marker.ids``).
+        """
+        out = [d for d in dets if not d.mirrored]
+        for m in (d for d in dets if d.mirrored):
+            twin = next((d for d in out if not d.mirrored and np.linalg.norm(d.center - m.center) < 0.5 * max(d.side_px, 1.0)), None)
+            if twin is None:
+                out.append(m)
+            elif twin.id != m.id and (twin.id, m.id) not in self._warned_twins:
+                self._warned_twins.add((twin.id, m.id))
+                _log.warning(
+                    "%s id %d reads as mirrored id %d too; kept %d. List your ids in marker.ids to resolve mirror twins",
+                    self.marker.dictionary, twin.id, m.id, twin.id,
+                )
+        return out
+
     def detect(self, image: np.ndarray, refine_image: np.ndarray | None = None) -> list[Detection]:
         """Decode every marker in ``image``.
 
@@ -227,6 +251,8 @@ class MarkerDetector:
                 c[:, 0] = (w - 1) - c[:, 0]
                 dets.append(Detection(d.id, c, d.dictionary, mirrored=True, inverted=d.inverted))
         dets = deduplicate([d for d in dets if self._accept(d.id, d.corners)])
+        if self.marker.allow_mirrored:
+            dets = self._resolve_mirror_twins(dets)
         if dets and self.params.corner_refinement == "subpix":
             grey = image if refine_image is None else refine_image
             if grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:

@@ -12,7 +12,7 @@ Differences from the reference implementation, each deliberate:
   (enhanced correlation coefficient) on a 4x downsampled image, applied only when it lowers the
   background residual (motion of at least 0.3 px on a textured scene). Measured on textured scenes with sigma-2 noise: ECC recovers the shift to
   0.05 px (median), where phase correlation was off by 1.5-4 px (it whitens the spectrum, so the
-  sensor noise and the changing CSR pattern weigh as much as the scene).
+  sensor noise and the changing CSR pattern weigh as much as the scene), so it is not offered.
 """
 
 from __future__ import annotations
@@ -70,31 +70,27 @@ def _small(gray: np.ndarray) -> np.ndarray:
 class Shift:
     dx: float  #: px, full resolution; current ~ previous shifted by (dx, dy)
     dy: float
-    response: float  #: phase-correlation peak strength, 0-1
+    response: float  #: ECC correlation coefficient, 0-1
 
 
 def estimate_shift(previous: np.ndarray, current: np.ndarray) -> Shift:
-    """Global translation from ``previous`` to ``current`` by phase correlation (full-res px)."""
+    """Global translation from ``previous`` to ``current`` (full-resolution px) by ECC on 1/4-size images.
+
+    ``response`` is ECC's final correlation coefficient (0-1); 0 when ECC did not converge.
+    """
     previous = check_image(previous, "previous", color=False)
     current = check_image(current, "current", color=False)
+    if previous.shape != current.shape:
+        raise ImarkerError(f"frames differ in size: {previous.shape} vs {current.shape}")
     a, b = _small(previous), _small(current)
-    return _shift_small(a, b, _window(a.shape))
-
-
-_WINDOWS: dict[tuple[int, int], np.ndarray] = {}
-
-
-def _window(shape: tuple[int, int]) -> np.ndarray:
-    win = _WINDOWS.get(shape)
-    if win is None:
-        win = cv2.createHanningWindow((shape[1], shape[0]), cv2.CV_32F)
-        _WINDOWS[shape] = win
-    return win
-
-
-def _shift_small(a: np.ndarray, b: np.ndarray, win: np.ndarray) -> Shift:
-    (dx, dy), response = cv2.phaseCorrelate(a, b, win)
-    return Shift(dx * _DOWN, dy * _DOWN, float(response))
+    warp = np.eye(2, 3, dtype=np.float32)
+    try:
+        rho, warp = cv2.findTransformECC(
+            a, b, warp, cv2.MOTION_TRANSLATION, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4), None, 3
+        )
+    except cv2.error:
+        return Shift(0.0, 0.0, 0.0)
+    return Shift(float(warp[0, 2]) * _DOWN, float(warp[1, 2]) * _DOWN, float(rho))
 
 
 class TemporalRevealer:
@@ -133,11 +129,6 @@ class TemporalRevealer:
     def _motion(self, ref_small: np.ndarray, small: np.ndarray) -> tuple[np.ndarray | None, str]:
         """2x3 warp (small-image px) taking reference coordinates to current ones, and the method."""
         p = self.params
-        if p.align == "phase":
-            sh = _shift_small(ref_small, small, _window(small.shape))
-            if sh.response < 0.05:
-                return None, "phase"
-            return np.float32([[1, 0, sh.dx / _DOWN], [0, 1, sh.dy / _DOWN]]), "phase"
         motion = cv2.MOTION_EUCLIDEAN if p.align == "ecc" else cv2.MOTION_TRANSLATION
         warp = np.eye(2, 3, dtype=np.float32)
         try:
