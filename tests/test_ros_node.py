@@ -296,3 +296,52 @@ def test_debug_images_are_published_only_to_subscribers(ros):
 def test_wrongly_typed_parameter_override_fails_start(ros):
     with pytest.raises(ImarkerError, match="marker.size"):
         ros.start(cfg_for("masking"), overrides={"marker.size": "big"})
+
+
+def test_console_script_passes_ros_args_and_params_file_untouched(ros, tmp_path):
+    """imarker-ros as a subprocess: remaps, -p overrides and a ROS params file reach rcl."""
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"mode": "printed", "marker": {"size": 0.05}}}}))
+    script = Path(sys.executable).parent / "imarker-ros"
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "imarker", "ros"]
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros.ctx.get_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.Popen(cmd + ["--params-file", str(params), "--ros-args", "-r", "__node:=sub_imarker",
+                                   "-r", "image_raw:=/cam/image", "-p", "marker.size:=0.14"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        img, truth = S.printed_scene(distance=0.45, angle=20, seed=9)
+        poses = ros.listen("/sub_imarker/poses", PoseArray)
+        pub_img, pub_info = ros.publisher("/cam/image", Image), ros.publisher("camera_info", CameraInfo)
+        ros.connect(timeout=20.0)
+        end = time.monotonic() + 10.0
+        while not poses and time.monotonic() < end:  # camera_info and image race in the node: repeat
+            pub_info.publish(info_msg())
+            ros.spin_until(lambda: False, timeout=0.1)
+            pub_img.publish(image_msg(img, 7.0))
+            ros.spin_until(lambda: any(p.poses for p in poses), timeout=0.5)
+        found = [p for p in poses if p.poses]
+        assert found, "no pose from the subprocess node"
+        assert found[0].poses[0].position.z == pytest.approx(2 * truth.tvec[2], rel=0.03)  # 0.14 m = 2 x 0.07 m
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0, out
+    assert "mode printed" in out and "/cam/image" in out
+
+
+def test_ros_command_line_errors_exit_2(capsys, tmp_path):
+    from imarker.cli.main import main
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("mode: printed\n")
+    assert main(["ros", "--config", str(cfg), "--params-file", str(cfg)]) == 2
+    assert "either --config or --params-file" in capsys.readouterr().err
+    assert main(["ros", "--params-file", str(tmp_path / "missing.yaml")]) == 2
+    assert "params file not found" in capsys.readouterr().err

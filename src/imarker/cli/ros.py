@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
         # validates the file with readable errors; a ROS params file is then applied by rcl itself
         _, options = load_params_file(args.params_file, args.node_name)
         if _is_ros_params(args.params_file):
-            ros_args = (ros_args or ["--ros-args"]) + ["--params-file", str(args.params_file)]
+            # before the user's --ros-args, so their -p overrides win (rcl applies them in order)
+            ros_args = ["--ros-args", "--params-file", str(args.params_file), *ros_args[1:]]
         else:
             args.config = args.params_file
     cfg = config_from_args(args)

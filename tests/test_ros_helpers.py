@@ -1,0 +1,213 @@
+"""The ROS front end's pure helpers: image conversion, pairing, parameters, message builders (no rclpy)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from rosbags.typesys import Stores, get_typestore
+
+from imarker.config import PipelineConfig, with_overrides
+from imarker.ros import messages as m
+from imarker.ros.convert import (
+    compress_image,
+    compressed_to_numpy,
+    image_fields,
+    image_to_numpy,
+    rvec_to_quaternion,
+    seconds_to_stamp,
+    stamp_to_seconds,
+)
+from imarker.ros.params import NodeOptions, apply_parameters, load_params_file, parameter_specs
+from imarker.ros.sync import ApproximateTimePairer
+from imarker.types import Detection, ImarkerError, Pose
+
+RNG = np.random.default_rng(0)
+BGR = RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8)
+GREY = RNG.integers(0, 256, (5, 7), dtype=np.uint8)
+
+
+def msg(data: bytes, h, w, enc, step, big=0):
+    return SimpleNamespace(data=data, height=h, width=w, encoding=enc, step=step, is_bigendian=big)
+
+
+# --- convert ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("enc,make", [
+    ("bgr8", lambda: BGR), ("rgb8", lambda: cv2.cvtColor(BGR, cv2.COLOR_BGR2RGB)),
+    ("bgra8", lambda: cv2.cvtColor(BGR, cv2.COLOR_BGR2BGRA)), ("rgba8", lambda: cv2.cvtColor(BGR, cv2.COLOR_BGR2RGBA)),
+])
+def test_colour_encodings_decode_to_bgr(enc, make):
+    raw = make()
+    out = image_to_numpy(msg(raw.tobytes(), 5, 7, enc, 7 * raw.shape[2]))
+    assert out.dtype == np.uint8 and np.array_equal(out, BGR)
+
+
+def test_mono8_with_row_padding_and_mono16_both_endians():
+    padded = np.zeros((5, 8), np.uint8)
+    padded[:, :7] = GREY
+    assert np.array_equal(image_to_numpy(msg(padded.tobytes(), 5, 7, "mono8", 8)), GREY)
+    wide = GREY.astype(np.uint16) * 256 + 17
+    assert np.array_equal(image_to_numpy(msg(wide.astype("<u2").tobytes(), 5, 7, "mono16", 14)), GREY)
+    assert np.array_equal(image_to_numpy(msg(wide.astype(">u2").tobytes(), 5, 7, "mono16", 14, big=1)), GREY)
+
+
+def test_yuv422_uyvy_and_yuyv_decode_like_opencv():
+    yuv = RNG.integers(16, 236, (4, 6, 2), dtype=np.uint8)
+    for enc, code in (("yuv422", cv2.COLOR_YUV2BGR_UYVY), ("yuyv", cv2.COLOR_YUV2BGR_YUY2)):
+        out = image_to_numpy(msg(yuv.tobytes(), 4, 6, enc, 12))
+        assert np.array_equal(out, cv2.cvtColor(yuv, code))
+
+
+def test_unsupported_encoding_and_short_buffer_raise():
+    with pytest.raises(ImarkerError, match="'32FC1' is not supported; use one of mono8"):
+        image_to_numpy(msg(b"\0" * 140, 5, 7, "32FC1", 28))
+    with pytest.raises(ImarkerError, match="does not match its header"):
+        image_to_numpy(msg(b"\0" * 10, 5, 7, "bgr8", 21))
+    assert image_to_numpy(msg(b"", 0, 0, "bgr8", 0)).shape == (0, 0, 3)  # legal, empty
+
+
+def test_image_fields_round_trip_and_errors():
+    for arr in (BGR, GREY):
+        f = image_fields(arr)
+        assert np.array_equal(image_to_numpy(SimpleNamespace(**f)), arr)
+    assert image_fields(GREY)["encoding"] == "mono8" and image_fields(BGR)["step"] == 21
+    with pytest.raises(ImarkerError, match="uint8"):
+        image_fields(GREY.astype(np.float32))
+    with pytest.raises(ImarkerError, match="does not fit"):
+        image_fields(GREY, "bgr8")
+
+
+def test_compressed_png_is_lossless_and_depth_is_refused():
+    fmt, data = compress_image(BGR, "png")
+    assert fmt == "bgr8; png compressed bgr8"
+    assert np.array_equal(compressed_to_numpy(SimpleNamespace(format=fmt, data=data)), BGR)
+    rgb_fmt, rgb = "rgb8; png compressed bgr8", cv2.imencode(".png", cv2.cvtColor(BGR, cv2.COLOR_BGR2RGB))[1].tobytes()
+    assert np.array_equal(compressed_to_numpy(SimpleNamespace(format=rgb_fmt, data=rgb)), BGR)
+    with pytest.raises(ImarkerError, match="depth image"):
+        compressed_to_numpy(SimpleNamespace(format="16UC1; compressedDepth", data=data))
+    with pytest.raises(ImarkerError, match="could not be decoded"):
+        compressed_to_numpy(SimpleNamespace(format="jpeg", data=b"xx"))
+    with pytest.raises(ImarkerError, match="'jpeg' or 'png'"):
+        compress_image(BGR, "gif")
+
+
+def test_stamps_and_quaternions_against_known_rotations():
+    assert seconds_to_stamp(12.25) == (12, 250_000_000)
+    assert stamp_to_seconds(SimpleNamespace(sec=3, nanosec=500_000_000)) == pytest.approx(3.5)
+    assert rvec_to_quaternion(np.zeros(3)) == (0.0, 0.0, 0.0, 1.0)
+    x, y, z, w = rvec_to_quaternion(np.array([0.0, 0.0, np.pi / 2]))
+    assert (x, y, z, w) == pytest.approx((0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)))
+    q = rvec_to_quaternion(np.array([np.pi, 0, 0]))
+    assert q == pytest.approx((1, 0, 0, 0), abs=1e-9)
+
+
+# --- sync ------------------------------------------------------------------------------------
+def test_pairer_pairs_closest_within_slop_and_drops_stale():
+    p = ApproximateTimePairer(slop_s=0.01, queue_size=3)
+    assert p.push(0, 1.000, "L1") is None
+    assert p.push(0, 1.100, "L2") is None
+    assert p.push(1, 1.104, "R2") == ("L2", "R2")  # L1 can no longer pair: dropped
+    assert p.pending() == (0, 0) and p.dropped == 1
+    assert p.push(1, 2.0, "R3") is None
+    assert p.push(0, 2.5, "L4") is None  # 0.5 s apart: no pair
+    assert p.pending() == (1, 1)
+
+
+def test_pairer_queue_is_bounded_and_validates():
+    p = ApproximateTimePairer(slop_s=0.001, queue_size=2)
+    for i in range(5):
+        p.push(0, float(i), i)
+    assert p.pending() == (2, 0) and p.dropped == 3
+    assert p.push(1, 4.0005, "R") == (4, "R")
+    with pytest.raises(ImarkerError, match="slop_s must be > 0"):
+        ApproximateTimePairer(slop_s=0)
+    with pytest.raises(ImarkerError, match="queue_size must be an integer >= 1"):
+        ApproximateTimePairer(queue_size=0)
+    with pytest.raises(ImarkerError, match="side must be 0"):
+        p.push(2, 0.0, None)
+
+
+# --- params ----------------------------------------------------------------------------------
+def test_every_config_leaf_has_a_ros_parameter_with_the_dotted_name():
+    specs = {s.name: s for s in parameter_specs(PipelineConfig(), NodeOptions())}
+    for name in ("mode", "marker.dictionary", "marker.size", "marker.ids", "marker.sizes", "marker.frames",
+                 "reveal.masking.color", "reveal.thresholding.range", "postprocess.blur_kernel", "postprocess.roi",
+                 "image_transport", "qos_profile", "image_is_rectified", "publish_tf", "camera_frame",
+                 "sync.slop_s", "sync.queue_size"):
+        assert name in specs, name
+    assert specs["marker.size"].kind == "double" and specs["marker.ids"].kind == "integer_array"
+    assert specs["camera"].value == "" and specs["reveal.thresholding.range"].value == []
+    assert specs["image_transport"].read_only and not specs["marker.size"].read_only
+
+
+def test_ros_encodings_round_trip_through_the_config():
+    changes = {"marker.sizes": ["3:0.05", "7:0.1"], "marker.frames": ["3:dock"], "postprocess.roi": [10, 20, 5],
+               "reveal.thresholding.range": [0, 90], "camera": "", "mode": "thresholding", "sync.slop_s": 0.05}
+    cfg, opts = apply_parameters(PipelineConfig(), NodeOptions(), changes)
+    assert cfg.marker.sizes == {3: 0.05, 7: 0.1} and cfg.marker.frames == {3: "dock"}
+    assert cfg.postprocess.roi.shape == "circle" and cfg.postprocess.roi.radius == 5
+    assert cfg.reveal.thresholding.range == (0, 90) and cfg.camera is None and opts.sync.slop_s == 0.05
+    specs = {s.name: s.value for s in parameter_specs(cfg, opts)}
+    assert specs["marker.sizes"] == ["3:0.05", "7:0.1"] and specs["postprocess.roi"] == [10, 20, 5]
+    again, _ = apply_parameters(PipelineConfig(), NodeOptions(), {k: specs[k] for k in changes})
+    assert again == cfg
+
+
+@pytest.mark.parametrize("changes,match", [
+    ({"marker.sizes": ["3=0.05"]}, '"id:value" strings'),
+    ({"postprocess.roi": [1, 2]}, r"\[x, y, w, h\]"),
+    ({"postprocess.blur_kernel": 4}, "odd"),
+    ({"marker.sise": 0.1}, "unknown parameter 'marker.sise'; parameters in marker: marker.dictionary"),
+    ({"qos_profile": "fast"}, "qos_profile"),
+    ({"sync.slop_s": -1.0}, "slop_s"),
+])
+def test_bad_parameters_are_rejected_with_a_reason(changes, match):
+    with pytest.raises(ImarkerError, match=match):
+        apply_parameters(PipelineConfig(), NodeOptions(), changes)
+
+
+def test_params_file_accepts_cli_yaml_and_ros_params(tmp_path):
+    cli = tmp_path / "cli.yaml"
+    cli.write_text(yaml.safe_dump({"mode": "temporal", "marker": {"size": 0.1, "sizes": {3: 0.05}}}))
+    cfg, opts = load_params_file(cli)
+    assert cfg.mode.value == "temporal" and cfg.marker.sizes == {3: 0.05} and opts == NodeOptions()
+    ros = tmp_path / "ros.yaml"
+    ros.write_text(yaml.safe_dump({"imarker": {"ros__parameters": {
+        "mode": "thresholding", "publish_tf": False, "marker": {"size": 0.05, "sizes": ["4:0.2"]}, "sync": {"slop_s": 0.03}}}}))
+    cfg, opts = load_params_file(ros)
+    assert cfg.mode.value == "thresholding" and cfg.marker.size == 0.05 and cfg.marker.sizes == {4: 0.2}
+    assert not opts.publish_tf and opts.sync.slop_s == 0.03
+    with pytest.raises(ImarkerError, match=r"no section for node 'other' \(sections: imarker\)"):
+        load_params_file(ros, node_name="other")
+    with pytest.raises(ImarkerError, match="params file not found"):
+        load_params_file(tmp_path / "missing.yaml")
+
+
+# --- messages --------------------------------------------------------------------------------
+def _detection(marker_id=7, z=0.5):
+    pose = Pose(rvec=np.array([np.pi, 0, 0]), tvec=np.array([0.01, -0.02, z]), reprojection_error_px=0.1, ambiguity=0.0)
+    return Detection(marker_id, np.zeros((4, 2), np.float32), "DICT_ARUCO_ORIGINAL", pose=pose)
+
+
+def test_rosbags_factory_fills_unset_fields_and_serializes():
+    ts = get_typestore(Stores.ROS2_KILTED)
+    make = m.rosbags_factory(ts)
+    cfg = with_overrides(PipelineConfig(), {"marker.sizes": {7: 0.1}, "marker.frames": {7: "dock"}})
+    hdr = m.header(make, 4.5, "cam")
+    arr = m.marker_array(make, hdr, [_detection(), Detection(9, np.zeros((4, 2), np.float32), "x")], cfg.marker)
+    assert [(x.ns, x.id) for x in arr.markers] == [("", 0), ("imarker", 7), ("imarker/labels", 7)]  # unposed id 9 left out
+    assert arr.markers[1].scale.x == 0.1 and arr.markers[1].mesh_resource == ""
+    assert len(ts.serialize_cdr(arr, "visualization_msgs/msg/MarkerArray")) > 0
+    (tf,) = m.transforms(make, hdr, [_detection()], cfg.marker)
+    assert tf.child_frame_id == "dock" and tf.transform.rotation.x == pytest.approx(1.0)
+    img = m.image_msg(make, hdr, GREY)
+    assert img.data.dtype == np.uint8 and img.step == 7
+    with pytest.raises(ImarkerError, match="has no field"):
+        make("std_msgs/msg/Header", bogus=1)
+    with pytest.raises(ImarkerError, match="not in the rosbags typestore"):
+        make("nope_msgs/msg/Nope")
+    with pytest.raises(ImarkerError, match="has no pose"):
+        m.pose_stamped(make, hdr, Detection(1, np.zeros((4, 2), np.float32), "x"))
