@@ -5,13 +5,20 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .types import CameraIntrinsics, Detection, FrameResult
+from .types import CameraIntrinsics, Detection, ImarkerError
 
 __all__ = ["draw_detections", "to_bgr"]
 
 
 def to_bgr(image: np.ndarray) -> np.ndarray:
     """A BGR copy of a grey or BGR image."""
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or not (
+        image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (1, 3))
+    ):
+        shape = getattr(image, "shape", None)
+        raise ImarkerError(f"image must be a (H, W) or (H, W, 3) uint8 array, got {type(image).__name__} {shape}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
     if image.ndim == 2:
         return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     return image.copy()

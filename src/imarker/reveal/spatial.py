@@ -169,14 +169,23 @@ def estimate_gain_ratio(first: np.ndarray, second_aligned: np.ndarray, valid: np
 
     The median of the per-pixel ratio over valid, well-exposed pixels: robust to the CSR regions
     that legitimately differ between the views.
+
+    Raises
+    ------
+    ImarkerError
+        When fewer than 64 pixels (at 1/4 resolution) are well exposed in both views.
     """
+    first = check_image(first, "first", color=False)
+    second_aligned = check_image(second_aligned, "second_aligned", color=False)
+    if first.shape != second_aligned.shape:
+        raise ImarkerError(f"views differ in size: {first.shape} vs {second_aligned.shape}")
     a = _small(first).astype(np.float32)
     b = _small(second_aligned).astype(np.float32)
     ok = (a > 8) & (a < 247) & (b > 8) & (b < 247)
     if valid is not None:
         ok &= _small(valid) > 0
     if ok.sum() < 64:
-        return 1.0
+        raise ImarkerError("cannot estimate the gain ratio: too few well-exposed pixels in both views (8..247)")
     return float(np.median(a[ok] / b[ok]))
 
 
@@ -287,9 +296,13 @@ class SpatialRevealer:
     def _check(self, g1, g2, aligned, valid, g_applied, info) -> None:
         p = self.params
         if p.gain_normalize:
-            ratio = estimate_gain_ratio(g1, aligned, valid)
-            self._gain = g_applied * ratio
-            info["gain_ratio"] = round(self._gain, 4)
+            try:
+                ratio = estimate_gain_ratio(g1, aligned, valid)
+            except ImarkerError as exc:
+                info["gain_ratio"] = f"kept {self._gain:.4f}: {exc}"
+            else:
+                self._gain = g_applied * ratio
+                info["gain_ratio"] = round(self._gain, 4)
         q = registration_quality(g1, aligned, np.eye(3))
         info["registration_quality"] = round(q, 4)
         if self._quality0 is None:
