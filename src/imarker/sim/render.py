@@ -527,6 +527,12 @@ class _Renderer:
         cam = self.scene.camera
         period = 1.0 / self.scene.setup.fps
         t_max = min(cam.max_exposure_ms * 1e-3, period)
+        if self.scene.setup.kind == "dynamic":
+            # a synchronized switchable polarizer exposes only after the LC has settled (3 tau
+            # of the slow relaxation); at high frame rates that is impossible and frames go
+            # undefined, as the paper reports
+            settle = 3.0 * self.scene.setup.lc_tau_off_ms * 1e-3
+            t_max = min(t_max, max(period - settle, 0.5 * period))
         if cam.exposure_ms is not None and cam.gain is not None:
             return cam.exposure_ms * 1e-3, float(cam.gain)
         if cam.ae_metering == "unpolarized":
@@ -537,7 +543,7 @@ class _Renderer:
         mean_rate = float(np.mean(lin)) + 1e-9
         p99 = float(np.percentile(lin, 99.5)) + 1e-9
         need = cam.ae_target * cam.full_well_e / mean_rate  # seconds x gain
-        need = min(need, 0.95 * cam.full_well_e / p99 * 1.6)  # keep most highlights unclipped
+        need = min(need, 0.9 * cam.full_well_e / p99)  # highlight protection: the top 0.5 % unclipped
         if cam.exposure_ms is not None:
             t = cam.exposure_ms * 1e-3
             g = float(np.clip(need / t, 1.0, cam.max_gain))
@@ -874,7 +880,8 @@ class _Renderer:
             poly = np.zeros((self.h, self.w), np.uint8)
             cv2.fillConvexPoly(poly, np.round(corners * 16).astype(np.int32), 1, cv2.LINE_8, shift=4)
             area_in = float(poly.sum())
-            area = 0.5 * abs(float(np.cross(corners[2] - corners[0], corners[3] - corners[1])))
+            d1, d2 = corners[2] - corners[0], corners[3] - corners[1]
+            area = 0.5 * abs(float(d1[0] * d2[1] - d1[1] * d2[0]))
             vis = area_in if occ is None else float((poly & (1 - occ)).sum())
             frac = 0.0 if area <= 0 else min(1.0, vis / area)
             los = -t / np.linalg.norm(t)

@@ -150,12 +150,12 @@ class CameraSpec(_Serial):
     matrix: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] | None = None
     distortion: tuple[float, ...] = ()  #: OpenCV coefficients (k1, k2, p1, p2[, k3...]); () = none
     kind: str = "rgb"  #: rgb (BGR output) | uv | ir (mono output)
-    pixel_pitch_um: float = 2.8  #: effective pixel pitch (after binning), micrometres
+    pixel_pitch_um: float = 1.4  #: pixel pitch, micrometres (D435 RGB: OV2740, 1.4 um)
     f_number: float = 2.0
-    full_well_e: float = 6000.0  #: electrons at full scale with gain 1
-    read_noise_e: float = 2.5  #: electrons RMS
+    full_well_e: float = 4500.0  #: electrons at full scale with gain 1
+    read_noise_e: float = 3.0  #: electrons RMS
     max_exposure_ms: float = 33.0  #: auto-exposure cap
-    max_gain: float = 16.0  #: analog gain cap (x)
+    max_gain: float = 8.0  #: analog gain cap (x)
     exposure_ms: float | None = None  #: fixed exposure; None = auto-exposure
     gain: float | None = None  #: fixed analog gain; None = auto
     ae_target: float = 0.18  #: mean linear level (0-1) the auto-exposure aims at
