@@ -1,0 +1,157 @@
+"""``imarker calibrate camera|rig``: intrinsics from board views, dual-vision rig alignment."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..types import ImarkerError
+
+_BOARD_HELP = "chessboard:COLSxROWS:SQUARE_M (inner corners) or charuco:SXxSY:SQUARE_M:MARKER_M:DICT"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics) or a dual-vision rig (homography)",
+                       description="Calibrate a camera's intrinsics from board views, or a dual-vision rig.")
+    kinds = p.add_subparsers(dest="calibrate_kind", metavar="KIND")
+    p.set_defaults(func=lambda args: (p.print_help(sys.stderr), 2)[1])
+
+    cam = kinds.add_parser(
+        "camera", help="intrinsics from images, a video or a live camera showing a board",
+        description="Intrinsics from views of a chessboard or ChArUco board. SOURCE: image files, a folder, "
+        "a video or a camera URI (uvc:0, realsense:, ids:SERIAL). Writes OpenCV FileStorage YAML (--out) and "
+        "ROS camera_info YAML (--ros-out); both load with --camera.",
+    )
+    cam.add_argument("sources", nargs="+", metavar="SOURCE")
+    cam.add_argument("--board", required=True, metavar="SPEC", help=_BOARD_HELP)
+    cam.add_argument("--out", required=True, metavar="FILE", help="OpenCV FileStorage YAML to write")
+    cam.add_argument("--ros-out", metavar="FILE", help="ROS camera_info YAML (default: OUT stem + _camera_info.yaml)")
+    cam.add_argument("--camera-name", default="camera", help="camera_name in the ROS file")
+    cam.add_argument("--min-views", type=int, default=8, help="refuse to calibrate with fewer usable views (default 8)")
+    cam.add_argument("--max-views", type=int, default=40, help="stop collecting after this many views (default 40)")
+    cam.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th frame of a video or camera")
+    cam.add_argument("--min-sharpness", type=float, default=3.0,
+                     help="contrast-normalised Laplacian variance below which a view is blurred (default 3)")
+    cam.add_argument("--duplicate-px", type=float, default=8.0, help="mean corner motion below which a view is a duplicate, px")
+    cam.add_argument("--model", choices=["plumb_bob", "rational"], default="plumb_bob", help="distortion model")
+    cam.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    cam.set_defaults(func=run_camera)
+
+    rig = kinds.add_parser(
+        "rig", help="dual-vision alignment (homography, mirror, gain) for --rig",
+        description="Register the second (reflected) view onto the first. FIRST and SECOND are two sources "
+        "(images, folders, videos, cameras) or one pair: URI. Uses a board seen by both cameras with --board, "
+        "else feature matching on a textured scene.",
+    )
+    rig.add_argument("sources", nargs="+", metavar="SOURCE", help="FIRST SECOND, or one pair source")
+    rig.add_argument("--out", required=True, metavar="FILE", help="rig YAML to write (read by --rig)")
+    rig.add_argument("--board", metavar="SPEC", help=_BOARD_HELP)
+    rig.add_argument("--mirrored", choices=["auto", "yes", "no"], default="auto", help="is the second view mirrored")
+    rig.add_argument("--pairs", type=int, default=10, help="pairs to use (default 10)")
+    rig.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th pair")
+    rig.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    rig.set_defaults(func=run_rig)
+
+
+def _positive(value: int, name: str) -> None:
+    if value < 1:
+        raise ImarkerError(f"{name} must be >= 1, got {value}")
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
+def run_camera(args: argparse.Namespace) -> int:
+    from ..calibration import ViewCollector, calibrate_camera, parse_board
+    from ..camera import load_intrinsics, save_intrinsics
+    from ..sources import open_source
+
+    board = parse_board(args.board)
+    for name in ("min_views", "max_views", "every"):
+        _positive(getattr(args, name), f"--{name.replace('_', '-')}")
+    collector = ViewCollector(board, min_sharpness=args.min_sharpness, duplicate_px=args.duplicate_px)
+    with open_source(args.sources if len(args.sources) > 1 else args.sources[0]) as source:
+        live = bool(getattr(source, "live", False))
+        if live:
+            _log(f"collecting up to {args.max_views} views from {source.name}: move the board over the whole image, "
+                 "tilted and at several distances; Ctrl-C to stop early")
+        try:
+            for n, frame in enumerate(source):
+                if n % args.every:
+                    continue
+                ok, why = collector.add(frame.image, frame.index)
+                if ok or not live:
+                    _log(f"view {frame.index}: {why}")
+                if ok and live:
+                    _log(collector.coverage_text())
+                if len(collector.views) >= args.max_views:
+                    break
+        except KeyboardInterrupt:
+            _log("stopped; calibrating with the views so far")
+    rej = ", ".join(f"{k} {v}" for k, v in collector.rejected.items() if v)
+    _log(f"{len(collector.views)} usable views" + (f" (rejected: {rej})" if rej else ""))
+    result = calibrate_camera(collector.views, min_views=args.min_views, model=args.model)
+    out = Path(args.out)
+    ros_out = Path(args.ros_out) if args.ros_out else out.with_name(out.stem + "_camera_info.yaml")
+    save_intrinsics(result.intrinsics, out, fmt="opencv", reprojection_error=result.rms_px)
+    save_intrinsics(result.intrinsics, ros_out, fmt="ros", camera_name=args.camera_name)
+    a, b = load_intrinsics(out), load_intrinsics(ros_out)
+    if not (np.allclose(a.matrix, b.matrix) and np.allclose(a.distortion, b.distortion) and (a.width, a.height) == (b.width, b.height)):
+        raise ImarkerError(f"{out} and {ros_out} do not load back identically; please report this bug")
+    if args.json:
+        print(json.dumps({**result.to_dict(), "opencv_file": str(out), "ros_file": str(ros_out)}))
+        return 0
+    k = result.intrinsics
+    for idx, err in zip(result.view_indices, result.per_view_px):
+        print(f"view {idx}: reprojection {err:.3f} px")
+    print(f"fx {k.fx:.2f}  fy {k.fy:.2f}  cx {k.cx:.2f}  cy {k.cy:.2f}  ({k.width}x{k.height})")
+    print("distortion " + " ".join(f"{v:.5f}" for v in k.distortion))
+    print(f"overall reprojection error {result.rms_px:.3f} px over {len(result.per_view_px)} views")
+    print(f"wrote {out} (OpenCV) and {ros_out} (ROS camera_info); use with --camera {out}")
+    return 0
+
+
+def run_rig(args: argparse.Namespace) -> int:
+    from ..calibration import calibrate_rig, parse_board
+    from ..rig import save_rig
+    from ..sources import open_source
+
+    _positive(args.pairs, "--pairs")
+    _positive(args.every, "--every")
+    board = parse_board(args.board) if args.board else None
+    if len(args.sources) == 2:
+        source = open_source(args.sources, pair=True)
+    elif len(args.sources) == 1:
+        source = open_source(args.sources[0])
+        if not source.is_pair:
+            source.close()
+            raise ImarkerError("calibrate rig needs FIRST and SECOND sources, or one pair source (pair:A+B, sim:setup=dual)")
+    else:
+        raise ImarkerError(f"calibrate rig takes FIRST and SECOND, got {len(args.sources)} sources")
+    pairs = []
+    with source:
+        for n, frame in enumerate(source):
+            if n % args.every:
+                continue
+            pairs.append((frame.image, frame.second))
+            if len(pairs) >= args.pairs:
+                break
+    result = calibrate_rig(pairs, board=board, mirrored=args.mirrored)
+    save_rig(result.rig, args.out)
+    if args.json:
+        print(json.dumps({**result.to_dict(), "file": str(args.out)}))
+        return 0
+    r = result.rig
+    print(f"method {result.method}, {result.pairs_used} of {len(pairs)} pair(s) used")
+    print(f"mirrored: {'yes' if r.mirrored else 'no'}; gain ratio {r.gain_ratio:.3f}; residual {r.residual_px:.3f} px")
+    print("homography (second px -> first px):")
+    for row in r.homography:
+        print("  " + "  ".join(f"{v: .6g}" for v in row))
+    print(f"valid for {r.first_size[0]}x{r.first_size[1]} / {r.second_size[0]}x{r.second_size[1]}; "
+          f"wrote {args.out}; use with --rig {args.out}")
+    return 0
