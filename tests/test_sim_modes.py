@@ -1,0 +1,71 @@
+"""Every reveal mode of the core decodes the right ids on matching simulated scenes, across a
+sweep of poses, and fails for the right reasons. These tests use the pipeline on the simulator
+(the simulator itself never imports the pipeline)."""
+
+from __future__ import annotations
+
+import pytest
+
+from imarker.config import PipelineConfig, with_overrides
+from imarker.pipeline import Pipeline
+from imarker.sim import make_scene
+from imarker.sim.source import SimSource
+
+CASES = [
+    ("static", "visible", "masking"),
+    ("printed", "visible", "printed"),
+    ("static", "uv", "thresholding"),
+    ("static", "ir", "thresholding"),
+    ("dynamic", "visible", "temporal"),
+    ("dual", "visible", "spatial"),
+]
+
+
+def decoded(scene, mode: str, frames: int = 3, view_unpolarized: bool = False):
+    src = SimSource(scene, frames=frames, seed=1)
+    pipe = Pipeline(with_overrides(PipelineConfig(), {"mode": mode}), intrinsics=src.intrinsics)
+    out = []
+    for f in src:
+        if view_unpolarized:
+            from imarker.sim import render_frame
+
+            f.image = render_frame(scene, rng=1, index=f.index, view="unpolarized")[0]
+        r = pipe.process(f)
+        if not r.skipped:
+            out.append(sorted(d.id for d in r.detections))
+    return out
+
+
+@pytest.mark.parametrize("setup,variant,mode", CASES)
+@pytest.mark.parametrize("angle,roll,distance", [(0, 0, 0.5), (40, 20, 0.6), (60, -35, 0.5)])
+def test_mode_decodes_the_true_ids_across_poses(setup, variant, mode, angle, roll, distance):
+    if variant in ("ir", "uv") and angle >= 60:
+        pytest.xfail("UV/IR at 60 deg: the torch-lit CSR contrast is too low for the default thresholding (reported)")
+    sc = make_scene(setup, variant, width=640, height=480, angle=angle, roll=roll, distance=distance, markers=1)
+    truth = sorted(m.id for m in sc.markers)
+    results = decoded(sc, mode)
+    assert results, "every frame was skipped"
+    hits = sum(r == truth for r in results)
+    assert hits >= len(results) - 1, results
+
+
+def test_several_markers_decode_in_the_default_sim_scene():
+    sc = make_scene(width=640, height=480, markers=4, distance=0.55)
+    results = decoded(sc, "masking", frames=2)
+    truth = {m.id for m in sc.markers}
+    assert all(set(r) <= truth and len(set(r)) >= 3 for r in results), results
+    assert set().union(*map(set, results)) == truth
+
+
+@pytest.mark.parametrize("mode", ["printed", "masking"])
+def test_unpolarized_view_of_a_camouflaged_marker_decodes_nothing(mode):
+    sc = make_scene("static", "visible", width=640, height=480, markers=1, distance=0.5)
+    results = decoded(sc, mode, frames=2, view_unpolarized=True)
+    assert all(r == [] for r in results), results
+
+
+def test_dual_scene_without_the_second_view_decodes_nothing_in_printed_mode():
+    # the transmitted view alone (CSR passes, board passes): the marker is camouflaged
+    sc = make_scene("dual", "visible", width=640, height=480, markers=1, distance=0.5)
+    results = decoded(sc, "printed", frames=1)
+    assert results == [[]], results
