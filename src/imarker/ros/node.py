@@ -39,7 +39,7 @@ from ..camera import intrinsics_from_camera_info
 from ..config import PipelineConfig
 from ..drawing import draw_detections
 from ..pipeline import Pipeline
-from ..types import Frame, ImarkerError, Mode
+from ..types import Frame, ImarkerError
 from . import messages as m
 from .convert import compressed_to_numpy, image_to_numpy, stamp_to_seconds
 from .params import NodeOptions, RosParameter, apply_parameters, parameter_specs
