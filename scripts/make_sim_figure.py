@@ -76,7 +76,7 @@ def main(out: Path) -> None:
         cv2.putText(band, title, (6, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         rows.append(np.vstack([band, row]))
     fig = np.vstack(rows)
-    fig = cv2.resize(fig, None, fx=0.55, fy=0.55, interpolation=cv2.INTER_AREA)
+    fig = cv2.resize(fig, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), fig, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     print(f"wrote {out} ({out.stat().st_size // 1024} KB)")
