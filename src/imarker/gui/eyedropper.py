@@ -44,24 +44,31 @@ def pixel_box(shape: tuple[int, ...], region: Sequence[float], radius: int = 2) 
     return x0, y0, x1, y1
 
 
+def _half_width(values: np.ndarray, center: float, spread: float, floor: float) -> float:
+    sigma = 1.4826 * float(np.median(np.abs(values - center)))  # MAD: robust to stray pixels
+    return max(spread * sigma, floor)
+
+
 def hsv_range_from_pixels(
     image: np.ndarray,
     region: Sequence[float],
     radius: int = 2,
-    percentile: float = 2.0,
-    hue_margin: int = 8,
-    sat_margin: int = 40,
-    val_margin: int = 50,
+    spread: float = 3.5,
+    hue_margin: float = 5.0,
+    sat_margin: float = 25.0,
+    val_fraction: float = 0.2,
     min_saturation: int = 25,
 ) -> tuple[HSV, HSV]:
     """Lower and upper HSV bounds (H 0-179, S and V 0-255) covering the colour in ``region``.
 
-    Hue is circular: the range is centred on the pixels' circular mean hue, so a red patch
-    (hues near 0 and 179) gives a wrapping range with ``lower[0] > upper[0]``, the convention of
-    :func:`imarker.reveal.masking.hsv_in_range`. Bounds are the ``percentile`` and
-    ``100 - percentile`` percentiles (robust to a few stray pixels) widened by the margins.
-    An achromatic patch (median saturation below ``min_saturation``) has no meaningful hue and
-    gets the full hue range.
+    Each channel's range is its median +- ``spread`` robust standard deviations (from the median
+    absolute deviation, so a few pixels of another colour at the box's edge do not widen it), and
+    at least +- ``hue_margin`` (hue), ``sat_margin`` (saturation) and ``val_fraction`` x the median
+    value (brightness varies multiplicatively with the light). Hue is circular: the range is
+    centred on the pixels' circular mean, so a red patch (hues near 0 and 179) gives a wrapping
+    range with ``lower[0] > upper[0]``, the convention of
+    :func:`imarker.reveal.masking.hsv_in_range`. An achromatic patch (median saturation below
+    ``min_saturation``) has no meaningful hue and gets the full hue range.
 
     Parameters
     ----------
@@ -72,34 +79,36 @@ def hsv_range_from_pixels(
     Raises
     ------
     ImarkerError
-        If ``image`` is not a BGR uint8 image or ``region`` is invalid (see :func:`pixel_box`).
+        If ``image`` is not a BGR uint8 image, ``region`` is invalid (see :func:`pixel_box`) or a
+        width parameter is negative.
 
     Example
     -------
     >>> img = np.zeros((10, 10, 3), np.uint8); img[:] = (40, 160, 40)   # BGR green
     >>> hsv_range_from_pixels(img, (5, 5))
-    ((52, 151, 110), (68, 231, 210))
+    ((55, 166, 128), (65, 216, 192))
     """
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
         raise ImarkerError("the eyedropper needs a BGR uint8 (H, W, 3) image; colour ranges do not apply to grey frames")
-    if not 0 <= percentile < 50:
-        raise ImarkerError(f"percentile must be in [0, 50), got {percentile}")
+    if min(spread, hue_margin, sat_margin, val_fraction) < 0:
+        raise ImarkerError("spread, hue_margin, sat_margin and val_fraction must be >= 0")
     x0, y0, x1, y1 = pixel_box(image.shape, region, radius)
     hsv = cv2.cvtColor(np.ascontiguousarray(image[y0:y1, x0:x1]), cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(np.float64)
     h, s, v = hsv[:, 0], hsv[:, 1], hsv[:, 2]
-    s_lo, s_hi = np.percentile(s, [percentile, 100 - percentile])
-    v_lo, v_hi = np.percentile(v, [percentile, 100 - percentile])
-    lower_sv = (int(max(0, np.floor(s_lo - sat_margin))), int(max(0, np.floor(v_lo - val_margin))))
-    upper_sv = (int(min(255, np.ceil(s_hi + sat_margin))), int(min(255, np.ceil(v_hi + val_margin))))
-    if np.median(s) < min_saturation:
+    s_mid, v_mid = float(np.median(s)), float(np.median(v))
+    s_half = _half_width(s, s_mid, spread, sat_margin)
+    v_half = _half_width(v, v_mid, spread, val_fraction * v_mid)
+    lower_sv = (int(max(0, np.floor(s_mid - s_half))), int(max(0, np.floor(v_mid - v_half))))
+    upper_sv = (int(min(255, np.ceil(s_mid + s_half))), int(min(255, np.ceil(v_mid + v_half))))
+    if s_mid < min_saturation:
         return (0, *lower_sv), (179, *upper_sv)
     angle = h * (np.pi / 90.0)
     mean = (np.degrees(np.arctan2(np.sin(angle).mean(), np.cos(angle).mean())) / 2.0) % 180.0
     shifted = (h - mean + 90.0) % 180.0  # the mean hue sits at 90: no wrap inside the patch
-    h_lo, h_hi = np.percentile(shifted, [percentile, 100 - percentile])
-    h_lo, h_hi = np.floor(h_lo - hue_margin), np.ceil(h_hi + hue_margin)
-    if h_hi - h_lo >= 179:
+    h_mid = float(np.median(shifted))
+    h_half = _half_width(shifted, h_mid, spread, hue_margin)
+    if 2 * h_half >= 179:
         return (0, *lower_sv), (179, *upper_sv)
-    lo = int(round(h_lo + mean - 90.0)) % 180
-    hi = int(round(h_hi + mean - 90.0)) % 180
+    lo = int(np.floor(h_mid - h_half + mean - 90.0)) % 180
+    hi = int(np.ceil(h_mid + h_half + mean - 90.0)) % 180
     return (lo, *lower_sv), (hi, *upper_sv)

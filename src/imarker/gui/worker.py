@@ -206,7 +206,10 @@ class LiveSession:
             self._reprocess()
 
     def pause(self, paused: bool) -> None:
-        self.paused = bool(paused)
+        """Pause or resume; the current frame is re-published so clients see the new state."""
+        if bool(paused) != self.paused:
+            self.paused = bool(paused)
+            self._republish()
 
     def step(self) -> None:
         """Process one more frame while paused."""

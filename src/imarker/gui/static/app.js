@@ -159,7 +159,7 @@ function buildControl(spec) {
     }
     default: return null;
   }
-  const row = el("div", { class: "ctl", title: spec.description }, el("span", { class: "name" }, spec.label), node, err);
+  const row = el("div", { class: "ctl", title: spec.description, "data-key": spec.key }, el("span", { class: "name" }, spec.label), node, err);
   return { row, set, err, spec };
 }
 
@@ -202,7 +202,7 @@ function buildHsvRange(lowerSpec, upperSpec) {
     clear.disabled = preset;
     draw(l, u);
   };
-  const row = el("div", { class: "ctl", title: "Target colour range, OpenCV HSV (H 0-179, S/V 0-255). In masking mode the CSR cells, dark through the polarizer, fall OUT of the range: use the eyedropper (click or drag on the raw view) on the board/background colour around the marker, not on the marker cells. Lower H > upper H wraps around red." },
+  const row = el("div", { class: "ctl", "data-key": "hsv-range", title: "Target colour range, OpenCV HSV (H 0-179, S/V 0-255). In masking mode the CSR cells, dark through the polarizer, fall OUT of the range: use the eyedropper (click or drag on the raw view) on the board/background colour around the marker, not on the marker cells. Lower H > upper H wraps around red." },
     el("span", { class: "name" }, "hsv range"), node, err);
   return { row, set, err, spec: lowerSpec, hsv: true };
 }
@@ -273,13 +273,12 @@ const VIEW_LABELS = { raw: "raw", mask: "reveal mask", binary: "post-processed b
 function buildViews() {
   const grid = $("#grid"), tabs = $("#tabs");
   for (const v of schema.views) {
-    const img = el("img", { alt: v, draggable: false });
+    const img = el("canvas", { width: 0, height: 0, "data-view": v });
     const empty = el("div", { class: "empty" }, "waiting for frames");
     const band = el("div", { class: "band" });
     const box = el("div", { class: `view ${v}`, "data-view": v }, img, el("span", { class: "label" }, VIEW_LABELS[v] || v), empty, band);
     grid.append(box);
     imgs[v] = img; boxes[v] = box;
-    img.addEventListener("load", () => { empty.style.display = "none"; });
     const b = el("button", { "data-view": v }, VIEW_LABELS[v] || v);
     b.addEventListener("click", () => { activeTab = v; applyLayout(); });
     tabs.append(b);
@@ -304,7 +303,7 @@ function sendViews() {
 
 function imageCoords(img, ev) {
   const r = img.getBoundingClientRect();
-  const sx = img.naturalWidth / r.width, sy = img.naturalHeight / r.height;
+  const sx = img.width / r.width, sy = img.height / r.height;
   return [(ev.clientX - r.left) * sx, (ev.clientY - r.top) * sy, ev.clientX - r.left, ev.clientY - r.top];
 }
 
@@ -312,7 +311,7 @@ function setupRawTools(box, img) {
   const band = box.querySelector(".band");
   let start = null;
   img.addEventListener("mousedown", (ev) => {
-    if ($("#tool").value === "none" || !img.naturalWidth) return;
+    if ($("#tool").value === "none" || !img.width) return;
     ev.preventDefault();
     start = imageCoords(img, ev);
     start.push(stats.imageSeq.raw || null);
@@ -378,41 +377,46 @@ function showMeta(m) {
   if (m.paused !== state.paused) { state.paused = m.paused; $("#pause").textContent = m.paused ? "Resume" : "Pause"; }
 }
 
+function draw(view, bitmap, seq) {
+  const c = imgs[view];
+  if (c.width !== bitmap.width || c.height !== bitmap.height) { c.width = bitmap.width; c.height = bitmap.height; }
+  c.getContext("2d").drawImage(bitmap, 0, 0);
+  bitmap.close();
+  boxes[view].querySelector(".empty").style.display = "none";
+  stats.imageSeq[view] = seq;
+}
+
 function connect() {
   ws = new WebSocket(`ws://${location.host}/ws`);
   ws.binaryType = "arraybuffer";
-  let meta = null, pending = 0;
-  const done = () => {
-    if (!meta) return;
+  let frame = null; // {meta, decoded: [promises]}
+  const done = async (f) => {
+    // decode every view off the main thread, then draw them together: one consistent frame
+    const bitmaps = await Promise.all(f.decoded);
+    for (const { view, bitmap } of bitmaps) draw(view, bitmap, f.meta.seq);
+    const m = f.meta;
     stats.frames += 1;
-    stats.lastSeq = meta.seq;
+    stats.lastSeq = m.seq;
     stats.displayed.push(performance.now());
-    if (meta.t_acquired) stats.latencies.push(Date.now() - meta.t_acquired * 1000);
+    if (m.t_acquired) stats.latencies.push(Date.now() - m.t_acquired * 1000);
     if (stats.latencies.length > 500) stats.latencies.splice(0, 250);
-    showMeta(meta);
-    ws.send(JSON.stringify({ type: "ack", seq: meta.seq }));
-    meta = null;
+    showMeta(m);
+    if (ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ type: "ack", seq: m.seq }));
   };
   ws.onopen = () => { sendViews(); message("connected"); };
   ws.onclose = () => { message("disconnected; reconnecting", true); setTimeout(connect, 1000); };
   ws.onmessage = (ev) => {
     if (typeof ev.data === "string") {
-      meta = JSON.parse(ev.data);
-      pending = meta.images.length;
-      if (pending === 0) done();
+      frame = { meta: JSON.parse(ev.data), decoded: [] };
+      if (frame.meta.images.length === 0) done(frame);
       return;
     }
     const buf = new Uint8Array(ev.data);
     const n = buf[0];
     const view = new TextDecoder().decode(buf.subarray(1, 1 + n));
-    const url = URL.createObjectURL(new Blob([buf.subarray(1 + n)], { type: "image/jpeg" }));
-    const img = imgs[view], seq = meta ? meta.seq : null;
-    const finish = () => { URL.revokeObjectURL(old); stats.imageSeq[view] = seq; if (--pending === 0) done(); };
-    const old = img.dataset.url;
-    img.dataset.url = url;
-    img.onload = finish;
-    img.onerror = finish;
-    img.src = url;
+    const blob = new Blob([buf.subarray(1 + n)], { type: "image/jpeg" });
+    frame.decoded.push(createImageBitmap(blob).then((bitmap) => ({ view, bitmap })));
+    if (frame.decoded.length === frame.meta.images.length) done(frame);
   };
 }
 
