@@ -106,8 +106,13 @@ def output_names(inputs: Sequence[str]) -> list[str]:
     """A distinct, file-system-safe output name per input (stem, de-duplicated with -2, -3...)."""
     names: list[str] = []
     seen: dict[str, int] = {}
+    from ..sources.base import scheme_names
+
+    schemes = set(scheme_names())
     for spec in inputs:
-        stem = Path(str(spec).rstrip("/\\")).stem or "recording"
+        head = str(spec).partition(":")[0].lower()
+        # a URI (sim:..., uvc:0) is named by its scheme; a path by its stem
+        stem = head if head in schemes else (Path(str(spec).rstrip("/\\")).stem or "recording")
         stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem).strip("._") or "recording"
         n = seen.get(stem, 0) + 1
         seen[stem] = n
