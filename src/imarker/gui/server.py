@@ -96,6 +96,11 @@ class _Hub:
             out |= state["views"]
         return out
 
+    def max_width(self) -> int | None:
+        """The widest display of any watching client (None: some client wants full size)."""
+        widths = [st["width"] for st in self.clients.values() if st["views"]]
+        return None if not widths or None in widths else max(widths)
+
 
 def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.Application:
     """The aiohttp application serving ``session``; ``hosts`` as from :func:`allowed_hosts`."""
@@ -258,7 +263,7 @@ def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.
     async def ws_handler(request: web.Request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=20.0, max_msg_size=64 * 1024)
         await ws.prepare(request)
-        st: dict[str, Any] = {"views": set(), "event": asyncio.Event(), "acked": True}
+        st: dict[str, Any] = {"views": set(), "width": None, "event": asyncio.Event(), "acked": True}
         hub.clients[ws] = st
         sender = asyncio.create_task(_send_loop(ws, st))
         try:
@@ -271,7 +276,9 @@ def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.
                     continue
                 if data.get("type") == "views" and isinstance(data.get("views"), list):
                     st["views"] = {v for v in data["views"] if v in VIEWS}
-                    session.set_views(hub.views())
+                    width = data.get("width")
+                    st["width"] = int(width) if isinstance(width, (int, float)) and width >= 16 else None
+                    session.set_views(hub.views(), hub.max_width())
                     st["event"].set()
                 elif data.get("type") == "ack":
                     st["acked"] = True
@@ -279,7 +286,7 @@ def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.
         finally:
             sender.cancel()
             hub.clients.pop(ws, None)
-            session.set_views(hub.views())
+            session.set_views(hub.views(), hub.max_width())
         return ws
 
     async def _send_loop(ws: web.WebSocketResponse, st: dict[str, Any]) -> None:

@@ -121,6 +121,7 @@ class LiveSession:
         self.on_packet = on_packet
         self._commands: queue.Queue = queue.Queue()
         self._views: frozenset[str] = frozenset()
+        self._max_width: int | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.paused = bool(paused)
@@ -170,12 +171,15 @@ class LiveSession:
         self._commands.put((fn, fut))
         return fut.result(timeout)
 
-    def set_views(self, views) -> None:
-        """Views some client displays; a paused session re-publishes its frame with them."""
+    def set_views(self, views, max_width: int | None = None) -> None:
+        """Views some client displays and the widest they are shown at (device px; None = full
+        size): views are encoded only if watched and no wider than shown. A paused session
+        re-publishes its frame when a view is added or enlarged."""
         new = frozenset(v for v in views if v in VIEWS)
-        if new != self._views:
-            grew = not new <= self._views
-            self._views = new
+        width = int(max_width) if max_width else None
+        if new != self._views or width != self._max_width:
+            grew = not new <= self._views or (self._max_width is not None and (width is None or width > self._max_width))
+            self._views, self._max_width = new, width
             if grew and self.paused:
                 self._commands.put((self._republish, concurrent.futures.Future()))
 
@@ -396,6 +400,10 @@ class LiveSession:
         t0 = time.perf_counter()
         jpegs = {}
         for view, img in render_views(frame, result, self._pipe, sorted(self._views)).items():
+            if self._max_width is not None and img.shape[1] > self._max_width:
+                # encode at the size shown: a quarter of the pixels for a side-by-side grid
+                size = (self._max_width, max(1, round(img.shape[0] * self._max_width / img.shape[1])))
+                img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             if not ok:
                 raise ImarkerError(f"JPEG encoding of the {view} view failed")

@@ -297,13 +297,23 @@ function applyLayout() {
   sendViews();
 }
 
-function sendViews() {
-  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ type: "views", views: [...visible] }));
+function shownWidth() {
+  // the widest view on screen, in device pixels: the server encodes no larger than this
+  let w = 0;
+  for (const v of visible) w = Math.max(w, boxes[v].getBoundingClientRect().width);
+  return Math.ceil(w * (window.devicePixelRatio || 1)) || null;
 }
+
+function sendViews() {
+  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify({ type: "views", views: [...visible], width: shownWidth() }));
+}
+let resizeTimer = null;
+window.addEventListener("resize", () => { clearTimeout(resizeTimer); resizeTimer = setTimeout(sendViews, 200); });
 
 function imageCoords(img, ev) {
   const r = img.getBoundingClientRect();
-  const sx = img.width / r.width, sy = img.height / r.height;
+  const m = stats.lastMeta || {};
+  const sx = (m.width || img.width) / r.width, sy = (m.height || img.height) / r.height;
   return [(ev.clientX - r.left) * sx, (ev.clientY - r.top) * sy, ev.clientX - r.left, ev.clientY - r.top];
 }
 
