@@ -278,7 +278,8 @@ def test_eyedropper_endpoint_sets_the_masking_range(server):
     status, data = _request(server, "POST", "/api/eyedropper", {"region": [305, 170, 333, 215], "seq": meta["seq"]})
     assert status == 200
     lower, upper = data["flat"]["reveal.masking.hsv_lower"], data["flat"]["reveal.masking.hsv_upper"]
-    raw = server.session.call(lambda: server.session._last[0].image)
+    _request(server, "POST", "/api/snapshot", {"name": "eyedropper"})
+    raw = cv2.imread(str(server.out_dir / "eyedropper_raw.png"))
     board_hue = np.median(cv2.cvtColor(raw[170:216, 305:334], cv2.COLOR_BGR2HSV)[..., 0])
     assert 60 <= board_hue <= 100  # teal, OpenCV hue scale (degrees / 2)
     assert lower[0] < board_hue < upper[0] and upper[0] - lower[0] < 40
