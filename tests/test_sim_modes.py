@@ -39,10 +39,6 @@ def decoded(scene, mode: str, frames: int = 3, view_unpolarized: bool = False):
 @pytest.mark.parametrize("setup,variant,mode", CASES)
 @pytest.mark.parametrize("angle,roll,distance", [(0, 0, 0.5), (40, 20, 0.6), (60, -35, 0.5)])
 def test_mode_decodes_the_true_ids_across_poses(setup, variant, mode, angle, roll, distance):
-    if variant == "uv" and angle == 40:
-        pytest.xfail("UV at 40 deg, 0.6 m: thresholding decodes nothing since the pipeline commits of this session (reported to the lead)")
-    if variant in ("ir", "uv") and angle >= 60:
-        pytest.xfail("UV/IR at 60 deg: the torch-lit CSR contrast is too low for the default thresholding (reported)")
     sc = make_scene(setup, variant, width=640, height=480, angle=angle, roll=roll, distance=distance, markers=1)
     truth = sorted(m.id for m in sc.markers)
     results = decoded(sc, mode)

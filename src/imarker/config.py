@@ -87,6 +87,11 @@ class MaskingParams(_Model):
     hsv_upper: tuple[int, int, int] | None = Field(
         None, description="explicit upper HSV bound; lower H > upper H wraps around red"
     )
+    value_ratio: float = Field(
+        0.75, ge=0, lt=1,
+        description="also reveal target-coloured pixels darker than this fraction of the typical "
+        "target-colour value (exposure-independent; the blocked CSR cells are ~0.55x the board); 0 = off",
+    )
 
     @field_validator("color")
     @classmethod

@@ -7,8 +7,10 @@ What this adds around the detector, and why:
   which it was.
 - Mirror-image markers (seen from behind glass) are decoded on request by detecting on the
   flipped image; the corners are mapped back and keep the marker's own order.
-- Small markers (down to ~40 px across in noisy masks) are retried: rejected candidates with a
-  short side are cropped, upscaled 3x and decoded again.
+- Small markers (down to ~40 px across in noisy masks, ~16 px in grey frames) are retried:
+  rejected candidates with a short side and some contrast are cropped from the grey refine
+  image (raw frame, V channel or difference image), upscaled 3x and decoded again with
+  multi-window thresholding.
 - Degenerate decodes are dropped: codes without 2-D structure (ARUCO_ORIGINAL 0/341/682/1023,
   what blobs decode as), non-convex or tiny quads. The same marker found twice (two polarities,
   two scales) is reported once.
@@ -29,7 +31,9 @@ __all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
 
 _log = logging.getLogger("imarker")
 _UPSCALE = 3
-_MAX_RETRIES = 4
+_MAX_RETRIES = 3
+#: candidates with a shorter side (px) are retried upscaled; larger ones decode natively
+_RETRY_MAX_SIDE = 48.0
 
 
 def _quad_ok(c: np.ndarray, min_side: float) -> bool:
@@ -54,26 +58,24 @@ def deduplicate(detections: list[Detection]) -> list[Detection]:
     return out
 
 
+_RING_T = np.array([0.25, 0.5, 0.75])
+
+
 def _border_is_bright(image: np.ndarray, corners: np.ndarray, cells: int) -> bool:
-    """True when the marker's border cells are brighter than the quiet zone outside."""
+    """True when the marker's border cells are brighter than the quiet zone just outside."""
     c = corners.astype(np.float64)
     centre = c.mean(axis=0)
-    inner = centre + (c - centre) * (1.0 - 1.0 / cells)  # middle of the border ring
-    outer = centre + (c - centre) * (1.0 + 0.5 / cells)
     h, w = image.shape[:2]
 
-    def mean_on(poly: np.ndarray) -> float:
-        vals = []
-        for i in range(4):
-            a, b = poly[i], poly[(i + 1) % 4]
-            for t in (0.25, 0.5, 0.75):
-                x, y = a + (b - a) * t
-                xi, yi = int(round(x)), int(round(y))
-                if 0 <= xi < w and 0 <= yi < h:
-                    vals.append(float(image[yi, xi]))
-        return float(np.mean(vals)) if vals else 0.0
+    def ring_mean(scale: float) -> float:
+        poly = centre + (c - centre) * scale
+        a, b = poly, np.roll(poly, -1, axis=0)
+        pts = (a[:, None, :] + (b - a)[:, None, :] * _RING_T[None, :, None]).reshape(-1, 2)
+        xi = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
+        yi = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
+        return float(image[yi, xi].mean())
 
-    return mean_on(inner) > mean_on(outer)
+    return ring_mean(1.0 - 1.0 / cells) > ring_mean(1.0 + 0.5 / cells)
 
 
 class MarkerDetector:
@@ -98,10 +100,10 @@ class MarkerDetector:
         self._cells = self.dictionary.markerSize + 2
         self._ids = frozenset(self.marker.ids)
         self._uniform = uniform_code_ids(self.marker.dictionary) if self.params.reject_uniform else frozenset()
-        self._detectors: dict[tuple[int, int], cv2.aruco.ArucoDetector] = {}
+        self._detectors: dict[tuple[int, int, bool], cv2.aruco.ArucoDetector] = {}
         self._warned_twins: set[tuple[int, int]] = set()
 
-    def _params_for(self, shape: tuple[int, int]) -> cv2.aruco.DetectorParameters:
+    def _params_for(self, shape: tuple[int, int], binary: bool) -> cv2.aruco.DetectorParameters:
         p = cv2.aruco.DetectorParameters()
         p.detectInvertedMarker = bool(self.params.both_polarities)
         # "subpix" runs after detection on the grey refine image (see _refine), with a window
@@ -118,25 +120,27 @@ class MarkerDetector:
         p.polygonalApproxAccuracyRate = 0.05
         p.minCornerDistanceRate = 0.05
         p.minDistanceToBorder = 1
-        if self.binary_input:
+        if binary:
+            # a revealed mask is already binary: one thresholding window finds its contours
             p.adaptiveThreshWinSizeMin = 15
             p.adaptiveThreshWinSizeMax = 15
             p.adaptiveThreshWinSizeStep = 10
-            p.adaptiveThreshConstant = 7
+        # grey frames keep OpenCV's windows 3, 13, 23 px (cells from ~2 to ~25 px)
         return p
 
-    def _detector(self, shape: tuple[int, int]) -> cv2.aruco.ArucoDetector:
-        key = (int(shape[0]), int(shape[1]))
+    def _detector(self, shape: tuple[int, int], binary: bool) -> cv2.aruco.ArucoDetector:
+        key = (int(shape[0]), int(shape[1]), binary)
         det = self._detectors.get(key)
         if det is None:
-            if len(self._detectors) > 16:
+            if len(self._detectors) > 32:
                 self._detectors.clear()
-            det = cv2.aruco.ArucoDetector(self.dictionary, self._params_for(shape))
+            det = cv2.aruco.ArucoDetector(self.dictionary, self._params_for(shape, binary))
             self._detectors[key] = det
         return det
 
-    def _raw(self, image: np.ndarray) -> tuple[list[tuple[int, np.ndarray]], list[np.ndarray]]:
-        corners, ids, rejected = self._detector(image.shape[:2]).detectMarkers(image)
+    def _raw(self, image: np.ndarray, binary: bool | None = None) -> tuple[list[tuple[int, np.ndarray]], list[np.ndarray]]:
+        binary = self.binary_input if binary is None else binary
+        corners, ids, rejected = self._detector(image.shape[:2], binary).detectMarkers(image)
         found = [] if ids is None else [(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
         return found, [r.reshape(4, 2) for r in rejected]
 
@@ -147,15 +151,24 @@ class MarkerDetector:
             return False
         return _quad_ok(corners, self.params.min_side_px)
 
-    def _retry_small(self, image: np.ndarray, rejected: list[np.ndarray], found: list[Detection], mirrored: bool) -> list[Detection]:
+    def _retry_small(
+        self, image: np.ndarray, source: np.ndarray, rejected: list[np.ndarray], found: list[Detection], mirrored: bool
+    ) -> list[Detection]:
+        """Decode small rejected candidates again from 3x-upscaled crops of the grey ``source``."""
         h, w = image.shape[:2]
         cands = []
         for r in rejected:
             side = float(np.mean(np.linalg.norm(r - np.roll(r, -1, axis=0), axis=1)))
-            if side > 80 or side < 0.5 * self.params.min_side_px:
+            if side > _RETRY_MAX_SIDE or side < 0.5 * self.params.min_side_px:
                 continue
             centre = r.mean(axis=0)
             if any(np.linalg.norm(d.center - centre) < d.side_px for d in found):
+                continue
+            # a code has contrast inside its quad; flat blobs are not worth a retry
+            xi = np.clip(np.rint(r[:, 0]).astype(int), 0, w - 1)
+            yi = np.clip(np.rint(r[:, 1]).astype(int), 0, h - 1)
+            patch = source[yi.min() : yi.max() + 1, xi.min() : xi.max() + 1]
+            if patch.size < 16 or float(patch.std()) < 8.0:
                 continue
             cands.append((side, r))
         cands.sort(key=lambda t: -t[0])
@@ -167,11 +180,11 @@ class MarkerDetector:
             m = side * 0.75 + 4
             x0, y0 = int(max(0, r[:, 0].min() - m)), int(max(0, r[:, 1].min() - m))
             x1, y1 = int(min(w, r[:, 0].max() + m + 1)), int(min(h, r[:, 1].max() + m + 1))
-            crop = image[y0:y1, x0:x1]
+            crop = source[y0:y1, x0:x1]
             if crop.shape[0] < 8 or crop.shape[1] < 8:
                 continue
             up = cv2.resize(crop, None, fx=_UPSCALE, fy=_UPSCALE, interpolation=cv2.INTER_LINEAR)
-            got, _ = self._raw(up)
+            got, _ = self._raw(up, binary=source is image and self.binary_input)
             for marker_id, c in got:
                 c = (c + 0.5) / _UPSCALE - 0.5 + np.array([x0, y0], dtype=np.float32)
                 out.append(self._make(image, marker_id, c, mirrored))
@@ -182,11 +195,11 @@ class MarkerDetector:
         inverted = _border_is_bright(image, corners, self._cells)
         return Detection(marker_id, corners, self.marker.dictionary, mirrored=mirrored, inverted=inverted)
 
-    def _detect_once(self, image: np.ndarray, mirrored: bool) -> list[Detection]:
+    def _detect_once(self, image: np.ndarray, source: np.ndarray, mirrored: bool) -> list[Detection]:
         found, rejected = self._raw(image)
         dets = [self._make(image, i, c, mirrored) for i, c in found]
         if self.params.upscale == "auto":
-            dets += self._retry_small(image, rejected, dets, mirrored)
+            dets += self._retry_small(image, source, rejected, dets, mirrored)
         return dets
 
     def _refine(self, grey: np.ndarray, dets: list[Detection]) -> list[Detection]:
@@ -243,10 +256,15 @@ class MarkerDetector:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
             shape = getattr(image, "shape", None)
             raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
-        dets = self._detect_once(image, mirrored=False)
+        grey = image if refine_image is None else refine_image
+        if grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:
+            raise ImarkerError(f"refine_image must be (H, W) uint8 like image {image.shape}, got {grey.shape} {grey.dtype}")
+        dets = self._detect_once(image, grey, mirrored=False)
         if self.marker.allow_mirrored:
             w = image.shape[1]
-            for d in self._detect_once(cv2.flip(image, 1), mirrored=True):
+            flipped = cv2.flip(image, 1)
+            flipped_grey = flipped if grey is image else cv2.flip(grey, 1)
+            for d in self._detect_once(flipped, flipped_grey, mirrored=True):
                 c = d.corners.copy()
                 c[:, 0] = (w - 1) - c[:, 0]
                 dets.append(Detection(d.id, c, d.dictionary, mirrored=True, inverted=d.inverted))
@@ -254,9 +272,6 @@ class MarkerDetector:
         if self.marker.allow_mirrored:
             dets = self._resolve_mirror_twins(dets)
         if dets and self.params.corner_refinement == "subpix":
-            grey = image if refine_image is None else refine_image
-            if grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:
-                raise ImarkerError(f"refine_image must be (H, W) uint8 like image {image.shape}, got {grey.shape} {grey.dtype}")
             dets = self._refine(grey, dets)
         return dets
 

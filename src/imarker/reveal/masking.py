@@ -2,6 +2,12 @@
 
 Through the blocking polarizer the CSR cells lose their colour (they go dark), so they fall out of
 the target colour range; the mask marks every pixel *outside* the range white (255).
+
+A fixed lower V bound depends on exposure: a camera metering through the polarizer puts the board
+at V ~100 and the blocked cells at V ~52, both inside a fixed "V >= 40" green range. The cells
+are consistently about 0.55x the board's value (simulator and the authors' real capture alike),
+so the effective lower V bound is raised to ``value_ratio`` times the median V of the
+target-coloured pixels, measured on every 4th pixel of every 4th row of the frame.
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ from ..config import MaskingParams
 from ..types import Frame, ImarkerError
 from .base import RevealOutput, check_image
 
-__all__ = ["hsv_in_range", "reveal_color", "ColorRevealer"]
+__all__ = ["hsv_in_range", "relative_lower_bound", "reveal_color", "ColorRevealer"]
 
 
 def _check_bound(name: str, b) -> tuple[int, int, int]:
@@ -53,7 +59,27 @@ def hsv_in_range(hsv: np.ndarray, lower, upper) -> np.ndarray:
     return cv2.bitwise_or(a, b)
 
 
-def reveal_color(image: np.ndarray, lower, upper) -> np.ndarray:
+def relative_lower_bound(hsv: np.ndarray, lower, upper, value_ratio: float) -> tuple[int, int, int]:
+    """``lower`` with V raised to ``value_ratio`` x the median V of the in-range pixels.
+
+    The median is taken on a 1/16 subsample; with no in-range pixel ``lower`` is returned.
+    """
+    lo = _check_bound("lower", lower)
+    if not 0 <= value_ratio < 1:
+        raise ImarkerError(f"value_ratio must be in [0, 1), got {value_ratio}")
+    if value_ratio == 0:
+        return lo
+    sub = np.ascontiguousarray(hsv[::4, ::4])
+    inside = hsv_in_range(sub, lo, upper)
+    hist = cv2.calcHist([sub], [2], inside, [256], [0, 256]).ravel()
+    n = hist.sum()
+    if n < 16:
+        return lo
+    median_v = int(np.searchsorted(np.cumsum(hist), 0.5 * n))
+    return lo[0], lo[1], max(lo[2], min(255, int(round(value_ratio * median_v))))
+
+
+def reveal_color(image: np.ndarray, lower, upper, value_ratio: float = 0.0) -> np.ndarray:
     """Reveal mask of a BGR frame: 255 where the colour is outside the target HSV range.
 
     >>> img = np.zeros((8, 8, 3), np.uint8); img[:] = (40, 160, 40)   # green
@@ -62,6 +88,7 @@ def reveal_color(image: np.ndarray, lower, upper) -> np.ndarray:
     """
     image = check_image(image, "image", color=True)
     hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    lower = relative_lower_bound(hsv, lower, upper, value_ratio)
     return cv2.bitwise_not(hsv_in_range(hsv, lower, upper))
 
 
@@ -81,7 +108,8 @@ class ColorRevealer:
         return cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
 
     def process(self, hsv: np.ndarray) -> RevealOutput:
-        inside = hsv_in_range(hsv, self._lower, self._upper)
+        lower = relative_lower_bound(hsv, self._lower, self._upper, self.params.value_ratio)
+        inside = hsv_in_range(hsv, lower, self._upper)
         # The blocked CSR cells differ from the board mostly in value: refine corners there.
         return RevealOutput(cv2.bitwise_not(inside), binary=True, refine=cv2.extractChannel(hsv, 2))
 
