@@ -117,6 +117,25 @@ def _ecc_refine(first: np.ndarray, second: np.ndarray, h: np.ndarray) -> np.ndar
     return refined / refined[2, 2]
 
 
+def _plausible(h: np.ndarray, shape: tuple[int, int]) -> bool:
+    """A beamsplitter rig's homography keeps the frame a convex quad of similar area."""
+    hh, ww = shape
+    box = np.float32([[0, 0], [ww - 1, 0], [ww - 1, hh - 1], [0, hh - 1]]).reshape(-1, 1, 2)
+    try:
+        q = cv2.perspectiveTransform(box, h).reshape(4, 2)
+    except cv2.error:
+        return False
+    if not np.all(np.isfinite(q)):
+        return False
+    area = abs(cv2.contourArea(q.astype(np.float32)))
+    return bool(cv2.isContourConvex(q.astype(np.float32)) and 0.5 < area / float(ww * hh) < 2.0)
+
+
+def _feature_image(gray: np.ndarray) -> np.ndarray:
+    # dark, low-contrast rigs (the paper's low-light dual captures) need contrast for ORB
+    return cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(gray)
+
+
 def estimate_homography(
     first: np.ndarray,
     second: np.ndarray,
@@ -126,6 +145,12 @@ def estimate_homography(
 ) -> AlignmentEstimate:
     """Register ``second`` onto ``first`` from the image content.
 
+    For each mirror hypothesis, two starting points are refined by ECC and scored by the
+    registration quality: ORB features matched with MAGSAC (on contrast-equalised images), and
+    the rig's nominal geometry (identity, or the bare mirror flip), which rescues dark,
+    low-texture pairs where features fail. Implausible homographies (a non-convex or much
+    shrunk/grown frame) are discarded; the best-scoring candidate wins.
+
     Parameters
     ----------
     first, second : (H, W) uint8 grey views of one dual-vision pair.
@@ -134,31 +159,43 @@ def estimate_homography(
     Raises
     ------
     ImarkerError
-        When neither hypothesis finds enough matching features (a textureless scene): calibrate
-        the rig once on a textured scene and pass the file with ``--rig``.
+        When no candidate registers the views (a textureless scene): calibrate the rig once on a
+        textured scene and pass the file with ``--rig``.
     """
     first = check_image(first, "first", color=False)
     second = check_image(second, "second", color=False)
     if mirrored not in ("auto", "yes", "no"):
         raise ImarkerError(f"mirrored must be 'auto', 'yes' or 'no', got {mirrored!r}")
     hypotheses = {"no": [False], "yes": [True], "auto": [False, True]}[mirrored]
-    best: AlignmentEstimate | None = None
+    f1 = _feature_image(first)
+    f2 = _feature_image(second)
+    featured: list[AlignmentEstimate] = []
+    nominal_cands: list[AlignmentEstimate] = []
     for flip in hypotheses:
-        src = cv2.flip(second, 1) if flip else second
-        h, inliers = _orb_homography(first, src, max_features)
-        if h is None or inliers < 12:
-            continue
-        if flip:
-            h = h @ mirror_matrix(second.shape[1])
-        if refine:
-            h = _ecc_refine(first, second, h)
-        q = registration_quality(first, second, h)
-        cand = AlignmentEstimate(h / h[2, 2], flip, inliers, q)
-        if best is None or cand.quality > best.quality:
-            best = cand
-    if best is None:
+        nominal = mirror_matrix(second.shape[1]) if flip else np.eye(3)
+        starts: list[tuple[np.ndarray, int]] = [(nominal, 0)]
+        src = cv2.flip(f2, 1) if flip else f2
+        h, inliers = _orb_homography(f1, src, max_features)
+        if h is not None and inliers >= 12:
+            starts.append((h @ nominal, inliers))
+        for h0, inliers in starts:
+            tries = [h0, _ecc_refine(first, second, h0)] if refine else [h0]
+            for h in tries:
+                if not _plausible(h, first.shape):
+                    continue
+                cand = AlignmentEstimate(h / h[2, 2], flip, inliers, registration_quality(first, second, h))
+                (featured if inliers else nominal_cands).append(cand)
+    # Feature-based registrations are the precise ones; the nominal geometry only wins when it
+    # registers clearly better (low-texture pairs where the features went wrong).
+    best_f = max(featured, key=lambda c: c.quality, default=None)
+    best_n = max(nominal_cands, key=lambda c: c.quality, default=None)
+    if best_f is not None and (best_n is None or best_f.quality >= best_n.quality - 0.01):
+        best = best_f
+    else:
+        best = best_n
+    if best is None or best.quality < 0.2:
         raise ImarkerError(
-            "could not register the two views (too few matching features); calibrate the rig on a "
+            "could not register the two views (no candidate aligned them); calibrate the rig on a "
             "textured scene with imarker calibrate rig and pass it with --rig"
         )
     return best
