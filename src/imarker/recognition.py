@@ -184,7 +184,12 @@ class MarkerDetector:
             if crop.shape[0] < 8 or crop.shape[1] < 8:
                 continue
             up = cv2.resize(crop, None, fx=_UPSCALE, fy=_UPSCALE, interpolation=cv2.INTER_LINEAR)
-            got, _ = self._raw(up, binary=source is image and self.binary_input)
+            binary = source is image and self.binary_input
+            got, _ = self._raw(up, binary=binary)
+            if not got and self.params.both_polarities:
+                # OpenCV's inverted-marker search misses low-contrast white-on-grey codes (an IR
+                # marker whose CSR border saturates against a bright board); the negative finds them
+                got, _ = self._raw(cv2.bitwise_not(up), binary=binary)
             for marker_id, c in got:
                 c = (c + 0.5) / _UPSCALE - 0.5 + np.array([x0, y0], dtype=np.float32)
                 out.append(self._make(image, marker_id, c, mirrored))
