@@ -53,12 +53,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", metavar="DIR", help="write report.md, frames.csv and summary.json here")
     add_pipeline_options(r)
     r.set_defaults(func=run_recorded)
-    p.set_defaults(func=_no_experiment, parser=p)
+    p.set_defaults(func=_no_experiment)
 
 
 def _no_experiment(args: argparse.Namespace) -> int:
-    args.parser.print_help()
-    return 2
+    from ..types import ImarkerError
+
+    raise ImarkerError(f"evaluate needs an EXPERIMENT: one of {', '.join(EXPERIMENTS)}, recorded (see imarker evaluate --help)")
 
 
 def run_experiment(args: argparse.Namespace) -> int:
