@@ -58,7 +58,7 @@ class _Progress:
 
 def _summary(result, intrinsics_known: bool) -> str:
     t = result.timings
-    times = f"{t.total:.1f} ms"
+    times = f"pipeline {t.total - t.acquisition:.1f} ms, acquisition {t.acquisition:.1f} ms"
     if result.skipped:
         return f"frame {result.index}: skipped ({result.skipped})"
     if not result.detections:
