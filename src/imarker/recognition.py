@@ -37,7 +37,7 @@ _RETRY_MAX_SIDE = 48.0
 
 
 def _quad_ok(c: np.ndarray, min_side: float) -> bool:
-    sides = np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)
+    sides = np.linalg.norm(c - c[[1, 2, 3, 0]], axis=1)
     if sides.mean() < min_side or sides.min() < 3.0:
         return False
     return bool(cv2.isContourConvex(c.reshape(-1, 1, 2).astype(np.float32)))
@@ -59,23 +59,22 @@ def deduplicate(detections: list[Detection]) -> list[Detection]:
 
 
 _RING_T = np.array([0.25, 0.5, 0.75])
+_NEXT = np.array([1, 2, 3, 0, 5, 6, 7, 4])
 
 
 def _border_is_bright(image: np.ndarray, corners: np.ndarray, cells: int) -> bool:
     """True when the marker's border cells are brighter than the quiet zone just outside."""
     c = corners.astype(np.float64)
     centre = c.mean(axis=0)
+    d = c - centre
+    # the middle of the border ring and a ring half a cell outside the marker: 3 samples per side
+    a = np.concatenate([centre + d * (1.0 - 1.0 / cells), centre + d * (1.0 + 0.5 / cells)])
+    pts = a[:, None, :] + (a[_NEXT] - a)[:, None, :] * _RING_T[None, :, None]
     h, w = image.shape[:2]
-
-    def ring_mean(scale: float) -> float:
-        poly = centre + (c - centre) * scale
-        a, b = poly, np.roll(poly, -1, axis=0)
-        pts = (a[:, None, :] + (b - a)[:, None, :] * _RING_T[None, :, None]).reshape(-1, 2)
-        xi = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
-        yi = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
-        return float(image[yi, xi].mean())
-
-    return ring_mean(1.0 - 1.0 / cells) > ring_mean(1.0 + 0.5 / cells)
+    xi = np.clip(np.rint(pts[..., 0]).astype(np.intp), 0, w - 1)
+    yi = np.clip(np.rint(pts[..., 1]).astype(np.intp), 0, h - 1)
+    vals = image[yi, xi].reshape(2, -1)
+    return bool(vals[0].mean() > vals[1].mean())
 
 
 class MarkerDetector:
@@ -156,22 +155,27 @@ class MarkerDetector:
     ) -> list[Detection]:
         """Decode small rejected candidates again from 3x-upscaled crops of the grey ``source``."""
         h, w = image.shape[:2]
+        if not rejected:
+            return []
+        rej = np.stack(rejected).astype(np.float32)  # (N, 4, 2)
+        sides = np.linalg.norm(rej - np.roll(rej, -1, axis=1), axis=2).mean(axis=1)
+        keep = (sides <= _RETRY_MAX_SIDE) & (sides >= 0.5 * self.params.min_side_px)
+        if found and keep.any():
+            centres = rej.mean(axis=1)
+            for d in found:
+                keep &= np.linalg.norm(centres - d.center, axis=1) >= d.side_px
         cands = []
-        for r in rejected:
-            side = float(np.mean(np.linalg.norm(r - np.roll(r, -1, axis=0), axis=1)))
-            if side > _RETRY_MAX_SIDE or side < 0.5 * self.params.min_side_px:
-                continue
-            centre = r.mean(axis=0)
-            if any(np.linalg.norm(d.center - centre) < d.side_px for d in found):
-                continue
+        for i in np.flatnonzero(keep)[np.argsort(-sides[keep])]:
+            r = rej[i]
             # a code has contrast inside its quad; flat blobs are not worth a retry
-            xi = np.clip(np.rint(r[:, 0]).astype(int), 0, w - 1)
-            yi = np.clip(np.rint(r[:, 1]).astype(int), 0, h - 1)
-            patch = source[yi.min() : yi.max() + 1, xi.min() : xi.max() + 1]
+            x0, y0 = np.clip(r.min(axis=0).astype(int), 0, [w - 1, h - 1])
+            x1, y1 = np.clip(r.max(axis=0).astype(int), 0, [w - 1, h - 1])
+            patch = source[y0 : y1 + 1, x0 : x1 + 1]
             if patch.size < 16 or float(patch.std()) < 8.0:
                 continue
-            cands.append((side, r))
-        cands.sort(key=lambda t: -t[0])
+            cands.append((float(sides[i]), r))
+            if len(cands) >= _MAX_RETRIES:
+                break
         out: list[Detection] = []
         for side, r in cands[:_MAX_RETRIES]:
             centre = r.mean(axis=0)

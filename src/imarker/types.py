@@ -234,7 +234,7 @@ class Detection:
     def side_px(self) -> float:
         """Mean side length of the quad, pixels."""
         c = np.asarray(self.corners, dtype=np.float64)
-        return float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+        return float(np.linalg.norm(c - c[[1, 2, 3, 0]], axis=1).mean())
 
     def to_dict(self) -> dict[str, Any]:
         return {
