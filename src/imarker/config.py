@@ -224,6 +224,10 @@ class PostprocessParams(_Model):
     adaptive_block_size: int = Field(31, description="adaptive threshold window, odd px >= 3")
     adaptive_c: float = Field(-5.0, description="adaptive threshold offset, grey levels")
     invert: bool = Field(False, description="invert the binary image (polarity is automatic anyway)")
+    despeckle: bool = Field(
+        True, description="open binary masks with a 3x3 kernel, removing sensor-noise specks (grey images are left alone)"
+    )
+    median_kernel: int = Field(0, description="median filter kernel (removes specks of both polarities), odd px; 0 = off")
     open_kernel: int = Field(0, description="morphological opening kernel, odd px; 0 = off")
     close_kernel: int = Field(0, description="morphological closing kernel, odd px; 0 = off")
     erode_kernel: int = Field(0, description="erosion kernel, odd px; 0 = off")
@@ -231,7 +235,7 @@ class PostprocessParams(_Model):
     blur_kernel: int = Field(0, description="Gaussian blur kernel, odd px; 0 = off")
     roi: RoiParams | None = Field(None, description="region of interest; None = whole frame")
 
-    @field_validator("open_kernel", "close_kernel", "erode_kernel", "blur_kernel")
+    @field_validator("median_kernel", "open_kernel", "close_kernel", "erode_kernel", "blur_kernel")
     @classmethod
     def _kernels(cls, v: int, info) -> int:
         return _odd_or_zero(info.field_name, v)

@@ -124,7 +124,7 @@ class Pipeline:
             result.skipped = out.skipped or "nothing to reveal"
             return result
         pp = self._config.postprocess
-        binary = postprocess(out.image, pp, self._revealer.default_threshold)
+        binary = postprocess(out.image, pp, self._revealer.default_threshold, input_binary=out.binary)
         method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
         is_binary = out.binary or method != "none"
         t3 = time.perf_counter()

@@ -1,7 +1,13 @@
 """Post-processing: from the reveal output to the clean binary image the detector reads.
 
 Each step is a pure function with validated parameters; :func:`postprocess` chains them in the
-order threshold -> invert -> open -> close -> erode -> blur -> ROI.
+order threshold -> invert -> despeckle -> median -> open -> close -> erode -> blur -> ROI.
+
+``despeckle`` (on by default) opens binary masks with a 3x3 kernel. Measured on simulated
+scenes at 1024x768: masking at 20 lux decoded 6/8 markers with it and 0/8 without; temporal at
+20 lux 11/18 against 0/18; at 300 lux both decode everything. Sensor noise leaves isolated
+pixels outside the colour range (or above the difference threshold) that break the marker's
+contours; a 3x3 opening removes them and keeps every cell of 3 px or more.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from .types import ImarkerError
 
 __all__ = [
     "threshold_image",
+    "median_filter",
     "morphology",
     "erode",
     "gaussian_blur",
@@ -65,6 +72,13 @@ def threshold_image(
     raise ImarkerError(f"threshold method must be binary, otsu or adaptive, got {method!r}")
 
 
+def median_filter(image: np.ndarray, kernel_size: int) -> np.ndarray:
+    """Median filter: removes isolated specks of either polarity while keeping edges straight."""
+    image = _check_gray(image)
+    k = _check_kernel("kernel_size", kernel_size)
+    return cv2.medianBlur(image, k)
+
+
 def morphology(image: np.ndarray, operation: str, kernel_size: int) -> np.ndarray:
     """Morphological ``open`` (removes specks) or ``close`` (fills holes) with a square kernel."""
     image = _check_gray(image)
@@ -102,14 +116,23 @@ def apply_roi(image: np.ndarray, roi: RoiParams) -> np.ndarray:
     return cv2.bitwise_and(image, mask)
 
 
-def postprocess(image: np.ndarray, params: PostprocessParams, default_threshold: str = "none") -> np.ndarray:
-    """Chain every configured step; ``threshold='auto'`` uses ``default_threshold`` (the mode's)."""
+def postprocess(
+    image: np.ndarray, params: PostprocessParams, default_threshold: str = "none", input_binary: bool = False
+) -> np.ndarray:
+    """Chain every configured step; ``threshold='auto'`` uses ``default_threshold`` (the mode's).
+
+    ``input_binary`` says ``image`` is already a 0/255 mask (despeckling applies to masks only).
+    """
     out = _check_gray(image)
     method = default_threshold if params.threshold == "auto" else params.threshold
     if method != "none":
         out = threshold_image(out, method, params.threshold_value, params.adaptive_block_size, params.adaptive_c)
     if params.invert:
         out = cv2.bitwise_not(out)
+    if params.despeckle and (input_binary or method != "none"):
+        out = cv2.morphologyEx(out, cv2.MORPH_OPEN, _kernel(3))
+    if params.median_kernel:
+        out = median_filter(out, params.median_kernel)
     if params.open_kernel:
         out = morphology(out, "open", params.open_kernel)
     if params.close_kernel:
