@@ -214,12 +214,19 @@ class MarkerDetector:
     def _refine(self, grey: np.ndarray, dets: list[Detection]) -> list[Detection]:
         out = []
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
+        h, w = grey.shape[:2]
         for d in dets:
             cell = d.side_px / self._cells
             half = int(min(10, max(2, round(0.5 * cell))))
-            c = d.corners.reshape(-1, 1, 2).astype(np.float32).copy()
-            cv2.cornerSubPix(grey, c, (half, half), (-1, -1), crit)
-            c = c.reshape(4, 2)
+            # refine inside a crop around the marker: a contiguous copy of a few hundred pixels
+            # instead of the whole frame (``grey`` may be a strided view such as the V of HSV)
+            m = half + 3
+            x0, y0 = (max(0, int(v) - m) for v in d.corners.min(axis=0))
+            x1, y1 = min(w, int(d.corners[:, 0].max()) + m + 1), min(h, int(d.corners[:, 1].max()) + m + 1)
+            crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
+            c = (d.corners - np.array([x0, y0], np.float32)).reshape(-1, 1, 2).astype(np.float32)
+            cv2.cornerSubPix(crop, c, (half, half), (-1, -1), crit)
+            c = c.reshape(4, 2) + np.array([x0, y0], np.float32)
             # keep the refinement only when it stayed near the detected corner
             if np.all(np.linalg.norm(c - d.corners, axis=1) <= 1.5 * half):
                 d = Detection(d.id, c, d.dictionary, mirrored=d.mirrored, inverted=d.inverted)

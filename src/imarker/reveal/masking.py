@@ -21,6 +21,8 @@ from .base import RevealOutput, check_image
 
 __all__ = ["hsv_in_range", "relative_lower_bound", "reveal_color", "ColorRevealer"]
 
+_REMEASURE = 8  # frames between measurements of the board's value
+
 
 def _check_bound(name: str, b) -> tuple[int, int, int]:
     if len(b) != 3:
@@ -93,7 +95,8 @@ def reveal_color(image: np.ndarray, lower, upper, value_ratio: float = 0.0) -> n
 
 
 class ColorRevealer:
-    """Stateless masking revealer holding validated :class:`MaskingParams`."""
+    """Masking revealer holding validated :class:`MaskingParams` (its only state: the board-value
+    measurement behind the relative V bound, refreshed every few frames)."""
 
     default_threshold = "none"
 
@@ -102,16 +105,26 @@ class ColorRevealer:
         lower, upper = self.params.bounds
         self._lower = _check_bound("hsv_lower", lower)
         self._upper = _check_bound("hsv_upper", upper)
+        self.reset()
 
     def preprocess(self, frame: Frame) -> np.ndarray:
         image = check_image(frame.image, "frame", color=True)
         return cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
 
     def process(self, hsv: np.ndarray) -> RevealOutput:
-        lower = relative_lower_bound(hsv, self._lower, self._upper, self.params.value_ratio)
+        # The board's brightness follows exposure, which changes slowly: re-measure every
+        # _REMEASURE frames (and whenever the frame size changes).
+        if self._count % _REMEASURE == 0 or self._bound_shape != hsv.shape:
+            self._lower_eff = relative_lower_bound(hsv, self._lower, self._upper, self.params.value_ratio)
+            self._bound_shape = hsv.shape
+        self._count += 1
+        lower = self._lower_eff
         inside = hsv_in_range(hsv, lower, self._upper)
         # The blocked CSR cells differ from the board mostly in value: refine corners there.
-        return RevealOutput(cv2.bitwise_not(inside), binary=True, refine=cv2.extractChannel(hsv, 2))
+        # (a strided view: only the pixels around detections are ever copied)
+        return RevealOutput(cv2.bitwise_not(inside), binary=True, refine=hsv[:, :, 2])
 
     def reset(self) -> None:
-        pass
+        self._count = 0
+        self._lower_eff = self._lower
+        self._bound_shape: tuple[int, ...] | None = None

@@ -256,7 +256,7 @@ class SpatialRevealer:
         self._h: np.ndarray | None = None if self.rig is None else self.rig.homography
         self._gain = 1.0 if self.rig is None else self.rig.gain_ratio
         self._quality0: float | None = None
-        self._maps: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._maps: tuple[np.ndarray, np.ndarray] | None = None  #: (homography, valid-region mask)
         self._count = 0
         self.estimates = 0  #: times the homography was estimated from the images
 
@@ -288,17 +288,14 @@ class SpatialRevealer:
         return g1, g2
 
     def _set_homography(self, h: np.ndarray, shape: tuple[int, int], second_shape: tuple[int, int]) -> None:
+        # warpPerspective with the matrix beats remap with precomputed maps here (measured at
+        # 1024x768, single thread: 1.3 ms against 2.6 ms for CV_16SC2 maps, 1.6 ms for float maps)
         self._h = h
         hh, ww = shape
-        inv = np.linalg.inv(h)
-        xs, ys = np.meshgrid(np.arange(ww, dtype=np.float32), np.arange(hh, dtype=np.float32))
-        pts = np.stack([xs, ys], axis=-1).reshape(-1, 1, 2)
-        src = cv2.perspectiveTransform(pts, inv).reshape(hh, ww, 2)
-        m1, m2 = cv2.convertMaps(src[..., 0], src[..., 1], cv2.CV_16SC2)
-        valid = (
-            (src[..., 0] >= 0) & (src[..., 0] <= second_shape[1] - 1) & (src[..., 1] >= 0) & (src[..., 1] <= second_shape[0] - 1)
+        valid = cv2.warpPerspective(
+            np.full(second_shape[:2], 255, np.uint8), h, (ww, hh), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
         )
-        self._maps = (m1, m2, (valid * 255).astype(np.uint8))
+        self._maps = (h, valid)
 
     def _estimate(self, g1: np.ndarray, g2_raw: np.ndarray, info: dict) -> None:
         est = estimate_homography(g1, g2_raw, self.params.mirrored, self.params.max_features)
@@ -315,17 +312,18 @@ class SpatialRevealer:
         if self._h is None:
             raw = g2 if abs(g_applied - 1.0) <= 0.005 else cv2.convertScaleAbs(g2, alpha=1.0 / g_applied)
             self._estimate(g1, raw, info)
-        elif self._maps is None or self._maps[0].shape[:2] != g1.shape:
+        elif self._maps is None or self._maps[1].shape[:2] != g1.shape:
             self._set_homography(self._h, g1.shape, g2.shape)
         assert self._maps is not None
-        m1, m2, valid = self._maps
-        aligned = cv2.remap(g2, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        size = (g1.shape[1], g1.shape[0])
+        h, valid = self._maps
+        aligned = cv2.warpPerspective(g2, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         self._count += 1
         if self._count == 1 or self._count % p.check_every == 0:
             self._check(g1, g2, aligned, valid, g_applied, info)
             if info.get("reestimated"):
-                m1, m2, valid = self._maps
-                aligned = cv2.remap(g2, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+                h, valid = self._maps
+                aligned = cv2.warpPerspective(g2, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         diff = cv2.absdiff(g1, aligned)
         cv2.bitwise_and(diff, valid, dst=diff)
         return RevealOutput(diff, info=info)

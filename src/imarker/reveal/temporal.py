@@ -62,8 +62,8 @@ def difference_signal(diff: np.ndarray) -> float:
 
 
 def _small(gray: np.ndarray) -> np.ndarray:
-    h, w = gray.shape
-    return cv2.resize(gray, (max(8, w // _DOWN), max(8, h // _DOWN)), interpolation=cv2.INTER_AREA).astype(np.float32)
+    # two Gaussian pyramid levels: a proper low-pass, and cheaper than INTER_AREA resizing
+    return cv2.pyrDown(cv2.pyrDown(gray)).astype(np.float32)
 
 
 @dataclass(frozen=True)
