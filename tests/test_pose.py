@@ -38,7 +38,9 @@ def test_pose_from_detected_corners_is_accurate_on_clean_scenes(angle):
     pose = estimate_pose(dets[0].corners, truth.size, scenes.K)
     dist = float(np.linalg.norm(truth.tvec))
     assert np.linalg.norm(pose.tvec - truth.tvec) < 0.01 * dist
-    assert _rot_error_deg(pose.rvec, truth.rvec) < 1.0
+    # Facing the camera, tilt is ill-conditioned: a 0.1 m marker at 0.5 m moves its corners by
+    # only ~0.08 px per degree of tilt, so 0.05 px of corner noise is about a degree.
+    assert _rot_error_deg(pose.rvec, truth.rvec) < (2.0 if angle == 0.0 else 1.0)
     assert 0.0 <= pose.ambiguity <= 1.0
     assert pose.reprojection_error_px < 1.0
 

@@ -19,6 +19,7 @@ What this adds around the detector, and why:
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -41,6 +42,89 @@ def _quad_ok(c: np.ndarray, min_side: float) -> bool:
     if sides.mean() < min_side or sides.min() < 3.0:
         return False
     return bool(cv2.isContourConvex(c.reshape(-1, 1, 2).astype(np.float32)))
+
+
+_EDGE_T = np.linspace(0.12, 0.88, 14)
+
+
+def refine_corners_by_edges(
+    grey: np.ndarray, corners: np.ndarray, cell_px: float, dark_inside: bool | None = None, clockwise: bool = True
+) -> np.ndarray | None:
+    """Corners as intersections of lines fitted to the marker's four outer edges.
+
+    Along each side, 14 points are moved to the strongest grey-level step of the expected sign
+    along the side's outward normal (dark border to bright quiet zone, or the reverse for an
+    inverted marker; within -0.5..+0.9 cell, sub-pixel by a parabola through the gradient peak),
+    a line is fitted to them (one round of outlier rejection), and adjacent lines are
+    intersected. Unlike a corner search this uses the whole edge and knows which edge it wants,
+    so a quad that a contour placed half a cell inside the border (OpenCV's contours do this on
+    fronto-parallel printed markers) is pulled back to the true outline, as AprilTag's quad
+    refinement does.
+
+    ``dark_inside=None`` decides the polarity from the image: the sign whose steps are stronger
+    along the four sides (the outline is the only full-length, full-contrast step there).
+
+    Returns the refined (4, 2) float32 corners, or None when an edge could not be found.
+    """
+    c = np.asarray(corners, dtype=np.float64)
+    offs = np.arange(-0.5 * cell_px, 0.9 * cell_px + 1e-9, 0.5)
+    if len(offs) < 5:
+        return None
+    profiles = []
+    for k in range(4):
+        a, b = c[k], c[(k + 1) % 4]
+        length = float(np.linalg.norm(b - a))
+        if length < 4:
+            return None
+        u = (b - a) / length
+        n = np.array([u[1], -u[0]]) if clockwise else np.array([-u[1], u[0]])  # outward normal
+        base = a[None, :] + _EDGE_T[:, None] * (b - a)[None, :]
+        pts = base[:, None, :] + offs[None, :, None] * n[None, None, :]  # (M, S, 2)
+        prof = cv2.remap(grey, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+        profiles.append((a, u, n, length, np.gradient(prof, axis=1)))
+    if dark_inside is None:
+        up = sum(float(np.median(gr.max(axis=1))) for *_, gr in profiles)
+        down = sum(float(np.median((-gr).max(axis=1))) for *_, gr in profiles)
+        dark_inside = up >= down
+    sign = 1.0 if dark_inside else -1.0
+    lines = []
+    for a, u, n, length, grad in profiles:
+        g = sign * grad
+        j = np.argmax(g[:, 1:-1], axis=1) + 1
+        rows = np.arange(len(j))
+        g0, g1, g2 = g[rows, j - 1], g[rows, j], g[rows, j + 1]
+        den = g0 - 2 * g1 + g2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(np.abs(den) > 1e-9, 0.5 * (g0 - g2) / den, 0.0)
+        strong = g1 > max(2.0, 0.3 * float(g1.max()))
+        if strong.sum() < 6:
+            return None
+        t = _EDGE_T[strong] * length
+        y = offs[j][strong] + np.clip(frac[strong], -0.5, 0.5) * 0.5
+        coef = np.polyfit(t, y, 1)
+        res = np.abs(np.polyval(coef, t) - y)
+        keep = res < max(0.5, 2.5 * float(np.median(res)))
+        if keep.sum() >= 5:
+            coef = np.polyfit(t[keep], y[keep], 1)
+        p0 = a + coef[1] * n
+        d = u + coef[0] * n
+        lines.append((p0, d / np.linalg.norm(d)))
+    out = np.empty((4, 2))
+    for k in range(4):
+        (p1, d1), (p2, d2) = lines[(k - 1) % 4], lines[k]
+        m = np.array([d1, -d2]).T
+        if abs(np.linalg.det(m)) < 1e-6:
+            return None
+        ts = np.linalg.solve(m, p2 - p1)
+        out[k] = p1 + ts[0] * d1
+    return out.astype(np.float32)
+
+
+def _flip_x(corners: np.ndarray, width: int) -> np.ndarray:
+    c = np.array(corners, dtype=np.float32)
+    c[:, 0] = (width - 1) - c[:, 0]
+    return c
 
 
 def deduplicate(detections: list[Detection]) -> list[Detection]:
@@ -217,6 +301,30 @@ class MarkerDetector:
             dets += self._retry_small(image, source, rejected, dets, mirrored)
         return dets
 
+    def _relocalize(self, grey: np.ndarray, dets: list[Detection]) -> list[Detection]:
+        """Corners found on a filtered image, re-found by the grey detector on the raw image.
+
+        A contour on a median-filtered frame can sit a few pixels inside a low-contrast marker
+        (measured on simulated UV frames: up to 4 px on a 40 px marker), too far for a local
+        sub-pixel search; decoding a crop of the raw frame around each marker puts the corners
+        back within a pixel.
+        """
+        h, w = grey.shape[:2]
+        out = []
+        for d in dets:
+            m = d.side_px / self._cells * 1.5 + 4
+            x0, y0 = (max(0, int(v - m)) for v in d.corners.min(axis=0))
+            x1, y1 = min(w, int(d.corners[:, 0].max() + m) + 1), min(h, int(d.corners[:, 1].max() + m) + 1)
+            crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
+            got, _ = self._raw(crop, binary=False)
+            offset = np.array([x0, y0], np.float32)
+            same = [c + offset for i, c in got if i == d.id]
+            best = min(same, key=lambda c: float(np.abs(c - d.corners).max()), default=None)
+            if best is not None and float(np.abs(best - d.corners).max()) < 0.5 * d.side_px:
+                d = Detection(d.id, np.ascontiguousarray(best, dtype=np.float32), d.dictionary, mirrored=d.mirrored, inverted=d.inverted)
+            out.append(d)
+        return out
+
     def _refine(self, grey: np.ndarray, dets: list[Detection]) -> list[Detection]:
         out = []
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
@@ -226,15 +334,20 @@ class MarkerDetector:
             half = int(min(10, max(2, round(0.5 * cell))))
             # refine inside a crop around the marker: a contiguous copy of a few hundred pixels
             # instead of the whole frame (``grey`` may be a strided view such as the V of HSV)
-            m = half + 3
+            m = int(cell) + 6
             x0, y0 = (max(0, int(v) - m) for v in d.corners.min(axis=0))
             x1, y1 = min(w, int(d.corners[:, 0].max()) + m + 1), min(h, int(d.corners[:, 1].max()) + m + 1)
             crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
-            c = (d.corners - np.array([x0, y0], np.float32)).reshape(-1, 1, 2).astype(np.float32)
-            cv2.cornerSubPix(crop, c, (half, half), (-1, -1), crit)
-            c = c.reshape(4, 2) + np.array([x0, y0], np.float32)
+            offset = np.array([x0, y0], np.float32)
+            c = (d.corners - offset).reshape(-1, 1, 2).astype(np.float32)
+            edged = refine_corners_by_edges(crop, c.reshape(4, 2), cell, clockwise=not d.mirrored)
+            if edged is not None and float(np.abs(edged - c.reshape(4, 2)).max()) <= max(1.5, 1.2 * cell):
+                c = edged.reshape(-1, 1, 2)
+            else:
+                cv2.cornerSubPix(crop, c, (half, half), (-1, -1), crit)
+            c = c.reshape(4, 2) + offset
             # keep the refinement only when it stayed near the detected corner
-            if np.all(np.linalg.norm(c - d.corners, axis=1) <= 1.5 * half):
+            if np.all(np.linalg.norm(c - d.corners, axis=1) <= max(1.5 * half, 1.3 * cell)) and _quad_ok(c, 1.0):
                 d = Detection(d.id, c, d.dictionary, mirrored=d.mirrored, inverted=d.inverted)
             out.append(d)
         return out
@@ -278,13 +391,13 @@ class MarkerDetector:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
             shape = getattr(image, "shape", None)
             raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
+        w = image.shape[1]
+        flipped = cv2.flip(image, 1) if self.marker.allow_mirrored else image
         grey = image if refine_image is None else refine_image
         if grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:
             raise ImarkerError(f"refine_image must be (H, W) uint8 like image {image.shape}, got {grey.shape} {grey.dtype}")
         dets = self._detect_once(image, grey, mirrored=False)
         if self.marker.allow_mirrored:
-            w = image.shape[1]
-            flipped = cv2.flip(image, 1)
             flipped_grey = flipped if grey is image else cv2.flip(grey, 1)
             for d in self._detect_once(flipped, flipped_grey, mirrored=True):
                 c = d.corners.copy()
@@ -293,8 +406,15 @@ class MarkerDetector:
         dets = deduplicate([d for d in dets if self._accept(d.id, d.corners)])
         if self.marker.allow_mirrored:
             dets = self._resolve_mirror_twins(dets)
+        if dets and grey is not image and not self.binary_input:
+            dets = self._relocalize(grey, dets)
         if dets and self.params.corner_refinement == "subpix":
             dets = self._refine(grey, dets)
+            # polarity from the final outline (a contour a half cell inside the border misleads it)
+            dets = [
+                replace(d, inverted=_border_is_bright(flipped if d.mirrored else image, _flip_x(d.corners, w) if d.mirrored else d.corners, self._cells))
+                for d in dets
+            ]
         return dets
 
 
