@@ -60,12 +60,6 @@ def test_printed_reaches_farther_than_imarker_of_same_size(quick):
     assert rng[("printed-7cm", 0)] > rng[("printed-7cm", 60)]
 
 
-@pytest.mark.xfail(
-    reason="IR iMarker at 1 m in front of a grid background: thresholding misses the marker for some background "
-    "seeds (e.g. Condition('imarker-ir', {width: 512, height: 384, distance: 1.0, size: 0.06, lux: 15, "
-    "background: 'grid', exposure_ms: 8}, 4, seed=1000)); reported to the core owner",
-    strict=False,
-)
 def test_ir_imarker_detected_at_15_lux(quick):
     results, _, _ = quick
     rows = {(r["marker"], r["lux"]): r for r in _rows(results, "low-light", "low_light")}

@@ -255,17 +255,22 @@ class MarkerDetector:
             for d in found:
                 keep &= np.linalg.norm(centres - d.center, axis=1) >= d.side_px
         cands = []
-        for i in np.flatnonzero(keep)[np.argsort(-sides[keep])]:
+        for i in np.flatnonzero(keep):
             r = rej[i]
-            # a code has contrast inside its quad; flat blobs are not worth a retry
-            x0, y0 = np.clip(r.min(axis=0).astype(int), 0, [w - 1, h - 1])
-            x1, y1 = np.clip(r.max(axis=0).astype(int), 0, [w - 1, h - 1])
+            # A code has contrast inside its quad (its cells); a grid or net cell, a blob or a
+            # window pane is flat inside. Rank by the grey-level spread of the quad's inner half.
+            centre = r.mean(axis=0)
+            inner = centre + (r - centre) * 0.6
+            x0, y0 = np.clip(np.floor(inner.min(axis=0)).astype(int), 0, [w - 1, h - 1])
+            x1, y1 = np.clip(np.ceil(inner.max(axis=0)).astype(int), 0, [w - 1, h - 1])
             patch = source[y0 : y1 + 1, x0 : x1 + 1]
-            if patch.size < 16 or float(patch.std()) < 8.0:
+            if patch.size < 9:
                 continue
-            cands.append((float(sides[i]), r))
-            if len(cands) >= _MAX_RETRIES:
-                break
+            spread = float(patch.std())
+            if spread >= 8.0:
+                cands.append((spread, float(sides[i]), r))
+        cands.sort(key=lambda t: -t[0])
+        cands = [(side, r) for _, side, r in cands]
         out: list[Detection] = []
         for side, r in cands[:_MAX_RETRIES]:
             centre = r.mean(axis=0)
