@@ -59,65 +59,75 @@ def refine_corners_by_edges(
     intersected. Unlike a corner search this uses the whole edge and knows which edge it wants,
     so a quad that a contour placed half a cell inside the border (OpenCV's contours do this on
     fronto-parallel printed markers) is pulled back to the true outline, as AprilTag's quad
-    refinement does.
-
-    ``dark_inside=None`` decides the polarity from the image: the sign whose steps are stronger
-    along the four sides (the outline is the only full-length, full-contrast step there).
+    refinement does. ``dark_inside=None`` decides the polarity from the image: the sign whose
+    steps are stronger along the four sides (the outline is the only full-length step there).
 
     Returns the refined (4, 2) float32 corners, or None when an edge could not be found.
     """
-    c = np.asarray(corners, dtype=np.float64)
+    c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
     offs = np.arange(-0.5 * cell_px, 0.9 * cell_px + 1e-9, 0.5)
-    if len(offs) < 5:
+    ns = len(offs)
+    if ns < 5:
         return None
-    profiles = []
-    for k in range(4):
-        a, b = c[k], c[(k + 1) % 4]
-        length = float(np.linalg.norm(b - a))
-        if length < 4:
-            return None
-        u = (b - a) / length
-        n = np.array([u[1], -u[0]]) if clockwise else np.array([-u[1], u[0]])  # outward normal
-        base = a[None, :] + _EDGE_T[:, None] * (b - a)[None, :]
-        pts = base[:, None, :] + offs[None, :, None] * n[None, None, :]  # (M, S, 2)
-        prof = cv2.remap(grey, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-        profiles.append((a, u, n, length, np.gradient(prof, axis=1)))
+    a, b = c, c[[1, 2, 3, 0]]
+    length = np.linalg.norm(b - a, axis=1)
+    if length.min() < 4:
+        return None
+    u = (b - a) / length[:, None]
+    n = np.stack([u[:, 1], -u[:, 0]], axis=1) if clockwise else np.stack([-u[:, 1], u[:, 0]], axis=1)
+    base = a[:, None, :] + _EDGE_T[None, :, None] * (b - a)[:, None, :]  # (4, M, 2)
+    pts = base[:, :, None, :] + offs[None, None, :, None] * n[:, None, None, :]  # (4, M, S, 2)
+    m = len(_EDGE_T)
+    maps = pts.reshape(4 * m, ns, 2).astype(np.float32)
+    prof = cv2.remap(grey, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    prof = prof.reshape(4, m, ns).astype(np.float32)
+    grad = np.empty_like(prof)
+    grad[..., 1:-1] = 0.5 * (prof[..., 2:] - prof[..., :-2])
+    grad[..., 0] = grad[..., -1] = 0.0
     if dark_inside is None:
-        up = sum(float(np.median(gr.max(axis=1))) for *_, gr in profiles)
-        down = sum(float(np.median((-gr).max(axis=1))) for *_, gr in profiles)
+        up = float(grad.max(axis=2).sum())
+        down = float((-grad).max(axis=2).sum())
         dark_inside = up >= down
-    sign = 1.0 if dark_inside else -1.0
-    lines = []
-    for a, u, n, length, grad in profiles:
-        g = sign * grad
-        j = np.argmax(g[:, 1:-1], axis=1) + 1
-        rows = np.arange(len(j))
-        g0, g1, g2 = g[rows, j - 1], g[rows, j], g[rows, j + 1]
-        den = g0 - 2 * g1 + g2
-        with np.errstate(divide="ignore", invalid="ignore"):
-            frac = np.where(np.abs(den) > 1e-9, 0.5 * (g0 - g2) / den, 0.0)
-        strong = g1 > max(2.0, 0.3 * float(g1.max()))
-        if strong.sum() < 6:
-            return None
-        t = _EDGE_T[strong] * length
-        y = offs[j][strong] + np.clip(frac[strong], -0.5, 0.5) * 0.5
-        coef = np.polyfit(t, y, 1)
-        res = np.abs(np.polyval(coef, t) - y)
-        keep = res < max(0.5, 2.5 * float(np.median(res)))
-        if keep.sum() >= 5:
-            coef = np.polyfit(t[keep], y[keep], 1)
-        p0 = a + coef[1] * n
-        d = u + coef[0] * n
-        lines.append((p0, d / np.linalg.norm(d)))
+    g = grad if dark_inside else -grad
+    j = np.clip(np.argmax(g[..., 1:-1], axis=2) + 1, 1, ns - 2)  # (4, M)
+    g0 = np.take_along_axis(g, (j - 1)[..., None], 2)[..., 0]
+    g1 = np.take_along_axis(g, j[..., None], 2)[..., 0]
+    g2 = np.take_along_axis(g, (j + 1)[..., None], 2)[..., 0]
+    den = g0 - 2 * g1 + g2
+    safe = np.where(np.abs(den) > 1e-6, den, 1.0)
+    frac = np.where(np.abs(den) > 1e-6, 0.5 * (g0 - g2) / safe, 0.0)
+    y = offs[j] + np.clip(frac, -0.5, 0.5) * 0.5  # edge offset along the normal, (4, M)
+    wgt = (g1 > np.maximum(2.0, 0.3 * g1.max(axis=1, keepdims=True))).astype(np.float64)
+    if (wgt.sum(axis=1) < 6).any():
+        return None
+    t = _EDGE_T[None, :] * length[:, None]  # (4, M) position along each side, px
+
+    def fit(wt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        sw = wt.sum(1)
+        st, sy = (wt * t).sum(1), (wt * y).sum(1)
+        stt, sty = (wt * t * t).sum(1), (wt * t * y).sum(1)
+        det = sw * stt - st * st
+        slope = np.where(np.abs(det) > 1e-9, (sw * sty - st * sy) / np.where(np.abs(det) > 1e-9, det, 1.0), 0.0)
+        return slope, (sy - slope * st) / sw
+
+    slope, icpt = fit(wgt)
+    res = np.abs(slope[:, None] * t + icpt[:, None] - y)
+    mean_res = (res * wgt).sum(axis=1) / wgt.sum(axis=1)
+    keep = wgt * (res < np.maximum(0.5, 2.5 * mean_res)[:, None])
+    if (keep.sum(axis=1) >= 5).all():
+        slope, icpt = fit(keep)
+    p0 = a + icpt[:, None] * n  # a point on each fitted line
+    d = u + slope[:, None] * n
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
     out = np.empty((4, 2))
     for k in range(4):
-        (p1, d1), (p2, d2) = lines[(k - 1) % 4], lines[k]
-        m = np.array([d1, -d2]).T
-        if abs(np.linalg.det(m)) < 1e-6:
+        p1, d1, p2, d2 = p0[k - 1], d[k - 1], p0[k], d[k]
+        det = d1[0] * (-d2[1]) - (-d2[0]) * d1[1]
+        if abs(det) < 1e-6:
             return None
-        ts = np.linalg.solve(m, p2 - p1)
-        out[k] = p1 + ts[0] * d1
+        rx, ry = p2 - p1
+        s1 = (rx * (-d2[1]) - (-d2[0]) * ry) / det
+        out[k] = p1 + s1 * d1
     return out.astype(np.float32)
 
 
@@ -248,8 +258,13 @@ class MarkerDetector:
         if not rejected:
             return []
         rej = np.stack(rejected).astype(np.float32)  # (N, 4, 2)
-        sides = np.linalg.norm(rej - np.roll(rej, -1, axis=1), axis=2).mean(axis=1)
-        keep = (sides <= _RETRY_MAX_SIDE) & (sides >= 0.5 * self.params.min_side_px)
+        all_sides = np.linalg.norm(rej - np.roll(rej, -1, axis=1), axis=2)
+        sides = all_sides.mean(axis=1)
+        # small markers, and markers foreshortened at steep viewing angles (a short side)
+        short, long_ = all_sides.min(axis=1), all_sides.max(axis=1)
+        small = sides <= _RETRY_MAX_SIDE
+        steep = (short <= _RETRY_MAX_SIDE) & (long_ >= 2.0 * short) & (long_ <= 3 * _RETRY_MAX_SIDE)
+        keep = (small | steep) & (sides >= 0.5 * self.params.min_side_px)
         if found and keep.any():
             centres = rej.mean(axis=1)
             for d in found:
@@ -268,21 +283,22 @@ class MarkerDetector:
                 continue
             spread = float(patch.std())
             if spread >= 8.0:
-                cands.append((spread, float(sides[i]), r))
+                cands.append((spread, float(all_sides[i].min()), r))
         cands.sort(key=lambda t: -t[0])
-        cands = [(side, r) for _, side, r in cands]
         out: list[Detection] = []
-        for side, r in cands[:_MAX_RETRIES]:
+        for _, short, r in cands[:_MAX_RETRIES]:
             centre = r.mean(axis=0)
             if any(np.linalg.norm(d.center - centre) < d.side_px for d in out):
                 continue
-            m = side * 0.75 + 4
+            # upscale until the short side is ~75 px (at most 3x): enough pixels per cell to decode
+            scale = float(np.clip(75.0 / max(short, 1.0), 1.5, _UPSCALE))
+            m = short * 0.75 + 4
             x0, y0 = int(max(0, r[:, 0].min() - m)), int(max(0, r[:, 1].min() - m))
             x1, y1 = int(min(w, r[:, 0].max() + m + 1)), int(min(h, r[:, 1].max() + m + 1))
             crop = source[y0:y1, x0:x1]
             if crop.shape[0] < 8 or crop.shape[1] < 8:
                 continue
-            up = cv2.resize(crop, None, fx=_UPSCALE, fy=_UPSCALE, interpolation=cv2.INTER_LINEAR)
+            up = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
             binary = source is image and self.binary_input
             got, _ = self._raw(up, binary=binary)
             if not got and self.params.both_polarities:
@@ -290,13 +306,14 @@ class MarkerDetector:
                 # marker whose CSR border saturates against a bright board); the negative finds them
                 got, _ = self._raw(cv2.bitwise_not(up), binary=binary)
             for marker_id, c in got:
-                c = (c + 0.5) / _UPSCALE - 0.5 + np.array([x0, y0], dtype=np.float32)
+                c = (c + 0.5) * (np.array(crop.shape[1::-1], np.float32) / np.array(up.shape[1::-1], np.float32)) - 0.5 + np.array([x0, y0], dtype=np.float32)
                 out.append(self._make(image, marker_id, c, mirrored))
         return out
 
     def _make(self, image: np.ndarray, marker_id: int, corners: np.ndarray, mirrored: bool) -> Detection:
         corners = np.ascontiguousarray(corners, dtype=np.float32)
-        inverted = _border_is_bright(image, corners, self._cells)
+        # with sub-pixel refinement the polarity is measured once, on the final outline
+        inverted = False if self.params.corner_refinement == "subpix" else _border_is_bright(image, corners, self._cells)
         return Detection(marker_id, corners, self.marker.dictionary, mirrored=mirrored, inverted=inverted)
 
     def _detect_once(self, image: np.ndarray, source: np.ndarray, mirrored: bool) -> list[Detection]:
@@ -305,30 +322,6 @@ class MarkerDetector:
         if self.params.upscale == "auto":
             dets += self._retry_small(image, source, rejected, dets, mirrored)
         return dets
-
-    def _relocalize(self, grey: np.ndarray, dets: list[Detection]) -> list[Detection]:
-        """Corners found on a filtered image, re-found by the grey detector on the raw image.
-
-        A contour on a median-filtered frame can sit a few pixels inside a low-contrast marker
-        (measured on simulated UV frames: up to 4 px on a 40 px marker), too far for a local
-        sub-pixel search; decoding a crop of the raw frame around each marker puts the corners
-        back within a pixel.
-        """
-        h, w = grey.shape[:2]
-        out = []
-        for d in dets:
-            m = d.side_px / self._cells * 1.5 + 4
-            x0, y0 = (max(0, int(v - m)) for v in d.corners.min(axis=0))
-            x1, y1 = min(w, int(d.corners[:, 0].max() + m) + 1), min(h, int(d.corners[:, 1].max() + m) + 1)
-            crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
-            got, _ = self._raw(crop, binary=False)
-            offset = np.array([x0, y0], np.float32)
-            same = [c + offset for i, c in got if i == d.id]
-            best = min(same, key=lambda c: float(np.abs(c - d.corners).max()), default=None)
-            if best is not None and float(np.abs(best - d.corners).max()) < 0.5 * d.side_px:
-                d = Detection(d.id, np.ascontiguousarray(best, dtype=np.float32), d.dictionary, mirrored=d.mirrored, inverted=d.inverted)
-            out.append(d)
-        return out
 
     def _refine(self, grey: np.ndarray, dets: list[Detection]) -> list[Detection]:
         out = []
@@ -411,8 +404,6 @@ class MarkerDetector:
         dets = deduplicate([d for d in dets if self._accept(d.id, d.corners)])
         if self.marker.allow_mirrored:
             dets = self._resolve_mirror_twins(dets)
-        if dets and grey is not image and not self.binary_input:
-            dets = self._relocalize(grey, dets)
         if dets and self.params.corner_refinement == "subpix":
             dets = self._refine(grey, dets)
             # polarity from the final outline (a contour a half cell inside the border misleads it)
