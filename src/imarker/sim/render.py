@@ -766,6 +766,11 @@ class _Renderer:
 
     # -- sensor -------------------------------------------------------------------------------
     def _blur(self, lin: np.ndarray, t_frames: float) -> np.ndarray:
+        shape = lin.shape  # OpenCV drops a single trailing channel: restore it after filtering
+        lin = self._blur2d(lin, t_frames)
+        return lin.reshape(shape)
+
+    def _blur2d(self, lin: np.ndarray, t_frames: float) -> np.ndarray:
         sc = self.scene
         if sc.setup.motion_px > 0 and sc.motion_blur:
             r0 = self.rotation_at(t_frames)
