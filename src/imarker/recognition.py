@@ -7,10 +7,13 @@ What this adds around the detector, and why:
   which it was.
 - Mirror-image markers (seen from behind glass) are decoded on request by detecting on the
   flipped image; the corners are mapped back and keep the marker's own order.
-- Small markers (down to ~40 px across in noisy masks, ~16 px in grey frames) are retried:
-  rejected candidates with a short side and some contrast are cropped from the grey refine
-  image (raw frame, V channel or difference image), upscaled 3x and decoded again with
-  multi-window thresholding.
+- Small markers (down to ~40 px across in noisy masks, ~16 px in grey frames) and markers
+  foreshortened at steep viewing angles are retried: rejected candidates with a short side and
+  contrast inside are cropped from the grey refine image (raw frame, V channel or difference
+  image), upscaled up to 3x and decoded again with multi-window thresholding, in both polarities.
+- Corners are refined on the grey image by fitting lines to the four outer edges (with the
+  marker's polarity measured along them): OpenCV's contour sits up to half a cell inside
+  fronto-parallel or blurred markers, which a local corner search cannot undo.
 - Degenerate decodes are dropped: codes without 2-D structure (ARUCO_ORIGINAL 0/341/682/1023,
   what blobs decode as), non-convex or tiny quads. The same marker found twice (two polarities,
   two scales) is reported once.
@@ -28,7 +31,7 @@ from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
 from .types import Detection, ImarkerError
 
-__all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
+__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges"]
 
 _log = logging.getLogger("imarker")
 _UPSCALE = 3
