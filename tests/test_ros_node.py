@@ -320,17 +320,22 @@ def test_console_script_passes_ros_args_and_params_file_untouched(ros, tmp_path)
         poses = ros.listen("/sub_imarker/poses", PoseArray)
         pub_img, pub_info = ros.publisher("/cam/image", Image), ros.publisher("camera_info", CameraInfo)
         ros.connect(timeout=20.0)
-        end = time.monotonic() + 10.0
-        while not poses and time.monotonic() < end:  # camera_info and image race in the node: repeat
-            pub_info.publish(info_msg())
+        # the subprocess needs a few seconds to import rclpy and start (longer on a loaded machine)
+        end = time.monotonic() + 40.0
+        while not any(p.poses for p in poses) and time.monotonic() < end and proc.poll() is None:
+            pub_info.publish(info_msg())  # camera_info and image race in the node: repeat
             ros.spin_until(lambda: False, timeout=0.1)
             pub_img.publish(image_msg(img, 7.0))
             ros.spin_until(lambda: any(p.poses for p in poses), timeout=0.5)
         found = [p for p in poses if p.poses]
-        assert found, "no pose from the subprocess node"
+        if not found:
+            proc.send_signal(signal.SIGINT)
+            out, _ = proc.communicate(timeout=10)
+            pytest.fail(f"no pose from the subprocess node (exit {proc.returncode}); its output:\n{out}")
         assert found[0].poses[0].position.z == pytest.approx(2 * truth.tvec[2], rel=0.03)  # 0.14 m = 2 x 0.07 m
     finally:
-        proc.send_signal(signal.SIGINT)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=10)
     assert proc.returncode == 0, out
     assert "mode printed" in out and "/cam/image" in out
