@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import csv
 
-import numpy as np
 import pytest
 
 from imarker.cli.main import main
 from imarker.evaluation.experiments import Condition, range_search, RangeJob, run_named, score_condition
-from imarker.evaluation.report import ExperimentResult, markdown_table, write_csv, write_report
+from imarker.evaluation.report import markdown_table, write_csv, write_report
 from imarker.types import ImarkerError
 
 

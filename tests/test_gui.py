@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from imarker.cli.common import open_sources
-from imarker.config import PipelineConfig, flatten_config, with_overrides
+from imarker.config import PipelineConfig, flatten_config
 from imarker.gui import control_specs, hsv_range_from_pixels, mode_sections, safe_file_name
 from imarker.gui.controls import path_keys
 from imarker.gui.eyedropper import pixel_box

@@ -18,7 +18,6 @@ from imarker.sim import (
     camouflage_delta_e,
     delta_e_2000,
     make_scene,
-    marker_corners,
     render_frame,
     render_labels,
     render_pair,

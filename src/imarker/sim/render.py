@@ -21,9 +21,8 @@ Pipeline for one view of one frame (all in float32, band axis last):
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Iterator
 
@@ -34,7 +33,7 @@ from ..dictionaries import get_dictionary
 from ..types import CameraIntrinsics, ImarkerError, Polarization
 from . import optics
 from .optics import Analyzer
-from .scene import Background, BoardSpec, CameraSpec, MarkerSpec, Scene
+from .scene import Background, BoardSpec, MarkerSpec, Scene
 
 __all__ = [
     "MarkerTruth",
@@ -564,7 +563,6 @@ class _Renderer:
     # -- radiance -----------------------------------------------------------------------------
     def _torch_maps(self, rot: np.ndarray, boards: list[tuple[BoardSpec, np.ndarray, np.ndarray, np.ndarray]]):
         """(profile, lambert) canvas maps: beam profile, and profile * cos(incidence) / d^2."""
-        key = ("torch", tuple(np.round(rot, 9).reshape(-1)))
         kinv = np.linalg.inv(self.kc)
         xs, ys = np.meshgrid(np.arange(self.cw, dtype=np.float32), np.arange(self.ch, dtype=np.float32))
         rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ kinv.T.astype(np.float32)
@@ -1046,7 +1044,6 @@ def render_planar(
     k = intrinsics.matrix
     dist = intrinsics.distortion
     has_d = bool(dist.size and np.any(dist != 0))
-    pad = 0
     ox = oy = 0.0
     cw, chh = w, h
     if has_d:

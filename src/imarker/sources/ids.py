@@ -25,8 +25,8 @@ from typing import Any, Iterator
 import numpy as np
 
 from ..types import Frame, ImarkerError
-from .base import Source, missing_extra, parse_options
-from .uvc import parse_bool, split_device
+from .base import Source, missing_extra
+from .uvc import device_options, parse_bool, threaded_if
 
 __all__ = ["IdsSettings", "IdsSource", "open_ids_source", "import_ids_peak"]
 
@@ -243,14 +243,8 @@ _OPTIONS = {
 
 def open_ids_source(rest: str, options: dict[str, Any], driver: SimpleNamespace | None = None) -> Source:
     """Open ``ids:[SERIAL][,key=value...]`` (see the module docstring)."""
-    serial, opt_text = split_device(rest)
-    opts = parse_options(opt_text, _OPTIONS, "ids")
+    serial, opts = device_options("ids", rest, _OPTIONS)
     if options:
         raise ImarkerError(f"option(s) {', '.join(options)} do not apply to ids:; valid keys: {', '.join(_OPTIONS)}")
     settings = IdsSettings(serial=serial, **opts)
-    src = IdsSource(settings, driver=driver)
-    if settings.threaded:
-        from .capture import ThreadedCapture
-
-        return ThreadedCapture(src, queue_size=settings.queue)
-    return src
+    return threaded_if(IdsSource(settings, driver=driver), settings.threaded, settings.queue)

@@ -21,8 +21,8 @@ from typing import Any, Iterator
 import numpy as np
 
 from ..types import CameraIntrinsics, Frame, ImarkerError
-from .base import Source, missing_extra, parse_options
-from .uvc import parse_bool, split_device
+from .base import Source, missing_extra
+from .uvc import device_options, parse_bool, threaded_if
 
 __all__ = ["RealSenseSettings", "RealSenseSource", "open_realsense_source", "import_pyrealsense2"]
 
@@ -164,14 +164,8 @@ _OPTIONS = {
 
 def open_realsense_source(rest: str, options: dict[str, Any], rs: Any = None) -> Source:
     """Open ``realsense:[SERIAL][,key=value...]`` (see the module docstring)."""
-    serial, opt_text = split_device(rest)
-    opts = parse_options(opt_text, _OPTIONS, "realsense")
+    serial, opts = device_options("realsense", rest, _OPTIONS)
     if options:
         raise ImarkerError(f"option(s) {', '.join(options)} do not apply to realsense:; valid keys: {', '.join(_OPTIONS)}")
     settings = RealSenseSettings(serial=serial, **opts)
-    src = RealSenseSource(settings, rs=rs)
-    if settings.threaded:
-        from .capture import ThreadedCapture
-
-        return ThreadedCapture(src, queue_size=settings.queue)
-    return src
+    return threaded_if(RealSenseSource(settings, rs=rs), settings.threaded, settings.queue)

@@ -335,14 +335,28 @@ def split_device(rest: str) -> tuple[str, str]:
     return head.strip(), tail
 
 
+def device_options(scheme: str, rest: str, table: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """``DEVICE,key=value,...`` of a camera URI -> (device text, converted options)."""
+    device, opt_text = split_device(rest)
+    return device, parse_options(opt_text, table, scheme)
+
+
+def threaded_if(src: Source, threaded: bool, queue: int) -> Source:
+    """``src`` behind a bounded-queue capture thread when ``threaded``."""
+    if not threaded:
+        return src
+    from .capture import ThreadedCapture
+
+    return ThreadedCapture(src, queue_size=queue)
+
+
 def open_uvc_source(rest: str, options: dict[str, Any], device_factory: DeviceFactory = VideoCaptureDevice) -> Source:
     """Open ``uvc:DEVICE,key=value,...`` (see the module docstring for the keys).
 
     Returns a :class:`UvcSource`, wrapped in a :class:`~imarker.sources.capture.ThreadedCapture`
     for cameras unless ``threaded=0``.
     """
-    device_text, opt_text = split_device(rest)
-    opts = parse_options(opt_text, _OPTIONS, "uvc")
+    device_text, opts = device_options("uvc", rest, _OPTIONS)
     for key, value in options.items():
         if key not in _OPTIONS:
             raise ImarkerError(f"option {key!r} does not apply to uvc: cameras; valid keys: {', '.join(_OPTIONS)}")
@@ -351,8 +365,4 @@ def open_uvc_source(rest: str, options: dict[str, Any], device_factory: DeviceFa
     settings = UvcSettings(device=device, **opts)
     src = UvcSource(settings, device_factory=device_factory)
     threaded = settings.is_device if settings.threaded is None else settings.threaded
-    if threaded:
-        from .capture import ThreadedCapture
-
-        return ThreadedCapture(src, queue_size=settings.queue)
-    return src
+    return threaded_if(src, threaded, settings.queue)
