@@ -126,3 +126,16 @@ def test_truth_from_meta_accepts_mappings_and_nested_poses():
         truth_from_meta({"truth": [{"id": 1}]})
     with pytest.raises(ImarkerError, match=r"shape \(4, 2\)"):
         TruthMarker(1, np.zeros((3, 2)))
+
+
+def test_detection_errors_report_corner_and_pose_errors_of_a_match():
+    from imarker.evaluation.metrics import TruthMarker, detection_errors
+    from imarker.types import Detection, Pose
+
+    corners = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], np.float32)
+    truth = TruthMarker(3, corners, np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.07)
+    no_pose = detection_errors(Detection(3, corners + 1.0, "DICT_4X4_50"), truth)
+    assert no_pose == {"corner_rmse_px": pytest.approx(np.sqrt(2))}
+    pose = Pose(np.zeros(3), np.array([0.0, 0.0, 1.002]), 0.1, 0.2)
+    both = detection_errors(Detection(3, corners, "DICT_4X4_50", pose=pose), truth)
+    assert both["translation_error_mm"] == pytest.approx(2.0) and both["rotation_error_deg"] == pytest.approx(0.0)

@@ -152,7 +152,7 @@ def postprocess(
     if params.invert:
         out = cv2.bitwise_not(out)
     if params.despeckle and (input_binary or method != "none"):
-        out = cv2.morphologyEx(out, cv2.MORPH_OPEN, _kernel(3))
+        out = morphology(out, "open", 3)
     if params.median_kernel:
         out = median_filter(out, params.median_kernel)
     if params.open_kernel:

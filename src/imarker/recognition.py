@@ -401,9 +401,7 @@ class MarkerDetector:
         if self.marker.allow_mirrored:
             flipped_grey = flipped if grey is image else cv2.flip(grey, 1)
             for d in self._detect_once(flipped, flipped_grey, mirrored=True):
-                c = d.corners.copy()
-                c[:, 0] = (w - 1) - c[:, 0]
-                dets.append(Detection(d.id, c, d.dictionary, mirrored=True, inverted=d.inverted))
+                dets.append(replace(d, corners=_flip_x(d.corners, w), mirrored=True))
         dets = deduplicate([d for d in dets if self._accept(d.id, d.corners)])
         if self.marker.allow_mirrored:
             dets = self._resolve_mirror_twins(dets)

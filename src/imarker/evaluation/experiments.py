@@ -31,7 +31,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from ..types import STAGES, ImarkerError
-from .metrics import match_detections, rate_estimate, relative_increase, rotation_error_deg, summarize, translation_error, corner_rmse
+from .metrics import detection_errors, match_detections, rate_estimate, relative_increase, summarize
 from .report import ExperimentResult
 
 __all__ = [
@@ -102,11 +102,7 @@ def _frame_row(res, truth, cond: Condition, k: int) -> dict[str, Any]:
     row: dict[str, Any] = {**cond.labels, "frame": k, "skipped": bool(res.skipped), "detected": m.detected(),
                            "false_positive": bool(m.false_positives)}
     if m.matched:
-        det, t = m.matched[0]
-        row["corner_rmse_px"] = corner_rmse(det.corners, t.corners)
-        if det.pose is not None:
-            row["translation_error_mm"] = 1000.0 * translation_error(det.pose.tvec, t.tvec)
-            row["rotation_error_deg"] = rotation_error_deg(det.pose.rvec, t.rvec)
+        row.update(detection_errors(*m.matched[0]))
     return row
 
 

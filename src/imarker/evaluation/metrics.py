@@ -35,6 +35,7 @@ __all__ = [
     "rotation_error_deg",
     "translation_error",
     "corner_rmse",
+    "detection_errors",
     "FrameMatch",
     "match_detections",
     "RateEstimate",
@@ -151,6 +152,15 @@ def corner_rmse(found: np.ndarray, truth: np.ndarray) -> float:
     if a.shape[0] == 0:
         raise ImarkerError("corner_rmse needs at least one corner")
     return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+
+def detection_errors(det: Detection, truth: "TruthMarker") -> dict[str, float]:
+    """Corner RMSE (px) and, with a pose, translation (mm) and rotation (deg) errors of a match."""
+    out = {"corner_rmse_px": corner_rmse(det.corners, truth.corners)}
+    if det.pose is not None:
+        out["translation_error_mm"] = 1000.0 * translation_error(det.pose.tvec, truth.tvec)
+        out["rotation_error_deg"] = rotation_error_deg(det.pose.rvec, truth.rvec)
+    return out
 
 
 @dataclass

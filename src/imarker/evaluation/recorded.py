@@ -34,7 +34,7 @@ import numpy as np
 
 from ..pose import marker_object_points
 from ..types import CameraIntrinsics, FrameResult, ImarkerError
-from .metrics import TruthMarker, corner_rmse, match_detections, rate_estimate, rotation_error_deg, summarize, translation_error
+from .metrics import TruthMarker, detection_errors, match_detections, rate_estimate, summarize
 
 __all__ = [
     "Trajectory",
@@ -260,11 +260,7 @@ def evaluate_recorded(
         m = match_detections(res.detections, [tm])
         row.update(status="ok", detected=m.detected(marker_id), false_positives=len(m.false_positives))
         if m.matched:
-            det, _ = m.matched[0]
-            row["corner_rmse_px"] = corner_rmse(det.corners, tm.corners)
-            if det.pose is not None:
-                row["translation_error_mm"] = 1000.0 * translation_error(det.pose.tvec, tm.tvec)
-                row["rotation_error_deg"] = rotation_error_deg(det.pose.rvec, tm.rvec)
+            row.update(detection_errors(m.matched[0][0], tm))
         rows.append(row)
     ok = [r for r in rows if r["status"] == "ok"]
     summary = {

@@ -115,6 +115,10 @@ def plot_pose(res: ExperimentResult, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle("Pose error vs viewing angle (ours, simulated; median over frames)")
+    _save(plt, fig, path)
+
+
+def _save(plt, fig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -134,9 +138,7 @@ def plot_range(res: ExperimentResult, path: Path) -> None:
     ax.set_title("Maximum detection range (ours, simulated)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_low_light(res: ExperimentResult, path: Path) -> None:
@@ -163,9 +165,7 @@ def plot_low_light(res: ExperimentResult, path: Path) -> None:
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend(fontsize=8)
     fig.suptitle("Low light (ours, simulated)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_profile(res: ExperimentResult, path: Path) -> None:
@@ -184,9 +184,7 @@ def plot_profile(res: ExperimentResult, path: Path) -> None:
     ax.set_title("Stage timings (ours, 1024x768, single thread)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 #: experiment name -> plotter(result, png path)

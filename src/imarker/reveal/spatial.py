@@ -317,13 +317,13 @@ class SpatialRevealer:
         assert self._maps is not None
         size = (g1.shape[1], g1.shape[0])
         h, valid = self._maps
-        aligned = cv2.warpPerspective(g2, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        aligned = align_second_view(g2, h, size)
         self._count += 1
         if self._count == 1 or self._count % p.check_every == 0:
             self._check(g1, g2, aligned, valid, g_applied, info)
             if info.get("reestimated"):
                 h, valid = self._maps
-                aligned = cv2.warpPerspective(g2, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+                aligned = align_second_view(g2, h, size)
         diff = cv2.absdiff(g1, aligned)
         cv2.bitwise_and(diff, valid, dst=diff)
         return RevealOutput(diff, info=info)
