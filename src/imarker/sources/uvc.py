@@ -147,7 +147,14 @@ class VideoCaptureDevice:
     """The only place that calls ``cv2.VideoCapture``; properties are named (``"width"``, ...)."""
 
     def __init__(self, target: int | str, backend: int = cv2.CAP_ANY) -> None:
-        self._cap = cv2.VideoCapture(target, backend)
+        # OpenCV logs its own "can't capture by index" warnings when a camera is missing; the
+        # caller turns that into one actionable error, so keep OpenCV quiet while opening.
+        level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+        try:
+            self._cap = cv2.VideoCapture(target, backend)
+        finally:
+            cv2.utils.logging.setLogLevel(level)
 
     def is_opened(self) -> bool:
         return bool(self._cap.isOpened())
