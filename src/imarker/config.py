@@ -33,6 +33,8 @@ __all__ = [
     "PostprocessParams",
     "MarkerParams",
     "RecognitionParams",
+    "MapParams",
+    "TrackingParams",
     "PipelineConfig",
     "load_config",
     "dump_config",
@@ -292,6 +294,51 @@ class RecognitionParams(_Model):
     both_polarities: bool = Field(True, description="decode black-on-white and white-on-black markers")
 
 
+class MapParams(_Model):
+    """Marker maps (bundles): one pose per visible bundle from all its members' corners.
+
+    Defaults measured on simulated 640x480 printed bundles (tests/test_bundle.py): a correct
+    member's RMS reprojection error under the seed of another correct member stays below 0.1 of
+    its side in pixels, and below 1 px after refinement; a member displaced by 1 cm in the layout
+    shows 4-20 px.
+    """
+
+    file: str | None = Field(None, description="marker-map YAML file (imarker layout or apriltag_ros tag_bundles); None = no bundles")
+    min_members: int = Field(1, ge=1, description="fewest visible members for a bundle pose")
+    seed_inlier_fraction: float = Field(
+        0.1, gt=0, le=1, description="a member agrees with a seed pose when its RMS reprojection error is below this share of its side, px/px"
+    )
+    outlier_px: float = Field(3.0, gt=0, description="after refinement, a member whose RMS reprojection error exceeds this is rejected, px")
+    alternative_min_deg: float = Field(
+        5.0, gt=0, description="a refined seed whose rotation differs by more than this is the bundle's alternative (flip) solution, deg"
+    )
+
+
+class TrackingParams(_Model):
+    """Pose over time, per marker id and per bundle: flip rejection and a constant-velocity filter.
+
+    Defaults from simulated 640x480 sequences (tests/test_tracking.py): the IPPE ambiguity of a
+    fronto-parallel 7 cm marker at 0.6 m is 0.6-1.0; tilted 30 deg it is below 0.1.
+    """
+
+    enabled: bool = Field(False, description="track poses; outputs keep the raw pose and add tracked_pose")
+    ambiguity_threshold: float = Field(
+        0.3, ge=0, le=1, description="above this IPPE ambiguity the solution nearer the predicted pose is chosen"
+    )
+    merge_deg: float = Field(
+        3.0, ge=0, description="two ambiguous IPPE solutions closer than this are averaged (a frontal view: neither is better), deg"
+    )
+    merge_penalty: float = Field(
+        0.25, ge=0, description="the solutions' mean competes with them at its distance to the prediction plus this share of their separation"
+    )
+    filter: bool = Field(True, description="constant-velocity filter on position and rotation")
+    alpha: float = Field(0.4, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")
+    beta: float = Field(0.05, ge=0, le=1, description="filter gain on the velocity innovation (0 = constant position)")
+    jump_m: float = Field(0.05, gt=0, description="an innovation larger than this resets the track, m")
+    jump_deg: float = Field(20.0, gt=0, description="a rotation innovation larger than this resets the track, deg")
+    max_gap_s: float = Field(0.5, gt=0, description="a track not updated for this long restarts, s")
+
+
 class PipelineConfig(_Model):
     """Every pipeline parameter; the YAML file the CLI, GUI and ROS node read."""
 
@@ -301,6 +348,8 @@ class PipelineConfig(_Model):
     reveal: RevealParams = RevealParams()
     postprocess: PostprocessParams = PostprocessParams()
     recognition: RecognitionParams = RecognitionParams()
+    map: MapParams = MapParams()
+    tracking: TrackingParams = TrackingParams()
 
     @field_validator("mode", mode="before")
     @classmethod

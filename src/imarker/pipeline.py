@@ -16,6 +16,7 @@ import time
 from dataclasses import replace
 from typing import Iterable, Iterator
 
+from .bundle import estimate_bundle_poses, load_maps
 from .camera import load_intrinsics
 from .config import PipelineConfig
 from .pose import estimate_pose
@@ -23,6 +24,7 @@ from .postprocess import postprocess
 from .recognition import MarkerDetector
 from .reveal import make_revealer
 from .rig import RigCalibration
+from .tracking import PoseTracker
 from .types import CameraIntrinsics, Frame, FrameResult, ImarkerError, Mode, StageTimings
 
 __all__ = ["Pipeline"]
@@ -79,6 +81,11 @@ class Pipeline:
     def _build(self, new: PipelineConfig, old: PipelineConfig | None) -> None:
         if old is None or new.mode != old.mode or new.reveal != old.reveal:
             self._revealer = make_revealer(new, self._rig)
+        if old is None or new.map != old.map:
+            # marker maps and tracking (imarker.bundle, imarker.tracking): off unless configured
+            self._maps = load_maps(new.map.file) if new.map.file else []
+        if old is None or new.tracking != old.tracking:
+            self._tracker = PoseTracker(new.tracking) if new.tracking.enabled else None
         if old is None or new.marker != old.marker or new.recognition != old.recognition:
             # one detector tuned for revealed binary masks, one for grey images (printed markers,
             # multi-window thresholding): chosen per frame by what post-processing produced
@@ -99,6 +106,8 @@ class Pipeline:
     def reset(self) -> None:
         """Forget state carried between frames (temporal reference, cached homography)."""
         self._revealer.reset()
+        if self._tracker is not None:
+            self._tracker.reset()
 
     def process(self, frame: Frame) -> FrameResult:
         """Run every stage on one frame (or pair).
@@ -138,6 +147,10 @@ class Pipeline:
                 replace(d, pose=estimate_pose(d.corners, marker.size_of(d.id), self.intrinsics, d.mirrored))
                 for d in detections
             ]
+            if self._maps:
+                result.bundles = estimate_bundle_poses(detections, self._maps, self.intrinsics, self._config.map)
+            if self._tracker is not None:
+                detections, result.bundles = self._tracker.track(detections, result.bundles, frame.timestamp)
         elif detections and not self._warned_no_intrinsics:
             self._warned_no_intrinsics = True
             log.warning("no camera intrinsics: poses are null; pass --camera FILE (OpenCV or ROS camera_info YAML)")

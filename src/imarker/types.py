@@ -225,6 +225,7 @@ class Detection:
     mirrored: bool = False
     inverted: bool = False  #: decoded as white-on-black (CSR cells formed the white cells)
     pose: Pose | None = None
+    tracked_pose: Pose | None = None  #: pose after flip rejection and filtering (tracking on)
 
     @property
     def center(self) -> np.ndarray:
@@ -244,6 +245,7 @@ class Detection:
             "dictionary": self.dictionary,
             "mirrored": bool(self.mirrored),
             "inverted": bool(self.inverted),
+            **({"tracked_pose": self.tracked_pose.to_dict()} if self.tracked_pose is not None else {}),
         }
 
 
@@ -308,7 +310,8 @@ class FrameResult:
 
     ``skipped`` names why no detection was attempted (e.g. the first frame of a temporal stream,
     an undefined-polarization frame); it is ``""`` when the frame was processed. ``revealed`` is
-    the grey reveal image, ``mask`` the reveal output before post-processing, ``binary`` the image
+    the grey reveal image, ``timestamp`` the source's capture time in seconds (file order at the
+    source fps, video PTS, bag stamp, camera clock), ``mask`` the reveal output before post-processing, ``binary`` the image
     handed to the marker detector; they are kept only when the pipeline is asked to keep them.
     """
 
@@ -321,14 +324,18 @@ class FrameResult:
     mask: np.ndarray | None = None
     binary: np.ndarray | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    bundles: list[Any] = field(default_factory=list)  #: imarker.bundle.BundlePose per visible bundle
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "frame": int(self.index),
+            "timestamp": float(self.timestamp),
             "source": self.source,
             "markers": [d.to_dict() for d in self.detections],
             "timings_ms": self.timings.to_dict(),
         }
+        if self.bundles:
+            out["bundles"] = [b.to_dict() for b in self.bundles]
         if self.skipped:
             out["skipped"] = self.skipped
         return out

@@ -34,6 +34,12 @@ __all__ = [
     "Scene",
     "make_scene",
     "pose_facing",
+    "BUNDLE_SHAPES",
+    "bundle_layout",
+    "make_bundle_scene",
+    "scene_from_camera",
+    "camera_path",
+    "bundle_pose_of",
     "ALBEDO",
     "SETUPS",
     "VARIANTS",
@@ -619,3 +625,216 @@ def make_scene(
         defocus_px=defocus,
         name=f"{setup}-{variant}",
     )
+
+
+# ------------------------------------------------------------------------------ bundles, motion
+#: marker bundles the simulator builds: members on one plane, or one per face of a box
+BUNDLE_SHAPES = ("plane", "box")
+#: box faces in the bundle frame (member z = face normal, member y = face "up"), in the order used
+_BOX_FACES = (
+    ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),  # front (+z)
+    ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0)),  # right (+x)
+    ((1.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),  # top (+y)
+    ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (-1.0, 0.0, 0.0)),  # left (-x)
+)
+#: how a box bundle is turned (bundle frame relative to facing the camera) so that its front,
+#: right and top faces are all seen: yaw -35 deg about y, then pitch 25 deg about x
+_BOX_VIEW = (math.radians(-35.0), math.radians(25.0))
+
+
+def _t4(r: np.ndarray, t: Any) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = r
+    out[:3, 3] = np.asarray(t, dtype=np.float64)
+    return out
+
+
+def _bundle_members(shape: str, count: int, size: float, spacing: float) -> list[np.ndarray]:
+    """``T_bundle_member`` (4, 4) per member."""
+    _check_choice("bundle shape", shape, BUNDLE_SHAPES)
+    if not size > 0 or not spacing >= 1.0:
+        raise ImarkerError(f"bundle size must be > 0 m and spacing >= 1 (marker sides), got size={size}, spacing={spacing}")
+    if shape == "plane":
+        if not 1 <= count <= 64:
+            raise ImarkerError(f"a plane bundle has 1-64 members, got {count}")
+        cols = int(math.ceil(math.sqrt(count)))
+        rows = int(math.ceil(count / cols))
+        pitch = spacing * size
+        return [
+            _t4(np.eye(3), ((c - (cols - 1) / 2.0) * pitch, ((rows - 1) / 2.0 - r) * pitch, 0.0))
+            for r, c in (divmod(i, cols) for i in range(count))
+        ]
+    if not 1 <= count <= len(_BOX_FACES):
+        raise ImarkerError(f"a box bundle has 1-{len(_BOX_FACES)} members (one per face), got {count}")
+    half = spacing * size / 2.0
+    return [_t4(np.stack(f, axis=1), np.asarray(f[2]) * half) for f in _BOX_FACES[:count]]
+
+
+def bundle_layout(
+    shape: str = "plane",
+    *,
+    markers: int = 4,
+    id: int = 10,
+    dictionary: str = "DICT_ARUCO_ORIGINAL",
+    size: float = 0.07,
+    spacing: float = 1.7,
+    name: str = "bundle",
+) -> dict[str, Any]:
+    """The marker-map layout (``imarker.bundle`` YAML shape) of :func:`make_bundle_scene` with the
+    same arguments: ``{"name", "frame", "layout": [{id, size, x, y, z, qw, qx, qy, qz}]}``.
+
+    ``plane``: a grid ``spacing * size`` apart, bundle frame at the grid centre (z out of the
+    plane). ``box``: a cube of edge ``spacing * size``, one member per face (front, right, top,
+    left), bundle frame at the cube centre.
+    """
+    ids = _usable_ids(resolve_dictionary_name(dictionary), id, markers)
+    layout = []
+    for mid, t in zip(ids, _bundle_members(shape, markers, size, spacing)):
+        qw, qx, qy, qz = _quaternion_wxyz(t[:3, :3])
+        layout.append({"id": int(mid), "size": float(size), "x": float(t[0, 3]), "y": float(t[1, 3]), "z": float(t[2, 3]),
+                       "qw": qw, "qx": qx, "qy": qy, "qz": qz})
+    return {"name": name, "frame": name, "layout": layout}
+
+
+def _quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
+    rv = cv2.Rodrigues(np.asarray(r, dtype=np.float64))[0].reshape(3)
+    a = float(np.linalg.norm(rv))
+    axis = rv / a if a > 1e-12 else np.zeros(3)
+    return (math.cos(a / 2), *(float(v) for v in axis * math.sin(a / 2)))  # type: ignore[return-value]
+
+
+def make_bundle_scene(
+    shape: str = "plane",
+    *,
+    markers: int = 4,
+    id: int = 10,
+    dictionary: str = "DICT_ARUCO_ORIGINAL",
+    size: float = 0.07,
+    spacing: float = 1.7,
+    distance: float = 0.6,
+    angle: float = 0.0,
+    roll: float = 0.0,
+    bundle_pose: tuple[Vec3, Vec3] | None = None,
+    **scene_options: Any,
+) -> Scene:
+    """A scene with one bundle (see :func:`bundle_layout`), each member on its own board face.
+
+    The bundle frame is at ``bundle_pose`` (rvec, tvec: bundle -> camera) or, by default,
+    ``distance`` m away viewed at ``angle`` and rolled by ``roll`` as in :func:`make_scene`
+    (a box is also turned so that its front, right and top faces are seen). Every other keyword
+    (setup, variant, width, height, lux, background, ...) goes to :func:`make_scene`.
+    Use :func:`bundle_pose_of` for the bundle's true pose.
+    """
+    for k in ("markers", "spacing"):
+        if k in scene_options:
+            raise ImarkerError(f"make_bundle_scene takes {k} itself")
+    base = make_scene(distance=distance, angle=angle, roll=roll, id=id, dictionary=dictionary, size=size, **scene_options)
+    t_cam_bundle = _t4(np.eye(3), (0, 0, 0))
+    if bundle_pose is None:
+        rvec_b, tvec_b = pose_facing(base.camera, distance, angle, roll)
+        t_cam_bundle = _t4(cv2.Rodrigues(np.asarray(rvec_b))[0], tvec_b)
+        if shape == "box":
+            yaw, pitch = _BOX_VIEW
+            turn = cv2.Rodrigues(np.array([pitch, 0.0, 0.0]))[0] @ cv2.Rodrigues(np.array([0.0, yaw, 0.0]))[0]
+            t_cam_bundle[:3, :3] = t_cam_bundle[:3, :3] @ turn
+    else:
+        t_cam_bundle = _t4(cv2.Rodrigues(np.asarray(bundle_pose[0], dtype=np.float64))[0], bundle_pose[1])
+    proto = base.markers[0]
+    board = base.boards[0]
+    ids = _usable_ids(proto.dictionary, id, markers)
+    specs, boards = [], []
+    face = spacing * size
+    for mid, t_bm in zip(ids, _bundle_members(shape, markers, size, spacing)):
+        t = t_cam_bundle @ t_bm
+        rvec = tuple(float(v) for v in cv2.Rodrigues(t[:3, :3])[0].reshape(3))
+        tvec = tuple(float(v) for v in t[:3, 3])
+        specs.append(dataclasses.replace(proto, id=mid, rvec=rvec, tvec=tvec))
+        if shape == "box":
+            boards.append(dataclasses.replace(board, rvec=rvec, tvec=tvec, width=face, height=face))
+    if shape == "plane":
+        cols = int(math.ceil(math.sqrt(markers)))
+        rows = int(math.ceil(markers / cols))
+        rvec = tuple(float(v) for v in cv2.Rodrigues(t_cam_bundle[:3, :3])[0].reshape(3))
+        tvec = tuple(float(v) for v in t_cam_bundle[:3, 3])
+        boards.append(dataclasses.replace(board, rvec=rvec, tvec=tvec, width=cols * face + 2.4 * size, height=rows * face + 2.4 * size))
+    return dataclasses.replace(base, markers=tuple(specs), boards=tuple(boards), name=f"{base.name}-bundle-{shape}")
+
+
+def _scene_matrix(rvec: Any, tvec: Any) -> np.ndarray:
+    return _t4(cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0], tvec)
+
+
+def bundle_pose_of(scene: Scene, layout: Mapping[str, Any]) -> np.ndarray:
+    """True ``T_cam_bundle`` (4, 4) of a scene built by :func:`make_bundle_scene`, from its first
+    layout member (``layout`` from :func:`bundle_layout` with the same arguments)."""
+    first = layout["layout"][0]
+    m = next((m for m in scene.markers if m.id == first["id"]), None)
+    if m is None:
+        raise ImarkerError(f"the scene has no marker {first['id']} of the layout")
+    w, x, y, z = first["qw"], first["qx"], first["qy"], first["qz"]
+    r = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    t_bm = _t4(r, (first["x"], first["y"], first["z"]))
+    return _scene_matrix(m.rvec, m.tvec) @ np.linalg.inv(t_bm)
+
+
+def scene_from_camera(scene: Scene, t_world_cam: np.ndarray) -> Scene:
+    """The scene seen by a camera at ``t_world_cam`` (4, 4; camera -> world), where ``scene``'s
+    markers and boards are given in the world frame (the scene as seen by a camera at identity).
+
+    Raises ImarkerError if the transform is malformed or puts a marker behind the camera.
+    """
+    t = np.asarray(t_world_cam, dtype=np.float64)
+    if t.shape != (4, 4) or not np.all(np.isfinite(t)) or abs(np.linalg.det(t[:3, :3]) - 1.0) > 1e-6:
+        raise ImarkerError("t_world_cam must be a finite (4, 4) rigid transform")
+    t_cam_world = np.linalg.inv(t)
+
+    def moved(obj: Any) -> Any:
+        m = t_cam_world @ _scene_matrix(obj.rvec, obj.tvec)
+        return dataclasses.replace(
+            obj, rvec=tuple(float(v) for v in cv2.Rodrigues(m[:3, :3])[0].reshape(3)), tvec=tuple(float(v) for v in m[:3, 3])
+        )
+
+    return dataclasses.replace(scene, markers=tuple(moved(m) for m in scene.markers), boards=tuple(moved(b) for b in scene.boards))
+
+
+def camera_path(
+    frames: int,
+    *,
+    kind: str = "arc",
+    radius: float = 0.6,
+    sweep_deg: float = 30.0,
+    look_at: Vec3 | None = None,
+    fps: float = 30.0,
+) -> list[tuple[float, np.ndarray]]:
+    """A known camera trajectory: ``[(t, T_world_cam)]``, times ``k / fps`` s.
+
+    ``arc``: the camera moves on a horizontal arc of ``radius`` m about ``look_at`` (default
+    ``(0, 0, radius)``: the point the identity camera looks at), from ``-sweep_deg/2`` to
+    ``+sweep_deg/2``, always looking at it. ``still``: the identity camera for every frame.
+    """
+    if frames < 1:
+        raise ImarkerError(f"frames must be >= 1, got {frames}")
+    if fps <= 0:
+        raise ImarkerError(f"fps must be > 0, got {fps}")
+    _check_choice("camera path", kind, ("arc", "still"))
+    if not radius > 0:
+        raise ImarkerError(f"radius must be > 0 m, got {radius}")
+    centre = np.array(look_at if look_at is not None else (0.0, 0.0, radius), dtype=np.float64)
+    out = []
+    for k in range(frames):
+        if kind == "still":
+            out.append((k / fps, np.eye(4)))
+            continue
+        a = math.radians(sweep_deg) * ((k / (frames - 1) if frames > 1 else 0.5) - 0.5)
+        pos = centre + radius * np.array([math.sin(a), 0.0, -math.cos(a)])
+        z = centre - pos
+        z /= np.linalg.norm(z)
+        x = np.cross(np.array([0.0, 1.0, 0.0]), z)
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        out.append((k / fps, _t4(np.stack([x, y, z], axis=1), pos)))
+    return out

@@ -1,0 +1,682 @@
+"""Marker maps (bundles): several markers with a known layout, posed together.
+
+A :class:`MarkerMap` names a bundle, its frame, and for each member marker id its side length
+and its pose in the bundle frame (``T_bundle_member``: member-frame points into the bundle
+frame; member frames follow :mod:`imarker.types`: centre of the code, x right, y up, z out of
+the face). :func:`estimate_bundle_poses` gives one :class:`BundlePose` per visible bundle from
+every visible member's corners:
+
+1. seeding: each visible member's two IPPE_SQUARE solutions give two candidate bundle poses;
+   a candidate's support is the set of members it reprojects within ``seed_inlier_fraction`` of
+   their side;
+2. refinement: Levenberg-Marquardt on all supporting members' corners, from every candidate;
+   the lowest-error refined pose wins, and the best one whose rotation differs by more than
+   ``alternative_min_deg`` is kept as the alternative (the flip, with ``ambiguity`` the error
+   ratio, as for single markers);
+3. outlier rejection: after refinement, a member whose RMS error exceeds ``outlier_px`` is
+   rejected (the worst first, then refine again) while at least ``min_members`` remain;
+4. covariance: ``sigma^2 (J^T J)^-1`` of the 6 pose parameters (rvec rad, tvec m) with sigma^2
+   the residual variance (``2N - 6`` degrees of freedom; a zero matrix is never returned for
+   fewer than 4 points: the covariance is then infinite).
+
+Layouts load from our YAML (:func:`load_maps`), apriltag_ros's ``tag_bundles`` parameter
+(:func:`maps_from_apriltag_ros`) and OpenCV GridBoard / ChArUco definitions
+(:func:`map_from_board`); :func:`calibrate_map` estimates a layout from frames in which several
+members are seen together.
+
+Example
+-------
+>>> m = map_from_board("grid:2x2:0.05:0.01:DICT_4X4_50")
+>>> sorted(m.ids)
+[0, 1, 2, 3]
+>>> poses = estimate_bundle_poses(detections, [m], intrinsics)   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import cv2
+import numpy as np
+import yaml
+
+from .config import MapParams
+from .pose import estimate_pose, marker_object_points
+from .types import CameraIntrinsics, Detection, ImarkerError, Pose
+
+__all__ = [
+    "MapMember",
+    "MarkerMap",
+    "BundlePose",
+    "MapCalibration",
+    "load_maps",
+    "save_maps",
+    "maps_from_dict",
+    "maps_from_apriltag_ros",
+    "map_from_board",
+    "estimate_bundle_poses",
+    "calibrate_map",
+    "rotation_angle_deg",
+]
+
+
+def _vec3(value: Any, name: str) -> np.ndarray:
+    v = np.asarray(value, dtype=np.float64).reshape(-1)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ImarkerError(f"{name} must be 3 finite numbers, got {value!r}")
+    return v
+
+
+def _matrix(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0]
+    t[:3, 3] = tvec
+    return t
+
+
+def _rt(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return cv2.Rodrigues(t[:3, :3])[0].reshape(3), t[:3, 3].copy()
+
+
+def rotation_angle_deg(r_a: np.ndarray, r_b: np.ndarray) -> float:
+    """Angle of the rotation between two (3, 3) rotation matrices, degrees."""
+    c = (np.trace(np.asarray(r_a).T @ np.asarray(r_b)) - 1.0) / 2.0
+    return float(math.degrees(math.acos(max(-1.0, min(1.0, c)))))
+
+
+def _quat_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
+    q = np.array([qw, qx, qy, qz], dtype=np.float64)
+    n = np.linalg.norm(q)
+    if not np.isfinite(n) or n < 1e-9:
+        raise ImarkerError(f"quaternion (qw, qx, qy, qz) must be non-zero and finite, got {tuple(q)}")
+    w, x, y, z = q / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _matrix_to_quat(r: np.ndarray) -> tuple[float, float, float, float]:
+    """(qw, qx, qy, qz) of a rotation matrix, qw >= 0."""
+    m = np.asarray(r, dtype=np.float64)
+    tr = np.trace(m)
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
+    qa = np.array(q)
+    qa = qa / np.linalg.norm(qa)
+    if qa[0] < 0:
+        qa = -qa
+    return tuple(float(v) for v in qa)  # type: ignore[return-value]
+
+
+# ----------------------------------------------------------------------------------- the layout
+@dataclass(frozen=True)
+class MapMember:
+    """One marker of a bundle: id, side length (m) and pose in the bundle frame."""
+
+    id: int
+    size: float
+    rvec: np.ndarray  #: (3,) member -> bundle rotation, Rodrigues
+    tvec: np.ndarray  #: (3,) member centre in the bundle frame, m
+
+    def __post_init__(self) -> None:
+        if isinstance(self.id, bool) or not isinstance(self.id, (int, np.integer)) or self.id < 0:
+            raise ImarkerError(f"member id must be a non-negative integer, got {self.id!r}")
+        if not (isinstance(self.size, (int, float, np.floating)) and np.isfinite(self.size) and self.size > 0):
+            raise ImarkerError(f"member {self.id}: size must be a positive number of metres, got {self.size!r}")
+        object.__setattr__(self, "id", int(self.id))
+        object.__setattr__(self, "size", float(self.size))
+        object.__setattr__(self, "rvec", _vec3(self.rvec, f"member {self.id} rvec"))
+        object.__setattr__(self, "tvec", _vec3(self.tvec, f"member {self.id} tvec"))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """(4, 4) ``T_bundle_member``."""
+        return _matrix(self.rvec, self.tvec)
+
+    def corners(self) -> np.ndarray:
+        """(4, 3) corners in the bundle frame, in the marker's corner order."""
+        t = self.matrix
+        return marker_object_points(self.size) @ t[:3, :3].T + t[:3, 3]
+
+    def to_dict(self) -> dict[str, Any]:
+        qw, qx, qy, qz = _matrix_to_quat(self.matrix[:3, :3])
+        x, y, z = (float(v) for v in self.tvec)
+        return {"id": self.id, "size": self.size, "x": x, "y": y, "z": z, "qw": qw, "qx": qx, "qy": qy, "qz": qz}
+
+
+@dataclass(frozen=True)
+class MarkerMap:
+    """A bundle: its name, TF frame and members (ids unique)."""
+
+    name: str
+    members: tuple[MapMember, ...]
+    frame: str = ""  #: TF frame of the bundle; "" = the name
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ImarkerError(f"bundle name must be a non-empty string, got {self.name!r}")
+        members = tuple(self.members)
+        if not members:
+            raise ImarkerError(f"bundle {self.name!r} has no members; list at least one under 'layout'")
+        ids = [m.id for m in members]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ImarkerError(f"bundle {self.name!r}: member ids must be unique, repeated: {dup}")
+        object.__setattr__(self, "members", members)
+        if not self.frame:
+            object.__setattr__(self, "frame", self.name)
+
+    @property
+    def ids(self) -> list[int]:
+        return [m.id for m in self.members]
+
+    def member(self, marker_id: int) -> MapMember:
+        for m in self.members:
+            if m.id == marker_id:
+                return m
+        raise ImarkerError(f"bundle {self.name!r} has no member {marker_id}; members: {self.ids}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "frame": self.frame, "layout": [m.to_dict() for m in self.members]}
+
+
+def _member_from_entry(entry: Any, bundle: str, default_size: float | None) -> MapMember:
+    if not isinstance(entry, Mapping):
+        raise ImarkerError(f"bundle {bundle!r}: each layout entry must be a mapping with id, size, x, y, z, qw, qx, qy, qz")
+    known = {"id", "size", "x", "y", "z", "qw", "qx", "qy", "qz"}
+    extra = sorted(set(entry) - known)
+    if extra:
+        raise ImarkerError(f"bundle {bundle!r}: unknown layout keys {extra}; valid keys: {sorted(known)}")
+    if "id" not in entry:
+        raise ImarkerError(f"bundle {bundle!r}: a layout entry has no 'id'")
+    size = entry.get("size", default_size)
+    if size is None:
+        raise ImarkerError(f"bundle {bundle!r}: member {entry['id']} has no 'size' (metres)")
+    try:
+        r = _quat_to_matrix(float(entry.get("qw", 1.0)), float(entry.get("qx", 0.0)), float(entry.get("qy", 0.0)), float(entry.get("qz", 0.0)))
+        t = [float(entry.get(k, 0.0)) for k in ("x", "y", "z")]
+        size_f = float(size)
+    except (TypeError, ValueError):
+        raise ImarkerError(f"bundle {bundle!r}: member {entry['id']} has a non-numeric pose or size") from None
+    return MapMember(entry["id"], size_f, cv2.Rodrigues(r)[0].reshape(3), np.array(t))
+
+
+def maps_from_dict(data: Any) -> list[MarkerMap]:
+    """Bundles from a parsed YAML document.
+
+    Accepted shapes: ``{"bundles": [...]}`` (ours), ``{"tag_bundles": [...]}`` (apriltag_ros),
+    or a single bundle ``{"name": ..., "layout": [...]}``. Each bundle has ``name``, optional
+    ``frame``, and ``layout``: entries ``{id, size, x, y, z, qw, qx, qy, qz}`` (metres; the
+    member's pose in the bundle frame; the quaternion defaults to identity).
+    """
+    if isinstance(data, Mapping) and "tag_bundles" in data:
+        return maps_from_apriltag_ros(data["tag_bundles"])
+    if isinstance(data, Mapping) and "bundles" in data:
+        items = data["bundles"]
+    elif isinstance(data, Mapping) and "layout" in data:
+        items = [data]
+    else:
+        raise ImarkerError("a marker-map file needs a 'bundles' list (or apriltag_ros 'tag_bundles', or one bundle with 'layout')")
+    if not isinstance(items, list):
+        raise ImarkerError("'bundles' must be a list of bundles with name, frame and layout")
+    out = []
+    for b in items:
+        if not isinstance(b, Mapping) or "name" not in b or "layout" not in b:
+            raise ImarkerError("each bundle needs 'name' and 'layout' (a list of members with id, size, x, y, z, qw, qx, qy, qz)")
+        extra = sorted(set(b) - {"name", "frame", "layout", "size"})
+        if extra:
+            raise ImarkerError(f"bundle {b['name']!r}: unknown keys {extra}; valid keys: frame, layout, name, size")
+        layout = b["layout"]
+        if not isinstance(layout, list):
+            raise ImarkerError(f"bundle {b['name']!r}: 'layout' must be a list of members")
+        members = tuple(_member_from_entry(e, str(b["name"]), b.get("size")) for e in layout)
+        out.append(MarkerMap(str(b["name"]), members, str(b.get("frame", "") or "")))
+    names = [m.name for m in out]
+    if len(set(names)) != len(names):
+        raise ImarkerError(f"bundle names must be unique, got {names}")
+    return out
+
+
+def maps_from_apriltag_ros(tag_bundles: Any) -> list[MarkerMap]:
+    """Bundles from apriltag_ros's ``tag_bundles`` parameter (a list of ``{name, layout}``).
+
+    apriltag_ros's tag frame matches ours (x right, y up, z out of the tag), so layout poses
+    carry over unchanged.
+    """
+    if not isinstance(tag_bundles, list):
+        raise ImarkerError("tag_bundles must be a list of {name, layout: [{id, size, x, y, z, qw, qx, qy, qz}]}")
+    return maps_from_dict({"bundles": [dict(b) if isinstance(b, Mapping) else b for b in tag_bundles]})
+
+
+def load_maps(path: str | Path) -> list[MarkerMap]:
+    """Bundles from a YAML file (ours or apriltag_ros ``tag_bundles``; see :func:`maps_from_dict`).
+
+    Raises ImarkerError naming the file when it is missing or malformed.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ImarkerError(f"marker-map file {p} not found; write one (docs/maps.md) or use imarker calibrate bundle")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ImarkerError(f"marker-map file {p} is not valid YAML: {exc}") from None
+    if isinstance(data, Mapping) and "/**" in data:  # a ROS 2 parameter file
+        data = data["/**"].get("ros__parameters", {})
+    try:
+        return maps_from_dict(data)
+    except ImarkerError as exc:
+        raise ImarkerError(f"marker-map file {p}: {exc}") from None
+
+
+def save_maps(path: str | Path, maps: Sequence[MarkerMap]) -> None:
+    """Write bundles as YAML that :func:`load_maps` reads back."""
+    Path(path).write_text(yaml.safe_dump({"bundles": [m.to_dict() for m in maps]}, sort_keys=False))
+
+
+def _member_from_corners(marker_id: int, corners3d: np.ndarray) -> MapMember:
+    c = np.asarray(corners3d, dtype=np.float64).reshape(4, 3)
+    x = c[1] - c[0]
+    y = c[0] - c[3]
+    size = float((np.linalg.norm(x) + np.linalg.norm(y)) / 2.0)
+    x /= np.linalg.norm(x)
+    y -= x * (x @ y)
+    y /= np.linalg.norm(y)
+    r = np.stack([x, y, np.cross(x, y)], axis=1)
+    return MapMember(int(marker_id), size, cv2.Rodrigues(r)[0].reshape(3), c.mean(axis=0))
+
+
+_BOARD_SPEC = "grid:XxY:MARKER_M:SEPARATION_M:DICT[:FIRST_ID] or charuco:SXxSY:SQUARE_M:MARKER_M:DICT"
+
+
+def map_from_board(spec: str, name: str = "", frame: str = "") -> MarkerMap:
+    """A bundle from an OpenCV board definition, in the board's own frame (as OpenCV poses it).
+
+    ``spec``: ``grid:XxY:MARKER_M:SEPARATION_M:DICT[:FIRST_ID]`` (``cv2.aruco.GridBoard``) or
+    ``charuco:SXxSY:SQUARE_M:MARKER_M:DICT`` (``cv2.aruco.CharucoBoard``).
+    """
+    from .dictionaries import get_dictionary
+
+    parts = [p.strip() for p in str(spec).split(":")]
+    kind = parts[0].lower()
+    try:
+        if kind == "grid" and len(parts) in (5, 6):
+            nx, ny = (int(v) for v in parts[1].lower().split("x"))
+            length, sep = float(parts[2]), float(parts[3])
+            first = int(parts[5]) if len(parts) == 6 else 0
+        elif kind == "charuco" and len(parts) == 5:
+            nx, ny = (int(v) for v in parts[1].lower().split("x"))
+            square, length = float(parts[2]), float(parts[3])
+        else:
+            raise ValueError
+    except ValueError:
+        raise ImarkerError(f"board {spec!r} is not understood; use {_BOARD_SPEC}") from None
+    if nx < 1 or ny < 1 or length <= 0:
+        raise ImarkerError(f"board {spec!r}: counts must be >= 1 and sizes > 0")
+    d = get_dictionary(parts[4])
+    if kind == "grid":
+        if sep < 0:
+            raise ImarkerError(f"board {spec!r}: separation must be >= 0 m")
+        ids = np.arange(first, first + nx * ny, dtype=np.int32)
+        if ids[-1] >= d.bytesList.shape[0]:
+            raise ImarkerError(f"board {spec!r} needs ids up to {ids[-1]}, more than {parts[4]} has")
+        board = cv2.aruco.GridBoard((nx, ny), length, sep, d, ids)
+    else:
+        if not 0 < length < square:
+            raise ImarkerError(f"board {spec!r}: the marker must be smaller than the square")
+        board = cv2.aruco.CharucoBoard((nx, ny), square, length, d)
+    obj = board.getObjPoints()
+    bids = np.asarray(board.getIds()).reshape(-1)
+    members = tuple(_member_from_corners(int(i), np.asarray(o)) for i, o in zip(bids, obj))
+    return MarkerMap(name or f"{kind}_{parts[1]}", members, frame)
+
+
+# ------------------------------------------------------------------------------------ the pose
+@dataclass(frozen=True)
+class BundlePose:
+    """Pose of one bundle in the camera frame (``T_cam_bundle``; ``pose`` as for a marker).
+
+    ``members`` are the ids used, ``rejected`` the visible members left out as outliers,
+    ``covariance`` (6, 6) over (rx, ry, rz, tx, ty, tz) in rad^2 / m^2 (inf when fewer than 4
+    points), ``tracked`` the tracked pose when tracking is on.
+    """
+
+    name: str
+    frame: str
+    pose: Pose
+    members: tuple[int, ...]
+    rejected: tuple[int, ...] = ()
+    covariance: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.inf))
+    tracked: Pose | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        cov = np.asarray(self.covariance, dtype=np.float64)
+        d: dict[str, Any] = {
+            "name": self.name,
+            "frame": self.frame,
+            "pose": self.pose.to_dict(),
+            "members": [int(i) for i in self.members],
+            "rejected": [int(i) for i in self.rejected],
+            "covariance": None if not np.all(np.isfinite(cov)) else cov.tolist(),
+        }
+        if self.tracked is not None:
+            d["tracked_pose"] = self.tracked.to_dict()
+        return d
+
+
+def _project(obj: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+    pts, _ = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, intr.matrix, intr.distortion)
+    return pts.reshape(-1, 2)
+
+
+def _member_errors(t_cam_bundle: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], intr: CameraIntrinsics) -> np.ndarray:
+    rvec, tvec = _rt(t_cam_bundle)
+    out = np.empty(len(seen))
+    for k, (m, img) in enumerate(seen):
+        if (t_cam_bundle[:3, :3] @ m.corners().T + t_cam_bundle[:3, 3:4])[2].min() <= 0:
+            out[k] = np.inf
+            continue
+        out[k] = float(np.sqrt(np.mean(np.sum((_project(m.corners(), rvec, tvec, intr) - img) ** 2, axis=1))))
+    return out
+
+
+def _refine(t0: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics) -> tuple[np.ndarray, float]:
+    obj = np.concatenate([seen[k][0].corners() for k in np.flatnonzero(use)])
+    img = np.concatenate([seen[k][1] for k in np.flatnonzero(use)])
+    rvec, tvec = _rt(t0)
+    rvec, tvec = cv2.solvePnPRefineLM(obj.reshape(-1, 1, 3), img.reshape(-1, 1, 2), intr.matrix, intr.distortion,
+                                      rvec.reshape(3, 1).copy(), tvec.reshape(3, 1).copy())
+    rvec, tvec = rvec.reshape(3), tvec.reshape(3)
+    err = float(np.sqrt(np.mean(np.sum((_project(obj, rvec, tvec, intr) - img) ** 2, axis=1))))
+    return _matrix(rvec, tvec), err
+
+
+def _covariance(t: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+    obj = np.concatenate([seen[k][0].corners() for k in np.flatnonzero(use)])
+    img = np.concatenate([seen[k][1] for k in np.flatnonzero(use)])
+    n = 2 * len(obj)
+    if n <= 6:
+        return np.full((6, 6), np.inf)
+    rvec, tvec = _rt(t)
+    pts, jac = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, intr.matrix, intr.distortion)
+    j = jac[:, :6]
+    res = pts.reshape(-1, 2) - img
+    sigma2 = float(np.sum(res**2) / (n - 6))
+    jtj = j.T @ j
+    if np.linalg.cond(jtj) > 1e15:
+        return np.full((6, 6), np.inf)
+    return sigma2 * np.linalg.inv(jtj)
+
+
+def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: CameraIntrinsics, params: MapParams) -> BundlePose | None:
+    sides = np.array([m.size for m, _ in seen])
+    side_px = np.array([float(np.linalg.norm(img - img[[1, 2, 3, 0]], axis=1).mean()) for _, img in seen])
+    # 1. seeds: both IPPE solutions of every visible member, as bundle poses
+    seeds: list[np.ndarray] = []
+    for k, (m, img) in enumerate(seen):
+        p = estimate_pose(img, float(sides[k]), intr)
+        inv_member = np.linalg.inv(m.matrix)
+        for rv, tv in ((p.rvec, p.tvec), (p.alternative_rvec, p.alternative_tvec)):
+            if rv is not None:
+                seeds.append(_matrix(rv, tv) @ inv_member)
+    support = []
+    for t in seeds:
+        e = _member_errors(t, seen, intr)
+        support.append(e < params.seed_inlier_fraction * side_px)
+    best_n = max(int(s.sum()) for s in support)
+    if best_n < params.min_members:
+        return None
+    # 2. refine every seed with the largest support (and, for the alternative, every seed)
+    refined: list[tuple[float, np.ndarray, np.ndarray]] = []
+    for t, s in zip(seeds, support):
+        use = s if s.sum() == best_n else None
+        if use is None:
+            continue
+        tr, err = _refine(t, seen, use, intr)
+        refined.append((err, tr, use))
+    refined.sort(key=lambda x: x[0])
+    err, t_best, use = refined[0]
+    # 3. outliers: re-admit agreeing members, reject the worst disagreeing one until stable
+    for _ in range(len(seen) + 1):
+        e = _member_errors(t_best, seen, intr)
+        new_use = e < params.outlier_px
+        if new_use.sum() < params.min_members:
+            new_use = use.copy()
+            worst = np.flatnonzero(new_use)[np.argmax(e[new_use])]
+            if new_use.sum() > params.min_members and e[worst] > params.outlier_px:
+                new_use[worst] = False
+        if np.array_equal(new_use, use) or new_use.sum() == 0:
+            break
+        use = new_use
+        t_best, err = _refine(t_best, seen, use, intr)
+    if use.sum() < params.min_members:
+        return None
+    # alternative: the best refined pose whose rotation is elsewhere (the flip)
+    alt_t, alt_err = None, None
+    for t in seeds:
+        tr, e2 = _refine(t, seen, use, intr)
+        if rotation_angle_deg(tr[:3, :3], t_best[:3, :3]) > params.alternative_min_deg and (alt_err is None or e2 < alt_err):
+            alt_t, alt_err = tr, e2
+    rvec, tvec = _rt(t_best)
+    if alt_t is not None:
+        ambiguity = min(1.0, err / alt_err) if alt_err > 1e-9 else 1.0
+        arv, atv = _rt(alt_t)
+    else:
+        ambiguity, arv, atv = 0.0, None, None
+    pose = Pose(rvec, tvec, float(err), float(ambiguity), arv, atv)
+    ids = [m.id for m, _ in seen]
+    return BundlePose(
+        mmap.name,
+        mmap.frame,
+        pose,
+        tuple(i for i, u in zip(ids, use) if u),
+        tuple(i for i, u in zip(ids, use) if not u),
+        _covariance(t_best, seen, use, intr),
+    )
+
+
+def estimate_bundle_poses(
+    detections: Iterable[Detection], maps: Sequence[MarkerMap], intrinsics: CameraIntrinsics, params: MapParams | None = None
+) -> list[BundlePose]:
+    """One pose per bundle with at least ``params.min_members`` agreeing visible members.
+
+    Detections of ids outside every map, mirrored detections and ids detected twice in one frame
+    (ambiguous) are ignored. Returns an empty list when no bundle is visible.
+
+    Raises
+    ------
+    ImarkerError
+        For intrinsics that are not a CameraIntrinsics or maps that are not MarkerMaps.
+    """
+    params = params or MapParams()
+    if not isinstance(intrinsics, CameraIntrinsics):
+        raise ImarkerError(f"intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}; pass --camera FILE")
+    if isinstance(maps, MarkerMap) or not all(isinstance(m, MarkerMap) for m in maps):
+        raise ImarkerError("maps must be a list of MarkerMap (load_maps(path) returns one)")
+    dets = [d for d in detections if not d.mirrored]
+    counts: dict[int, int] = {}
+    for d in dets:
+        counts[d.id] = counts.get(d.id, 0) + 1
+    by_id = {d.id: np.asarray(d.corners, dtype=np.float64).reshape(4, 2) for d in dets if counts[d.id] == 1}
+    out = []
+    for mmap in maps:
+        seen = [(m, by_id[m.id]) for m in mmap.members if m.id in by_id]
+        if len(seen) < params.min_members:
+            continue
+        bp = _pose_one(mmap, seen, intrinsics, params)
+        if bp is not None:
+            out.append(bp)
+    return out
+
+
+# ------------------------------------------------------------------------------ calibration
+@dataclass(frozen=True)
+class MapCalibration:
+    """An estimated layout and how well it explains the frames it came from."""
+
+    map: MarkerMap
+    residual_px: float  #: RMS reprojection error over every used corner, px
+    frames_used: int
+    observations: dict[int, int]  #: member id -> frames it was seen in
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"map": self.map.to_dict(), "residual_px": self.residual_px, "frames_used": self.frames_used,
+                "observations": {str(k): v for k, v in self.observations.items()}}
+
+
+def _average_transform(ts: list[np.ndarray]) -> np.ndarray:
+    """Chordal mean of rotations (SVD projection) and mean of translations."""
+    r = sum(t[:3, :3] for t in ts)
+    u, _, vt = np.linalg.svd(r)
+    rm = u @ vt
+    if np.linalg.det(rm) < 0:
+        u[:, -1] *= -1
+        rm = u @ vt
+    out = np.eye(4)
+    out[:3, :3] = rm
+    out[:3, 3] = np.mean([t[:3, 3] for t in ts], axis=0)
+    return out
+
+
+def calibrate_map(
+    frames: Iterable[Sequence[Detection]],
+    intrinsics: CameraIntrinsics,
+    sizes: Mapping[int, float],
+    *,
+    name: str = "bundle",
+    frame: str = "",
+    reference_id: int | None = None,
+    ids: Sequence[int] | None = None,
+    iterations: int = 3,
+) -> MapCalibration:
+    """Estimate a bundle layout from frames in which several members are seen together.
+
+    The reference member (``reference_id``, default: the member seen most often) defines the
+    bundle frame. Each other member's pose relative to it is averaged over the frames where both
+    are seen (unambiguous single-marker poses preferred), then every frame's bundle pose and the
+    layout are refined in turn (``iterations`` rounds of bundle pose -> per-member relative pose
+    re-estimated from the reprojection-refined frame poses).
+
+    Parameters
+    ----------
+    frames : iterable of detection lists (one per frame)
+    intrinsics : CameraIntrinsics
+    sizes : member id -> side length (m); ids missing here use ``sizes[-1]`` when given.
+    ids : the member ids to map; default every id seen with another one.
+
+    Raises
+    ------
+    ImarkerError
+        When no frame shows two members together, or a member cannot be linked to the reference.
+    """
+    if not isinstance(intrinsics, CameraIntrinsics):
+        raise ImarkerError("calibrate_map needs camera intrinsics: pass --camera FILE")
+    want = None if ids is None else {int(i) for i in ids}
+
+    def size_of(i: int) -> float:
+        if i in sizes:
+            return float(sizes[i])
+        if -1 in sizes:
+            return float(sizes[-1])
+        raise ImarkerError(f"no size for marker {i}; give --marker-size or per-id sizes")
+
+    obs: list[dict[int, np.ndarray]] = []
+    for dets in frames:
+        seen = {}
+        counts: dict[int, int] = {}
+        for d in dets:
+            counts[d.id] = counts.get(d.id, 0) + 1
+        for d in dets:
+            if counts[d.id] == 1 and not d.mirrored and (want is None or d.id in want):
+                seen[d.id] = np.asarray(d.corners, dtype=np.float64).reshape(4, 2)
+        if len(seen) >= 2:
+            obs.append(seen)
+    if not obs:
+        raise ImarkerError("no frame shows two or more map members together; record frames where several markers are visible")
+    count: dict[int, int] = {}
+    for o in obs:
+        for i in o:
+            count[i] = count.get(i, 0) + 1
+    ref = max(count, key=lambda i: (count[i], -i)) if reference_id is None else int(reference_id)
+    if ref not in count:
+        raise ImarkerError(f"reference marker {ref} is never seen together with another member")
+    # initial layout: relative poses from single-marker IPPE poses, spread outward from ref
+    single = [{i: estimate_pose(c, size_of(i), intrinsics) for i, c in o.items()} for o in obs]
+    layout: dict[int, np.ndarray] = {ref: np.eye(4)}
+    for _ in range(len(count)):
+        grown = False
+        for i in count:
+            if i in layout:
+                continue
+            rel = []
+            for o in single:
+                if i in o:
+                    anchors = [a for a in o if a in layout]
+                    if anchors:
+                        a = min(anchors, key=lambda a: o[a].ambiguity)
+                        pa, pi = o[a], o[i]
+                        t_cam_a = _matrix(pa.rvec, pa.tvec)
+                        t_cam_i = _matrix(pi.rvec, pi.tvec)
+                        rel.append((max(pa.ambiguity, pi.ambiguity), layout[a] @ np.linalg.inv(t_cam_a) @ t_cam_i))
+            if rel:
+                rel.sort(key=lambda x: x[0])
+                keep = [t for amb, t in rel[: max(1, (len(rel) + 1) // 2)]]  # the less ambiguous half
+                layout[i] = _average_transform(keep)
+                grown = True
+        if not grown:
+            break
+    missing = sorted(set(count) - set(layout))
+    if missing:
+        raise ImarkerError(f"members {missing} are never seen together with the rest of the bundle")
+
+    def make_map() -> MarkerMap:
+        members = tuple(MapMember(i, size_of(i), *_rt(layout[i])) for i in sorted(layout))
+        return MarkerMap(name, members, frame)
+
+    loose = MapParams(outlier_px=1e6, seed_inlier_fraction=1.0)
+    for _ in range(max(1, iterations)):
+        mmap = make_map()
+        frame_poses = []
+        for o in obs:
+            seen = [(m, o[m.id]) for m in mmap.members if m.id in o]
+            bp = _pose_one(mmap, seen, intrinsics, loose)
+            frame_poses.append(None if bp is None else _matrix(bp.pose.rvec, bp.pose.tvec))
+        for i in layout:
+            if i == ref:
+                continue
+            rel = []
+            for o, t_cb in zip(obs, frame_poses):
+                if t_cb is None or i not in o:
+                    continue
+                # member pose in the camera, refined from the frame pose, then expressed in the bundle
+                t0 = t_cb @ layout[i]
+                m = MapMember(i, size_of(i), np.zeros(3), np.zeros(3))
+                tr, _ = _refine(t0, [(m, o[i])], np.array([True]), intrinsics)
+                rel.append(np.linalg.inv(t_cb) @ tr)
+            if rel:
+                layout[i] = _average_transform(rel)
+    mmap = make_map()
+    sq, n = 0.0, 0
+    for o in obs:
+        seen = [(m, o[m.id]) for m in mmap.members if m.id in o]
+        bp = _pose_one(mmap, seen, intrinsics, loose)
+        if bp is None:
+            continue
+        e = _member_errors(_matrix(bp.pose.rvec, bp.pose.tvec), seen, intrinsics)
+        sq += float(np.sum(e**2)) * 4
+        n += 4 * len(seen)
+    return MapCalibration(mmap, float(math.sqrt(sq / n)) if n else float("inf"), len(obs), {i: count[i] for i in sorted(count)})
