@@ -76,6 +76,7 @@ class TumWriter:
             raise ImarkerError(f"--out {self.directory} must be a folder for --format tum (one file per marker and bundle)")
         self.directory.mkdir(parents=True, exist_ok=True)
         self._files: dict[str, IO[str]] = {}
+        self._last_q: dict[str, np.ndarray] = {}
 
     @property
     def paths(self) -> list[Path]:
@@ -89,14 +90,21 @@ class TumWriter:
             self._files[name] = f
         return f
 
+    def _line(self, name: str, t: float, pose: Pose) -> None:
+        row = pose_row(pose)
+        q = np.asarray(row[3:])
+        last = self._last_q.get(name)
+        if last is not None and float(q @ last) < 0:  # keep the quaternion sign continuous
+            q = -q
+        self._last_q[name] = q
+        self._file(name).write(" ".join(f"{v:.9f}" for v in [t, *row[:3], *q]) + "\n")
+
     def write(self, result: FrameResult) -> None:
         for kind, key, pose, tracked, _ in _targets(result):
             stem = f"{kind}_{_safe(key)}"
-            line = " ".join(f"{v:.9f}" for v in [float(result.timestamp), *pose_row(pose)])
-            self._file(stem + ".txt").write(line + "\n")
+            self._line(stem + ".txt", float(result.timestamp), pose)
             if tracked is not None:
-                line = " ".join(f"{v:.9f}" for v in [float(result.timestamp), *pose_row(tracked)])
-                self._file(stem + "_tracked.txt").write(line + "\n")
+                self._line(stem + "_tracked.txt", float(result.timestamp), tracked)
 
     def close(self) -> None:
         for f in self._files.values():

@@ -12,6 +12,7 @@ import cv2
 
 from ..drawing import draw_detections
 from ..pipeline import Pipeline
+from ..results_io import FORMATS, CsvWriter, TumWriter
 from ..types import ImarkerError
 from .common import add_pipeline_options, config_from_args, default_sim_uri, open_sources
 
@@ -30,7 +31,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("sources", nargs="*", metavar="SOURCE", help="input(s); several image files form a sequence")
     add_pipeline_options(p)
-    p.add_argument("--json", action="store_true", help="print JSON Lines, one object per processed frame")
+    p.add_argument("--json", action="store_true", help="print JSON Lines, one object per processed frame (= --format json)")
+    p.add_argument("--format", choices=FORMATS, help="text (default), json (JSON Lines), tum (one trajectory file per marker id "
+                   "and per bundle into --out DIR, for evo), csv (one row per marker/bundle per frame; --out FILE or stdout)")
+    p.add_argument("--out", metavar="PATH", help="--format tum: folder to write; json/csv: file instead of stdout")
+    p.add_argument("--map", metavar="FILE", help="marker map (bundle layout YAML, or apriltag_ros tag_bundles): one pose per bundle")
+    p.add_argument("--track", action="store_true", help="track poses over time (flip rejection, constant-velocity filter)")
     p.add_argument("--save-dir", metavar="DIR", help="write raw, mask, binary and annotated images per frame")
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
     p.add_argument("--topic", metavar="TOPIC", help="image topic to read from a ROS bag")
@@ -76,6 +82,7 @@ def _summary(result, intrinsics_known: bool) -> str:
 
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
+    cfg, fmt = _output_options(args, cfg)
     if args.max_frames is not None and args.max_frames < 1:
         raise ImarkerError(f"--max-frames must be >= 1, got {args.max_frames}")
     if not args.sources:
@@ -96,8 +103,9 @@ def run(args: argparse.Namespace) -> int:
         total = source.length
         if args.max_frames is not None and total is not None:
             total = min(total, args.max_frames)
-        progress = _Progress(None if args.json else total)
+        progress = _Progress(None if fmt != "text" else total)
         n = 0
+        out_stream, tum, table = _open_output(args, fmt)
         try:
             for frame in source:
                 if args.max_frames is not None and n >= args.max_frames:
@@ -106,9 +114,13 @@ def run(args: argparse.Namespace) -> int:
                     pipe.intrinsics = source.intrinsics
                 result = pipe.process(frame)
                 n += 1
-                if args.json:
-                    sys.stdout.write(json.dumps(result.to_dict()) + "\n")
-                    sys.stdout.flush()
+                if fmt == "json":
+                    out_stream.write(json.dumps(result.to_dict()) + "\n")
+                    out_stream.flush()
+                elif tum is not None:
+                    tum.write(result)
+                elif table is not None:
+                    table.write(result)
                 elif not progress.on:
                     print(_summary(result, pipe.intrinsics is not None))
                 progress.update(n)
@@ -118,11 +130,47 @@ def run(args: argparse.Namespace) -> int:
                     writer.write(frame, result, cfg)
         finally:
             progress.close()
+            if tum is not None:
+                tum.close()
+                print(f"wrote {len(tum.paths)} TUM file(s) to {tum.directory}", file=sys.stderr)
+            if out_stream is not sys.stdout:
+                out_stream.close()
             if writer is not None:
                 writer.close()
     if n == 0:
         print("note: the source produced no frames", file=sys.stderr)
     return 0
+
+
+def _output_options(args: argparse.Namespace, cfg):
+    """The configuration with --map/--track applied, and the output format."""
+    from ..config import with_overrides
+
+    fmt = args.format or ("json" if args.json else "text")
+    if args.json and args.format not in (None, "json"):
+        raise ImarkerError(f"--json and --format {args.format} contradict each other; use one")
+    if fmt == "tum" and not args.out:
+        raise ImarkerError("--format tum writes one file per marker and bundle: give --out DIR")
+    if args.out and fmt == "text":
+        raise ImarkerError("--out needs --format json, tum or csv")
+    overrides: dict = {}
+    if args.map:
+        if not Path(args.map).is_file():
+            raise ImarkerError(f"--map {args.map}: file not found")
+        overrides["map.file"] = args.map
+    if args.track:
+        overrides["tracking.enabled"] = True
+    return (with_overrides(cfg, overrides) if overrides else cfg), fmt
+
+
+def _open_output(args: argparse.Namespace, fmt: str):
+    """(stream for json/csv, TumWriter or None, CsvWriter or None)."""
+    stream = sys.stdout
+    if args.out and fmt in ("json", "csv"):
+        stream = open(args.out, "w", newline="")
+    tum = TumWriter(args.out) if fmt == "tum" else None
+    table = CsvWriter(stream) if fmt == "csv" else None
+    return stream, tum, table
 
 
 def _save(save_dir: Path, frame, result, pipe: Pipeline) -> None:

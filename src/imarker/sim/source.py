@@ -14,7 +14,8 @@ from typing import Any, Callable, Iterator
 from ..sources.base import Source, parse_options
 from ..types import Frame, ImarkerError
 from .render import render_sequence
-from .scene import Scene, make_scene
+from .render import render_frame
+from .scene import Scene, camera_path, make_bundle_scene, make_scene, scene_from_camera
 
 __all__ = ["SimSource", "open_sim_source", "SIM_OPTIONS", "scene_from_options", "DEFAULT_FRAMES"]
 
@@ -62,7 +63,15 @@ SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
     "highlights": int,
     "defocus": float,
     "realtime": _bool,
+    # marker bundles and moving-camera sequences (make_bundle_scene, camera_path)
+    "bundle": str,
+    "spacing": float,
+    "path": str,
+    "sweep": float,
 }
+
+#: options that select a bundle scene or a camera path rather than make_scene keywords
+_MOTION_KEYS = ("bundle", "path", "sweep")
 
 #: what ``sim:`` with no options means
 DEFAULTS: dict[str, Any] = {"setup": "static", "variant": "visible", "markers": 4}
@@ -70,9 +79,14 @@ DEFAULTS: dict[str, Any] = {"setup": "static", "variant": "visible", "markers": 
 
 def scene_from_options(options: dict[str, Any]) -> Scene:
     """Build the scene a ``sim:`` option mapping describes (frames/seed/realtime ignored)."""
-    kw = {**DEFAULTS, **{k: v for k, v in options.items() if k not in ("frames", "seed", "realtime")}}
+    kw = {**DEFAULTS, **{k: v for k, v in options.items() if k not in ("frames", "seed", "realtime", *_MOTION_KEYS)}}
     if kw.get("markers", 1) > 1 and "id" in options and "markers" not in options:
         kw["markers"] = 1  # an explicit id alone means that one marker
+    if "bundle" in options:
+        shape = options["bundle"]
+        if shape == "box" and "markers" not in options:
+            kw["markers"] = 3
+        return make_bundle_scene(shape, **kw)
     return make_scene(**kw)
 
 
@@ -84,10 +98,16 @@ class SimSource(Source):
     source paces frames at the scene's fps.
     """
 
-    def __init__(self, scene: Scene, frames: int = DEFAULT_FRAMES, seed: int = 0, name: str = "sim:", realtime: bool = False):
+    def __init__(self, scene: Scene, frames: int = DEFAULT_FRAMES, seed: int = 0, name: str = "sim:", realtime: bool = False,
+                 path: list | None = None):
         super().__init__(name)
         if frames < 1:
             raise ImarkerError(f"sim frames must be >= 1, got {frames}")
+        if path is not None and len(path) < frames:
+            raise ImarkerError(f"the camera path has {len(path)} poses for {frames} frames")
+        #: moving camera: [(t, T_world_cam)] per frame (camera_path); frames then carry
+        #: meta["camera_pose"] and the scene's markers are in the world frame
+        self.path = path
         self.scene = scene
         self.frames = int(frames)
         self.seed = int(seed)
@@ -102,7 +122,7 @@ class SimSource(Source):
     def _frames(self) -> Iterator[Frame]:
         period = 1.0 / self.scene.setup.fps
         t_start = time.perf_counter()
-        for r in render_sequence(self.scene, self.frames, rng=self.seed):
+        for r in self._rendered():
             if self._closed:
                 return
             tr = r.truth
@@ -117,8 +137,18 @@ class SimSource(Source):
                 source=self.name,
                 second=r.second,
                 polarization=tr.polarization,
-                meta={"truth": tr, "scene": self.scene},
+                meta={"truth": tr, "scene": self.scene, **({"camera_pose": self.path[tr.index][1]} if self.path else {})},
             )
+
+    def _rendered(self) -> Iterator:
+        if self.path is None:
+            yield from render_sequence(self.scene, self.frames, rng=self.seed)
+            return
+        from .render import Rendered
+
+        for k in range(self.frames):
+            image, truth = render_frame(scene_from_camera(self.scene, self.path[k][1]), rng=self.seed + k, index=k)
+            yield Rendered(image, None, truth)
 
 
 def open_sim_source(rest: str, options: dict[str, Any]) -> Source:
@@ -134,9 +164,17 @@ def open_sim_source(rest: str, options: dict[str, Any]) -> Source:
         scene = scene_from_options(opts)
     except TypeError as exc:  # pragma: no cover - guarded by SIM_OPTIONS
         raise ImarkerError(f"bad sim option: {exc}") from None
+    frames = opts.get("frames", DEFAULT_FRAMES)
+    path = None
+    if "path" in opts or "sweep" in opts:
+        if scene.setup.kind in ("dual", "dynamic"):
+            raise ImarkerError("sim path= (moving camera) works with setup=static or printed")
+        path = camera_path(max(1, frames), kind=opts.get("path", "arc"), radius=opts.get("distance", 0.6),
+                           sweep_deg=opts.get("sweep", 30.0), fps=scene.setup.fps)
     return SimSource(
         scene,
-        frames=opts.get("frames", DEFAULT_FRAMES),
+        frames=frames,
+        path=path,
         seed=opts.get("seed", 0),
         name="sim:" + rest,
         realtime=opts.get("realtime", False),

@@ -1,0 +1,130 @@
+"""Pose tracking: flip rejection, frontal merging, constant-velocity filter, resets."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from imarker.bundle import rotation_angle_deg
+from imarker.config import PipelineConfig, TrackingParams
+from imarker.pipeline import Pipeline
+from imarker.pose import estimate_pose
+from imarker.sim import make_scene, render_sequence
+from imarker.tracking import PoseTracker, mean_rotation, select_solution
+from imarker.types import CameraIntrinsics, Detection, Frame, ImarkerError, Pose
+
+K = CameraIntrinsics.from_fov(640, 480, 60.0)
+ON = TrackingParams(enabled=True)
+
+
+def _pose(tilt_deg: float, distance=0.6, noise=0.0, rng=0) -> tuple[Pose, np.ndarray]:
+    r = cv2.Rodrigues(np.array([0.0, np.radians(tilt_deg), 0.0]))[0] @ cv2.Rodrigues(np.array([np.pi, 0.0, 0.0]))[0]
+    h = 0.035
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)
+    pts, _ = cv2.projectPoints(obj, cv2.Rodrigues(r)[0], np.array([0.0, 0.0, distance]), K.matrix, K.distortion)
+    pts = pts.reshape(4, 2) + np.random.default_rng(rng).normal(0, noise, (4, 2))
+    return estimate_pose(pts, 0.07, K), r
+
+
+def test_select_solution_takes_the_alternative_nearer_the_prediction():
+    p, r_true = _pose(12.0, noise=0.4, rng=0)
+    raw_alt = cv2.Rodrigues(p.alternative_rvec)[0]
+    # predicted rotation = the alternative: it must be chosen whenever the pose is ambiguous enough
+    params = TrackingParams(enabled=True, ambiguity_threshold=0.0, merge_deg=0.0)
+    chosen, how = select_solution(p, raw_alt, params)
+    assert how == "alternative"
+    np.testing.assert_allclose(chosen.rvec, p.alternative_rvec)
+    np.testing.assert_allclose(chosen.alternative_rvec, p.rvec)
+    same, how = select_solution(p, p.rotation_matrix, params)
+    assert how == "best" and same is p
+
+
+def test_unambiguous_poses_pass_unchanged():
+    p, _ = _pose(40.0)
+    assert p.ambiguity < ON.ambiguity_threshold
+    chosen, how = select_solution(p, np.eye(3), ON)
+    assert how == "best" and chosen is p
+
+
+def test_close_solutions_are_merged_to_their_mean():
+    p, r_true = _pose(0.0, noise=0.15, rng=3)
+    sep = rotation_angle_deg(p.rotation_matrix, cv2.Rodrigues(p.alternative_rvec)[0])
+    chosen, how = select_solution(p, None, TrackingParams(enabled=True, merge_deg=sep + 1.0, ambiguity_threshold=0.0))
+    assert how == "merged"
+    assert rotation_angle_deg(chosen.rotation_matrix, r_true) < rotation_angle_deg(p.rotation_matrix, r_true)
+
+
+def test_select_solution_rejects_bad_input():
+    with pytest.raises(ImarkerError, match="Pose"):
+        select_solution("pose", None, ON)  # type: ignore[arg-type]
+    p, _ = _pose(0.0)
+    with pytest.raises(ImarkerError, match="3, 3"):
+        select_solution(p, np.eye(4), ON)
+    with pytest.raises(ImarkerError, match="at least one"):
+        mean_rotation([])
+    with pytest.raises(ImarkerError, match="TrackingParams"):
+        PoseTracker({"enabled": True})  # type: ignore[arg-type]
+
+
+def test_filter_smooths_a_static_pose_and_resets_on_a_jump():
+    tr = PoseTracker(TrackingParams(enabled=True, ambiguity_threshold=1.0))
+    p0, r_true = _pose(30.0)
+    rng = np.random.default_rng(0)
+    raw_err, trk_err = [], []
+    for k in range(40):
+        t = np.array([0.0, 0.0, 0.6]) + rng.normal(0, 0.002, 3)
+        p = Pose(p0.rvec, t, 0.1, 0.0)
+        out = tr.update("m", p, k / 30.0)
+        raw_err.append(np.linalg.norm(t - [0, 0, 0.6]))
+        trk_err.append(np.linalg.norm(out.tvec - [0, 0, 0.6]))
+    assert np.mean(trk_err[10:]) < 0.7 * np.mean(raw_err[10:])
+    jumped = tr.update("m", Pose(p0.rvec, np.array([0.2, 0.0, 0.6]), 0.1, 0.0), 40 / 30.0)
+    assert tr.resets == 1
+    np.testing.assert_allclose(jumped.tvec, [0.2, 0.0, 0.6])
+
+
+def test_filter_follows_constant_velocity_without_lag():
+    tr = PoseTracker(TrackingParams(enabled=True, alpha=0.3, beta=0.1))
+    p0, _ = _pose(30.0)
+    for k in range(60):
+        t = np.array([0.1 * k / 30.0, 0.0, 0.6])
+        out = tr.update("m", Pose(p0.rvec, t, 0.1, 0.0), k / 30.0)
+    assert np.linalg.norm(out.tvec - t) < 0.001  # lag below 1 mm at 0.1 m/s after 2 s
+
+
+def test_tracker_restarts_after_a_gap_and_on_time_going_back():
+    tr = PoseTracker(TrackingParams(enabled=True, max_gap_s=0.2))
+    p0, _ = _pose(30.0)
+    tr.update("m", p0, 0.0)
+    later = Pose(p0.rvec, p0.tvec + [0.01, 0, 0], 0.1, 0.0)
+    np.testing.assert_allclose(tr.update("m", later, 1.0).tvec, later.tvec)  # gap: the raw pose again
+    np.testing.assert_allclose(tr.update("m", p0, 0.5).tvec, p0.tvec)  # time went back: restart
+    with pytest.raises(ImarkerError, match="timestamp"):
+        tr.update("m", p0, float("nan"))
+
+
+def test_track_fills_tracked_pose_and_skips_duplicates():
+    p0, _ = _pose(30.0)
+    c = np.zeros((4, 2), np.float32)
+    dets = [Detection(1, c, "d", pose=p0), Detection(2, c, "d", pose=p0), Detection(2, c, "d", pose=p0), Detection(3, c, "d")]
+    out, bundles = PoseTracker(ON).track(dets, [], 0.0)
+    assert out[0].tracked_pose is not None and out[1].tracked_pose is None and out[3].tracked_pose is None
+    assert bundles == [] and "tracked_pose" in out[0].to_dict() and "tracked_pose" not in out[3].to_dict()
+
+
+@pytest.mark.parametrize("angle", [0.0])
+def test_tracking_brings_the_0_deg_rotation_error_below_1_deg(angle):
+    """Simulated static iMarker (masking mode, 1 px/frame camera jitter), 20 frames at 0 deg:
+    raw median rotation error ~5 deg (the IPPE pair straddles the truth), tracked ~0.1 deg."""
+    scene = make_scene("static", width=640, height=480, distance=0.6, angle=angle, markers=1, motion=1.0)
+    pipe = Pipeline(PipelineConfig(mode="masking", tracking={"enabled": True}), intrinsics=scene.camera.intrinsics())
+    raw, tracked = [], []
+    for r in render_sequence(scene, 20, rng=1):
+        res = pipe.process(Frame(r.image, index=r.truth.index, timestamp=r.truth.timestamp))
+        r_true = cv2.Rodrigues(r.truth.markers[0].rvec)[0]
+        for d in res.detections:
+            raw.append(rotation_angle_deg(d.pose.rotation_matrix, r_true))
+            tracked.append(rotation_angle_deg(d.tracked_pose.rotation_matrix, r_true))
+    assert len(raw) >= 18
+    assert np.median(tracked) < 1.0 < np.median(raw)
