@@ -233,3 +233,27 @@ def test_simulated_plane_bundle_beats_its_best_member_in_the_pipeline(tmp_path):
 
 def layout_ids(layout: dict) -> list[int]:
     return sorted(e["id"] for e in layout["layout"])
+
+
+def test_calibrate_bundle_command_writes_a_map_detect_reads(tmp_path):
+    """Box of 3 members, edge 8 cm, 5 frames of a moving camera: members within 1 cm of the truth."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "box.yaml"
+    sim = "sim:setup=printed,bundle=box,size=0.05,width=480,height=360,path=arc,sweep=30,frames=5"
+    r = subprocess.run([sys.executable, "-m", "imarker", "calibrate", "bundle", sim, "--mode", "printed", "--marker-size", "0.05",
+                        "--out", str(out), "--reference", "10", "--json"], capture_output=True, text=True, timeout=300,
+                       env=os.environ.copy())
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["residual_px"] < 0.5 and res["frames_used"] == 5
+    got = load_maps(out)[0]
+    box = maps_from_dict(bundle_layout("box", markers=3, size=0.05, spacing=1.6))[0]
+    to_ref = np.linalg.inv(box.member(10).matrix)
+    for m in box.members:
+        np.testing.assert_allclose(got.member(m.id).corners(), m.corners() @ to_ref[:3, :3].T + to_ref[:3, 3], atol=0.01)
+    bad = subprocess.run([sys.executable, "-m", "imarker", "calibrate", "bundle", sim, "--out", str(out), "--ids", "a,b"],
+                         capture_output=True, text=True, timeout=300, env=os.environ.copy())
+    assert bad.returncode == 2 and bad.stderr.strip().startswith("error: --ids")

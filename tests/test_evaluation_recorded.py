@@ -164,3 +164,23 @@ def test_cli_evaluate_recorded_needs_intrinsics(recording, capsys):
     d, _, _ = recording
     rc = main(["evaluate", "recorded", "--frames", str(d / "frames"), "--truth", str(d / "marker.txt"), "--marker-id", "7", "--mode", "printed"])
     assert rc == 2 and "needs the camera intrinsics" in capsys.readouterr().err
+
+
+def test_cli_evaluate_recorded_reads_what_detect_wrote(recording, tmp_path, capsys):
+    """detect --json --out FILE, then evaluate recorded --results FILE: the same scores as --frames."""
+    d, cam_body, marker_body = recording
+    results = tmp_path / "results.jsonl"
+    assert main(["detect", str(d / "frames"), "--mode", "printed", "--camera", str(d / "camera.yaml"), "--format", "json",
+                 "--out", str(results)]) == 0
+    capsys.readouterr()
+    common = ["--truth", str(d / "marker.txt"), "--camera-truth", str(d / "camera.txt"), "--camera-to-body", cam_body,
+              "--marker-to-body", marker_body, "--marker-id", "7", "--mode", "printed", "--camera", str(d / "camera.yaml"),
+              "--max-dt", "0.005"]
+    assert main(["evaluate", "recorded", "--results", str(results), *common]) == 0
+    from_results = json.loads(capsys.readouterr().out)
+    assert main(["evaluate", "recorded", "--frames", str(d / "frames"), *common]) == 0
+    from_frames = json.loads(capsys.readouterr().out)
+    assert from_results["with_truth"] == 5 and from_results["detection_rate"]["rate"] == 1.0
+    assert from_results["rotation_error_deg"]["median"] == pytest.approx(from_frames["rotation_error_deg"]["median"], abs=1e-6)
+    rc = main(["evaluate", "recorded", "--results", str(results), "--frames", str(d / "frames"), *common])
+    assert rc == 2 and "either --frames" in capsys.readouterr().err

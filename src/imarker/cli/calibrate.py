@@ -15,7 +15,7 @@ _BOARD_HELP = "chessboard:COLSxROWS:SQUARE_M (inner corners) or charuco:SXxSY:SQ
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics) or a dual-vision rig (homography)",
+    p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics), a dual-vision rig (homography) or a marker bundle",
                        description="Calibrate a camera's intrinsics from board views, or a dual-vision rig.")
     kinds = p.add_subparsers(dest="calibrate_kind", metavar="KIND")
     p.set_defaults(func=lambda args: (p.print_help(sys.stderr), 2)[1])
@@ -55,6 +55,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     rig.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th pair")
     rig.add_argument("--json", action="store_true", help="print the result as one JSON object")
     rig.set_defaults(func=run_rig)
+
+    from .common import add_pipeline_options
+
+    bun = kinds.add_parser(
+        "bundle", help="marker-map layout (for --map) from frames showing several markers together",
+        description="Estimate a bundle layout: each member's pose in the frame of a reference member, from frames in "
+        "which several members are seen together (apriltag_ros bundle_calibration workflow). Needs --camera. "
+        "Writes the marker-map YAML that detect --map reads, and prints the RMS reprojection residual.",
+    )
+    bun.add_argument("sources", nargs="+", metavar="SOURCE")
+    bun.add_argument("--out", required=True, metavar="FILE", help="marker-map YAML to write")
+    bun.add_argument("--name", default="bundle", help="bundle name (default: bundle)")
+    bun.add_argument("--frame", default="", help="TF frame of the bundle (default: the name)")
+    bun.add_argument("--reference", type=int, metavar="ID", help="member defining the bundle frame (default: the most seen)")
+    bun.add_argument("--ids", metavar="ID,ID,...", help="members to map (default: every id seen with another)")
+    bun.add_argument("--max-frames", type=int, default=500, metavar="N", help="frames to read at most (default 500)")
+    bun.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    add_pipeline_options(bun)
+    bun.set_defaults(func=run_bundle)
 
 
 def _positive(value: int, name: str) -> None:
@@ -154,4 +173,40 @@ def run_rig(args: argparse.Namespace) -> int:
         print("  " + "  ".join(f"{v: .6g}" for v in row))
     print(f"valid for {r.first_size[0]}x{r.first_size[1]} / {r.second_size[0]}x{r.second_size[1]}; "
           f"wrote {args.out}; use with --rig {args.out}")
+    return 0
+
+
+def run_bundle(args: argparse.Namespace) -> int:
+    from ..bundle import calibrate_map, save_maps
+    from ..pipeline import Pipeline
+    from .common import config_from_args, open_sources
+
+    cfg = config_from_args(args)
+    _positive(args.max_frames, "--max-frames")
+    ids = None
+    if args.ids:
+        try:
+            ids = [int(v) for v in args.ids.split(",") if v.strip()]
+        except ValueError:
+            raise ImarkerError(f"--ids must be comma-separated integers, got {args.ids!r}") from None
+    frames = []
+    with open_sources(args.sources, cfg.mode) as source:
+        pipe = Pipeline(cfg)
+        for n, frame in enumerate(source):
+            if n >= args.max_frames:
+                break
+            if pipe.intrinsics is None and source.intrinsics is not None:
+                pipe.intrinsics = source.intrinsics
+            frames.append(pipe.process(frame).detections)
+        intrinsics = pipe.intrinsics
+    if intrinsics is None:
+        raise ImarkerError("calibrate bundle needs the camera intrinsics: pass --camera FILE")
+    sizes = {-1: cfg.marker.size, **cfg.marker.sizes}
+    cal = calibrate_map(frames, intrinsics, sizes, name=args.name, frame=args.frame, reference_id=args.reference, ids=ids)
+    save_maps(args.out, [cal.map])
+    if args.json:
+        print(json.dumps(cal.to_dict()))
+    else:
+        print(f"wrote {args.out}: bundle {cal.map.name} with members {cal.map.ids}, {cal.frames_used} frames, "
+              f"residual {cal.residual_px:.3f} px RMS")
     return 0

@@ -40,8 +40,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "ground-truth pose associated by time stamp. --truth holds the marker body's poses (t tx ty tz qx qy qz qw) "
         "in the camera frame, or in a world frame together with --camera-truth.",
     )
-    r.add_argument("--frames", dest="frames_source", action="append", required=True, metavar="SOURCE",
+    r.add_argument("--frames", dest="frames_source", action="append", metavar="SOURCE",
                    help="recorded frames: folder, video, bag, ... (twice for the two views of spatial mode)")
+    r.add_argument("--results", metavar="FILE", help="instead of --frames: JSON Lines that imarker detect --json wrote "
+                   "(scored without re-running the pipeline; needs --camera)")
     r.add_argument("--truth", required=True, metavar="FILE", help="TUM file of the marker body's poses")
     r.add_argument("--camera-truth", metavar="FILE", help="TUM file of the camera body's poses (same world frame)")
     r.add_argument("--marker-to-body", metavar="TX,TY,TZ,QX,QY,QZ,QW", help="fixed marker -> marker-body transform")
@@ -84,6 +86,23 @@ def run_recorded(args: argparse.Namespace) -> int:
     t_mb = parse_transform(args.marker_to_body, "--marker-to-body")
     t_cb = parse_transform(args.camera_to_body, "--camera-to-body")
     options = {"topic": args.topic} if args.topic else {}
+    if bool(args.results) == bool(args.frames_source):
+        raise ImarkerError("evaluate recorded needs either --frames SOURCE or --results FILE (imarker detect --json output)")
+    if args.results:
+        from ..camera import load_intrinsics
+        from ..results_io import read_results
+
+        if not cfg.camera:
+            raise ImarkerError("--results needs the camera intrinsics: pass --camera FILE")
+        ev = evaluate_recorded(
+            read_results(args.results), truth, intrinsics=load_intrinsics(cfg.camera), marker_id=args.marker_id,
+            marker_size=cfg.marker.size_of(args.marker_id), marker_to_body=t_mb, camera_truth=camera_truth, camera_to_body=t_cb,
+            max_dt=args.max_dt, time_offset=args.time_offset,
+        )
+        if args.out:
+            write_recorded_report(ev, Path(args.out), title=f"Recorded evaluation: {args.results} vs {args.truth}")
+        print(json.dumps(ev.summary, indent=2, default=float))
+        return 0
     with open_sources(args.frames_source, cfg.mode, **options) as src:
         pipe = Pipeline(cfg)
         intrinsics = pipe.intrinsics or src.intrinsics
