@@ -257,3 +257,22 @@ def test_calibrate_bundle_command_writes_a_map_detect_reads(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "imarker", "calibrate", "bundle", sim, "--out", str(out), "--ids", "a,b"],
                          capture_output=True, text=True, timeout=300, env=os.environ.copy())
     assert bad.returncode == 2 and bad.stderr.strip().startswith("error: --ids")
+
+
+def test_draw_bundles_outlines_members_and_draws_axes():
+    from imarker.drawing import draw_bundles
+
+    truth = _facing(0.7, 15.0)
+    dets = _detections(PLANE, truth, noise_px=0.1, shift={12: (6.0, -4.0)})
+    bp = estimate_bundle_poses(dets, [PLANE], K)
+    img = np.full((480, 640), 200, np.uint8)
+    out = draw_bundles(img, bp, dets, K)
+    assert out.shape == (480, 640, 3) and img.max() == 200  # a copy
+    cyan = np.all(out == (255, 255, 0), axis=2)
+    magenta = np.all(out == (255, 0, 255), axis=2)
+    c11 = dets[1].corners.mean(axis=0).astype(int)
+    assert cyan.sum() > 100 and magenta.sum() > 20  # used members cyan, the rejected one magenta
+    assert not cyan[c11[1], c11[0]]  # outlines, not fills
+    assert np.array_equal(draw_bundles(img, [], dets, K), np.dstack([img] * 3))
+    with pytest.raises(ImarkerError, match="axis_length"):
+        draw_bundles(img, bp, dets, K, axis_length=0)

@@ -7,7 +7,7 @@ import numpy as np
 
 from .types import CameraIntrinsics, Detection, ImarkerError
 
-__all__ = ["draw_detections", "to_bgr"]
+__all__ = ["draw_detections", "draw_bundles", "to_bgr"]
 
 
 def to_bgr(image: np.ndarray) -> np.ndarray:
@@ -51,4 +51,42 @@ def draw_detections(
             size = (sizes or {}).get(d.id, default_size)
             length = axis_length if axis_length is not None else 0.5 * size
             cv2.drawFrameAxes(out, intrinsics.matrix, intrinsics.distortion, d.pose.rvec, d.pose.tvec, length, 2 * scale)
+    return out
+
+
+def draw_bundles(
+    image: np.ndarray,
+    bundles: list,
+    detections: list[Detection],
+    intrinsics: CameraIntrinsics | None,
+    axis_length: float = 0.1,
+) -> np.ndarray:
+    """Annotated BGR copy of ``image``: the members each bundle used outlined in cyan (rejected
+    ones in magenta), the bundle name, and (with intrinsics) the bundle axes ``axis_length`` m
+    long, drawn with its tracked pose when there is one. ``bundles`` are
+    :class:`imarker.bundle.BundlePose` objects."""
+    out = to_bgr(image)
+    if not bundles:
+        return out
+    if not axis_length > 0:
+        raise ImarkerError(f"axis_length must be > 0 m, got {axis_length}")
+    scale = max(1, round(max(out.shape[:2]) / 800))
+    by_id = {d.id: d for d in detections}
+    for b in bundles:
+        for ids, colour in ((b.members, (255, 255, 0)), (b.rejected, (255, 0, 255))):
+            for i in ids:
+                if i in by_id:
+                    pts = np.round(np.asarray(by_id[i].corners, np.float32)).astype(np.int32).reshape(-1, 1, 2)
+                    cv2.polylines(out, [pts], True, colour, 3 * scale, cv2.LINE_AA)
+        pose = b.tracked if b.tracked is not None else b.pose
+        if intrinsics is not None:
+            cv2.drawFrameAxes(out, intrinsics.matrix, intrinsics.distortion, pose.rvec, pose.tvec, axis_length, 3 * scale)
+            org_pt, _ = cv2.projectPoints(np.zeros((1, 3)), pose.rvec, pose.tvec, intrinsics.matrix, intrinsics.distortion)
+            org = tuple(int(v) for v in np.round(org_pt.reshape(2)) + np.array([8, 20]) * scale)
+        else:
+            c = np.concatenate([np.asarray(by_id[i].corners) for i in b.members if i in by_id] or [np.zeros((1, 2))])
+            org = (int(c[:, 0].min()), int(c[:, 1].max()) + 18 * scale)
+        label = f"{b.name} ({len(b.members)} members) {float(np.linalg.norm(pose.tvec)):.2f} m"
+        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.55 * scale, (0, 0, 0), 3 * scale, cv2.LINE_AA)
+        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.55 * scale, (255, 255, 0), scale, cv2.LINE_AA)
     return out

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import cv2
 
-from ..drawing import draw_detections
+from ..drawing import draw_bundles, draw_detections
 from ..pipeline import Pipeline
 from ..results_io import FORMATS, CsvWriter, TumWriter
 from ..types import ImarkerError
@@ -77,6 +77,9 @@ def _summary(result, intrinsics_known: bool) -> str:
         elif not intrinsics_known:
             s += f" at ({d.center[0]:.0f}, {d.center[1]:.0f}) px"
         parts.append(s)
+    for b in result.bundles:
+        parts.append(f"bundle {b.name} at {b.pose.distance:.3f} m from {len(b.members)} member(s)"
+                     + (f", rejected {list(b.rejected)}" if b.rejected else ""))
     return f"frame {result.index}: {len(result.detections)} marker(s): " + ", ".join(parts) + f" ({times})"
 
 
@@ -184,4 +187,5 @@ def _save(save_dir: Path, frame, result, pipe: Pipeline) -> None:
         cv2.imwrite(str(save_dir / f"{stem}_binary.png"), result.binary)
     marker = pipe.config.marker
     annotated = draw_detections(frame.image, result.detections, pipe.intrinsics, sizes=marker.sizes, default_size=marker.size)
+    annotated = draw_bundles(annotated, result.bundles, result.detections, pipe.intrinsics)
     cv2.imwrite(str(save_dir / f"{stem}_annotated.png"), annotated)

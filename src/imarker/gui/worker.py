@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from ..config import PipelineConfig, config_to_dict
-from ..drawing import draw_detections
+from ..drawing import draw_bundles, draw_detections
 from ..pipeline import Pipeline
 from ..sources import Source
 from ..types import Frame, FrameResult, ImarkerError, Mode
@@ -59,6 +59,8 @@ def render_views(frame: Frame, result: FrameResult, pipe: Pipeline, views) -> di
         elif v == "detections":
             m = pipe.config.marker
             out[v] = draw_detections(frame.image, result.detections, pipe.intrinsics, sizes=m.sizes, default_size=m.size)
+            if result.bundles:
+                out[v] = draw_bundles(out[v], result.bundles, result.detections, pipe.intrinsics)
     return out
 
 
