@@ -47,7 +47,7 @@ def test_control_specs_carry_types_bounds_and_choices_from_the_model():
 
 
 def test_file_valued_keys_are_read_only_paths():
-    assert set(path_keys()) == {"camera", "reveal.spatial.rig"}
+    assert set(path_keys()) == {"camera", "reveal.spatial.rig", "map.file"}
 
 
 def test_mode_sections_show_only_the_mode_reveal_group():
