@@ -297,10 +297,10 @@ class RecognitionParams(_Model):
 class MapParams(_Model):
     """Marker maps (bundles): one pose per visible bundle from all its members' corners.
 
-    Defaults measured on simulated 640x480 printed bundles (tests/test_bundle.py): a correct
-    member's RMS reprojection error under the seed of another correct member stays below 0.1 of
-    its side in pixels, and below 1 px after refinement; a member displaced by 1 cm in the layout
-    shows 4-20 px.
+    Defaults measured on rendered 640x480 printed bundles (5 cm members at 0.7 m; plane at 0 and
+    30 deg, box; 3 seeds each): under the best IPPE pose of one member, the other members' RMS
+    reprojection error is 0.018 of their side (median), 0.048 at most; after refinement a member's
+    RMS error is 0.24 px (median), 0.44 px at most. A member whose corners are 7 px off is rejected.
     """
 
     file: str | None = Field(None, description="marker-map YAML file (imarker layout or apriltag_ros tag_bundles); None = no bundles")
@@ -317,8 +317,11 @@ class MapParams(_Model):
 class TrackingParams(_Model):
     """Pose over time, per marker id and per bundle: flip rejection and a constant-velocity filter.
 
-    Defaults from simulated 640x480 sequences (tests/test_tracking.py): the IPPE ambiguity of a
-    fronto-parallel 7 cm marker at 0.6 m is 0.6-1.0; tilted 30 deg it is below 0.1.
+    Defaults from rendered 640x480 sequences of a 7 cm marker at 0.6 m (30 frames, 1 px/frame
+    camera jitter, masking mode): IPPE ambiguity 0.33-0.86 at 0 deg, 0.04-0.45 at 20 deg. Median
+    rotation error raw -> tracked: 5.15 -> 0.12 deg at 0 deg, 2.47 -> 1.12 at 5 deg, 2.00 -> 0.83
+    at 10 deg, 0.65 -> 0.42 at 20 deg. On the real turntable set (pupil-rotation, 10 deg steps) the
+    8 deg jump threshold restarts the filter on every step but one.
     """
 
     enabled: bool = Field(False, description="track poses; outputs keep the raw pose and add tracked_pose")
@@ -335,7 +338,7 @@ class TrackingParams(_Model):
     alpha: float = Field(0.4, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")
     beta: float = Field(0.05, ge=0, le=1, description="filter gain on the velocity innovation (0 = constant position)")
     jump_m: float = Field(0.05, gt=0, description="an innovation larger than this resets the track, m")
-    jump_deg: float = Field(20.0, gt=0, description="a rotation innovation larger than this resets the track, deg")
+    jump_deg: float = Field(8.0, gt=0, description="a rotation innovation larger than this resets the track, deg")
     max_gap_s: float = Field(0.5, gt=0, description="a track not updated for this long restarts, s")
 
 
