@@ -128,3 +128,33 @@ def test_tracking_brings_the_0_deg_rotation_error_below_1_deg(angle):
             tracked.append(rotation_angle_deg(d.tracked_pose.rotation_matrix, r_true))
     assert len(raw) >= 18
     assert np.median(tracked) < 1.0 < np.median(raw)
+
+
+REAL = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "real-printed" / "pupil-rotation"
+
+
+def test_real_turntable_steps_are_10_deg_and_never_flip():
+    """pupil-rotation: one 36h11 tag turned -70..70 deg in 10 deg steps; consecutive tracked poses
+    differ by the 10 deg step (a flip would show as 20-40 deg), the bearing to the tag matches the
+    stated position (0.30, 0, 0.05) m within 5 deg."""
+    if not REAL.is_dir():
+        pytest.skip(f"{REAL} not present")
+    import yaml
+
+    info = yaml.safe_load((REAL / "test_info.yaml").read_text())["rotation_test"]
+    k = CameraIntrinsics(np.array(info["K"]).reshape(3, 3), np.zeros(5), info["width"], info["height"])
+    files = sorted(info["files"], key=lambda f: int(f.rsplit("_", 1)[1][:-4]))
+    # flip rejection only: the constant-velocity filter is for video, not 10 deg steps
+    cfg = PipelineConfig(mode="printed", marker={"dictionary": "apriltag_36h11", "size": 0.065},
+                         tracking={"enabled": True, "filter": False})
+    pipe = Pipeline(cfg, intrinsics=k)
+    rots, steps, bearings = [], [], []
+    for n, f in enumerate(files):
+        dets = pipe.process(Frame(cv2.imread(str(REAL / f)), index=n, timestamp=n / 10.0)).detections
+        assert [d.id for d in dets] == [76]
+        rots.append(dets[0].tracked_pose.rotation_matrix)
+        t = dets[0].pose.tvec
+        bearings.append(np.degrees(np.arccos(t @ [0, -0.05, 0.30] / np.linalg.norm(t) / np.linalg.norm([0, -0.05, 0.30]))))
+    steps = [rotation_angle_deg(a, b) for a, b in zip(rots, rots[1:])]
+    assert 8.0 < np.median(steps) < 12.0 and max(steps) < 16.0, np.round(steps, 1)
+    assert max(bearings) < 5.0
