@@ -196,12 +196,12 @@ def test_calibrate_map_recovers_a_box_layout():
         base[:3, :3] = base[:3, :3] @ turn
         views.append(_detections(box, base, noise_px=0.2, rng=int(rng.integers(1 << 30))))
     cal = calibrate_map(views, K, {-1: 0.05}, name="box", reference_id=box.ids[0])
-    # 0.2 px noise: residual 0.54 px, members within 3 mm of the truth (bundle frame = the reference member)
-    assert cal.residual_px < 0.7 and cal.frames_used == 12 and cal.observations == {i: 12 for i in box.ids}
+    # 0.2 px noise: residual 0.23 px, members within 0.3 mm of the truth (bundle frame = the reference member)
+    assert cal.residual_px < 0.3 and cal.frames_used == 12 and cal.observations == {i: 12 for i in box.ids}
     to_ref = np.linalg.inv(box.member(box.ids[0]).matrix)
     for m in box.members:
         true_corners = m.corners() @ to_ref[:3, :3].T + to_ref[:3, 3]
-        np.testing.assert_allclose(cal.map.member(m.id).corners(), true_corners, atol=0.005)
+        np.testing.assert_allclose(cal.map.member(m.id).corners(), true_corners, atol=0.001)
 
 
 def test_calibrate_map_needs_members_seen_together():

@@ -142,16 +142,18 @@ class MapMember:
         object.__setattr__(self, "size", float(self.size))
         object.__setattr__(self, "rvec", _vec3(self.rvec, f"member {self.id} rvec"))
         object.__setattr__(self, "tvec", _vec3(self.tvec, f"member {self.id} tvec"))
+        t = _matrix(self.rvec, self.tvec)
+        object.__setattr__(self, "_t", t)
+        object.__setattr__(self, "_corners", marker_object_points(self.size) @ t[:3, :3].T + t[:3, 3])
 
     @property
     def matrix(self) -> np.ndarray:
         """(4, 4) ``T_bundle_member``."""
-        return _matrix(self.rvec, self.tvec)
+        return self._t.copy()  # type: ignore[attr-defined]
 
     def corners(self) -> np.ndarray:
         """(4, 3) corners in the bundle frame, in the marker's corner order."""
-        t = self.matrix
-        return marker_object_points(self.size) @ t[:3, :3].T + t[:3, 3]
+        return self._corners.copy()  # type: ignore[attr-defined]
 
     def to_dict(self) -> dict[str, Any]:
         qw, qx, qy, qz = _matrix_to_quat(self.matrix[:3, :3])
@@ -552,6 +554,41 @@ def _average_transform(ts: list[np.ndarray]) -> np.ndarray:
     return out
 
 
+def _refine_member(t_bm: np.ndarray, views: list[tuple[np.ndarray, np.ndarray]], size: float, intr: CameraIntrinsics,
+                   steps: int = 5) -> np.ndarray:
+    """Gauss-Newton on one member's pose in the bundle frame over every frame that sees it
+    (frame poses fixed): the multi-view counterpart of a single-marker refinement."""
+    obj = marker_object_points(size)
+    t_cbs = np.stack([v[0] for v in views])
+    imgs = np.concatenate([v[1] for v in views])
+
+    def residual(t: np.ndarray) -> np.ndarray:
+        pts_b = obj @ t[:3, :3].T + t[:3, 3]  # member corners in the bundle frame
+        pts_c = np.einsum("fij,nj->fni", t_cbs[:, :3, :3], pts_b) + t_cbs[:, None, :3, 3]
+        return (_project(pts_c.reshape(-1, 3), np.zeros(3), np.zeros(3), intr) - imgs).reshape(-1)
+
+    def compose(t: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        return t @ _matrix(delta[:3], delta[3:])
+
+    t = t_bm.copy()
+    eps = 1e-6
+    for _ in range(steps):
+        r0 = residual(t)
+        jac = np.empty((r0.size, 6))
+        for k in range(6):
+            d = np.zeros(6)
+            d[k] = eps
+            jac[:, k] = (residual(compose(t, d)) - r0) / eps
+        step, *_ = np.linalg.lstsq(jac, -r0, rcond=None)
+        t_new = compose(t, step)
+        if np.sum(residual(t_new) ** 2) >= np.sum(r0**2):
+            break
+        t = t_new
+        if np.linalg.norm(step) < 1e-9:
+            break
+    return t
+
+
 def calibrate_map(
     frames: Iterable[Sequence[Detection]],
     intrinsics: CameraIntrinsics,
@@ -561,15 +598,16 @@ def calibrate_map(
     frame: str = "",
     reference_id: int | None = None,
     ids: Sequence[int] | None = None,
-    iterations: int = 3,
+    iterations: int = 10,
 ) -> MapCalibration:
     """Estimate a bundle layout from frames in which several members are seen together.
 
     The reference member (``reference_id``, default: the member seen most often) defines the
     bundle frame. Each other member's pose relative to it is averaged over the frames where both
-    are seen (unambiguous single-marker poses preferred), then every frame's bundle pose and the
-    layout are refined in turn (``iterations`` rounds of bundle pose -> per-member relative pose
-    re-estimated from the reprojection-refined frame poses).
+    are seen (the less ambiguous half of the single-marker poses), then every frame's bundle pose
+    and the layout are refined in turn (``iterations`` rounds: each frame's bundle pose by
+    Levenberg-Marquardt on all its members, then each member's pose by Gauss-Newton over every
+    frame that sees it), which minimises the total reprojection error block by block.
 
     Parameters
     ----------
@@ -648,35 +686,31 @@ def calibrate_map(
         return MarkerMap(name, members, frame)
 
     loose = MapParams(outlier_px=1e6, seed_inlier_fraction=1.0)
+    frame_poses: list[np.ndarray | None] = [None] * len(obs)
     for _ in range(max(1, iterations)):
         mmap = make_map()
-        frame_poses = []
-        for o in obs:
+        for f, o in enumerate(obs):
             seen = [(m, o[m.id]) for m in mmap.members if m.id in o]
-            bp = _pose_one(mmap, seen, intrinsics, loose)
-            frame_poses.append(None if bp is None else _matrix(bp.pose.rvec, bp.pose.tvec))
+            prev = frame_poses[f]
+            if prev is None:  # first round: seeded; then refined from the previous round
+                bp = _pose_one(mmap, seen, intrinsics, loose)
+                frame_poses[f] = None if bp is None else _matrix(bp.pose.rvec, bp.pose.tvec)
+            else:
+                frame_poses[f] = _refine(prev, seen, np.ones(len(seen), bool), intrinsics)[0]
         for i in layout:
             if i == ref:
                 continue
-            rel = []
-            for o, t_cb in zip(obs, frame_poses):
-                if t_cb is None or i not in o:
-                    continue
-                # member pose in the camera, refined from the frame pose, then expressed in the bundle
-                t0 = t_cb @ layout[i]
-                m = MapMember(i, size_of(i), np.zeros(3), np.zeros(3))
-                tr, _ = _refine(t0, [(m, o[i])], np.array([True]), intrinsics)
-                rel.append(np.linalg.inv(t_cb) @ tr)
-            if rel:
-                layout[i] = _average_transform(rel)
+            views = [(t_cb, o[i]) for o, t_cb in zip(obs, frame_poses) if t_cb is not None and i in o]
+            if views:
+                layout[i] = _refine_member(layout[i], views, size_of(i), intrinsics)
     mmap = make_map()
     sq, n = 0.0, 0
-    for o in obs:
+    for o, t_cb in zip(obs, frame_poses):
         seen = [(m, o[m.id]) for m in mmap.members if m.id in o]
-        bp = _pose_one(mmap, seen, intrinsics, loose)
-        if bp is None:
+        if t_cb is None:
             continue
-        e = _member_errors(_matrix(bp.pose.rvec, bp.pose.tvec), seen, intrinsics)
+        t_cb = _refine(t_cb, seen, np.ones(len(seen), bool), intrinsics)[0]
+        e = _member_errors(t_cb, seen, intrinsics)
         sq += float(np.sum(e**2)) * 4
         n += 4 * len(seen)
     return MapCalibration(mmap, float(math.sqrt(sq / n)) if n else float("inf"), len(obs), {i: count[i] for i in sorted(count)})
