@@ -21,6 +21,8 @@ Scene description (frozen dataclasses, ``to_dict``/``from_dict``/``to_json``/``f
 Builders:
     ``make_scene(setup="static", variant="visible", *, distance, angle, roll, markers, id, ...)``
     ``pose_facing(camera, distance, angle_deg, roll_deg, at_px) -> (rvec, tvec)``
+    ``make_bundle_scene(shape, ...)``, ``bundle_layout(shape, ...)``, ``camera_path(frames, ...)``,
+    ``scene_from_camera(scene, T_world_cam)`` (in :mod:`imarker.sim.scene`: bundles, moving cameras)
 Rendering (randomness only through ``rng``; same seed -> same bytes):
     ``render_frame(scene, rng, *, index=0, view="sensor"|"unpolarized") -> (image, FrameTruth)``
     ``render_pair(scene, rng, *, index=0) -> (first, second, FrameTruth)``  (dual setups)
