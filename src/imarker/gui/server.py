@@ -16,29 +16,28 @@ import json
 import logging
 import socket
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import yaml
-from aiohttp import WSMsgType, web
+from aiohttp import web
 
 from ..config import COLOR_PRESETS, PipelineConfig, config_from_dict, config_to_dict, dump_config, flatten_config, with_overrides
 from ..dictionaries import dictionary_names
 from ..types import ImarkerError, Mode
 from .controls import control_specs, mode_sections, path_keys
-from .files import output_path, safe_file_name
-from .worker import VIEWS, LiveSession, Packet
+from .files import output_path
+from .hub import Hub
+from .rules import check_changes, check_eyedropper_mode, eyedropper_request, file_name, keep_read_only
+from .worker import VIEWS, LiveSession
 
-__all__ = ["GuiServer", "allowed_hosts", "make_app"]
+__all__ = ["API", "HUB", "GuiApi", "GuiServer", "allowed_hosts", "host_guard", "make_app"]
 
 log = logging.getLogger("imarker")
 
 STATIC = Path(__file__).with_name("static")
 _TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".png": "image/png", ".svg": "image/svg+xml"}
 _LOOPBACK = ("127.0.0.1", "localhost", "::1")
-#: how long a client may take to acknowledge a frame before the next one is sent anyway, s
-ACK_TIMEOUT = 1.0
 
 
 def _is_loopback(host: str) -> bool:
@@ -78,37 +77,9 @@ def _json_error(status: int, message: str) -> web.Response:
     return web.json_response({"error": message}, status=status)
 
 
-class _Hub:
-    """The latest packet and the connected websocket clients (event-loop side)."""
-
-    def __init__(self) -> None:
-        self.packet: Packet | None = None
-        self.clients: dict[web.WebSocketResponse, dict[str, Any]] = {}
-
-    def publish(self, packet: Packet) -> None:
-        self.packet = packet
-        for state in self.clients.values():
-            state["event"].set()
-
-    def views(self) -> set[str]:
-        out: set[str] = set()
-        for state in self.clients.values():
-            out |= state["views"]
-        return out
-
-    def max_width(self) -> int | None:
-        """The widest display of any watching client (None: some client wants full size)."""
-        widths = [st["width"] for st in self.clients.values() if st["views"]]
-        return None if not widths or None in widths else max(widths)
-
-
-def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.Application:
-    """The aiohttp application serving ``session``; ``hosts`` as from :func:`allowed_hosts`."""
-    out_dir = Path(out_dir)
-    static_files = {p.name: p for p in STATIC.iterdir() if p.is_file() and p.suffix in _TYPES}
-    hub = _Hub()
-    lock = asyncio.Lock()  # edits are read-modify-write of the one current configuration
-    read_only = set(path_keys())
+def host_guard(hosts: set[str]):
+    """Middleware answering 403 unless ``Host`` is one of ``hosts`` and ``Origin`` (if any) too."""
+    origins = {f"http://{h}" for h in hosts}
 
     @web.middleware
     async def guard(request: web.Request, handler):
@@ -116,26 +87,74 @@ def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.
         if host not in hosts:
             return _json_error(403, f"refused: Host {host!r} is not this server; open the URL the server printed")
         origin = request.headers.get("Origin")
-        if origin is not None and origin.lower() not in {f"http://{h}" for h in hosts}:
+        if origin is not None and origin.lower() not in origins:
             return _json_error(403, f"refused: foreign Origin {origin!r}")
         return await handler(request)
 
-    app = web.Application(middlewares=[guard], client_max_size=2 * 1024 * 1024)
+    return guard
 
-    async def in_worker(fn, *args, **kw):
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(None, lambda: session.call(lambda: fn(*args, **kw)))
 
-    async def body_json(request: web.Request) -> dict[str, Any]:
+def _refusals(handler):
+    """Turn an :class:`ImarkerError` of a route into a 400 with the reason (shown beside the control)."""
+
+    async def wrapped(request: web.Request) -> web.Response:
         try:
-            data = await request.json()
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            raise ImarkerError("request body must be a JSON object") from None
-        if not isinstance(data, dict):
-            raise ImarkerError("request body must be a JSON object")
-        return data
+            return await handler(request)
+        except ImarkerError as exc:
+            return _json_error(400, str(exc))
 
-    def state() -> dict[str, Any]:
+    return wrapped
+
+
+async def _body_json(request: web.Request) -> dict[str, Any]:
+    try:
+        data = await request.json()
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise ImarkerError("request body must be a JSON object") from None
+    if not isinstance(data, dict):
+        raise ImarkerError("request body must be a JSON object")
+    return data
+
+
+class GuiApi:
+    """The GUI's routes, one method each, over one :class:`LiveSession`.
+
+    Parameter edits are read-modify-write of the one current configuration, so they hold
+    :attr:`lock`; everything that touches the pipeline runs in the session's worker thread.
+    """
+
+    def __init__(self, session: LiveSession, out_dir: str | Path) -> None:
+        self.session = session
+        self.out_dir = Path(out_dir)
+        self.read_only = set(path_keys())
+        self.lock = asyncio.Lock()
+        self.static_files = {p.name: p for p in STATIC.iterdir() if p.is_file() and p.suffix in _TYPES}
+
+    def routes(self) -> list[web.RouteDef]:
+        """Every route of the API (the websocket is the hub's)."""
+        r = _refusals
+        return [
+            web.get("/", self.index),
+            web.get("/static/{name}", self.static),
+            web.get("/api/schema", self.schema),
+            web.get("/api/state", self.get_state),
+            web.post("/api/set", r(self.set_params)),
+            web.post("/api/eyedropper", r(self.eyedropper)),
+            web.post("/api/pause", r(self.pause)),
+            web.post("/api/step", r(self.step)),
+            web.post("/api/snapshot", r(self.snapshot)),
+            web.post("/api/export", r(self.export)),
+            web.post("/api/config", r(self.load)),
+        ]
+
+    async def in_worker(self, fn, *args, **kw):
+        """Run ``fn(*args, **kw)`` in the session's worker thread and await its result."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(None, lambda: self.session.call(lambda: fn(*args, **kw)))
+
+    def state(self) -> dict[str, Any]:
+        """The page's view of the session: configuration, sections, source, pause, last frame."""
+        session = self.session
         cfg = session.config
         return {
             "config": config_to_dict(cfg),
@@ -144,184 +163,118 @@ def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.
             "source": session.source_name,
             "is_pair": session.is_pair,
             "paused": session.paused,
-            "out_dir": str(out_dir),
+            "out_dir": str(self.out_dir),
             "current": session.current(),
         }
 
-    async def apply(cfg: PipelineConfig) -> web.Response:
-        await in_worker(session.apply_config, cfg)
-        return web.json_response(state())
+    async def _apply(self, cfg: PipelineConfig) -> web.Response:
+        await self.in_worker(self.session.apply_config, cfg)
+        return web.json_response(self.state())
 
-    def api(handler):
-        async def wrapped(request: web.Request) -> web.Response:
-            try:
-                return await handler(request)
-            except ImarkerError as exc:  # the refusal reason, shown next to the control
-                return _json_error(400, str(exc))
-        return wrapped
+    async def index(self, request: web.Request) -> web.Response:
+        return web.FileResponse(self.static_files["index.html"], headers={"Cache-Control": "no-cache"})
 
-    async def index(request: web.Request) -> web.Response:
-        return web.FileResponse(static_files["index.html"], headers={"Cache-Control": "no-cache"})
-
-    async def static(request: web.Request) -> web.StreamResponse:
-        path = static_files.get(request.match_info["name"])
+    async def static(self, request: web.Request) -> web.StreamResponse:
+        path = self.static_files.get(request.match_info["name"])
         if path is None:
             return _json_error(404, "no such file")
         return web.FileResponse(path, headers={"Content-Type": _TYPES[path.suffix], "Cache-Control": "no-cache"})
 
-    async def schema(request: web.Request) -> web.Response:
+    async def schema(self, request: web.Request) -> web.Response:
         return web.json_response({
             "controls": control_specs(),
             "sections": {m.value: mode_sections(m) for m in Mode},
             "views": list(VIEWS),
-            "read_only": sorted(read_only),
+            "read_only": sorted(self.read_only),
             "suggestions": {"reveal.masking.color": list(COLOR_PRESETS), "marker.dictionary": dictionary_names()},
             "presets": {k: [list(lo), list(hi)] for k, (lo, hi) in COLOR_PRESETS.items()},
             "json_schema": PipelineConfig.model_json_schema(),
         })
 
-    async def get_state(request: web.Request) -> web.Response:
-        return web.json_response(state())
+    async def get_state(self, request: web.Request) -> web.Response:
+        return web.json_response(self.state())
 
-    @api
-    async def set_params(request: web.Request) -> web.Response:
-        changes = (await body_json(request)).get("changes")
-        if not isinstance(changes, dict) or not changes:
-            raise ImarkerError('body must be {"changes": {"dotted.key": value, ...}}')
-        for key in changes:
-            if key in read_only or any(key.startswith(k + ".") for k in read_only):
-                raise ImarkerError(f"{key} names a file and is set on the command line (--camera, --rig), not in the GUI")
-        async with lock:
-            return await apply(with_overrides(session.config, changes))
+    async def set_params(self, request: web.Request) -> web.Response:
+        changes = check_changes(await _body_json(request), self.read_only)
+        async with self.lock:
+            return await self._apply(with_overrides(self.session.config, changes))
 
-    @api
-    async def eyedropper(request: web.Request) -> web.Response:
-        data = await body_json(request)
-        region = data.get("region")
-        if not isinstance(region, list):
-            raise ImarkerError("region must be [x, y] or [x0, y0, x1, y1] in raw-image pixels")
-        seq = data.get("seq")
-        async with lock:
-            if session.config.mode is not Mode.MASKING:
-                raise ImarkerError("the eyedropper sets the masking colour range; switch the mode to masking first")
-            lower, upper = await in_worker(session.eyedropper, region, seq if isinstance(seq, int) else None)
-            cfg = with_overrides(session.config, {"reveal.masking.hsv_lower": lower, "reveal.masking.hsv_upper": upper})
-            resp = await apply(cfg)
-        return resp
+    async def eyedropper(self, request: web.Request) -> web.Response:
+        region, seq = eyedropper_request(await _body_json(request))
+        async with self.lock:
+            check_eyedropper_mode(self.session.config.mode)
+            lower, upper = await self.in_worker(self.session.eyedropper, region, seq)
+            cfg = with_overrides(self.session.config, {"reveal.masking.hsv_lower": lower, "reveal.masking.hsv_upper": upper})
+            return await self._apply(cfg)
 
-    @api
-    async def pause(request: web.Request) -> web.Response:
-        await in_worker(session.pause, bool((await body_json(request)).get("paused", True)))
-        return web.json_response(state())
+    async def pause(self, request: web.Request) -> web.Response:
+        await self.in_worker(self.session.pause, bool((await _body_json(request)).get("paused", True)))
+        return web.json_response(self.state())
 
-    @api
-    async def step(request: web.Request) -> web.Response:
-        await in_worker(session.step)
-        return web.json_response(state())
+    async def step(self, request: web.Request) -> web.Response:
+        await self.in_worker(self.session.step)
+        return web.json_response(self.state())
 
-    def _name(data: dict[str, Any], default_prefix: str) -> str:
-        name = data.get("name") or time.strftime(f"{default_prefix}-%Y%m%d-%H%M%S")
-        return safe_file_name(str(name))
+    async def snapshot(self, request: web.Request) -> web.Response:
+        name = file_name(await _body_json(request), "snapshot")
+        files = await self.in_worker(self.session.snapshot, self.out_dir, name)
+        return web.json_response({"files": files, "out_dir": str(self.out_dir)})
 
-    @api
-    async def snapshot(request: web.Request) -> web.Response:
-        name = _name(await body_json(request), "snapshot")
-        files = await in_worker(session.snapshot, out_dir, name)
-        return web.json_response({"files": files, "out_dir": str(out_dir)})
-
-    @api
-    async def export(request: web.Request) -> web.Response:
-        name = _name(await body_json(request), "imarker")
-        path = output_path(out_dir, name, ".yaml")
-        text = dump_config(session.config)
-        out_dir.mkdir(parents=True, exist_ok=True)
+    async def export(self, request: web.Request) -> web.Response:
+        name = file_name(await _body_json(request), "imarker")
+        path = output_path(self.out_dir, name, ".yaml")
+        text = dump_config(self.session.config)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
         path.write_text(text, encoding="utf-8")
-        return web.json_response({"file": path.name, "out_dir": str(out_dir), "yaml": text})
+        return web.json_response({"file": path.name, "out_dir": str(self.out_dir), "yaml": text})
 
-    @api
-    async def load(request: web.Request) -> web.Response:
+    async def load(self, request: web.Request) -> web.Response:
         text = await request.text()
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise ImarkerError(f"the uploaded config is not valid YAML: {exc}") from None
         cfg = config_from_dict(data or {})
-        current = flatten_config(session.config)
-        new = flatten_config(cfg)
-        keep = {}
-        for key in read_only:
-            if new.get(key) is None:
-                keep[key] = current.get(key)
-            elif new[key] != current.get(key):
-                raise ImarkerError(
-                    f"the uploaded config sets {key}={new[key]!r}; file paths are set on the command line "
-                    f"(--camera, --rig), not by upload (current: {current.get(key)!r})"
-                )
-        async with lock:
-            return await apply(with_overrides(cfg, keep) if keep else cfg)
+        keep = keep_read_only(flatten_config(cfg), flatten_config(self.session.config), self.read_only)
+        async with self.lock:
+            return await self._apply(with_overrides(cfg, keep) if keep else cfg)
 
-    async def ws_handler(request: web.Request) -> web.WebSocketResponse:
-        ws = web.WebSocketResponse(heartbeat=20.0, max_msg_size=64 * 1024)
-        await ws.prepare(request)
-        st: dict[str, Any] = {"views": set(), "width": None, "event": asyncio.Event(), "acked": True}
-        hub.clients[ws] = st
-        sender = asyncio.create_task(_send_loop(ws, st))
-        try:
-            async for msg in ws:
-                if msg.type != WSMsgType.TEXT:
-                    continue
-                try:
-                    data = json.loads(msg.data)
-                except json.JSONDecodeError:
-                    continue
-                if data.get("type") == "views" and isinstance(data.get("views"), list):
-                    st["views"] = {v for v in data["views"] if v in VIEWS}
-                    width = data.get("width")
-                    st["width"] = int(width) if isinstance(width, (int, float)) and width >= 16 else None
-                    session.set_views(hub.views(), hub.max_width())
-                    st["event"].set()
-                elif data.get("type") == "ack":
-                    st["acked"] = True
-                    st["event"].set()
-        finally:
-            sender.cancel()
-            hub.clients.pop(ws, None)
-            session.set_views(hub.views(), hub.max_width())
-        return ws
 
-    async def _send_loop(ws: web.WebSocketResponse, st: dict[str, Any]) -> None:
-        last = 0
-        while not ws.closed:
-            try:
-                await asyncio.wait_for(st["event"].wait(), timeout=ACK_TIMEOUT)
-            except asyncio.TimeoutError:
-                st["acked"] = True  # a lost ack must not stall the stream
-            st["event"].clear()
-            packet = hub.packet
-            if packet is None or packet.seq == last or not st["acked"]:
-                continue
-            images = [v for v in VIEWS if v in st["views"] and v in packet.jpegs]
-            await ws.send_str(json.dumps({"type": "frame", **packet.meta, "images": images}))
-            for v in images:
-                name = v.encode()
-                await ws.send_bytes(bytes([len(name)]) + name + packet.jpegs[v])
-            st["acked"] = False
-            last = packet.seq
+#: the application's websocket hub and route handlers (``app[HUB]``, ``app[API]``)
+HUB = web.AppKey("hub", Hub)
+API = web.AppKey("api", GuiApi)
 
-    app.router.add_get("/", index)
-    app.router.add_get("/static/{name}", static)
-    app.router.add_get("/api/schema", schema)
-    app.router.add_get("/api/state", get_state)
-    app.router.add_post("/api/set", set_params)
-    app.router.add_post("/api/eyedropper", eyedropper)
-    app.router.add_post("/api/pause", pause)
-    app.router.add_post("/api/step", step)
-    app.router.add_post("/api/snapshot", snapshot)
-    app.router.add_post("/api/export", export)
-    app.router.add_post("/api/config", load)
-    app.router.add_get("/ws", ws_handler)
-    app["hub"] = hub
+
+def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.Application:
+    """The aiohttp application serving ``session``; ``hosts`` as from :func:`allowed_hosts`.
+
+    ``app[HUB]`` is the websocket :class:`~imarker.gui.hub.Hub`; publish packets to it.
+    """
+    api = GuiApi(session, out_dir)
+    hub = Hub(session)
+    app = web.Application(middlewares=[host_guard(set(hosts))], client_max_size=2 * 1024 * 1024)
+    app.add_routes([*api.routes(), web.get("/ws", hub.handle)])
+    app[API] = api
+    app[HUB] = hub
     return app
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on ``host:port`` (port 0: a free one)."""
+    try:
+        family, kind, proto, _, addr = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0]
+        sock = socket.socket(family, kind, proto)
+    except OSError as exc:
+        raise ImarkerError(f"cannot listen on {_fmt(host, port)}: {exc.strerror}; choose another --host") from None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(addr)
+        sock.listen(128)
+    except OSError as exc:
+        sock.close()
+        raise ImarkerError(f"cannot listen on {_fmt(host, port)}: {exc.strerror}; choose another --port") from None
+    sock.setblocking(False)
+    return sock
 
 
 class GuiServer:
@@ -351,18 +304,13 @@ class GuiServer:
 
     async def _start(self) -> None:
         self._loop = asyncio.get_running_loop()
-        hosts: set[str] = set()
-        app = make_app(self.session, self.out_dir, hosts)
-        hub: _Hub = app["hub"]
+        sock = _bind(self.host, self.port)
+        self.port = sock.getsockname()[1]
+        app = make_app(self.session, self.out_dir, allowed_hosts(self.host, self.port))
+        hub = app[HUB]
         self._runner = web.AppRunner(app, access_log=None)
         await self._runner.setup()
-        site = web.TCPSite(self._runner, self.host, self.port)
-        try:
-            await site.start()
-        except OSError as exc:
-            raise ImarkerError(f"cannot listen on {_fmt(self.host, self.port)}: {exc.strerror}; choose another --port") from None
-        self.port = site._server.sockets[0].getsockname()[1]  # type: ignore[union-attr]
-        hosts.update(allowed_hosts(self.host, self.port))
+        await web.SockSite(self._runner, sock).start()
         loop = self._loop
         self.session.on_packet = lambda p: loop.call_soon_threadsafe(hub.publish, p)
         self.session.start()

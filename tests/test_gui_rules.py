@@ -1,0 +1,70 @@
+"""The GUI's request rules (imarker.gui.rules), on plain data without aiohttp."""
+
+from __future__ import annotations
+
+import pytest
+
+from imarker.config import PipelineConfig, flatten_config
+from imarker.gui.controls import path_keys
+from imarker.gui.rules import (
+    check_changes,
+    check_eyedropper_mode,
+    client_views,
+    eyedropper_request,
+    file_name,
+    is_read_only,
+    keep_read_only,
+)
+from imarker.types import ImarkerError, Mode
+
+READ_ONLY = path_keys()
+
+
+def test_read_only_covers_the_file_keys_and_their_children():
+    assert set(READ_ONLY) == {"camera", "reveal.spatial.rig"}
+    assert is_read_only("camera", READ_ONLY) and is_read_only("reveal.spatial.rig.x", READ_ONLY)
+    assert not is_read_only("cameras", READ_ONLY) and not is_read_only("reveal.spatial.rig_scale", READ_ONLY)
+
+
+def test_check_changes_returns_editable_changes_and_refuses_file_keys():
+    assert check_changes({"changes": {"postprocess.blur_kernel": 3}}, READ_ONLY) == {"postprocess.blur_kernel": 3}
+    with pytest.raises(ImarkerError, match="command line"):
+        check_changes({"changes": {"reveal.spatial.rig": "/etc/passwd"}}, READ_ONLY)
+    for bad in ({}, {"changes": {}}, {"changes": [1]}):
+        with pytest.raises(ImarkerError, match="changes"):
+            check_changes(bad, READ_ONLY)
+
+
+def test_keep_read_only_keeps_unset_paths_and_refuses_new_ones():
+    current = {**flatten_config(PipelineConfig()), "camera": "cam.yaml"}
+    uploaded = flatten_config(PipelineConfig())  # camera unset
+    assert keep_read_only(uploaded, current, READ_ONLY) == {"camera": "cam.yaml", "reveal.spatial.rig": None}
+    assert keep_read_only({**uploaded, "camera": "cam.yaml"}, current, READ_ONLY) == {"reveal.spatial.rig": None}
+    with pytest.raises(ImarkerError, match="camera='/etc/shadow'"):
+        keep_read_only({**uploaded, "camera": "/etc/shadow"}, current, READ_ONLY)
+
+
+def test_eyedropper_request_and_mode_rule():
+    assert eyedropper_request({"region": [1, 2], "seq": 7}) == ([1, 2], 7)
+    assert eyedropper_request({"region": [1, 2, 3, 4], "seq": "7"}) == ([1, 2, 3, 4], None)
+    with pytest.raises(ImarkerError, match="region must be"):
+        eyedropper_request({"region": "1,2"})
+    check_eyedropper_mode(Mode.MASKING)
+    check_eyedropper_mode("masking")
+    with pytest.raises(ImarkerError, match="switch the mode to masking"):
+        check_eyedropper_mode(Mode.THRESHOLDING)
+
+
+def test_file_name_uses_the_given_name_or_a_dated_default():
+    assert file_name({"name": "my marker"}, "imarker") == "my_marker"
+    assert file_name({}, "snapshot", now=0.0).startswith("snapshot-19")
+    with pytest.raises(ImarkerError, match="plain file name"):
+        file_name({"name": "../x"}, "imarker")
+
+
+def test_client_views_keeps_known_views_and_sane_widths():
+    known = ("raw", "mask")
+    assert client_views({"type": "views", "views": ["raw", "nope"], "width": 320.5}, known) == ({"raw"}, 320)
+    assert client_views({"type": "views", "views": ["mask"], "width": 3}, known) == ({"mask"}, None)
+    assert client_views({"type": "ack"}, known) is None
+    assert client_views({"type": "views", "views": "raw"}, known) is None
