@@ -66,7 +66,7 @@ def main(out: Path) -> None:
         else:
             views.append(tile(f.image, "sensor view"))
             views.append(np.zeros((H, W, 3), np.uint8))
-        mask = res.binary if res.binary is not None else res.mask
+        mask = res.detector_input if res.detector_input is not None else res.revealed
         ids = sorted(d.id for d in res.detections)
         if mask is None:
             mask = np.zeros((480, 640), np.uint8)

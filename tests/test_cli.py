@@ -100,7 +100,7 @@ def test_detect_temporal_sequence_of_images_and_save_dir(tmp_path, capsys):
     assert "skipped" in objs[0]
     assert [m["id"] for m in objs[2]["markers"]] == [truth.id]
     names = {p.name for p in out_dir.iterdir()}
-    assert {"000002_raw.png", "000002_mask.png", "000002_binary.png", "000002_annotated.png"} <= names
+    assert {"000002_raw.png", "000002_revealed.png", "000002_detector_input.png", "000002_detections.png"} <= names
 
 
 def test_detect_max_frames(tmp_path, capsys):

@@ -194,9 +194,9 @@ def test_worker_loops_a_finite_source_and_detects(server):
 
 
 def test_worker_encodes_only_watched_views(server):
-    server.session.set_views(["mask"])
+    server.session.set_views(["revealed"])
     time.sleep(0.3)
-    assert set(server.session.packet.jpegs) <= {"mask"}
+    assert set(server.session.packet.jpegs) <= {"revealed"}
     server.session.set_views([])
     time.sleep(0.3)
     assert server.session.packet.jpegs == {}
@@ -206,7 +206,7 @@ def test_schema_endpoint_lists_controls(server):
     status, data = _request(server, "GET", "/api/schema")
     assert status == 200
     assert {c["key"] for c in data["controls"]} == {s["key"] for s in control_specs()}
-    assert data["views"] == ["raw", "mask", "binary", "detections"]
+    assert data["views"] == ["raw", "revealed", "detector_input", "detections"]
 
 
 def test_set_refuses_invalid_values_with_the_reason(server):
@@ -253,8 +253,8 @@ def test_path_traversal_is_refused(server):
 def test_snapshot_writes_all_views_and_json(server):
     status, data = _request(server, "POST", "/api/snapshot", {"name": "snap 1"})
     assert status == 200
-    assert sorted(data["files"]) == sorted(f"snap_1_{v}.png" for v in ("raw", "mask", "binary", "detections")) + ["snap_1.json"] or \
-        set(data["files"]) == {f"snap_1_{v}.png" for v in ("raw", "mask", "binary", "detections")} | {"snap_1.json"}
+    assert sorted(data["files"]) == sorted(f"snap_1_{v}.png" for v in ("raw", "revealed", "detector_input", "detections")) + ["snap_1.json"] or \
+        set(data["files"]) == {f"snap_1_{v}.png" for v in ("raw", "revealed", "detector_input", "detections")} | {"snap_1.json"}
     doc = json.loads((server.out_dir / "snap_1.json").read_text())
     assert doc["config"]["mode"] == "masking" and "markers" in doc
     assert cv2.imread(str(server.out_dir / "snap_1_raw.png")).shape == (480, 640, 3)

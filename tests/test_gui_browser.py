@@ -101,7 +101,7 @@ def test_page_loads_and_frames_arrive(gui, page):
     page.goto(srv.url)
     wait_frames(page, 3)
     sizes = page.evaluate("[...document.querySelectorAll('.view canvas')].map(c => [c.dataset.view, c.width, c.height, c.getBoundingClientRect().width])")
-    assert [s[0] for s in sizes] == ["raw", "mask", "binary", "detections"]
+    assert [s[0] for s in sizes] == ["raw", "revealed", "detector_input", "detections"]
     for _, w, h, shown in sizes:  # encoded at the displayed size (never above the frame's), 4:3 kept
         assert w <= 640 and abs(w - min(640, shown)) <= 3 and abs(h - w * 3 / 4) <= 1
     assert (last_meta(page)["width"], last_meta(page)["height"]) == (640, 480)
@@ -125,13 +125,13 @@ def test_moving_the_threshold_control_changes_the_next_mask(gui, page):
     row.locator("input[type=checkbox]").check()  # fixed range 0..255
     wait_new_frame(page, seq)
     assert page.evaluate("window.imarker.state.flat['reveal.thresholding.range']") == [0, 255]
-    before = view_mean(page, "mask")
+    before = view_mean(page, "revealed")
     seq = seq_now(page)
     row.locator("input[type=number]").nth(1).fill("90")
     row.locator("input[type=number]").nth(1).dispatch_event("change")
     wait_new_frame(page, seq)
     assert page.evaluate("window.imarker.state.flat['reveal.thresholding.range']") == [0, 90]
-    after = view_mean(page, "mask")
+    after = view_mean(page, "revealed")
     assert abs(after - before) > 20, (before, after)
 
 
@@ -250,6 +250,6 @@ def test_tabs_encode_only_the_watched_view(gui, page):
     while set(srv.session.packet.jpegs) != {"raw"}:
         assert time.time() < deadline, set(srv.session.packet.jpegs)
         time.sleep(0.05)
-    page.click('#tabs button[data-view="mask"]')
-    page.wait_for_function("window.imarker.stats.imageSeq.mask > 0")
-    assert not page.locator(".view.raw").is_visible() and page.locator(".view.mask").is_visible()
+    page.click('#tabs button[data-view="revealed"]')
+    page.wait_for_function("window.imarker.stats.imageSeq.revealed > 0")
+    assert not page.locator(".view.raw").is_visible() and page.locator(".view.revealed").is_visible()

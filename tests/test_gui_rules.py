@@ -63,8 +63,8 @@ def test_file_name_uses_the_given_name_or_a_dated_default():
 
 
 def test_client_views_keeps_known_views_and_sane_widths():
-    known = ("raw", "mask")
+    known = ("raw", "revealed")
     assert client_views({"type": "views", "views": ["raw", "nope"], "width": 320.5}, known) == ({"raw"}, 320)
-    assert client_views({"type": "views", "views": ["mask"], "width": 3}, known) == ({"mask"}, None)
+    assert client_views({"type": "views", "views": ["revealed"], "width": 3}, known) == ({"revealed"}, None)
     assert client_views({"type": "ack"}, known) is None
     assert client_views({"type": "views", "views": "raw"}, known) is None

@@ -229,11 +229,11 @@ def test_update_changes_parameters_and_keeps_temporal_state():
     assert r.detections[0].pose.tvec[2] == pytest.approx(2 * truth.tvec[2], rel=0.03)
 
 
-def test_keep_images_returns_mask_and_binary():
+def test_keep_images_returns_revealed_and_detector_input():
     img, _ = S.masking_scene()
     r = Pipeline(with_overrides(PipelineConfig(), {"mode": "masking"}), keep_images=True).process(Frame(img))
-    assert r.mask.shape == img.shape[:2] and r.binary.shape == img.shape[:2]
-    assert set(np.unique(r.binary)) <= {0, 255}
+    assert r.revealed.shape == img.shape[:2] and r.detector_input.shape == img.shape[:2]
+    assert set(np.unique(r.detector_input)) <= {0, 255}
 
 
 def test_pipeline_rejects_non_frames_and_bad_config():

@@ -284,7 +284,7 @@ def test_empty_frame_id_falls_back_to_camera_frame_and_zero_k_skips_pose(ros):
 def test_debug_images_are_published_only_to_subscribers(ros):
     img, _ = S.masking_scene(distance=0.45, seed=8)
     ros.start(cfg_for("masking"))
-    mask = ros.listen("/imarker/debug/mask", Image)
+    mask = ros.listen("/imarker/debug/revealed", Image)
     annotated = ros.listen("/imarker/debug/detections", Image)
     send_single(ros, [img])
     assert ros.spin_until(lambda: mask and annotated)

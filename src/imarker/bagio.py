@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import PipelineConfig
-from .drawing import draw_detections
+from .drawing import debug_views
 from .ros import messages as m
 from .sources.base import missing_extra
 from .types import Frame, FrameResult, ImarkerError
@@ -96,8 +96,8 @@ class BagResultWriter:
         if tfs:
             self._put("/tf", "tf2_msgs/msg/TFMessage", make("tf2_msgs/msg/TFMessage", transforms=tfs), log_ns)
         if self.images:
-            annotated = draw_detections(frame.image, result.detections, None,
-                                        sizes=config.marker.sizes, default_size=config.marker.size)
+            annotated = debug_views(frame, result, ("detections",), sizes=config.marker.sizes,
+                                    default_size=config.marker.size)["detections"]
             self._put(f"{ns}/debug/detections/compressed", "sensor_msgs/msg/CompressedImage",
                       m.compressed_image_msg(make, hdr, annotated), log_ns)
         self.count += 1

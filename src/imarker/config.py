@@ -14,11 +14,15 @@ Example
 
 from __future__ import annotations
 
+import types
+import typing
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Mapping
+from typing import Any, Iterator, Literal, Mapping
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic.fields import FieldInfo
 
 from .types import ImarkerError, Mode
 
@@ -40,6 +44,8 @@ __all__ = [
     "with_overrides",
     "config_from_dict",
     "flatten_config",
+    "SchemaField",
+    "schema_fields",
 ]
 
 #: Named HSV ranges (OpenCV scale: H 0-179, S and V 0-255) of common CSR/background colours.
@@ -340,6 +346,66 @@ def _model_at(model: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
     return cur if isinstance(cur, type) and issubclass(cur, BaseModel) else None
 
 
+@dataclass(frozen=True)
+class SchemaField:
+    """One node of the configuration schema, as :func:`schema_fields` yields it.
+
+    ``kind`` is ``"section"`` (a nested model that is always present: ``marker``,
+    ``reveal.masking``), ``"group"`` (an optional nested model: ``postprocess.roi``; its fields
+    follow it with ``in_group=True``) or ``"leaf"``. ``annotation`` is the field's type without
+    ``Optional`` (``nullable`` says whether ``None`` is allowed); ``section`` is the dotted key of
+    the innermost section (``"general"`` for top-level leaves).
+    """
+
+    key: str
+    name: str
+    kind: str
+    section: str
+    field: FieldInfo
+    annotation: Any
+    nullable: bool
+    in_group: bool = False
+
+    @property
+    def depth(self) -> int:
+        """Nesting level: 0 for top-level fields."""
+        return self.key.count(".")
+
+
+def _unwrap_optional(ann: Any) -> tuple[Any, bool]:
+    if typing.get_origin(ann) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(ann) if a is not type(None)]
+        if len(args) == 1 and len(args) < len(typing.get_args(ann)):
+            return args[0], True
+    return ann, False
+
+
+def schema_fields(
+    model: type[BaseModel] | None = None, prefix: str = "", section: str = "", in_group: bool = False
+) -> Iterator[SchemaField]:
+    """Every node of the configuration schema, depth-first in declaration order.
+
+    The one walker over the model: the GUI's controls, the ROS parameters and the commented
+    default YAML are all generated from it.
+
+    >>> [f.key for f in schema_fields() if f.kind == "section"][:3]
+    ['marker', 'reveal', 'reveal.masking']
+    """
+    model = PipelineConfig if model is None else model
+    for name, field in model.model_fields.items():
+        key = f"{prefix}{name}"
+        ann, nullable = _unwrap_optional(field.annotation)
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            if nullable:
+                yield SchemaField(key, name, "group", section or "general", field, ann, True, in_group)
+                yield from schema_fields(ann, f"{key}.", section, True)
+            else:
+                yield SchemaField(key, name, "section", key, field, ann, False, in_group)
+                yield from schema_fields(ann, f"{key}.", key, in_group)
+        else:
+            yield SchemaField(key, name, "leaf", section or "general", field, ann, nullable, in_group)
+
+
 def config_from_dict(data: Mapping[str, Any]) -> PipelineConfig:
     """Validate a nested mapping into a :class:`PipelineConfig`.
 
@@ -406,23 +472,22 @@ def dump_config(cfg: PipelineConfig) -> str:
 def default_config_yaml() -> str:
     """The full default configuration, with each field's description as a comment."""
     lines = ["# imarker pipeline configuration (all keys optional; unknown keys are an error)"]
-
-    def emit(model: type[BaseModel], values: dict[str, Any], indent: int) -> None:
-        pad = "  " * indent
-        for name, field in model.model_fields.items():
-            value = values[name]
-            sub = _model_at(model, (name,))
-            if field.description:
-                lines.append(f"{pad}# {field.description}")
-            if sub is not None and isinstance(value, dict):
-                lines.append(f"{pad}{name}:")
-                emit(sub, value, indent + 1)
-            else:
-                dumped = yaml.safe_dump({name: value}, default_flow_style=True, sort_keys=False).strip()
-                dumped = dumped[1:-1] if dumped.startswith("{") else dumped
-                lines.append(f"{pad}{dumped}")
-
-    emit(PipelineConfig, config_to_dict(PipelineConfig()), 0)
+    values = config_to_dict(PipelineConfig())
+    for node in schema_fields():
+        if node.in_group:  # optional groups are None by default: written as `name: null`
+            continue
+        pad = "  " * node.depth
+        if node.field.description:
+            lines.append(f"{pad}# {node.field.description}")
+        if node.kind == "section":
+            lines.append(f"{pad}{node.name}:")
+            continue
+        value: Any = values
+        for part in node.key.split("."):
+            value = value[part]
+        dumped = yaml.safe_dump({node.name: value}, default_flow_style=True, sort_keys=False).strip()
+        dumped = dumped[1:-1] if dumped.startswith("{") else dumped
+        lines.append(f"{pad}{dumped}")
     return "\n".join(lines) + "\n"
 
 

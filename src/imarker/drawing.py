@@ -5,9 +5,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .types import CameraIntrinsics, Detection, ImarkerError
+from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError
 
-__all__ = ["draw_detections", "to_bgr"]
+__all__ = ["DEBUG_VIEWS", "debug_views", "draw_detections", "to_bgr"]
+
+#: the debug views of a processed frame, in display order: the input, the reveal output, the
+#: detector input (see :class:`~imarker.types.FrameResult`) and the annotated input
+DEBUG_VIEWS = ("raw", "revealed", "detector_input", "detections")
 
 
 def to_bgr(image: np.ndarray) -> np.ndarray:
@@ -51,4 +55,41 @@ def draw_detections(
             size = (sizes or {}).get(d.id, default_size)
             length = axis_length if axis_length is not None else 0.5 * size
             cv2.drawFrameAxes(out, intrinsics.matrix, intrinsics.distortion, d.pose.rvec, d.pose.tvec, length, 2 * scale)
+    return out
+
+
+def debug_views(
+    frame: Frame,
+    result: FrameResult,
+    views=DEBUG_VIEWS,
+    intrinsics: CameraIntrinsics | None = None,
+    sizes: dict[int, float] | None = None,
+    default_size: float = 0.07,
+) -> dict[str, np.ndarray]:
+    """The requested :data:`DEBUG_VIEWS` of one processed frame as uint8 images, in the order asked.
+
+    ``revealed`` and ``detector_input`` are present only when the pipeline kept them
+    (``keep_images=True``) and the frame was not skipped; ``detections`` is drawn with
+    :func:`draw_detections` (axes only with ``intrinsics``). The one builder of debug images for
+    the CLI's ``--save-dir``, the GUI, the ROS node and the bag writer.
+
+    Raises
+    ------
+    ImarkerError
+        If a view name is not one of :data:`DEBUG_VIEWS`.
+    """
+    out: dict[str, np.ndarray] = {}
+    for v in views:
+        if v == "raw":
+            out[v] = frame.image
+        elif v == "revealed":
+            if result.revealed is not None:
+                out[v] = result.revealed
+        elif v == "detector_input":
+            if result.detector_input is not None:
+                out[v] = result.detector_input
+        elif v == "detections":
+            out[v] = draw_detections(frame.image, result.detections, intrinsics, sizes=sizes, default_size=default_size)
+        else:
+            raise ImarkerError(f"unknown debug view {v!r}; choose from {', '.join(DEBUG_VIEWS)}")
     return out

@@ -42,7 +42,8 @@ class Pipeline:
     rig : RigCalibration, optional
         Dual-vision alignment; otherwise ``config.reveal.spatial.rig`` or automatic estimation.
     keep_images : bool
-        Keep the reveal output (``mask``) and the detector input (``binary``) in each result.
+        Keep the reveal output (``revealed``) and the detector input (``detector_input``) in each
+        result (see :class:`~imarker.types.FrameResult`).
     """
 
     def __init__(
@@ -124,14 +125,14 @@ class Pipeline:
             result.skipped = out.skipped or "nothing to reveal"
             return result
         pp = self._config.postprocess
-        binary = postprocess(out.image, pp, self._revealer.default_threshold, input_binary=out.binary)
+        detector_input = postprocess(out.image, pp, self._revealer.default_threshold, input_binary=out.binary)
         method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
         is_binary = out.binary or method != "none"
         t3 = time.perf_counter()
         refine = out.refine if out.refine is not None else (None if out.binary else out.image)
-        if refine is not None and refine.shape != binary.shape:
+        if refine is not None and refine.shape != detector_input.shape:
             refine = None
-        detections = self._detectors[is_binary].detect(binary, refine)
+        detections = self._detectors[is_binary].detect(detector_input, refine)
         if self.intrinsics is not None:
             marker = self._config.marker
             detections = [
@@ -145,18 +146,25 @@ class Pipeline:
         timings.postprocessing = (t3 - t2) * 1000.0
         timings.recognition = (t4 - t3) * 1000.0
         result.detections = detections
+        result.revealed_is_binary = out.binary
+        result.detector_input_is_binary = is_binary
         if self.keep_images:
-            result.mask = out.image
-            result.binary = binary
+            result.revealed = out.image
+            result.detector_input = detector_input
         return result
+
+    def adopt_intrinsics(self, source) -> None:
+        """Use ``source``'s own intrinsics (simulator, RealSense, bag camera_info) when the
+        pipeline has none; the one place every front end takes a source's camera model from."""
+        if self.intrinsics is None:
+            self.intrinsics = getattr(source, "intrinsics", None)
 
     def run(self, frames: Iterable[Frame], max_frames: int | None = None) -> Iterator[FrameResult]:
         """Process a source (or any iterable of frames) lazily, in order.
 
         A source's own intrinsics (simulator, RealSense) are used when the pipeline has none.
         """
-        if self.intrinsics is None:
-            self.intrinsics = getattr(frames, "intrinsics", None)
+        self.adopt_intrinsics(frames)
         for n, frame in enumerate(frames):
             if max_frames is not None and n >= max_frames:
                 return

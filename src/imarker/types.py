@@ -307,9 +307,18 @@ class FrameResult:
     """What the pipeline returns for one frame.
 
     ``skipped`` names why no detection was attempted (e.g. the first frame of a temporal stream,
-    an undefined-polarization frame); it is ``""`` when the frame was processed. ``revealed`` is
-    the grey reveal image, ``mask`` the reveal output before post-processing, ``binary`` the image
-    handed to the marker detector; they are kept only when the pipeline is asked to keep them.
+    an undefined-polarization frame); it is ``""`` when the frame was processed.
+
+    The two intermediate images are kept only when the pipeline is asked to keep them
+    (``Pipeline(keep_images=True)``); both are ``(H, W) uint8``:
+
+    - ``revealed``: the reveal stage's output, before post-processing. A 0/255 mask in masking
+      mode and for thresholding with a range or a single window; a grey difference image in
+      temporal and spatial modes; the (median-filtered) grey frame for multi-window
+      thresholding and printed mode. ``revealed_is_binary`` says which.
+    - ``detector_input``: the image handed to the marker detector, after post-processing: 0/255
+      when a threshold was applied or the reveal output was already binary, else grey (the
+      detector then thresholds it itself). ``detector_input_is_binary`` says which.
     """
 
     index: int
@@ -318,9 +327,11 @@ class FrameResult:
     timings: StageTimings
     timestamp: float = 0.0
     skipped: str = ""
-    mask: np.ndarray | None = None
-    binary: np.ndarray | None = None
+    revealed: np.ndarray | None = None
+    detector_input: np.ndarray | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    revealed_is_binary: bool = False
+    detector_input_is_binary: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import cv2
 
-from ..drawing import draw_detections
+from ..drawing import DEBUG_VIEWS, debug_views
 from ..pipeline import Pipeline
 from ..types import ImarkerError
 from .common import add_pipeline_options, config_from_args, default_sim_uri, open_sources
@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("sources", nargs="*", metavar="SOURCE", help="input(s); several image files form a sequence")
     add_pipeline_options(p)
     p.add_argument("--json", action="store_true", help="print JSON Lines, one object per processed frame")
-    p.add_argument("--save-dir", metavar="DIR", help="write raw, mask, binary and annotated images per frame")
+    p.add_argument("--save-dir", metavar="DIR", help="write the raw (and raw2), revealed, detector_input and detections images per frame")
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
     p.add_argument("--topic", metavar="TOPIC", help="image topic to read from a ROS bag")
     p.add_argument("--write-bag", metavar="FILE", help="write the results as ROS 2 messages to an MCAP bag")
@@ -102,8 +102,7 @@ def run(args: argparse.Namespace) -> int:
             for frame in source:
                 if args.max_frames is not None and n >= args.max_frames:
                     break
-                if pipe.intrinsics is None and source.intrinsics is not None:
-                    pipe.intrinsics = source.intrinsics
+                pipe.adopt_intrinsics(source)
                 result = pipe.process(frame)
                 n += 1
                 if args.json:
@@ -127,13 +126,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _save(save_dir: Path, frame, result, pipe: Pipeline) -> None:
     stem = f"{result.index:06d}"
-    cv2.imwrite(str(save_dir / f"{stem}_raw.png"), frame.image)
-    if frame.second is not None:
-        cv2.imwrite(str(save_dir / f"{stem}_raw2.png"), frame.second)
-    if result.mask is not None:
-        cv2.imwrite(str(save_dir / f"{stem}_mask.png"), result.mask)
-    if result.binary is not None:
-        cv2.imwrite(str(save_dir / f"{stem}_binary.png"), result.binary)
     marker = pipe.config.marker
-    annotated = draw_detections(frame.image, result.detections, pipe.intrinsics, sizes=marker.sizes, default_size=marker.size)
-    cv2.imwrite(str(save_dir / f"{stem}_annotated.png"), annotated)
+    views = debug_views(frame, result, DEBUG_VIEWS, pipe.intrinsics, sizes=marker.sizes, default_size=marker.size)
+    if frame.second is not None:
+        views["raw2"] = frame.second
+    for name, image in views.items():
+        cv2.imwrite(str(save_dir / f"{stem}_{name}.png"), image)

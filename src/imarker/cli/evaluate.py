@@ -86,10 +86,10 @@ def run_recorded(args: argparse.Namespace) -> int:
     options = {"topic": args.topic} if args.topic else {}
     with open_sources(args.frames_source, cfg.mode, **options) as src:
         pipe = Pipeline(cfg)
-        intrinsics = pipe.intrinsics or src.intrinsics
+        pipe.adopt_intrinsics(src)
+        intrinsics = pipe.intrinsics
         if intrinsics is None:
             raise ImarkerError("recorded evaluation needs the camera intrinsics: pass --camera FILE")
-        pipe.intrinsics = intrinsics
         ev = evaluate_recorded(
             pipe.run(src), truth, intrinsics=intrinsics, marker_id=args.marker_id, marker_size=cfg.marker.size_of(args.marker_id),
             marker_to_body=t_mb, camera_truth=camera_truth, camera_to_body=t_cb, max_dt=args.max_dt, time_offset=args.time_offset,

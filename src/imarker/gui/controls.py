@@ -1,7 +1,7 @@
 """GUI controls generated from the configuration model, so they never drift from it.
 
-:func:`control_specs` walks :class:`imarker.config.PipelineConfig`'s ``model_fields`` and
-describes every leaf as a plain-JSON control (kind, default, bounds, choices, description);
+:func:`control_specs` walks :class:`imarker.config.PipelineConfig` with
+:func:`imarker.config.schema_fields` (the one schema walker) and describes every leaf as a plain-JSON control (kind, default, bounds, choices, description);
 the page renders one widget per spec and sends edits as ``{dotted key: value}``, which the
 server validates with :func:`imarker.config.with_overrides`.
 """
@@ -9,27 +9,18 @@ server validates with :func:`imarker.config.with_overrides`.
 from __future__ import annotations
 
 import enum
-import types
 import typing
 from typing import Any, Literal
 
 from pydantic import BaseModel
 
-from ..config import PipelineConfig, RevealParams
+from ..config import PipelineConfig, RevealParams, schema_fields
 from ..types import Mode
 
 __all__ = ["control_specs", "mode_sections", "path_keys"]
 
 #: kinds the page knows how to render
 KINDS = ("enum", "bool", "int", "float", "str", "hsv", "tuple", "json", "path", "group")
-
-
-def _unwrap_optional(ann: Any) -> tuple[Any, bool]:
-    if typing.get_origin(ann) in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(ann) if a is not type(None)]
-        if len(args) == 1 and len(args) < len(typing.get_args(ann)):
-            return args[0], True
-    return ann, False
 
 
 def _bounds(field) -> dict[str, float]:
@@ -88,24 +79,6 @@ def _leaf(key: str, section: str, name: str, field, ann: Any, nullable: bool) ->
     return spec
 
 
-def _walk(model: type[BaseModel], prefix: str, section: str, out: list[dict[str, Any]]) -> None:
-    for name, field in model.model_fields.items():
-        key = f"{prefix}{name}"
-        ann, nullable = _unwrap_optional(field.annotation)
-        if isinstance(ann, type) and issubclass(ann, BaseModel):
-            if nullable:  # an optional group (roi): enabled by setting the whole mapping
-                out.append({
-                    "key": key, "section": section, "name": name, "label": name.replace("_", " "),
-                    "kind": "group", "nullable": True, "default": None,
-                    "description": field.description or (ann.__doc__ or "").strip(),
-                })
-                _walk(ann, f"{key}.", section, out)
-            else:
-                _walk(ann, f"{key}.", key if prefix else name, out)
-        else:
-            out.append(_leaf(key, section or "general", name, field, ann, nullable))
-
-
 def control_specs(model: type[BaseModel] = PipelineConfig) -> list[dict[str, Any]]:
     """One JSON-able control description per configuration leaf, in declaration order.
 
@@ -118,7 +91,15 @@ def control_specs(model: type[BaseModel] = PipelineConfig) -> list[dict[str, Any
     ['mode', 'camera']
     """
     out: list[dict[str, Any]] = []
-    _walk(model, "", "", out)
+    for node in schema_fields(model):
+        if node.kind == "group":  # an optional group (roi): enabled by setting the whole mapping
+            out.append({
+                "key": node.key, "section": node.section, "name": node.name, "label": node.name.replace("_", " "),
+                "kind": "group", "nullable": True, "default": None,
+                "description": node.field.description or (node.annotation.__doc__ or "").strip(),
+            })
+        elif node.kind == "leaf":
+            out.append(_leaf(node.key, node.section, node.name, node.field, node.annotation, node.nullable))
     return out
 
 

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from ..config import PipelineConfig, config_to_dict
-from ..drawing import draw_detections
+from ..drawing import DEBUG_VIEWS, debug_views
 from ..pipeline import Pipeline
 from ..sources import Source
 from ..types import Frame, FrameResult, ImarkerError, Mode
@@ -33,8 +33,8 @@ __all__ = ["VIEWS", "Packet", "LiveSession", "render_views"]
 
 log = logging.getLogger("imarker")
 
-#: the views the page can show, in display order
-VIEWS = ("raw", "mask", "binary", "detections")
+#: the views the page can show, in display order (:data:`imarker.drawing.DEBUG_VIEWS`)
+VIEWS = DEBUG_VIEWS
 
 
 @dataclass
@@ -48,18 +48,8 @@ class Packet:
 
 def render_views(frame: Frame, result: FrameResult, pipe: Pipeline, views) -> dict[str, np.ndarray]:
     """The requested views of one processed frame as uint8 images (missing ones left out)."""
-    out: dict[str, np.ndarray] = {}
-    for v in views:
-        if v == "raw":
-            out[v] = frame.image
-        elif v == "mask" and result.mask is not None:
-            out[v] = result.mask
-        elif v == "binary" and result.binary is not None:
-            out[v] = result.binary
-        elif v == "detections":
-            m = pipe.config.marker
-            out[v] = draw_detections(frame.image, result.detections, pipe.intrinsics, sizes=m.sizes, default_size=m.size)
-    return out
+    m = pipe.config.marker
+    return debug_views(frame, result, views, pipe.intrinsics, sizes=m.sizes, default_size=m.size)
 
 
 def _result_meta(result: FrameResult) -> dict[str, Any]:
@@ -259,8 +249,7 @@ class LiveSession:
     def _begin(self, source: Source) -> None:
         """Start reading ``source`` from its first frame."""
         self._source = source
-        if self._pipe.intrinsics is None and source.intrinsics is not None:
-            self._pipe.intrinsics = source.intrinsics
+        self._pipe.adopt_intrinsics(source)
         self._it = iter(source)
         self._frames_this_pass = 0
         self._recent.clear()
@@ -419,6 +408,7 @@ class LiveSession:
             t_acquired=frame.meta.get("gui_acquired", time.time()),
             t_published=time.time(),
             skipped=result.skipped,
+            binary_views={"revealed": result.revealed_is_binary, "detector_input": result.detector_input_is_binary},
             info={k: v for k, v in result.info.items() if isinstance(v, (int, float, str, bool))},
         )
         self._emit(Packet(self._seq, meta, jpegs))

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..camera import intrinsics_from_camera_info
 from ..config import PipelineConfig
-from ..drawing import draw_detections
+from ..drawing import DEBUG_VIEWS, debug_views
 from ..pipeline import Pipeline
 from ..types import Frame, ImarkerError
 from . import messages as m
@@ -60,7 +60,7 @@ else:
 __all__ = ["ImarkerNode", "run_node", "main", "DEBUG_TOPICS"]
 
 #: debug image topics under ``~/debug/``: raw input, reveal output, detector input, annotated
-DEBUG_TOPICS = ("raw", "mask", "revealed", "detections")
+DEBUG_TOPICS = DEBUG_VIEWS
 
 
 
@@ -285,7 +285,7 @@ class ImarkerNode(Node):
         if self._pipe.config is not self._cfg:
             self._pipe.update(self._cfg)
         debug = {name: self._pub_debug[name].get_subscription_count() > 0 for name in DEBUG_TOPICS}
-        self._pipe.keep_images = debug["mask"] or debug["revealed"]
+        self._pipe.keep_images = debug["revealed"] or debug["detector_input"]
         stamp = stamp_to_seconds(in_header.stamp)
         frame = Frame(image, index=self._index, timestamp=stamp, source=topic, acquisition_ms=decode_ms, second=second)
         self._index += 1
@@ -322,18 +322,10 @@ class ImarkerNode(Node):
         self._process_ms.append((now - received) * 1000.0)
 
     def _publish_debug(self, wanted: dict[str, bool], hdr: Any, frame: Frame, result) -> None:
-        images = {
-            "raw": lambda: frame.image,
-            "mask": lambda: result.mask,
-            "revealed": lambda: result.binary,
-            "detections": lambda: draw_detections(frame.image, result.detections, self._pipe.intrinsics,
-                                                  sizes=self._cfg.marker.sizes, default_size=self._cfg.marker.size),
-        }
-        for name, on in wanted.items():
-            if on:
-                img = images[name]()
-                if img is not None:
-                    self._pub_debug[name].publish(m.image_msg(self._make, hdr, img))
+        views = debug_views(frame, result, [name for name, on in wanted.items() if on], self._pipe.intrinsics,
+                            sizes=self._cfg.marker.sizes, default_size=self._cfg.marker.size)
+        for name, img in views.items():
+            self._pub_debug[name].publish(m.image_msg(self._make, hdr, img))
 
     def _publish_diagnostics(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue

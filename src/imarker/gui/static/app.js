@@ -268,7 +268,23 @@ async function setParams(changes, errNode) {
 const setParam = (key, value, errNode) => setParams({ [key]: value }, errNode);
 
 // ---- views --------------------------------------------------------------------------------------
-const VIEW_LABELS = { raw: "raw", mask: "reveal mask", binary: "post-processed binary", detections: "detections" };
+// labels name what a view holds: the reveal output and the detector input are 0/255 masks or
+// grey images depending on the mode (FrameResult.revealed_is_binary / detector_input_is_binary)
+const VIEW_LABELS = { raw: "raw", revealed: "reveal mask", detector_input: "post-processed binary", detections: "detections" };
+const GREY_LABELS = { revealed: "revealed (grey)", detector_input: "detector input (grey)" };
+function viewLabel(v, binaryViews) {
+  if (binaryViews && v in GREY_LABELS && binaryViews[v] === false) return GREY_LABELS[v];
+  return VIEW_LABELS[v] || v;
+}
+function updateLabels(m) {
+  for (const v of schema.views) {
+    const text = viewLabel(v, m.binary_views);
+    const label = boxes[v].querySelector(".label");
+    if (label.textContent !== text) label.textContent = text;
+    const b = document.querySelector(`#tabs button[data-view="${v}"]`);
+    if (b && b.textContent !== text) b.textContent = text;
+  }
+}
 
 function buildViews() {
   const grid = $("#grid"), tabs = $("#tabs");
@@ -361,6 +377,7 @@ function fmt(x, d = 1) { return x === null || x === undefined ? "-" : Number(x).
 
 function showMeta(m) {
   stats.lastMeta = m;
+  if (m.binary_views) updateLabels(m);
   const t = m.timings_ms || {};
   const lat = stats.latencies.slice(-30);
   const latency = lat.length ? lat.reduce((a, b) => a + b, 0) / lat.length : null;
