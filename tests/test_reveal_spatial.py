@@ -11,12 +11,14 @@ from imarker.config import SpatialParams
 from imarker.reveal.spatial import (
     SpatialRevealer,
     align_second_view,
+    apply_gain,
     estimate_gain_ratio,
     estimate_homography,
     mirror_matrix,
     registration_quality,
     spatial_difference,
 )
+from imarker.reveal.base import ecc_warp
 from imarker.rig import RigCalibration
 from imarker.types import Frame, ImarkerError
 
@@ -162,3 +164,46 @@ def test_spatial_revealer_rig_size_mismatch_is_an_error():
     rig = RigCalibration(np.eye(3), (320, 240), (320, 240))
     with pytest.raises(ImarkerError, match="rig file is valid for 320x240"):
         SpatialRevealer(rig=rig).preprocess(Frame(np.zeros((48, 64), np.uint8), second=np.zeros((48, 64), np.uint8)))
+
+
+def test_apply_gain_scales_once_and_skips_gains_within_the_tolerance():
+    img = np.full((16, 16), 100, np.uint8)
+    assert (apply_gain(img, 1.3) == 130).all()
+    assert apply_gain(img, 1.004, tolerance=0.005) is img
+    assert (apply_gain(np.full((16, 16), 250, np.uint8), 1.3) == 255).all()  # saturates
+    with pytest.raises(ImarkerError, match="gain must be > 0"):
+        apply_gain(img, 0.0)
+
+
+def test_spatial_difference_is_zero_outside_the_valid_region():
+    a = np.full((16, 16), 200, np.uint8)
+    b = np.full((16, 16), 50, np.uint8)
+    valid = np.zeros((16, 16), np.uint8)
+    valid[:, :8] = 255
+    d = spatial_difference(a, b, valid)
+    assert (d[:, :8] == 150).all() and (d[:, 8:] == 0).all()
+    with pytest.raises(ImarkerError, match="valid mask differs in size"):
+        spatial_difference(a, b, valid[:8])
+
+
+def test_spatial_revealer_output_is_its_public_functions_composed():
+    first, second, _, _ = scenes.dual_pair(gain=1.3)
+    rev = SpatialRevealer()
+    g1, g2 = rev.preprocess(Frame(first, second=second))
+    out = rev.process((g1, g2))
+    aligned = apply_gain(align_second_view(g2, rev.homography, (scenes.W, scenes.H)), out.info["gain_ratio"])
+    valid = align_second_view(np.full_like(g2, 255), rev.homography, (scenes.W, scenes.H))
+    expected = spatial_difference(g1, aligned, np.where(valid > 0, 255, 0).astype(np.uint8))
+    assert np.mean(np.abs(out.image.astype(int) - expected.astype(int))) < 0.5
+
+
+def test_ecc_warp_recovers_a_known_translation_and_reports_failure():
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.uniform(0, 255, (120, 160)).astype(np.float32), (0, 0), 3)
+    moved = cv2.warpAffine(img, np.float32([[1, 0, 2.5], [0, 1, -1.5]]), (160, 120), borderMode=cv2.BORDER_REFLECT)
+    warp, rho = ecc_warp(img, moved, "translation")
+    assert warp is not None and rho > 0.7  # reflected borders do not match
+    np.testing.assert_allclose(warp[:, 2], [2.5, -1.5], atol=0.1)
+    assert ecc_warp(np.zeros((32, 32), np.float32), np.zeros((32, 32), np.float32)) == (None, 0.0)
+    with pytest.raises(ImarkerError, match="motion must be one of"):
+        ecc_warp(img, moved, "projective")

@@ -167,3 +167,24 @@ def test_motion_compensation_is_not_applied_without_motion(align):
     for i, o in enumerate(outs[1:], start=1):
         assert "aligned" not in o.info
         np.testing.assert_array_equal(o.image, cv2.absdiff(g[i - 1], g[i]))
+
+
+def test_estimate_shift_euclidean_recovers_a_small_rotation_and_rejects_other_motions():
+    bg = np.clip(scenes.textured_background(0), 0, 255).astype(np.uint8)
+    rot = cv2.getRotationMatrix2D((scenes.W / 2, scenes.H / 2), 1.0, 1.0)
+    moved = cv2.warpAffine(bg, rot, (scenes.W, scenes.H), borderMode=cv2.BORDER_REFLECT)
+    s = estimate_shift(bg, moved, "euclidean")
+    assert s.converged and s.response > 0.8
+    angle = np.degrees(np.arctan2(s.warp[1, 0], s.warp[0, 0]))
+    assert abs(abs(angle) - 1.0) < 0.2, angle
+    with pytest.raises(ImarkerError, match="motion must be 'translation' or 'euclidean'"):
+        estimate_shift(bg, moved, "homography")
+
+
+def test_temporal_revealer_output_is_temporal_difference_of_the_aligned_reference():
+    frames, _ = scenes.temporal_frames(n=3, shift=(2.6, -1.7))
+    outs = _run(TemporalRevealer(TemporalParams(align="auto")), frames)
+    g = _gray(frames)
+    s = estimate_shift(g[1], g[2])
+    ref = cv2.warpAffine(g[1], s.warp, (scenes.W, scenes.H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    np.testing.assert_array_equal(outs[2].image, temporal_difference(ref, g[2]))

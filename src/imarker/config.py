@@ -186,6 +186,11 @@ class SpatialParams(_Model):
         "auto", description="the reflected view is mirrored; auto tries both and keeps the better registration"
     )
     gain_normalize: bool = Field(True, description="match the second camera's gain to the first before subtracting")
+    gain_tolerance: float = Field(
+        0.005, ge=0, le=0.5,
+        description="gain ratios within 1 +- this are not applied (one pass per frame saved); 0.005 = 0.5 %, "
+        "under one grey level at mid-grey, so the difference image is unchanged",
+    )
     requalify_drop: float = Field(
         0.25, gt=0, lt=1, description="re-estimate the homography when registration quality falls by this fraction"
     )

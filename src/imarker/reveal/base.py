@@ -10,7 +10,14 @@ import numpy as np
 
 from ..types import Frame, ImarkerError
 
-__all__ = ["RevealOutput", "Revealer", "to_gray", "check_image"]
+__all__ = ["RevealOutput", "Revealer", "to_gray", "check_image", "ecc_warp"]
+
+_ECC_MOTIONS = {
+    "translation": cv2.MOTION_TRANSLATION,
+    "euclidean": cv2.MOTION_EUCLIDEAN,
+    "affine": cv2.MOTION_AFFINE,
+    "homography": cv2.MOTION_HOMOGRAPHY,
+}
 
 
 @dataclass
@@ -66,3 +73,32 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         return image
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def ecc_warp(
+    template: np.ndarray,
+    image: np.ndarray,
+    motion: str = "translation",
+    warp: np.ndarray | None = None,
+    iterations: int = 30,
+    eps: float = 1e-4,
+    gauss_size: int = 3,
+) -> tuple[np.ndarray | None, float]:
+    """ECC registration (``cv2.findTransformECC``): the warp taking ``template`` coordinates to
+    ``image`` coordinates, and the final correlation coefficient (0-1).
+
+    The one wrapper of OpenCV's ECC for the temporal and spatial revealers. ``template`` and
+    ``image`` are same-size grey images (float32 preferred); ``motion`` is ``translation``,
+    ``euclidean``, ``affine`` (2x3 warps) or ``homography`` (3x3); ``warp`` is the starting
+    point (identity when None). Returns ``(None, 0.0)`` when ECC does not converge.
+    """
+    if motion not in _ECC_MOTIONS:
+        raise ImarkerError(f"motion must be one of {', '.join(_ECC_MOTIONS)}, got {motion!r}")
+    if warp is None:
+        warp = np.eye(3, 3, dtype=np.float32) if motion == "homography" else np.eye(2, 3, dtype=np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, int(iterations), float(eps))
+    try:
+        rho, out = cv2.findTransformECC(template, image, np.asarray(warp, np.float32), _ECC_MOTIONS[motion], criteria, None, gauss_size)
+    except cv2.error:
+        return None, 0.0
+    return out, float(rho)

@@ -4,7 +4,7 @@ The second (reflected) view is registered onto the first with a homography: from
 estimated from the pair itself (ORB + RANSAC, refined by ECC), trying the mirrored and unmirrored
 hypotheses and keeping the better registration. The homography is cached and re-estimated only
 when the registration quality (normalised cross-correlation at 1/4 resolution) drops. The second
-camera's gain is matched to the first before subtracting.
+camera's gain is matched to the first once, on the registered view, before subtracting.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 from ..config import SpatialParams
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, check_image, to_gray
+from .base import RevealOutput, check_image, ecc_warp, to_gray
 
 __all__ = [
     "AlignmentEstimate",
@@ -26,12 +26,12 @@ __all__ = [
     "registration_quality",
     "estimate_gain_ratio",
     "align_second_view",
+    "apply_gain",
     "spatial_difference",
     "SpatialRevealer",
 ]
 
 _DOWN = 4
-_BGR_TO_GRAY = np.array([[0.114, 0.587, 0.299]], dtype=np.float32)
 
 
 @dataclass(frozen=True)
@@ -107,11 +107,8 @@ def _ecc_refine(first: np.ndarray, second: np.ndarray, h: np.ndarray) -> np.ndar
     hs = s @ h @ np.linalg.inv(s)
     warp = np.linalg.inv(hs).astype(np.float32)  # ECC's warp maps template (first) -> input (second)
     warp /= warp[2, 2]
-    try:
-        _, warp = cv2.findTransformECC(
-            a, b, warp, cv2.MOTION_HOMOGRAPHY, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-5), None, 5
-        )
-    except cv2.error:
+    warp, _ = ecc_warp(a, b, "homography", warp, iterations=60, eps=1e-5, gauss_size=5)
+    if warp is None:
         return h
     refined = np.linalg.inv(s) @ np.linalg.inv(warp.astype(np.float64)) @ s
     return refined / refined[2, 2]
@@ -231,17 +228,40 @@ def align_second_view(second: np.ndarray, homography: np.ndarray, size: tuple[in
     return cv2.warpPerspective(second, homography, size, flags=cv2.INTER_LINEAR)
 
 
-def spatial_difference(first: np.ndarray, second_aligned: np.ndarray) -> np.ndarray:
-    """Absolute difference of the first view and the registered second view, ``(H, W) uint8``."""
+def apply_gain(gray: np.ndarray, gain: float, tolerance: float = 0.0) -> np.ndarray:
+    """``gray`` scaled by ``gain`` (saturating uint8); returned as is when ``|gain - 1| <= tolerance``."""
+    if not gain > 0:
+        raise ImarkerError(f"gain must be > 0, got {gain}")
+    if abs(gain - 1.0) <= tolerance:
+        return gray
+    return cv2.convertScaleAbs(gray, alpha=float(gain))
+
+
+def spatial_difference(first: np.ndarray, second_aligned: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Absolute difference of the first view and the registered second view, ``(H, W) uint8``.
+
+    ``valid`` (same size, 0/255): the part of the first view the registered second view covers;
+    the difference is 0 elsewhere.
+    """
     first = check_image(first, "first", color=False)
     second_aligned = check_image(second_aligned, "second_aligned", color=False)
     if first.shape != second_aligned.shape:
         raise ImarkerError(f"views differ in size: {first.shape} vs {second_aligned.shape}")
-    return cv2.absdiff(first, second_aligned)
+    diff = cv2.absdiff(first, second_aligned)
+    if valid is not None:
+        if valid.shape != first.shape:
+            raise ImarkerError(f"valid mask differs in size from the views: {valid.shape} vs {first.shape}")
+        cv2.bitwise_and(diff, valid, dst=diff)
+    return diff
 
 
 class SpatialRevealer:
-    """Stateful dual-vision revealer: caches the registration and the gain ratio across frames."""
+    """Stateful dual-vision revealer: caches the registration and the gain ratio across frames.
+
+    Per frame: register the raw second view (:func:`align_second_view`), match its gain to the
+    first view's once (:func:`apply_gain`), subtract (:func:`spatial_difference`). Every
+    ``check_every`` frames the gain is re-measured and the registration re-qualified.
+    """
 
     default_threshold = "otsu"
 
@@ -254,9 +274,9 @@ class SpatialRevealer:
 
     def reset(self) -> None:
         self._h: np.ndarray | None = None if self.rig is None else self.rig.homography
+        self._valid: np.ndarray | None = None  #: first-view pixels the registered second view covers
         self._gain = 1.0 if self.rig is None else self.rig.gain_ratio
         self._quality0: float | None = None
-        self._maps: tuple[np.ndarray, np.ndarray] | None = None  #: (homography, valid-region mask)
         self._count = 0
         self.estimates = 0  #: times the homography was estimated from the images
 
@@ -279,28 +299,21 @@ class SpatialRevealer:
             second = cv2.resize(second, (first.shape[1], first.shape[0]), interpolation=cv2.INTER_AREA)
         if self.rig is not None:
             self.rig.check_sizes(first.shape, second.shape)
-        g1 = to_gray(first)
-        g = self._gain if self.params.gain_normalize else 1.0
-        if second.ndim == 3:
-            g2 = cv2.transform(second, _BGR_TO_GRAY * g) if abs(g - 1.0) > 0.005 else cv2.cvtColor(second, cv2.COLOR_BGR2GRAY)
-        else:
-            g2 = cv2.convertScaleAbs(second, alpha=g) if abs(g - 1.0) > 0.005 else second
-        return g1, g2
+        return to_gray(first), to_gray(second)
 
     def _set_homography(self, h: np.ndarray, shape: tuple[int, int], second_shape: tuple[int, int]) -> None:
         # warpPerspective with the matrix beats remap with precomputed maps here (measured at
         # 1024x768, single thread: 1.3 ms against 2.6 ms for CV_16SC2 maps, 1.6 ms for float maps)
         self._h = h
         hh, ww = shape
-        valid = cv2.warpPerspective(
+        self._valid = cv2.warpPerspective(
             np.full(second_shape[:2], 255, np.uint8), h, (ww, hh), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
         )
-        self._maps = (h, valid)
 
-    def _estimate(self, g1: np.ndarray, g2_raw: np.ndarray, info: dict) -> None:
-        est = estimate_homography(g1, g2_raw, self.params.mirrored, self.params.max_features)
+    def _estimate(self, g1: np.ndarray, g2: np.ndarray, info: dict) -> None:
+        est = estimate_homography(g1, g2, self.params.mirrored, self.params.max_features)
         self.estimates += 1
-        self._set_homography(est.homography, g1.shape, g2_raw.shape)
+        self._set_homography(est.homography, g1.shape, g2.shape)
         self._quality0 = est.quality
         info["estimated"] = {"mirrored": est.mirrored, "inliers": est.inliers, "quality": round(est.quality, 4)}
 
@@ -308,46 +321,42 @@ class SpatialRevealer:
         g1, g2 = prepared
         p = self.params
         info: dict = {}
-        g_applied = self._gain if p.gain_normalize else 1.0
         if self._h is None:
-            raw = g2 if abs(g_applied - 1.0) <= 0.005 else cv2.convertScaleAbs(g2, alpha=1.0 / g_applied)
-            self._estimate(g1, raw, info)
-        elif self._maps is None or self._maps[1].shape[:2] != g1.shape:
+            self._estimate(g1, g2, info)
+        elif self._valid is None or self._valid.shape[:2] != g1.shape:
             self._set_homography(self._h, g1.shape, g2.shape)
-        assert self._maps is not None
+        assert self._h is not None and self._valid is not None
         size = (g1.shape[1], g1.shape[0])
-        h, valid = self._maps
-        aligned = align_second_view(g2, h, size)
+        aligned = align_second_view(g2, self._h, size)
         self._count += 1
         if self._count == 1 or self._count % p.check_every == 0:
-            self._check(g1, g2, aligned, valid, g_applied, info)
-            if info.get("reestimated"):
-                h, valid = self._maps
-                aligned = align_second_view(g2, h, size)
-        diff = cv2.absdiff(g1, aligned)
-        cv2.bitwise_and(diff, valid, dst=diff)
-        return RevealOutput(diff, info=info)
+            if self._check(g1, g2, aligned, info):
+                aligned = align_second_view(g2, self._h, size)
+        if p.gain_normalize:
+            aligned = apply_gain(aligned, self._gain, p.gain_tolerance)
+        return RevealOutput(spatial_difference(g1, aligned, self._valid), info=info)
 
-    def _check(self, g1, g2, aligned, valid, g_applied, info) -> None:
+    def _check(self, g1: np.ndarray, g2: np.ndarray, aligned: np.ndarray, info: dict) -> bool:
+        """Re-measure the gain and the registration quality; True when re-estimated."""
         p = self.params
         if p.gain_normalize:
             try:
-                ratio = estimate_gain_ratio(g1, aligned, valid)
+                self._gain = estimate_gain_ratio(g1, aligned, self._valid)
             except ImarkerError as exc:
                 info["gain_ratio"] = f"kept {self._gain:.4f}: {exc}"
             else:
-                self._gain = g_applied * ratio
                 info["gain_ratio"] = round(self._gain, 4)
-        q = registration_quality(g1, aligned, np.eye(3))
+        q = registration_quality(g1, aligned, np.eye(3))  # NCC: the same with or without the gain
         info["registration_quality"] = round(q, 4)
         if self._quality0 is None:
             self._quality0 = q
-            return
+            return False
         if q < (1.0 - p.requalify_drop) * self._quality0:
-            raw = g2 if abs(g_applied - 1.0) <= 0.005 else cv2.convertScaleAbs(g2, alpha=1.0 / g_applied)
             try:
-                self._estimate(g1, raw, info)
+                self._estimate(g1, g2, info)
             except ImarkerError as exc:
                 info["reestimate_failed"] = str(exc)
-                return
+                return False
             info["reestimated"] = True
+            return True
+        return False

@@ -18,14 +18,14 @@ Differences from the reference implementation, each deliberate:
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from ..config import TemporalParams
 from ..types import Frame, ImarkerError, Polarization
-from .base import RevealOutput, check_image, to_gray
+from .base import RevealOutput, check_image, ecc_warp, to_gray
 
 __all__ = ["temporal_difference", "difference_signal", "estimate_shift", "TemporalRevealer"]
 
@@ -70,27 +70,36 @@ def _small(gray: np.ndarray) -> np.ndarray:
 class Shift:
     dx: float  #: px, full resolution; current ~ previous shifted by (dx, dy)
     dy: float
-    response: float  #: ECC correlation coefficient, 0-1
+    response: float  #: ECC correlation coefficient, 0-1 (0: ECC did not converge)
+    #: (2, 3) full-resolution warp taking ``previous`` coordinates to ``current`` ones; None when
+    #: ECC did not converge
+    warp: np.ndarray | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def converged(self) -> bool:
+        return self.warp is not None
 
 
-def estimate_shift(previous: np.ndarray, current: np.ndarray) -> Shift:
-    """Global translation from ``previous`` to ``current`` (full-resolution px) by ECC on 1/4-size images.
+def estimate_shift(previous: np.ndarray, current: np.ndarray, motion: str = "translation") -> Shift:
+    """Global motion from ``previous`` to ``current`` (full-resolution px) by ECC on 1/4-size images.
 
+    ``motion`` is ``"translation"`` or ``"euclidean"`` (translation plus a small rotation).
     ``response`` is ECC's final correlation coefficient (0-1); 0 when ECC did not converge.
     """
     previous = check_image(previous, "previous", color=False)
     current = check_image(current, "current", color=False)
     if previous.shape != current.shape:
         raise ImarkerError(f"frames differ in size: {previous.shape} vs {current.shape}")
-    a, b = _small(previous), _small(current)
-    warp = np.eye(2, 3, dtype=np.float32)
-    try:
-        rho, warp = cv2.findTransformECC(
-            a, b, warp, cv2.MOTION_TRANSLATION, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4), None, 3
-        )
-    except cv2.error:
+    if motion not in ("translation", "euclidean"):
+        raise ImarkerError(f"motion must be 'translation' or 'euclidean', got {motion!r}")
+    # 20 iterations to a 1e-3 step: the revealer's settings behind the module docstring's
+    # 0.05 px median accuracy on textured 1/4-size frames
+    warp, rho = ecc_warp(_small(previous), _small(current), motion, iterations=20, eps=1e-3)
+    if warp is None:
         return Shift(0.0, 0.0, 0.0)
-    return Shift(float(warp[0, 2]) * _DOWN, float(warp[1, 2]) * _DOWN, float(rho))
+    full = warp.copy()
+    full[:, 2] *= _DOWN
+    return Shift(float(full[0, 2]), float(full[1, 2]), rho, full)
 
 
 class TemporalRevealer:
@@ -108,7 +117,6 @@ class TemporalRevealer:
 
     def reset(self) -> None:
         self._ref: np.ndarray | None = None
-        self._ref_small: np.ndarray | None = None
         self._ref_state = Polarization.UNKNOWN
         self._signals: deque[float] = deque(maxlen=self.params.history)
 
@@ -117,39 +125,27 @@ class TemporalRevealer:
         """Median signal of recent accepted pairs (0 before any)."""
         return float(np.median(self._signals)) if self._signals else 0.0
 
-    def preprocess(self, frame: Frame) -> tuple[np.ndarray, np.ndarray | None, Polarization]:
+    def preprocess(self, frame: Frame) -> tuple[np.ndarray, Polarization]:
         gray = to_gray(check_image(frame.image, "frame"))
-        small = _small(gray) if self.params.align != "off" else None
         state = frame.polarization if self.params.use_polarization_flags else Polarization.UNKNOWN
-        return gray, small, state
+        return gray, state
 
-    def _accept(self, gray: np.ndarray, small: np.ndarray | None, state: Polarization) -> None:
-        self._ref, self._ref_small, self._ref_state = gray, small, state
+    def _accept(self, gray: np.ndarray, state: Polarization) -> None:
+        self._ref, self._ref_state = gray, state
 
-    def _motion(self, ref_small: np.ndarray, small: np.ndarray) -> tuple[np.ndarray | None, str]:
-        """2x3 warp (small-image px) taking reference coordinates to current ones, and the method."""
+    def _align(self, ref: np.ndarray, gray: np.ndarray, info: dict) -> np.ndarray:
+        """The reference laid over the current frame when the camera moved between them."""
         p = self.params
-        motion = cv2.MOTION_EUCLIDEAN if p.align == "ecc" else cv2.MOTION_TRANSLATION
-        warp = np.eye(2, 3, dtype=np.float32)
-        try:
-            rho, warp = cv2.findTransformECC(
-                ref_small, small, warp, motion, (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 1e-3), None, 3
-            )
-        except cv2.error:
-            return None, "ecc"
-        if rho < 0.5:
-            return None, "ecc (too little texture to trust)"
-        return warp, "ecc"
-
-    def _align(self, ref: np.ndarray, ref_small: np.ndarray, small: np.ndarray, info: dict) -> np.ndarray:
-        p = self.params
-        warp, how = self._motion(ref_small, small)
-        if warp is None:
-            info["align"] = f"{how} failed; frames used unaligned"
+        shift = estimate_shift(ref, gray, "euclidean" if p.align == "ecc" else "translation")
+        if not shift.converged:
+            info["align"] = "ecc failed; frames used unaligned"
             return ref
-        dx, dy = float(warp[0, 2]) * _DOWN, float(warp[1, 2]) * _DOWN
+        if shift.response < 0.5:
+            info["align"] = "ecc (too little texture to trust) failed; frames used unaligned"
+            return ref
+        dx, dy = shift.dx, shift.dy
         info["shift_px"] = (round(dx, 3), round(dy, 3))
-        if np.hypot(dx, dy) < 0.3 and abs(float(warp[0, 1])) < 1e-3:
+        if np.hypot(dx, dy) < 0.3 and abs(float(shift.warp[0, 1])) < 1e-3:
             # Apply only when it helps: below ECC's measured accuracy (~0.05 px) plus margin, a
             # warp would only blur the reference.
             return ref
@@ -158,18 +154,16 @@ class TemporalRevealer:
             return ref
         # ECC's warp maps reference (template) coordinates to current (input) ones: warping the
         # reference forward with it lays it over the current frame.
-        full = warp.copy()
-        full[:, 2] *= _DOWN
         info["aligned"] = True
-        return cv2.warpAffine(ref, full, (ref.shape[1], ref.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return cv2.warpAffine(ref, shift.warp, (ref.shape[1], ref.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
-    def process(self, prepared: tuple[np.ndarray, np.ndarray | None, Polarization]) -> RevealOutput:
-        gray, small, state = prepared
+    def process(self, prepared: tuple[np.ndarray, Polarization]) -> RevealOutput:
+        gray, state = prepared
         p = self.params
         if self._ref is None:
             if state is Polarization.UNDEFINED:
                 return RevealOutput(None, skipped="undefined polarization (flagged by the source)")
-            self._accept(gray, small, state)
+            self._accept(gray, state)
             return RevealOutput(None, skipped="first frame: temporal mode needs a previous frame")
         if self._ref.shape != gray.shape:
             raise ImarkerError(
@@ -179,13 +173,11 @@ class TemporalRevealer:
             return RevealOutput(None, skipped="undefined polarization (flagged by the source)")
         known = state is not Polarization.UNKNOWN and self._ref_state is not Polarization.UNKNOWN
         if known and state is self._ref_state:
-            self._accept(gray, small, state)
+            self._accept(gray, state)
             return RevealOutput(None, skipped="same polarization as the previous frame")
         info: dict = {}
-        ref = self._ref
-        if small is not None and self._ref_small is not None:
-            ref = self._align(ref, self._ref_small, small, info)
-        diff = cv2.absdiff(ref, gray)
+        ref = self._ref if p.align == "off" else self._align(self._ref, gray, info)
+        diff = temporal_difference(ref, gray)
         signal = difference_signal(diff)
         info["signal"] = signal
         typical = self.typical_signal
@@ -197,5 +189,5 @@ class TemporalRevealer:
                 info=info,
             )
         self._signals.append(signal)
-        self._accept(gray, small, state)
+        self._accept(gray, state)
         return RevealOutput(diff, info=info)
