@@ -26,7 +26,7 @@ from imarker.sim import (
 )
 from imarker.sim import optics
 from imarker.sim.source import open_sim_source
-from imarker.sources.base import open_source
+from imarker.sources import open_source
 from imarker.types import CameraIntrinsics, ImarkerError, Polarization
 
 SIM_DIR = Path(__file__).resolve().parents[1] / "src" / "imarker" / "sim"

@@ -106,7 +106,7 @@ def output_names(inputs: Sequence[str]) -> list[str]:
     """A distinct, file-system-safe output name per input (stem, de-duplicated with -2, -3...)."""
     names: list[str] = []
     seen: dict[str, int] = {}
-    from ..sources.base import scheme_names
+    from ..sources import scheme_names
 
     schemes = set(scheme_names())
     for spec in inputs:

@@ -11,7 +11,8 @@ from __future__ import annotations
 import time
 from typing import Any, Callable, Iterator
 
-from ..sources.base import Source, parse_options
+from ..sources.base import Source
+from ..sources.options import parse_bool, parse_options
 from ..types import Frame, ImarkerError
 from .render import render_sequence
 from .scene import Scene, make_scene
@@ -19,15 +20,6 @@ from .scene import Scene, make_scene
 __all__ = ["SimSource", "open_sim_source", "SIM_OPTIONS", "scene_from_options", "DEFAULT_FRAMES"]
 
 DEFAULT_FRAMES = 30
-
-
-def _bool(v: str) -> bool:
-    s = v.strip().lower()
-    if s in ("1", "true", "yes", "on"):
-        return True
-    if s in ("0", "false", "no", "off"):
-        return False
-    raise ValueError(f"expected true/false, got {v!r}")
 
 
 #: option -> converter; every key maps onto :func:`make_scene` except frames, seed, realtime.
@@ -61,7 +53,7 @@ SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
     "occluders": int,
     "highlights": int,
     "defocus": float,
-    "realtime": _bool,
+    "realtime": parse_bool,
 }
 
 #: what ``sim:`` with no options means

@@ -26,7 +26,7 @@ from typing import Iterator
 from ..types import Frame, ImarkerError
 from .base import Source
 
-__all__ = ["CaptureStats", "ThreadedCapture"]
+__all__ = ["CaptureStats", "ThreadedCapture", "threaded_if"]
 
 log = logging.getLogger("imarker")
 
@@ -181,3 +181,9 @@ class ThreadedCapture(Source):
             log.info("%s: %d of %d frames dropped by the capture queue", self.name, self.stats.dropped, self.stats.captured)
         super().close()
 
+
+def threaded_if(src: Source, threaded: bool, queue: int) -> Source:
+    """``src`` behind a bounded-queue capture thread when ``threaded``."""
+    if not threaded:
+        return src
+    return ThreadedCapture(src, queue_size=queue)

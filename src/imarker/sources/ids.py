@@ -26,7 +26,8 @@ import numpy as np
 
 from ..types import Frame, ImarkerError
 from .base import Source, missing_extra
-from .uvc import device_options, parse_bool, threaded_if
+from .capture import threaded_if
+from .options import device_options, parse_bool
 
 __all__ = ["IdsSettings", "IdsSource", "open_ids_source", "import_ids_peak"]
 

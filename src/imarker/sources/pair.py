@@ -23,14 +23,16 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from typing import Any, Iterator
+from typing import Iterator
 
 import cv2
 
 from ..types import Frame, ImarkerError
-from .base import Source, parse_options
+from .base import Source
+from .capture import ThreadedCapture
+from .options import parse_bool
 
-__all__ = ["PairSource", "TimestampMatcher", "open_pair_uri"]
+__all__ = ["PairSource", "TimestampMatcher", "PAIR_OPTIONS", "split_pair_uri"]
 
 log = logging.getLogger("imarker")
 
@@ -158,8 +160,6 @@ class PairSource(Source):
             yield self._combine(f1, f2, f1.index, acq)
 
     def _matched_frames(self) -> Iterator[Frame]:
-        from .capture import ThreadedCapture
-
         caps = [s if isinstance(s, ThreadedCapture) else
                 ThreadedCapture(s, queue_size=self.queue_size, drop="oldest" if getattr(s, "live", False) else "never")
                 for s in (self.first, self.second)]
@@ -193,13 +193,8 @@ class PairSource(Source):
         super().close()
 
 
-def _bool(text: str) -> bool:
-    from .uvc import parse_bool
-
-    return parse_bool(text)
-
-
-_PAIR_OPTIONS = {"max_skew_ms": float, "sync": str.lower, "resize_second": _bool, "queue": int}
+#: ``pair:`` URI options -> converters (opened by :func:`imarker.sources.opener.open_pair_uri`)
+PAIR_OPTIONS = {"max_skew_ms": float, "sync": str.lower, "resize_second": parse_bool, "queue": int}
 
 
 def split_pair_uri(rest: str) -> tuple[str, str, str]:
@@ -217,23 +212,3 @@ def split_pair_uri(rest: str) -> tuple[str, str, str]:
     if len(parts) == 3 and "=" in parts[2] and ":" not in parts[2].split("=")[0]:
         return parts[0], parts[1], parts[2]
     raise ImarkerError(f"pair: takes FIRST+SECOND[+options], got {len(parts)} '+'-separated parts in {rest!r}")
-
-
-def open_pair_uri(rest: str, options: dict[str, Any]) -> Source:
-    """``pair:FIRST+SECOND[+max_skew_ms=..,sync=..,resize_second=..]`` (see the module docstring)."""
-    from .base import open_source
-
-    a, b, opt_text = split_pair_uri(rest)
-    opts = parse_options(opt_text, _PAIR_OPTIONS, "pair")
-    if not a.strip() or not b.strip():
-        raise ImarkerError(f"pair: both sources must be non-empty, got {rest!r}")
-    first = open_source(a.strip(), **options)
-    try:
-        second = open_source(b.strip(), **options)
-    except ImarkerError:
-        first.close()
-        raise
-    return PairSource(
-        first, second, resize_second=opts.get("resize_second", False), sync=opts.get("sync", "auto"),
-        max_skew_ms=opts.get("max_skew_ms", 15.0), queue_size=opts.get("queue", 4),
-    )

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from ..types import Frame, ImarkerError, Polarization
-from .base import Source, parse_options
+from .base import Source
 from .trigger import TriggerInput, open_trigger, parse_state
 
 __all__ = [
@@ -43,7 +43,8 @@ __all__ = [
     "TriggerTagger",
     "PolarizedSource",
     "change_sign",
-    "open_polarizer_uri",
+    "make_tagger",
+    "POLARIZER_OPTIONS",
 ]
 
 _DOWN = 4
@@ -252,7 +253,8 @@ def _pattern(text: str) -> tuple[str, ...]:
     return parts
 
 
-_OPTIONS: dict[str, Any] = {
+#: ``polarizer:`` URI options -> converters (opened by :func:`imarker.sources.opener.open_polarizer_uri`)
+POLARIZER_OPTIONS: dict[str, Any] = {
     "method": str.lower,
     "phase": int,
     "pattern": _pattern,
@@ -292,17 +294,3 @@ def make_tagger(opts: dict[str, Any]) -> tuple[PolarizationTagger, str]:
     if not spec:
         raise ImarkerError("polarizer method=trigger needs trigger=serial:PORT or trigger=file:EDGES.csv")
     return TriggerTagger(open_trigger(spec, **opts)), method
-
-
-def open_polarizer_uri(rest: str, options: dict[str, Any]) -> Source:
-    """``polarizer:SOURCE+method=parity|auto|trigger,...`` (see the module docstring)."""
-    from .base import open_source
-
-    inner, sep, opt_text = rest.rpartition("+")
-    if not sep:
-        inner, opt_text = rest, ""
-    if not inner.strip():
-        raise ImarkerError(f"polarizer: needs a source, e.g. polarizer:uvc:0+method=parity; got {rest!r}")
-    opts = parse_options(opt_text, _OPTIONS, "polarizer")
-    tagger, method = make_tagger(opts)
-    return PolarizedSource(open_source(inner.strip(), **options), tagger, method)

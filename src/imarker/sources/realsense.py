@@ -22,7 +22,8 @@ import numpy as np
 
 from ..types import CameraIntrinsics, Frame, ImarkerError
 from .base import Source, missing_extra
-from .uvc import device_options, parse_bool, threaded_if
+from .capture import threaded_if
+from .options import device_options, parse_bool
 
 __all__ = ["RealSenseSettings", "RealSenseSource", "open_realsense_source", "import_pyrealsense2"]
 

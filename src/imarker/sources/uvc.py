@@ -37,9 +37,11 @@ import cv2
 import numpy as np
 
 from ..types import Frame, ImarkerError
-from .base import Source, parse_options
+from .base import Source
+from .capture import threaded_if
+from .options import device_options, parse_bool
 
-__all__ = ["UvcSettings", "VideoCaptureDevice", "UvcSource", "open_uvc_source", "parse_bool"]
+__all__ = ["UvcSettings", "VideoCaptureDevice", "UvcSource", "open_uvc_source"]
 
 log = logging.getLogger("imarker")
 
@@ -65,16 +67,6 @@ _PROPS = {
     "pos_msec": cv2.CAP_PROP_POS_MSEC,
     "frame_count": cv2.CAP_PROP_FRAME_COUNT,
 }
-
-
-def parse_bool(text: str) -> bool:
-    """``1/0``, ``true/false``, ``yes/no``, ``on/off`` (case-insensitive)."""
-    t = str(text).strip().lower()
-    if t in ("1", "true", "yes", "on"):
-        return True
-    if t in ("0", "false", "no", "off"):
-        return False
-    raise ValueError(f"expected 1/0, true/false, yes/no or on/off, got {text!r}")
 
 
 def fourcc_code(text: str) -> int:
@@ -332,29 +324,6 @@ _OPTIONS: dict[str, Callable[[str], Any]] = {
     "queue": int,
     "strict": parse_bool,
 }
-
-
-def split_device(rest: str) -> tuple[str, str]:
-    """``"/dev/video4,width=640"`` -> ``("/dev/video4", "width=640")``; the device has no ``=``."""
-    head, sep, tail = rest.partition(",")
-    if "=" in head:
-        return "", rest
-    return head.strip(), tail
-
-
-def device_options(scheme: str, rest: str, table: dict[str, Any]) -> tuple[str, dict[str, Any]]:
-    """``DEVICE,key=value,...`` of a camera URI -> (device text, converted options)."""
-    device, opt_text = split_device(rest)
-    return device, parse_options(opt_text, table, scheme)
-
-
-def threaded_if(src: Source, threaded: bool, queue: int) -> Source:
-    """``src`` behind a bounded-queue capture thread when ``threaded``."""
-    if not threaded:
-        return src
-    from .capture import ThreadedCapture
-
-    return ThreadedCapture(src, queue_size=queue)
 
 
 def open_uvc_source(rest: str, options: dict[str, Any], device_factory: DeviceFactory = VideoCaptureDevice) -> Source:
