@@ -195,8 +195,7 @@ def run_bundle(args: argparse.Namespace) -> int:
         for n, frame in enumerate(source):
             if n >= args.max_frames:
                 break
-            if pipe.intrinsics is None and source.intrinsics is not None:
-                pipe.intrinsics = source.intrinsics
+            pipe.adopt_intrinsics(source)
             frames.append(pipe.process(frame).detections)
         intrinsics = pipe.intrinsics
     if intrinsics is None:

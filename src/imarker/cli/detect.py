@@ -10,7 +10,7 @@ from pathlib import Path
 
 import cv2
 
-from ..drawing import draw_bundles, draw_detections
+from ..drawing import DEBUG_VIEWS, debug_views
 from ..pipeline import Pipeline
 from ..results_io import FORMATS, CsvWriter, TumWriter
 from ..types import ImarkerError
@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="PATH", help="--format tum: folder to write; json/csv: file instead of stdout")
     p.add_argument("--map", metavar="FILE", help="marker map (bundle layout YAML, or apriltag_ros tag_bundles): one pose per bundle")
     p.add_argument("--track", action="store_true", help="track poses over time (flip rejection, constant-velocity filter)")
-    p.add_argument("--save-dir", metavar="DIR", help="write raw, mask, binary and annotated images per frame")
+    p.add_argument("--save-dir", metavar="DIR", help="write the raw (and raw2), revealed, detector_input and detections images per frame")
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
     p.add_argument("--topic", metavar="TOPIC", help="image topic to read from a ROS bag")
     p.add_argument("--write-bag", metavar="FILE", help="write the results as ROS 2 messages to an MCAP bag")
@@ -113,8 +113,7 @@ def run(args: argparse.Namespace) -> int:
             for frame in source:
                 if args.max_frames is not None and n >= args.max_frames:
                     break
-                if pipe.intrinsics is None and source.intrinsics is not None:
-                    pipe.intrinsics = source.intrinsics
+                pipe.adopt_intrinsics(source)
                 result = pipe.process(frame)
                 n += 1
                 if fmt == "json":
@@ -178,14 +177,9 @@ def _open_output(args: argparse.Namespace, fmt: str):
 
 def _save(save_dir: Path, frame, result, pipe: Pipeline) -> None:
     stem = f"{result.index:06d}"
-    cv2.imwrite(str(save_dir / f"{stem}_raw.png"), frame.image)
-    if frame.second is not None:
-        cv2.imwrite(str(save_dir / f"{stem}_raw2.png"), frame.second)
-    if result.mask is not None:
-        cv2.imwrite(str(save_dir / f"{stem}_mask.png"), result.mask)
-    if result.binary is not None:
-        cv2.imwrite(str(save_dir / f"{stem}_binary.png"), result.binary)
     marker = pipe.config.marker
-    annotated = draw_detections(frame.image, result.detections, pipe.intrinsics, sizes=marker.sizes, default_size=marker.size)
-    annotated = draw_bundles(annotated, result.bundles, result.detections, pipe.intrinsics)
-    cv2.imwrite(str(save_dir / f"{stem}_annotated.png"), annotated)
+    views = debug_views(frame, result, DEBUG_VIEWS, pipe.intrinsics, sizes=marker.sizes, default_size=marker.size)
+    if frame.second is not None:
+        views["raw2"] = frame.second
+    for name, image in views.items():
+        cv2.imwrite(str(save_dir / f"{stem}_{name}.png"), image)
