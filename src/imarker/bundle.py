@@ -386,14 +386,13 @@ def _project(obj: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, intr: CameraIn
 
 
 def _member_errors(t_cam_bundle: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], intr: CameraIntrinsics) -> np.ndarray:
+    """RMS reprojection error per member (inf for a member behind the camera), px."""
+    obj = np.concatenate([m.corners() for m, _ in seen])
+    img = np.concatenate([c for _, c in seen])
+    z = (obj @ t_cam_bundle[:3, :3].T + t_cam_bundle[:3, 3])[:, 2].reshape(-1, 4)
     rvec, tvec = _rt(t_cam_bundle)
-    out = np.empty(len(seen))
-    for k, (m, img) in enumerate(seen):
-        if (t_cam_bundle[:3, :3] @ m.corners().T + t_cam_bundle[:3, 3:4])[2].min() <= 0:
-            out[k] = np.inf
-            continue
-        out[k] = float(np.sqrt(np.mean(np.sum((_project(m.corners(), rvec, tvec, intr) - img) ** 2, axis=1))))
-    return out
+    sq = np.sum((_project(obj, rvec, tvec, intr) - img) ** 2, axis=1).reshape(-1, 4)
+    return np.where(z.min(axis=1) > 0, np.sqrt(sq.mean(axis=1)), np.inf)
 
 
 def _refine(t0: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics) -> tuple[np.ndarray, float]:
@@ -425,31 +424,33 @@ def _covariance(t: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np
 
 
 def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: CameraIntrinsics, params: MapParams) -> BundlePose | None:
-    sides = np.array([m.size for m, _ in seen])
     side_px = np.array([float(np.linalg.norm(img - img[[1, 2, 3, 0]], axis=1).mean()) for _, img in seen])
-    # 1. seeds: both IPPE solutions of every visible member, as bundle poses
-    seeds: list[np.ndarray] = []
-    for k, (m, img) in enumerate(seen):
-        p = estimate_pose(img, float(sides[k]), intr)
+    # 1. seeds: both IPPE solutions of every visible member, as bundle poses, with their support
+    seeds: list[tuple[np.ndarray, np.ndarray, float]] = []  # (T_cam_bundle, support, median error)
+    for m, img in seen:
+        p = estimate_pose(img, m.size, intr)
         inv_member = np.linalg.inv(m.matrix)
         for rv, tv in ((p.rvec, p.tvec), (p.alternative_rvec, p.alternative_tvec)):
             if rv is not None:
-                seeds.append(_matrix(rv, tv) @ inv_member)
-    support = []
-    for t in seeds:
-        e = _member_errors(t, seen, intr)
-        support.append(e < params.seed_inlier_fraction * side_px)
-    best_n = max(int(s.sum()) for s in support)
+                t = _matrix(rv, tv) @ inv_member
+                e = _member_errors(t, seen, intr)
+                seeds.append((t, e < params.seed_inlier_fraction * side_px, float(np.median(e))))
+    best_n = max(int(s.sum()) for _, s, _ in seeds)
     if best_n < params.min_members:
         return None
-    # 2. refine every seed with the largest support (and, for the alternative, every seed)
+    # 2. refine one seed per distinct rotation (seeds of different members agree on the right
+    # pose): the best-supported ones first, lowest error first
+    seeds.sort(key=lambda x: (-int(x[1].sum()), x[2]))
     refined: list[tuple[float, np.ndarray, np.ndarray]] = []
-    for t, s in zip(seeds, support):
-        use = s if s.sum() == best_n else None
-        if use is None:
+    for t, sup, _ in seeds:
+        if sup.sum() < best_n:
+            break
+        if any(rotation_angle_deg(t[:3, :3], r[1][:3, :3]) < params.alternative_min_deg for r in refined):
             continue
-        tr, err = _refine(t, seen, use, intr)
-        refined.append((err, tr, use))
+        tr, err = _refine(t, seen, sup, intr)
+        refined.append((err, tr, sup))
+        if len(refined) >= 2:
+            break
     refined.sort(key=lambda x: x[0])
     err, t_best, use = refined[0]
     # 3. outliers: re-admit agreeing members, reject the worst disagreeing one until stable
@@ -467,14 +468,20 @@ def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: C
         t_best, err = _refine(t_best, seen, use, intr)
     if use.sum() < params.min_members:
         return None
-    # alternative: the best refined pose whose rotation is elsewhere (the flip)
+    # the alternative (flip): the best other distinct seed, refined on the members used
     alt_t, alt_err = None, None
-    for t in seeds:
+    for _, tr, sup in refined[1:]:
+        if np.array_equal(sup, use) and rotation_angle_deg(tr[:3, :3], t_best[:3, :3]) > params.alternative_min_deg:
+            alt_t, alt_err = tr, _refine(tr, seen, use, intr)[1]
+    for t, _, _ in seeds if alt_t is None else []:
+        if rotation_angle_deg(t[:3, :3], t_best[:3, :3]) <= params.alternative_min_deg:
+            continue
         tr, e2 = _refine(t, seen, use, intr)
-        if rotation_angle_deg(tr[:3, :3], t_best[:3, :3]) > params.alternative_min_deg and (alt_err is None or e2 < alt_err):
+        if rotation_angle_deg(tr[:3, :3], t_best[:3, :3]) > params.alternative_min_deg:
             alt_t, alt_err = tr, e2
+            break
     rvec, tvec = _rt(t_best)
-    if alt_t is not None:
+    if alt_t is not None and alt_err is not None:
         ambiguity = min(1.0, err / alt_err) if alt_err > 1e-9 else 1.0
         arv, atv = _rt(alt_t)
     else:
