@@ -330,8 +330,10 @@ class TrackingParams(_Model):
 
     Defaults from rendered 640x480 sequences of a 7 cm marker at 0.6 m (30 frames, 1 px/frame
     camera jitter, masking mode): IPPE ambiguity 0.33-0.86 at 0 deg, 0.04-0.45 at 20 deg. Median
-    rotation error raw -> tracked: 5.15 -> 0.12 deg at 0 deg, 2.47 -> 1.12 at 5 deg, 2.00 -> 0.83
-    at 10 deg, 0.65 -> 0.42 at 20 deg. On the real turntable set (pupil-rotation, 10 deg steps) the
+    rotation error raw -> tracked: 5.15 -> 0.11 deg at 0 deg, 2.47 -> 1.36 at 5 deg, 2.00 -> 1.02
+    at 10 deg, 0.65 -> 0.49 at 20 deg (alpha 0.4 / beta 0.05 gave 0.12, 1.12, 0.83, 0.42 there but
+    lagged 3.3 deg behind a camera turning 3.6 deg/frame, 0.5 / 0.15 lags 0.9-1.0 deg:
+    benchmarks/bundle_sequences.py). On the real turntable set (pupil-rotation, 10 deg steps) the
     8 deg jump threshold restarts the filter on every step but one.
     """
 
@@ -346,8 +348,8 @@ class TrackingParams(_Model):
         0.25, ge=0, description="the solutions' mean competes with them at its distance to the prediction plus this share of their separation"
     )
     filter: bool = Field(True, description="constant-velocity filter on position and rotation")
-    alpha: float = Field(0.4, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")
-    beta: float = Field(0.05, ge=0, le=1, description="filter gain on the velocity innovation (0 = constant position)")
+    alpha: float = Field(0.5, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")
+    beta: float = Field(0.15, ge=0, le=1, description="filter gain on the velocity innovation (0 = constant position)")
     jump_m: float = Field(0.05, gt=0, description="an innovation larger than this resets the track, m")
     jump_deg: float = Field(8.0, gt=0, description="a rotation innovation larger than this resets the track, deg")
     max_gap_s: float = Field(0.5, gt=0, description="a track not updated for this long restarts, s")
