@@ -21,7 +21,7 @@ READ_ONLY = path_keys()
 
 
 def test_read_only_covers_the_file_keys_and_their_children():
-    assert set(READ_ONLY) == {"camera", "reveal.spatial.rig"}
+    assert set(READ_ONLY) == {"camera", "reveal.spatial.rig", "map.file"}
     assert is_read_only("camera", READ_ONLY) and is_read_only("reveal.spatial.rig.x", READ_ONLY)
     assert not is_read_only("cameras", READ_ONLY) and not is_read_only("reveal.spatial.rig_scale", READ_ONLY)
 
@@ -38,8 +38,8 @@ def test_check_changes_returns_editable_changes_and_refuses_file_keys():
 def test_keep_read_only_keeps_unset_paths_and_refuses_new_ones():
     current = {**flatten_config(PipelineConfig()), "camera": "cam.yaml"}
     uploaded = flatten_config(PipelineConfig())  # camera unset
-    assert keep_read_only(uploaded, current, READ_ONLY) == {"camera": "cam.yaml", "reveal.spatial.rig": None}
-    assert keep_read_only({**uploaded, "camera": "cam.yaml"}, current, READ_ONLY) == {"reveal.spatial.rig": None}
+    assert keep_read_only(uploaded, current, READ_ONLY) == {"camera": "cam.yaml", "reveal.spatial.rig": None, "map.file": None}
+    assert keep_read_only({**uploaded, "camera": "cam.yaml"}, current, READ_ONLY) == {"reveal.spatial.rig": None, "map.file": None}
     with pytest.raises(ImarkerError, match="camera='/etc/shadow'"):
         keep_read_only({**uploaded, "camera": "/etc/shadow"}, current, READ_ONLY)
 
