@@ -15,12 +15,27 @@ if ! command -v chromium >/dev/null 2>&1; then
   fi
 fi
 
+# A C/C++ toolchain and CMake build the imarker_msgs ROS interface package (ros/imarker_msgs).
+if ! command -v cmake >/dev/null 2>&1 || ! command -v c++ >/dev/null 2>&1 || ! command -v make >/dev/null 2>&1; then
+  if [ "$(id -u)" = "0" ]; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq cmake g++ make >/dev/null
+  else
+    echo "error: building imarker_msgs needs cmake, g++ and make: sudo apt-get install cmake g++ make" >&2
+    exit 2
+  fi
+fi
+
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e '.[dev]'
+
+# The node's typed messages (imarker_msgs) built from ros/imarker_msgs with the rosidl wheels
+# (skipped when the installed build matches the interface files).
+bash scripts/build_imarker_msgs.sh .venv
 
 # ROS 2 traffic never leaves this machine; each ROS test picks its own ROS_DOMAIN_ID.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST

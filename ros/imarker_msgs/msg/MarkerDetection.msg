@@ -1,0 +1,34 @@
+# One decoded iMarker in one frame.
+
+# Marker id in its dictionary.
+int32 id
+
+# OpenCV dictionary name, e.g. DICT_4X4_50, DICT_APRILTAG_36h11.
+string dictionary
+
+# Corners in pixels of the input image (x right, y down; z = 0), in the marker's own order:
+# top-left, top-right, bottom-right, bottom-left of the unmirrored marker (as apriltag_msgs).
+geometry_msgs/Point[4] corners
+
+# Mean of the four corners, pixels.
+geometry_msgs/Point centre
+
+# The marker was decoded from its mirror image (seen through a reflection, or a rear-view CSR print).
+bool mirrored
+
+# The marker was decoded white-on-black (the reflective cells formed the white cells).
+bool inverted
+
+# Decode confidence in [0, 1]: 1 - (bit errors corrected) / (bits the dictionary can correct + 1).
+# 1 = the cells matched the codeword exactly (apriltag_ros reports the same as hamming).
+float32 decode_confidence
+
+# Bit errors the decoder corrected (apriltag_msgs' hamming).
+int32 hamming
+
+# Marker side length used for the pose, metres (marker.size or marker.sizes[id]).
+float64 size
+
+# Empty when the camera is not calibrated (no camera_info K, no camera file) or the image size
+# does not match camera_info; else exactly one pose.
+MarkerPose[<=1] pose
