@@ -17,8 +17,8 @@ import scenes as S
 from imarker.bagio import BagResultWriter
 from imarker.cli.main import main
 from imarker.config import PipelineConfig
-from imarker.ros.convert import compress_image, image_fields
-from imarker.ros.messages import rosbags_factory
+from imarker.rosmsg.convert import compress_image, image_fields
+from imarker.rosmsg.messages import rosbags_factory
 from imarker.sources import open_source
 from imarker.types import Frame, FrameResult, ImarkerError, StageTimings
 

@@ -11,8 +11,8 @@ import yaml
 from rosbags.typesys import Stores, get_typestore
 
 from imarker.config import PipelineConfig, with_overrides
-from imarker.ros import messages as m
-from imarker.ros.convert import (
+from imarker.rosmsg import messages as m
+from imarker.rosmsg.convert import (
     compress_image,
     compressed_to_numpy,
     image_fields,
@@ -21,8 +21,8 @@ from imarker.ros.convert import (
     seconds_to_stamp,
     stamp_to_seconds,
 )
-from imarker.ros.params import NodeOptions, apply_parameters, load_params_file, parameter_specs
-from imarker.ros.sync import ApproximateTimePairer
+from imarker.rosmsg.params import NodeOptions, apply_parameters, load_params_file, parameter_specs
+from imarker.pairing import TimestampPairer
 from imarker.types import Detection, ImarkerError, Pose
 
 RNG = np.random.default_rng(0)
@@ -106,26 +106,26 @@ def test_stamps_and_quaternions_against_known_rotations():
 
 # --- sync ------------------------------------------------------------------------------------
 def test_pairer_pairs_closest_within_slop_and_drops_stale():
-    p = ApproximateTimePairer(slop_s=0.01, queue_size=3)
+    p = TimestampPairer(slop_s=0.01, queue_size=3)
     assert p.push(0, 1.000, "L1") is None
     assert p.push(0, 1.100, "L2") is None
     assert p.push(1, 1.104, "R2") == ("L2", "R2")  # L1 can no longer pair: dropped
-    assert p.pending() == (0, 0) and p.dropped == 1
+    assert p.pending() == (0, 0) and p.dropped == [1, 0]
     assert p.push(1, 2.0, "R3") is None
     assert p.push(0, 2.5, "L4") is None  # 0.5 s apart: no pair
     assert p.pending() == (1, 1)
 
 
 def test_pairer_queue_is_bounded_and_validates():
-    p = ApproximateTimePairer(slop_s=0.001, queue_size=2)
+    p = TimestampPairer(slop_s=0.001, queue_size=2)
     for i in range(5):
         p.push(0, float(i), i)
-    assert p.pending() == (2, 0) and p.dropped == 3
+    assert p.pending() == (2, 0) and p.dropped == [3, 0]
     assert p.push(1, 4.0005, "R") == (4, "R")
     with pytest.raises(ImarkerError, match="slop_s must be > 0"):
-        ApproximateTimePairer(slop_s=0)
+        TimestampPairer(slop_s=0)
     with pytest.raises(ImarkerError, match="queue_size must be an integer >= 1"):
-        ApproximateTimePairer(queue_size=0)
+        TimestampPairer(queue_size=0)
     with pytest.raises(ImarkerError, match="side must be 0"):
         p.push(2, 0.0, None)
 

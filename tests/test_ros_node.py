@@ -26,7 +26,7 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 import scenes as S  # noqa: E402
 from imarker.config import PipelineConfig, with_overrides  # noqa: E402
 from imarker.ros.node import ImarkerNode  # noqa: E402
-from imarker.ros.params import NodeOptions  # noqa: E402
+from imarker.rosmsg.params import NodeOptions  # noqa: E402
 from imarker.types import ImarkerError  # noqa: E402
 
 POS_TOL = 0.03  # fraction of the distance
@@ -309,8 +309,7 @@ def test_console_script_passes_ros_args_and_params_file_untouched(ros, tmp_path)
 
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"mode": "printed", "marker": {"size": 0.05}}}}))
-    script = Path(sys.executable).parent / "imarker-ros"
-    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "imarker", "ros"]
+    cmd = [sys.executable, "-c", "import sys; from imarker.cli.ros import main; sys.exit(main())"]  # the console script
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros.ctx.get_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     proc = subprocess.Popen(cmd + ["--params-file", str(params), "--ros-args", "-r", "__node:=sub_imarker",
                                    "-r", "image_raw:=/cam/image", "-p", "marker.size:=0.14"],

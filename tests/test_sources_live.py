@@ -13,7 +13,8 @@ from fake_drivers import FakeCapture, FakeCaptureFactory, fake_ids_peak, fake_py
 from imarker.sources import Source, open_source
 from imarker.sources.capture import ThreadedCapture
 from imarker.sources.ids import open_ids_source
-from imarker.sources.pair import PairSource, TimestampMatcher, split_pair_uri
+from imarker.pairing import TimestampPairer
+from imarker.sources.pair import PairSource, split_pair_uri
 from imarker.sources.realsense import open_realsense_source
 from imarker.sources.uvc import UvcSettings, UvcSource, VideoCaptureDevice, open_uvc_source
 from imarker.types import Frame, ImarkerError
@@ -190,17 +191,19 @@ def _f(t, i=0):
 
 
 def test_timestamp_matcher_pairs_within_skew_and_counts_drops():
-    m = TimestampMatcher(0.005)
+    m = TimestampPairer(0.005, queue_size=8)
     out = []
     firsts = [0.000, 0.033, 0.066, 0.100]
     seconds = [0.002, 0.050, 0.067, 0.101]  # 0.050 is 17 ms off: dropped, and 0.033 with it
     for a, b in zip(firsts, seconds):
-        out += m.push(0, _f(a))
-        out += m.push(1, _f(b))
+        for side, t in ((0, a), (1, b)):
+            pair = m.push(side, t, _f(t))
+            if pair is not None:
+                out.append(pair)
     assert [(round(a.timestamp, 3), round(b.timestamp, 3)) for a, b in out] == [(0.0, 0.002), (0.066, 0.067), (0.1, 0.101)]
     assert m.dropped == [1, 1] and m.matched == 3
-    with pytest.raises(ImarkerError, match="max_skew_ms must be > 0"):
-        TimestampMatcher(0)
+    with pytest.raises(ImarkerError, match="slop_s must be > 0"):
+        TimestampPairer(0)
 
 
 class _Stamped(Source):

@@ -1,7 +1,7 @@
 """Writing detection results as a ROS 2 bag (MCAP) that opens in Foxglove, RViz or ``ros2 bag play``.
 
 No ROS installation is needed (the ``rosbags`` library serializes the messages). The topics and
-messages are exactly the node's (:mod:`imarker.ros.messages`): ``/imarker/poses``,
+messages are exactly the node's (:mod:`imarker.rosmsg.messages`): ``/imarker/poses``,
 ``/imarker/markers``, ``/imarker/marker_<id>/pose`` for ``marker.ids``, ``/tf`` and the annotated
 image ``/imarker/debug/detections/compressed``. Stamps and frame ids come from the input messages
 when the frames were read from a bag (``Frame.meta``), else from ``Frame.timestamp`` and
@@ -23,7 +23,7 @@ from typing import Any
 
 from .config import PipelineConfig
 from .drawing import draw_detections
-from .ros import messages as m
+from .rosmsg import messages as m
 from .sources.base import missing_extra
 from .types import Frame, FrameResult, ImarkerError
 

@@ -19,13 +19,6 @@ bool mirrored
 # The marker was decoded white-on-black (the reflective cells formed the white cells).
 bool inverted
 
-# Decode confidence in [0, 1]: 1 - (bit errors corrected) / (bits the dictionary can correct + 1).
-# 1 = the cells matched the codeword exactly (apriltag_ros reports the same as hamming).
-float32 decode_confidence
-
-# Bit errors the decoder corrected (apriltag_msgs' hamming).
-int32 hamming
-
 # Marker side length used for the pose, metres (marker.size or marker.sizes[id]).
 float64 size
 

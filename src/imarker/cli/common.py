@@ -80,9 +80,9 @@ def _yaml_value(text: str) -> Any:
         return text
 
 
-def config_from_args(args: argparse.Namespace) -> PipelineConfig:
-    """The configuration: defaults, then --config, then --set, then the dedicated flags."""
-    cfg = load_config(args.config) if getattr(args, "config", None) else PipelineConfig()
+def config_from_args(args: argparse.Namespace, base: PipelineConfig | None = None) -> PipelineConfig:
+    """The configuration: ``base`` (defaults), then --config, then --set, then the dedicated flags."""
+    cfg = load_config(args.config) if getattr(args, "config", None) else (base or PipelineConfig())
     over: dict[str, Any] = {}
     for item in getattr(args, "set", []) or []:
         key, sep, value = item.partition("=")

@@ -1,9 +1,9 @@
-"""The ``imarker`` ROS 2 node: images + camera_info in, poses, markers, TF, debug images out.
+"""The ``imarker`` ROS 2 node: images + camera_info in, detections, poses, markers, TF, debug images out.
 
-It follows apriltag_ros and aruco_opencv: relative, remappable topic names, sensor-data QoS for
-images, parameters that mirror the library configuration (:mod:`imarker.ros.params`) and can be
-changed at run time. The node is an adapter: each image becomes an :class:`imarker.types.Frame`
-and goes through :meth:`imarker.pipeline.Pipeline.process`.
+It follows apriltag_ros and aruco_opencv: relative, remappable topic names, parameters that
+mirror the library configuration (:mod:`imarker.rosmsg.params`) and can be changed at run time.
+The node is an adapter: each image becomes an :class:`imarker.types.Frame` and goes through
+:meth:`imarker.pipeline.Pipeline.process`; messages are built by :mod:`imarker.rosmsg.messages`.
 
 Topics (``~`` is the node name, ``imarker`` by default):
 
@@ -11,23 +11,27 @@ Topics (``~`` is the node name, ``imarker`` by default):
 subscribed                     type                                when
 =============================  ==================================  ===================================
 ``image_raw``                  sensor_msgs/Image                   single-stream modes, raw transport
-``image_raw/compressed``       sensor_msgs/CompressedImage         ``image_transport:=compressed``
+``<image_raw>/compressed``     sensor_msgs/CompressedImage         ``image_transport:=compressed`` (follows
+                                                                   the remapped image topic)
 ``camera_info``                sensor_msgs/CameraInfo              single-stream modes
 ``left/image_raw``, ``right/image_raw`` (``/compressed``)  Image   ``mode:=spatial`` (approximate-time pairs)
 ``left/camera_info``, ``right/camera_info``                CameraInfo  ``mode:=spatial`` (left gives the pose)
 =============================  ==================================  ===================================
 
-Published: ``~/poses`` (PoseArray), ``~/markers`` (MarkerArray), ``~/marker_<id>/pose``
-(PoseStamped, for ``marker.ids``), ``~/debug/raw|mask|revealed|detections`` (Image, only computed
-while subscribed), ``/diagnostics`` and ``/tf`` (when ``tf2_ros`` imports). Every output carries
-the input image's stamp and frame_id.
+Published: ``~/detections`` (imarker_msgs/MarkerDetectionArray, every frame, with or without
+calibration), ``~/poses`` (PoseArray), ``~/markers`` (MarkerArray), ``~/marker_<id>/pose``
+(PoseStamped, for ``marker.ids``), ``~/detections/apriltag`` (apriltag_msgs, when installed),
+``~/debug/raw|mask|revealed|detections`` (Image, only computed while subscribed), ``/diagnostics``
+and ``/tf`` (when ``tf2_ros`` imports). Service ``~/detect`` (imarker_msgs/DetectMarkers): one
+image in, its detections out. Every output carries the input image's stamp and frame_id.
 
 Run with ``imarker ros [flags] [--ros-args ...]`` or ``imarker-ros``; requires
-``pip install 'imarker[ros]'``.
+``pip install 'imarker[ros]'`` and the imarker_msgs package (``docs/ros.md``).
 """
 
 from __future__ import annotations
 
+import re
 import statistics
 import sys
 import time
@@ -35,33 +39,41 @@ from typing import Any
 
 import numpy as np
 
-from ..camera import intrinsics_from_camera_info
+from ..camera import intrinsics_from_camera_info, load_intrinsics
 from ..config import PipelineConfig
 from ..drawing import draw_detections
+from ..pairing import TimestampPairer
 from ..pipeline import Pipeline
-from ..types import Frame, ImarkerError
-from . import messages as m
-from .convert import compressed_to_numpy, image_to_numpy, stamp_to_seconds
-from .params import NodeOptions, RosParameter, apply_parameters, parameter_specs
-from .sync import ApproximateTimePairer
+from ..rosmsg import messages as m
+from ..rosmsg.convert import compressed_to_numpy, image_to_numpy, stamp_to_seconds
+from ..rosmsg.params import NodeOptions, RosParameter, apply_parameters, coerce_value, parameter_specs
+from ..types import CameraIntrinsics, Frame, FrameResult, ImarkerError
 
 try:
     import rclpy
-    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+    from rclpy.event_handler import SubscriptionEventCallbacks
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rclpy.qos import QoSProfile, qos_profile_sensor_data, qos_profile_system_default
+    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data,
+                           qos_profile_system_default)
 except ImportError as _exc:  # pragma: no cover - exercised only without the extra
     _RCLPY_ERROR: ImportError | None = _exc
     Node = object  # type: ignore[misc,assignment]
 else:
     _RCLPY_ERROR = None
 
-__all__ = ["ImarkerNode", "run_node", "main", "DEBUG_TOPICS"]
+try:
+    import imarker_msgs.msg as _imarker_msgs  # noqa: F401  (built by scripts/build_imarker_msgs.sh)
+except ImportError as _exc:
+    _MSGS_ERROR: ImportError | None = _exc
+else:
+    _MSGS_ERROR = None
+
+__all__ = ["ImarkerNode", "run_node", "DEBUG_TOPICS", "image_geometry"]
 
 #: debug image topics under ``~/debug/``: raw input, reveal output, detector input, annotated
 DEBUG_TOPICS = ("raw", "mask", "revealed", "detections")
-
 
 
 def require_rclpy() -> None:
@@ -73,12 +85,44 @@ def require_rclpy() -> None:
         )
 
 
+def require_imarker_msgs() -> None:
+    """Raise the build hint when the imarker_msgs interface package is missing."""
+    if _MSGS_ERROR is not None:
+        raise ImarkerError(
+            f"the ROS 2 node publishes imarker_msgs, which is not installed ({_MSGS_ERROR}); build it with "
+            "bash scripts/build_imarker_msgs.sh (pip wheels) or colcon build --base-paths ros (ROS 2 install)"
+        )
+
+
 def _qos(name: str):
     if name == "sensor_data":
         return qos_profile_sensor_data
     if name == "system_default":
         return qos_profile_system_default
+    if name == "reliable":
+        return QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+                          history=HistoryPolicy.KEEP_LAST)
     return QoSProfile(depth=10)
+
+
+def image_geometry(calib: CameraIntrinsics | None, width: int, height: int) -> tuple[CameraIntrinsics | None, str]:
+    """The intrinsics valid for a ``width`` x ``height`` image, and a note.
+
+    Returns ``(calib, "")`` when the sizes match (or the calibrated size is unknown), the scaled
+    intrinsics and an ``"info: ..."`` note when the image is an exact integer binning of the
+    calibrated size, and ``(None, "error: ...")`` for any other size (no pose may be computed).
+    """
+    if calib is None or calib.width <= 0 or calib.height <= 0 or (calib.width, calib.height) == (width, height):
+        return calib, ""
+    bx, by = calib.width // max(width, 1), calib.height // max(height, 1)
+    if bx >= 1 and by >= 1 and bx * width == calib.width and by * height == calib.height:
+        return calib.scaled(width, height), (
+            f"info: image {width}x{height} is a {bx}x{by} binning of the calibrated {calib.width}x{calib.height}: "
+            "camera matrix scaled")
+    return None, (
+        f"error: image is {width}x{height} but camera_info/calibration is {calib.width}x{calib.height} "
+        "(not an exact binning); no pose is published until they match: check the camera_info topic or "
+        "the driver's resolution")
 
 
 class ImarkerNode(Node):
@@ -98,35 +142,46 @@ class ImarkerNode(Node):
     Raises
     ------
     ImarkerError
-        When a parameter override has the wrong type or an invalid value.
+        When a parameter override has the wrong type or an invalid value, or imarker_msgs is missing.
     """
 
     def __init__(self, config: PipelineConfig | None = None, options: NodeOptions | None = None,
                  node_name: str = "imarker", **kwargs: Any) -> None:
         require_rclpy()
+        require_imarker_msgs()
         super().__init__(node_name, **kwargs)
         try:
             self._declare(config or PipelineConfig(), options or NodeOptions())
             self._pipe = Pipeline(self._cfg)
+            self._service_pipe = Pipeline(self._cfg)
+            self._make_tf()
         except ImarkerError:
             self.destroy_node()
             raise
         self._make = m.rclpy_factory()
-        self._pairer = ApproximateTimePairer(self._opts.sync.slop_s, self._opts.sync.queue_size)
+        self._pairer = TimestampPairer(self._opts.sync.slop_s, self._opts.sync.queue_size)
         self._info_key: tuple | None = None
+        self._calib_info: CameraIntrinsics | None = None  # from camera_info
+        self._calib_file: CameraIntrinsics | None = self._pipe.intrinsics  # from the camera parameter
+        self._camera_file = self._cfg.camera
+        self._geometry: dict[tuple, tuple[CameraIntrinsics | None, str]] = {}
         self._warned: set[str] = set()
+        self._logged_errors: set[str] = set()
         self._index = 0
         self.errors = 0
         self.last_error = ""
-        self._window: list[tuple[float, float, int]] = []  # (receive wall time, latency ms, detections)
+        self._period_errors: list[str] = []
+        self._window: list[tuple[float, float, int]] = []  # (node-clock receive time, stamp age ms, detections)
         self._process_ms: list[float] = []
         self._make_publishers()
         self._make_subscriptions()
+        self._srv = self.create_service(_imarker_msgs_srv().DetectMarkers, "~/detect", self._on_detect)
+        self.add_pre_set_parameters_callback(self._coerce_parameters)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag_timer = self.create_timer(self._opts.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(
             f"mode {self._cfg.mode.value}, dictionary {self._cfg.marker.dictionary}, marker size {self._cfg.marker.size} m; "
-            f"listening on {', '.join(s.topic_name for s in self._image_subs)}"
+            f"listening on {', '.join(s.topic_name for s in self._image_subs)} ({self._opts.qos_profile} QoS)"
         )
 
     # --- parameters -------------------------------------------------------------------------
@@ -136,9 +191,26 @@ class ImarkerNode(Node):
             values[spec.name] = self._declare_one(spec)
         self._cfg, self._opts = apply_parameters(cfg, opts, values)
 
+    def _descriptor(self, spec: RosParameter) -> "ParameterDescriptor":
+        desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+        if spec.kind == "double" and (spec.min is not None or spec.max is not None):
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.min if spec.min is not None else -sys.float_info.max),
+                to_value=float(spec.max if spec.max is not None else sys.float_info.max), step=0.0)]
+        elif spec.kind == "integer" and (spec.min is not None or spec.max is not None):
+            desc.integer_range = [IntegerRange(
+                from_value=int(spec.min if spec.min is not None else -(2**63)),
+                to_value=int(spec.max if spec.max is not None else 2**63 - 1), step=1)]
+        return desc
+
     def _declare_one(self, spec: RosParameter) -> Any:
         ptype = Parameter.Type[spec.kind.upper()]
-        desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+        desc = self._descriptor(spec)
+        override = self._parameter_overrides.get(spec.name)
+        if override is not None:  # -p marker.size:=1 arrives as an integer: accept it for a double
+            value = coerce_value(spec, override.value)
+            if value is not override.value:
+                self._parameter_overrides[spec.name] = Parameter(spec.name, ptype, value)
         try:
             if isinstance(spec.value, list) and not spec.value:
                 # rclpy cannot infer the type of an empty list: declare by type, then set it
@@ -149,7 +221,20 @@ class ImarkerNode(Node):
                 return param.value
             return self.declare_parameter(spec.name, spec.value, desc).value
         except (rclpy.exceptions.InvalidParameterTypeException, rclpy.exceptions.InvalidParameterValueException) as exc:
-            raise ImarkerError(f"parameter {spec.name} must be a {spec.kind.replace('_', ' ')} ({exc})") from None
+            bounds = ""
+            if spec.min is not None or spec.max is not None:
+                bounds = f" in [{'-inf' if spec.min is None else spec.min}, {'inf' if spec.max is None else spec.max}]"
+            raise ImarkerError(f"parameter {spec.name} must be a {spec.kind.replace('_', ' ')}{bounds} ({exc})") from None
+
+    def _coerce_parameters(self, params: list) -> list:
+        """Pre-set callback: integers set for floating-point parameters become floats."""
+        specs = {s.name: s for s in parameter_specs(self._cfg, self._opts)}
+        out = []
+        for p in params:
+            spec = specs.get(p.name)
+            value = coerce_value(spec, p.value) if spec is not None else p.value
+            out.append(p if value is p.value else Parameter(p.name, Parameter.Type[spec.kind.upper()], value))
+        return out
 
     def _on_set_parameters(self, params: list) -> "SetParametersResult":
         changes = {p.name: p.value for p in params}
@@ -160,15 +245,18 @@ class ImarkerNode(Node):
                     f"mode {cfg.mode.value} needs {'left/right' if cfg.mode.needs_pair else 'single'} image "
                     "subscriptions; restart the node to switch between single and dual vision"
                 )
-            if cfg.camera and cfg.camera != self._cfg.camera:
-                from ..camera import load_intrinsics
-
-                load_intrinsics(cfg.camera)  # validate now, so a bad file is rejected with its reason
+            calib_file = self._calib_file
+            if cfg.camera != self._camera_file:
+                calib_file = load_intrinsics(cfg.camera) if cfg.camera else None  # a bad file is rejected with its reason
+            if opts.output_frame and self._tf_buffer is None:
+                raise ImarkerError("output_frame needs tf2_ros (a full ROS 2 install); leave it empty to use the image frame")
         except ImarkerError as exc:
             self.get_logger().warning(f"rejected parameter change {sorted(changes)}: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
         if opts.sync != self._opts.sync:
-            self._pairer = ApproximateTimePairer(opts.sync.slop_s, opts.sync.queue_size)
+            self._pairer = TimestampPairer(opts.sync.slop_s, opts.sync.queue_size)
+        self._calib_file, self._camera_file = calib_file, cfg.camera
+        self._geometry.clear()
         self._cfg, self._opts = cfg, opts  # the pipeline picks it up before the next frame
         return SetParametersResult(successful=True)
 
@@ -182,28 +270,46 @@ class ImarkerNode(Node):
         return self._opts
 
     @property
-    def intrinsics(self):
-        """Camera model used for poses: from camera_info (or the ``camera`` file); None = no pose."""
-        return self._pipe.intrinsics
+    def intrinsics(self) -> CameraIntrinsics | None:
+        """Calibration used for poses: camera_info (or the ``camera`` file); None = no pose.
+
+        Checked against each image's size before use (:func:`image_geometry`).
+        """
+        return self._calib_info if self._calib_info is not None else self._calib_file
 
     # --- topics -----------------------------------------------------------------------------
+    def _make_tf(self) -> None:
+        try:
+            import tf2_ros
+        except ImportError:
+            self._tf = self._tf_buffer = None
+            if self._opts.output_frame:
+                raise ImarkerError("output_frame needs tf2_ros (a full ROS 2 install; the pip wheels have none); "
+                                   "leave it empty to publish in the image frame") from None
+            return
+        self._tf = tf2_ros.TransformBroadcaster(self)
+        self._tf_buffer = tf2_ros.Buffer()
+        self._tf_listener = tf2_ros.TransformListener(self._tf_buffer, self)
+
     def _make_publishers(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray
+        from imarker_msgs.msg import MarkerDetectionArray
         from sensor_msgs.msg import Image
         from visualization_msgs.msg import MarkerArray
 
+        self._pub_detections = self.create_publisher(MarkerDetectionArray, "~/detections", 10)
         self._pub_poses = self.create_publisher(PoseArray, "~/poses", 10)
         self._pub_markers = self.create_publisher(MarkerArray, "~/markers", 10)
         self._pub_debug = {name: self.create_publisher(Image, f"~/debug/{name}", 2) for name in DEBUG_TOPICS}
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._pub_id: dict[int, Any] = {}
         try:
-            from tf2_ros import TransformBroadcaster
+            from apriltag_msgs.msg import AprilTagDetectionArray
         except ImportError:
-            self._tf = None
+            self._pub_apriltag = None
         else:
-            self._tf = TransformBroadcaster(self)
+            self._pub_apriltag = self.create_publisher(AprilTagDetectionArray, "~/detections/apriltag", 10)
 
     def _id_publisher(self, marker_id: int):
         pub = self._pub_id.get(marker_id)
@@ -213,35 +319,51 @@ class ImarkerNode(Node):
             pub = self._pub_id[marker_id] = self.create_publisher(PoseStamped, f"~/marker_{marker_id}/pose", 10)
         return pub
 
+    def image_topic(self, prefix: str = "") -> str:
+        """The subscribed image topic: ``image_raw`` remapped, plus ``/compressed`` as image_transport derives it."""
+        base = self.resolve_topic_name(f"{prefix}image_raw")
+        return base + "/compressed" if self._opts.image_transport == "compressed" else base
+
     def _make_subscriptions(self) -> None:
         from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
         qos = _qos(self._opts.qos_profile)
-        compressed = self._opts.image_transport == "compressed"
-        msg_type, suffix = (CompressedImage, "/compressed") if compressed else (Image, "")
+        msg_type = CompressedImage if self._opts.image_transport == "compressed" else Image
         prefixes = ("left/", "right/") if self._cfg.mode.needs_pair else ("",)
         self._image_subs = []
         self._info_subs = []
         for side, prefix in enumerate(prefixes):
-            topic = f"{prefix}image_raw{suffix}"
+            topic = self.image_topic(prefix)
+            events = SubscriptionEventCallbacks(incompatible_qos=lambda info, t=topic: self._on_incompatible_qos(t, info))
             self._image_subs.append(self.create_subscription(
-                msg_type, topic, lambda msg, s=side: self._on_image(msg, s), qos))
+                msg_type, topic, lambda msg, s=side: self._on_image(msg, s), qos, event_callbacks=events))
             self._info_subs.append(self.create_subscription(
                 CameraInfo, f"{prefix}camera_info", lambda msg, s=side: self._on_camera_info(msg, s), qos))
         for name in self._cfg.marker.ids:
             self._id_publisher(int(name))
 
-    # --- callbacks --------------------------------------------------------------------------
+    # --- errors -----------------------------------------------------------------------------
     def _report(self, text: str) -> None:
+        """Count an error for /diagnostics and log it the first time this kind of error occurs."""
         self.errors += 1
         self.last_error = text
-        self.get_logger().error(text, throttle_duration_sec=5.0)
+        self._period_errors.append(text)
+        key = re.sub(r"\d+(\.\d+)?", "#", text)  # the same error with other numbers is not new
+        if key not in self._logged_errors:
+            self._logged_errors.add(key)
+            self.get_logger().error(text + " (repeats are counted in /diagnostics, not logged)")
 
     def _warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:
             self._warned.add(key)
             self.get_logger().warning(text)
 
+    def _on_incompatible_qos(self, topic: str, info: Any) -> None:
+        self._report(f"{topic}: a publisher's QoS is incompatible with qos_profile={self._opts.qos_profile} "
+                     f"(policy {getattr(info.last_policy_kind, 'name', info.last_policy_kind)}); for a best-effort "
+                     "publisher start the node with -p qos_profile:=sensor_data")
+
+    # --- callbacks --------------------------------------------------------------------------
     def _on_camera_info(self, msg: Any, side: int) -> None:
         if side != 0:  # the pose lives in the first (left, transmitted) view
             return
@@ -249,21 +371,25 @@ class ImarkerNode(Node):
         if key == self._info_key:
             return
         self._info_key = key
+        self._geometry.clear()
         source = msg.p if self._opts.image_is_rectified else msg.k
         if not np.any(np.asarray(source, dtype=np.float64)):
             self._warn_once("zero_k", f"{self._info_subs[0].topic_name}: {'P' if self._opts.image_is_rectified else 'K'} "
                             "is all zeros (uncalibrated camera): poses are skipped until a calibrated camera_info arrives")
-            self._pipe.intrinsics = None
+            self._calib_info = None
             return
         try:
-            self._pipe.intrinsics = intrinsics_from_camera_info(
+            self._calib_info = intrinsics_from_camera_info(
                 msg.k, msg.d, msg.width, msg.height, p=msg.p, rectified=self._opts.image_is_rectified)
         except ImarkerError as exc:
-            self._pipe.intrinsics = None
+            self._calib_info = None
             self._report(f"{self._info_subs[0].topic_name}: {exc}; poses are skipped")
 
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def _on_image(self, msg: Any, side: int) -> None:
-        received = time.time()
+        received = self._now_s()
         t0 = time.perf_counter()
         topic = self._image_subs[side].topic_name
         try:
@@ -273,27 +399,46 @@ class ImarkerNode(Node):
             return
         decode_ms = (time.perf_counter() - t0) * 1000.0
         if not self._cfg.mode.needs_pair:
-            self._process(msg.header, image, None, topic, decode_ms, received)
+            self._process(msg.header, image, None, topic, decode_ms, received, t0)
             return
         pair = self._pairer.push(side, stamp_to_seconds(msg.header.stamp), (msg.header, image, topic, decode_ms))
         if pair is not None:
             (hdr, left, topic, ms), (_, right, _, ms2) = pair
-            self._process(hdr, left, right, topic, ms + ms2, received)
+            self._process(hdr, left, right, topic, ms + ms2, received, t0)
+
+    def _intrinsics_for(self, image: np.ndarray, topic: str) -> tuple[CameraIntrinsics | None, str]:
+        calib = self.intrinsics
+        h, w = image.shape[:2]
+        key = (id(calib), w, h)
+        if key not in self._geometry:
+            self._geometry[key] = image_geometry(calib, w, h)
+            intr, note = self._geometry[key]
+            if note.startswith("info: "):
+                self.get_logger().info(f"{topic}: {note[6:]}")  # said once per size and calibration
+        intr, note = self._geometry[key]
+        return intr, (f"{topic}: {note[7:]}" if note.startswith("error: ") else "")
+
+    def _run(self, pipe: Pipeline, frame: Frame, intrinsics: CameraIntrinsics | None, keep: bool) -> FrameResult:
+        if pipe.config is not self._cfg:
+            pipe.update(self._cfg)
+        pipe.intrinsics = intrinsics
+        pipe.keep_images = keep
+        return pipe.process(frame)
 
     def _process(self, in_header: Any, image: np.ndarray, second: np.ndarray | None, topic: str,
-                 decode_ms: float, received: float) -> None:
-        if self._pipe.config is not self._cfg:
-            self._pipe.update(self._cfg)
+                 decode_ms: float, received: float, t0: float) -> None:
         debug = {name: self._pub_debug[name].get_subscription_count() > 0 for name in DEBUG_TOPICS}
-        self._pipe.keep_images = debug["mask"] or debug["revealed"]
+        intrinsics, geometry_error = self._intrinsics_for(image, topic)
         stamp = stamp_to_seconds(in_header.stamp)
         frame = Frame(image, index=self._index, timestamp=stamp, source=topic, acquisition_ms=decode_ms, second=second)
         self._index += 1
         try:
-            result = self._pipe.process(frame)
+            result = self._run(self._pipe, frame, intrinsics, debug["mask"] or debug["revealed"])
         except ImarkerError as exc:
             self._report(f"{topic}: {exc}")
             return
+        if geometry_error:
+            self._report(geometry_error)
         frame_id = in_header.frame_id
         if not frame_id:
             frame_id = self._opts.camera_frame
@@ -301,32 +446,80 @@ class ImarkerNode(Node):
         make = self._make
         hdr = make("std_msgs/msg/Header", stamp=in_header.stamp, frame_id=frame_id)
         marker = self._cfg.marker
-        self._pub_poses.publish(m.pose_array(make, hdr, result.detections))
-        self._pub_markers.publish(m.marker_array(make, hdr, result.detections, marker))
+        self._pub_detections.publish(
+            m.detection_array(make, hdr, result, marker, self._cfg.mode.value, intrinsics is not None))
+        if self._pub_apriltag is not None:
+            self._pub_apriltag.publish(m.apriltag_detection_array(make, hdr, result.detections))
+        self._publish_poses(hdr, result, marker, topic)
+        self._publish_debug(debug, hdr, frame, result, intrinsics)
+        if not geometry_error:
+            self.last_error = ""  # a frame processed without error clears it
+        now = self._now_s()
+        self._window.append((now, (now - stamp) * 1000.0, len(result.detections)))
+        self._process_ms.append((time.perf_counter() - t0) * 1000.0)
+
+    def _publish_poses(self, hdr: Any, result: FrameResult, marker: Any, topic: str) -> None:
+        """~/poses, ~/markers, ~/marker_<id>/pose and /tf, in output_frame when it is set."""
+        make = self._make
+        detections = result.detections
+        out_frame = self._opts.output_frame
+        if out_frame and out_frame != hdr.frame_id and any(d.pose is not None for d in detections):
+            try:
+                detections = self._to_output_frame(detections, hdr)
+            except ImarkerError as exc:
+                self._report(f"{topic}: {exc}")
+                detections = [d for d in detections if d.pose is None]
+        if out_frame:
+            hdr = make("std_msgs/msg/Header", stamp=hdr.stamp, frame_id=out_frame)
+        self._pub_poses.publish(m.pose_array(make, hdr, detections))
+        self._pub_markers.publish(m.marker_array(make, hdr, detections, marker))
         wanted = set(marker.ids)
-        for d in result.detections:
+        for d in detections:
             if d.id in wanted and d.pose is not None:
                 self._id_publisher(d.id).publish(m.pose_stamped(make, hdr, d))
         if self._opts.publish_tf:
             if self._tf is not None:
-                tfs = m.transforms(make, hdr, result.detections, marker)
+                tfs = m.transforms(make, hdr, detections, marker)
                 if tfs:
                     self._tf.sendTransform(tfs)
             else:
-                self._warn_once("tf", "publish_tf is set but tf2_ros is not importable (pip wheels have none): "
-                                "/tf is not published; use ~/poses or a full ROS 2 install")
-        self._publish_debug(debug, hdr, frame, result)
-        now = time.time()
-        latency_ms = (now - stamp) * 1000.0
-        self._window.append((now, latency_ms, len(result.detections)))
-        self._process_ms.append((now - received) * 1000.0)
+                self._warn_once("tf", "publish_tf is set but tf2_ros is not importable (the pip wheels have none): "
+                                "/tf is not published; use ~/detections or ~/poses, or a full ROS 2 install")
 
-    def _publish_debug(self, wanted: dict[str, bool], hdr: Any, frame: Frame, result) -> None:
+    def _to_output_frame(self, detections: list, hdr: Any) -> list:
+        """Poses re-expressed in output_frame through tf2 (image frame -> output frame at the stamp)."""
+        import cv2
+        from dataclasses import replace
+
+        from rclpy.time import Time
+
+        try:
+            tf = self._tf_buffer.lookup_transform(self._opts.output_frame, hdr.frame_id, Time.from_msg(hdr.stamp))
+        except Exception as exc:  # tf2 raises LookupException, ExtrapolationException, ...
+            raise ImarkerError(f"no transform {hdr.frame_id} -> output_frame {self._opts.output_frame} ({exc}); "
+                               "poses not published in output_frame") from None
+        q = tf.transform.rotation
+        x, y, z, w = q.x, q.y, q.z, q.w
+        r_tf = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        t_tf = np.array([tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z])
+        out = []
+        for d in detections:
+            if d.pose is None:
+                out.append(d)
+                continue
+            r = r_tf @ cv2.Rodrigues(np.asarray(d.pose.rvec, np.float64))[0]
+            t = r_tf @ np.asarray(d.pose.tvec, np.float64).reshape(3) + t_tf
+            out.append(replace(d, pose=replace(d.pose, rvec=cv2.Rodrigues(r)[0].reshape(3), tvec=t)))
+        return out
+
+    def _publish_debug(self, wanted: dict[str, bool], hdr: Any, frame: Frame, result, intrinsics) -> None:
         images = {
             "raw": lambda: frame.image,
             "mask": lambda: result.mask,
             "revealed": lambda: result.binary,
-            "detections": lambda: draw_detections(frame.image, result.detections, self._pipe.intrinsics,
+            "detections": lambda: draw_detections(frame.image, result.detections, intrinsics,
                                                   sizes=self._cfg.marker.sizes, default_size=self._cfg.marker.size),
         }
         for name, on in wanted.items():
@@ -335,31 +528,70 @@ class ImarkerNode(Node):
                 if img is not None:
                     self._pub_debug[name].publish(m.image_msg(self._make, hdr, img))
 
+    # --- service ----------------------------------------------------------------------------
+    def _on_detect(self, request: Any, response: Any) -> Any:
+        """``~/detect``: the detections of one image with the current parameters (no streaming state)."""
+        make = self._make
+        hdr = make("std_msgs/msg/Header", stamp=request.image.header.stamp,
+                   frame_id=request.image.header.frame_id or self._opts.camera_frame)
+        response.detections = make("imarker_msgs/msg/MarkerDetectionArray", header=hdr, mode=self._cfg.mode.value)
+        try:
+            if self._cfg.mode.needs_pair or self._cfg.mode.value == "temporal":
+                raise ImarkerError(f"mode {self._cfg.mode.value} needs a stream ({'a left/right pair' if self._cfg.mode.needs_pair else 'consecutive frames'}); "
+                                   "the detect service takes one image: use masking, thresholding or printed")
+            image = image_to_numpy(request.image)
+            info = request.camera_info
+            calib = self.intrinsics
+            if np.any(np.asarray(info.k, dtype=np.float64)):
+                calib = intrinsics_from_camera_info(info.k, info.d, info.width, info.height, p=info.p,
+                                                    rectified=self._opts.image_is_rectified)
+            intrinsics, note = image_geometry(calib, image.shape[1], image.shape[0])
+            frame = Frame(image, index=0, timestamp=stamp_to_seconds(request.image.header.stamp), source="~/detect")
+            result = self._run(self._service_pipe, frame, intrinsics, False)
+        except ImarkerError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        response.detections = m.detection_array(make, hdr, result, self._cfg.marker, self._cfg.mode.value,
+                                                 intrinsics is not None)
+        response.success = True
+        response.message = note[7:] if note.startswith("error: ") else f"{len(result.detections)} marker(s)"
+        return response
+
+    # --- diagnostics ------------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
         period = self._opts.diagnostics_period_s
-        now = time.time()
-        window = [w for w in self._window if now - w[0] <= period]
+        now = self._now_s()
+        window = [w for w in self._window if 0 <= now - w[0] <= period]
         self._window = window
         proc, self._process_ms = self._process_ms, []
-        rate = len(window) / period
+        errors, self._period_errors = self._period_errors, []
+        age = statistics.median(w[1] for w in window) if window else None
         values = {
-            "rate_hz": f"{rate:.2f}",
-            "latency_ms": f"{statistics.median(w[1] for w in window):.2f}" if window else "n/a",
+            "rate_hz": f"{len(window) / period:.2f}",
+            "latency_ms": f"{age:.2f}" if age is not None else "n/a",
             "processing_ms": f"{statistics.median(proc):.2f}" if proc else "n/a",
             "detections_per_s": f"{sum(w[2] for w in window) / period:.2f}",
             "frames_total": str(self._index),
             "errors_total": str(self.errors),
+            "errors_in_period": str(len(errors)),
             "last_error": self.last_error,
             "mode": self._cfg.mode.value,
-            "intrinsics": "yes" if self._pipe.intrinsics is not None else "no (poses skipped)",
+            "intrinsics": "yes" if self.intrinsics is not None else "no (poses skipped)",
+            "clock": "sim (/clock)" if self.get_parameter("use_sim_time").value else "system",
         }
         level, message = DiagnosticStatus.OK, "ok"
-        if not window:
+        if errors:
+            level, message = DiagnosticStatus.ERROR, errors[-1]
+        elif not window:
             level, message = DiagnosticStatus.WARN, "no images received"
-        elif self._pipe.intrinsics is None:
+        elif self.intrinsics is None:
             level, message = DiagnosticStatus.WARN, "no camera intrinsics: poses skipped"
+        elif age is not None and abs(age) > self._opts.stale_stamp_s * 1000.0:
+            level, message = DiagnosticStatus.WARN, (
+                f"image stamps are {age / 1000.0:.1f} s off the node clock: for bag playback use "
+                "ros2 bag play --clock and -p use_sim_time:=true")
         status = DiagnosticStatus(level=level, name=f"{self.get_name()}: marker detection", message=message,
                                   hardware_id=self._opts.camera_frame,
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
@@ -367,12 +599,28 @@ class ImarkerNode(Node):
                                                status=[status]))
 
 
+def _imarker_msgs_srv():
+    import imarker_msgs.srv
+
+    return imarker_msgs.srv
+
+
 def run_node(config: PipelineConfig, options: NodeOptions, ros_args: list[str], node_name: str = "imarker") -> int:
-    """Initialise rclpy with ``ros_args`` (``--ros-args ...``), spin the node until shutdown."""
+    """Initialise rclpy with ``ros_args`` (``--ros-args ...``), spin the node until shutdown.
+
+    Raises
+    ------
+    ImarkerError
+        When rcl rejects the ROS arguments or the node cannot start.
+    """
     require_rclpy()
+    require_imarker_msgs()
     from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=[sys.argv[0], *ros_args])
+    try:
+        rclpy.init(args=[sys.argv[0], *ros_args])
+    except Exception as exc:  # rclpy raises RCLError (not importable by a stable name) for bad arguments
+        raise ImarkerError(f"ROS arguments {' '.join(ros_args)!r} were rejected: {str(exc).splitlines()[0]}") from None
     node = None
     try:
         node = ImarkerNode(config, options, node_name=node_name)
@@ -385,15 +633,3 @@ def run_node(config: PipelineConfig, options: NodeOptions, ros_args: list[str], 
         if rclpy.ok():
             rclpy.shutdown()
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Console script ``imarker-ros``: the same flags as ``imarker ros``."""
-    from ..cli.main import main as cli_main
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli_main(["ros", *argv])
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -2,7 +2,7 @@
 
 Reads ROS 2 bags (a folder with ``metadata.yaml``, or a single ``.mcap`` / ``.db3`` file) and
 ROS 1 ``.bag`` files. ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage`` topics are
-decoded with :mod:`imarker.ros.convert`; a ``camera_info`` topic beside the image topic gives the
+decoded with :mod:`imarker.rosmsg.convert`; a ``camera_info`` topic beside the image topic gives the
 source's intrinsics. Two comma-separated topics make a dual-vision pair, matched by approximate
 time (``slop_s``).
 
@@ -107,16 +107,16 @@ class BagSource(Source):
         return int(self._connections[0].msgcount)
 
     def _decode(self, conn, raw: bytes):
-        from ..ros.convert import compressed_to_numpy, image_to_numpy, stamp_to_seconds
+        from ..rosmsg.convert import compressed_to_numpy, image_to_numpy, stamp_to_seconds
 
         msg = self._reader.deserialize(raw, conn.msgtype)
         image = compressed_to_numpy(msg) if conn.msgtype.endswith("CompressedImage") else image_to_numpy(msg)
         return msg.header, stamp_to_seconds(msg.header.stamp), image
 
     def _frames(self) -> Iterator[Frame]:
-        from ..ros.sync import ApproximateTimePairer
+        from ..pairing import TimestampPairer
 
-        pairer = ApproximateTimePairer(self.slop_s, queue_size=30) if self.is_pair else None
+        pairer = TimestampPairer(self.slop_s, queue_size=30) if self.is_pair else None
         index = 0
         t0 = time.perf_counter()
         for conn, log_ns, raw in self._reader.messages(connections=self._connections):

@@ -22,62 +22,17 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import deque
 from typing import Any, Iterator
 
 import cv2
 
+from ..pairing import TimestampPairer
 from ..types import Frame, ImarkerError
 from .base import Source, parse_options
 
-__all__ = ["PairSource", "TimestampMatcher", "open_pair_uri"]
+__all__ = ["PairSource", "open_pair_uri"]
 
 log = logging.getLogger("imarker")
-
-
-class TimestampMatcher:
-    """Match two monotonic frame streams by timestamp (pure bookkeeping, no threads).
-
-    :meth:`push` a frame of side 0 (first) or 1 (second) and get back the pairs it completes.
-    A frame older than the other side's oldest waiting frame by more than ``max_skew_s`` can no
-    longer be matched and is dropped (counted per side in :attr:`dropped`).
-    """
-
-    def __init__(self, max_skew_s: float, max_waiting: int = 8) -> None:
-        if not max_skew_s > 0:
-            raise ImarkerError(f"max_skew_ms must be > 0, got {max_skew_s * 1000:g}")
-        self.max_skew_s = max_skew_s
-        self.max_waiting = max_waiting
-        self._waiting: tuple[deque[Frame], deque[Frame]] = (deque(), deque())
-        self.dropped = [0, 0]
-        self.matched = 0
-
-    def waiting(self, side: int) -> int:
-        """Frames of ``side`` waiting for a partner."""
-        return len(self._waiting[side])
-
-    def push(self, side: int, frame: Frame) -> list[tuple[Frame, Frame]]:
-        if side not in (0, 1):
-            raise ImarkerError(f"side must be 0 (first) or 1 (second), got {side}")
-        mine = self._waiting[side]
-        mine.append(frame)
-        if len(mine) > self.max_waiting:  # the other camera stalled: keep only recent frames
-            mine.popleft()
-            self.dropped[side] += 1
-        a, b = self._waiting
-        out: list[tuple[Frame, Frame]] = []
-        while a and b:
-            dt = a[0].timestamp - b[0].timestamp
-            if abs(dt) <= self.max_skew_s:
-                out.append((a.popleft(), b.popleft()))
-                self.matched += 1
-            elif dt < 0:
-                a.popleft()
-                self.dropped[0] += 1
-            else:
-                b.popleft()
-                self.dropped[1] += 1
-        return out
 
 
 class PairSource(Source):
@@ -164,18 +119,21 @@ class PairSource(Source):
                 ThreadedCapture(s, queue_size=self.queue_size, drop="oldest" if getattr(s, "live", False) else "never")
                 for s in (self.first, self.second)]
         self.first, self.second = caps
-        matcher = TimestampMatcher(self.max_skew_ms / 1000.0)
+        matcher = TimestampPairer(self.max_skew_ms / 1000.0, queue_size=8)
         n = 0
         try:
-            # a side that has ended and has no frame waiting can complete no more pairs
-            while not any(cap.finished and not matcher.waiting(side) for side, cap in enumerate(caps)):
+            # a side that has ended and has no frame waiting can complete no more pairs (nor two ended sides)
+            while not (all(cap.finished for cap in caps)
+                       or any(cap.finished and not matcher.waiting(side) for side, cap in enumerate(caps))):
                 got = False
                 for side, cap in enumerate(caps):
                     frame = cap.poll(timeout=0)
                     if frame is None:
                         continue
                     got = True
-                    for f1, f2 in matcher.push(side, frame):
+                    pair = matcher.push(side, frame.timestamp, frame)
+                    if pair is not None:
+                        f1, f2 = pair
                         # the pair's acquisition time is the slower camera's
                         yield self._combine(f1, f2, n, max(f1.acquisition_ms, f2.acquisition_ms))
                         n += 1

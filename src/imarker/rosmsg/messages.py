@@ -2,7 +2,9 @@
 
 One implementation serves the live node (rclpy message classes, :func:`rclpy_factory`) and the
 ROS-free bag writer (rosbags dataclasses, :func:`rosbags_factory`), so a bag written offline holds
-exactly what the node publishes. Only detections with a pose appear in poses, markers and TF.
+exactly what the node publishes. Only detections with a pose appear in poses, markers and TF; the
+typed detections (``imarker_msgs/msg/MarkerDetectionArray``, :func:`detection_array`) carry every
+marker, posed or not. :data:`IMARKER_MSGS` holds those types' definitions for rosbags.
 
 Example
 -------
@@ -13,12 +15,14 @@ Example
 from __future__ import annotations
 
 import importlib
+import sys
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from ..config import MarkerParams
-from ..types import Detection, ImarkerError, Pose
+from ..types import Detection, FrameResult, ImarkerError, Pose
 from .convert import compress_image, image_fields, rvec_to_quaternion, seconds_to_stamp
 
 __all__ = [
@@ -34,7 +38,22 @@ __all__ = [
     "transforms",
     "image_msg",
     "compressed_image_msg",
+    "marker_detection",
+    "detection_array",
+    "apriltag_detection_array",
+    "IMARKER_MSGS",
+    "MSG_DIR",
 ]
+
+#: the interface package's message files: a source checkout's ``ros/imarker_msgs/msg``, else the
+#: installed package's ``share/imarker_msgs/msg`` (scripts/build_imarker_msgs.sh)
+MSG_DIR = next((d for d in (Path(__file__).resolve().parents[3] / "ros" / "imarker_msgs" / "msg",
+                            Path(sys.prefix) / "share" / "imarker_msgs" / "msg") if d.is_dir()),
+               Path(__file__).resolve().parents[3] / "ros" / "imarker_msgs" / "msg")
+
+#: imarker_msgs message type -> its .msg file (for a rosbags typestore), dependencies first
+IMARKER_MSGS = {f"imarker_msgs/msg/{name}": MSG_DIR / f"{name}.msg"
+                for name in ("MarkerPose", "MarkerDetection", "MarkerDetectionArray")}
 
 #: ``make("geometry_msgs/msg/Pose", position=..., orientation=...)`` -> a message
 Make = Callable[..., Any]
@@ -177,3 +196,60 @@ def image_msg(make: Make, hdr: Any, image: np.ndarray) -> Any:
 def compressed_image_msg(make: Make, hdr: Any, image: np.ndarray, fmt: str = "jpeg") -> Any:
     form, data = compress_image(image, fmt)
     return make("sensor_msgs/msg/CompressedImage", header=hdr, format=form, data=data)
+
+
+def _point(make: Make, x: float, y: float) -> Any:
+    return make("geometry_msgs/msg/Point", x=float(x), y=float(y), z=0.0)
+
+
+def marker_detection(make: Make, detection: Detection, marker: MarkerParams, with_pose: bool = True) -> Any:
+    """``imarker_msgs/MarkerDetection`` of one marker; ``pose`` is empty without a pose (or ``with_pose=False``)."""
+    corners = np.asarray(detection.corners, dtype=np.float64).reshape(4, 2)
+    poses = []
+    if with_pose and detection.pose is not None:
+        poses = [make("imarker_msgs/msg/MarkerPose", pose=pose_msg(make, detection.pose),
+                      reprojection_error_px=float(detection.pose.reprojection_error_px),
+                      ambiguity=float(detection.pose.ambiguity))]
+    cx, cy = corners.mean(axis=0)
+    return make(
+        "imarker_msgs/msg/MarkerDetection", id=int(detection.id), dictionary=str(detection.dictionary),
+        corners=[_point(make, x, y) for x, y in corners], centre=_point(make, cx, cy),
+        mirrored=bool(detection.mirrored), inverted=bool(detection.inverted),
+        size=float(marker.size_of(detection.id)), pose=poses,
+    )
+
+
+def detection_array(make: Make, hdr: Any, result: FrameResult, marker: MarkerParams, mode: str, calibrated: bool) -> Any:
+    """``imarker_msgs/MarkerDetectionArray`` of one processed frame (every detection, posed or not)."""
+    return make(
+        "imarker_msgs/msg/MarkerDetectionArray", header=hdr, mode=str(mode), calibrated=bool(calibrated),
+        skipped=str(result.skipped or ""),
+        detections=[marker_detection(make, d, marker, calibrated) for d in result.detections],
+    )
+
+
+def _homography(corners: np.ndarray) -> list[float]:
+    """Homography from the unit square [-1, 1]^2 (AprilTag's convention) to the corners, row-major."""
+    import cv2
+
+    src = np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]], dtype=np.float64)
+    h = cv2.getPerspectiveTransform(src.astype(np.float32), np.asarray(corners, np.float32).reshape(4, 2))
+    return [float(v) for v in h.reshape(9)]
+
+
+def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detection]) -> Any:
+    """apriltag_ros' ``apriltag_msgs/AprilTagDetectionArray``, so its consumers work unchanged.
+
+    ``family`` is the dictionary name; ``hamming``, ``goodness`` and ``decision_margin`` are 0 (the
+    OpenCV decoder does not report them).
+    """
+    items = []
+    for d in detections:
+        corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2)
+        cx, cy = corners.mean(axis=0)
+        items.append(make(
+            "apriltag_msgs/msg/AprilTagDetection", family=str(d.dictionary), id=int(d.id), hamming=0,
+            goodness=0.0, decision_margin=0.0, centre=_point(make, cx, cy),
+            corners=[_point(make, x, y) for x, y in corners], homography=_homography(corners),
+        ))
+    return make("apriltag_msgs/msg/AprilTagDetectionArray", header=hdr, detections=items)

@@ -16,8 +16,15 @@ optional tuple (``None``)   integer array, ``[]`` = None      ``reveal.masking.h
 ==========================  ===============================  ==================================
 
 The node's own parameters (:class:`NodeOptions`): ``image_transport``, ``qos_profile``,
-``image_is_rectified``, ``publish_tf``, ``camera_frame``, ``sync.slop_s``, ``sync.queue_size``,
-``diagnostics_period_s``.
+``image_is_rectified``, ``publish_tf``, ``output_frame``, ``camera_frame``, ``sync.slop_s``,
+``sync.queue_size``, ``diagnostics_period_s``.
+
+Numeric parameters carry the model's bounds (:attr:`RosParameter.min` / ``max``) for the node's
+``FloatingPointRange`` / ``IntegerRange`` descriptors. A ROS params file (``<node>:
+ros__parameters: ...``) is written by :func:`dump_ros_params` and read by
+:func:`load_params_file`; an integer given for a floating-point parameter is accepted.
+
+This module is ROS-free (plain YAML and pydantic): the node, the CLI and the GUI share it.
 
 Example
 -------
@@ -51,6 +58,11 @@ __all__ = [
     "parameter_specs",
     "apply_parameters",
     "load_params_file",
+    "parse_ros_params",
+    "is_ros_params",
+    "ros_params_dict",
+    "dump_ros_params",
+    "coerce_value",
     "READ_ONLY",
 ]
 
@@ -73,13 +85,27 @@ class NodeOptions(BaseModel):
     image_transport: Literal["raw", "compressed"] = Field(
         "raw", description="subscribe to image_raw (raw) or image_raw/compressed (compressed); read-only"
     )
-    qos_profile: Literal["sensor_data", "default", "system_default"] = Field(
-        "sensor_data", description="QoS of the image and camera_info subscriptions (sensor_data = best effort); read-only"
+    qos_profile: Literal["reliable", "sensor_data", "default", "system_default"] = Field(
+        "reliable",
+        description=(
+            "QoS of the image and camera_info subscriptions; read-only. reliable = reliable, volatile, keep last 5: "
+            "delivers 1024x768 bgr8 frames from best-effort and reliable publishers alike (best effort delivered "
+            "0-2 of 6 such frames on localhost, reliable 6 of 6; benchmarks/ros_latency.py); sensor_data = best "
+            "effort, keep last 5 (apriltag_ros' and aruco_opencv's choice), matches only what arrives whole"
+        ),
     )
     image_is_rectified: bool = Field(False, description="images are rectified: use camera_info P, no distortion")
-    publish_tf: bool = Field(True, description="broadcast /tf image frame -> marker frames (needs tf2_ros)")
+    publish_tf: bool = Field(True, description="broadcast /tf image frame -> marker frames (needs tf2_ros, i.e. a full ROS 2 install)")
+    output_frame: str = Field(
+        "", description='parent frame of /tf and the outputs\' poses: "" = the image frame; another frame needs tf2_ros'
+    )
     camera_frame: str = Field("camera", description="frame_id used when an image header has none")
     diagnostics_period_s: float = Field(1.0, gt=0, description="period of /diagnostics messages, s")
+    stale_stamp_s: float = Field(
+        10.0, gt=0,
+        description=("/diagnostics warns when the median image stamp is this far off the node clock, s (a live camera "
+                     "is milliseconds behind; a bag played without --clock and use_sim_time is hours or years off)"),
+    )
     sync: SyncOptions = SyncOptions()
 
 
@@ -95,6 +121,11 @@ class RosParameter:
     #: how the value is encoded: plain | optional | optional_tuple | id_map | roi
     encoding: str = "plain"
     target: str = "config"  # config | node
+    #: inclusive bounds of a numeric parameter (None = unbounded); exclusive model bounds are
+    #: given as the nearest inclusive value for integers and as the bound itself for floats
+    #: (the model still rejects the bound, with its reason)
+    min: float | int | None = None
+    max: float | int | None = None
 
 
 def _split_optional(ann: Any) -> tuple[Any, bool]:
@@ -155,8 +186,39 @@ def _walk(model: type[BaseModel], values: Mapping[str, Any], prefix: str, target
             ros_value = ros_value.value
         if kind == "double":
             ros_value = float(ros_value)
-        out.append(RosParameter(key, ros_value, kind, desc, key in READ_ONLY, encoding, target))
+        lo, hi = _bounds(field, kind)
+        out.append(RosParameter(key, ros_value, kind, desc, key in READ_ONLY, encoding, target, lo, hi))
     return out
+
+
+def _bounds(field: Any, kind: str) -> tuple[Any, Any]:
+    """The field's numeric bounds as inclusive (min, max) for a scalar integer/double parameter."""
+    if kind not in ("integer", "double"):
+        return None, None
+    lo = hi = None
+    for m in field.metadata:
+        gt, ge, lt, le = (getattr(m, a, None) for a in ("gt", "ge", "lt", "le"))
+        if ge is not None:
+            lo = ge
+        if gt is not None:
+            lo = gt + 1 if kind == "integer" else gt
+        if le is not None:
+            hi = le
+        if lt is not None:
+            hi = lt - 1 if kind == "integer" else lt
+    cast = int if kind == "integer" else float
+    return (None if lo is None else cast(lo)), (None if hi is None else cast(hi))
+
+
+def coerce_value(spec: RosParameter, value: Any) -> Any:
+    """``value`` in the parameter's ROS type where that loses nothing: integers for a double (or
+    double array) become floats; anything else is returned unchanged (and validated later)."""
+    if spec.kind == "double" and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if spec.kind == "double_array" and isinstance(value, (list, tuple)) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        return [float(v) for v in value]
+    return value
 
 
 def _encode_roi(value: Mapping[str, Any] | None) -> list[int]:
@@ -251,11 +313,60 @@ def _flatten_ros(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def load_params_file(path: str | Path, node_name: str = "imarker") -> tuple[PipelineConfig, NodeOptions]:
+def is_ros_params(data: Any) -> bool:
+    """True for a parsed ROS params document (``{<node>: {ros__parameters: {...}}}``)."""
+    return isinstance(data, Mapping) and bool(data) and any(
+        isinstance(v, Mapping) and "ros__parameters" in v for v in data.values())
+
+
+def _section_keys(node_name: str, namespace: str) -> tuple[str, ...]:
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return ("/**", "/**/" + node_name, node_name, "/" + node_name, f"{ns}/{node_name}")
+
+
+def parse_ros_params(data: Mapping[str, Any], node_name: str = "imarker", namespace: str = "", source: str = "params",
+                     base: tuple[PipelineConfig, NodeOptions] | None = None) -> tuple[PipelineConfig, NodeOptions]:
+    """(config, options) from a parsed ROS params document, applied over ``base`` (defaults).
+
+    Sections apply in the order rcl applies them: ``/**`` first, then the node's own name (bare,
+    absolute or with its namespace). Integers given for floating-point parameters are accepted.
+
+    Raises
+    ------
+    ImarkerError
+        If no section addresses ``node_name`` or a value is unknown or invalid (naming the key).
+    """
+    cfg, opts = base or (PipelineConfig(), NodeOptions())
+    if not is_ros_params(data):
+        raise ImarkerError(f"{source} is not a ROS params file: it needs a top-level '<node name>: ros__parameters:' section")
+    keys = [k for k in _section_keys(node_name, namespace) if k in data]
+    if not keys:
+        raise ImarkerError(f"{source} has no section for node '{node_name}' (sections: {', '.join(map(str, data))}); "
+                           "use '/**:' or the node name")
+    merged: dict[str, Any] = {}
+    for key in dict.fromkeys(keys):
+        section = data[key]
+        params = section.get("ros__parameters") if isinstance(section, Mapping) else None
+        if params is None:
+            continue
+        if not isinstance(params, Mapping):
+            raise ImarkerError(f"{source}: '{key}: ros__parameters' must be a mapping of parameter names, got {params!r}")
+        merged.update(_flatten_ros(params))
+    specs = {sp.name: sp for sp in parameter_specs(cfg, opts)}
+    merged = {k: (coerce_value(specs[k], v) if k in specs else v) for k, v in merged.items()}
+    try:
+        return apply_parameters(cfg, opts, merged)
+    except ImarkerError as exc:
+        raise ImarkerError(f"{source}: {exc}") from None
+
+
+def load_params_file(path: str | Path, node_name: str = "imarker", namespace: str = "",
+                     base: tuple[PipelineConfig, NodeOptions] | None = None) -> tuple[PipelineConfig, NodeOptions]:
     """Read the CLI's YAML configuration or a ROS params file (``<node>: ros__parameters: ...``).
 
     A ROS params file may address the node by name or with ``/**``; its keys nest like the CLI's
-    YAML and use the encodings in the module docstring.
+    YAML and use the encodings in the module docstring. A CLI YAML file replaces the configuration
+    of ``base`` and keeps its node options.
 
     Raises
     ------
@@ -269,13 +380,35 @@ def load_params_file(path: str | Path, node_name: str = "imarker") -> tuple[Pipe
         data = yaml.safe_load(p.read_text(encoding="utf-8")) or {}
     except yaml.YAMLError as exc:
         raise ImarkerError(f"params file {p} is not valid YAML: {exc}") from None
-    sections = {k: v for k, v in data.items() if isinstance(v, Mapping) and "ros__parameters" in v} if isinstance(data, Mapping) else {}
-    if not sections:
-        return load_config(p), NodeOptions()
-    merged: dict[str, Any] = {}
-    for key in ("/**", node_name, f"/{node_name}"):
-        if key in sections:
-            merged.update(_flatten_ros(sections[key]["ros__parameters"] or {}))
-    if not merged and not any(k in sections for k in ("/**", node_name, f"/{node_name}")):
-        raise ImarkerError(f"params file {p} has no section for node '{node_name}' (sections: {', '.join(sections)})")
-    return apply_parameters(PipelineConfig(), NodeOptions(), merged)
+    if not is_ros_params(data):
+        return load_config(p), (base[1] if base else NodeOptions())
+    return parse_ros_params(data, node_name, namespace, f"params file {p}", base)
+
+
+def ros_params_dict(cfg: PipelineConfig, options: NodeOptions | None = None, node_name: str = "/**") -> dict[str, Any]:
+    """The ROS params document of ``cfg`` (and node ``options``): ``{node_name: {ros__parameters: ...}}``.
+
+    Keys nest like the CLI's YAML; values use the ROS encodings of the module docstring (``""``
+    and ``[]`` for none), so ``--params-file``, ``ros2 param load`` and ``ros2 launch`` read it.
+    Read-only node options are left out unless they differ from their defaults.
+    """
+    params: dict[str, Any] = {}
+    defaults = {sp.name: sp.value for sp in _walk(NodeOptions, NodeOptions().model_dump(), "", "node")}
+    for spec in parameter_specs(cfg, options or NodeOptions()):
+        if spec.target == "node" and options is None:
+            continue
+        if spec.target == "node" and spec.read_only and spec.value == defaults.get(spec.name):
+            continue
+        node = params
+        *parents, leaf = spec.name.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = spec.value
+    return {node_name: {"ros__parameters": params}}
+
+
+def dump_ros_params(cfg: PipelineConfig, options: NodeOptions | None = None, node_name: str = "/**") -> str:
+    """:func:`ros_params_dict` as YAML text (with a comment saying how to use it)."""
+    head = ("# imarker ROS 2 parameters: imarker-ros --ros-args --params-file THIS.yaml\n"
+            "# or ros2 launch launch/imarker.launch.py params_file:=THIS.yaml\n")
+    return head + yaml.safe_dump(ros_params_dict(cfg, options, node_name), sort_keys=False, default_flow_style=None)
