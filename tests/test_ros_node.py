@@ -18,6 +18,8 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseArray, PoseStamped  # noqa: E402
+from imarker_msgs.msg import MarkerDetectionArray  # noqa: E402
+from imarker_msgs.srv import DetectMarkers  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
@@ -25,9 +27,10 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 import scenes as S  # noqa: E402
 from imarker.config import PipelineConfig, with_overrides  # noqa: E402
+from imarker.pipeline import Pipeline  # noqa: E402
 from imarker.ros.node import ImarkerNode  # noqa: E402
 from imarker.rosmsg.params import NodeOptions  # noqa: E402
-from imarker.types import ImarkerError  # noqa: E402
+from imarker.types import Frame, ImarkerError  # noqa: E402
 
 POS_TOL = 0.03  # fraction of the distance
 ROT_TOL_DEG = 4.0
@@ -117,9 +120,11 @@ def image_msg(img: np.ndarray, stamp: float, frame_id: str = "cam_optical", enco
     return msg
 
 
-def info_msg(k=S.K, frame_id: str = "cam_optical") -> CameraInfo:
+def info_msg(k=S.K, frame_id: str = "cam_optical", size: tuple[int, int] | None = None) -> CameraInfo:
     msg = CameraInfo()
     msg.header.frame_id = frame_id
+    if size is not None:  # the same camera calibrated at another resolution
+        k = k.scaled(*size)
     msg.width, msg.height = k.width, k.height
     msg.k = [float(v) for v in k.matrix.reshape(-1)]
     msg.d = [float(v) for v in k.distortion]
@@ -349,3 +354,178 @@ def test_ros_command_line_errors_exit_2(capsys, tmp_path):
     assert "either --config or --params-file" in capsys.readouterr().err
     assert main(["ros", "--params-file", str(tmp_path / "missing.yaml")]) == 2
     assert "params file not found" in capsys.readouterr().err
+
+
+# --- typed detections, geometry, parameters, transport, diagnostics, service (issue 13) ------------
+def _diag_values(diag: list) -> list[dict]:
+    return [dict({kv.key: kv.value for kv in st.values}, level=int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
+                 else int(st.level), message=st.message) for d in diag for st in d.status]
+
+
+def test_detections_message_carries_ids_corners_and_poses_and_is_published_uncalibrated(ros):
+    img, truth = S.masking_scene(distance=0.45, angle=25, roll=-15, seed=11)
+    ros.start(cfg_for("masking"))
+    dets = ros.listen("/imarker/detections", MarkerDetectionArray)
+    send_single(ros, [img], stamp0=20.5)
+    assert ros.spin_until(lambda: len(dets) >= 1)
+    msg = dets[-1]
+    assert msg.header.frame_id == "cam_optical" and (msg.header.stamp.sec, msg.header.stamp.nanosec) == (20, 500_000_000)
+    assert msg.calibrated and msg.mode == "masking" and msg.skipped == ""
+    (d,) = msg.detections
+    (direct,) = Pipeline(cfg_for("masking"), intrinsics=S.K).process(Frame(img)).detections  # what the library says
+    assert d.id == truth.id == direct.id and d.dictionary == "DICT_ARUCO_ORIGINAL"
+    assert (d.mirrored, d.inverted) == (direct.mirrored, direct.inverted)
+    corners = np.array([[c.x, c.y] for c in d.corners])
+    assert S.corner_error(corners, truth.corners) < 1.5
+    assert (d.centre.x, d.centre.y) == pytest.approx(tuple(truth.corners.mean(axis=0)), abs=1.5)
+    assert d.size == pytest.approx(truth.size)
+    (pose,) = d.pose
+    assert_pose_matches(pose.pose, truth)
+    assert 0 <= pose.reprojection_error_px < 1.0 and 0 <= pose.ambiguity <= 1.0
+    # an uncalibrated camera: the same message, ids and corners, no pose
+    zero = info_msg()
+    zero.k = [0.0] * 9
+    ros.publisher("camera_info", CameraInfo).publish(zero)
+    assert ros.spin_until(lambda: ros.node.intrinsics is None)
+    n = len(dets)
+    ros.publisher("image_raw", Image).publish(image_msg(img, 21.0))
+    assert ros.spin_until(lambda: len(dets) > n)
+    assert not dets[-1].calibrated and [x.id for x in dets[-1].detections] == [truth.id]
+    assert list(dets[-1].detections[0].pose) == []
+
+
+def test_camera_info_size_mismatch_refuses_pose_and_exact_binning_scales_k(ros):
+    img, truth = S.masking_scene(distance=0.45, angle=20, seed=12)
+    node = ros.start(cfg_for("masking"))
+    dets = ros.listen("/imarker/detections", MarkerDetectionArray)
+    diag = ros.listen("/diagnostics", DiagnosticArray)
+    # camera_info for 4x the image size (1024x768 calibration, 256x192-style binning): K scaled, pose right
+    (out,) = send_single(ros, [img], info=info_msg(size=(4 * S.W, 4 * S.H)))
+    assert_pose_matches(out.poses[0], truth)
+    assert node.errors == 0
+    # camera_info for a size that is no binning of the image: error, detections without pose
+    pub_info = ros.publisher("camera_info", CameraInfo)
+    pub_info.publish(info_msg(size=(S.W + 160, S.H + 120)))
+    assert ros.spin_until(lambda: node.intrinsics is not None and node.intrinsics.width == S.W + 160)
+    n = len(dets)
+    ros.publisher("image_raw", Image).publish(image_msg(img, 31.0))
+    assert ros.spin_until(lambda: len(dets) > n)
+    assert [d.id for d in dets[-1].detections] == [truth.id] and list(dets[-1].detections[0].pose) == []
+    assert not dets[-1].calibrated
+    assert node.errors == 1 and "800x600" in node.last_error and "640x480" in node.last_error
+    assert ros.spin_until(lambda: any(v["level"] == 2 and "800x600" in v["message"] for v in _diag_values(diag)), 3.0)
+
+
+def test_parameter_descriptors_carry_ranges_read_only_and_accept_integers_for_floats(ros):
+    node = ros.start(cfg_for("masking"), overrides={"marker.size": 1})  # -p marker.size:=1 is an integer
+    assert node.config.marker.size == 1.0 and node.get_parameter("marker.size").value == 1.0
+    size = node.describe_parameter("marker.size")
+    assert size.floating_point_range[0].from_value == 0.0 and not size.read_only
+    history = node.describe_parameter("reveal.temporal.history")
+    assert (history.integer_range[0].from_value, history.integer_range[0].to_value) == (2, 256)
+    assert node.describe_parameter("qos_profile").read_only
+    assert node.set_parameters([Parameter("marker.size", value=2)])[0].successful  # ros2 param set ... 2
+    assert node.config.marker.size == 2.0
+    assert not node.set_parameters([Parameter("reveal.temporal.history", value=1)])[0].successful  # below the range
+
+
+def test_negative_marker_size_override_is_refused_with_the_parameter_name(ros):
+    with pytest.raises(ImarkerError, match=r"marker.size must be a double in \[0.0, inf\]"):
+        ros.start(cfg_for("masking"), overrides={"marker.size": -1})
+
+
+def test_compressed_transport_follows_the_remapped_image_topic(ros):
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import CompressedImage
+
+    from imarker.rosmsg.convert import compress_image
+
+    img, truth = S.masking_scene(distance=0.45, seed=13)
+    node = ImarkerNode(cfg_for("masking"), NodeOptions(image_transport="compressed"), context=ros.ctx,
+                       cli_args=["--ros-args", "-r", "image_raw:=/cam/image_raw", "-r", "camera_info:=/cam/camera_info"])
+    ros.node = node
+    ros.executor.add_node(node)
+    assert [s.topic_name for s in node._image_subs] == ["/cam/image_raw/compressed"]
+    dets = ros.listen("/imarker/detections", MarkerDetectionArray)
+    # a best-effort publisher (sensor_data, as many drivers): qos_profile auto follows it
+    pub = ros.tester.create_publisher(CompressedImage, "/cam/image_raw/compressed", qos_profile_sensor_data)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and dets is not None, 10.0)
+    fmt, data = compress_image(img, "png")
+    msg = CompressedImage(format=fmt, data=data)
+    msg.header.frame_id = "cam"
+    assert ros.spin_until(lambda: (pub.publish(msg), len(dets) > 0)[1], 10.0)
+    assert [d.id for d in dets[-1].detections] == [truth.id] and node._best_effort
+
+
+def test_bag_time_latency_uses_the_node_clock(ros):
+    from rosgraph_msgs.msg import Clock
+
+    img, _ = S.masking_scene(distance=0.45, seed=14)
+    node = ros.start(cfg_for("masking"), overrides={"use_sim_time": True, "diagnostics_period_s": 0.5})
+    diag = ros.listen("/diagnostics", DiagnosticArray)
+    clock = ros.publisher("/clock", Clock)
+    ros.connect()
+
+    def tick(t: float) -> None:
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = int(t), int(round((t % 1) * 1e9))
+        clock.publish(msg)
+
+    tick(1000.0)
+    assert ros.spin_until(lambda: node.get_clock().now().nanoseconds > 0)
+    pub_img = ros.publisher("image_raw", Image)
+    ros.publisher("camera_info", CameraInfo).publish(info_msg())
+    ros.connect()
+    pub_img.publish(image_msg(img, 999.95))  # a bag frame stamped 50 ms before the played clock
+    assert ros.spin_until(lambda: node._index == 1)
+    for i in range(1, 12):  # the diagnostics timer runs on the sim clock
+        tick(1000.0 + 0.1 * i)
+        ros.spin_until(lambda: False, timeout=0.05)
+    values = [v for v in _diag_values(diag) if v["latency_ms"] != "n/a"]
+    assert values, _diag_values(diag)
+    assert 0.0 <= float(values[0]["latency_ms"]) < 200.0
+    assert values[0]["clock"] == "sim (/clock)"
+
+
+def test_diagnostics_level_follows_errors_last_error_clears_and_distinct_errors_log_once(ros, capfd):
+    img, _ = S.masking_scene(distance=0.45, seed=15)
+    node = ros.start(cfg_for("masking"), overrides={"diagnostics_period_s": 0.3})
+    diag = ros.listen("/diagnostics", DiagnosticArray)
+    pub = ros.publisher("image_raw", Image)
+    ros.publisher("camera_info", CameraInfo)
+    ros.connect()
+    for encoding in ("32FC1", "32FC1", "64FC1"):
+        bad = image_msg(img, 1.0)
+        bad.encoding = encoding
+        pub.publish(bad)
+    assert ros.spin_until(lambda: node.errors == 3)
+    assert ros.spin_until(lambda: any(v["level"] == 2 and "64FC1" in v["message"] for v in _diag_values(diag)), 3.0)
+    send_single(ros, [img], stamp0=time.time())  # a live camera's stamp (a stale one would warn)
+    assert node.last_error == ""
+    n = len(diag)
+    assert ros.spin_until(lambda: len(diag) > n, 3.0)
+    last = _diag_values(diag)[n]  # the first report after a good frame
+    assert (last["level"], last["last_error"], last["errors_total"]) == (0, "", "3"), last
+    err = capfd.readouterr().err
+    assert err.count("'32FC1' is not supported") == 1 and err.count("'64FC1' is not supported") == 1
+
+
+def test_detect_service_answers_with_detections_and_refuses_a_bad_image(ros):
+    img, truth = S.masking_scene(distance=0.45, angle=15, seed=16)
+    ros.start(cfg_for("masking"))
+    client = ros.tester.create_client(DetectMarkers, "/imarker/detect")
+    assert ros.spin_until(client.service_is_ready, 10.0)
+    req = DetectMarkers.Request(image=image_msg(img, 5.0), camera_info=info_msg())
+    future = client.call_async(req)
+    assert ros.spin_until(future.done, 10.0)
+    res = future.result()
+    assert res.success, res.message
+    assert res.detections.header.frame_id == "cam_optical" and res.detections.calibrated
+    (d,) = res.detections.detections
+    assert d.id == truth.id
+    assert_pose_matches(d.pose[0].pose, truth)
+    bad = image_msg(img, 6.0)
+    bad.encoding = "32FC1"
+    future = client.call_async(DetectMarkers.Request(image=bad))
+    assert ros.spin_until(future.done, 10.0)
+    assert not future.result().success and "32FC1" in future.result().message

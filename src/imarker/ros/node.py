@@ -31,7 +31,6 @@ Run with ``imarker ros [flags] [--ros-args ...]`` or ``imarker-ros``; requires
 
 from __future__ import annotations
 
-import re
 import statistics
 import sys
 import time
@@ -181,7 +180,7 @@ class ImarkerNode(Node):
         self._diag_timer = self.create_timer(self._opts.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(
             f"mode {self._cfg.mode.value}, dictionary {self._cfg.marker.dictionary}, marker size {self._cfg.marker.size} m; "
-            f"listening on {', '.join(s.topic_name for s in self._image_subs)} ({self._opts.qos_profile} QoS)"
+            f"listening on {', '.join(s.topic_name for s in self._image_subs)} (qos_profile {self._opts.qos_profile})"
         )
 
     # --- parameters -------------------------------------------------------------------------
@@ -325,22 +324,32 @@ class ImarkerNode(Node):
         return base + "/compressed" if self._opts.image_transport == "compressed" else base
 
     def _make_subscriptions(self) -> None:
-        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
-
-        qos = _qos(self._opts.qos_profile)
-        msg_type = CompressedImage if self._opts.image_transport == "compressed" else Image
-        prefixes = ("left/", "right/") if self._cfg.mode.needs_pair else ("",)
-        self._image_subs = []
-        self._info_subs = []
-        for side, prefix in enumerate(prefixes):
-            topic = self.image_topic(prefix)
-            events = SubscriptionEventCallbacks(incompatible_qos=lambda info, t=topic: self._on_incompatible_qos(t, info))
-            self._image_subs.append(self.create_subscription(
-                msg_type, topic, lambda msg, s=side: self._on_image(msg, s), qos, event_callbacks=events))
-            self._info_subs.append(self.create_subscription(
-                CameraInfo, f"{prefix}camera_info", lambda msg, s=side: self._on_camera_info(msg, s), qos))
+        self._image_subs: list = []
+        self._info_subs: list = []
+        self._best_effort = self._opts.qos_profile == "sensor_data"
+        self._subscribe(_qos("reliable" if self._opts.qos_profile == "auto" else self._opts.qos_profile))
         for name in self._cfg.marker.ids:
             self._id_publisher(int(name))
+
+    def _subscribe(self, qos: Any) -> None:
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+
+        for sub in self._image_subs + self._info_subs:
+            self.destroy_subscription(sub)
+        msg_type = CompressedImage if self._opts.image_transport == "compressed" else Image
+        prefixes = ("left/", "right/") if self._cfg.mode.needs_pair else ("",)
+        self._image_subs, self._info_subs = [], []
+        for side, prefix in enumerate(prefixes):
+            image_topic, info_topic = self.image_topic(prefix), f"{prefix}camera_info"
+            self._image_subs.append(self.create_subscription(
+                msg_type, image_topic, lambda msg, s=side: self._on_image(msg, s), qos,
+                event_callbacks=self._events(image_topic)))
+            self._info_subs.append(self.create_subscription(
+                CameraInfo, info_topic, lambda msg, s=side: self._on_camera_info(msg, s), qos,
+                event_callbacks=self._events(info_topic)))
+
+    def _events(self, topic: str) -> "SubscriptionEventCallbacks":
+        return SubscriptionEventCallbacks(incompatible_qos=lambda info: self._on_incompatible_qos(topic, info))
 
     # --- errors -----------------------------------------------------------------------------
     def _report(self, text: str) -> None:
@@ -348,9 +357,8 @@ class ImarkerNode(Node):
         self.errors += 1
         self.last_error = text
         self._period_errors.append(text)
-        key = re.sub(r"\d+(\.\d+)?", "#", text)  # the same error with other numbers is not new
-        if key not in self._logged_errors:
-            self._logged_errors.add(key)
+        if text not in self._logged_errors:
+            self._logged_errors.add(text)
             self.get_logger().error(text + " (repeats are counted in /diagnostics, not logged)")
 
     def _warn_once(self, key: str, text: str) -> None:
@@ -359,9 +367,20 @@ class ImarkerNode(Node):
             self.get_logger().warning(text)
 
     def _on_incompatible_qos(self, topic: str, info: Any) -> None:
+        policy = getattr(info.last_policy_kind, "name", str(info.last_policy_kind)).replace("RMW_QOS_POLICY_", "").lower()
+        if self._opts.qos_profile == "auto" and not self._best_effort and policy == "reliability":
+            # a best-effort publisher (a sensor_data camera driver): follow it, after this callback returns
+            self._best_effort = True
+            self.get_logger().info(f"{topic}: the publisher is best effort; qos_profile auto subscribes best effort "
+                                   "(full-size frames may then drop, see docs/ros.md)")
+            self._resubscribe = self.create_timer(0.0, self._switch_to_best_effort)
+            return
         self._report(f"{topic}: a publisher's QoS is incompatible with qos_profile={self._opts.qos_profile} "
-                     f"(policy {getattr(info.last_policy_kind, 'name', info.last_policy_kind)}); for a best-effort "
-                     "publisher start the node with -p qos_profile:=sensor_data")
+                     f"({policy}); use -p qos_profile:=auto, or sensor_data for a best-effort publisher")
+
+    def _switch_to_best_effort(self) -> None:
+        self.destroy_timer(self._resubscribe)
+        self._subscribe(_qos("sensor_data"))
 
     # --- callbacks --------------------------------------------------------------------------
     def _on_camera_info(self, msg: Any, side: int) -> None:

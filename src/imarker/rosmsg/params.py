@@ -85,13 +85,14 @@ class NodeOptions(BaseModel):
     image_transport: Literal["raw", "compressed"] = Field(
         "raw", description="subscribe to image_raw (raw) or image_raw/compressed (compressed); read-only"
     )
-    qos_profile: Literal["reliable", "sensor_data", "default", "system_default"] = Field(
-        "reliable",
+    qos_profile: Literal["auto", "reliable", "sensor_data", "default", "system_default"] = Field(
+        "auto",
         description=(
-            "QoS of the image and camera_info subscriptions; read-only. reliable = reliable, volatile, keep last 5: "
-            "delivers 1024x768 bgr8 frames from best-effort and reliable publishers alike (best effort delivered "
-            "0-2 of 6 such frames on localhost, reliable 6 of 6; benchmarks/ros_latency.py); sensor_data = best "
-            "effort, keep last 5 (apriltag_ros' and aruco_opencv's choice), matches only what arrives whole"
+            "QoS of the image and camera_info subscriptions; read-only. auto = reliable (keep last 5), switching to "
+            "best effort when a publisher is best effort; reliable = reliable only; sensor_data = best effort, keep "
+            "last 5 (apriltag_ros' and aruco_opencv's choice). Measured on localhost, 1024x768 bgr8 at 10 Hz from "
+            "another process: a best-effort subscription received 6/20 frames, a reliable one from a reliable "
+            "publisher 20/20 (benchmarks/ros_latency.py)"
         ),
     )
     image_is_rectified: bool = Field(False, description="images are rectified: use camera_info P, no distortion")
