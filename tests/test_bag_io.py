@@ -109,6 +109,12 @@ def test_bag_round_trip_detect_writes_node_topics_matching_ground_truth(tmp_path
     assert labels == ["id 7"]
     jpeg = topics["/imarker/debug/detections/compressed"][0]
     assert cv2.imdecode(jpeg.data, cv2.IMREAD_COLOR).shape == (S.H, S.W, 3)
+    # the node's typed detections (imarker_msgs), readable from the bag's own message definitions
+    for msg, (_, truth, _) in zip(topics["/imarker/detections"], frames):
+        assert msg.header.frame_id == "cam_optical" and msg.mode == "masking" and msg.calibrated
+        (d,) = msg.detections
+        assert d.id == truth.id and len(d.pose) == 1
+        assert S.corner_error(np.array([[c.x, c.y] for c in d.corners]), truth.corners) < 1.5
 
 
 def test_bag_folder_db3_and_compressed_images_read_with_intrinsics(tmp_path):

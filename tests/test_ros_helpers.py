@@ -10,7 +10,10 @@ import pytest
 import yaml
 from rosbags.typesys import Stores, get_typestore
 
+from imarker.cli.ros import split_ros_args
 from imarker.config import PipelineConfig, with_overrides
+from imarker.pairing import TimestampPairer
+from imarker.ros.node import image_geometry
 from imarker.rosmsg import messages as m
 from imarker.rosmsg.convert import (
     compress_image,
@@ -21,9 +24,24 @@ from imarker.rosmsg.convert import (
     seconds_to_stamp,
     stamp_to_seconds,
 )
-from imarker.rosmsg.params import NodeOptions, apply_parameters, load_params_file, parameter_specs
-from imarker.pairing import TimestampPairer
-from imarker.types import Detection, ImarkerError, Pose
+from imarker.rosmsg.params import (
+    NodeOptions,
+    apply_parameters,
+    coerce_value,
+    dump_ros_params,
+    is_ros_params,
+    load_params_file,
+    parameter_specs,
+    parse_ros_params,
+)
+from imarker.types import (
+    CameraIntrinsics,
+    Detection,
+    FrameResult,
+    ImarkerError,
+    Pose,
+    StageTimings,
+)
 
 RNG = np.random.default_rng(0)
 BGR = RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8)
@@ -211,3 +229,115 @@ def test_rosbags_factory_fills_unset_fields_and_serializes():
         make("nope_msgs/msg/Nope")
     with pytest.raises(ImarkerError, match="has no pose"):
         m.pose_stamped(make, hdr, Detection(1, np.zeros((4, 2), np.float32), "x"))
+
+
+# --- issue 13: ranges, ROS params files, command line, geometry, typed detections ------------------
+def test_numeric_parameters_carry_the_model_bounds():
+    specs = {s.name: s for s in parameter_specs(PipelineConfig(), NodeOptions())}
+    assert (specs["marker.size"].min, specs["marker.size"].max) == (0.0, None)  # gt=0: the model rejects 0 itself
+    assert (specs["reveal.temporal.history"].min, specs["reveal.temporal.history"].max) == (2, 256)
+    assert (specs["sync.queue_size"].min, specs["sync.queue_size"].max) == (1, 1000)
+    assert specs["mode"].min is None and specs["marker.ids"].max is None
+
+
+def test_integers_given_for_floats_are_accepted():
+    specs = {s.name: s for s in parameter_specs(PipelineConfig(), NodeOptions())}
+    assert coerce_value(specs["marker.size"], 1) == 1.0 and isinstance(coerce_value(specs["marker.size"], 1), float)
+    assert coerce_value(specs["marker.size"], True) is True  # a bool is no number: rejected later
+    assert coerce_value(specs["postprocess.blur_kernel"], 3) == 3
+    cfg, opts = parse_ros_params({"/**": {"ros__parameters": {"marker": {"size": 1}, "sync": {"slop_s": 1}}}})
+    assert cfg.marker.size == 1.0 and opts.sync.slop_s == 1.0
+
+
+def test_ros_params_export_round_trips_config_and_node_options(tmp_path):
+    cfg = with_overrides(PipelineConfig(), {"mode": "thresholding", "marker.size": 0.05, "marker.sizes": {3: 0.1},
+                                            "reveal.thresholding.range": [0, 90], "postprocess.blur_kernel": 5})
+    opts = NodeOptions(publish_tf=False, output_frame="base_link")
+    text = dump_ros_params(cfg, opts)
+    data = yaml.safe_load(text)
+    assert is_ros_params(data) and data["/**"]["ros__parameters"]["marker"]["sizes"] == ["3:0.1"]
+    assert "qos_profile" not in data["/**"]["ros__parameters"]  # read-only defaults are left out
+    path = tmp_path / "exported.yaml"
+    path.write_text(text)
+    again, again_opts = load_params_file(path)
+    assert again == cfg and again_opts == opts
+    only_cfg = yaml.safe_load(dump_ros_params(cfg))["/**"]["ros__parameters"]
+    assert "publish_tf" not in only_cfg and only_cfg["mode"] == "thresholding"
+
+
+def test_ros_params_sections_follow_node_name_and_namespace():
+    data = {"/**": {"ros__parameters": {"marker": {"size": 0.2}}},
+            "/front/cam_markers": {"ros__parameters": {"mode": "printed"}}}
+    cfg, _ = parse_ros_params(data, "cam_markers", "/front")
+    assert cfg.marker.size == 0.2 and cfg.mode.value == "printed"
+    cfg, _ = parse_ros_params(data, "imarker")
+    assert cfg.mode.value == "masking"
+
+
+@pytest.mark.parametrize("data,match", [
+    ({"imarker": {"ros__parameters": {"marker": {"size": "big"}}}}, "params: .*marker.size"),
+    ({"imarker": {"ros__parameters": {"marker": {"sise": 1}}}}, "unknown parameter 'marker.sise'"),
+    ({"other": {"ros__parameters": {}}}, r"no section for node 'imarker' \(sections: other\)"),
+    ({"imarker": {"ros__parameters": [1, 2]}}, "must be a mapping"),
+    ({"mode": "masking"}, "not a ROS params file"),
+])
+def test_malformed_ros_params_are_refused_with_a_reason(data, match):
+    with pytest.raises(ImarkerError, match=match):
+        parse_ros_params(data)
+
+
+def test_ros_args_give_params_files_to_imarker_and_the_rest_to_rcl():
+    rcl, files, node, ns = split_ros_args(["-r", "__node:=front", "--params-file", "a.yaml", "-p", "marker.size:=1",
+                                           "-r", "__ns:=/robot", "--params-file", "b.yaml"])
+    assert rcl == ["-r", "__node:=front", "-p", "marker.size:=1", "-r", "__ns:=/robot"]
+    assert files == ["a.yaml", "b.yaml"] and (node, ns) == ("front", "/robot")
+    with pytest.raises(ImarkerError, match="--params-file needs a FILE"):
+        split_ros_args(["--params-file"])
+
+
+def test_malformed_params_file_gives_one_error_line_and_exit_2(tmp_path, capsys):
+    from imarker.cli.main import main
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    marker: {size: -1}\n")
+    assert main(["ros", "--ros-args", "--params-file", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: params file") and "marker.size" in err[0]
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("/**: {ros__parameters: [\n")
+    assert main(["ros", "--ros-args", "--params-file", str(broken)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not valid YAML" in err[0]
+
+
+def test_image_geometry_accepts_equal_and_binned_sizes_and_refuses_others():
+    calib = CameraIntrinsics.from_fov(1024, 768, 60.0)
+    assert image_geometry(calib, 1024, 768) == (calib, "")
+    binned, note = image_geometry(calib, 256, 192)
+    assert note.startswith("info: ") and "4x4 binning" in note
+    assert binned.fx == pytest.approx(calib.fx / 4) and (binned.width, binned.height) == (256, 192)
+    none, note = image_geometry(calib, 300, 200)
+    assert none is None and note.startswith("error: ") and "300x200" in note and "1024x768" in note
+    assert image_geometry(None, 10, 10) == (None, "")
+    unknown = CameraIntrinsics(calib.matrix, np.zeros(5), 0, 0)
+    assert image_geometry(unknown, 300, 200) == (unknown, "")
+
+
+def test_detection_array_has_every_marker_and_poses_only_when_calibrated():
+    ts = get_typestore(Stores.ROS2_KILTED)
+    m.register_imarker_msgs(ts)
+    make = m.rosbags_factory(ts)
+    corners = np.array([[10, 20], [30, 20], [30, 40], [10, 40]], np.float32)
+    posed = Detection(7, corners, "DICT_4X4_50", mirrored=True, pose=_detection().pose)
+    bare = Detection(9, corners + 100, "DICT_4X4_50")
+    result = FrameResult(0, "t", [posed, bare], StageTimings())
+    cfg = with_overrides(PipelineConfig(), {"marker.sizes": {9: 0.2}})
+    msg = m.detection_array(make, m.header(make, 1.0, "cam"), result, cfg.marker, "masking", True)
+    assert [d.id for d in msg.detections] == [7, 9] and msg.calibrated and msg.mode == "masking"
+    assert [len(d.pose) for d in msg.detections] == [1, 0] and msg.detections[0].mirrored
+    assert (msg.detections[1].centre.x, msg.detections[1].centre.y) == (120.0, 130.0)
+    assert msg.detections[1].size == 0.2 and msg.detections[0].size == cfg.marker.size
+    assert msg.detections[0].pose[0].pose.position.z == pytest.approx(0.5)
+    assert len(ts.serialize_cdr(msg, "imarker_msgs/msg/MarkerDetectionArray")) > 0
+    uncalibrated = m.detection_array(make, m.header(make, 1.0, "cam"), result, cfg.marker, "masking", False)
+    assert [len(d.pose) for d in uncalibrated.detections] == [0, 0]

@@ -16,6 +16,7 @@ import pytest
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 import rclpy  # noqa: E402
+import scenes as S  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseArray, PoseStamped  # noqa: E402
 from imarker_msgs.msg import MarkerDetectionArray  # noqa: E402
@@ -25,7 +26,6 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-import scenes as S  # noqa: E402
 from imarker.config import PipelineConfig, with_overrides  # noqa: E402
 from imarker.pipeline import Pipeline  # noqa: E402
 from imarker.ros.node import ImarkerNode  # noqa: E402

@@ -1,8 +1,8 @@
 """Writing detection results as a ROS 2 bag (MCAP) that opens in Foxglove, RViz or ``ros2 bag play``.
 
 No ROS installation is needed (the ``rosbags`` library serializes the messages). The topics and
-messages are exactly the node's (:mod:`imarker.rosmsg.messages`): ``/imarker/poses``,
-``/imarker/markers``, ``/imarker/marker_<id>/pose`` for ``marker.ids``, ``/tf`` and the annotated
+messages are exactly the node's (:mod:`imarker.rosmsg.messages`): ``/imarker/detections``
+(imarker_msgs/MarkerDetectionArray), ``/imarker/poses``, ``/imarker/markers``, ``/imarker/marker_<id>/pose`` for ``marker.ids``, ``/tf`` and the annotated
 image ``/imarker/debug/detections/compressed``. Stamps and frame ids come from the input messages
 when the frames were read from a bag (``Frame.meta``), else from ``Frame.timestamp`` and
 ``frame_id``.
@@ -66,6 +66,7 @@ class BagResultWriter:
         bag_dir = self._tmp / self.path.stem if self._tmp else self.path
         self._bag_dir = bag_dir
         self._typestore = get_typestore(Stores.ROS2_KILTED)
+        m.register_imarker_msgs(self._typestore)
         self._make = m.rosbags_factory(self._typestore)
         self._writer = Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
@@ -78,13 +79,17 @@ class BagResultWriter:
             conn = self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._typestore)
         self._writer.write(conn, log_ns, self._typestore.serialize_cdr(msg, msgtype))
 
-    def write(self, frame: Frame, result: FrameResult, config: PipelineConfig) -> None:
-        """Write the node's output messages for one processed frame."""
+    def write(self, frame: Frame, result: FrameResult, config: PipelineConfig, calibrated: bool | None = None) -> None:
+        """Write the node's output messages for one processed frame (``calibrated``: intrinsics were known)."""
         make = self._make
         frame_id = frame.meta.get("frame_id") or self.frame_id
         hdr = m.header(make, frame.timestamp, frame_id)
         log_ns = int(frame.meta.get("log_time_ns") or round(frame.timestamp * 1e9))
         ns = OUTPUT_NAMESPACE
+        if calibrated is None:  # not told: a frame with a posed marker was calibrated
+            calibrated = any(d.pose is not None for d in result.detections)
+        self._put(f"{ns}/detections", "imarker_msgs/msg/MarkerDetectionArray",
+                  m.detection_array(make, hdr, result, config.marker, config.mode.value, calibrated), log_ns)
         self._put(f"{ns}/poses", "geometry_msgs/msg/PoseArray", m.pose_array(make, hdr, result.detections), log_ns)
         self._put(f"{ns}/markers", "visualization_msgs/msg/MarkerArray",
                   m.marker_array(make, hdr, result.detections, config.marker), log_ns)

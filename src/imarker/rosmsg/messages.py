@@ -43,6 +43,7 @@ __all__ = [
     "apriltag_detection_array",
     "IMARKER_MSGS",
     "MSG_DIR",
+    "register_imarker_msgs",
 ]
 
 #: the interface package's message files: a source checkout's ``ros/imarker_msgs/msg``, else the
@@ -115,6 +116,24 @@ def rosbags_factory(typestore: Any) -> Make:
         return typestore.types[typename](**values)
 
     return make
+
+
+def register_imarker_msgs(typestore: Any) -> None:
+    """Add the imarker_msgs message types (from their .msg files) to a rosbags typestore.
+
+    Raises
+    ------
+    ImarkerError
+        When the message files are not found (neither a source checkout nor an installed package).
+    """
+    from rosbags.typesys import get_types_from_msg  # rosbags is required by whoever passes a typestore
+
+    types: dict[str, Any] = {}
+    for name, path in IMARKER_MSGS.items():
+        if not path.is_file():
+            raise ImarkerError(f"imarker_msgs definition {path} not found; build imarker_msgs (docs/ros.md)")
+        types.update(get_types_from_msg(path.read_text(encoding="utf-8"), name))
+    typestore.register(types)
 
 
 def child_frame(marker_id: int, marker: MarkerParams) -> str:

@@ -380,7 +380,9 @@ def load_params_file(path: str | Path, node_name: str = "imarker", namespace: st
     try:
         data = yaml.safe_load(p.read_text(encoding="utf-8")) or {}
     except yaml.YAMLError as exc:
-        raise ImarkerError(f"params file {p} is not valid YAML: {exc}") from None
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ImarkerError(f"params file {p} is not valid YAML: {getattr(exc, 'problem', None) or exc}{where}") from None
     if not is_ros_params(data):
         return load_config(p), (base[1] if base else NodeOptions())
     return parse_ros_params(data, node_name, namespace, f"params file {p}", base)
