@@ -30,8 +30,8 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 
 from imarker.config import PipelineConfig, with_overrides  # noqa: E402
-from imarker.rosmsg.convert import image_fields  # noqa: E402
 from imarker.ros.node import ImarkerNode  # noqa: E402
+from imarker.rosmsg.convert import image_fields  # noqa: E402
 from imarker.rosmsg.params import NodeOptions  # noqa: E402
 from imarker.sources import open_source  # noqa: E402
 

@@ -268,6 +268,17 @@ def test_export_and_load_round_trip(server):
     _request(server, "POST", "/api/set", {"changes": {"postprocess.close_kernel": 0}})
     status, data = _request(server, "POST", "/api/config", text, {"Content-Type": "text/yaml"})
     assert status == 200 and data["flat"]["postprocess.close_kernel"] == 5
+    # the ROS params file written beside it loads too (and is what imarker-ros --params-file reads)
+    ros_text = (server.out_dir / "roundtrip.ros.yaml").read_text()
+    assert "ros__parameters" in ros_text
+    _request(server, "POST", "/api/set", {"changes": {"postprocess.close_kernel": 0}})
+    status, data = _request(server, "POST", "/api/config", ros_text, {"Content-Type": "text/yaml"})
+    assert status == 200 and data["flat"]["postprocess.close_kernel"] == 5
+    status, data = _request(server, "POST", "/api/export", {"name": "roundtrip", "format": "ros"})
+    assert status == 200 and data["file"] == "roundtrip.ros.yaml" and data["yaml"] == ros_text
+    status, data = _request(server, "POST", "/api/config", "/**: {ros__parameters: {marker: {size: -1}}}\n",
+                            {"Content-Type": "text/yaml"})
+    assert status == 400 and "marker.size" in data["error"]
     status, data = _request(server, "POST", "/api/config", "postprocess: {open_kernel: 2}\n", {"Content-Type": "text/yaml"})
     assert status == 400 and "odd" in data["error"]
     _request(server, "POST", "/api/set", {"changes": {"postprocess.close_kernel": 0}})

@@ -303,20 +303,21 @@ def test_wrongly_typed_parameter_override_fails_start(ros):
         ros.start(cfg_for("masking"), overrides={"marker.size": "big"})
 
 
-def test_console_script_passes_ros_args_and_params_file_untouched(ros, tmp_path):
-    """imarker-ros as a subprocess: remaps, -p overrides and a ROS params file reach rcl."""
+def test_console_script_loads_exported_gui_params_through_ros_args_params_file(ros, tmp_path):
+    """imarker-ros as a subprocess: the GUI's ROS export via --ros-args --params-file, remaps, and a
+    -p override that wins over the file."""
     import signal
     import subprocess
     import sys
-    from pathlib import Path
 
-    import yaml
+    from imarker.rosmsg.params import dump_ros_params
 
-    params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"mode": "printed", "marker": {"size": 0.05}}}}))
+    # what the GUI's export writes beside its YAML (NAME.ros.yaml), loaded the way ros2 launch passes it
+    params = tmp_path / "exported.ros.yaml"
+    params.write_text(dump_ros_params(cfg_for("printed", **{"marker.size": 0.05, "reveal.thresholding.range": None})))
     cmd = [sys.executable, "-c", "import sys; from imarker.cli.ros import main; sys.exit(main())"]  # the console script
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros.ctx.get_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    proc = subprocess.Popen(cmd + ["--params-file", str(params), "--ros-args", "-r", "__node:=sub_imarker",
+    proc = subprocess.Popen(cmd + ["--ros-args", "-r", "__node:=sub_imarker", "--params-file", str(params),
                                    "-r", "image_raw:=/cam/image", "-p", "marker.size:=0.14"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:

@@ -231,12 +231,21 @@ def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.
 
     @api
     async def export(request: web.Request) -> web.Response:
-        name = _name(await body_json(request), "imarker")
+        # NAME.yaml (the CLI's config) and NAME.ros.yaml (ROS 2 ros__parameters, for imarker-ros
+        # --ros-args --params-file and ros2 launch); "format": "ros" returns the latter's text
+        from ..rosmsg.params import dump_ros_params
+
+        body = await body_json(request)
+        name = _name(body, "imarker")
         path = output_path(out_dir, name, ".yaml")
-        text = dump_config(session.config)
+        ros_path = output_path(out_dir, path.name[: -len(".yaml")], ".ros.yaml")
+        text, ros_text = dump_config(session.config), dump_ros_params(session.config)
         out_dir.mkdir(parents=True, exist_ok=True)
         path.write_text(text, encoding="utf-8")
-        return web.json_response({"file": path.name, "out_dir": str(out_dir), "yaml": text})
+        ros_path.write_text(ros_text, encoding="utf-8")
+        ros = body.get("format") == "ros"
+        return web.json_response({"file": (ros_path if ros else path).name, "out_dir": str(out_dir),
+                                  "yaml": ros_text if ros else text, "ros_file": ros_path.name})
 
     @api
     async def load(request: web.Request) -> web.Response:
@@ -245,7 +254,10 @@ def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise ImarkerError(f"the uploaded config is not valid YAML: {exc}") from None
-        cfg = config_from_dict(data or {})
+        from ..rosmsg.params import is_ros_params, parse_ros_params
+
+        # the CLI's YAML or a ROS params file (its node options do not apply to the GUI)
+        cfg = parse_ros_params(data, source="the uploaded config")[0] if is_ros_params(data) else config_from_dict(data or {})
         current = flatten_config(session.config)
         new = flatten_config(cfg)
         keep = {}

@@ -45,17 +45,34 @@ from ..pairing import TimestampPairer
 from ..pipeline import Pipeline
 from ..rosmsg import messages as m
 from ..rosmsg.convert import compressed_to_numpy, image_to_numpy, stamp_to_seconds
-from ..rosmsg.params import NodeOptions, RosParameter, apply_parameters, coerce_value, parameter_specs
+from ..rosmsg.params import (
+    NodeOptions,
+    RosParameter,
+    apply_parameters,
+    coerce_value,
+    parameter_specs,
+)
 from ..types import CameraIntrinsics, Frame, FrameResult, ImarkerError
 
 try:
     import rclpy
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+    from rcl_interfaces.msg import (
+        FloatingPointRange,
+        IntegerRange,
+        ParameterDescriptor,
+        SetParametersResult,
+    )
     from rclpy.event_handler import SubscriptionEventCallbacks
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data,
-                           qos_profile_system_default)
+    from rclpy.qos import (
+        DurabilityPolicy,
+        HistoryPolicy,
+        QoSProfile,
+        ReliabilityPolicy,
+        qos_profile_sensor_data,
+        qos_profile_system_default,
+    )
 except ImportError as _exc:  # pragma: no cover - exercised only without the extra
     _RCLPY_ERROR: ImportError | None = _exc
     Node = object  # type: ignore[misc,assignment]
@@ -507,9 +524,9 @@ class ImarkerNode(Node):
 
     def _to_output_frame(self, detections: list, hdr: Any) -> list:
         """Poses re-expressed in output_frame through tf2 (image frame -> output frame at the stamp)."""
-        import cv2
         from dataclasses import replace
 
+        import cv2
         from rclpy.time import Time
 
         try:
@@ -556,8 +573,9 @@ class ImarkerNode(Node):
         response.detections = make("imarker_msgs/msg/MarkerDetectionArray", header=hdr, mode=self._cfg.mode.value)
         try:
             if self._cfg.mode.needs_pair or self._cfg.mode.value == "temporal":
-                raise ImarkerError(f"mode {self._cfg.mode.value} needs a stream ({'a left/right pair' if self._cfg.mode.needs_pair else 'consecutive frames'}); "
-                                   "the detect service takes one image: use masking, thresholding or printed")
+                need = "a left/right pair" if self._cfg.mode.needs_pair else "consecutive frames"
+                raise ImarkerError(f"mode {self._cfg.mode.value} needs a stream ({need}); the detect service takes "
+                                   "one image: use masking, thresholding or printed")
             image = image_to_numpy(request.image)
             info = request.camera_info
             calib = self.intrinsics

@@ -80,7 +80,9 @@ def rclpy_factory() -> Make:
 
 def rosbags_factory(typestore: Any) -> Make:
     """A factory over a rosbags typestore; fields not given get their zero value (as in rclpy)."""
-    from rosbags.typesys.store import Nodetype  # rosbags is required by whoever passes a typestore
+    from rosbags.typesys.store import (
+        Nodetype,  # rosbags is required by whoever passes a typestore
+    )
 
     numeric = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
                "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32,
@@ -126,7 +128,9 @@ def register_imarker_msgs(typestore: Any) -> None:
     ImarkerError
         When the message files are not found (neither a source checkout nor an installed package).
     """
-    from rosbags.typesys import get_types_from_msg  # rosbags is required by whoever passes a typestore
+    from rosbags.typesys import (
+        get_types_from_msg,  # rosbags is required by whoever passes a typestore
+    )
 
     types: dict[str, Any] = {}
     for name, path in IMARKER_MSGS.items():

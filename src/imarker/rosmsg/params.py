@@ -48,7 +48,13 @@ from typing import Any, Literal, Mapping
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ..config import PipelineConfig, _format_validation_error, config_to_dict, load_config, with_overrides
+from ..config import (
+    PipelineConfig,
+    _format_validation_error,
+    config_to_dict,
+    load_config,
+    with_overrides,
+)
 from ..types import ImarkerError
 
 __all__ = [
