@@ -1,4 +1,4 @@
-# Parameters of the imarker ROS 2 node (imarker ros --params-file config/ros_params.yaml, or
+# Parameters of the imarker ROS 2 node (imarker-ros --ros-args --params-file config/ros_params.yaml, or
 # ros2 launch ... params_file:=...). Keys nest like the CLI's YAML (imarker config --defaults);
 # ROS has no null and no maps: "" / [] mean "none", per-id maps are "id:value" string arrays.
 imarker:
@@ -25,9 +25,10 @@ imarker:
       open_kernel: 0
       roi: []                      # [] none, [x, y, w, h] rect, [cx, cy, r] circle
     image_transport: raw           # raw | compressed (read-only)
-    qos_profile: sensor_data       # sensor_data | default | system_default (read-only)
+    qos_profile: auto              # auto | reliable | sensor_data | default | system_default (read-only)
     image_is_rectified: false      # true: use camera_info P and no distortion
     publish_tf: true               # /tf needs tf2_ros (a full ROS 2 install)
+    output_frame: ""               # "" = image frame; another frame needs tf2_ros
     camera_frame: camera           # frame_id when the image header has none
     sync:
       slop_s: 0.02                 # spatial mode: left/right stamp tolerance, s

@@ -1,7 +1,9 @@
 """Launch the imarker node: ros2 launch launch/imarker.launch.py camera:=/camera params_file:=config/ros_params.yaml
 
-Remaps image_raw/camera_info to the camera's namespace (left/right in spatial mode). The node is the
-`imarker-ros` console script of `pip install 'imarker[ros]'`, found on PATH.
+Remaps image_raw/camera_info to the camera's namespace (left/right in spatial mode); the compressed
+topic follows the image remap (<camera>/image_raw/compressed). The node is the `imarker-ros` console
+script of `pip install 'imarker[ros]'` (with imarker_msgs built, see docs/ros.md), found on PATH.
+params_file may be a ROS params file (e.g. the GUI's NAME.ros.yaml export) or the CLI's YAML.
 """
 
 from launch import LaunchDescription
@@ -23,7 +25,6 @@ def generate_launch_description() -> LaunchDescription:
             parameters=[LaunchConfiguration("params_file"), {"image_transport": LaunchConfiguration("image_transport")}],
             remappings=[
                 ("image_raw", PathJoinSubstitution([camera, "image_raw"])),
-                ("image_raw/compressed", PathJoinSubstitution([camera, "image_raw", "compressed"])),
                 ("camera_info", PathJoinSubstitution([camera, "camera_info"])),
                 ("left/image_raw", PathJoinSubstitution([camera, "left", "image_raw"])),
                 ("left/camera_info", PathJoinSubstitution([camera, "left", "camera_info"])),

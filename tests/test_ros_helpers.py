@@ -341,3 +341,10 @@ def test_detection_array_has_every_marker_and_poses_only_when_calibrated():
     assert len(ts.serialize_cdr(msg, "imarker_msgs/msg/MarkerDetectionArray")) > 0
     uncalibrated = m.detection_array(make, m.header(make, 1.0, "cam"), result, cfg.marker, "masking", False)
     assert [len(d.pose) for d in uncalibrated.detections] == [0, 0]
+
+
+def test_shipped_ros_params_file_loads():
+    from pathlib import Path
+
+    cfg, opts = load_params_file(Path(__file__).resolve().parents[1] / "config" / "ros_params.yaml")
+    assert cfg.marker.sizes == {3: 0.05} and cfg.marker.frames == {3: "dock_marker"} and opts.qos_profile == "auto"
