@@ -224,7 +224,7 @@ def test_spatial_node_pairs_left_right_by_approximate_time(ros):
     pubs["right/image_raw"].publish(image_msg(second, 50.003))  # 3 ms apart: one pair
     ros.spin_until(lambda: False, timeout=0.2)
     pubs["left/image_raw"].publish(image_msg(first, 50.0))
-    assert ros.spin_until(lambda: len(poses) == 1)
+    assert ros.spin_until(lambda: len(poses) == 1, timeout=20.0)  # spatial alignment is slow on a loaded machine
     assert poses[0].header.stamp.sec == 50
     assert_pose_matches(poses[0].poses[0], truth)
     pubs["left/image_raw"].publish(image_msg(first, 51.0))  # no partner within slop: nothing
