@@ -348,3 +348,29 @@ def test_shipped_ros_params_file_loads():
 
     cfg, opts = load_params_file(Path(__file__).resolve().parents[1] / "config" / "ros_params.yaml")
     assert cfg.marker.sizes == {3: 0.05} and cfg.marker.frames == {3: "dock_marker"} and opts.qos_profile == "auto"
+
+
+def test_ros_layers_import_one_way():
+    """rosmsg/ and pairing sit below sources/ and the front ends; ros/ imports no other front end."""
+    import ast
+    from pathlib import Path
+
+    pkg = Path(__file__).resolve().parents[1] / "src" / "imarker"
+
+    def imports(folder: str) -> set[str]:
+        out: set[str] = set()
+        for path in (pkg / folder).rglob("*.py") if (pkg / folder).is_dir() else [pkg / folder]:
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ImportFrom):
+                    out.add(("." * node.level) + (node.module or ""))
+                elif isinstance(node, ast.Import):
+                    out.update(a.name for a in node.names)
+        return out
+
+    def hits(mods: set[str], *names: str) -> set[str]:
+        return {m for m in mods if any(m.lstrip(".").split(".")[0] == n or m.startswith(f"imarker.{n}") for n in names)}
+
+    assert not hits(imports("rosmsg"), "ros", "sources", "cli", "gui", "rclpy")
+    assert not hits(imports("pairing.py"), "ros", "sources", "cli", "gui", "rosmsg")
+    assert not hits(imports("sources"), "ros", "cli", "gui")
+    assert not hits(imports("ros"), "cli", "gui", "sources", "evaluation")
