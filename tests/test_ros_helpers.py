@@ -374,3 +374,39 @@ def test_ros_layers_import_one_way():
     assert not hits(imports("pairing.py"), "ros", "sources", "cli", "gui", "rosmsg")
     assert not hits(imports("sources"), "ros", "cli", "gui")
     assert not hits(imports("ros"), "cli", "gui", "sources", "evaluation")
+
+
+@pytest.mark.parametrize("release", ["point", "flat"])
+def test_apriltag_array_fits_either_apriltag_msgs_release(release):
+    from rosbags.typesys import get_types_from_msg
+
+    ts = get_typestore(Stores.ROS2_KILTED)
+    if release == "point":  # apriltag_msgs with its own 2-D Point
+        types = get_types_from_msg("float64 x\nfloat64 y\n", "apriltag_msgs/msg/Point")
+        det = ("string family\nint32 id\nint32 hamming\nfloat32 goodness\nfloat32 decision_margin\n"
+               "apriltag_msgs/Point centre\napriltag_msgs/Point[4] corners\nfloat64[9] homography\n")
+        fields = {"family": "string", "id": "int32", "hamming": "int32", "goodness": "float", "decision_margin": "float",
+                  "centre": "apriltag_msgs/Point", "corners": "apriltag_msgs/Point[4]", "homography": "double[9]"}
+    else:  # the release with flat arrays
+        types = {}
+        det = ("string family\nint32 id\nint32 hamming\nfloat32 goodness\nfloat32 decision_margin\n"
+               "float64[2] centre\nfloat64[8] corners\nfloat64[9] homography\n")
+        fields = {"family": "string", "id": "int32", "hamming": "int32", "goodness": "float", "decision_margin": "float",
+                  "centre": "double[2]", "corners": "double[8]", "homography": "double[9]"}
+    types.update(get_types_from_msg(det, "apriltag_msgs/msg/AprilTagDetection"))
+    types.update(get_types_from_msg("std_msgs/Header header\napriltag_msgs/AprilTagDetection[] detections\n",
+                                    "apriltag_msgs/msg/AprilTagDetectionArray"))
+    ts.register(types)
+    make = m.rosbags_factory(ts)
+    corners = np.array([[10, 20], [30, 20], [30, 40], [10, 40]], np.float32)
+    msg = m.apriltag_detection_array(make, m.header(make, 1.0, "cam"), [Detection(5, corners, "DICT_APRILTAG_36h11")], fields)
+    (d,) = msg.detections
+    assert d.id == 5 and d.family == "DICT_APRILTAG_36h11"
+    if release == "point":
+        assert (d.centre.x, d.centre.y) == (20.0, 30.0) and (d.corners[2].x, d.corners[2].y) == (30.0, 40.0)
+    else:
+        assert list(d.centre) == [20.0, 30.0] and list(d.corners)[4:6] == [30.0, 40.0]
+    h = np.array(d.homography).reshape(3, 3)  # maps the unit square's (1, -1) corner to the third corner
+    p = h @ np.array([1.0, -1.0, 1.0])
+    assert p[:2] / p[2] == pytest.approx([30.0, 40.0])
+    assert len(ts.serialize_cdr(msg, "apriltag_msgs/msg/AprilTagDetectionArray")) > 0

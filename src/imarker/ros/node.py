@@ -325,6 +325,9 @@ class ImarkerNode(Node):
         except ImportError:
             self._pub_apriltag = None
         else:
+            from apriltag_msgs.msg import AprilTagDetection
+
+            self._apriltag_fields = AprilTagDetection.get_fields_and_field_types()
             self._pub_apriltag = self.create_publisher(AprilTagDetectionArray, "~/detections/apriltag", 10)
 
     def _id_publisher(self, marker_id: int):
@@ -485,7 +488,7 @@ class ImarkerNode(Node):
         self._pub_detections.publish(
             m.detection_array(make, hdr, result, marker, self._cfg.mode.value, intrinsics is not None))
         if self._pub_apriltag is not None:
-            self._pub_apriltag.publish(m.apriltag_detection_array(make, hdr, result.detections))
+            self._pub_apriltag.publish(m.apriltag_detection_array(make, hdr, result.detections, self._apriltag_fields))
         self._publish_poses(hdr, result, marker, topic)
         self._publish_debug(debug, hdr, frame, result, intrinsics)
         if not geometry_error:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import importlib
 import sys
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -110,6 +110,10 @@ def rosbags_factory(typestore: Any) -> Make:
                 v = fields.pop(name)
                 if isinstance(v, (bytes, bytearray)):
                     v = np.frombuffer(v, dtype=np.uint8)
+                elif isinstance(v, (list, tuple)) and desc[0] in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+                    inner = desc[1][0]
+                    if inner[0] == Nodetype.BASE and inner[1][0] in numeric:  # rosbags wants numpy for numbers
+                        v = np.asarray(v, dtype=numeric[inner[1][0]])
                 values[name] = v
             else:
                 values[name] = zero(desc)
@@ -260,19 +264,33 @@ def _homography(corners: np.ndarray) -> list[float]:
     return [float(v) for v in h.reshape(9)]
 
 
-def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detection]) -> Any:
+def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detection],
+                             fields: Mapping[str, str] | None = None) -> Any:
     """apriltag_ros' ``apriltag_msgs/AprilTagDetectionArray``, so its consumers work unchanged.
 
+    ``fields`` is ``AprilTagDetection``'s field -> type map (rclpy's ``get_fields_and_field_types()``);
+    apriltag_msgs releases differ (``centre``/``corners`` as ``apriltag_msgs/Point`` or as
+    ``double[2]``/``double[8]``; ``goodness`` only in some), so only the fields it has are filled.
     ``family`` is the dictionary name; ``hamming``, ``goodness`` and ``decision_margin`` are 0 (the
     OpenCV decoder does not report them).
     """
+    fields = dict(fields or {"family": "string", "id": "int32", "hamming": "int32", "goodness": "float",
+                             "decision_margin": "float", "centre": "apriltag_msgs/Point",
+                             "corners": "apriltag_msgs/Point[4]", "homography": "double[9]"})
+
+    def points(xy: np.ndarray, kind: str) -> Any:
+        if kind.startswith("double") or kind.startswith("float"):  # flat x1, y1, x2, y2, ...
+            return [float(v) for v in np.asarray(xy, np.float64).reshape(-1)]
+        pkg, _, name = kind.split("[")[0].rpartition("/")
+        cls = f"{pkg}/msg/{name}"
+        pts = [make(cls, x=float(x), y=float(y)) for x, y in np.asarray(xy, np.float64).reshape(-1, 2)]
+        return pts if "[" in kind else pts[0]
+
     items = []
     for d in detections:
         corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2)
-        cx, cy = corners.mean(axis=0)
-        items.append(make(
-            "apriltag_msgs/msg/AprilTagDetection", family=str(d.dictionary), id=int(d.id), hamming=0,
-            goodness=0.0, decision_margin=0.0, centre=_point(make, cx, cy),
-            corners=[_point(make, x, y) for x, y in corners], homography=_homography(corners),
-        ))
+        values = {"family": str(d.dictionary), "id": int(d.id), "hamming": 0, "goodness": 0.0, "decision_margin": 0.0,
+                  "centre": points(corners.mean(axis=0), fields.get("centre", "double[2]")),
+                  "corners": points(corners, fields.get("corners", "double[8]")), "homography": _homography(corners)}
+        items.append(make("apriltag_msgs/msg/AprilTagDetection", **{k: v for k, v in values.items() if k in fields}))
     return make("apriltag_msgs/msg/AprilTagDetectionArray", header=hdr, detections=items)
