@@ -21,7 +21,7 @@ subscribed                     type                                when
 Published: ``~/detections`` (imarker_msgs/MarkerDetectionArray, every frame, with or without
 calibration), ``~/poses`` (PoseArray), ``~/markers`` (MarkerArray), ``~/marker_<id>/pose``
 (PoseStamped, for ``marker.ids``), ``~/detections/apriltag`` (apriltag_msgs, when installed),
-``~/debug/raw|mask|revealed|detections`` (Image, only computed while subscribed), ``/diagnostics``
+``~/debug/raw|revealed|detector_input|detections`` (Image, only computed while subscribed), ``/diagnostics``
 and ``/tf`` (when ``tf2_ros`` imports). Service ``~/detect`` (imarker_msgs/DetectMarkers): one
 image in, its detections out. Every output carries the input image's stamp and frame_id.
 
@@ -40,7 +40,7 @@ import numpy as np
 
 from ..camera import intrinsics_from_camera_info, load_intrinsics
 from ..config import PipelineConfig
-from ..drawing import draw_detections
+from ..drawing import DEBUG_VIEWS, debug_views
 from ..pairing import TimestampPairer
 from ..pipeline import Pipeline
 from ..rosmsg import messages as m
@@ -89,7 +89,7 @@ else:
 __all__ = ["ImarkerNode", "run_node", "DEBUG_TOPICS", "image_geometry"]
 
 #: debug image topics under ``~/debug/``: raw input, reveal output, detector input, annotated
-DEBUG_TOPICS = ("raw", "mask", "revealed", "detections")
+DEBUG_TOPICS = DEBUG_VIEWS
 
 
 def require_rclpy() -> None:
@@ -472,7 +472,7 @@ class ImarkerNode(Node):
         frame = Frame(image, index=self._index, timestamp=stamp, source=topic, acquisition_ms=decode_ms, second=second)
         self._index += 1
         try:
-            result = self._run(self._pipe, frame, intrinsics, debug["mask"] or debug["revealed"])
+            result = self._run(self._pipe, frame, intrinsics, debug["revealed"] or debug["detector_input"])
         except ImarkerError as exc:
             self._report(f"{topic}: {exc}")
             return
@@ -554,18 +554,10 @@ class ImarkerNode(Node):
         return out
 
     def _publish_debug(self, wanted: dict[str, bool], hdr: Any, frame: Frame, result, intrinsics) -> None:
-        images = {
-            "raw": lambda: frame.image,
-            "mask": lambda: result.mask,
-            "revealed": lambda: result.binary,
-            "detections": lambda: draw_detections(frame.image, result.detections, intrinsics,
-                                                  sizes=self._cfg.marker.sizes, default_size=self._cfg.marker.size),
-        }
-        for name, on in wanted.items():
-            if on:
-                img = images[name]()
-                if img is not None:
-                    self._pub_debug[name].publish(m.image_msg(self._make, hdr, img))
+        views = debug_views(frame, result, [name for name, on in wanted.items() if on], intrinsics,
+                            sizes=self._cfg.marker.sizes, default_size=self._cfg.marker.size)
+        for name, img in views.items():
+            self._pub_debug[name].publish(m.image_msg(self._make, hdr, img))
 
     # --- service ----------------------------------------------------------------------------
     def _on_detect(self, request: Any, response: Any) -> Any:
