@@ -210,7 +210,7 @@ def test_path_traversal_from_the_page_is_refused(gui, page):
                 (await post('/api/export', {name: 'fine'})).status]; }"""
     )
     assert statuses[:4] == [400, 400, 404, 404] and statuses[4] == 200
-    assert sorted(p.name for p in srv.out_dir.iterdir()) == ["fine.yaml"]
+    assert sorted(p.name for p in srv.out_dir.iterdir()) == ["fine.ros.yaml", "fine.yaml"]  # CLI YAML + ROS params
 
 
 def test_invalid_value_is_refused_with_the_reason(gui, page):

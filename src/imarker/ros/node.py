@@ -494,6 +494,10 @@ class ImarkerNode(Node):
         if not geometry_error:
             self.last_error = ""  # a frame processed without error clears it
         now = self._now_s()
+        period = self._opts.diagnostics_period_s
+        if self._window and now - self._window[0][0] > 2 * period:  # bounded even if the timer stalls (sim time)
+            self._window = [w for w in self._window if now - w[0] <= period]
+            self._process_ms = self._process_ms[-len(self._window) - 1:]
         self._window.append((now, (now - stamp) * 1000.0, len(result.detections)))
         self._process_ms.append((time.perf_counter() - t0) * 1000.0)
 
