@@ -431,7 +431,7 @@ def test_parameter_descriptors_carry_ranges_read_only_and_accept_integers_for_fl
 
 
 def test_negative_marker_size_override_is_refused_with_the_parameter_name(ros):
-    with pytest.raises(ImarkerError, match=r"marker.size must be a double in \[0.0, inf\]"):
+    with pytest.raises(ImarkerError, match=r"marker.size must be a double in \[0.0, inf\], got -1"):
         ros.start(cfg_for("masking"), overrides={"marker.size": -1})
 
 
@@ -530,3 +530,15 @@ def test_detect_service_answers_with_detections_and_refuses_a_bad_image(ros):
     future = client.call_async(DetectMarkers.Request(image=bad))
     assert ros.spin_until(future.done, 10.0)
     assert not future.result().success and "32FC1" in future.result().message
+
+
+def test_bad_ros_arguments_and_out_of_range_override_give_one_error_line(capfd, monkeypatch):
+    from imarker.cli.main import main
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(_domain_id()))
+    assert main(["ros", "--ros-args", "-p", "marker.size"]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ROS arguments") and "-p marker.size" in err[0], err
+    assert main(["ros", "--ros-args", "-p", "marker.size:=-1"]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err == ["error: parameter marker.size must be a double in [0.0, inf], got -1.0"], err

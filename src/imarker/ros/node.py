@@ -31,6 +31,7 @@ Run with ``imarker ros [flags] [--ros-args ...]`` or ``imarker-ros``; requires
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import time
@@ -236,11 +237,13 @@ class ImarkerNode(Node):
                     return []
                 return param.value
             return self.declare_parameter(spec.name, spec.value, desc).value
-        except (rclpy.exceptions.InvalidParameterTypeException, rclpy.exceptions.InvalidParameterValueException) as exc:
-            bounds = ""
-            if spec.min is not None or spec.max is not None:
-                bounds = f" in [{'-inf' if spec.min is None else spec.min}, {'inf' if spec.max is None else spec.max}]"
-            raise ImarkerError(f"parameter {spec.name} must be a {spec.kind.replace('_', ' ')}{bounds} ({exc})") from None
+        except rclpy.exceptions.InvalidParameterValueException:
+            given = self._parameter_overrides[spec.name].value if spec.name in self._parameter_overrides else spec.value
+            raise ImarkerError(f"parameter {spec.name} must be a {spec.kind.replace('_', ' ')} in "
+                               f"[{'-inf' if spec.min is None else spec.min}, {'inf' if spec.max is None else spec.max}], "
+                               f"got {given!r}") from None
+        except rclpy.exceptions.InvalidParameterTypeException as exc:
+            raise ImarkerError(f"parameter {spec.name} must be a {spec.kind.replace('_', ' ')} ({exc})") from None
 
     def _coerce_parameters(self, params: list) -> list:
         """Pre-set callback: integers set for floating-point parameters become floats."""
@@ -635,6 +638,29 @@ class ImarkerNode(Node):
                                                status=[status]))
 
 
+class _stderr_held:
+    """Hold what C code writes to file descriptor 2 inside the block; replay it unless ``discard``."""
+
+    def __enter__(self) -> "_stderr_held":
+        import tempfile
+
+        self.discard = False
+        sys.stderr.flush()
+        self._file = tempfile.TemporaryFile()
+        self._saved = os.dup(2)
+        os.dup2(self._file.fileno(), 2)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        os.dup2(self._saved, 2)
+        os.close(self._saved)
+        self._file.seek(0)
+        text = self._file.read()
+        self._file.close()
+        if text and not self.discard:
+            os.write(2, text)
+
+
 def _imarker_msgs_srv():
     import imarker_msgs.srv
 
@@ -653,10 +679,13 @@ def run_node(config: PipelineConfig, options: NodeOptions, ros_args: list[str], 
     require_imarker_msgs()
     from rclpy.executors import ExternalShutdownException
 
-    try:
-        rclpy.init(args=[sys.argv[0], *ros_args])
-    except Exception as exc:  # rclpy raises RCLError (not importable by a stable name) for bad arguments
-        raise ImarkerError(f"ROS arguments {' '.join(ros_args)!r} were rejected: {str(exc).splitlines()[0]}") from None
+    with _stderr_held() as held:  # rcl logs its own line before raising: keep the CLI's one error line
+        try:
+            rclpy.init(args=[sys.argv[0], *ros_args])
+        except Exception as exc:  # rclpy raises RCLError (not importable by a stable name) for bad arguments
+            held.discard = True
+            reason = str(exc).splitlines()[0].split(". Error:")[0].split(", at /")[0]
+            raise ImarkerError(f"ROS arguments {' '.join(ros_args)!r} were rejected: {reason}") from None
     node = None
     try:
         node = ImarkerNode(config, options, node_name=node_name)
