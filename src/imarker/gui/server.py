@@ -221,12 +221,20 @@ class GuiApi:
         return web.json_response({"files": files, "out_dir": str(self.out_dir)})
 
     async def export(self, request: web.Request) -> web.Response:
-        name = file_name(await _body_json(request), "imarker")
-        path = output_path(self.out_dir, name, ".yaml")
-        text = dump_config(self.session.config)
+        # NAME.yaml (the CLI's config) and NAME.ros.yaml (ROS 2 ros__parameters, for imarker-ros
+        # --ros-args --params-file and ros2 launch); "format": "ros" returns the latter's text
+        from ..rosmsg.params import dump_ros_params
+
+        body = await _body_json(request)
+        path = output_path(self.out_dir, file_name(body, "imarker"), ".yaml")
+        ros_path = output_path(self.out_dir, path.name[: -len(".yaml")], ".ros.yaml")
+        text, ros_text = dump_config(self.session.config), dump_ros_params(self.session.config)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         path.write_text(text, encoding="utf-8")
-        return web.json_response({"file": path.name, "out_dir": str(self.out_dir), "yaml": text})
+        ros_path.write_text(ros_text, encoding="utf-8")
+        ros = body.get("format") == "ros"
+        return web.json_response({"file": (ros_path if ros else path).name, "out_dir": str(self.out_dir),
+                                  "yaml": ros_text if ros else text, "ros_file": ros_path.name})
 
     async def load(self, request: web.Request) -> web.Response:
         text = await request.text()
@@ -234,7 +242,10 @@ class GuiApi:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise ImarkerError(f"the uploaded config is not valid YAML: {exc}") from None
-        cfg = config_from_dict(data or {})
+        from ..rosmsg.params import is_ros_params, parse_ros_params
+
+        # the CLI's YAML or a ROS params file (its node options do not apply to the GUI)
+        cfg = parse_ros_params(data, source="the uploaded config")[0] if is_ros_params(data) else config_from_dict(data or {})
         keep = keep_read_only(flatten_config(cfg), flatten_config(self.session.config), self.read_only)
         async with self.lock:
             return await self._apply(with_overrides(cfg, keep) if keep else cfg)

@@ -2,7 +2,9 @@
 
 One implementation serves the live node (rclpy message classes, :func:`rclpy_factory`) and the
 ROS-free bag writer (rosbags dataclasses, :func:`rosbags_factory`), so a bag written offline holds
-exactly what the node publishes. Only detections with a pose appear in poses, markers and TF.
+exactly what the node publishes. Only detections with a pose appear in poses, markers and TF; the
+typed detections (``imarker_msgs/msg/MarkerDetectionArray``, :func:`detection_array`) carry every
+marker, posed or not. :data:`IMARKER_MSGS` holds those types' definitions for rosbags.
 
 Example
 -------
@@ -13,12 +15,14 @@ Example
 from __future__ import annotations
 
 import importlib
-from typing import Any, Callable, Sequence
+import sys
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from ..config import MarkerParams
-from ..types import Detection, ImarkerError, Pose
+from ..types import Detection, FrameResult, ImarkerError, Pose
 from .convert import compress_image, image_fields, rvec_to_quaternion, seconds_to_stamp
 
 __all__ = [
@@ -34,7 +38,23 @@ __all__ = [
     "transforms",
     "image_msg",
     "compressed_image_msg",
+    "marker_detection",
+    "detection_array",
+    "apriltag_detection_array",
+    "IMARKER_MSGS",
+    "MSG_DIR",
+    "register_imarker_msgs",
 ]
+
+#: the interface package's message files: a source checkout's ``ros/imarker_msgs/msg``, else the
+#: installed package's ``share/imarker_msgs/msg`` (scripts/build_imarker_msgs.sh)
+MSG_DIR = next((d for d in (Path(__file__).resolve().parents[3] / "ros" / "imarker_msgs" / "msg",
+                            Path(sys.prefix) / "share" / "imarker_msgs" / "msg") if d.is_dir()),
+               Path(__file__).resolve().parents[3] / "ros" / "imarker_msgs" / "msg")
+
+#: imarker_msgs message type -> its .msg file (for a rosbags typestore), dependencies first
+IMARKER_MSGS = {f"imarker_msgs/msg/{name}": MSG_DIR / f"{name}.msg"
+                for name in ("MarkerPose", "MarkerDetection", "MarkerDetectionArray")}
 
 #: ``make("geometry_msgs/msg/Pose", position=..., orientation=...)`` -> a message
 Make = Callable[..., Any]
@@ -60,7 +80,9 @@ def rclpy_factory() -> Make:
 
 def rosbags_factory(typestore: Any) -> Make:
     """A factory over a rosbags typestore; fields not given get their zero value (as in rclpy)."""
-    from rosbags.typesys.store import Nodetype  # rosbags is required by whoever passes a typestore
+    from rosbags.typesys.store import (
+        Nodetype,  # rosbags is required by whoever passes a typestore
+    )
 
     numeric = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
                "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32,
@@ -88,6 +110,10 @@ def rosbags_factory(typestore: Any) -> Make:
                 v = fields.pop(name)
                 if isinstance(v, (bytes, bytearray)):
                     v = np.frombuffer(v, dtype=np.uint8)
+                elif isinstance(v, (list, tuple)) and desc[0] in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+                    inner = desc[1][0]
+                    if inner[0] == Nodetype.BASE and inner[1][0] in numeric:  # rosbags wants numpy for numbers
+                        v = np.asarray(v, dtype=numeric[inner[1][0]])
                 values[name] = v
             else:
                 values[name] = zero(desc)
@@ -96,6 +122,26 @@ def rosbags_factory(typestore: Any) -> Make:
         return typestore.types[typename](**values)
 
     return make
+
+
+def register_imarker_msgs(typestore: Any) -> None:
+    """Add the imarker_msgs message types (from their .msg files) to a rosbags typestore.
+
+    Raises
+    ------
+    ImarkerError
+        When the message files are not found (neither a source checkout nor an installed package).
+    """
+    from rosbags.typesys import (
+        get_types_from_msg,  # rosbags is required by whoever passes a typestore
+    )
+
+    types: dict[str, Any] = {}
+    for name, path in IMARKER_MSGS.items():
+        if not path.is_file():
+            raise ImarkerError(f"imarker_msgs definition {path} not found; build imarker_msgs (docs/ros.md)")
+        types.update(get_types_from_msg(path.read_text(encoding="utf-8"), name))
+    typestore.register(types)
 
 
 def child_frame(marker_id: int, marker: MarkerParams) -> str:
@@ -177,3 +223,74 @@ def image_msg(make: Make, hdr: Any, image: np.ndarray) -> Any:
 def compressed_image_msg(make: Make, hdr: Any, image: np.ndarray, fmt: str = "jpeg") -> Any:
     form, data = compress_image(image, fmt)
     return make("sensor_msgs/msg/CompressedImage", header=hdr, format=form, data=data)
+
+
+def _point(make: Make, x: float, y: float) -> Any:
+    return make("geometry_msgs/msg/Point", x=float(x), y=float(y), z=0.0)
+
+
+def marker_detection(make: Make, detection: Detection, marker: MarkerParams, with_pose: bool = True) -> Any:
+    """``imarker_msgs/MarkerDetection`` of one marker; ``pose`` is empty without a pose (or ``with_pose=False``)."""
+    corners = np.asarray(detection.corners, dtype=np.float64).reshape(4, 2)
+    poses = []
+    if with_pose and detection.pose is not None:
+        poses = [make("imarker_msgs/msg/MarkerPose", pose=pose_msg(make, detection.pose),
+                      reprojection_error_px=float(detection.pose.reprojection_error_px),
+                      ambiguity=float(detection.pose.ambiguity))]
+    cx, cy = corners.mean(axis=0)
+    return make(
+        "imarker_msgs/msg/MarkerDetection", id=int(detection.id), dictionary=str(detection.dictionary),
+        corners=[_point(make, x, y) for x, y in corners], centre=_point(make, cx, cy),
+        mirrored=bool(detection.mirrored), inverted=bool(detection.inverted),
+        size=float(marker.size_of(detection.id)), pose=poses,
+    )
+
+
+def detection_array(make: Make, hdr: Any, result: FrameResult, marker: MarkerParams, mode: str, calibrated: bool) -> Any:
+    """``imarker_msgs/MarkerDetectionArray`` of one processed frame (every detection, posed or not)."""
+    return make(
+        "imarker_msgs/msg/MarkerDetectionArray", header=hdr, mode=str(mode), calibrated=bool(calibrated),
+        skipped=str(result.skipped or ""),
+        detections=[marker_detection(make, d, marker, calibrated) for d in result.detections],
+    )
+
+
+def _homography(corners: np.ndarray) -> list[float]:
+    """Homography from the unit square [-1, 1]^2 (AprilTag's convention) to the corners, row-major."""
+    import cv2
+
+    src = np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]], dtype=np.float64)
+    h = cv2.getPerspectiveTransform(src.astype(np.float32), np.asarray(corners, np.float32).reshape(4, 2))
+    return [float(v) for v in h.reshape(9)]
+
+
+def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detection],
+                             fields: Mapping[str, str] | None = None) -> Any:
+    """apriltag_ros' ``apriltag_msgs/AprilTagDetectionArray``, so its consumers work unchanged.
+
+    ``fields`` is ``AprilTagDetection``'s field -> type map (rclpy's ``get_fields_and_field_types()``);
+    apriltag_msgs releases differ (``centre``/``corners`` as ``apriltag_msgs/Point`` or as
+    ``double[2]``/``double[8]``; ``goodness`` only in some), so only the fields it has are filled.
+    ``family`` is the dictionary name; ``hamming``, ``goodness`` and ``decision_margin`` are 0 (the
+    OpenCV decoder does not report them).
+    """
+    fields = dict(fields or {"family": "string", "id": "int32", "hamming": "int32", "goodness": "float",
+                             "decision_margin": "float", "centre": "apriltag_msgs/Point",
+                             "corners": "apriltag_msgs/Point[4]", "homography": "double[9]"})
+
+    def points(xy: np.ndarray, kind: str) -> Any:
+        if kind.startswith("double") or kind.startswith("float"):  # flat x1, y1, x2, y2, ...
+            return [float(v) for v in np.asarray(xy, np.float64).reshape(-1)]
+        pkg, _, name = kind.split("[")[0].rpartition("/")
+        cls = f"{pkg}/msg/{name}"
+        pts = [make(cls, x=float(x), y=float(y)) for x, y in np.asarray(xy, np.float64).reshape(-1, 2)]
+        return pts if "[" in kind else pts[0]
+
+    items = []
+    for d in detections:
+        corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2)
+        values = {"family": str(d.dictionary), "id": int(d.id), "hamming": 0, "goodness": 0.0, "decision_margin": 0.0,
+                  "centre": points(corners.mean(axis=0), fields.get("centre", "double[2]")),
+                  "corners": points(corners, fields.get("corners", "double[8]")), "homography": _homography(corners)}
+        items.append(make("apriltag_msgs/msg/AprilTagDetection", **{k: v for k, v in values.items() if k in fields}))
+    return make("apriltag_msgs/msg/AprilTagDetectionArray", header=hdr, detections=items)
