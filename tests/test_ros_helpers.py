@@ -410,3 +410,21 @@ def test_apriltag_array_fits_either_apriltag_msgs_release(release):
     p = h @ np.array([1.0, -1.0, 1.0])
     assert p[:2] / p[2] == pytest.approx([30.0, 40.0])
     assert len(ts.serialize_cdr(msg, "apriltag_msgs/msg/AprilTagDetectionArray")) > 0
+
+
+def test_bundle_pose_and_tf_messages_use_the_tracked_pose_and_the_bundle_frame():
+    from imarker.bundle import BundlePose
+
+    ts = get_typestore(Stores.ROS2_KILTED)
+    make = m.rosbags_factory(ts)
+    hdr = m.header(make, 1.0, "cam")
+    raw = _detection(z=0.5).pose
+    tracked = _detection(z=0.6).pose
+    b = BundlePose("door 1", "door_frame", raw, (7, 8), tracked=tracked)
+    msg = m.bundle_pose_stamped(make, hdr, b)
+    assert msg.header.frame_id == "cam" and msg.pose.position.z == pytest.approx(0.6)
+    assert m.bundle_pose_stamped(make, hdr, BundlePose("d", "d", raw, (7,))).pose.position.z == pytest.approx(0.5)
+    (tf,) = m.bundle_transforms(make, hdr, [b])
+    assert tf.child_frame_id == "door_frame" and tf.transform.translation.z == pytest.approx(0.6)
+    assert len(ts.serialize_cdr(tf, "geometry_msgs/msg/TransformStamped")) > 0
+    assert m.bundle_topic("door 1") == "~/bundle_door_1/pose" and m.bundle_transforms(make, hdr, []) == []

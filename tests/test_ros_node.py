@@ -542,3 +542,21 @@ def test_bad_ros_arguments_and_out_of_range_override_give_one_error_line(capfd, 
     assert main(["ros", "--ros-args", "-p", "marker.size:=-1"]) == 2
     err = capfd.readouterr().err.strip().splitlines()
     assert err == ["error: parameter marker.size must be a double in [0.0, inf], got -1.0"], err
+
+
+def test_node_publishes_one_pose_per_bundle_of_the_map(ros, tmp_path):
+    """map.file with a one-member bundle: ~/bundle_<name>/pose carries the member's true pose."""
+    import yaml
+
+    img, truth = S.masking_scene(distance=0.45, angle=25, roll=-15, seed=1)
+    layout = tmp_path / "map.yaml"
+    layout.write_text(yaml.safe_dump({"bundles": [{"name": "pad", "frame": "pad_frame",
+                                                   "layout": [{"id": int(truth.id), "size": float(truth.size)}]}]}))
+    ros.start(cfg_for("masking", **{"map.file": str(layout), "marker.size": float(truth.size)}))
+    send_single(ros, [img])  # the first bundle seen creates its publisher
+    got = ros.listen("/imarker/bundle_pad/pose", PoseStamped)
+    assert ros.spin_until(lambda: ros._subs[-1].get_publisher_count() > 0, 10.0), "no ~/bundle_pad/pose publisher"
+    ros.publisher("image_raw", Image).publish(image_msg(img, 101.0))
+    assert ros.spin_until(lambda: len(got) >= 1, 10.0)
+    assert got[0].header.frame_id == "cam_optical"
+    assert_pose_matches(got[0].pose, truth)

@@ -19,7 +19,8 @@ subscribed                     type                                when
 =============================  ==================================  ===================================
 
 Published: ``~/detections`` (imarker_msgs/MarkerDetectionArray, every frame, with or without
-calibration), ``~/poses`` (PoseArray), ``~/markers`` (MarkerArray), ``~/marker_<id>/pose``
+calibration), ``~/poses`` (PoseArray), ``~/markers`` (MarkerArray), ``~/bundle_<name>/pose`` (one
+PoseStamped per bundle of ``map.file``, image frame, tracked pose with tracking on), ``~/marker_<id>/pose``
 (PoseStamped, for ``marker.ids``), ``~/detections/apriltag`` (apriltag_msgs, when installed),
 ``~/debug/raw|revealed|detector_input|detections`` (Image, only computed while subscribed), ``/diagnostics``
 and ``/tf`` (when ``tf2_ros`` imports). Service ``~/detect`` (imarker_msgs/DetectMarkers): one
@@ -323,6 +324,7 @@ class ImarkerNode(Node):
         self._pub_debug = {name: self.create_publisher(Image, f"~/debug/{name}", 2) for name in DEBUG_TOPICS}
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._pub_id: dict[int, Any] = {}
+        self._pub_bundle: dict[str, Any] = {}  #: ~/bundle_<name>/pose, made when the bundle is first seen
         try:
             from apriltag_msgs.msg import AprilTagDetectionArray
         except ImportError:
@@ -332,6 +334,14 @@ class ImarkerNode(Node):
 
             self._apriltag_fields = AprilTagDetection.get_fields_and_field_types()
             self._pub_apriltag = self.create_publisher(AprilTagDetectionArray, "~/detections/apriltag", 10)
+
+    def _bundle_publisher(self, name: str):
+        pub = self._pub_bundle.get(name)
+        if pub is None:
+            from geometry_msgs.msg import PoseStamped
+
+            pub = self._pub_bundle[name] = self.create_publisher(PoseStamped, m.bundle_topic(name), 10)
+        return pub
 
     def _id_publisher(self, marker_id: int):
         pub = self._pub_id.get(marker_id)
@@ -505,9 +515,11 @@ class ImarkerNode(Node):
         self._process_ms.append((time.perf_counter() - t0) * 1000.0)
 
     def _publish_poses(self, hdr: Any, result: FrameResult, marker: Any, topic: str) -> None:
-        """~/poses, ~/markers, ~/marker_<id>/pose and /tf, in output_frame when it is set."""
+        """~/poses, ~/markers, ~/marker_<id>/pose and /tf, in output_frame when it is set; bundle
+        poses and their TF frames in the image frame."""
         make = self._make
         detections = result.detections
+        image_hdr = hdr
         out_frame = self._opts.output_frame
         if out_frame and out_frame != hdr.frame_id and any(d.pose is not None for d in detections):
             try:
@@ -523,9 +535,11 @@ class ImarkerNode(Node):
         for d in detections:
             if d.id in wanted and d.pose is not None:
                 self._id_publisher(d.id).publish(m.pose_stamped(make, hdr, d))
+        for b in result.bundles:  # bundles: in the image frame (TF resolves output_frame)
+            self._bundle_publisher(b.name).publish(m.bundle_pose_stamped(make, image_hdr, b))
         if self._opts.publish_tf:
             if self._tf is not None:
-                tfs = m.transforms(make, hdr, detections, marker)
+                tfs = m.transforms(make, hdr, detections, marker) + m.bundle_transforms(make, image_hdr, result.bundles)
                 if tfs:
                     self._tf.sendTransform(tfs)
             else:

@@ -36,6 +36,9 @@ __all__ = [
     "pose_stamped",
     "marker_array",
     "transforms",
+    "bundle_topic",
+    "bundle_pose_stamped",
+    "bundle_transforms",
     "image_msg",
     "compressed_image_msg",
     "marker_detection",
@@ -207,6 +210,41 @@ def transforms(make: Make, hdr: Any, detections: Sequence[Detection], marker: Ma
         qx, qy, qz, qw = rvec_to_quaternion(d.pose.rvec)
         out.append(make(
             "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=child_frame(d.id, marker),
+            transform=make(
+                "geometry_msgs/msg/Transform",
+                translation=make("geometry_msgs/msg/Vector3", x=float(t[0]), y=float(t[1]), z=float(t[2])),
+                rotation=make("geometry_msgs/msg/Quaternion", x=qx, y=qy, z=qz, w=qw),
+            ),
+        ))
+    return out
+
+
+def bundle_topic(name: str) -> str:
+    """``~/bundle_<name>/pose`` with the name made a valid ROS name (other characters -> ``_``)."""
+    import re
+
+    return f"~/bundle_{re.sub(r'[^A-Za-z0-9_]', '_', str(name))}/pose"
+
+
+def _bundle_pose(bundle: Any) -> Pose:
+    return bundle.tracked if getattr(bundle, "tracked", None) is not None else bundle.pose
+
+
+def bundle_pose_stamped(make: Make, hdr: Any, bundle: Any) -> Any:
+    """``geometry_msgs/PoseStamped`` of a :class:`imarker.bundle.BundlePose` (the tracked pose
+    when tracking is on) in the image frame ``hdr`` names."""
+    return make("geometry_msgs/msg/PoseStamped", header=hdr, pose=pose_msg(make, _bundle_pose(bundle)))
+
+
+def bundle_transforms(make: Make, hdr: Any, bundles: Sequence[Any]) -> list[Any]:
+    """``geometry_msgs/TransformStamped`` per bundle: parent = image frame, child = the bundle's frame."""
+    out = []
+    for b in bundles:
+        pose = _bundle_pose(b)
+        t = np.asarray(pose.tvec, dtype=np.float64).reshape(3)
+        qx, qy, qz, qw = rvec_to_quaternion(pose.rvec)
+        out.append(make(
+            "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=str(b.frame),
             transform=make(
                 "geometry_msgs/msg/Transform",
                 translation=make("geometry_msgs/msg/Vector3", x=float(t[0]), y=float(t[1]), z=float(t[2])),
