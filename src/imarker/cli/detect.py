@@ -9,10 +9,11 @@ import sys
 from pathlib import Path
 
 import cv2
+from tqdm import tqdm
 
 from ..drawing import DEBUG_VIEWS, debug_views
 from ..pipeline import Pipeline
-from ..types import ImarkerError
+from ..types import FrameResult, ImarkerError
 from .common import add_pipeline_options, config_from_args, default_sim_uri, open_sources
 
 log = logging.getLogger("imarker")
@@ -38,22 +39,47 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-class _Progress:
-    """A one-line progress bar on stderr, only when stderr is a terminal."""
+#: stages of the summary line, in pipeline order (StageTimings fields)
+_STAGES = ("acquisition", "preprocessing", "processing", "postprocessing", "recognition")
 
-    def __init__(self, total: int | None) -> None:
-        self.total = total
-        self.on = bool(total and total > 5 and sys.stderr.isatty())
 
-    def update(self, n: int) -> None:
-        if self.on:
-            done = int(30 * n / self.total)
-            sys.stderr.write(f"\r[{'#' * done}{' ' * (30 - done)}] {n}/{self.total}")
-            sys.stderr.flush()
+def _progress(total: int | None) -> tqdm:
+    """A tqdm bar on stderr (count, rate, elapsed and, with a known total, ETA) when stderr is a
+    terminal, whatever stdout is (``--json > out.jsonl`` still shows it); a one- to five-frame
+    run gets none."""
+    on = sys.stderr.isatty() and (total is None or total > 5)
+    return tqdm(total=total, file=sys.stderr, unit="frame", disable=not on, dynamic_ncols=True, leave=True)
 
-    def close(self) -> None:
-        if self.on:
-            sys.stderr.write("\n")
+
+class RunSummary:
+    """Totals over a run for the one-line summary: frames, skipped, markers, ms/frame per stage."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.skipped = 0
+        self.with_markers = 0
+        self.markers = 0
+        self.ids: set[int] = set()
+        self.ms = dict.fromkeys(_STAGES, 0.0)
+
+    def add(self, result: FrameResult) -> None:
+        self.frames += 1
+        self.skipped += bool(result.skipped)
+        self.with_markers += bool(result.detections)
+        self.markers += len(result.detections)
+        self.ids.update(d.id for d in result.detections)
+        for stage in _STAGES:
+            self.ms[stage] += getattr(result.timings, stage)
+
+    def line(self) -> str:
+        """``summary: 200 frames (3 skipped), 412 markers in 187 frames (ids 10, 11); ms/frame: ...``."""
+        n = max(self.frames, 1)
+        skipped = f" ({self.skipped} skipped)" if self.skipped else ""
+        ids = f" (ids {', '.join(str(i) for i in sorted(self.ids))})" if self.ids else ""
+        stages = ", ".join(f"{s} {self.ms[s] / n:.1f}" for s in _STAGES)
+        pipeline = sum(self.ms[s] for s in _STAGES[1:]) / n
+        return (f"summary: {self.frames} frames{skipped}, {self.markers} markers in {self.with_markers} frames{ids}; "
+                f"ms/frame: {stages}, pipeline {pipeline:.1f}")
 
 
 def _summary(result, intrinsics_known: bool) -> str:
@@ -96,21 +122,21 @@ def run(args: argparse.Namespace) -> int:
         total = source.length
         if args.max_frames is not None and total is not None:
             total = min(total, args.max_frames)
-        progress = _Progress(None if args.json else total)
-        n = 0
+        progress = _progress(total)
+        summary = RunSummary()
         try:
             for frame in source:
-                if args.max_frames is not None and n >= args.max_frames:
+                if args.max_frames is not None and summary.frames >= args.max_frames:
                     break
                 pipe.adopt_intrinsics(source)
                 result = pipe.process(frame)
-                n += 1
+                summary.add(result)
                 if args.json:
                     sys.stdout.write(json.dumps(result.to_dict()) + "\n")
                     sys.stdout.flush()
-                elif not progress.on:
+                elif progress.disable:
                     print(_summary(result, pipe.intrinsics is not None))
-                progress.update(n)
+                progress.update(1)
                 if save_dir is not None:
                     _save(save_dir, frame, result, pipe)
                 if writer is not None:
@@ -119,8 +145,10 @@ def run(args: argparse.Namespace) -> int:
             progress.close()
             if writer is not None:
                 writer.close()
-    if n == 0:
+    if summary.frames == 0:
         print("note: the source produced no frames", file=sys.stderr)
+    elif summary.frames > 1:
+        print(summary.line(), file=sys.stderr)
     return 0
 
 

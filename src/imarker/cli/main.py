@@ -33,7 +33,23 @@ def build_parser() -> argparse.ArgumentParser:
         if importlib.util.find_spec(modname) is None:
             continue
         importlib.import_module(modname).register(sub)
+    for p in _subparsers(parser):
+        # -v also after the sub-command (SUPPRESS: an absent flag keeps the top-level value), and
+        # each sub-command remembers its parser so an unknown option is reported with its usage
+        p.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="log progress and diagnostics to stderr")
+        p.set_defaults(_parser=p)
     return parser
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """Every sub-command parser below ``parser``, nested ones included (``calibrate camera``)."""
+    out: list[argparse.ArgumentParser] = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for p in dict.fromkeys(action.choices.values()):  # aliases map to the same parser
+                out.append(p)
+                out.extend(_subparsers(p))
+    return out
 
 
 class _StderrHandler(logging.StreamHandler):
@@ -59,7 +75,9 @@ def _setup_logging(verbose: bool) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # reported by the sub-command's parser: its usage, not the top-level one
+        getattr(args, "_parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
     _setup_logging(args.verbose)
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
