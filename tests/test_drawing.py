@@ -7,7 +7,7 @@ import pytest
 
 import scenes
 from imarker.types import ImarkerError
-from imarker.drawing import draw_detections, to_bgr
+from imarker.drawing import draw_detections, label_layout, to_bgr
 from imarker.pose import estimate_pose
 from imarker.types import Detection
 
@@ -60,3 +60,54 @@ def test_draw_detections_with_no_detections_is_a_plain_copy():
 def test_draw_detections_rejects_a_non_image():
     with pytest.raises(ImarkerError, match="image must be"):
         draw_detections("frame.png", [])  # type: ignore[arg-type]
+
+
+def _row_of_markers(n=4, side=54.0, gap=20.0, y=150.0, with_pose=True):
+    dets = []
+    for i in range(n):
+        x = 60.0 + i * (side + gap)
+        c = np.float32([[x, y], [x + side, y], [x + side, y + side], [x, y + side]])
+        pose = estimate_pose(c, 0.07, scenes.K) if with_pose else None
+        dets.append(Detection(10 + i, c, "DICT_ARUCO_ORIGINAL", pose=pose))
+    return dets
+
+
+def test_labels_of_close_markers_do_not_overlap_and_stay_in_the_image():
+    dets = _row_of_markers()
+    layout = label_layout(dets, (480, 640))
+    boxes = [lab["box"] for lab in layout]
+    for i, a in enumerate(boxes):
+        assert 0 <= a[0] < a[2] <= 640 and 0 <= a[1] < a[3] <= 480
+        for b in boxes[i + 1:]:
+            assert not (a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]), (a, b)
+    assert [lab["lines"][0] for lab in layout] == ["id 10", "id 11", "id 12", "id 13"]
+    assert all(lab["lines"][1].endswith(" m") for lab in layout)  # distance on its own line
+
+
+def test_label_text_is_four_percent_of_the_short_side_and_readable_at_half_size():
+    for shape in ((480, 640), (1080, 1920)):
+        (lab,) = label_layout(_row_of_markers(1), shape)
+        rows = lab["origins"][1][1] - lab["origins"][0][1]  # one text line plus the gap
+        assert rows >= 0.04 * min(shape)
+        assert 0.04 * min(shape) / 2 >= 9  # shown at half size: at least 9 px text
+
+
+def test_draw_detections_draws_the_labels_white_on_black():
+    img = np.full((480, 640, 3), 128, np.uint8)
+    out = draw_detections(img, _row_of_markers(2))
+    for lab in label_layout(_row_of_markers(2), img.shape):
+        x0, y0, x1, y1 = lab["box"]
+        patch = out[y0:y1, x0:x1]
+        assert (patch.max(axis=2) < 30).mean() > 0.5 and (patch.min(axis=2) > 220).sum() > 20
+
+
+def test_labels_avoid_covering_the_other_markers_of_a_grid():
+    top, bottom = _row_of_markers(2, y=120.0), _row_of_markers(2, y=200.0)
+    dets = top + [Detection(20 + i, d.corners, d.dictionary, pose=d.pose) for i, d in enumerate(bottom)]
+    layout = label_layout(dets, (480, 640))
+    quads = [(d.corners[:, 0].min(), d.corners[:, 1].min(), d.corners[:, 0].max(), d.corners[:, 1].max()) for d in dets]
+    for i, lab in enumerate(layout):
+        a = lab["box"]
+        for j, q in enumerate(quads):
+            if j != i:
+                assert not (a[0] < q[2] and q[0] < a[2] and a[1] < q[3] and q[1] < a[3]), (i, j, a, q)

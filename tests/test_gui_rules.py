@@ -1,13 +1,17 @@
-"""The GUI's request rules (imarker.gui.rules), on plain data without aiohttp."""
+"""The GUI's request rules (imarker.gui.rules) and the eyedropper hint, on plain data without aiohttp."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from imarker.config import PipelineConfig, flatten_config
 from imarker.gui.controls import path_keys
+from imarker.gui.eyedropper import marker_cells_hint
 from imarker.gui.rules import (
+    FileExists,
     check_changes,
+    check_overwrite,
     check_eyedropper_mode,
     client_views,
     eyedropper_request,
@@ -68,3 +72,24 @@ def test_client_views_keeps_known_views_and_sane_widths():
     assert client_views({"type": "views", "views": ["revealed"], "width": 3}, known) == ({"revealed"}, None)
     assert client_views({"type": "ack"}, known) is None
     assert client_views({"type": "views", "views": "raw"}, known) is None
+
+
+def test_check_overwrite_refuses_an_existing_file_unless_confirmed(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    check_overwrite(path, {})  # new file: fine
+    path.write_text("x")
+    with pytest.raises(FileExists, match="cfg.yaml already exists"):
+        check_overwrite(path, {})
+    with pytest.raises(FileExists):
+        check_overwrite(path, {"overwrite": "yes"})  # only the JSON boolean confirms
+    check_overwrite(path, {"overwrite": True})
+
+
+def test_marker_cells_hint_names_the_marker_under_the_region():
+    quad = np.float32([[100, 100], [160, 100], [160, 160], [100, 160]])
+    assert "marker 7's cells" in marker_cells_hint((480, 640, 3), [110, 110, 150, 150], {7: quad})
+    assert "marker 7" in marker_cells_hint((480, 640, 3), [130, 130], {7: quad})
+    assert marker_cells_hint((480, 640, 3), [170, 100, 200, 160], {7: quad}) == ""  # the board beside it
+    assert marker_cells_hint((480, 640, 3), [130, 130], {}) == ""
+    with pytest.raises(ImarkerError, match="outside"):
+        marker_cells_hint((480, 640, 3), [9999, 9999], {7: quad})

@@ -7,7 +7,13 @@ import numpy as np
 
 from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError
 
-__all__ = ["DEBUG_VIEWS", "debug_views", "draw_detections", "to_bgr"]
+__all__ = ["DEBUG_VIEWS", "debug_views", "draw_detections", "label_layout", "to_bgr"]
+
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+#: label text height as a fraction of the image's short side (0.04: 19 px at 480, readable when a
+#: 640x480 view is shown at half size), and its floor in px
+_LABEL_HEIGHT = 0.04
+_LABEL_MIN_PX = 12
 
 #: the debug views of a processed frame, in display order: the input, the reveal output, the
 #: detector input (see :class:`~imarker.types.FrameResult`) and the annotated input
@@ -45,16 +51,76 @@ def draw_detections(
         pts = np.round(c).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(out, [pts], True, (0, 255, 0), 2 * scale, cv2.LINE_AA)
         cv2.circle(out, tuple(int(v) for v in np.round(c[0])), 3 * scale, (0, 0, 255), -1, cv2.LINE_AA)
-        label = f"id {d.id}" + (" (mirrored)" if d.mirrored else "")
-        if d.pose is not None:
-            label += f" {d.pose.distance:.2f} m"
-        org = (int(c[:, 0].min()), int(c[:, 1].min()) - 6 * scale)
-        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale, (0, 0, 0), 3 * scale, cv2.LINE_AA)
-        cv2.putText(out, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale, (255, 255, 255), scale, cv2.LINE_AA)
         if d.pose is not None and intrinsics is not None:
             size = (sizes or {}).get(d.id, default_size)
             length = axis_length if axis_length is not None else 0.5 * size
             cv2.drawFrameAxes(out, intrinsics.matrix, intrinsics.distortion, d.pose.rvec, d.pose.tvec, length, 2 * scale)
+    for label in label_layout(detections, out.shape):  # on top of every outline and axis
+        x0, y0, x1, y1 = label["box"]
+        cv2.rectangle(out, (x0, y0), (x1 - 1, y1 - 1), (0, 0, 0), -1)
+        for text, org in zip(label["lines"], label["origins"]):
+            cv2.putText(out, text, org, _FONT, label["font_scale"], (255, 255, 255), label["thickness"], cv2.LINE_AA)
+    return out
+
+
+def _bbox(corners) -> tuple[int, int, int, int]:
+    c = np.asarray(corners, dtype=np.float64)
+    return int(c[:, 0].min()), int(c[:, 1].min()), int(np.ceil(c[:, 0].max())) + 1, int(np.ceil(c[:, 1].max())) + 1
+
+
+def _overlaps(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def label_layout(detections: list[Detection], shape: tuple[int, ...]) -> list[dict]:
+    """Where :func:`draw_detections` writes each marker's label, without two labels overlapping.
+
+    A label is ``id N`` (``(m)`` when mirrored) over the distance ``0.61 m`` when posed, white on
+    a black box whose text is :data:`_LABEL_HEIGHT` of the image's short side high (at least
+    12 px). It sits centred above its marker, else below it, else is moved down until it is clear
+    of the labels already placed and of the other markers (of the labels only, when no position
+    is clear of both); boxes stay inside the image.
+
+    Returns one dict per detection: ``lines``, ``box`` ``(x0, y0, x1, y1)`` (exclusive ends),
+    ``origins`` (text baselines), ``font_scale``, ``thickness``.
+    """
+    h, w = shape[:2]
+    text_h = max(_LABEL_MIN_PX, round(_LABEL_HEIGHT * min(h, w)))
+    font_scale = text_h / cv2.getTextSize("0", _FONT, 1.0, 1)[0][1]
+    thickness = max(1, round(text_h / 12))
+    pad, gap = max(2, text_h // 4), max(2, text_h // 3)
+    placed: list[tuple[int, int, int, int]] = []
+    quads = [_bbox(d.corners) for d in detections]
+    out: list[dict] = []
+    for i, d in enumerate(detections):
+        lines = [f"id {d.id}" + (" (m)" if d.mirrored else "")]
+        if d.pose is not None:
+            lines.append(f"{d.pose.distance:.2f} m")
+        widths = [cv2.getTextSize(t, _FONT, font_scale, thickness)[0][0] for t in lines]
+        bw = max(widths) + 2 * pad
+        bh = len(lines) * text_h + (len(lines) - 1) * gap + 2 * pad
+        c = np.asarray(d.corners, dtype=np.float64)
+        cx = float(c[:, 0].mean())
+        x0 = int(round(min(max(cx - bw / 2, 0), max(w - bw, 0))))
+        tops = [int(c[:, 1].min()) - bh - 3, int(c[:, 1].max()) + 3]
+        tops += [tops[-1] + k * (bh + 2) for k in range(1, 40)]
+        box = None
+        others = [q for j, q in enumerate(quads) if j != i]
+        for obstacles in (placed + others, placed):  # clear of other markers too, if possible
+            for top in tops:
+                top = min(max(top, 0), max(h - bh, 0))
+                cand = (x0, top, x0 + bw, top + bh)
+                if not any(_overlaps(cand, o) for o in obstacles):
+                    box = cand
+                    break
+            if box is not None:
+                break
+        if box is None:  # crowded beyond 40 positions: the first, even if it overlaps
+            top = min(max(tops[0], 0), max(h - bh, 0))
+            box = (x0, top, x0 + bw, top + bh)
+        placed.append(box)
+        origins = [(box[0] + pad, box[1] + pad + text_h + i * (text_h + gap)) for i in range(len(lines))]
+        out.append({"lines": lines, "box": box, "origins": origins, "font_scale": font_scale, "thickness": thickness})
     return out
 
 

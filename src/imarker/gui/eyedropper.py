@@ -9,7 +9,7 @@ import numpy as np
 
 from ..types import ImarkerError
 
-__all__ = ["hsv_range_from_pixels", "pixel_box"]
+__all__ = ["hsv_range_from_pixels", "pixel_box", "marker_cells_hint"]
 
 HSV = tuple[int, int, int]
 
@@ -112,3 +112,24 @@ def hsv_range_from_pixels(
     lo = int(np.floor(h_mid - h_half + mean - 90.0)) % 180
     hi = int(np.ceil(h_mid + h_half + mean - 90.0)) % 180
     return (lo, *lower_sv), (hi, *upper_sv)
+
+
+def marker_cells_hint(shape: tuple[int, ...], region: Sequence[float], markers: dict[int, np.ndarray], radius: int = 2) -> str:
+    """A hint when the eyedropper's ``region`` lies on a detected marker rather than the board.
+
+    In masking mode the polarizer-blocked CSR cells fall *out* of the target range, so the range
+    must come from the board or background around the marker. ``markers`` maps ids to ``(4, 2)``
+    corners (px) of the markers found in the sampled frame; the hint names the marker that holds
+    at least half of the sampled pixels, and is ``""`` when none does.
+    """
+    x0, y0, x1, y1 = pixel_box(shape, region, radius)
+    for marker_id, corners in markers.items():
+        mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        pts = np.round(np.asarray(corners, np.float64) - (x0, y0)).astype(np.int32).reshape(-1, 1, 2)
+        cv2.fillPoly(mask, [pts], 1)
+        if mask.mean() >= 0.5:
+            return (
+                f"the sampled region lies on marker {marker_id}'s cells; in masking mode sample the board or "
+                "background colour around the marker (the CSR cells fall out of the range)"
+            )
+    return ""

@@ -7,7 +7,8 @@ The server (:mod:`imarker.gui.server`) calls these before it touches the worker:
   never by an edit or an upload.
 - :func:`eyedropper_request`, :func:`check_eyedropper_mode` -- the eyedropper's input and the
   mode it works in.
-- :func:`file_name` -- the name an export or snapshot is written under.
+- :func:`file_name`, :func:`check_overwrite` -- the name an export or snapshot is written under,
+  and the rule that an existing export is replaced only on request.
 - :func:`client_views` -- a websocket client's ``views`` message.
 
 Every refusal is an :class:`~imarker.types.ImarkerError` whose message is shown to the user.
@@ -16,6 +17,7 @@ Every refusal is an :class:`~imarker.types.ImarkerError` whose message is shown 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from ..types import ImarkerError, Mode
@@ -28,6 +30,8 @@ __all__ = [
     "eyedropper_request",
     "check_eyedropper_mode",
     "file_name",
+    "check_overwrite",
+    "FileExists",
     "client_views",
 ]
 
@@ -96,6 +100,16 @@ def file_name(data: Mapping[str, Any], default_prefix: str, now: float | None = 
     """The checked file name of a request's ``name``, or ``PREFIX-YYYYmmdd-HHMMSS`` without one."""
     name = data.get("name") or time.strftime(f"{default_prefix}-%Y%m%d-%H%M%S", time.localtime(now))
     return safe_file_name(str(name))
+
+
+class FileExists(ImarkerError):
+    """An export would replace an existing file without ``"overwrite": true`` (HTTP 409)."""
+
+
+def check_overwrite(path: Path, data: Mapping[str, Any]) -> None:
+    """Refuse to replace ``path`` unless the request says ``"overwrite": true`` (the JSON boolean)."""
+    if path.exists() and data.get("overwrite") is not True:
+        raise FileExists(f"{path.name} already exists in {path.parent}; choose another name or confirm the overwrite")
 
 
 def client_views(data: Any, known: Iterable[str]) -> tuple[set[str], int | None] | None:

@@ -28,7 +28,7 @@ from ..types import ImarkerError, Mode
 from .controls import control_specs, mode_sections, path_keys
 from .files import output_path
 from .hub import Hub
-from .rules import check_changes, check_eyedropper_mode, eyedropper_request, file_name, keep_read_only
+from .rules import FileExists, check_changes, check_eyedropper_mode, check_overwrite, eyedropper_request, file_name, keep_read_only
 from .worker import VIEWS, LiveSession
 
 __all__ = ["API", "HUB", "GuiApi", "GuiServer", "allowed_hosts", "host_guard", "make_app"]
@@ -100,6 +100,8 @@ def _refusals(handler):
     async def wrapped(request: web.Request) -> web.Response:
         try:
             return await handler(request)
+        except FileExists as exc:  # the page asks before it overwrites
+            return web.json_response({"error": str(exc), "exists": True}, status=409)
         except ImarkerError as exc:
             return _json_error(400, str(exc))
 
@@ -204,8 +206,12 @@ class GuiApi:
         async with self.lock:
             check_eyedropper_mode(self.session.config.mode)
             lower, upper = await self.in_worker(self.session.eyedropper, region, seq)
+            hint = await self.in_worker(self.session.eyedropper_hint, region)
             cfg = with_overrides(self.session.config, {"reveal.masking.hsv_lower": lower, "reveal.masking.hsv_upper": upper})
-            return await self._apply(cfg)
+            await self.in_worker(self.session.apply_config, cfg)
+            # the new range may reveal the marker the region lies on (cells decode inverted)
+            hint = hint or await self.in_worker(self.session.eyedropper_hint, region)
+            return web.json_response({**self.state(), "hint": hint})
 
     async def pause(self, request: web.Request) -> web.Response:
         await self.in_worker(self.session.pause, bool((await _body_json(request)).get("paused", True)))
@@ -221,8 +227,9 @@ class GuiApi:
         return web.json_response({"files": files, "out_dir": str(self.out_dir)})
 
     async def export(self, request: web.Request) -> web.Response:
-        name = file_name(await _body_json(request), "imarker")
-        path = output_path(self.out_dir, name, ".yaml")
+        data = await _body_json(request)
+        path = output_path(self.out_dir, file_name(data, "imarker"), ".yaml")
+        check_overwrite(path, data)
         text = dump_config(self.session.config)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         path.write_text(text, encoding="utf-8")

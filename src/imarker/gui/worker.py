@@ -26,7 +26,7 @@ from ..drawing import DEBUG_VIEWS, debug_views
 from ..pipeline import Pipeline
 from ..sources import Source
 from ..types import Frame, FrameResult, ImarkerError, Mode
-from .eyedropper import hsv_range_from_pixels
+from .eyedropper import hsv_range_from_pixels, marker_cells_hint
 from .files import output_path
 
 __all__ = ["VIEWS", "Packet", "LiveSession", "render_views"]
@@ -39,7 +39,8 @@ VIEWS = DEBUG_VIEWS
 
 @dataclass
 class Packet:
-    """One published frame: JSON metadata and the JPEG bytes of the views being watched."""
+    """One published frame: JSON metadata and the encoded images of the views being watched
+    (JPEG; lossless PNG for 0/255 masks, so a mask stays a mask in the page)."""
 
     seq: int
     meta: dict[str, Any]
@@ -223,6 +224,13 @@ class LiveSession:
             image = self._images[-1][1]
         return hsv_range_from_pixels(image, region, **kw)
 
+    def eyedropper_hint(self, region) -> str:
+        """A hint when ``region`` lies on a marker the current frame's result found ("" otherwise)."""
+        if self._last is None:
+            return ""
+        frame, result = self._last
+        return marker_cells_hint(frame.image.shape, region, {d.id: d.corners for d in result.detections})
+
     def snapshot(self, out_dir: str | Path, name: str) -> list[str]:
         """Write every view (PNG) and the result JSON of the current frame; returns file names."""
         if self._last is None:
@@ -388,14 +396,19 @@ class LiveSession:
         self._images.append((self._seq, frame.image))
         t0 = time.perf_counter()
         jpegs = {}
+        binary = {"revealed": result.revealed_is_binary, "detector_input": result.detector_input_is_binary}
         for view, img in render_views(frame, result, self._pipe, sorted(self._views)).items():
+            mask = binary.get(view, False)
             if self._max_width is not None and img.shape[1] > self._max_width:
                 # encode at the size shown: a quarter of the pixels for a side-by-side grid
                 size = (self._max_width, max(1, round(img.shape[0] * self._max_width / img.shape[1])))
-                img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-            ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+                img = cv2.resize(img, size, interpolation=cv2.INTER_NEAREST if mask else cv2.INTER_AREA)
+            if mask:
+                ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            else:
+                ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             if not ok:
-                raise ImarkerError(f"JPEG encoding of the {view} view failed")
+                raise ImarkerError(f"image encoding of the {view} view failed")
             jpegs[view] = buf.tobytes()
         meta = self._base_meta()
         meta.update(_result_meta(result))
@@ -408,7 +421,7 @@ class LiveSession:
             t_acquired=frame.meta.get("gui_acquired", time.time()),
             t_published=time.time(),
             skipped=result.skipped,
-            binary_views={"revealed": result.revealed_is_binary, "detector_input": result.detector_input_is_binary},
+            binary_views=binary,
             info={k: v for k, v in result.info.items() if isinstance(v, (int, float, str, bool))},
         )
         self._emit(Packet(self._seq, meta, jpegs))

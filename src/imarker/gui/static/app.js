@@ -56,7 +56,7 @@ async function api(path, body, raw = false) {
   }
   const r = await fetch(path, opts);
   const data = await r.json();
-  if (!r.ok) throw new Error(data.error || r.statusText);
+  if (!r.ok) throw Object.assign(new Error(data.error || r.statusText), { status: r.status });
   return data;
 }
 
@@ -254,13 +254,20 @@ function syncControls() {
   $("#pause").textContent = state.paused ? "Resume" : "Pause";
 }
 
+// an inline refusal belongs to the value that was refused: once the configuration changes (any
+// accepted edit, a mode switch, the eyedropper, a loaded file) the control shows an accepted value
+function clearErrors() {
+  for (const c of Object.values(controls)) c.err.textContent = "";
+}
+
 async function setParams(changes, errNode) {
   if (errNode) errNode.textContent = "";
   try {
     state = await api("/api/set", { changes });
+    clearErrors();
     message(`set ${Object.keys(changes).join(", ")}`);
   } catch (e) {
-    if (errNode) errNode.textContent = e.message;
+    if (errNode) errNode.textContent = `${e.message} (kept the previous value)`;
     message(e.message, true);
   }
   syncControls();
@@ -366,8 +373,11 @@ function setupRawTools(box, img) {
 async function eyedropper(region, seq) {
   try {
     state = await api("/api/eyedropper", { region, seq });
+    clearErrors();
     const f = state.flat;
-    message(`eyedropper: HSV ${f["reveal.masking.hsv_lower"]} to ${f["reveal.masking.hsv_upper"]}`);
+    const range = `eyedropper: HSV ${f["reveal.masking.hsv_lower"]} to ${f["reveal.masking.hsv_upper"]}`;
+    if (state.hint) message(`${range}; hint: ${state.hint}`, true);
+    else message(range);
   } catch (e) { message(e.message, true); }
   syncControls();
 }
@@ -441,7 +451,9 @@ function connect() {
     const buf = new Uint8Array(ev.data);
     const n = buf[0];
     const view = new TextDecoder().decode(buf.subarray(1, 1 + n));
-    const blob = new Blob([buf.subarray(1 + n)], { type: "image/jpeg" });
+    const data = buf.subarray(1 + n);
+    const png = data[0] === 0x89 && data[1] === 0x50; // masks come as lossless PNG, the rest as JPEG
+    const blob = new Blob([data], { type: png ? "image/png" : "image/jpeg" });
     frame.decoded.push(createImageBitmap(blob).then((bitmap) => ({ view, bitmap })));
     if (frame.decoded.length === frame.meta.images.length) done(frame);
   };
@@ -462,7 +474,13 @@ function setupButtons() {
     const name = prompt("config name (saved as NAME.yaml in the output folder)", "imarker");
     if (name === null) return;
     try {
-      const r = await api("/api/export", { name });
+      let r;
+      try { r = await api("/api/export", { name }); }
+      catch (e) {
+        if (e.status !== 409) throw e;
+        if (!confirm(`${e.message}\n\nOverwrite it?`)) { message(`not exported: ${e.message}`, true); return; }
+        r = await api("/api/export", { name, overwrite: true });
+      }
       const a = el("a", { href: URL.createObjectURL(new Blob([r.yaml], { type: "text/yaml" })), download: r.file });
       a.click();
       message(`exported ${r.file} in ${r.out_dir}`);
@@ -471,7 +489,7 @@ function setupButtons() {
   $("#load").addEventListener("change", async (ev) => {
     const file = ev.target.files[0];
     if (!file) return;
-    try { state = await api("/api/config", await file.text(), true); message(`loaded ${file.name}`); syncControls(); }
+    try { state = await api("/api/config", await file.text(), true); clearErrors(); message(`loaded ${file.name}`); syncControls(); }
     catch (e) { message(e.message, true); }
     ev.target.value = "";
   });
