@@ -22,6 +22,9 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e '.[dev]'
 
+# The lint gate first (pyproject.toml [tool.ruff]: pyflakes, pycodestyle, complexity limits).
+.venv/bin/python -m ruff check .
+
 # ROS 2 traffic never leaves this machine; each ROS test picks its own ROS_DOMAIN_ID.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export MPLBACKEND=Agg

@@ -79,7 +79,9 @@ def test_save_intrinsics_unknown_format(tmp_path):
         save_intrinsics(CameraIntrinsics(K, D, 640, 480), tmp_path / "x", fmt="json")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("fx, k1, match", [(".nan", "0.11", "NaN"), ("612.5", ".nan", "NaN"), ("0.", "0.11", "focal lengths must be positive")])
+@pytest.mark.parametrize(
+    "fx, k1, match", [(".nan", "0.11", "NaN"), ("612.5", ".nan", "NaN"), ("0.", "0.11", "focal lengths must be positive")]
+)
 def test_opencv_calibration_with_nan_or_zero_focal_is_rejected(tmp_path, fx, k1, match):
     p = tmp_path / "bad.yaml"
     p.write_text(OPENCV_TEMPLATE.format(fx=fx, k1=k1))
@@ -87,7 +89,9 @@ def test_opencv_calibration_with_nan_or_zero_focal_is_rejected(tmp_path, fx, k1,
         load_intrinsics(p)
 
 
-@pytest.mark.parametrize("fx, k1, match", [(float("nan"), 0.11, "NaN"), (612.5, float("nan"), "NaN"), (0.0, 0.11, "focal lengths must be positive")])
+@pytest.mark.parametrize(
+    "fx, k1, match", [(float("nan"), 0.11, "NaN"), (612.5, float("nan"), "NaN"), (0.0, 0.11, "focal lengths must be positive")]
+)
 def test_ros_calibration_with_nan_or_zero_focal_is_rejected(tmp_path, fx, k1, match):
     p = tmp_path / "bad_info.yaml"
     p.write_text(_ros_yaml(fx, k1))

@@ -66,7 +66,8 @@ def test_without_a_terminal_there_is_no_bar_but_one_summary_line(capsys):
 def test_summary_line_counts_frames_markers_and_mean_stage_times():
     s = RunSummary()
     det = Detection(id=7, corners=np.zeros((4, 2)), dictionary="DICT_ARUCO_ORIGINAL")
-    s.add(FrameResult(0, "x", [det, Detection(id=3, corners=np.zeros((4, 2)), dictionary="DICT_ARUCO_ORIGINAL")], StageTimings(1, 2, 3, 4, 5)))
+    other = Detection(id=3, corners=np.zeros((4, 2)), dictionary="DICT_ARUCO_ORIGINAL")
+    s.add(FrameResult(0, "x", [det, other], StageTimings(1, 2, 3, 4, 5)))
     s.add(FrameResult(1, "x", [], StageTimings(3, 4, 5, 6, 7), skipped="first frame"))
     assert s.line() == ("summary: 2 frames (1 skipped), 2 markers in 1 frames (ids 3, 7); "
                         "ms/frame: acquisition 2.0, preprocessing 3.0, processing 4.0, postprocessing 5.0, "

@@ -62,7 +62,10 @@ def recording(tmp_path_factory):
     write_tum(d / "marker.txt", _tum(t_w_mb, times))
     write_tum(d / "camera.txt", _tum(t_w_cb, times))
     save_intrinsics(scenes.K, d / "camera.yaml")
-    fmt = lambda m: ",".join(f"{v:.12f}" for v in (*m[:3, 3], *matrix_to_quaternion(m[:3, :3])))
+
+    def fmt(m):
+        return ",".join(f"{v:.12f}" for v in (*m[:3, 3], *matrix_to_quaternion(m[:3, :3])))
+
     return d, fmt(t_cb_c), fmt(t_mb_m)
 
 
@@ -162,5 +165,6 @@ def test_cli_evaluate_recorded_writes_report(recording, tmp_path, capsys):
 
 def test_cli_evaluate_recorded_needs_intrinsics(recording, capsys):
     d, _, _ = recording
-    rc = main(["evaluate", "recorded", "--frames", str(d / "frames"), "--truth", str(d / "marker.txt"), "--marker-id", "7", "--mode", "printed"])
+    rc = main(["evaluate", "recorded", "--frames", str(d / "frames"), "--truth", str(d / "marker.txt"),
+               "--marker-id", "7", "--mode", "printed"])
     assert rc == 2 and "needs the camera intrinsics" in capsys.readouterr().err

@@ -100,7 +100,9 @@ def test_page_loads_and_frames_arrive(gui, page):
     srv = gui()
     page.goto(srv.url)
     wait_frames(page, 3)
-    sizes = page.evaluate("[...document.querySelectorAll('.view canvas')].map(c => [c.dataset.view, c.width, c.height, c.getBoundingClientRect().width])")
+    sizes = page.evaluate(
+        "[...document.querySelectorAll('.view canvas')].map(c => [c.dataset.view, c.width, c.height, c.getBoundingClientRect().width])"
+    )
     assert [s[0] for s in sizes] == ["raw", "revealed", "detector_input", "detections"]
     for _, w, h, shown in sizes:  # encoded at the displayed size (never above the frame's), 4:3 kept
         assert w <= 640 and abs(w - min(640, shown)) <= 3 and abs(h - w * 3 / 4) <= 1

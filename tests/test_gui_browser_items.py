@@ -5,13 +5,15 @@ overwrites, and the eyedropper's hint when the sampled region is a marker."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
+import test_gui_browser as base
 from imarker.config import PipelineConfig, with_overrides
 from imarker.drawing import label_layout
 from imarker.types import Detection, Pose
 
-from test_gui_browser import SIM, UV, _drag, browser, gui, last_meta, page, truth, wait_frames  # noqa: F401
+# the fixtures and helpers of the GUI's browser tests
+browser, gui, page, truth = base.browser, base.gui, base.page, base.truth
+SIM, UV, _drag, last_meta, wait_frames = base.SIM, base.UV, base._drag, base.last_meta, base.wait_frames
 
 
 def _pause(page):

@@ -53,7 +53,9 @@ def test_threshold_image_rejects_bad_parameters(kw, match):
 
 @pytest.mark.parametrize("bad", [np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8), np.float32), [[0, 1]]])
 def test_postprocess_functions_require_grey_uint8(bad):
-    for call in (lambda: threshold_image(bad, "otsu"), lambda: erode(bad, 3), lambda: gaussian_blur(bad, 3), lambda: morphology(bad, "open", 3)):
+    calls = (lambda: threshold_image(bad, "otsu"), lambda: erode(bad, 3), lambda: gaussian_blur(bad, 3),
+             lambda: morphology(bad, "open", 3))
+    for call in calls:
         with pytest.raises(ImarkerError, match=r"image must be a \(H, W\) uint8 array"):
             call()
 

@@ -23,7 +23,9 @@ def _bgr() -> np.ndarray:
     return img
 
 
-@pytest.mark.parametrize("channel, value", [("blue", 10), ("green", 20), ("red", 30), ("gray", round(0.114 * 10 + 0.587 * 20 + 0.299 * 30))])
+@pytest.mark.parametrize(
+    "channel, value", [("blue", 10), ("green", 20), ("red", 30), ("gray", round(0.114 * 10 + 0.587 * 20 + 0.299 * 30))]
+)
 def test_select_channel_picks_the_bgr_channel(channel, value):
     out = select_channel(_bgr(), channel)
     assert out.shape == (8, 8) and out.dtype == np.uint8 and int(out[0, 0]) == value

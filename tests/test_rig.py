@@ -31,7 +31,8 @@ def test_save_and_load_rig_round_trip(tmp_path):
     assert data["imarker_rig"] == 1 and data["mirrored"] is True
     back = load_rig(path)
     np.testing.assert_allclose(back.homography, rig.homography)
-    assert (back.first_size, back.second_size, back.mirrored, back.gain_ratio, back.residual_px) == ((640, 480), (640, 480), True, 1.15, 0.2)
+    got = (back.first_size, back.second_size, back.mirrored, back.gain_ratio, back.residual_px)
+    assert got == ((640, 480), (640, 480), True, 1.15, 0.2)
 
 
 def test_rig_maps_second_view_points_to_first_view():

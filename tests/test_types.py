@@ -26,7 +26,9 @@ def test_imarker_error_is_a_value_error():
     assert issubclass(ImarkerError, ValueError)
 
 
-@pytest.mark.parametrize("text, mode", [("masking", Mode.MASKING), ("  Temporal ", Mode.TEMPORAL), ("SPATIAL", Mode.SPATIAL), (Mode.PRINTED, Mode.PRINTED)])
+@pytest.mark.parametrize(
+    "text, mode", [("masking", Mode.MASKING), ("  Temporal ", Mode.TEMPORAL), ("SPATIAL", Mode.SPATIAL), (Mode.PRINTED, Mode.PRINTED)]
+)
 def test_mode_parse_is_case_insensitive(text, mode):
     assert Mode.parse(text) is mode
 
@@ -54,7 +56,9 @@ def test_intrinsics_from_fov_matches_pinhole_geometry():
     assert k.distortion.shape == (5,) and not k.distortion.any()
 
 
-@pytest.mark.parametrize("args, match", [((0, 480, 60.0), "width and height"), ((640, 480, 180.0), "hfov_deg"), ((640, 480, 0.0), "hfov_deg")])
+@pytest.mark.parametrize(
+    "args, match", [((0, 480, 60.0), "width and height"), ((640, 480, 180.0), "hfov_deg"), ((640, 480, 0.0), "hfov_deg")]
+)
 def test_intrinsics_from_fov_rejects_bad_arguments(args, match):
     with pytest.raises(ImarkerError, match=match):
         CameraIntrinsics.from_fov(*args)
@@ -114,7 +118,8 @@ def test_detection_center_side_and_dict():
     np.testing.assert_allclose(det.center, [20, 20])
     assert det.side_px == pytest.approx(20.0)
     d = json.loads(json.dumps(det.to_dict()))
-    assert d == {"id": 5, "corners": [[10, 10], [30, 10], [30, 30], [10, 30]], "pose": None, "dictionary": "DICT_4X4_50", "mirrored": False, "inverted": False}
+    assert d == {"id": 5, "corners": [[10, 10], [30, 10], [30, 30], [10, 30]], "pose": None, "dictionary": "DICT_4X4_50",
+                 "mirrored": False, "inverted": False}
 
 
 def test_stage_timings_total_and_dict_cover_the_five_stages():

@@ -392,7 +392,9 @@ def _board_correspondences(first: np.ndarray, second: np.ndarray, board: Board, 
     return v2.corners[best[1]], v1.corners
 
 
-def board_homography(pairs: Sequence[tuple[np.ndarray, np.ndarray]], board: Board, mirrored: str = "auto") -> tuple[np.ndarray, list[float], int]:
+def board_homography(
+    pairs: Sequence[tuple[np.ndarray, np.ndarray]], board: Board, mirrored: str = "auto"
+) -> tuple[np.ndarray, list[float], int]:
     """Least-squares homography (second px -> first px) from board corners over all pairs.
 
     Returns (H, per-pair RMS corner residual px, pairs used). Raises ImarkerError when no pair

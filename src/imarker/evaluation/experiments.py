@@ -175,7 +175,9 @@ def pose_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False,
     if n < 1:
         raise ImarkerError(f"frames must be >= 1, got {n}")
     angles = [0, 40, 75] if quick else list(range(0, 76, 15))
-    markers = ["printed", "imarker-static", "imarker-dynamic"] if quick else ["printed", "imarker-static", "imarker-dynamic", "imarker-dual"]
+    markers = ["printed", "imarker-static", "imarker-dynamic"]
+    if not quick:
+        markers.append("imarker-dual")
     size = dict(_QUICK if quick else _FULL)
     jobs = [
         Condition(m, {**size, "distance": 0.6, "angle": float(a), "size": 0.07}, n, seed + 1000 * i + j, {"marker": m, "angle_deg": a})
@@ -264,7 +266,10 @@ def range_search(job: RangeJob) -> dict[str, Any]:
     cam = CameraSpec(width=job.image["width"], height=job.image["height"])
     fx = cam.intrinsics().fx
     guess = fx * job.size * math.sqrt(max(0.2, math.cos(math.radians(job.angle)))) / 12.0
-    passes = lambda d: (lambda ok_tried: ok_tried[0] >= math.ceil(0.9 * job.seeds))(_rate_at(job, d))
+
+    def passes(d: float) -> bool:
+        return _rate_at(job, d)[0] >= math.ceil(0.9 * job.seeds)
+
     lo, hi = guess / 2.0, guess * 1.5
     probes = 0
     while not passes(lo):
@@ -308,7 +313,8 @@ def range_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False
     def mean_diff(a: str, b: str) -> float:
         return float(np.mean([abs(by[(a, x)] - by[(b, x)]) for x in angles if (a, x) in by and (b, x) in by])) * 100
     if not quick:
-        notes.append(f"ours: |static - dynamic| iMarker range differs by {mean_diff('imarker-static-7cm', 'imarker-dynamic-7cm'):.1f} cm on average "
+        diff = mean_diff("imarker-static-7cm", "imarker-dynamic-7cm")
+        notes.append(f"ours: |static - dynamic| iMarker range differs by {diff:.1f} cm on average "
                      "(paper: 3-7 cm, average 4.82 cm)")
     notes.append(f"ours: |iMarker 7 cm - printed 6 cm| averages {mean_diff('imarker-static-7cm', 'printed-6cm'):.1f} cm "
                  "(paper: 4.12-6.39 cm, average 4.24 cm)")
@@ -339,7 +345,8 @@ PAPER_LOW_LIGHT = [
     {"lux": "15", "printed_detection": "0.72 (13/18)", "ir_detection": "0.89 (16/18)", "printed_fp": "0.17 (3/18)", "ir_fp": "0.06 (1/18)"},
     {"lux": "10", "printed_detection": "0.50 (9/18)", "ir_detection": "0.83 (15/18)", "printed_fp": "0.33 (6/18)", "ir_fp": "0.11 (2/18)"},
     {"lux": "5", "printed_detection": "0.11 (2/18)", "ir_detection": "0.83 (15/18)", "printed_fp": "0.33 (6/18)", "ir_fp": "0.17 (3/18)"},
-    {"lux": "<=5 (ours: 2)", "printed_detection": "0.06 (1/18)", "ir_detection": "0.78 (14/18)", "printed_fp": "0.44 (8/18)", "ir_fp": "0.17 (3/18)"},
+    {"lux": "<=5 (ours: 2)", "printed_detection": "0.06 (1/18)", "ir_detection": "0.78 (14/18)",
+     "printed_fp": "0.44 (8/18)", "ir_fp": "0.17 (3/18)"},
 ]
 
 
@@ -418,10 +425,13 @@ def low_light(frames: int | None = None, seed: int = 0, quick: bool = False, wor
 
 PAPER_PROFILE = [
     {"variant": "UV SV static", "acquisition": 11, "preprocessing": 2, "processing": 3, "postprocessing": 3, "recognition": 2, "sum": 21},
-    {"variant": "visible SV static", "acquisition": 15, "preprocessing": 7, "processing": 23, "postprocessing": 9, "recognition": 2, "sum": 56},
-    {"variant": "visible SV dynamic", "acquisition": 13, "preprocessing": 9, "processing": 29, "postprocessing": 8, "recognition": 3, "sum": 62},
+    {"variant": "visible SV static", "acquisition": 15,
+     "preprocessing": 7, "processing": 23, "postprocessing": 9, "recognition": 2, "sum": 56},
+    {"variant": "visible SV dynamic", "acquisition": 13,
+     "preprocessing": 9, "processing": 29, "postprocessing": 8, "recognition": 3, "sum": 62},
     {"variant": "DV (cube BS)", "acquisition": 32, "preprocessing": 14, "processing": 39, "postprocessing": 4, "recognition": 2, "sum": 91},
-    {"variant": "DV (plate BS)", "acquisition": 36, "preprocessing": 19, "processing": 42, "postprocessing": 5, "recognition": 3, "sum": 105},
+    {"variant": "DV (plate BS)", "acquisition": 36,
+     "preprocessing": 19, "processing": 42, "postprocessing": 5, "recognition": 3, "sum": 105},
 ]
 
 #: profile variant -> marker key of MARKERS
@@ -516,7 +526,9 @@ EXPERIMENT_FUNCTIONS: dict[str, Callable[..., ExperimentResult]] = {
 }
 
 
-def run_named(name: str, frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None) -> list[ExperimentResult]:
+def run_named(
+    name: str, frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None
+) -> list[ExperimentResult]:
     """Run one experiment by name, or ``"all"`` (every experiment, in the paper's order)."""
     if name == "all":
         return [fn(frames=frames, seed=seed, quick=quick, workers=workers) for fn in EXPERIMENT_FUNCTIONS.values()]

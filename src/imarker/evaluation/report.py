@@ -104,7 +104,8 @@ def plot_pose(res: ExperimentResult, path: Path) -> None:
     rows = res.tables["pose"]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for (key, label), ax in zip(
-        [("translation_error_mm", "translation error (mm)"), ("rotation_error_deg", "rotation error (deg)"), ("corner_rmse_px", "corner RMSE (px)")],
+        [("translation_error_mm", "translation error (mm)"), ("rotation_error_deg", "rotation error (deg)"),
+         ("corner_rmse_px", "corner RMSE (px)")],
         axes,
     ):
         for marker, rs in _by(rows, "marker").items():

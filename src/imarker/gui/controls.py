@@ -1,7 +1,8 @@
 """GUI controls generated from the configuration model, so they never drift from it.
 
 :func:`control_specs` walks :class:`imarker.config.PipelineConfig` with
-:func:`imarker.config.schema_fields` (the one schema walker) and describes every leaf as a plain-JSON control (kind, default, bounds, choices, description);
+:func:`imarker.config.schema_fields` (the one schema walker) and describes every leaf as a
+plain-JSON control (kind, default, bounds, choices, description);
 the page renders one widget per spec and sends edits as ``{dotted key: value}``, which the
 server validates with :func:`imarker.config.with_overrides`.
 """

@@ -10,7 +10,8 @@ Differences from the reference implementation, each deliberate:
   so the next frame is paired with the last well-defined one.
 - Small camera motion between the two frames is compensated by a global translation from ECC
   (enhanced correlation coefficient) on a 4x downsampled image, applied only when it lowers the
-  background residual (motion of at least 0.3 px on a textured scene). Measured on textured scenes with sigma-2 noise: ECC recovers the shift to
+  background residual (motion of at least 0.3 px on a textured scene). Measured on textured
+  scenes with sigma-2 noise: ECC recovers the shift to
   0.05 px (median), where phase correlation was off by 1.5-4 px (it whitens the spectrum, so the
   sensor noise and the changing CSR pattern weigh as much as the scene), so it is not offered.
 """
