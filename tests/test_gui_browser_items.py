@@ -53,17 +53,18 @@ def test_inline_error_is_cleared_by_an_accepted_edit_and_by_a_mode_switch(gui, p
     size = page.locator('[data-key="marker.size"]')
     err = size.locator(".err")
 
+    def set_value(locator, text):  # exactly one change event (fill may fire its own as well)
+        locator.evaluate("(e, v) => { e.value = v; e.dispatchEvent(new Event('change')); }", text)
+
     def refuse():
-        size.locator("input").fill("-1")
-        size.locator("input").dispatch_event("change")
+        set_value(size.locator("input"), "-1")
         page.wait_for_function("document.querySelector('[data-key=\"marker.size\"] .err').textContent.length > 0")
         assert "greater than 0" in err.inner_text() and "kept the previous value" in err.inner_text()
         assert size.locator("input").input_value() == "0.07"  # reverted to the accepted value
 
     refuse()
     blur = page.locator('[data-key="postprocess.blur_kernel"] input[type=number]')
-    blur.fill("3")
-    blur.dispatch_event("change")
+    set_value(blur, "3")
     page.wait_for_function("window.imarker.state.flat['postprocess.blur_kernel'] === 3")
     assert err.inner_text() == ""
     refuse()
