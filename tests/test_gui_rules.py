@@ -74,15 +74,16 @@ def test_client_views_keeps_known_views_and_sane_widths():
     assert client_views({"type": "views", "views": "raw"}, known) is None
 
 
-def test_check_overwrite_refuses_an_existing_file_unless_confirmed(tmp_path):
+def test_check_overwrite_refuses_to_replace_a_different_file_unless_confirmed(tmp_path):
     path = tmp_path / "cfg.yaml"
-    check_overwrite(path, {})  # new file: fine
-    path.write_text("x")
+    check_overwrite(path, {}, "new")  # new file: fine
+    path.write_text("old")
     with pytest.raises(FileExists, match="cfg.yaml already exists"):
-        check_overwrite(path, {})
+        check_overwrite(path, {}, "new")
     with pytest.raises(FileExists):
-        check_overwrite(path, {"overwrite": "yes"})  # only the JSON boolean confirms
-    check_overwrite(path, {"overwrite": True})
+        check_overwrite(path, {"overwrite": "yes"}, "new")  # only the JSON boolean confirms
+    check_overwrite(path, {"overwrite": True}, "new")
+    check_overwrite(path, {}, "old")  # the same text again loses nothing
 
 
 def test_marker_cells_hint_names_the_marker_under_the_region():

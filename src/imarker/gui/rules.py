@@ -8,7 +8,7 @@ The server (:mod:`imarker.gui.server`) calls these before it touches the worker:
 - :func:`eyedropper_request`, :func:`check_eyedropper_mode` -- the eyedropper's input and the
   mode it works in.
 - :func:`file_name`, :func:`check_overwrite` -- the name an export or snapshot is written under,
-  and the rule that an existing export is replaced only on request.
+  and the rule that an existing export is replaced by different content only on request.
 - :func:`client_views` -- a websocket client's ``views`` message.
 
 Every refusal is an :class:`~imarker.types.ImarkerError` whose message is shown to the user.
@@ -106,9 +106,16 @@ class FileExists(ImarkerError):
     """An export would replace an existing file without ``"overwrite": true`` (HTTP 409)."""
 
 
-def check_overwrite(path: Path, data: Mapping[str, Any]) -> None:
-    """Refuse to replace ``path`` unless the request says ``"overwrite": true`` (the JSON boolean)."""
-    if path.exists() and data.get("overwrite") is not True:
+def check_overwrite(path: Path, data: Mapping[str, Any], text: str) -> None:
+    """Refuse to replace ``path`` by different ``text`` unless the request says ``"overwrite": true``
+    (the JSON boolean); writing the same text again loses nothing and is allowed."""
+    if not path.exists() or data.get("overwrite") is True:
+        return
+    try:
+        same = path.read_text(encoding="utf-8") == text
+    except (OSError, UnicodeDecodeError):
+        same = False
+    if not same:
         raise FileExists(f"{path.name} already exists in {path.parent}; choose another name or confirm the overwrite")
 
 

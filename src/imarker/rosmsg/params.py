@@ -39,7 +39,6 @@ Example
 from __future__ import annotations
 
 import enum
-import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +52,7 @@ from ..config import (
     _format_validation_error,
     config_to_dict,
     load_config,
+    schema_fields,
     with_overrides,
 )
 from ..types import ImarkerError
@@ -135,18 +135,6 @@ class RosParameter:
     max: float | int | None = None
 
 
-def _split_optional(ann: Any) -> tuple[Any, bool]:
-    args = typing.get_args(ann)
-    if typing.get_origin(ann) in (typing.Union, types.UnionType) and type(None) in args:
-        rest = [a for a in args if a is not type(None)]
-        return rest[0], True
-    return ann, False
-
-
-def _is_model(t: Any) -> bool:
-    return isinstance(t, type) and issubclass(t, BaseModel)
-
-
 def _kind_of(base: Any) -> tuple[str, str]:
     """(ROS kind, encoding) of a non-model annotation."""
     origin = typing.get_origin(base)
@@ -166,19 +154,26 @@ def _kind_of(base: Any) -> tuple[str, str]:
     raise ImarkerError(f"no ROS parameter type for {base!r}")
 
 
-def _walk(model: type[BaseModel], values: Mapping[str, Any], prefix: str, target: str) -> list[RosParameter]:
+def _value_at(values: Mapping[str, Any], key: str) -> Any:
+    value: Any = values
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, Mapping) else None
+    return value
+
+
+def _walk(model: type[BaseModel], values: Mapping[str, Any], target: str) -> list[RosParameter]:
+    """One ROS parameter per leaf of ``model`` (:func:`imarker.config.schema_fields`, the one
+    schema walker); an optional group (``postprocess.roi``) is one integer-array parameter."""
     out: list[RosParameter] = []
-    for name, field in model.model_fields.items():
-        key = f"{prefix}{name}"
-        value = values.get(name)
-        base, optional = _split_optional(field.annotation)
-        desc = field.description or ""
-        if _is_model(base) and not optional:
-            out.extend(_walk(base, value or {}, f"{key}.", target))
+    for node in schema_fields(model):
+        if node.kind == "section" or node.in_group:
             continue
-        if _is_model(base):  # postprocess.roi
-            out.append(RosParameter(key, _encode_roi(value), "integer_array", desc + " ([] none, [x,y,w,h] rect, [cx,cy,r] circle)", encoding="roi", target=target))
+        key, value, desc = node.key, _value_at(values, node.key), node.field.description or ""
+        if node.kind == "group":  # postprocess.roi
+            desc += " ([] none, [x,y,w,h] rect, [cx,cy,r] circle)"
+            out.append(RosParameter(key, _encode_roi(value), "integer_array", desc, encoding="roi", target=target))
             continue
+        base, optional = node.annotation, node.nullable
         kind, encoding = _kind_of(base)
         if encoding == "id_map":
             ros_value = [f"{k}:{v}" for k, v in sorted((value or {}).items(), key=lambda kv: int(kv[0]))]
@@ -193,7 +188,7 @@ def _walk(model: type[BaseModel], values: Mapping[str, Any], prefix: str, target
             ros_value = ros_value.value
         if kind == "double":
             ros_value = float(ros_value)
-        lo, hi = _bounds(field, kind)
+        lo, hi = _bounds(node.field, kind)
         out.append(RosParameter(key, ros_value, kind, desc, key in READ_ONLY, encoding, target, lo, hi))
     return out
 
@@ -238,7 +233,7 @@ def _encode_roi(value: Mapping[str, Any] | None) -> list[int]:
 
 def parameter_specs(cfg: PipelineConfig, options: NodeOptions) -> list[RosParameter]:
     """Every ROS parameter of the node with its current (ROS-encoded) value."""
-    return _walk(PipelineConfig, config_to_dict(cfg), "", "config") + _walk(NodeOptions, options.model_dump(), "", "node")
+    return _walk(PipelineConfig, config_to_dict(cfg), "config") + _walk(NodeOptions, options.model_dump(), "node")
 
 
 def _decode(spec: RosParameter, value: Any) -> Any:
@@ -402,7 +397,7 @@ def ros_params_dict(cfg: PipelineConfig, options: NodeOptions | None = None, nod
     Read-only node options are left out unless they differ from their defaults.
     """
     params: dict[str, Any] = {}
-    defaults = {sp.name: sp.value for sp in _walk(NodeOptions, NodeOptions().model_dump(), "", "node")}
+    defaults = {sp.name: sp.value for sp in _walk(NodeOptions, NodeOptions().model_dump(), "node")}
     for spec in parameter_specs(cfg, options or NodeOptions()):
         if spec.target == "node" and options is None:
             continue
