@@ -56,9 +56,12 @@ def code_image(dictionary: str, marker_id: int, cells_px: int = 40, border_cells
     return cv2.copyMakeBorder(img, q, q, q, q, cv2.BORDER_CONSTANT, value=255), side, q
 
 
-def warp_layer(texture: np.ndarray, side_px: int, quiet_px: int, corners: np.ndarray, shape=(H, W), fill=0.0) -> tuple[np.ndarray, np.ndarray]:
+def warp_layer(
+    texture: np.ndarray, side_px: int, quiet_px: int, corners: np.ndarray, shape=(H, W), fill=0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Warp ``texture`` (float) so its marker square lands on ``corners``; returns (layer, coverage)."""
-    src = np.float32([[quiet_px, quiet_px], [quiet_px + side_px, quiet_px], [quiet_px + side_px, quiet_px + side_px], [quiet_px, quiet_px + side_px]])
+    lo, hi = quiet_px, quiet_px + side_px
+    src = np.float32([[lo, lo], [hi, lo], [hi, hi], [lo, hi]])
     # texture pixel edges -> image pixel centres: corners are pixel-centre coordinates
     dst = (np.float32(corners) + 0.5) * SS
     m = cv2.getPerspectiveTransform(src, dst)
@@ -76,7 +79,8 @@ def noisy(img: np.ndarray, sigma: float, rng) -> np.ndarray:
     return np.clip(np.round(out), 0, 255).astype(np.uint8)
 
 
-def printed_scene(marker_id=7, dictionary="DICT_ARUCO_ORIGINAL", size=0.07, distance=0.5, angle=0.0, roll=0.0, noise=2.0, seed=0, offset=(0.0, 0.0)):
+def printed_scene(marker_id=7, dictionary="DICT_ARUCO_ORIGINAL", size=0.07, distance=0.5, angle=0.0, roll=0.0, noise=2.0, seed=0,
+                  offset=(0.0, 0.0)):
     rng = np.random.default_rng(seed)
     rvec, tvec = pose_at(distance, angle, roll, offset)
     corners = project(size, rvec, tvec)
@@ -135,7 +139,8 @@ def textured_background(seed=0, shape=(H, W)) -> np.ndarray:
     return cv2.GaussianBlur(bg, (0, 0), 1.5)
 
 
-def temporal_frames(n=6, marker_id=7, dictionary="DICT_ARUCO_ORIGINAL", size=0.07, distance=0.5, angle=0.0, noise=2.0, seed=0, undefined=(), shift=(0.0, 0.0)):
+def temporal_frames(n=6, marker_id=7, dictionary="DICT_ARUCO_ORIGINAL", size=0.07, distance=0.5, angle=0.0, noise=2.0, seed=0,
+                    undefined=(), shift=(0.0, 0.0)):
     """Alternating ON/OFF frames; frames listed in ``undefined`` are half-way; ``shift`` px/frame camera motion."""
     rng = np.random.default_rng(seed)
     csr, truth = polarized_pair_layers(marker_id, dictionary, size, distance, angle)
@@ -153,7 +158,8 @@ def temporal_frames(n=6, marker_id=7, dictionary="DICT_ARUCO_ORIGINAL", size=0.0
     return frames, truth
 
 
-def dual_pair(marker_id=7, dictionary="DICT_ARUCO_ORIGINAL", size=0.07, distance=0.5, angle=0.0, noise=2.0, seed=0, mirrored=True, gain=1.15):
+def dual_pair(marker_id=7, dictionary="DICT_ARUCO_ORIGINAL", size=0.07, distance=0.5, angle=0.0, noise=2.0, seed=0, mirrored=True,
+              gain=1.15):
     """First view with CSR visible, second view (mirrored, misregistered, other gain) with CSR blocked.
 
     Returns first, second, truth, H (second px -> first px).

@@ -23,7 +23,7 @@ def _run(argv, capsys):
 
 
 def _error_line(err: str) -> str:
-    lines = [l for l in err.strip().splitlines() if l]
+    lines = [line for line in err.strip().splitlines() if line]
     assert len(lines) == 1, err
     assert lines[0].startswith("error: "), err
     assert "Traceback" not in err
@@ -95,7 +95,7 @@ def test_detect_temporal_sequence_of_images_and_save_dir(tmp_path, capsys):
     out_dir = tmp_path / "out"
     code, out, err = _run(["detect", "--mode", "temporal", *paths, "--json", "--save-dir", str(out_dir)], capsys)
     assert code == 0, err
-    objs = [json.loads(l) for l in out.strip().splitlines()]
+    objs = [json.loads(line) for line in out.strip().splitlines()]
     assert [o["frame"] for o in objs] == [0, 1, 2]
     assert "skipped" in objs[0]
     assert [m["id"] for m in objs[2]["markers"]] == [truth.id]
@@ -142,9 +142,11 @@ def test_detect_bad_inputs_give_one_error_line(tmp_path, masking_png, capsys):
     empty_video = tmp_path / "empty.avi"
     empty_video.write_bytes(b"")
     nan_cam = tmp_path / "nan.yaml"
-    nan_cam.write_text(yaml.safe_dump({"image_width": 640, "image_height": 480, "camera_matrix": {"rows": 3, "cols": 3, "data": [float("nan"), 0, 320, 0, 500, 240, 0, 0, 1]}}))
+    nan_cam.write_text(yaml.safe_dump({"image_width": 640, "image_height": 480,
+                                       "camera_matrix": {"rows": 3, "cols": 3, "data": [float("nan"), 0, 320, 0, 500, 240, 0, 0, 1]}}))
     zero_cam = tmp_path / "zero.yaml"
-    zero_cam.write_text(yaml.safe_dump({"image_width": 640, "image_height": 480, "camera_matrix": {"rows": 3, "cols": 3, "data": [0, 0, 320, 0, 0, 240, 0, 0, 1]}}))
+    zero_cam.write_text(yaml.safe_dump({"image_width": 640, "image_height": 480,
+                                        "camera_matrix": {"rows": 3, "cols": 3, "data": [0, 0, 320, 0, 0, 240, 0, 0, 1]}}))
     bad_cfg = tmp_path / "cfg.yaml"
     bad_cfg.write_text("marker:\n  sise: 0.05\n")
     cases = [

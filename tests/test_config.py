@@ -171,7 +171,8 @@ def test_rect_roi_needs_a_size():
 def test_dump_and_load_config_round_trip(tmp_path):
     cfg = with_overrides(
         PipelineConfig(),
-        {"mode": "spatial", "marker.sizes": {4: 0.12}, "marker.ids": [1, 4], "reveal.masking.hsv_lower": [170, 50, 50], "reveal.masking.hsv_upper": [10, 255, 255]},
+        {"mode": "spatial", "marker.sizes": {4: 0.12}, "marker.ids": [1, 4],
+         "reveal.masking.hsv_lower": [170, 50, 50], "reveal.masking.hsv_upper": [10, 255, 255]},
     )
     path = tmp_path / "cfg.yaml"
     path.write_text(dump_config(cfg))

@@ -233,7 +233,8 @@ def test_foreign_host_and_origin_are_refused(server):
     assert status == 403 and "Host" in data["error"]
     status, data = _request(server, "GET", "/api/state", headers={"Origin": "http://evil.example"})
     assert status == 403 and "Origin" in data["error"]
-    status, _ = _request(server, "GET", "/api/state", headers={"Origin": f"http://localhost:{server.port}", "Host": f"localhost:{server.port}"})
+    local = f"localhost:{server.port}"
+    status, _ = _request(server, "GET", "/api/state", headers={"Origin": f"http://{local}", "Host": local})
     assert status == 200
 
 
@@ -253,8 +254,9 @@ def test_path_traversal_is_refused(server):
 def test_snapshot_writes_all_views_and_json(server):
     status, data = _request(server, "POST", "/api/snapshot", {"name": "snap 1"})
     assert status == 200
-    assert sorted(data["files"]) == sorted(f"snap_1_{v}.png" for v in ("raw", "revealed", "detector_input", "detections")) + ["snap_1.json"] or \
-        set(data["files"]) == {f"snap_1_{v}.png" for v in ("raw", "revealed", "detector_input", "detections")} | {"snap_1.json"}
+    views = ("raw", "revealed", "detector_input", "detections")
+    assert sorted(data["files"]) == sorted(f"snap_1_{v}.png" for v in views) + ["snap_1.json"] or \
+        set(data["files"]) == {f"snap_1_{v}.png" for v in views} | {"snap_1.json"}
     doc = json.loads((server.out_dir / "snap_1.json").read_text())
     assert doc["config"]["mode"] == "masking" and "markers" in doc
     assert cv2.imread(str(server.out_dir / "snap_1_raw.png")).shape == (480, 640, 3)

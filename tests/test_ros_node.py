@@ -255,7 +255,7 @@ def test_unsupported_encoding_is_logged_and_node_keeps_running(ros):
     img, truth = S.masking_scene(distance=0.45, seed=6)
     node = ros.start(cfg_for("masking"))
     diag = ros.listen("/diagnostics", DiagnosticArray)
-    poses = ros.listen("/imarker/poses", PoseArray)
+    _poses = ros.listen("/imarker/poses", PoseArray)  # a subscriber, as a consumer of the node would be
     pub = ros.publisher("image_raw", Image)
     ros.publisher("camera_info", CameraInfo)
     ros.connect()

@@ -2,10 +2,10 @@
 
 No ROS installation is needed (the ``rosbags`` library serializes the messages). The topics and
 messages are exactly the node's (:mod:`imarker.rosmsg.messages`): ``/imarker/detections``
-(imarker_msgs/MarkerDetectionArray), ``/imarker/poses``, ``/imarker/markers``, ``/imarker/marker_<id>/pose`` for ``marker.ids``, ``/tf`` and the annotated
-image ``/imarker/debug/detections/compressed``. Stamps and frame ids come from the input messages
-when the frames were read from a bag (``Frame.meta``), else from ``Frame.timestamp`` and
-``frame_id``.
+(imarker_msgs/MarkerDetectionArray), ``/imarker/poses``, ``/imarker/markers``,
+``/imarker/marker_<id>/pose`` for ``marker.ids``, ``/tf`` and the annotated image
+``/imarker/debug/detections/compressed``. Stamps and frame ids come from the input messages when
+the frames were read from a bag (``Frame.meta``), else from ``Frame.timestamp`` and ``frame_id``.
 
 Example
 -------

@@ -523,7 +523,8 @@ def with_overrides(cfg: PipelineConfig, overrides: Mapping[str, Any]) -> Pipelin
         node: Any = data
         for i, part in enumerate(parts[:-1]):
             if not isinstance(node, dict) or part not in node:
-                raise ImarkerError(f"unknown config key '{'.'.join(parts[: i + 1])}'; valid keys here: {', '.join(node) if isinstance(node, dict) else '(none: not a section)'}")
+                valid = ", ".join(node) if isinstance(node, dict) else "(none: not a section)"
+                raise ImarkerError(f"unknown config key '{'.'.join(parts[: i + 1])}'; valid keys here: {valid}")
             if node[part] is None:
                 node[part] = {}
             node = node[part]

@@ -309,7 +309,8 @@ class MarkerDetector:
                 # marker whose CSR border saturates against a bright board); the negative finds them
                 got, _ = self._raw(cv2.bitwise_not(up), binary=binary)
             for marker_id, c in got:
-                c = (c + 0.5) * (np.array(crop.shape[1::-1], np.float32) / np.array(up.shape[1::-1], np.float32)) - 0.5 + np.array([x0, y0], dtype=np.float32)
+                scale = np.array(crop.shape[1::-1], np.float32) / np.array(up.shape[1::-1], np.float32)
+                c = (c + 0.5) * scale - 0.5 + np.array([x0, y0], dtype=np.float32)
                 out.append(self._make(image, marker_id, c, mirrored))
         return out
 
@@ -409,7 +410,8 @@ class MarkerDetector:
             dets = self._refine(grey, dets)
             # polarity from the final outline (a contour a half cell inside the border misleads it)
             dets = [
-                replace(d, inverted=_border_is_bright(flipped if d.mirrored else image, _flip_x(d.corners, w) if d.mirrored else d.corners, self._cells))
+                replace(d, inverted=_border_is_bright(flipped if d.mirrored else image,
+                                                      _flip_x(d.corners, w) if d.mirrored else d.corners, self._cells))
                 for d in dets
             ]
         return dets
