@@ -19,6 +19,7 @@ PKG = Path(__file__).resolve().parents[1] / "src" / "imarker"
 #: core module -> layer (lower layers never import higher ones)
 CORE_LAYERS = {
     "imarker.types": 0,
+    "imarker.fileio": 0,
     "imarker.dictionaries": 1,
     "imarker.config": 1,
     "imarker.camera": 1,

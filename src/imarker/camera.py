@@ -13,9 +13,40 @@ import cv2
 import numpy as np
 import yaml
 
+from .fileio import write_text, yaml_problem
 from .types import CameraIntrinsics, ImarkerError
 
 __all__ = ["load_intrinsics", "save_intrinsics", "intrinsics_from_camera_info"]
+
+
+#: Largest image side a camera file may declare, px (OpenCV's remap limit, SHRT_MAX).
+_MAX_SIDE = 32767
+
+
+def _image_side(name: str, value: object) -> int:
+    """An image_width/height entry as an int in 0-32767 (0 = unknown); ImarkerError otherwise."""
+    if isinstance(value, bool) or value is None:
+        raise ImarkerError(f"camera {name} must be an integer number of px, got {value!r}")
+    try:
+        f = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ImarkerError(f"camera {name} must be an integer number of px, got {value!r}") from None
+    if not (np.isfinite(f) and f == int(f) and 0 <= f <= _MAX_SIDE):
+        raise ImarkerError(f"camera {name} must be an integer in 0-{_MAX_SIDE} px, got {value!r}")
+    return int(f)
+
+
+def _numbers(name: str, values: object) -> np.ndarray:
+    """A list of finite numbers as a float64 vector; ImarkerError naming ``name`` otherwise."""
+    if isinstance(values, (str, bytes, dict)) or values is None:
+        raise ImarkerError(f"camera_info {name} must be a list of numbers, got {values!r:.60}")
+    try:
+        arr = np.asarray(values, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ImarkerError(f"camera_info {name} must be a list of numbers, got {values!r:.60}") from None
+    if arr.dtype == object or not np.all(np.isfinite(arr)):
+        raise ImarkerError(f"camera_info {name} must hold finite numbers (no NaN or inf), got {values!r:.60}")
+    return arr
 
 
 def _read_opencv(path: Path) -> CameraIntrinsics:
@@ -40,8 +71,8 @@ def _read_opencv(path: Path) -> CameraIntrinsics:
             d = np.zeros(5)
         w = fs.getNode("image_width")
         h = fs.getNode("image_height")
-        width = int(w.real()) if not w.empty() else 0
-        height = int(h.real()) if not h.empty() else 0
+        width = _image_side("image_width", w.real()) if not w.empty() else 0
+        height = _image_side("image_height", h.real()) if not h.empty() else 0
     finally:
         fs.release()
     if k is None:
@@ -62,29 +93,33 @@ def intrinsics_from_camera_info(
     With ``rectified`` the projection matrix P gives the camera matrix and distortion is zero,
     as image_proc's rectified images require.
     """
+    width, height = _image_side("image_width", width), _image_side("image_height", height)
     if rectified:
-        if p is None or len(p) != 12:
+        pm = _numbers("P", p) if p is not None else np.zeros(0)
+        if pm.size != 12:
             raise ImarkerError("rectified images need a 12-element projection matrix P in camera_info")
-        pm = np.asarray(p, dtype=np.float64).reshape(3, 4)
-        return CameraIntrinsics(pm[:, :3].copy(), np.zeros(5), int(width), int(height))
-    km = np.asarray(k, dtype=np.float64)
+        return CameraIntrinsics(pm.reshape(3, 4)[:, :3].copy(), np.zeros(5), width, height)
+    km = _numbers("K", k)
     if km.size != 9:
         raise ImarkerError(f"camera_info K must have 9 elements, got {km.size}")
-    dv = np.asarray(d, dtype=np.float64).reshape(-1)
+    dv = _numbers("D", d)
     if dv.size == 0:
         dv = np.zeros(5)
-    return CameraIntrinsics(km.reshape(3, 3), dv, int(width), int(height))
+    return CameraIntrinsics(km.reshape(3, 3), dv, width, height)
 
 
 def _read_ros(path: Path, data: dict) -> CameraIntrinsics:
     try:
         k = data["camera_matrix"]["data"]
-        d = data.get("distortion_coefficients", {}).get("data", [])
-        width = int(data.get("image_width", 0))
-        height = int(data.get("image_height", 0))
-    except (KeyError, TypeError) as exc:
+        d = (data.get("distortion_coefficients") or {}).get("data", [])
+        width = data.get("image_width", 0)
+        height = data.get("image_height", 0)
+    except (KeyError, TypeError, AttributeError) as exc:
         raise ImarkerError(f"camera file {path} is not a valid ROS camera_info YAML (missing {exc})") from None
-    return intrinsics_from_camera_info(k, d, width, height)
+    try:
+        return intrinsics_from_camera_info(k, d, width, height)
+    except ImarkerError as exc:
+        raise ImarkerError(f"camera file {path}: {exc}") from None
 
 
 def load_intrinsics(path: str | Path) -> CameraIntrinsics:
@@ -108,7 +143,7 @@ def load_intrinsics(path: str | Path) -> CameraIntrinsics:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ImarkerError(f"camera file {p} is not valid YAML: {exc}") from None
+        raise ImarkerError(f"camera file {p} is not valid YAML: {yaml_problem(exc)}") from None
     if not isinstance(data, dict):
         raise ImarkerError(f"camera file {p} holds no camera calibration")
     if isinstance(data.get("camera_matrix"), dict):
@@ -129,15 +164,16 @@ def save_intrinsics(
     """Write ``intrinsics`` as OpenCV FileStorage YAML (``fmt="opencv"``) or ROS camera_info YAML."""
     p = Path(path)
     if fmt == "opencv":
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_WRITE)
+        # written in memory, then atomically: a crash never leaves a half-written file
+        kind = ".xml" if p.suffix.lower() == ".xml" else ".yaml"
+        fs = cv2.FileStorage(kind, cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
         fs.write("image_width", int(intrinsics.width))
         fs.write("image_height", int(intrinsics.height))
         fs.write("camera_matrix", intrinsics.matrix)
         fs.write("distortion_coefficients", intrinsics.distortion.reshape(1, -1))
         if reprojection_error is not None:
             fs.write("avg_reprojection_error", float(reprojection_error))
-        fs.release()
-        return p
+        return write_text(p, fs.releaseAndGetString())
     if fmt == "ros":
         d = intrinsics.distortion.reshape(-1)
         model = "rational_polynomial" if d.size == 8 else "plumb_bob"
@@ -153,6 +189,5 @@ def save_intrinsics(
             "rectification_matrix": {"rows": 3, "cols": 3, "data": [float(v) for v in np.eye(3).reshape(-1)]},
             "projection_matrix": {"rows": 3, "cols": 4, "data": [float(v) for v in proj.reshape(-1)]},
         }
-        p.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-        return p
+        return write_text(p, yaml.safe_dump(data, sort_keys=False))
     raise ImarkerError(f"fmt must be 'opencv' or 'ros', got {fmt!r}")

@@ -20,6 +20,7 @@ from typing import Any, Literal, Mapping
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .fileio import yaml_problem
 from .types import ImarkerError, Mode
 
 __all__ = [
@@ -56,13 +57,30 @@ COLOR_PRESETS: dict[str, tuple[tuple[int, int, int], tuple[int, int, int]]] = {
 }
 
 
+#: Largest image side, px, any pixel parameter may refer to: OpenCV's warp and remap functions
+#: (spatial alignment, undistortion) require sides below SHRT_MAX = 32767.
+MAX_IMAGE_SIDE = 32767
+
+#: Largest morphology/median/blur kernel, px. A 101 px Gaussian blur already costs ~0.1 s on a
+#: 1920x1080 frame (255 px: 0.6 s) and any kernel wider than a marker cell erases the marker;
+#: unbounded kernels hung the process or tried to allocate terabytes.
+MAX_KERNEL = 101
+
+#: Largest adaptive-threshold window, odd px (a box filter, so the cost does not grow with it).
+MAX_BLOCK = 1001
+
+
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # allow_inf_nan=False: inf and NaN fail every float field with a clear message instead of
+    # passing comparisons (NaN) or bounds (inf) and breaking the stage that uses them.
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 def _odd_or_zero(name: str, v: int) -> int:
     if v != 0 and (v < 1 or v % 2 == 0):
         raise ValueError(f"{name} must be 0 (off) or an odd integer >= 1, got {v}")
+    if v > MAX_KERNEL:
+        raise ValueError(f"{name} must be at most {MAX_KERNEL} px (wider kernels erase markers and take seconds per frame), got {v}")
     return v
 
 
@@ -136,7 +154,7 @@ class ThresholdingParams(_Model):
     adaptive_block_size: int = Field(
         0, description="adaptive window, odd px; 0 = several windows inside the detector (robust default)"
     )
-    adaptive_c: float = Field(4.0, description="adaptive offset, grey levels below the local mean")
+    adaptive_c: float = Field(4.0, ge=-255, le=255, description="adaptive offset, grey levels below the local mean")
 
     @field_validator("range")
     @classmethod
@@ -153,6 +171,8 @@ class ThresholdingParams(_Model):
     def _block(cls, v: int) -> int:
         if v != 0 and (v < 3 or v % 2 == 0):
             raise ValueError(f"adaptive_block_size must be 0 (auto) or odd >= 3, got {v}")
+        if v > MAX_BLOCK:
+            raise ValueError(f"adaptive_block_size must be at most {MAX_BLOCK} px, got {v}")
         return v
 
 
@@ -162,7 +182,7 @@ class TemporalParams(_Model):
     align: Literal["auto", "off", "ecc"] = Field(
         "auto", description="camera-motion compensation: auto = ECC translation, applied only when it helps; ecc = ECC rotation+translation"
     )
-    max_shift_px: float = Field(25.0, gt=0, description="largest inter-frame motion to compensate, px")
+    max_shift_px: float = Field(25.0, gt=0, le=MAX_IMAGE_SIDE, description="largest inter-frame motion to compensate, px")
     undefined_ratio: float = Field(
         0.6, gt=0, lt=1, description="a pair is undefined when its signal is below this fraction of the typical signal"
     )
@@ -183,8 +203,8 @@ class SpatialParams(_Model):
     requalify_drop: float = Field(
         0.25, gt=0, lt=1, description="re-estimate the homography when registration quality falls by this fraction"
     )
-    check_every: int = Field(10, ge=1, description="frames between registration-quality checks")
-    max_features: int = Field(3000, ge=100, description="ORB features for automatic alignment")
+    check_every: int = Field(10, ge=1, le=1_000_000, description="frames between registration-quality checks")
+    max_features: int = Field(3000, ge=100, le=100_000, description="ORB features for automatic alignment (memory grows with it)")
     resize_second: bool = Field(False, description="resize the second view to the first when sizes differ")
 
 
@@ -199,11 +219,11 @@ class RoiParams(_Model):
     """Region of interest in pixels of the first view; outside it the binary image is cleared."""
 
     shape: Literal["rect", "circle"] = "rect"
-    x: int = Field(0, ge=0, description="rect: left, px; circle: centre x, px")
-    y: int = Field(0, ge=0, description="rect: top, px; circle: centre y, px")
-    width: int = Field(0, ge=0, description="rect width, px")
-    height: int = Field(0, ge=0, description="rect height, px")
-    radius: int = Field(0, ge=0, description="circle radius, px")
+    x: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect: left, px; circle: centre x, px")
+    y: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect: top, px; circle: centre y, px")
+    width: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect width, px")
+    height: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect height, px")
+    radius: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="circle radius, px")
 
     @model_validator(mode="after")
     def _size(self) -> "RoiParams":
@@ -221,18 +241,18 @@ class PostprocessParams(_Model):
         "auto", description="auto = the mode's default (none for masks, otsu for differences)"
     )
     threshold_value: int = Field(40, ge=0, le=255, description="binary threshold, grey levels")
-    adaptive_block_size: int = Field(31, description="adaptive threshold window, odd px >= 3")
-    adaptive_c: float = Field(-5.0, description="adaptive threshold offset, grey levels")
+    adaptive_block_size: int = Field(31, description=f"adaptive threshold window, odd px 3-{MAX_BLOCK}")
+    adaptive_c: float = Field(-5.0, ge=-255, le=255, description="adaptive threshold offset, grey levels")
     invert: bool = Field(False, description="invert the binary image (polarity is automatic anyway)")
     despeckle: bool = Field(
         True, description="open binary masks with a 3x3 kernel, removing sensor-noise specks (grey images are left alone)"
     )
-    median_kernel: int = Field(0, description="median filter kernel (removes specks of both polarities), odd px; 0 = off")
-    open_kernel: int = Field(0, description="morphological opening kernel, odd px; 0 = off")
-    close_kernel: int = Field(0, description="morphological closing kernel, odd px; 0 = off")
-    erode_kernel: int = Field(0, description="erosion kernel, odd px; 0 = off")
+    median_kernel: int = Field(0, description="median filter kernel (removes specks of both polarities), odd px 1-101 (MAX_KERNEL); 0 = off")
+    open_kernel: int = Field(0, description="morphological opening kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
+    close_kernel: int = Field(0, description="morphological closing kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
+    erode_kernel: int = Field(0, description="erosion kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     erode_iterations: int = Field(1, ge=1, le=20, description="erosion iterations")
-    blur_kernel: int = Field(0, description="Gaussian blur kernel, odd px; 0 = off")
+    blur_kernel: int = Field(0, description="Gaussian blur kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     roi: RoiParams | None = Field(None, description="region of interest; None = whole frame")
 
     @field_validator("median_kernel", "open_kernel", "close_kernel", "erode_kernel", "blur_kernel")
@@ -245,6 +265,8 @@ class PostprocessParams(_Model):
     def _block(cls, v: int) -> int:
         if v < 3 or v % 2 == 0:
             raise ValueError(f"adaptive_block_size must be an odd integer >= 3, got {v}")
+        if v > MAX_BLOCK:
+            raise ValueError(f"adaptive_block_size must be at most {MAX_BLOCK} px, got {v}")
         return v
 
 
@@ -252,7 +274,7 @@ class MarkerParams(_Model):
     """Which markers to look for and their physical sizes."""
 
     dictionary: str = Field("DICT_ARUCO_ORIGINAL", description="ArUco/AprilTag dictionary, e.g. 4x4_50, apriltag_36h11")
-    size: float = Field(0.07, gt=0, description="default marker side length (black border, outer edge), metres")
+    size: float = Field(0.07, gt=0, le=1000, description="default marker side length (black border, outer edge), metres")
     sizes: dict[int, float] = Field(default_factory=dict, description="per-id side lengths, metres")
     ids: list[int] = Field(default_factory=list, description="ids to report; empty = all")
     frames: dict[int, str] = Field(default_factory=dict, description="per-id TF child frame names")
@@ -271,6 +293,16 @@ class MarkerParams(_Model):
         for k, s in v.items():
             if not s > 0:
                 raise ValueError(f"marker size for id {k} must be > 0 metres, got {s}")
+            if not s <= 1000:
+                raise ValueError(f"marker size for id {k} must be at most 1000 metres, got {s}")
+        return v
+
+    @field_validator("ids")
+    @classmethod
+    def _ids(cls, v: list[int]) -> list[int]:
+        bad = [i for i in v if not 0 <= i < 2**31]
+        if bad:
+            raise ValueError(f"marker ids must be in 0-{2**31 - 1}, got {bad[:5]}")
         return v
 
     def size_of(self, marker_id: int) -> float:
@@ -372,7 +404,7 @@ def load_config(path: str | Path) -> PipelineConfig:
     try:
         data = yaml.safe_load(p.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ImarkerError(f"config file {p} is not valid YAML: {exc}") from None
+        raise ImarkerError(f"config file {p} is not valid YAML: {yaml_problem(exc)}") from None
     if data is None:
         data = {}
     try:

@@ -17,6 +17,8 @@ def to_bgr(image: np.ndarray) -> np.ndarray:
     ):
         shape = getattr(image, "shape", None)
         raise ImarkerError(f"image must be a (H, W) or (H, W, 3) uint8 array, got {type(image).__name__} {shape}")
+    if image.size == 0:
+        raise ImarkerError(f"image is empty ({image.shape[1]}x{image.shape[0]} px); pass a frame with pixels")
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
     if image.ndim == 2:

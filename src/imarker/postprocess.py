@@ -17,7 +17,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from .config import PostprocessParams, RoiParams
+from .config import MAX_KERNEL, PostprocessParams, RoiParams
 from .types import ImarkerError
 
 __all__ = [
@@ -35,6 +35,8 @@ __all__ = [
 def _check_kernel(name: str, k: int) -> int:
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1 or k % 2 == 0:
         raise ImarkerError(f"{name} must be an odd integer >= 1, got {k!r}")
+    if k > MAX_KERNEL:
+        raise ImarkerError(f"{name} must be at most {MAX_KERNEL} px, got {k!r}")
     return int(k)
 
 
@@ -42,6 +44,8 @@ def _check_gray(image: np.ndarray) -> np.ndarray:
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
         shape = getattr(image, "shape", None)
         raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
+    if image.size == 0:
+        raise ImarkerError(f"image is empty ({image.shape[1]}x{image.shape[0]} px); pass a frame with pixels")
     return image
 
 

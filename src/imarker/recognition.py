@@ -392,6 +392,8 @@ class MarkerDetector:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
             shape = getattr(image, "shape", None)
             raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
+        if image.size == 0:
+            raise ImarkerError(f"image is empty ({image.shape[1]}x{image.shape[0]} px); pass a frame with pixels")
         w = image.shape[1]
         flipped = cv2.flip(image, 1) if self.marker.allow_mirrored else image
         grey = image if refine_image is None else refine_image

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .fileio import write_text, yaml_problem
 from .types import ImarkerError
 
 __all__ = ["RigCalibration", "load_rig", "save_rig"]
@@ -41,12 +42,22 @@ class RigCalibration:
             raise ImarkerError("rig homography must be a finite 3x3 matrix; recalibrate with imarker calibrate rig")
         if abs(np.linalg.det(h)) < 1e-12:
             raise ImarkerError("rig homography is singular; recalibrate with imarker calibrate rig")
+        if abs(h[2, 2]) < 1e-12:
+            raise ImarkerError("rig homography has H[2,2] = 0 (maps the image to infinity); recalibrate with imarker calibrate rig")
+        with np.errstate(all="ignore"):
+            h = h / h[2, 2]
+        if not np.all(np.isfinite(h)) or np.abs(h).max() > 1e12:
+            raise ImarkerError("rig homography entries are out of range (> 1e12 after normalisation); recalibrate with imarker calibrate rig")
         for name, size in (("first_size", self.first_size), ("second_size", self.second_size)):
-            if len(size) != 2 or min(int(v) for v in size) <= 0:
-                raise ImarkerError(f"rig {name} must be [width, height] > 0, got {size}")
-        if not (np.isfinite(self.gain_ratio) and self.gain_ratio > 0):
-            raise ImarkerError(f"rig gain_ratio must be > 0, got {self.gain_ratio}")
-        object.__setattr__(self, "homography", h / h[2, 2])
+            if (isinstance(size, (str, bytes)) or len(size) != 2
+                    or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and 0 < v <= 32767 for v in size)):
+                raise ImarkerError(f"rig {name} must be [width, height], integers in 1-32767 px, got {size!r}")
+        if not isinstance(self.mirrored, (bool, np.bool_)):
+            raise ImarkerError(f"rig mirrored must be true or false, got {self.mirrored!r}")
+        if not (np.isfinite(self.gain_ratio) and 0 < self.gain_ratio < 1e6):
+            raise ImarkerError(f"rig gain_ratio must be > 0 and finite, got {self.gain_ratio}")
+        object.__setattr__(self, "homography", h)
+        object.__setattr__(self, "mirrored", bool(self.mirrored))
         object.__setattr__(self, "first_size", (int(self.first_size[0]), int(self.first_size[1])))
         object.__setattr__(self, "second_size", (int(self.second_size[0]), int(self.second_size[1])))
 
@@ -74,9 +85,7 @@ class RigCalibration:
 
 
 def save_rig(rig: RigCalibration, path: str | Path) -> Path:
-    p = Path(path)
-    p.write_text(yaml.safe_dump(rig.to_dict(), sort_keys=False), encoding="utf-8")
-    return p
+    return write_text(path, yaml.safe_dump(rig.to_dict(), sort_keys=False))
 
 
 def load_rig(path: str | Path) -> RigCalibration:
@@ -86,18 +95,26 @@ def load_rig(path: str | Path) -> RigCalibration:
         raise ImarkerError(f"rig file not found: {p}; create one with imarker calibrate rig FIRST SECOND --out {p.name}")
     try:
         data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ImarkerError(f"rig file {p} is not valid YAML: {exc}") from None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ImarkerError(f"rig file {p} is not valid YAML: {yaml_problem(exc)}") from None
     if not isinstance(data, dict) or "homography" not in data:
         raise ImarkerError(f"rig file {p} has no homography; create one with imarker calibrate rig")
     try:
+        mirrored = data.get("mirrored", False)
+        if not isinstance(mirrored, bool):  # "no" would be truthy: YAML true/false only
+            raise ValueError(f"mirrored must be true or false, got {mirrored!r}")
+        for key in ("gain_ratio", "residual_px"):
+            if key in data and (isinstance(data[key], (bool, str)) or data[key] is None):
+                raise ValueError(f"{key} must be a number, got {data[key]!r}")
         return RigCalibration(
             homography=np.asarray(data["homography"], dtype=np.float64),
             first_size=tuple(data["first_size"]),
             second_size=tuple(data["second_size"]),
-            mirrored=bool(data.get("mirrored", False)),
+            mirrored=mirrored,
             gain_ratio=float(data.get("gain_ratio", 1.0)),
             residual_px=float(data.get("residual_px", float("nan"))),
         )
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ImarkerError(f"rig file {p} is malformed: {exc}") from None
+    except ImarkerError as exc:
+        raise ImarkerError(f"rig file {p}: {exc}") from None

@@ -120,6 +120,9 @@ def run(args: argparse.Namespace) -> int:
             progress.close()
             if writer is not None:
                 writer.close()
+    if source.lost:
+        raise ImarkerError(f"{len(source.lost)} input(s) could not be read completely (warnings above); "
+                           f"the {n} good frames were processed")
     if n == 0:
         print("note: the source produced no frames", file=sys.stderr)
     return 0

@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     exp = p.add_subparsers(dest="experiment", metavar="EXPERIMENT")
     for name, text in EXPERIMENTS.items():
-        e = exp.add_parser(name, help=text, description=text)
+        e = exp.add_parser(name, help=text.replace("%", "%%"), description=text)
         e.add_argument("--out", default="report", metavar="DIR", help="output folder (default: report)")
         e.add_argument("--frames", type=int, metavar="N", help="frames (or noise seeds) per condition; default per experiment")
         e.add_argument("--seed", type=int, default=0, metavar="S", help="base random seed (default 0)")

@@ -13,15 +13,34 @@ import importlib.util
 import logging
 import sys
 
-from .. import __version__
-from ..types import ImarkerError
-
 #: sub-commands, in the order ``imarker --help`` lists them
 COMMANDS = ("detect", "config", "simulate", "evaluate", "batch", "calibrate", "gui", "ros")
 
 
+class UsageError(Exception):
+    """An argparse error (unknown flag, bad choice, non-number): one ``error:`` line, exit 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse without the usage block on errors: the CLI contract is exactly one ``error:`` line.
+
+    Sub-parsers inherit the class, so every sub-command raises :class:`UsageError` instead of
+    printing usage and calling ``sys.exit``; ``--help`` still prints the full usage.
+    """
+
+    def error(self, message: str):  # type: ignore[override]
+        raise UsageError(f"{message}; see {self.prog} --help")
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line (multi-line library messages, e.g. YAML parser marks, joined by '; ')."""
+    return "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from .. import __version__
+
+    parser = _Parser(
         prog="imarker",
         description="Detect iMarkers (invisible CSR fiducial markers) in images, videos, cameras and simulations.",
     )
@@ -58,17 +77,27 @@ def _setup_logging(verbose: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    _setup_logging(args.verbose)
-    if not getattr(args, "func", None):
-        parser.print_help(sys.stderr)
-        return 2
+    # Everything heavy (numpy, cv2, the sub-command modules) is imported inside the try, so a
+    # Ctrl-C during start-up exits 130 without a KeyboardInterrupt traceback.
     try:
-        return int(args.func(args) or 0)
-    except ImarkerError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        from ..types import ImarkerError
+
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except UsageError as exc:
+            print(f"error: {one_line(exc)}", file=sys.stderr)
+            return 2
+        _setup_logging(args.verbose)
+        if not getattr(args, "func", None):
+            print(f"error: no command given; choose one of {', '.join(COMMANDS)} (imarker --help describes them)",
+                  file=sys.stderr)
+            return 2
+        try:
+            return int(args.func(args) or 0)
+        except ImarkerError as exc:
+            print(f"error: {one_line(exc)}", file=sys.stderr)
+            return 2
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:

@@ -11,12 +11,14 @@ from __future__ import annotations
 import time
 from typing import Any, Callable, Iterator
 
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
 from ..sources.base import Source, parse_options
 from ..types import Frame, ImarkerError
 from .render import render_sequence
 from .scene import Scene, make_scene
 
-__all__ = ["SimSource", "open_sim_source", "SIM_OPTIONS", "scene_from_options", "DEFAULT_FRAMES"]
+__all__ = ["SimSource", "open_sim_source", "SIM_OPTIONS", "SimOptions", "validate_sim_options", "scene_from_options", "DEFAULT_FRAMES"]
 
 DEFAULT_FRAMES = 30
 
@@ -63,6 +65,58 @@ SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
     "defocus": float,
     "realtime": _bool,
 }
+
+class SimOptions(BaseModel):
+    """Ranges of the numeric ``sim:`` options, checked before anything is rendered.
+
+    The bounds keep one URI from hanging or exhausting memory (``width=20000`` is a 7.5 GB
+    frame, ``occluders=1000000`` never finishes, ``fps=inf`` divides by zero) and reject NaN
+    and inf everywhere. Options without a field here (strings, booleans, options added later)
+    pass through unchanged; :func:`~imarker.sim.scene.make_scene` checks their values.
+    """
+
+    model_config = ConfigDict(extra="allow", frozen=True, allow_inf_nan=False)
+
+    frames: int = Field(DEFAULT_FRAMES, ge=1, le=100_000, description="frames to render")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed")
+    width: int = Field(1024, ge=16, le=4096, description="image width, px (the renderer holds ~30 float planes per pixel)")
+    height: int = Field(768, ge=16, le=4096, description="image height, px")
+    distance: float = Field(0.6, gt=0, le=100, description="camera-to-board distance, m")
+    angle: float = Field(0.0, ge=0, lt=89.5, description="viewing angle, degrees")
+    roll: float = Field(0.0, ge=-360, le=360, description="board roll, degrees")
+    markers: int = Field(4, ge=1, le=64, description="markers on the board")
+    id: int = Field(10, ge=0, le=1_000_000, description="first marker id (the dictionary bounds it further)")
+    size: float = Field(0.07, gt=0, le=10, description="marker side, m")
+    lux: float = Field(300.0, ge=0, le=200_000, description="ambient illuminance, lux (full sunlight ~100000)")
+    fps: float = Field(30.0, ge=0.1, le=10_000, description="frame rate, Hz")
+    jpeg: int = Field(0, ge=0, le=100, description="JPEG quality, 0 = off")
+    motion: float = Field(0.0, ge=0, le=200, description="camera jitter, px per frame")
+    torch_power: float = Field(0.5, ge=0, le=100, description="torch power in its band, W")
+    extinction: float = Field(100.0, ge=1, le=1e6, description="polarizer extinction ratio")
+    split_ratio: float = Field(0.5, gt=0, lt=1, description="beamsplitter transmitted fraction")
+    sync_offset: float = Field(0.0, ge=0, le=1, description="second exposure delay, fraction of a frame")
+    lc_tau_off_ms: float = Field(4.0, gt=0, le=1000, description="LC ON->OFF relaxation time constant, ms")
+    occluders: int = Field(0, ge=0, le=64, description="random occluding polygons")
+    highlights: int = Field(0, ge=0, le=64, description="specular glints")
+    defocus: float = Field(0.0, ge=0, le=50, description="defocus blur sigma, px")
+
+
+def validate_sim_options(options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` with every numeric value checked against :class:`SimOptions`.
+
+    Returns only the keys that were given (defaults stay :func:`make_scene`'s). Raises
+    ImarkerError naming the option and its range.
+    """
+    try:
+        SimOptions.model_validate(options)
+    except ValidationError as exc:
+        msgs = []
+        for err in exc.errors():
+            key = ".".join(str(p) for p in err["loc"])
+            msgs.append(f"sim option {key}={options.get(key, '?')!r}: {err['msg']}")
+        raise ImarkerError("; ".join(msgs)) from None
+    return dict(options)
+
 
 #: what ``sim:`` with no options means
 DEFAULTS: dict[str, Any] = {"setup": "static", "variant": "visible", "markers": 4}
@@ -126,7 +180,7 @@ def open_sim_source(rest: str, options: dict[str, Any]) -> Source:
 
     Raises ImarkerError on an unknown key (listing the valid ones) or a bad value.
     """
-    opts = parse_options(rest, SIM_OPTIONS, "sim")
+    opts = validate_sim_options(parse_options(rest, SIM_OPTIONS, "sim"))
     for k in options:
         if k not in ("topic",):
             raise ImarkerError(f"the sim: source takes no option {k!r}; put settings in the URI, e.g. sim:frames=10")

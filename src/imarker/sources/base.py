@@ -12,12 +12,14 @@ nothing until that camera is asked for. Plain paths open image files, folders an
 from __future__ import annotations
 
 import importlib
+import logging
 import time
 from abc import ABC, abstractmethod
 from typing import Any, Callable, Iterator, Sequence
 
 from ..types import CameraIntrinsics, Frame, ImarkerError
 
+log = logging.getLogger("imarker")
 __all__ = [
     "Source",
     "open_source",
@@ -42,6 +44,20 @@ class Source(ABC):
         #: Intrinsics the device reports (RealSense, simulator); None when unknown.
         self.intrinsics: CameraIntrinsics | None = None
         self._closed = False
+        self._lost: list[str] = []
+
+    @property
+    def lost(self) -> list[str]:
+        """One line per input frame that could not be read (unreadable file, corrupt video frame).
+
+        Sources with several frames skip such a frame, log a warning naming it and go on, so
+        the good frames are all processed; front ends report the count and exit non-zero.
+        """
+        return list(self._lost)
+
+    def _lose(self, what: str) -> None:
+        self._lost.append(what)
+        log.warning("%s", what)
 
     @abstractmethod
     def _frames(self) -> Iterator[Frame]:

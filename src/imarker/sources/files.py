@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any, Iterator
@@ -18,6 +19,32 @@ IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", "
 VIDEO_EXTENSIONS = {".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".flv", ".ogv", ".mjpeg", ".mjpg"}
 BAG_EXTENSIONS = {".mcap", ".db3", ".bag"}
 
+#: Largest image read_image decodes, pixels (134 MP, a 400 MB BGR frame). Checked from the PNG
+#: or JPEG header before decoding: a 20000x20000 header alone made OpenCV allocate 1.2 GB, a
+#: 60000x60000 one raised a cv2 assertion.
+MAX_IMAGE_PIXELS = 2**27
+
+
+def _header_size(data: np.ndarray) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header, None for other formats or a short header."""
+    b = data[:65536].tobytes()
+    if b[:8] == b"\x89PNG\r\n\x1a\n" and len(b) >= 24 and b[12:16] == b"IHDR":
+        return int.from_bytes(b[16:20], "big"), int.from_bytes(b[20:24], "big")
+    if b[:2] == b"\xff\xd8":
+        i = 2
+        while i + 9 < len(b):
+            if b[i] != 0xFF:
+                return None
+            marker = b[i + 1]
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+                i += 2
+                continue
+            length = int.from_bytes(b[i + 2 : i + 4], "big")
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                return int.from_bytes(b[i + 7 : i + 9], "big"), int.from_bytes(b[i + 5 : i + 7], "big")
+            i += 2 + length
+    return None
+
 
 def read_image(path: str | Path) -> np.ndarray:
     """Read an image file as BGR uint8 (grey files stay (H, W)).
@@ -30,9 +57,21 @@ def read_image(path: str | Path) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise ImarkerError(f"image file not found: {p}")
-    data = np.fromfile(str(p), dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if img is None:
+    try:
+        data = np.fromfile(str(p), dtype=np.uint8)
+    except OSError as exc:
+        raise ImarkerError(f"cannot read image file {p}: {exc.strerror or exc}") from None
+    size = _header_size(data)
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise ImarkerError(
+            f"{p} claims {size[0]}x{size[1]} px, more than the {MAX_IMAGE_PIXELS // 2**20} MP imarker reads; "
+            "downscale it first"
+        )
+    try:
+        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    except (cv2.error, MemoryError) as exc:
+        raise ImarkerError(f"{p} could not be decoded: {getattr(exc, 'err', None) or exc}") from None
+    if img is None or img.size == 0:
         raise ImarkerError(f"{p} is not a readable image (PNG, JPEG, BMP, TIFF, ...)")
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
@@ -66,7 +105,14 @@ class ImageListSource(Source):
     def _frames(self) -> Iterator[Frame]:
         for i, p in enumerate(self.paths):
             t0 = time.perf_counter()
-            img = read_image(p)
+            try:
+                img = read_image(p)
+            except ImarkerError as exc:
+                if len(self.paths) == 1:
+                    raise
+                # one bad file in a folder must not hide the good ones after it
+                self._lose(f"skipped frame {i}: {exc}")
+                continue
             yield Frame(img, index=i, timestamp=i / self.fps, source=str(p), acquisition_ms=(time.perf_counter() - t0) * 1000.0)
 
 
@@ -79,12 +125,18 @@ class VideoSource(Source):
             raise ImarkerError(f"video file not found: {p}")
         super().__init__(str(p))
         self.path = p
+        # FFmpeg prints several lines per corrupt frame; the source reports lost frames itself
+        # (one warning with the count). AV_LOG_QUIET; set the variable to debug FFmpeg.
+        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
         cap = cv2.VideoCapture(str(p))
         try:
             if not cap.isOpened():
                 raise ImarkerError(f"{p} is not a readable video")
-            self._count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-            self.fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
+            count = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+            self._count = int(count) if np.isfinite(count) and 0 < count < 2**31 else 0
+            fps = float(cap.get(cv2.CAP_PROP_FPS))
+            # a broken header can claim 0, NaN or inf frames per second
+            self.fps = fps if np.isfinite(fps) and 0 < fps < 10_000 else 30.0
             ok, _ = cap.read()
         finally:
             cap.release()
@@ -99,11 +151,26 @@ class VideoSource(Source):
         cap = cv2.VideoCapture(str(self.path))
         try:
             i = 0
+            failed: list[int] = []
+            consecutive = 0
             while True:
                 t0 = time.perf_counter()
                 ok, img = cap.read()
                 if not ok:
+                    # A corrupt frame in the middle: the decoder resumes at the next one, so go
+                    # on up to the header's frame count (a lying header stops after 100 misses).
+                    if i < self._count and consecutive < 100:
+                        failed.append(i)
+                        i += 1
+                        consecutive += 1
+                        continue
+                    missing = len(failed) + max(self._count - i, 0)
+                    if missing:
+                        shown = ", ".join(str(f) for f in failed[:10]) + (", ..." if len(failed) > 10 else "")
+                        self._lose(f"video {self.path}: {missing} of {max(self._count, i)} frames could not be decoded"
+                                   + (f" (frames {shown})" if failed else ""))
                     return
+                consecutive = 0
                 pos = cap.get(cv2.CAP_PROP_POS_MSEC)
                 ts = pos / 1000.0 if pos > 0 else i / self.fps
                 yield Frame(img, index=i, timestamp=ts, source=str(self.path), acquisition_ms=(time.perf_counter() - t0) * 1000.0)

@@ -187,6 +187,10 @@ class PairSource(Source):
                 log.info("%s: %d + %d frames dropped without a partner within %g ms",
                          self.name, self.dropped[0], self.dropped[1], self.max_skew_ms)
 
+    @property
+    def lost(self) -> list[str]:
+        return list(self._lost) + list(getattr(self.first, "lost", [])) + list(getattr(self.second, "lost", []))
+
     def close(self) -> None:
         self.first.close()
         self.second.close()
