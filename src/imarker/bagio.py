@@ -16,6 +16,7 @@ Example
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -23,6 +24,7 @@ from typing import Any
 
 from .config import PipelineConfig
 from .drawing import draw_detections
+from .fileio import check_output_file
 from .ros import messages as m
 from .sources.base import missing_extra
 from .types import Frame, FrameResult, ImarkerError
@@ -52,23 +54,33 @@ class BagResultWriter:
 
     def __init__(self, path: str | Path, frame_id: str = "camera", images: bool = True) -> None:
         try:
-            from rosbags.rosbag2 import StoragePlugin, Writer
+            from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
             from rosbags.typesys import Stores, get_typestore
         except ImportError:
             raise missing_extra("rosbags", "bags", "writing ROS bags") from None
         self.path = Path(path)
-        if self.path.exists():
-            raise ImarkerError(f"--write-bag target {self.path} exists; remove it or choose another path")
+        check_output_file(self.path, "--write-bag", overwrite=False)
         self.frame_id = frame_id
         self.images = images
         self._single = self.path.suffix.lower() == ".mcap"
-        self._tmp = Path(tempfile.mkdtemp(prefix="imarker-bag-")) if self._single else None
-        bag_dir = self._tmp / self.path.stem if self._tmp else self.path
+        # The bag is written in a hidden folder next to the target and renamed into place on
+        # close, so the final name only ever holds a finished bag (same file system: atomic).
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
+        except OSError as exc:
+            raise ImarkerError(f"--write-bag {self.path}: cannot create files there: {exc.strerror or exc}") from None
+        bag_dir = self._tmp / self.path.stem
         self._bag_dir = bag_dir
         self._typestore = get_typestore(Stores.ROS2_KILTED)
         self._make = m.rosbags_factory(self._typestore)
+        self._writer_error = WriterError
         self._writer = Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP)
-        self._writer.open()
+        try:
+            self._writer.open()
+        except (WriterError, OSError) as exc:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            raise ImarkerError(f"--write-bag {self.path}: cannot open the bag: {exc}") from None
         self._connections: dict[str, Any] = {}
         self.count = 0
 
@@ -106,11 +118,21 @@ class BagResultWriter:
         """Finish the bag (and move the single MCAP file into place); safe to call twice."""
         if self._writer is None:
             return
-        self._writer.close()
-        self._writer = None
-        if self._tmp is not None:
-            produced = next(self._bag_dir.glob("*.mcap"))
-            shutil.move(str(produced), str(self.path))
+        try:
+            try:
+                self._writer.close()
+            except (self._writer_error, OSError) as exc:  # a full disk surfaces here
+                raise ImarkerError(f"--write-bag {self.path}: the bag could not be finished: {exc}") from None
+            finally:
+                self._writer = None
+            try:
+                if self._single:
+                    os.replace(next(self._bag_dir.glob("*.mcap")), self.path)
+                else:
+                    os.rename(self._bag_dir, self.path)
+            except (OSError, StopIteration) as exc:
+                raise ImarkerError(f"--write-bag {self.path}: cannot move the bag into place: {exc}") from None
+        finally:
             shutil.rmtree(self._tmp, ignore_errors=True)
 
     def __enter__(self) -> "BagResultWriter":

@@ -172,10 +172,10 @@ def check_output_file(path: str | Path, what: str, *, overwrite: bool = True) ->
     under a file or in a folder that is not writable.
     """
     p = Path(path)
-    if p.is_dir():
-        raise ImarkerError(f"{what} {p} is a folder; pass a file path")
     if p.exists() and not overwrite:
         raise ImarkerError(f"{what} target {p} exists; remove it or choose another path")
+    if p.is_dir():
+        raise ImarkerError(f"{what} {p} is a folder; pass a file path")
     problem = _parent_problem(p.parent)
     if problem:
         raise ImarkerError(f"{what} {p}: {problem}")

@@ -32,12 +32,20 @@ def run(args: argparse.Namespace) -> int:
 
     if args.address and args.engine != "ray":
         raise ImarkerError("--address needs --engine ray")
+    from ..fileio import check_output_dir
+
     cfg = config_from_args(args)
-    summaries = run_batch(args.inputs, cfg, args.out, engine=args.engine, workers=args.workers, address=args.address)
-    failed = 0
-    for s in summaries:
-        status = f"error: {s.error}" if s.error else f"{s.frames} frames, {s.detections} detections, ids {s.ids or '{}'}"
-        failed += bool(s.error)
-        print(f"{s.name}: {status}")
+    check_output_dir(args.out, "--out")
+
+    def report(s) -> None:  # each recording as it finishes
+        status = f"failed: {s.error}" if s.error else f"{s.frames} frames, {s.detections} detections, ids {s.ids or '{}'}"
+        print(f"{s.name}: {status}", flush=True)
+
+    summaries = run_batch(args.inputs, cfg, args.out, engine=args.engine, workers=args.workers, address=args.address,
+                          on_result=report)
+    failed = [s.name for s in summaries if s.error]
     print(f"wrote {len(summaries)} result files and summary.json/csv to {args.out}")
-    return 1 if failed else 0
+    if failed:
+        raise ImarkerError(f"{len(failed)} of {len(summaries)} recordings failed ({', '.join(failed)}); "
+                           "the others are complete")
+    return 0

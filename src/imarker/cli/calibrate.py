@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
+from ..fileio import check_output_file
 from ..types import ImarkerError
 
 _BOARD_HELP = "chessboard:COLSxROWS:SQUARE_M (inner corners) or charuco:SXxSY:SQUARE_M:MARKER_M:DICT"
@@ -72,6 +72,8 @@ def run_camera(args: argparse.Namespace) -> int:
     from ..sources import open_source
 
     board = parse_board(args.board)
+    out = check_output_file(args.out, "--out")
+    ros_out = check_output_file(args.ros_out if args.ros_out else out.with_name(out.stem + "_camera_info.yaml"), "--ros-out")
     for name in ("min_views", "max_views", "every"):
         _positive(getattr(args, name), f"--{name.replace('_', '-')}")
     collector = ViewCollector(board, min_sharpness=args.min_sharpness, duplicate_px=args.duplicate_px)
@@ -96,8 +98,6 @@ def run_camera(args: argparse.Namespace) -> int:
     rej = ", ".join(f"{k} {v}" for k, v in collector.rejected.items() if v)
     _log(f"{len(collector.views)} usable views" + (f" (rejected: {rej})" if rej else ""))
     result = calibrate_camera(collector.views, min_views=args.min_views, model=args.model)
-    out = Path(args.out)
-    ros_out = Path(args.ros_out) if args.ros_out else out.with_name(out.stem + "_camera_info.yaml")
     save_intrinsics(result.intrinsics, out, fmt="opencv", reprojection_error=result.rms_px)
     save_intrinsics(result.intrinsics, ros_out, fmt="ros", camera_name=args.camera_name)
     a, b = load_intrinsics(out), load_intrinsics(ros_out)
@@ -121,6 +121,7 @@ def run_rig(args: argparse.Namespace) -> int:
     from ..rig import save_rig
     from ..sources import open_source
 
+    check_output_file(args.out, "--out")
     _positive(args.pairs, "--pairs")
     _positive(args.every, "--every")
     board = parse_board(args.board) if args.board else None

@@ -8,9 +8,8 @@ import logging
 import sys
 from pathlib import Path
 
-import cv2
-
 from ..drawing import draw_detections
+from ..fileio import check_output_dir, check_output_file, write_image
 from ..pipeline import Pipeline
 from ..types import ImarkerError
 from .common import add_pipeline_options, config_from_args, default_sim_uri, open_sources
@@ -83,9 +82,10 @@ def run(args: argparse.Namespace) -> int:
     options: dict = {"topic": args.topic} if args.topic else {}
     if cfg.reveal.spatial.resize_second:
         options["resize_second"] = True
-    save_dir = Path(args.save_dir) if args.save_dir else None
-    if save_dir is not None:
-        save_dir.mkdir(parents=True, exist_ok=True)
+    # output paths are checked before any frame is read, not after the work is done
+    save_dir = check_output_dir(args.save_dir, "--save-dir") if args.save_dir else None
+    if args.write_bag:
+        check_output_file(args.write_bag, "--write-bag", overwrite=False)
     with open_sources(args.sources, cfg.mode, **options) as source:
         pipe = Pipeline(cfg, keep_images=save_dir is not None)
         writer = None
@@ -130,13 +130,13 @@ def run(args: argparse.Namespace) -> int:
 
 def _save(save_dir: Path, frame, result, pipe: Pipeline) -> None:
     stem = f"{result.index:06d}"
-    cv2.imwrite(str(save_dir / f"{stem}_raw.png"), frame.image)
+    write_image(save_dir / f"{stem}_raw.png", frame.image)
     if frame.second is not None:
-        cv2.imwrite(str(save_dir / f"{stem}_raw2.png"), frame.second)
+        write_image(save_dir / f"{stem}_raw2.png", frame.second)
     if result.mask is not None:
-        cv2.imwrite(str(save_dir / f"{stem}_mask.png"), result.mask)
+        write_image(save_dir / f"{stem}_mask.png", result.mask)
     if result.binary is not None:
-        cv2.imwrite(str(save_dir / f"{stem}_binary.png"), result.binary)
+        write_image(save_dir / f"{stem}_binary.png", result.binary)
     marker = pipe.config.marker
     annotated = draw_detections(frame.image, result.detections, pipe.intrinsics, sizes=marker.sizes, default_size=marker.size)
-    cv2.imwrite(str(save_dir / f"{stem}_annotated.png"), annotated)
+    write_image(save_dir / f"{stem}_annotated.png", annotated)

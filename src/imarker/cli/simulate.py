@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
-
-import cv2
 
 from ..camera import save_intrinsics
 from ..types import ImarkerError
@@ -57,10 +54,14 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..fileio import check_output_dir, write_image, write_text
     from ..sim import make_scene, render_sequence
+    from ..sim.source import SimOptions, validate_sim_options
 
     if args.frames < 1:
         raise ImarkerError(f"--frames must be >= 1, got {args.frames}")
+    # the same ranges as sim: URIs (no 7.5 GB frames, no inf/NaN)
+    validate_sim_options({k: v for k, v in vars(args).items() if k in SimOptions.model_fields and v is not None})
     scene = make_scene(
         args.setup,
         args.variant,
@@ -87,25 +88,18 @@ def run(args: argparse.Namespace) -> int:
         occluders=args.occluders,
         highlights=args.highlights,
     )
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ImarkerError(f"cannot create output directory {out}: {exc}") from None
+    out = check_output_dir(args.out, "--out")
     dual = scene.setup.kind == "dual"
     dirs = [out / "first", out / "second"] if dual else [out / "frames"]
-    for d in dirs:
-        d.mkdir(exist_ok=True)
     frames = []
     for r in render_sequence(scene, args.frames, rng=args.seed):
         name = f"{r.truth.index:06d}.png"
-        if not cv2.imwrite(str(dirs[0] / name), r.image):
-            raise ImarkerError(f"cannot write {dirs[0] / name}")
+        write_image(dirs[0] / name, r.image)
         if dual:
-            cv2.imwrite(str(dirs[1] / name), r.second)
+            write_image(dirs[1] / name, r.second)
         frames.append(r.truth.to_dict())
     truth = {"seed": args.seed, "setup": args.setup, "variant": args.variant, "scene": scene.to_dict(), "frames": frames}
-    (out / "truth.json").write_text(json.dumps(truth, indent=1), encoding="utf-8")
+    write_text(out / "truth.json", json.dumps(truth, indent=1))
     save_intrinsics(scene.camera.intrinsics(), out / "camera.yaml")
     print(f"wrote {len(frames)} {'pairs' if dual else 'frames'} to {out} (truth.json, camera.yaml)")
     return 0

@@ -8,6 +8,11 @@ per frame, without the timings, which are machine-dependent) and a summary; the 
 function and the driver writes every file, so the outputs are byte-identical whichever engine
 ran, and Ray workers need no shared output folder (inputs must be readable on every node).
 
+Each recording's file is written (atomically) as soon as it finishes, and the summaries are
+rewritten after each one, so an interrupted batch keeps every finished result. A recording
+that fails in any way (unreadable input, a bug, a crashed worker) is reported in its summary's
+``error`` and the others complete.
+
 Example
 -------
 >>> summaries = run_batch(["rec1/", "rec2.mp4"], PipelineConfig(mode="thresholding"), "out/")  # doctest: +SKIP
@@ -18,17 +23,19 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import re
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import multiprocessing
 import numpy as np
 
 from ..config import PipelineConfig, config_from_dict, config_to_dict
+from ..fileio import check_output_dir, write_text
 from ..sources.base import missing_extra
 from ..types import ImarkerError
 
@@ -67,8 +74,9 @@ def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[Rec
     """Run the pipeline over one recording; returns (summary, JSON Lines text).
 
     Module-level and picklable: both engines call it in the worker. A recording that fails
-    with ImarkerError (unreadable file) yields a summary with ``error`` set, so one bad input
-    does not abort a long batch; any other exception propagates.
+    (ImarkerError for an unreadable input, or any other exception) yields a summary with
+    ``error`` set and the frames processed before the failure, so one bad input neither aborts
+    a long batch nor loses the good frames.
     """
     import cv2
 
@@ -96,6 +104,8 @@ def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[Rec
                 lines.append(_frame_line(res))
     except ImarkerError as exc:
         summary.error = str(exc)
+    except Exception as exc:  # noqa: BLE001 - reported in the summary; the batch goes on
+        summary.error = f"internal error {type(exc).__name__}: {exc}"
     text = "".join(line + "\n" for line in lines)
     summary.sha256 = hashlib.sha256(text.encode()).hexdigest()
     summary.median_ms = float(np.median(totals)) if totals else 0.0
@@ -120,15 +130,31 @@ def output_names(inputs: Sequence[str]) -> list[str]:
     return names
 
 
-def _run_process(jobs: list[tuple[str, dict, str]], workers: int) -> list[tuple[RecordingSummary, str]]:
+Job = tuple[str, dict, str]
+
+
+def _failed(job: Job, exc: BaseException) -> tuple[RecordingSummary, str]:
+    """The summary of a recording whose worker raised (or died): reported, the batch goes on."""
+    spec, _, name = job
+    what = str(exc) if isinstance(exc, ImarkerError) else f"internal error {type(exc).__name__}: {exc}"
+    return RecordingSummary(input=spec, name=name, error=what, sha256=hashlib.sha256(b"").hexdigest()), ""
+
+
+def _run_process(jobs: list[Job], workers: int) -> Iterator[tuple[int, tuple[RecordingSummary, str]]]:
+    """(job index, result) in completion order."""
     # spawn: a forked child would inherit OpenCV's and Ray's threads mid-state
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(process_recording, *job) for job in jobs]
-        return [f.result() for f in futures]
+        futures = {pool.submit(process_recording, *job): k for k, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            k = futures[fut]
+            try:
+                yield k, fut.result()
+            except Exception as exc:  # noqa: BLE001 - any failure of one recording is reported, not fatal
+                yield k, _failed(jobs[k], exc)
 
 
-def _run_ray(jobs: list[tuple[str, dict, str]], workers: int, address: str | None) -> list[tuple[RecordingSummary, str]]:
+def _run_ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[tuple[int, tuple[RecordingSummary, str]]]:
     try:
         import ray
     except ImportError:
@@ -147,10 +173,30 @@ def _run_ray(jobs: list[tuple[str, dict, str]], workers: int, address: str | Non
         started = True
     try:
         remote = ray.remote(num_cpus=1)(process_recording)
-        return ray.get([remote.remote(*job) for job in jobs])
+        refs = {remote.remote(*job): k for k, job in enumerate(jobs)}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            k = refs[done[0]]
+            try:
+                yield k, ray.get(done[0])
+            except Exception as exc:  # noqa: BLE001 - a failed task (RayTaskError, dead worker) is one recording
+                yield k, _failed(jobs[k], exc)
     finally:
         if started:
             ray.shutdown()
+
+
+def _write_summaries(out: Path, summaries: list[RecordingSummary]) -> None:
+    stable = [{k: v for k, v in asdict(s).items() if k != "median_ms"} for s in summaries]
+    write_text(out / "summary.json", json.dumps(stable, indent=2, sort_keys=True) + "\n")
+    buf = io.StringIO(newline="")
+    rows = [s.to_row() for s in summaries]
+    fields = list(rows[0]) if rows else list(RecordingSummary.__dataclass_fields__)
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    w.writerows(rows)
+    write_text(out / "summary.csv", buf.getvalue())
 
 
 def run_batch(
@@ -161,6 +207,7 @@ def run_batch(
     engine: str = "process",
     workers: int | None = None,
     address: str | None = None,
+    on_result: Callable[[RecordingSummary], None] | None = None,
 ) -> list[RecordingSummary]:
     """Process every input and write ``<out_dir>/<name>.jsonl``, ``summary.json`` and ``summary.csv``.
 
@@ -171,6 +218,7 @@ def run_batch(
     engine : ``"process"`` (local process pool) or ``"ray"`` (joins ``address``, or starts a
         local Ray instance with ``workers`` CPUs when no address is given).
     workers : parallel workers (default: the CPU count, at most the number of inputs).
+    on_result : called with each recording's summary as soon as its file is written.
 
     Returns the summaries in input order. Raises ImarkerError on an unknown engine, no inputs,
     or a missing Ray installation.
@@ -187,18 +235,13 @@ def run_batch(
     n = workers or max(1, min(len(inputs), multiprocessing.cpu_count()))
     cfg = config_to_dict(config)
     jobs = [(spec, cfg, name) for spec, name in zip(inputs, output_names(inputs))]
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(out_dir, "out_dir")
     results = _run_process(jobs, n) if engine == "process" else _run_ray(jobs, n, address)
-    summaries = []
-    for summary, text in results:
-        (out / f"{summary.name}.jsonl").write_text(text)
-        summaries.append(summary)
-    stable = [{k: v for k, v in asdict(s).items() if k != "median_ms"} for s in summaries]
-    (out / "summary.json").write_text(json.dumps(stable, indent=2, sort_keys=True) + "\n")
-    with open(out / "summary.csv", "w", newline="") as fh:
-        rows = [s.to_row() for s in summaries]
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    return summaries
+    done: dict[int, RecordingSummary] = {}
+    for k, (summary, text) in results:
+        write_text(out / f"{summary.name}.jsonl", text)
+        done[k] = summary
+        _write_summaries(out, [done[i] for i in sorted(done)])
+        if on_result is not None:
+            on_result(summary)
+    return [done[i] for i in sorted(done)]

@@ -30,6 +30,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from ..fileio import write_image
 from ..types import STAGES, ImarkerError
 from .metrics import detection_errors, match_detections, rate_estimate, relative_increase, summarize
 from .report import ExperimentResult
@@ -442,10 +443,10 @@ def _render_to_disk(args: tuple[str, dict, int, int, str]) -> str:
     root = Path(folder)
     (root / "first").mkdir(parents=True, exist_ok=True)
     for k, r in enumerate(render_sequence(scene, n, rng=seed)):
-        cv2.imwrite(str(root / "first" / f"{k:05d}.png"), r.image)
+        write_image(root / "first" / f"{k:05d}.png", r.image)
         if r.second is not None:
             (root / "second").mkdir(exist_ok=True)
-            cv2.imwrite(str(root / "second" / f"{k:05d}.png"), r.second)
+            write_image(root / "second" / f"{k:05d}.png", r.second)
     return folder
 
 

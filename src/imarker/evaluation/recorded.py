@@ -32,6 +32,7 @@ from typing import Any, Iterable
 import cv2
 import numpy as np
 
+from ..fileio import write_text
 from ..pose import marker_object_points
 from ..types import CameraIntrinsics, FrameResult, ImarkerError
 from .metrics import TruthMarker, detection_errors, match_detections, rate_estimate, summarize
@@ -114,7 +115,7 @@ def write_tum(path: str | Path, traj: Trajectory) -> None:
     lines = ["# t tx ty tz qx qy qz qw"]
     for t, pos, q in zip(traj.times, traj.positions, traj.quaternions):
         lines.append(" ".join(f"{v:.9f}" for v in (t, *pos, *q)))
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from ..fileio import atomic_write, write_bytes, write_text
 from ..types import ImarkerError
 
 __all__ = [
@@ -73,7 +74,7 @@ def write_csv(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     keys: list[str] = []
     for r in rows:
         keys.extend(k for k in r if k not in keys)
-    with open(path, "w", newline="") as fh:
+    with atomic_write(path, "w") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         for r in rows:
@@ -119,9 +120,13 @@ def plot_pose(res: ExperimentResult, path: Path) -> None:
 
 
 def _save(plt, fig, path: Path) -> None:
+    import io
+
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=90, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
+    write_bytes(path, buf.getvalue())
 
 
 def plot_range(res: ExperimentResult, path: Path) -> None:
@@ -242,7 +247,7 @@ def write_report(results: ExperimentResult | Sequence[ExperimentResult], out: st
     for res in results:
         lines += _section(res, out, images)
     path = out / "report.md"
-    path.write_text("\n".join(lines))
+    write_text(path, "\n".join(lines))
     return path
 
 
@@ -253,7 +258,7 @@ def write_recorded_report(ev, out: str | Path, title: str = "Recorded evaluation
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_csv(ev.rows, out / "frames.csv")
-    (out / "summary.json").write_text(json.dumps(ev.summary, indent=2, default=float) + "\n")
+    write_text(out / "summary.json", json.dumps(ev.summary, indent=2, default=float) + "\n")
     s = ev.summary
     rows = [
         {"metric": "detection rate", **{k: s["detection_rate"][k] for k in ("rate", "low", "high", "k", "n")}},
@@ -264,5 +269,5 @@ def write_recorded_report(ev, out: str | Path, title: str = "Recorded evaluation
     text = [f"# {title}", "", f"{s['frames']} frames, {s['with_truth']} with ground truth.", "",
             markdown_table(rows), "", markdown_table(err), ""]
     path = out / "report.md"
-    path.write_text("\n".join(text))
+    write_text(path, "\n".join(text))
     return path
