@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jpeg-quality", type=int, default=80, help="JPEG quality of the streamed views, 1-100 (default 80)")
     p.add_argument("--topic", metavar="TOPIC", help="image topic to read from a ROS bag")
     p.add_argument("--paused", action="store_true", help="start paused on the first frame")
+    p.add_argument("--token", metavar="TOKEN",
+                   help="access token every request must carry (default: a random one when --host is not loopback, "
+                   "printed in the URL; none on loopback)")
     p.set_defaults(func=run)
 
 
@@ -50,14 +53,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: no SOURCE given; using the built-in simulated scene {default_sim_uri(cfg.mode)}", file=sys.stderr)
     session = LiveSession(lambda mode: open_sources(sources, mode, **options), cfg,
                           max_fps=args.max_fps, jpeg_quality=args.jpeg_quality, paused=args.paused)
-    server = GuiServer(session, host=args.host, port=args.port, out_dir=args.out_dir)
+    try:
+        server = GuiServer(session, host=args.host, port=args.port, out_dir=args.out_dir, token=args.token)
+    except BaseException:
+        session.stop()
+        raise
 
     def ready(srv: GuiServer) -> None:
         print(srv.url, flush=True)
         if args.host not in ("127.0.0.1", "localhost", "::1"):
-            print(f"warning: the GUI listens on {args.host}: anyone who can reach this address can view the "
-                  "camera and change the settings; use the default 127.0.0.1 unless you need remote access",
-                  file=sys.stderr, flush=True)
+            print(f"warning: the GUI listens on {args.host}: anyone who can reach this address and has the token "
+                  "in the URL can view the camera and change the settings; use the default 127.0.0.1 unless you "
+                  "need remote access", file=sys.stderr, flush=True)
         print(f"note: snapshots and exported configs go to {srv.out_dir.resolve()}; press Ctrl+C to stop",
               file=sys.stderr, flush=True)
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from aiohttp import WSMsgType, web
 
-from .rules import client_views
+from .rules import client_message, client_views
 from .worker import VIEWS, LiveSession, Packet
 
 __all__ = ["ACK_TIMEOUT", "Hub"]
@@ -73,11 +73,8 @@ class Hub:
             async for msg in ws:
                 if msg.type != WSMsgType.TEXT:
                     continue
-                try:
-                    data = json.loads(msg.data)
-                except json.JSONDecodeError:
-                    continue
-                self._receive(client, data)
+                # anything but a well-formed message ([1,2], null, deep nesting) is ignored
+                self._receive(client, client_message(msg.data))
         finally:
             sender.cancel()
             self.clients.pop(ws, None)
@@ -90,25 +87,35 @@ class Hub:
             client.views, client.width = watched
             self._tell_worker()
             client.event.set()
-        elif data.get("type") == "ack":
+        elif isinstance(data, dict) and data.get("type") == "ack":
             client.acked = True
             client.event.set()
 
     async def _send_loop(self, ws: web.WebSocketResponse, client: _Client) -> None:
         last = 0
+        loop = asyncio.get_running_loop()
+        sent_at = 0.0
         while not ws.closed:
             try:
                 await asyncio.wait_for(client.event.wait(), timeout=ACK_TIMEOUT)
             except asyncio.TimeoutError:
-                client.acked = True  # a lost ack must not stall the stream
+                pass
             client.event.clear()
+            if not client.acked and loop.time() - sent_at >= ACK_TIMEOUT:
+                # a lost ack, or a client that never acks, gets a frame every ACK_TIMEOUT
+                # (new packets keep waking the loop, so the wait alone never times out)
+                client.acked = True
             packet = self.packet
             if packet is None or packet.seq == last or not client.acked:
                 continue
             images = [v for v in VIEWS if v in client.views and v in packet.jpegs]
-            await ws.send_str(json.dumps({"type": "frame", **packet.meta, "images": images}))
-            for v in images:
-                name = v.encode()
-                await ws.send_bytes(bytes([len(name)]) + name + packet.jpegs[v])
+            try:
+                await ws.send_str(json.dumps({"type": "frame", **packet.meta, "images": images}))
+                for v in images:
+                    name = v.encode()
+                    await ws.send_bytes(bytes([len(name)]) + name + packet.jpegs[v])
+            except (ConnectionError, RuntimeError):  # the client went away mid-frame
+                return
             client.acked = False
+            sent_at = loop.time()
             last = packet.seq

@@ -2,19 +2,24 @@
 
 The server (:mod:`imarker.gui.server`) calls these before it touches the worker:
 
-- :func:`is_read_only`, :func:`check_changes`, :func:`keep_read_only` -- the one rule for the
-  keys that name files (``camera``, ``reveal.spatial.rig``): they are set on the command line,
-  never by an edit or an upload.
+- :func:`is_read_only`, :func:`check_changes`, :func:`keep_read_only`,
+  :func:`check_read_only_kept` -- the one rule for the keys that name files (``camera``,
+  ``reveal.spatial.rig``): they are set on the command line, never by an edit or an upload,
+  whatever the spelling (the key itself, a parent object ``{"reveal.spatial": {"rig": ...}}``,
+  nested mappings, an uploaded file). The last check compares the resulting configuration with
+  the current one, so no spelling gets past it.
 - :func:`eyedropper_request`, :func:`check_eyedropper_mode` -- the eyedropper's input and the
   mode it works in.
 - :func:`file_name` -- the name an export or snapshot is written under.
-- :func:`client_views` -- a websocket client's ``views`` message.
+- :func:`client_views`, :func:`client_message` -- a websocket client's messages.
+- :func:`pause_request` -- the ``paused`` flag (a JSON boolean; ``"no"`` is refused).
 
 Every refusal is an :class:`~imarker.types.ImarkerError` whose message is shown to the user.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any, Iterable, Mapping
 
@@ -25,6 +30,10 @@ __all__ = [
     "is_read_only",
     "check_changes",
     "keep_read_only",
+    "check_read_only_kept",
+    "expand_keys",
+    "pause_request",
+    "client_message",
     "eyedropper_request",
     "check_eyedropper_mode",
     "file_name",
@@ -35,6 +44,26 @@ __all__ = [
 def is_read_only(key: str, read_only: Iterable[str]) -> bool:
     """Whether the dotted ``key`` is a read-only key or lies below one."""
     return any(key == k or key.startswith(k + ".") for k in read_only)
+
+
+def expand_keys(changes: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """Every dotted key an edit touches: ``{"reveal.spatial": {"rig": x}}`` -> ``["reveal.spatial",
+    "reveal.spatial.rig"]`` (nested mappings are walked; key parts are stripped of spaces)."""
+    out: list[str] = []
+    for key, value in changes.items():
+        full = ".".join(p.strip() for p in f"{prefix}.{key}".strip(".").split("."))
+        out.append(full)
+        if isinstance(value, Mapping):
+            out.extend(expand_keys(value, full))
+    return out
+
+
+def _touches(key: str, read_only: list[str]) -> str | None:
+    """The read-only key ``key`` is, lies below or contains (a parent object), else None."""
+    for k in read_only:
+        if key == k or key.startswith(k + ".") or k.startswith(key + "."):
+            return k
+    return None
 
 
 def check_changes(data: Mapping[str, Any], read_only: Iterable[str]) -> dict[str, Any]:
@@ -49,10 +78,45 @@ def check_changes(data: Mapping[str, Any], read_only: Iterable[str]) -> dict[str
     if not isinstance(changes, dict) or not changes:
         raise ImarkerError('body must be {"changes": {"dotted.key": value, ...}}')
     read_only = list(read_only)
-    for key in changes:
-        if is_read_only(key, read_only):
+    for key in expand_keys(changes):
+        hit = _touches(key, read_only)
+        if hit is None:
+            continue
+        if key == hit or key.startswith(hit + "."):
             raise ImarkerError(f"{key} names a file and is set on the command line (--camera, --rig), not in the GUI")
+        # a parent object: fine as long as it leaves the file key out (checked again on the result)
+        value = _lookup(changes, key)
+        if not isinstance(value, Mapping):
+            raise ImarkerError(f"{key} holds a file key ({hit}); edit its other keys one by one")
     return changes
+
+
+def _lookup(changes: Mapping[str, Any], dotted: str) -> Any:
+    """The value an edit gives ``dotted`` (walking dotted and nested spellings), else None."""
+    for key, value in changes.items():
+        full = ".".join(p.strip() for p in str(key).split("."))
+        if full == dotted:
+            return value
+        if dotted.startswith(full + ".") and isinstance(value, Mapping):
+            found = _lookup(value, dotted[len(full) + 1:])
+            if found is not None:
+                return found
+    return None
+
+
+def check_read_only_kept(new: Mapping[str, Any], current: Mapping[str, Any], read_only: Iterable[str]) -> None:
+    """Refuse a resulting configuration whose file keys differ from the current one's.
+
+    ``new`` and ``current`` are flat (:func:`imarker.config.flatten_config`). This is the
+    backstop behind :func:`check_changes` and :func:`keep_read_only`: whatever spelling an edit
+    used, the values of ``camera`` and ``reveal.spatial.rig`` cannot change in the GUI.
+    """
+    for key in read_only:
+        if new.get(key) != current.get(key):
+            raise ImarkerError(
+                f"{key} names a file and is set on the command line (--camera, --rig), not in the GUI "
+                f"(this edit would change it from {current.get(key)!r})"
+            )
 
 
 def keep_read_only(uploaded: Mapping[str, Any], current: Mapping[str, Any], read_only: Iterable[str]) -> dict[str, Any]:
@@ -80,8 +144,10 @@ def keep_read_only(uploaded: Mapping[str, Any], current: Mapping[str, Any], read
 def eyedropper_request(data: Mapping[str, Any]) -> tuple[list, int | None]:
     """``(region, seq)`` of an eyedropper request; ``seq`` is ``None`` unless an integer."""
     region = data.get("region")
-    if not isinstance(region, list):
-        raise ImarkerError("region must be [x, y] or [x0, y0, x1, y1] in raw-image pixels")
+    if (not isinstance(region, list) or len(region) not in (2, 4)
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) < 1e9
+                       for v in region)):
+        raise ImarkerError("region must be [x, y] or [x0, y0, x1, y1] in raw-image pixels (finite numbers)")
     seq = data.get("seq")
     return region, seq if isinstance(seq, int) else None
 
@@ -98,14 +164,35 @@ def file_name(data: Mapping[str, Any], default_prefix: str, now: float | None = 
     return safe_file_name(str(name))
 
 
+def pause_request(data: Mapping[str, Any]) -> bool:
+    """The ``paused`` flag of a pause request (default true); only JSON booleans are accepted."""
+    paused = data.get("paused", True)
+    if not isinstance(paused, bool):
+        raise ImarkerError(f"paused must be true or false, got {paused!r}")
+    return paused
+
+
 def client_views(data: Any, known: Iterable[str]) -> tuple[set[str], int | None] | None:
     """``(views, width)`` of a websocket ``{"type": "views", ...}`` message, else ``None``.
 
-    Unknown view names are dropped; a ``width`` under 16 px or not a number means full size.
+    Unknown view names are dropped; a ``width`` under 16 px, over 32767 px or not a finite
+    number means full size. Anything but a JSON object is not a views message.
     """
-    if data.get("type") != "views" or not isinstance(data.get("views"), list):
+    if not isinstance(data, dict) or data.get("type") != "views" or not isinstance(data.get("views"), list):
         return None
     known = set(known)
-    views = {v for v in data["views"] if v in known}
+    views = {v for v in data["views"] if isinstance(v, str) and v in known}
     width = data.get("width")
-    return views, int(width) if isinstance(width, (int, float)) and width >= 16 else None
+    ok = isinstance(width, (int, float)) and not isinstance(width, bool) and math.isfinite(width) and 16 <= width <= 32767
+    return views, int(width) if ok else None
+
+
+def client_message(text: str) -> Any:
+    """A websocket text message parsed as JSON, or None when it is not JSON (too deep, too
+    long a number, invalid): the hub ignores such messages instead of dropping the client."""
+    import json
+
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError):
+        return None

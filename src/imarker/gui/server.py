@@ -2,18 +2,23 @@
 
 Security: the server answers only requests whose ``Host`` names the address it is bound to
 (loopback aliases when bound to loopback) and whose ``Origin``, when present, is that same
-address (both refused with 403 otherwise: no DNS rebinding, no cross-site requests). No endpoint
-takes a server path: snapshots and exports go to one folder under names checked by
+address (both refused with 403 otherwise: no DNS rebinding, no cross-site requests). Bound off
+loopback, every request and the websocket also need the server's token, as Jupyter does: the
+printed URL carries it (``/?token=...``), the first request with it sets a cookie the page then
+sends, and scripts may send ``Authorization: token ...`` (401 otherwise). No endpoint takes a
+server path: snapshots and exports go to one folder under names checked by
 :func:`imarker.gui.files.safe_file_name`, configs are loaded from the request body, and the keys
-that name files (``camera``, ``reveal.spatial.rig``) are read-only.
+that name files (``camera``, ``reveal.spatial.rig``) are read-only in every spelling.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hmac
 import ipaddress
 import json
 import logging
+import secrets
 import socket
 import threading
 from pathlib import Path
@@ -28,10 +33,19 @@ from ..types import ImarkerError, Mode
 from .controls import control_specs, mode_sections, path_keys
 from .files import output_path
 from .hub import Hub
-from .rules import check_changes, check_eyedropper_mode, eyedropper_request, file_name, keep_read_only
+from ..fileio import write_text, yaml_problem
+from .rules import (
+    check_changes,
+    check_eyedropper_mode,
+    check_read_only_kept,
+    eyedropper_request,
+    file_name,
+    keep_read_only,
+    pause_request,
+)
 from .worker import VIEWS, LiveSession
 
-__all__ = ["API", "HUB", "GuiApi", "GuiServer", "allowed_hosts", "host_guard", "make_app"]
+__all__ = ["API", "HUB", "TOKEN_COOKIE", "GuiApi", "GuiServer", "allowed_hosts", "host_guard", "token_guard", "make_app"]
 
 log = logging.getLogger("imarker")
 
@@ -94,6 +108,40 @@ def host_guard(hosts: set[str]):
     return guard
 
 
+#: the cookie that carries the token after the first request with ``?token=``
+TOKEN_COOKIE = "imarker_token"
+
+
+def token_guard(token: str):
+    """Middleware answering 401 unless the request carries ``token``.
+
+    Accepted: the ``token`` query parameter (the printed URL; the response then sets
+    :data:`TOKEN_COOKIE` so the page's own requests and its websocket carry it), the cookie, or
+    an ``Authorization: token <token>`` header. Compared in constant time.
+    """
+
+    def given(request: web.Request) -> tuple[str, bool]:
+        query = request.query.get("token")
+        if query is not None:
+            return query, True
+        auth = request.headers.get("Authorization", "")
+        if auth.lower().startswith("token "):
+            return auth[6:].strip(), False
+        return request.cookies.get(TOKEN_COOKIE, ""), False
+
+    @web.middleware
+    async def guard(request: web.Request, handler):
+        value, from_query = given(request)
+        if not hmac.compare_digest(value.encode(), token.encode()):
+            return _json_error(401, "refused: this GUI needs its token; open the URL with ?token=... that the server printed")
+        response = await handler(request)
+        if from_query and isinstance(response, web.StreamResponse) and not response.prepared:
+            response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="Strict")
+        return response
+
+    return guard
+
+
 def _refusals(handler):
     """Turn an :class:`ImarkerError` of a route into a 400 with the reason (shown beside the control)."""
 
@@ -102,14 +150,19 @@ def _refusals(handler):
             return await handler(request)
         except ImarkerError as exc:
             return _json_error(400, str(exc))
+        except (TimeoutError, asyncio.TimeoutError):
+            return _json_error(504, "the GUI worker did not answer within 30 s; try again")
+        except Exception as exc:  # noqa: BLE001 - a bug in one request must not take the server down
+            log.warning("gui: %s failed: %r", request.path, exc)
+            return _json_error(500, f"internal error: {type(exc).__name__}: {exc}")
 
     return wrapped
 
 
 async def _body_json(request: web.Request) -> dict[str, Any]:
     try:
-        data = await request.json()
-    except (json.JSONDecodeError, UnicodeDecodeError):
+        data = json.loads(await request.text())
+    except (ValueError, UnicodeDecodeError, RecursionError):  # RecursionError: nesting too deep
         raise ImarkerError("request body must be a JSON object") from None
     if not isinstance(data, dict):
         raise ImarkerError("request body must be a JSON object")
@@ -197,7 +250,10 @@ class GuiApi:
     async def set_params(self, request: web.Request) -> web.Response:
         changes = check_changes(await _body_json(request), self.read_only)
         async with self.lock:
-            return await self._apply(with_overrides(self.session.config, changes))
+            current = self.session.config
+            cfg = with_overrides(current, changes)
+            check_read_only_kept(flatten_config(cfg), flatten_config(current), self.read_only)
+            return await self._apply(cfg)
 
     async def eyedropper(self, request: web.Request) -> web.Response:
         region, seq = eyedropper_request(await _body_json(request))
@@ -208,7 +264,7 @@ class GuiApi:
             return await self._apply(cfg)
 
     async def pause(self, request: web.Request) -> web.Response:
-        await self.in_worker(self.session.pause, bool((await _body_json(request)).get("paused", True)))
+        await self.in_worker(self.session.pause, pause_request(await _body_json(request)))
         return web.json_response(self.state())
 
     async def step(self, request: web.Request) -> web.Response:
@@ -224,20 +280,22 @@ class GuiApi:
         name = file_name(await _body_json(request), "imarker")
         path = output_path(self.out_dir, name, ".yaml")
         text = dump_config(self.session.config)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        path.write_text(text, encoding="utf-8")
+        write_text(path, text)
         return web.json_response({"file": path.name, "out_dir": str(self.out_dir), "yaml": text})
 
     async def load(self, request: web.Request) -> web.Response:
         text = await request.text()
         try:
             data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ImarkerError(f"the uploaded config is not valid YAML: {exc}") from None
+        except (yaml.YAMLError, RecursionError) as exc:
+            raise ImarkerError(f"the uploaded config is not valid YAML: {yaml_problem(exc)}") from None
         cfg = config_from_dict(data or {})
-        keep = keep_read_only(flatten_config(cfg), flatten_config(self.session.config), self.read_only)
         async with self.lock:
-            return await self._apply(with_overrides(cfg, keep) if keep else cfg)
+            current = flatten_config(self.session.config)
+            keep = keep_read_only(flatten_config(cfg), current, self.read_only)
+            cfg = with_overrides(cfg, keep) if keep else cfg
+            check_read_only_kept(flatten_config(cfg), current, self.read_only)
+            return await self._apply(cfg)
 
 
 #: the application's websocket hub and route handlers (``app[HUB]``, ``app[API]``)
@@ -245,14 +303,16 @@ HUB = web.AppKey("hub", Hub)
 API = web.AppKey("api", GuiApi)
 
 
-def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str]) -> web.Application:
+def make_app(session: LiveSession, out_dir: str | Path, hosts: set[str], token: str | None = None) -> web.Application:
     """The aiohttp application serving ``session``; ``hosts`` as from :func:`allowed_hosts`.
 
+    With ``token``, every route and the websocket need it (:func:`token_guard`).
     ``app[HUB]`` is the websocket :class:`~imarker.gui.hub.Hub`; publish packets to it.
     """
     api = GuiApi(session, out_dir)
     hub = Hub(session)
-    app = web.Application(middlewares=[host_guard(set(hosts))], client_max_size=2 * 1024 * 1024)
+    guards = [host_guard(set(hosts))] + ([token_guard(token)] if token else [])
+    app = web.Application(middlewares=guards, client_max_size=2 * 1024 * 1024)
     app.add_routes([*api.routes(), web.get("/ws", hub.handle)])
     app[API] = api
     app[HUB] = hub
@@ -282,11 +342,21 @@ class GuiServer:
 
     ``start()`` runs the server in a background thread and returns once it listens
     (:attr:`url` is then known); ``serve_forever()`` runs it in the calling thread.
+
+    ``token``: required by every request (see :func:`token_guard`). ``None`` (the default)
+    makes a random one when ``host`` is not a loopback address and none on loopback; ``""``
+    turns it off. :attr:`url` includes it.
     """
 
-    def __init__(self, session: LiveSession, host: str = "127.0.0.1", port: int = 8765, out_dir: str | Path = "imarker-gui-out") -> None:
+    def __init__(self, session: LiveSession, host: str = "127.0.0.1", port: int = 8765, out_dir: str | Path = "imarker-gui-out",
+                 token: str | None = None) -> None:
         if not 0 <= int(port) <= 65535:
             raise ImarkerError(f"port must be in 0-65535, got {port}")
+        if token is None:
+            token = "" if _is_loopback(host) else secrets.token_urlsafe(24)
+        if token and (len(token) < 8 or not all(c.isalnum() or c in "-_." for c in token)):
+            raise ImarkerError("token must be at least 8 characters of letters, digits, - _ .")
+        self.token = token
         self.session = session
         self.host = host
         self.port = int(port)
@@ -300,22 +370,32 @@ class GuiServer:
     @property
     def url(self) -> str:
         host = "127.0.0.1" if self.host in ("0.0.0.0", "") else ("::1" if self.host == "::" else self.host)
-        return f"http://{_fmt(host, self.port)}/"
+        return f"http://{_fmt(host, self.port)}/" + (f"?token={self.token}" if self.token else "")
 
     async def _start(self) -> None:
         self._loop = asyncio.get_running_loop()
         sock = _bind(self.host, self.port)
         self.port = sock.getsockname()[1]
-        app = make_app(self.session, self.out_dir, allowed_hosts(self.host, self.port))
+        app = make_app(self.session, self.out_dir, allowed_hosts(self.host, self.port), self.token or None)
         hub = app[HUB]
         self._runner = web.AppRunner(app, access_log=None)
         await self._runner.setup()
         await web.SockSite(self._runner, sock).start()
         loop = self._loop
-        self.session.on_packet = lambda p: loop.call_soon_threadsafe(hub.publish, p)
+
+        def deliver(packet) -> None:
+            if loop.is_closed():  # shutting down: the worker may publish one last frame
+                return
+            try:
+                loop.call_soon_threadsafe(hub.publish, packet)
+            except RuntimeError:  # closed between the check and the call
+                pass
+
+        self.session.on_packet = deliver
         self.session.start()
 
     async def _stop(self) -> None:
+        self.session.on_packet = None
         if self._runner is not None:
             await self._runner.cleanup()
 
@@ -355,6 +435,8 @@ class GuiServer:
             try:
                 await asyncio.Event().wait()
             finally:
+                self.session.on_packet = None
+                await asyncio.get_running_loop().run_in_executor(None, self.session.stop)
                 await self._stop()
 
         try:

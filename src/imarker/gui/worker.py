@@ -23,6 +23,7 @@ import numpy as np
 
 from ..config import PipelineConfig, config_to_dict
 from ..drawing import DEBUG_VIEWS, debug_views
+from ..fileio import write_image, write_text
 from ..pipeline import Pipeline
 from ..sources import Source
 from ..types import Frame, FrameResult, ImarkerError, Mode
@@ -125,9 +126,20 @@ class LiveSession:
         self._recent: deque[Frame] = deque(maxlen=2)  # enough to re-run a temporal pair
         self._images: deque[tuple[int, np.ndarray]] = deque(maxlen=8)  # (seq, raw) for the eyedropper
         self._last: tuple[Frame, FrameResult] | None = None
+        self._pending: Frame | None = None
         self._source = self._open(config.mode)
-        self._pipe = Pipeline(config, keep_images=True)
-        self._begin(self._source)
+        try:
+            self._pipe = Pipeline(config, keep_images=True)
+            self._begin(self._source)
+            # read the first frame now: a source that opens but cannot deliver (an unreadable
+            # image, a dead camera) is an error at start-up (exit 2), not a server with a dead worker
+            try:
+                self._pending = next(self._it)
+            except StopIteration:
+                raise ImarkerError(f"source {self._source.name!r} produced no frames") from None
+        except BaseException:
+            self._source.close()
+            raise
 
     # -- public API (any thread) ------------------------------------------------------------
     @property
@@ -228,16 +240,14 @@ class LiveSession:
         if self._last is None:
             raise ImarkerError("no frame yet: wait for the first frame before saving a snapshot")
         frame, result = self._last
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
         written = []
         for view, img in render_views(frame, result, self._pipe, VIEWS).items():
             path = output_path(out_dir, f"{name}_{view}", ".png")
-            if not cv2.imwrite(str(path), img):
-                raise ImarkerError(f"could not write {path}; check the output folder's permissions")
+            write_image(path, img)  # atomic; raises ImarkerError naming the path
             written.append(path.name)
         path = output_path(out_dir, name, ".json")
         doc = {**_result_meta(result), "config": config_to_dict(self._pipe.config)}
-        path.write_text(json.dumps(doc, indent=2), encoding="utf-8")
+        write_text(path, json.dumps(doc, indent=2))
         written.append(path.name)
         return written
 
@@ -268,7 +278,13 @@ class LiveSession:
                     self._serve(timeout=0.1)
                     continue
                 t0 = time.perf_counter()
-                frame = self._next_frame()
+                try:
+                    frame = self._next_frame()
+                except Exception as exc:  # noqa: BLE001 - a failing source pauses, the worker lives
+                    log.warning("gui: source %s failed: %s", self._source.name, exc)
+                    self.paused, self._steps = True, 0
+                    self._publish_error(f"source failed: {exc}; press step or play to retry")
+                    continue
                 if frame is None:
                     continue
                 if self._steps:
@@ -302,6 +318,9 @@ class LiveSession:
                 return
 
     def _next_frame(self) -> Frame | None:
+        if self._pending is not None:
+            frame, self._pending = self._pending, None
+            return self._keep(frame)
         try:
             frame = next(self._it)
         except StopIteration:
@@ -319,6 +338,9 @@ class LiveSession:
                 self._source.close()
                 self._begin(self._open(self._pipe.config.mode))
             return None
+        return self._keep(frame)
+
+    def _keep(self, frame: Frame) -> Frame:
         self._frames_this_pass += 1
         if self._cache is not None and not self._replaying:
             self._cache_bytes += frame.image.nbytes + (0 if frame.second is None else frame.second.nbytes)
@@ -339,6 +361,12 @@ class LiveSession:
                 log.warning("gui: %s", exc)
             self._publish_error(str(exc), frame)
             return
+        except Exception as exc:  # noqa: BLE001 - one bad frame or setting must not kill the worker
+            message = f"internal error on this frame: {type(exc).__name__}: {exc}"
+            if message != self._error:
+                log.warning("gui: %s", message)
+            self._publish_error(message, frame)
+            return
         self._error = ""
         self._last = (frame, result)
         now = time.perf_counter()
@@ -346,7 +374,10 @@ class LiveSession:
             dt = now - self._last_t
             self._fps = 1.0 / dt if not self._fps else 0.9 * self._fps + 0.1 / max(dt, 1e-6)
         self._last_t = now
-        self._publish()
+        try:
+            self._publish()
+        except Exception as exc:  # noqa: BLE001 - drawing/encoding one frame failed: shown, loop goes on
+            self._publish_error(f"could not draw this frame: {exc}", frame)
 
     def _reprocess(self) -> None:
         """Re-run the kept frames under the new settings (paused: show their effect at once)."""
@@ -354,8 +385,8 @@ class LiveSession:
         for f in self._recent:
             try:
                 result = self._pipe.process(f)
-            except ImarkerError as exc:
-                self._publish_error(str(exc), f)
+            except Exception as exc:  # noqa: BLE001 - shown in the page; the worker goes on
+                self._publish_error(str(exc) if isinstance(exc, ImarkerError) else f"internal error: {exc!r}", f)
                 return
             self._last = (f, result)
         self._publish()
