@@ -1,6 +1,8 @@
 """imarker: detection of iMarkers, fiducial markers made of cholesteric spherical reflectors."""
 
-from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError, Mode, Polarization, Pose, StageTimings
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
@@ -16,3 +18,17 @@ __all__ = [
     "StageTimings",
     "__version__",
 ]
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError, Mode, Polarization, Pose, StageTimings
+
+
+def __getattr__(name: str) -> Any:
+    # The public types are imported on first use (PEP 562), so ``import imarker.cli.main``
+    # costs no numpy: the CLI imports everything heavy inside main(), where Ctrl-C during
+    # start-up is caught instead of printing a KeyboardInterrupt traceback.
+    if name in __all__ and name != "__version__":
+        from . import types
+
+        return getattr(types, name)
+    raise AttributeError(f"module 'imarker' has no attribute {name!r}")

@@ -46,6 +46,8 @@ def _numbers(name: str, values: object) -> np.ndarray:
         raise ImarkerError(f"camera_info {name} must be a list of numbers, got {values!r:.60}") from None
     if arr.dtype == object or not np.all(np.isfinite(arr)):
         raise ImarkerError(f"camera_info {name} must hold finite numbers (no NaN or inf), got {values!r:.60}")
+    if arr.size and np.abs(arr).max() > 1e9:  # focal lengths are < 1e6 px even for long lenses
+        raise ImarkerError(f"camera_info {name} holds values beyond 1e9, got {values!r:.60}")
     return arr
 
 

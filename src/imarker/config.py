@@ -456,6 +456,25 @@ def config_from_dict(data: Mapping[str, Any]) -> PipelineConfig:
         raise ImarkerError(str(exc)) from None
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: set = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                duplicate = key in seen
+                seen.add(key)
+            except TypeError:  # an unhashable key: the base class reports it
+                continue
+            if duplicate:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} is given twice", key_node.start_mark
+                )
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_config(path: str | Path) -> PipelineConfig:
     """Read a YAML configuration file.
 
@@ -468,8 +487,8 @@ def load_config(path: str | Path) -> PipelineConfig:
     if not p.is_file():
         raise ImarkerError(f"config file not found: {p}; pass an existing YAML file (imarker config --defaults prints one)")
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        data = yaml.load(p.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader
+    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as exc:
         raise ImarkerError(f"config file {p} is not valid YAML: {yaml_problem(exc)}") from None
     if data is None:
         data = {}

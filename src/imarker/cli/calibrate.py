@@ -14,11 +14,15 @@ from ..types import ImarkerError
 _BOARD_HELP = "chessboard:COLSxROWS:SQUARE_M (inner corners) or charuco:SXxSY:SQUARE_M:MARKER_M:DICT"
 
 
+def _no_kind(args: argparse.Namespace) -> int:
+    raise ImarkerError("calibrate needs a KIND: camera or rig (see imarker calibrate --help)")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics) or a dual-vision rig (homography)",
                        description="Calibrate a camera's intrinsics from board views, or a dual-vision rig.")
     kinds = p.add_subparsers(dest="calibrate_kind", metavar="KIND")
-    p.set_defaults(func=lambda args: (p.print_help(sys.stderr), 2)[1])
+    p.set_defaults(func=_no_kind)
 
     cam = kinds.add_parser(
         "camera", help="intrinsics from images, a video or a live camera showing a board",

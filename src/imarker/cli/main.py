@@ -11,7 +11,9 @@ import argparse
 import importlib
 import importlib.util
 import logging
+import signal
 import sys
+import threading
 
 #: sub-commands, in the order ``imarker --help`` lists them
 COMMANDS = ("detect", "config", "simulate", "evaluate", "batch", "calibrate", "gui", "ros")
@@ -76,7 +78,24 @@ def _setup_logging(verbose: bool) -> None:
         log.addHandler(handler)
 
 
+def _terminate(signum, _frame) -> None:
+    # SIGTERM unwinds like Ctrl-C does: finally blocks run, so atomic writes remove their
+    # temporary files and open bags are finished; the exit status is 128 + 15.
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
+    own = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    if own:
+        signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _main(argv)
+    finally:
+        if own:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _main(argv: list[str] | None) -> int:
     # Everything heavy (numpy, cv2, the sub-command modules) is imported inside the try, so a
     # Ctrl-C during start-up exits 130 without a KeyboardInterrupt traceback.
     try:
