@@ -1,19 +1,18 @@
 """``imarker`` entry point: one sub-command per module in this package.
 
 Each sub-command module exposes ``register(subparsers)``, which adds its parser and sets
-``func=run`` with ``run(args) -> int``. User errors (:class:`ImarkerError`) become one
-``error: ...`` line on stderr and exit status 2, never a traceback.
+``func=run`` with ``run(args) -> int``. User errors (:class:`ImarkerError`) and argparse errors
+become one ``error: ...`` line on stderr and exit status 2, never a traceback or a usage block
+(``--help`` prints the usage). Ctrl-C exits 130, SIGTERM 143, both without a traceback.
+
+Only ``signal`` and ``sys`` are imported at module level: argparse, logging, numpy, OpenCV and
+the sub-commands are imported inside :func:`main`, where a Ctrl-C during start-up is caught.
 """
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import importlib.util
-import logging
 import signal
 import sys
-import threading
 
 #: sub-commands, in the order ``imarker --help`` lists them
 COMMANDS = ("detect", "config", "simulate", "evaluate", "batch", "calibrate", "gui", "ros")
@@ -23,26 +22,35 @@ class UsageError(Exception):
     """An argparse error (unknown flag, bad choice, non-number): one ``error:`` line, exit 2."""
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse without the usage block on errors: the CLI contract is exactly one ``error:`` line.
-
-    Sub-parsers inherit the class, so every sub-command raises :class:`UsageError` instead of
-    printing usage and calling ``sys.exit``; ``--help`` still prints the full usage.
-    """
-
-    def error(self, message: str):  # type: ignore[override]
-        raise UsageError(f"{message}; see {self.prog} --help")
-
-
 def one_line(text: str) -> str:
     """``text`` on one line (multi-line library messages, e.g. YAML parser marks, joined by '; ')."""
     return "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _parser_class():
+    import argparse
+
+    class Parser(argparse.ArgumentParser):
+        """argparse without the usage block on errors: the CLI contract is one ``error:`` line.
+
+        Sub-parsers inherit the class, so every sub-command raises :class:`UsageError` instead
+        of printing usage and calling ``sys.exit``; ``--help`` still prints the full usage.
+        """
+
+        def error(self, message: str):  # type: ignore[override]
+            raise UsageError(f"{message}; see {self.prog} --help")
+
+    return Parser
+
+
+def build_parser():
+    import argparse
+    import importlib
+    import importlib.util
+
     from .. import __version__
 
-    parser = _Parser(
+    parser = _parser_class()(
         prog="imarker",
         description="Detect iMarkers (invisible CSR fiducial markers) in images, videos, cameras and simulations.",
     )
@@ -54,26 +62,46 @@ def build_parser() -> argparse.ArgumentParser:
         if importlib.util.find_spec(modname) is None:
             continue
         importlib.import_module(modname).register(sub)
+    for p in _subparsers(parser):
+        # -v also after the sub-command (SUPPRESS: an absent flag keeps the top-level value), and
+        # each sub-command remembers its parser so an unknown option is reported with its usage
+        p.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="log progress and diagnostics to stderr")
+        p.set_defaults(_parser=p)
     return parser
 
 
-class _StderrHandler(logging.StreamHandler):
-    """Writes to whatever ``sys.stderr`` is at the time of the record (test capture, redirects)."""
+def _subparsers(parser) -> list:
+    """Every sub-command parser below ``parser``, nested ones included (``calibrate camera``)."""
+    import argparse
 
-    @property  # type: ignore[override]
-    def stream(self):
-        return sys.stderr
-
-    @stream.setter
-    def stream(self, _value) -> None:
-        pass
+    out: list = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for p in dict.fromkeys(action.choices.values()):  # aliases map to the same parser
+                out.append(p)
+                out.extend(_subparsers(p))
+    return out
 
 
 def _setup_logging(verbose: bool) -> None:
+    import logging
+
+    class StderrHandler(logging.StreamHandler):
+        """Writes to whatever ``sys.stderr`` is at the time of the record (test capture, redirects)."""
+
+        @property  # type: ignore[override]
+        def stream(self):
+            return sys.stderr
+
+        @stream.setter
+        def stream(self, _value) -> None:
+            pass
+
     log = logging.getLogger("imarker")
     log.setLevel(logging.INFO if verbose else logging.WARNING)
-    if not any(isinstance(h, _StderrHandler) for h in log.handlers):
-        handler = _StderrHandler()
+    if not any(getattr(h, "_imarker_cli", False) for h in log.handlers):
+        handler = StderrHandler()
+        handler._imarker_cli = True  # type: ignore[attr-defined]
         handler.setFormatter(logging.Formatter("warning: %(message)s"))
         log.addHandler(handler)
 
@@ -85,6 +113,8 @@ def _terminate(signum, _frame) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import threading
+
     own = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     if own:
         signal.signal(signal.SIGTERM, _terminate)
@@ -96,14 +126,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    # Everything heavy (numpy, cv2, the sub-command modules) is imported inside the try, so a
-    # Ctrl-C during start-up exits 130 without a KeyboardInterrupt traceback.
     try:
         from ..types import ImarkerError
 
         parser = build_parser()
         try:
-            args = parser.parse_args(argv)
+            args, unknown = parser.parse_known_args(argv)
+            if unknown:  # reported by the sub-command's parser: its name, not the top-level one
+                getattr(args, "_parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
         except UsageError as exc:
             print(f"error: {one_line(exc)}", file=sys.stderr)
             return 2
