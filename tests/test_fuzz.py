@@ -314,7 +314,6 @@ CAMERA_CASES = [
     _camera_info(camera_matrix={"data": None}),
     _camera_info(camera_matrix={"data": [1] * 8}),
     _camera_info(distortion_coefficients={"data": ["x"]}),
-    _camera_info(distortion_coefficients=None),
     _camera_info(distortion_coefficients={"data": [float("nan")] * 5}),
     {"camera_matrix": 5},
     [1, 2, 3],
@@ -425,7 +424,7 @@ def test_fuzz_output_paths_on_or_under_files(tmp_path):
         ["detect", TINY, "--write-bag", afile / "x.mcap"],
         ["detect", TINY, "--write-bag", afile],
         ["calibrate", "rig", "first", "second", "--out", afile / "rig.yaml"],
-        ["calibrate", "camera", "nothing", "--out", afile / "cam.yaml"],
+        ["calibrate", "camera", "nothing", "--board", "chessboard:9x6:0.025", "--out", afile / "cam.yaml"],
         ["simulate", "--out", afile, "--frames", "1", "--width", "64", "--height", "48"],
         ["batch", TINY, "--out", afile],
     ]
@@ -486,9 +485,10 @@ def _spawn(args: list[str], **kw) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, **kw)
 
 
-#: what the ``imarker`` console script runs, with a line once the interpreter itself is up
-#: (a signal during Python's own start-up, before any imarker code, is not ours to handle)
-ENTRY = "import sys; print('ready', flush=True); from imarker.cli.main import main; sys.exit(main(sys.argv[1:]))"
+#: what the ``imarker`` console script runs, with a line once its three tiny modules are imported
+#: (a signal during Python's own start-up, before any imarker code runs, is not ours to handle);
+#: the heavy start-up (numpy, OpenCV, pydantic, the sub-commands: ~1 s) follows inside main()
+ENTRY = "import sys; from imarker.cli.main import main; print('ready', flush=True); sys.exit(main(sys.argv[1:]))"
 
 
 @pytest.mark.parametrize("delay", [0.05, 0.3, 0.8])

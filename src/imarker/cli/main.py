@@ -113,11 +113,14 @@ def _terminate(signum, _frame) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import threading
+    try:
+        import threading
 
-    own = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
-    if own:
-        signal.signal(signal.SIGTERM, _terminate)
+        own = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+        if own:
+            signal.signal(signal.SIGTERM, _terminate)
+    except KeyboardInterrupt:
+        return 130
     try:
         return _main(argv)
     finally:
