@@ -284,7 +284,10 @@ class GuiApi:
         return web.json_response({"file": path.name, "out_dir": str(self.out_dir), "yaml": text})
 
     async def load(self, request: web.Request) -> web.Response:
-        text = await request.text()
+        try:
+            text = (await request.read()).decode("utf-8")
+        except UnicodeDecodeError:
+            raise ImarkerError("the uploaded config must be UTF-8 YAML text") from None
         try:
             data = yaml.safe_load(text)
         except (yaml.YAMLError, RecursionError) as exc:
