@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import yaml
 
-from .fileio import write_text, yaml_problem
+from .fileio import load_yaml, write_text, yaml_problem
 from .types import CameraIntrinsics, ImarkerError
 
 __all__ = ["load_intrinsics", "save_intrinsics", "intrinsics_from_camera_info"]
@@ -143,9 +143,11 @@ def load_intrinsics(path: str | Path) -> CameraIntrinsics:
         except (cv2.error, SystemError) as exc:  # a garbled file makes FileStorage raise SystemError
             raise ImarkerError(f"camera file {p} could not be parsed: {exc.msg if hasattr(exc, 'msg') else exc}") from None
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         raise ImarkerError(f"camera file {p} is not valid YAML: {yaml_problem(exc)}") from None
+    except ImarkerError as exc:
+        raise ImarkerError(f"camera file {p}: {exc}") from None
     if not isinstance(data, dict):
         raise ImarkerError(f"camera file {p} holds no camera calibration")
     if isinstance(data.get("camera_matrix"), dict):

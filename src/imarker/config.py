@@ -24,7 +24,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 
-from .fileio import yaml_problem
+from .fileio import load_yaml, yaml_problem
 from .types import ImarkerError, Mode
 
 __all__ = [
@@ -492,9 +492,11 @@ def load_config(path: str | Path) -> PipelineConfig:
     if not p.is_file():
         raise ImarkerError(f"config file not found: {p}; pass an existing YAML file (imarker config --defaults prints one)")
     try:
-        data = yaml.load(p.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader
-    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as exc:
+        data = load_yaml(p.read_text(encoding="utf-8"), _UniqueKeyLoader)
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise ImarkerError(f"config file {p} is not valid YAML: {yaml_problem(exc)}") from None
+    except ImarkerError as exc:
+        raise ImarkerError(f"config file {p}: {exc}") from None
     if data is None:
         data = {}
     try:

@@ -36,7 +36,13 @@ __all__ = [
     "check_output_dir",
     "check_output_file",
     "yaml_problem",
+    "load_yaml",
 ]
+
+#: Python frames a YAML document may use beyond the caller's: ~10 per nesting level in PyYAML,
+#: so about 30 levels (real files nest 4). Deeper documents fail with a clear error instead of
+#: running the interpreter's C stack to its end.
+_YAML_FRAMES = 300
 
 
 def _reason(exc: OSError) -> str:
@@ -180,6 +186,31 @@ def check_output_file(path: str | Path, what: str, *, overwrite: bool = True) ->
     if problem:
         raise ImarkerError(f"{what} {p}: {problem}")
     return p
+
+
+def load_yaml(text: str, loader: Any = None) -> Any:
+    """``yaml.load(text, loader)`` (default SafeLoader) with a bounded nesting depth.
+
+    Raises ImarkerError for a document nested too deeply; YAML errors propagate for the
+    caller to name the file (see :func:`yaml_problem`).
+    """
+    import sys
+
+    import yaml
+
+    depth = 0
+    frame = sys._getframe()
+    while frame is not None:
+        depth += 1
+        frame = frame.f_back
+    old = sys.getrecursionlimit()
+    sys.setrecursionlimit(min(old, depth + _YAML_FRAMES))
+    try:
+        return yaml.load(text, Loader=loader or yaml.SafeLoader)  # noqa: S506 - SafeLoader or a subclass
+    except RecursionError:
+        raise ImarkerError("the YAML document is nested too deeply (more than ~30 levels)") from None
+    finally:
+        sys.setrecursionlimit(old)
 
 
 def yaml_problem(exc: Exception) -> str:

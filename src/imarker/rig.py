@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .fileio import write_text, yaml_problem
+from .fileio import load_yaml, write_text, yaml_problem
 from .types import ImarkerError
 
 __all__ = ["RigCalibration", "load_rig", "save_rig"]
@@ -94,9 +94,11 @@ def load_rig(path: str | Path) -> RigCalibration:
     if not p.is_file():
         raise ImarkerError(f"rig file not found: {p}; create one with imarker calibrate rig FIRST SECOND --out {p.name}")
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        data = load_yaml(p.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise ImarkerError(f"rig file {p} is not valid YAML: {yaml_problem(exc)}") from None
+    except ImarkerError as exc:
+        raise ImarkerError(f"rig file {p}: {exc}") from None
     if not isinstance(data, dict) or "homography" not in data:
         raise ImarkerError(f"rig file {p} has no homography; create one with imarker calibrate rig")
     try:

@@ -33,7 +33,7 @@ from ..types import ImarkerError, Mode
 from .controls import control_specs, mode_sections, path_keys
 from .files import output_path
 from .hub import Hub
-from ..fileio import write_text, yaml_problem
+from ..fileio import load_yaml, write_text, yaml_problem
 from .rules import (
     check_changes,
     check_eyedropper_mode,
@@ -289,8 +289,8 @@ class GuiApi:
         except UnicodeDecodeError:
             raise ImarkerError("the uploaded config must be UTF-8 YAML text") from None
         try:
-            data = yaml.safe_load(text)
-        except (yaml.YAMLError, RecursionError) as exc:
+            data = load_yaml(text)
+        except yaml.YAMLError as exc:
             raise ImarkerError(f"the uploaded config is not valid YAML: {yaml_problem(exc)}") from None
         cfg = config_from_dict(data or {})
         async with self.lock:
