@@ -63,7 +63,7 @@ def test_an_exception_inside_the_block_propagates_and_removes_the_temporary(tmp_
     with pytest.raises(ZeroDivisionError):
         with atomic_write(tmp_path / "frames.jsonl") as fh:
             fh.write("{}\n")
-            1 / 0
+            raise ZeroDivisionError("a failure while writing")
     assert _names(tmp_path) == []
 
 
