@@ -5,20 +5,24 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
+from ..fileio import check_output_file
 from ..types import ImarkerError
 
 _BOARD_HELP = "chessboard:COLSxROWS:SQUARE_M (inner corners) or charuco:SXxSY:SQUARE_M:MARKER_M:DICT"
+
+
+def _no_kind(args: argparse.Namespace) -> int:
+    raise ImarkerError("calibrate needs a KIND: camera or rig (see imarker calibrate --help)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics) or a dual-vision rig (homography)",
                        description="Calibrate a camera's intrinsics from board views, or a dual-vision rig.")
     kinds = p.add_subparsers(dest="calibrate_kind", metavar="KIND")
-    p.set_defaults(func=lambda args: (p.print_help(sys.stderr), 2)[1])
+    p.set_defaults(func=_no_kind)
 
     cam = kinds.add_parser(
         "camera", help="intrinsics from images, a video or a live camera showing a board",
@@ -72,6 +76,8 @@ def run_camera(args: argparse.Namespace) -> int:
     from ..sources import open_source
 
     board = parse_board(args.board)
+    out = check_output_file(args.out, "--out")
+    ros_out = check_output_file(args.ros_out if args.ros_out else out.with_name(out.stem + "_camera_info.yaml"), "--ros-out")
     for name in ("min_views", "max_views", "every"):
         _positive(getattr(args, name), f"--{name.replace('_', '-')}")
     collector = ViewCollector(board, min_sharpness=args.min_sharpness, duplicate_px=args.duplicate_px)
@@ -96,8 +102,6 @@ def run_camera(args: argparse.Namespace) -> int:
     rej = ", ".join(f"{k} {v}" for k, v in collector.rejected.items() if v)
     _log(f"{len(collector.views)} usable views" + (f" (rejected: {rej})" if rej else ""))
     result = calibrate_camera(collector.views, min_views=args.min_views, model=args.model)
-    out = Path(args.out)
-    ros_out = Path(args.ros_out) if args.ros_out else out.with_name(out.stem + "_camera_info.yaml")
     save_intrinsics(result.intrinsics, out, fmt="opencv", reprojection_error=result.rms_px)
     save_intrinsics(result.intrinsics, ros_out, fmt="ros", camera_name=args.camera_name)
     a, b = load_intrinsics(out), load_intrinsics(ros_out)
@@ -121,6 +125,7 @@ def run_rig(args: argparse.Namespace) -> int:
     from ..rig import save_rig
     from ..sources import open_source
 
+    check_output_file(args.out, "--out")
     _positive(args.pairs, "--pairs")
     _positive(args.every, "--every")
     board = parse_board(args.board) if args.board else None

@@ -8,10 +8,10 @@ import logging
 import sys
 from pathlib import Path
 
-import cv2
 from tqdm import tqdm
 
 from ..drawing import DEBUG_VIEWS, debug_views
+from ..fileio import check_output_dir, check_output_file, write_image
 from ..pipeline import Pipeline
 from ..types import FrameResult, ImarkerError
 from .common import add_pipeline_options, config_from_args, default_sim_uri, open_sources
@@ -109,9 +109,10 @@ def run(args: argparse.Namespace) -> int:
     options: dict = {"topic": args.topic} if args.topic else {}
     if cfg.reveal.spatial.resize_second:
         options["resize_second"] = True
-    save_dir = Path(args.save_dir) if args.save_dir else None
-    if save_dir is not None:
-        save_dir.mkdir(parents=True, exist_ok=True)
+    # output paths are checked before any frame is read, not after the work is done
+    save_dir = check_output_dir(args.save_dir, "--save-dir") if args.save_dir else None
+    if args.write_bag:
+        check_output_file(args.write_bag, "--write-bag", overwrite=False)
     with open_sources(args.sources, cfg.mode, **options) as source:
         pipe = Pipeline(cfg, keep_images=save_dir is not None)
         writer = None
@@ -145,10 +146,13 @@ def run(args: argparse.Namespace) -> int:
             progress.close()
             if writer is not None:
                 writer.close()
-    if summary.frames == 0:
+    if summary.frames == 0 and not source.lost:
         print("note: the source produced no frames", file=sys.stderr)
     elif summary.frames > 1:
         print(summary.line(), file=sys.stderr)
+    if source.lost:
+        raise ImarkerError(f"{len(source.lost)} input(s) could not be read completely (warnings above); "
+                           f"the {summary.frames} good frames were processed")
     return 0
 
 
@@ -159,4 +163,4 @@ def _save(save_dir: Path, frame, result, pipe: Pipeline) -> None:
     if frame.second is not None:
         views["raw2"] = frame.second
     for name, image in views.items():
-        cv2.imwrite(str(save_dir / f"{stem}_{name}.png"), image)
+        write_image(save_dir / f"{stem}_{name}.png", image)
