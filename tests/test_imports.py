@@ -1,10 +1,13 @@
 """Imports point one way: types -> parameters -> algorithms -> pipeline -> front ends.
 
-Parses every module's imports (no execution) and holds three lines:
+Parses every module's imports (no execution) and holds these lines:
 - the core never imports a front end, a device driver, the simulator or drawing code;
 - inside the core, a module imports only from its own layer or below;
 - the simulator never imports the pipeline or its algorithms (tests stay independent of what
-  they test).
+  they test);
+- every module of the package has a floor (LAYERS) and imports only from its floor or below;
+  the front ends (GUI, ROS node, evaluation, bag writer) never import one another;
+- no two modules import each other, directly or round a circle.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ PKG = Path(__file__).resolve().parents[1] / "src" / "imarker"
 #: core module -> layer (lower layers never import higher ones)
 CORE_LAYERS = {
     "imarker.types": 0,
+    "imarker.fileio": 0,
     "imarker.dictionaries": 1,
     "imarker.config": 1,
     "imarker.camera": 1,
@@ -106,3 +110,109 @@ def test_simulator_never_imports_the_pipeline():
 def test_import_parser_resolves_relative_imports():
     mods = _imports(PKG / "pipeline.py")
     assert "imarker.recognition" in mods and "imarker.types" in mods
+
+
+# ---- every layer ------------------------------------------------------------------------------
+#: every top-level module or package of imarker -> its floor; a module imports only from its own
+#: floor or below, and the front ends (floor 7) never import one another (the CLI, floor 8, is
+#: the one entry point that dispatches to them)
+LAYERS = {
+    "imarker.types": 0,
+    "imarker.dictionaries": 1,
+    "imarker.camera": 1,
+    "imarker.rig": 1,
+    "imarker.pose": 1,
+    "imarker.drawing": 1,
+    "imarker.pairing": 1,
+    "imarker.config": 2,
+    "imarker.rosmsg": 3,
+    "imarker.reveal": 3,
+    "imarker.postprocess": 3,
+    "imarker.recognition": 3,
+    "imarker.pipeline": 4,
+    "imarker.calibration": 4,
+    "imarker.sources": 5,
+    "imarker.sim": 6,
+    "imarker.gui": 7,
+    "imarker.ros": 7,
+    "imarker.evaluation": 7,
+    "imarker.bagio": 7,
+    "imarker.cli": 8,
+    "imarker.__main__": 9,
+}
+FRONT_ENDS = {m for m, floor in LAYERS.items() if floor == 7}
+
+
+def _unit(mod: str) -> str | None:
+    """The LAYERS entry ``mod`` belongs to (None for the package root ``imarker``)."""
+    parts = mod.split(".")
+    return ".".join(parts[:2]) if len(parts) >= 2 and parts[0] == "imarker" else None
+
+
+ALL_FILES = sorted(PKG.rglob("*.py"))
+
+
+def test_every_module_has_a_floor():
+    missing = sorted({_unit(_module_name(p)) for p in ALL_FILES} - set(LAYERS) - {None})
+    assert not missing, f"add these to LAYERS: {missing}"
+
+
+@pytest.mark.parametrize("path", ALL_FILES, ids=lambda p: _module_name(p))
+def test_imports_never_run_back_up_a_floor(path):
+    own = _unit(_module_name(path))
+    if own is None:
+        return
+    for mod in _imports(path):
+        other = _unit(mod)
+        if other is None or other == own or other not in LAYERS:
+            continue
+        assert LAYERS[other] <= LAYERS[own], f"{_module_name(path)} (floor {LAYERS[own]}) imports {mod} (floor {LAYERS[other]})"
+        assert not (own in FRONT_ENDS and other in FRONT_ENDS), f"front end {_module_name(path)} imports front end {mod}"
+
+
+def _graph() -> dict[str, set[str]]:
+    names = {_module_name(p) for p in ALL_FILES}
+    graph: dict[str, set[str]] = {}
+    for p in ALL_FILES:
+        name = _module_name(p)
+        # "from .x import y" names module x.y when y is a module; else the module x
+        graph[name] = {m for m in _imports(p) if m in names and m != name and not name.startswith(m + ".")}
+    return graph
+
+
+def _find_circle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import circle of ``graph`` (module -> modules it imports), or None."""
+    state: dict[str, int] = {}
+
+    def visit(node: str, path: list[str]) -> list[str] | None:
+        state[node] = 1
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return path[path.index(nxt):] + [nxt]
+            if nxt not in state:
+                found = visit(nxt, path + [nxt])
+                if found:
+                    return found
+        state[node] = 2
+        return None
+
+    for start in sorted(graph):
+        if start not in state:
+            found = visit(start, [start])
+            if found:
+                return found
+    return None
+
+
+def test_no_import_circles_between_modules():
+    circle = _find_circle(_graph())
+    assert circle is None, "import circle: " + " -> ".join(circle or [])
+
+
+def test_circle_finder_finds_a_circle_and_reads_real_edges():
+    assert _find_circle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == ["a", "b", "c", "a"]
+    assert _find_circle({"a": {"b"}, "b": set()}) is None
+    graph = _graph()
+    assert "imarker.sources.base" in graph["imarker.sources.files"]
+    # the sources mend: the source modules never import the opener back
+    assert all("imarker.sources.opener" not in graph[m] for m in graph if m.startswith("imarker.sources.") and m != "imarker.sources")

@@ -24,6 +24,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 
+from .fileio import load_yaml, yaml_problem
 from .types import ImarkerError, Mode
 
 __all__ = [
@@ -64,13 +65,30 @@ COLOR_PRESETS: dict[str, tuple[tuple[int, int, int], tuple[int, int, int]]] = {
 }
 
 
+#: Largest image side, px, any pixel parameter may refer to: OpenCV's warp and remap functions
+#: (spatial alignment, undistortion) require sides below SHRT_MAX = 32767.
+MAX_IMAGE_SIDE = 32767
+
+#: Largest morphology/median/blur kernel, px. A 101 px Gaussian blur already costs ~0.1 s on a
+#: 1920x1080 frame (255 px: 0.6 s) and any kernel wider than a marker cell erases the marker;
+#: unbounded kernels hung the process or tried to allocate terabytes.
+MAX_KERNEL = 101
+
+#: Largest adaptive-threshold window, odd px (a box filter, so the cost does not grow with it).
+MAX_BLOCK = 1001
+
+
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # allow_inf_nan=False: inf and NaN fail every float field with a clear message instead of
+    # passing comparisons (NaN) or bounds (inf) and breaking the stage that uses them.
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 def _odd_or_zero(name: str, v: int) -> int:
     if v != 0 and (v < 1 or v % 2 == 0):
         raise ValueError(f"{name} must be 0 (off) or an odd integer >= 1, got {v}")
+    if v > MAX_KERNEL:
+        raise ValueError(f"{name} must be at most {MAX_KERNEL} px (wider kernels erase markers and take seconds per frame), got {v}")
     return v
 
 
@@ -144,7 +162,7 @@ class ThresholdingParams(_Model):
     adaptive_block_size: int = Field(
         0, description="adaptive window, odd px; 0 = several windows inside the detector (robust default)"
     )
-    adaptive_c: float = Field(4.0, description="adaptive offset, grey levels below the local mean")
+    adaptive_c: float = Field(4.0, ge=-255, le=255, description="adaptive offset, grey levels below the local mean")
 
     @field_validator("range")
     @classmethod
@@ -161,6 +179,8 @@ class ThresholdingParams(_Model):
     def _block(cls, v: int) -> int:
         if v != 0 and (v < 3 or v % 2 == 0):
             raise ValueError(f"adaptive_block_size must be 0 (auto) or odd >= 3, got {v}")
+        if v > MAX_BLOCK:
+            raise ValueError(f"adaptive_block_size must be at most {MAX_BLOCK} px, got {v}")
         return v
 
 
@@ -170,7 +190,7 @@ class TemporalParams(_Model):
     align: Literal["auto", "off", "ecc"] = Field(
         "auto", description="camera-motion compensation: auto = ECC translation, applied only when it helps; ecc = ECC rotation+translation"
     )
-    max_shift_px: float = Field(25.0, gt=0, description="largest inter-frame motion to compensate, px")
+    max_shift_px: float = Field(25.0, gt=0, le=MAX_IMAGE_SIDE, description="largest inter-frame motion to compensate, px")
     undefined_ratio: float = Field(
         0.6, gt=0, lt=1, description="a pair is undefined when its signal is below this fraction of the typical signal"
     )
@@ -196,8 +216,8 @@ class SpatialParams(_Model):
     requalify_drop: float = Field(
         0.25, gt=0, lt=1, description="re-estimate the homography when registration quality falls by this fraction"
     )
-    check_every: int = Field(10, ge=1, description="frames between registration-quality checks")
-    max_features: int = Field(3000, ge=100, description="ORB features for automatic alignment")
+    check_every: int = Field(10, ge=1, le=1_000_000, description="frames between registration-quality checks")
+    max_features: int = Field(3000, ge=100, le=100_000, description="ORB features for automatic alignment (memory grows with it)")
     resize_second: bool = Field(False, description="resize the second view to the first when sizes differ")
 
 
@@ -212,11 +232,11 @@ class RoiParams(_Model):
     """Region of interest in pixels of the first view; outside it the binary image is cleared."""
 
     shape: Literal["rect", "circle"] = "rect"
-    x: int = Field(0, ge=0, description="rect: left, px; circle: centre x, px")
-    y: int = Field(0, ge=0, description="rect: top, px; circle: centre y, px")
-    width: int = Field(0, ge=0, description="rect width, px")
-    height: int = Field(0, ge=0, description="rect height, px")
-    radius: int = Field(0, ge=0, description="circle radius, px")
+    x: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect: left, px; circle: centre x, px")
+    y: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect: top, px; circle: centre y, px")
+    width: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect width, px")
+    height: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect height, px")
+    radius: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="circle radius, px")
 
     @model_validator(mode="after")
     def _size(self) -> "RoiParams":
@@ -234,18 +254,18 @@ class PostprocessParams(_Model):
         "auto", description="auto = the mode's default (none for masks, otsu for differences)"
     )
     threshold_value: int = Field(40, ge=0, le=255, description="binary threshold, grey levels")
-    adaptive_block_size: int = Field(31, description="adaptive threshold window, odd px >= 3")
-    adaptive_c: float = Field(-5.0, description="adaptive threshold offset, grey levels")
+    adaptive_block_size: int = Field(31, description=f"adaptive threshold window, odd px 3-{MAX_BLOCK}")
+    adaptive_c: float = Field(-5.0, ge=-255, le=255, description="adaptive threshold offset, grey levels")
     invert: bool = Field(False, description="invert the binary image (polarity is automatic anyway)")
     despeckle: bool = Field(
         True, description="open binary masks with a 3x3 kernel, removing sensor-noise specks (grey images are left alone)"
     )
-    median_kernel: int = Field(0, description="median filter kernel (removes specks of both polarities), odd px; 0 = off")
-    open_kernel: int = Field(0, description="morphological opening kernel, odd px; 0 = off")
-    close_kernel: int = Field(0, description="morphological closing kernel, odd px; 0 = off")
-    erode_kernel: int = Field(0, description="erosion kernel, odd px; 0 = off")
+    median_kernel: int = Field(0, description="median filter kernel (removes specks of both polarities), odd px 1-101 (MAX_KERNEL); 0 = off")
+    open_kernel: int = Field(0, description="morphological opening kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
+    close_kernel: int = Field(0, description="morphological closing kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
+    erode_kernel: int = Field(0, description="erosion kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     erode_iterations: int = Field(1, ge=1, le=20, description="erosion iterations")
-    blur_kernel: int = Field(0, description="Gaussian blur kernel, odd px; 0 = off")
+    blur_kernel: int = Field(0, description="Gaussian blur kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     roi: RoiParams | None = Field(None, description="region of interest; None = whole frame")
 
     @field_validator("median_kernel", "open_kernel", "close_kernel", "erode_kernel", "blur_kernel")
@@ -258,6 +278,8 @@ class PostprocessParams(_Model):
     def _block(cls, v: int) -> int:
         if v < 3 or v % 2 == 0:
             raise ValueError(f"adaptive_block_size must be an odd integer >= 3, got {v}")
+        if v > MAX_BLOCK:
+            raise ValueError(f"adaptive_block_size must be at most {MAX_BLOCK} px, got {v}")
         return v
 
 
@@ -265,7 +287,7 @@ class MarkerParams(_Model):
     """Which markers to look for and their physical sizes."""
 
     dictionary: str = Field("DICT_ARUCO_ORIGINAL", description="ArUco/AprilTag dictionary, e.g. 4x4_50, apriltag_36h11")
-    size: float = Field(0.07, gt=0, description="default marker side length (black border, outer edge), metres")
+    size: float = Field(0.07, gt=0, le=1000, description="default marker side length (black border, outer edge), metres")
     sizes: dict[int, float] = Field(default_factory=dict, description="per-id side lengths, metres")
     ids: list[int] = Field(default_factory=list, description="ids to report; empty = all")
     frames: dict[int, str] = Field(default_factory=dict, description="per-id TF child frame names")
@@ -284,6 +306,16 @@ class MarkerParams(_Model):
         for k, s in v.items():
             if not s > 0:
                 raise ValueError(f"marker size for id {k} must be > 0 metres, got {s}")
+            if not s <= 1000:
+                raise ValueError(f"marker size for id {k} must be at most 1000 metres, got {s}")
+        return v
+
+    @field_validator("ids")
+    @classmethod
+    def _ids(cls, v: list[int]) -> list[int]:
+        bad = [i for i in v if not 0 <= i < 2**31]
+        if bad:
+            raise ValueError(f"marker ids must be in 0-{2**31 - 1}, got {bad[:5]}")
         return v
 
     def size_of(self, marker_id: int) -> float:
@@ -483,6 +515,25 @@ def config_from_dict(data: Mapping[str, Any]) -> PipelineConfig:
         raise ImarkerError(str(exc)) from None
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: set = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                duplicate = key in seen
+                seen.add(key)
+            except TypeError:  # an unhashable key: the base class reports it
+                continue
+            if duplicate:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} is given twice", key_node.start_mark
+                )
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_config(path: str | Path) -> PipelineConfig:
     """Read a YAML configuration file.
 
@@ -495,9 +546,11 @@ def load_config(path: str | Path) -> PipelineConfig:
     if not p.is_file():
         raise ImarkerError(f"config file not found: {p}; pass an existing YAML file (imarker config --defaults prints one)")
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        data = load_yaml(p.read_text(encoding="utf-8"), _UniqueKeyLoader)
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ImarkerError(f"config file {p} is not valid YAML: {exc}") from None
+        raise ImarkerError(f"config file {p} is not valid YAML: {yaml_problem(exc)}") from None
+    except ImarkerError as exc:
+        raise ImarkerError(f"config file {p}: {exc}") from None
     if data is None:
         data = {}
     try:
@@ -577,7 +630,8 @@ def with_overrides(cfg: PipelineConfig, overrides: Mapping[str, Any]) -> Pipelin
         node: Any = data
         for i, part in enumerate(parts[:-1]):
             if not isinstance(node, dict) or part not in node:
-                raise ImarkerError(f"unknown config key '{'.'.join(parts[: i + 1])}'; valid keys here: {', '.join(node) if isinstance(node, dict) else '(none: not a section)'}")
+                valid = ", ".join(node) if isinstance(node, dict) else "(none: not a section)"
+                raise ImarkerError(f"unknown config key '{'.'.join(parts[: i + 1])}'; valid keys here: {valid}")
             if node[part] is None:
                 node[part] = {}
             node = node[part]

@@ -309,7 +309,8 @@ class MarkerDetector:
                 # marker whose CSR border saturates against a bright board); the negative finds them
                 got, _ = self._raw(cv2.bitwise_not(up), binary=binary)
             for marker_id, c in got:
-                c = (c + 0.5) * (np.array(crop.shape[1::-1], np.float32) / np.array(up.shape[1::-1], np.float32)) - 0.5 + np.array([x0, y0], dtype=np.float32)
+                scale = np.array(crop.shape[1::-1], np.float32) / np.array(up.shape[1::-1], np.float32)
+                c = (c + 0.5) * scale - 0.5 + np.array([x0, y0], dtype=np.float32)
                 out.append(self._make(image, marker_id, c, mirrored))
         return out
 
@@ -392,6 +393,8 @@ class MarkerDetector:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
             shape = getattr(image, "shape", None)
             raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
+        if image.size == 0:
+            raise ImarkerError(f"image is empty ({image.shape[1]}x{image.shape[0]} px); pass a frame with pixels")
         w = image.shape[1]
         flipped = cv2.flip(image, 1) if self.marker.allow_mirrored else image
         grey = image if refine_image is None else refine_image
@@ -409,7 +412,8 @@ class MarkerDetector:
             dets = self._refine(grey, dets)
             # polarity from the final outline (a contour a half cell inside the border misleads it)
             dets = [
-                replace(d, inverted=_border_is_bright(flipped if d.mirrored else image, _flip_x(d.corners, w) if d.mirrored else d.corners, self._cells))
+                replace(d, inverted=_border_is_bright(flipped if d.mirrored else image,
+                                                      _flip_x(d.corners, w) if d.mirrored else d.corners, self._cells))
                 for d in dets
             ]
         return dets
