@@ -69,7 +69,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=12)
     args = ap.parse_args()
-    print("| bundle | frames posed | rotation err deg: bundle / tracked / best member | translation err mm: bundle / tracked / best member |")
+    print("| bundle | frames posed | rotation err deg: bundle / tracked / best member "
+          "| translation err mm: bundle / tracked / best member |")
     print("|---|---|---|---|")
     for shape, n in (("plane", 4), ("box", 3)):
         r = run(shape, args.frames, n)

@@ -210,7 +210,8 @@ def _member_from_entry(entry: Any, bundle: str, default_size: float | None) -> M
     if size is None:
         raise ImarkerError(f"bundle {bundle!r}: member {entry['id']} has no 'size' (metres)")
     try:
-        r = _quat_to_matrix(float(entry.get("qw", 1.0)), float(entry.get("qx", 0.0)), float(entry.get("qy", 0.0)), float(entry.get("qz", 0.0)))
+        r = _quat_to_matrix(float(entry.get("qw", 1.0)), float(entry.get("qx", 0.0)),
+                            float(entry.get("qy", 0.0)), float(entry.get("qz", 0.0)))
         t = [float(entry.get(k, 0.0)) for k in ("x", "y", "z")]
         size_f = float(size)
     except (TypeError, ValueError):
@@ -596,6 +597,53 @@ def _refine_member(t_bm: np.ndarray, views: list[tuple[np.ndarray, np.ndarray]],
     return t
 
 
+def _map_observations(frames: Iterable[Sequence[Detection]], want: set[int] | None) -> list[dict[int, np.ndarray]]:
+    """Per frame, the corners of the wanted members seen once (not mirrored); frames with two or more."""
+    obs: list[dict[int, np.ndarray]] = []
+    for dets in frames:
+        counts: dict[int, int] = {}
+        for d in dets:
+            counts[d.id] = counts.get(d.id, 0) + 1
+        seen = {d.id: np.asarray(d.corners, dtype=np.float64).reshape(4, 2) for d in dets
+                if counts[d.id] == 1 and not d.mirrored and (want is None or d.id in want)}
+        if len(seen) >= 2:
+            obs.append(seen)
+    return obs
+
+
+def _relative_poses(single: list[dict[int, Pose]], i: int, layout: dict[int, np.ndarray]) -> list[tuple[float, np.ndarray]]:
+    """(ambiguity, bundle-frame pose of ``i``) from each frame that sees ``i`` with a placed member."""
+    rel = []
+    for o in single:
+        anchors = [a for a in o if a in layout] if i in o else []
+        if anchors:
+            a = min(anchors, key=lambda a: o[a].ambiguity)
+            pa, pi = o[a], o[i]
+            t_cam_a = _matrix(pa.rvec, pa.tvec)
+            t_cam_i = _matrix(pi.rvec, pi.tvec)
+            rel.append((max(pa.ambiguity, pi.ambiguity), layout[a] @ np.linalg.inv(t_cam_a) @ t_cam_i))
+    return rel
+
+
+def _initial_layout(single: list[dict[int, Pose]], ref: int, members: list[int]) -> dict[int, np.ndarray]:
+    """Members' poses in the reference member's frame, spread outward from ``ref``."""
+    layout: dict[int, np.ndarray] = {ref: np.eye(4)}
+    for _ in range(len(members)):
+        grown = False
+        for i in members:
+            if i in layout:
+                continue
+            rel = _relative_poses(single, i, layout)
+            if rel:
+                rel.sort(key=lambda x: x[0])
+                keep = [t for amb, t in rel[: max(1, (len(rel) + 1) // 2)]]  # the less ambiguous half
+                layout[i] = _average_transform(keep)
+                grown = True
+        if not grown:
+            break
+    return layout
+
+
 def calibrate_map(
     frames: Iterable[Sequence[Detection]],
     intrinsics: CameraIntrinsics,
@@ -639,17 +687,7 @@ def calibrate_map(
             return float(sizes[-1])
         raise ImarkerError(f"no size for marker {i}; give --marker-size or per-id sizes")
 
-    obs: list[dict[int, np.ndarray]] = []
-    for dets in frames:
-        seen = {}
-        counts: dict[int, int] = {}
-        for d in dets:
-            counts[d.id] = counts.get(d.id, 0) + 1
-        for d in dets:
-            if counts[d.id] == 1 and not d.mirrored and (want is None or d.id in want):
-                seen[d.id] = np.asarray(d.corners, dtype=np.float64).reshape(4, 2)
-        if len(seen) >= 2:
-            obs.append(seen)
+    obs = _map_observations(frames, want)
     if not obs:
         raise ImarkerError("no frame shows two or more map members together; record frames where several markers are visible")
     count: dict[int, int] = {}
@@ -661,29 +699,7 @@ def calibrate_map(
         raise ImarkerError(f"reference marker {ref} is never seen together with another member")
     # initial layout: relative poses from single-marker IPPE poses, spread outward from ref
     single = [{i: estimate_pose(c, size_of(i), intrinsics) for i, c in o.items()} for o in obs]
-    layout: dict[int, np.ndarray] = {ref: np.eye(4)}
-    for _ in range(len(count)):
-        grown = False
-        for i in count:
-            if i in layout:
-                continue
-            rel = []
-            for o in single:
-                if i in o:
-                    anchors = [a for a in o if a in layout]
-                    if anchors:
-                        a = min(anchors, key=lambda a: o[a].ambiguity)
-                        pa, pi = o[a], o[i]
-                        t_cam_a = _matrix(pa.rvec, pa.tvec)
-                        t_cam_i = _matrix(pi.rvec, pi.tvec)
-                        rel.append((max(pa.ambiguity, pi.ambiguity), layout[a] @ np.linalg.inv(t_cam_a) @ t_cam_i))
-            if rel:
-                rel.sort(key=lambda x: x[0])
-                keep = [t for amb, t in rel[: max(1, (len(rel) + 1) // 2)]]  # the less ambiguous half
-                layout[i] = _average_transform(keep)
-                grown = True
-        if not grown:
-            break
+    layout = _initial_layout(single, ref, list(count))
     missing = sorted(set(count) - set(layout))
     if missing:
         raise ImarkerError(f"members {missing} are never seen together with the rest of the bundle")

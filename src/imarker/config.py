@@ -260,7 +260,9 @@ class PostprocessParams(_Model):
     despeckle: bool = Field(
         True, description="open binary masks with a 3x3 kernel, removing sensor-noise specks (grey images are left alone)"
     )
-    median_kernel: int = Field(0, description="median filter kernel (removes specks of both polarities), odd px 1-101 (MAX_KERNEL); 0 = off")
+    median_kernel: int = Field(
+        0, description="median filter kernel (removes specks of both polarities), odd px 1-101 (MAX_KERNEL); 0 = off"
+    )
     open_kernel: int = Field(0, description="morphological opening kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     close_kernel: int = Field(0, description="morphological closing kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     erode_kernel: int = Field(0, description="erosion kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
@@ -349,7 +351,8 @@ class MapParams(_Model):
     file: str | None = Field(None, description="marker-map YAML file (imarker layout or apriltag_ros tag_bundles); None = no bundles")
     min_members: int = Field(1, ge=1, description="fewest visible members for a bundle pose")
     seed_inlier_fraction: float = Field(
-        0.1, gt=0, le=1, description="a member agrees with a seed pose when its RMS reprojection error is below this share of its side, px/px"
+        0.1, gt=0, le=1,
+        description="a member agrees with a seed pose when its RMS reprojection error is below this share of its side, px/px"
     )
     outlier_px: float = Field(3.0, gt=0, description="after refinement, a member whose RMS reprojection error exceeds this is rejected, px")
     alternative_min_deg: float = Field(
@@ -377,7 +380,8 @@ class TrackingParams(_Model):
         3.0, ge=0, description="two ambiguous IPPE solutions closer than this are averaged (a frontal view: neither is better), deg"
     )
     merge_penalty: float = Field(
-        0.25, ge=0, description="the solutions' mean competes with them at its distance to the prediction plus this share of their separation"
+        0.25, ge=0,
+        description="the solutions' mean competes with them at its distance to the prediction plus this share of their separation"
     )
     filter: bool = Field(True, description="constant-velocity filter on position and rotation")
     alpha: float = Field(0.5, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")

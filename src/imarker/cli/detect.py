@@ -116,9 +116,7 @@ def run(args: argparse.Namespace) -> int:
         raise ImarkerError(f"--max-frames must be >= 1, got {args.max_frames}")
     if not args.sources:
         print(f"note: no SOURCE given; using the built-in simulated scene {default_sim_uri(cfg.mode)}", file=sys.stderr)
-    options: dict = {"topic": args.topic} if args.topic else {}
-    if cfg.reveal.spatial.resize_second:
-        options["resize_second"] = True
+    options = _source_options(args, cfg)
     # output paths are checked before any frame is read, not after the work is done
     save_dir = check_output_dir(args.save_dir, "--save-dir") if args.save_dir else None
     if args.write_bag:
@@ -143,15 +141,7 @@ def run(args: argparse.Namespace) -> int:
                 pipe.adopt_intrinsics(source)
                 result = pipe.process(frame)
                 summary.add(result)
-                if fmt == "json":
-                    out_stream.write(json.dumps(result.to_dict()) + "\n")
-                    out_stream.flush()
-                elif tum is not None:
-                    tum.write(result)
-                elif table is not None:
-                    table.write(result)
-                elif progress.disable:
-                    print(_summary(result, pipe.intrinsics is not None))
+                _emit(result, fmt, out_stream, tum, table, per_frame_lines=progress.disable, posed=pipe.intrinsics is not None)
                 progress.update(1)
                 if save_dir is not None:
                     _save(save_dir, frame, result, pipe)
@@ -174,6 +164,27 @@ def run(args: argparse.Namespace) -> int:
         raise ImarkerError(f"{len(source.lost)} input(s) could not be read completely (warnings above); "
                            f"the {summary.frames} good frames were processed")
     return 0
+
+
+def _source_options(args: argparse.Namespace, cfg) -> dict:
+    """The options ``open_sources`` takes from the command line (bag topic, pair resizing)."""
+    options: dict = {"topic": args.topic} if args.topic else {}
+    if cfg.reveal.spatial.resize_second:
+        options["resize_second"] = True
+    return options
+
+
+def _emit(result, fmt: str, out_stream, tum, table, per_frame_lines: bool, posed: bool) -> None:
+    """One frame's output: a JSON line, TUM rows, a table row, or (without a progress bar) a text line."""
+    if fmt == "json":
+        out_stream.write(json.dumps(result.to_dict()) + "\n")
+        out_stream.flush()
+    elif tum is not None:
+        tum.write(result)
+    elif table is not None:
+        table.write(result)
+    elif per_frame_lines:
+        print(_summary(result, posed))
 
 
 def _output_options(args: argparse.Namespace, cfg):
