@@ -234,7 +234,7 @@ def test_rosbags_factory_fills_unset_fields_and_serializes():
 # --- issue 13: ranges, ROS params files, command line, geometry, typed detections ------------------
 def test_numeric_parameters_carry_the_model_bounds():
     specs = {s.name: s for s in parameter_specs(PipelineConfig(), NodeOptions())}
-    assert (specs["marker.size"].min, specs["marker.size"].max) == (0.0, None)  # gt=0: the model rejects 0 itself
+    assert (specs["marker.size"].min, specs["marker.size"].max) == (0.0, 1000.0)  # gt=0: the model rejects 0 itself
     assert (specs["reveal.temporal.history"].min, specs["reveal.temporal.history"].max) == (2, 256)
     assert (specs["sync.queue_size"].min, specs["sync.queue_size"].max) == (1, 1000)
     assert specs["mode"].min is None and specs["marker.ids"].max is None
