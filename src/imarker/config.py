@@ -260,7 +260,9 @@ class PostprocessParams(_Model):
     despeckle: bool = Field(
         True, description="open binary masks with a 3x3 kernel, removing sensor-noise specks (grey images are left alone)"
     )
-    median_kernel: int = Field(0, description="median filter kernel (removes specks of both polarities), odd px 1-101 (MAX_KERNEL); 0 = off")
+    median_kernel: int = Field(
+        0, description="median filter kernel (removes specks of both polarities), odd px 1-101 (MAX_KERNEL); 0 = off"
+    )
     open_kernel: int = Field(0, description="morphological opening kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     close_kernel: int = Field(0, description="morphological closing kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     erode_kernel: int = Field(0, description="erosion kernel, odd px 1-101 (MAX_KERNEL); 0 = off")

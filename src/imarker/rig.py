@@ -47,7 +47,9 @@ class RigCalibration:
         with np.errstate(all="ignore"):
             h = h / h[2, 2]
         if not np.all(np.isfinite(h)) or np.abs(h).max() > 1e12:
-            raise ImarkerError("rig homography entries are out of range (> 1e12 after normalisation); recalibrate with imarker calibrate rig")
+            raise ImarkerError(
+                "rig homography entries are out of range (> 1e12 after normalisation); recalibrate with imarker calibrate rig"
+            )
         for name, size in (("first_size", self.first_size), ("second_size", self.second_size)):
             if (isinstance(size, (str, bytes)) or len(size) != 2
                     or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and 0 < v <= 32767 for v in size)):

@@ -109,6 +109,13 @@ def _summary(result, intrinsics_known: bool) -> str:
     return f"frame {result.index}: {len(result.detections)} marker(s): " + ", ".join(parts) + f" ({times})"
 
 
+def _check_outputs(args: argparse.Namespace) -> Path | None:
+    """Output paths are checked before any frame is read, not after the work is done."""
+    if args.write_bag:
+        check_output_file(args.write_bag, "--write-bag", overwrite=False)
+    return check_output_dir(args.save_dir, "--save-dir") if args.save_dir else None
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     cfg, fmt = _output_options(args, cfg)
@@ -119,10 +126,7 @@ def run(args: argparse.Namespace) -> int:
     options: dict = {"topic": args.topic} if args.topic else {}
     if cfg.reveal.spatial.resize_second:
         options["resize_second"] = True
-    # output paths are checked before any frame is read, not after the work is done
-    save_dir = check_output_dir(args.save_dir, "--save-dir") if args.save_dir else None
-    if args.write_bag:
-        check_output_file(args.write_bag, "--write-bag", overwrite=False)
+    save_dir = _check_outputs(args)
     with open_sources(args.sources, cfg.mode, **options) as source:
         pipe = Pipeline(cfg, keep_images=save_dir is not None)
         writer = None
