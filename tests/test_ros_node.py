@@ -431,7 +431,7 @@ def test_parameter_descriptors_carry_ranges_read_only_and_accept_integers_for_fl
 
 
 def test_negative_marker_size_override_is_refused_with_the_parameter_name(ros):
-    with pytest.raises(ImarkerError, match=r"marker.size must be a double in \[0.0, inf\], got -1"):
+    with pytest.raises(ImarkerError, match=r"marker.size must be a double in \[0.0, 1000.0\], got -1"):
         ros.start(cfg_for("masking"), overrides={"marker.size": -1})
 
 
@@ -541,7 +541,7 @@ def test_bad_ros_arguments_and_out_of_range_override_give_one_error_line(capfd, 
     assert len(err) == 1 and err[0].startswith("error: ROS arguments") and "-p marker.size" in err[0], err
     assert main(["ros", "--ros-args", "-p", "marker.size:=-1"]) == 2
     err = capfd.readouterr().err.strip().splitlines()
-    assert err == ["error: parameter marker.size must be a double in [0.0, inf], got -1.0"], err
+    assert err == ["error: parameter marker.size must be a double in [0.0, 1000.0], got -1.0"], err
 
 
 def test_node_publishes_one_pose_per_bundle_of_the_map(ros, tmp_path):

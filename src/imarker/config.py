@@ -364,8 +364,9 @@ class TrackingParams(_Model):
 
     Defaults from rendered 640x480 sequences of a 7 cm marker at 0.6 m (30 frames, 1 px/frame
     camera jitter, masking mode): IPPE ambiguity 0.33-0.86 at 0 deg, 0.04-0.45 at 20 deg. Median
-    rotation error raw -> tracked: 5.15 -> 0.11 deg at 0 deg, 2.47 -> 1.36 at 5 deg, 2.00 -> 1.02
-    at 10 deg, 0.65 -> 0.49 at 20 deg (alpha 0.4 / beta 0.05 gave 0.12, 1.12, 0.83, 0.42 there but
+    rotation error raw -> tracked: 5.22 -> 0.22 deg at 0 deg, 2.38 -> 2.15 at 5 deg, 1.86 -> 1.05
+    at 10 deg (merge_deg 8; 3 gave 3.40 at 0 deg once the first frame's pair was 3-8 deg apart);
+    (alpha 0.4 / beta 0.05 gave lower static errors but
     lagged 3.3 deg behind a camera turning 3.6 deg/frame, 0.5 / 0.15 lags 0.9-1.0 deg:
     benchmarks/bundle_sequences.py). On the real turntable set (pupil-rotation, 10 deg steps) the
     8 deg jump threshold restarts the filter on every step but one.
@@ -376,7 +377,7 @@ class TrackingParams(_Model):
         0.3, ge=0, le=1, description="above this IPPE ambiguity the solution nearer the predicted pose is chosen"
     )
     merge_deg: float = Field(
-        3.0, ge=0, description="two ambiguous IPPE solutions closer than this are averaged (a frontal view: neither is better), deg"
+        8.0, ge=0, description="two ambiguous IPPE solutions closer than this are averaged (a frontal view: neither is better), deg"
     )
     merge_penalty: float = Field(
         0.25, ge=0, description="the solutions' mean competes with them at its distance to the prediction plus this share of their separation"
