@@ -33,6 +33,7 @@ __all__ = [
     "PostprocessParams",
     "MarkerParams",
     "RecognitionParams",
+    "RetryParams",
     "PipelineConfig",
     "load_config",
     "dump_config",
@@ -278,18 +279,138 @@ class MarkerParams(_Model):
         return float(self.sizes.get(int(marker_id), self.size))
 
 
+class RetryParams(_Model):
+    """The escalation pass: a bounded second look at candidate quads that did not decode.
+
+    OpenCV rejects a quad when its cells, read once at the contour's corners with one Otsu
+    threshold, miss the dictionary. Code-like quads (grey-level contrast inside) get, in order: a
+    direct read of their cells at edge-refined corners (both polarities; cell means, then cell
+    medians against specks), all quads in one vectorised pass, and, for small or steeply
+    foreshortened quads still undecoded, a contour search in an upscaled crop (plain, negative,
+    despeckled, CLAHE). Every step is bounded: ``max_candidates`` quads and ``max_crops`` crop
+    searches per pass, so the worst case per frame is one direct-read pass (~1 ms) plus
+    ``max_crops`` OpenCV searches of a ~200x200 crop (~1 ms each); the time spent is in
+    ``MarkerDetector.last_timings["escalation"]``.
+    """
+
+    max_candidates: int = Field(
+        12, ge=0, le=200,
+        description="code-like quads escalated per pass, most contrast first; bounds the pass's cost (0 = no escalation)",
+    )
+    min_spread: float = Field(
+        8.0, ge=0, le=128,
+        description="grey-level std inside a quad's inner 60 % for it to count as code-like, grey levels; "
+        "grid and net cells, blobs and window panes are flatter (simulated grid/net scenes: < 5)",
+    )
+    inner_fraction: float = Field(0.6, gt=0, le=1, description="part of the quad (about its centre) whose spread is measured")
+    min_side_factor: float = Field(
+        0.5, gt=0, le=1, description="quads with a mean side under this x recognition.min_side_px are not escalated"
+    )
+    samples_per_cell: int = Field(
+        3, ge=1, le=7, description="samples per cell and axis in the direct read (averaged: 3 -> 9 per cell)"
+    )
+    sample_span: float = Field(
+        0.5, gt=0, le=1, description="part of each cell (about its centre) the samples cover; the rest is blur from the neighbours"
+    )
+    max_correction_rate: float = Field(
+        0.34, ge=0, le=1,
+        description="bit errors a direct read may correct, as a fraction of the dictionary's correction capacity "
+        "(OpenCV's default is 0.6 for its own read); 36h11: 1 bit of 5",
+    )
+    max_border_errors: float = Field(
+        0.1, ge=0, le=1, description="fraction of border cells a direct read may find on the wrong side of its threshold"
+    )
+    min_contrast: float = Field(
+        12.0, ge=0, le=255, description="grey-level gap between the two cell classes of a direct read"
+    )
+    despeckle_kernel: int = Field(
+        5,
+        description="despeckling against CSR glitter and sensor specks, odd px; 0 = off. The direct read also takes "
+        "the median of each cell's samples; the crop search retries on a median-filtered crop with this kernel",
+    )
+    max_crops: int = Field(
+        3, ge=0, le=20, description="contour searches in upscaled crops per pass (each ~1 ms; each polarity and CLAHE counts one)"
+    )
+    crop_max_side_px: float = Field(
+        48.0, gt=0, le=1000, description="quads with a mean side up to this many px get the crop search"
+    )
+    crop_steep_ratio: float = Field(
+        2.0, ge=1, le=20, description="quads whose longest side is at least this x the shortest (steep views) get it too"
+    )
+    crop_target_side_px: float = Field(
+        75.0, gt=0, le=1000, description="the crop is upscaled until its quad's short side is about this long, px"
+    )
+    crop_min_scale: float = Field(1.5, ge=1, le=8, description="smallest upscale factor of a crop")
+    crop_max_scale: float = Field(3.0, ge=1, le=8, description="largest upscale factor of a crop")
+    crop_margin: float = Field(0.75, ge=0, le=4, description="crop margin around the quad, in short sides (+4 px)")
+    clahe_clip: float = Field(
+        2.0, ge=0, le=40, description="CLAHE clip limit of the last crop search (faint transparent markers); 0 = skip it"
+    )
+
+    @field_validator("despeckle_kernel")
+    @classmethod
+    def _kernel(cls, v: int, info) -> int:
+        return _odd_or_zero(info.field_name, v)
+
+    @model_validator(mode="after")
+    def _scales(self) -> "RetryParams":
+        if self.crop_min_scale > self.crop_max_scale:
+            raise ValueError(f"crop_min_scale ({self.crop_min_scale}) must be <= crop_max_scale ({self.crop_max_scale})")
+        return self
+
+
 class RecognitionParams(_Model):
-    """Marker detection on the binary image."""
+    """Marker detection on the binary (or grey) image: OpenCV's contour search, the escalation
+    pass for quads that did not decode, edge-line corner refinement, rejection rules."""
 
     upscale: Literal["auto", "off"] = Field(
-        "auto", description="auto = retry small candidates at 2x when nothing decodes at 1x"
+        "auto",
+        description="auto = code-like quads that did not decode get the escalation pass (recognition.retry: direct "
+        "read, despeckled read, upscaled-crop search up to retry.crop_max_scale); off = OpenCV's read only",
     )
-    corner_refinement: Literal["subpix", "contour", "none"] = Field("subpix", description="sub-pixel corner refinement")
-    min_side_px: float = Field(12.0, gt=0, description="smallest marker side to accept, px")
+    corner_refinement: Literal["subpix", "contour", "none"] = Field(
+        "subpix", description="subpix = lines fitted to the four outer edges on the grey image (cornerSubPix where that fails)"
+    )
+    min_side_px: float = Field(12.0, gt=0, le=10000, description="smallest marker side to accept, px")
+    candidate_side_factor: float = Field(
+        0.6, gt=0, le=1, description="OpenCV's contour search keeps quads down to this x min_side_px (refinement may grow them)"
+    )
+    decimate: float = Field(
+        1.0, ge=1, le=4,
+        description="grey frames: search candidates on the frame shrunk by this factor (AprilTag's quad_decimate), "
+        "refine corners and read undecoded quads at full resolution; 1 = full-resolution search",
+    )
     reject_uniform: bool = Field(
         True, description="reject codes whose inner bits are all equal (blob false positives), unless listed in marker.ids"
     )
     both_polarities: bool = Field(True, description="decode black-on-white and white-on-black markers")
+    grey_window_min: int = Field(
+        13, ge=3, le=255, description="smallest adaptive-threshold window on grey frames, px (OpenCV's default: 3)"
+    )
+    grey_window_max: int = Field(
+        13, ge=3, le=255, description="largest adaptive-threshold window on grey frames, px (OpenCV's default: 23)"
+    )
+    grey_window_step: int = Field(16, ge=1, le=255, description="window step on grey frames, px (OpenCV's default: 10)")
+    binary_window: int = Field(15, ge=3, le=255, description="the one thresholding window on revealed binary masks, px")
+    polygon_accuracy: float = Field(
+        0.05, gt=0, le=0.5, description="polygon approximation tolerance, fraction of the contour's perimeter (OpenCV's default 0.03)"
+    )
+    min_corner_distance: float = Field(
+        0.05, ge=0, le=0.5, description="smallest corner distance, fraction of the perimeter (OpenCV's default 0.05)"
+    )
+    edge_points: int = Field(14, ge=6, le=64, description="points per side in the edge-line refinement")
+    edge_search_in: float = Field(0.5, ge=0, le=2, description="edge search reaches this many cells inside the quad")
+    edge_search_out: float = Field(0.9, ge=0, le=2, description="edge search reaches this many cells outside the quad")
+    edge_max_shift: float = Field(
+        1.2, ge=0, le=5, description="an edge-refined corner may move this many cells (at least 1.5 px); else cornerSubPix"
+    )
+    retry: RetryParams = RetryParams()
+
+    @model_validator(mode="after")
+    def _windows(self) -> "RecognitionParams":
+        if self.grey_window_min > self.grey_window_max:
+            raise ValueError(f"grey_window_min ({self.grey_window_min}) must be <= grey_window_max ({self.grey_window_max})")
+        return self
 
 
 class PipelineConfig(_Model):

@@ -3,17 +3,18 @@
 What this adds around the detector, and why:
 
 - Polarity is automatic: CSR cells may form the black or the white cells of the code, so
-  white-on-black markers are decoded too (``detectInvertedMarker``), and each detection says
-  which it was.
+  white-on-black markers are decoded too (``detectInvertedMarker``, and the escalation pass reads
+  both polarities), and each detection says which it was.
 - Mirror-image markers (seen from behind glass) are decoded on request by detecting on the
   flipped image; the corners are mapped back and keep the marker's own order.
-- Small markers (down to ~40 px across in noisy masks, ~16 px in grey frames) and markers
-  foreshortened at steep viewing angles are retried: rejected candidates with a short side and
-  contrast inside are cropped from the grey refine image (raw frame, V channel or difference
-  image), upscaled up to 3x and decoded again with multi-window thresholding, in both polarities.
+- Quads that OpenCV found but could not decode (small, blurred, speckled, foreshortened, faint)
+  get a bounded escalation pass (:class:`~imarker.config.RetryParams`): their cells are read
+  directly at edge-refined corners, then from a despeckled crop, then small or steep ones are
+  searched again in an upscaled crop (plain, negative, CLAHE).
 - Corners are refined on the grey image by fitting lines to the four outer edges (with the
-  marker's polarity measured along them): OpenCV's contour sits up to half a cell inside
-  fronto-parallel or blurred markers, which a local corner search cannot undo.
+  marker's polarity measured along them), all markers in one vectorised pass: OpenCV's contour
+  sits up to half a cell inside fronto-parallel or blurred markers, which a local corner search
+  cannot undo.
 - Degenerate decodes are dropped: codes without 2-D structure (ARUCO_ORIGINAL 0/341/682/1023,
   what blobs decode as), non-convex or tiny quads. The same marker found twice (two polarities,
   two scales) is reported once.
@@ -22,7 +23,9 @@ What this adds around the detector, and why:
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import replace
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -34,20 +37,115 @@ from .types import Detection, ImarkerError
 __all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges"]
 
 _log = logging.getLogger("imarker")
-_UPSCALE = 3
-_MAX_RETRIES = 3
-#: candidates with a shorter side (px) are retried upscaled; larger ones decode natively
-_RETRY_MAX_SIDE = 48.0
+#: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
+_clock = time.perf_counter
 
 
-def _quad_ok(c: np.ndarray, min_side: float) -> bool:
-    sides = np.linalg.norm(c - c[[1, 2, 3, 0]], axis=1)
-    if sides.mean() < min_side or sides.min() < 3.0:
-        return False
-    return bool(cv2.isContourConvex(c.reshape(-1, 1, 2).astype(np.float32)))
+def _quads_ok(c: np.ndarray, min_side: float) -> np.ndarray:
+    """(K,) True where a quad is convex, with a mean side >= ``min_side`` and every side >= 3 px."""
+    q = np.asarray(c, np.float64).reshape(-1, 4, 2)
+    e = q[:, [1, 2, 3, 0]] - q
+    sides = np.sqrt((e * e).sum(axis=2))
+    en = e[:, [1, 2, 3, 0]]
+    cross = e[..., 0] * en[..., 1] - e[..., 1] * en[..., 0]
+    convex = (cross > 0).all(axis=1) | (cross < 0).all(axis=1)
+    return (sides.mean(axis=1) >= min_side) & (sides.min(axis=1) >= 3.0) & convex
 
 
-_EDGE_T = np.linspace(0.12, 0.88, 14)
+@lru_cache(maxsize=8)
+def _edge_t(points: int) -> np.ndarray:
+    return np.linspace(0.12, 0.88, points)
+
+
+def _edge_lines(
+    grey: np.ndarray,
+    corners: np.ndarray,
+    cell_px: np.ndarray,
+    clockwise: np.ndarray,
+    dark_inside: np.ndarray | None,
+    points: int = 14,
+    search_in: float = 0.5,
+    search_out: float = 0.9,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Edge-line corners of K quads at once: one ``remap`` for every profile, numpy for the fits.
+
+    Returns (corners (K, 4, 2) float32, ok (K,) bool, dark_inside (K,) bool).
+    """
+    c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    k_n = len(c)
+    cell = np.asarray(cell_px, dtype=np.float64).reshape(k_n)
+    step = 0.5
+    lo, hi = -search_in * cell, search_out * cell
+    ns = np.floor((hi - lo) / step + 1e-9).astype(int) + 1  # samples along each normal, per quad
+    s_n = max(int(ns.max()), 5)
+    a, b = c, c[:, [1, 2, 3, 0]]
+    length = np.sqrt(((b - a) ** 2).sum(axis=2))  # (K, 4)
+    ok = (ns >= 5) & (length.min(axis=1) >= 4)
+    u = (b - a) / np.maximum(length, 1e-9)[..., None]
+    sgn = np.where(np.asarray(clockwise, bool).reshape(k_n), 1.0, -1.0)[:, None]
+    n = np.stack([sgn * u[..., 1], -sgn * u[..., 0]], axis=2)  # outward normals (K, 4, 2)
+    tt = _edge_t(points)
+    offs = lo[:, None] + step * np.arange(s_n)[None, :]  # (K, S)
+    idx = np.arange(s_n)[None, :]
+    inner = (idx >= 1) & (idx <= ns[:, None] - 2)  # where a central difference is defined
+    base = a[:, :, None, :] + tt[None, None, :, None] * (b - a)[:, :, None, :]  # (K, 4, M, 2)
+    pts = base[:, :, :, None, :] + offs[:, None, None, :, None] * n[:, :, None, None, :]  # (K, 4, M, S, 2)
+    maps = pts.reshape(k_n * 4 * points, s_n, 2).astype(np.float32)
+    prof = cv2.remap(
+        grey, np.ascontiguousarray(maps[..., 0]), np.ascontiguousarray(maps[..., 1]), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+    prof = prof.reshape(k_n, 4, points, s_n).astype(np.float32)
+    grad = np.zeros_like(prof)
+    grad[..., 1:-1] = 0.5 * (prof[..., 2:] - prof[..., :-2])
+    grad *= inner[:, None, None, :]
+    if dark_inside is None:
+        up = grad.max(axis=3).sum(axis=(1, 2))
+        down = (-grad).max(axis=3).sum(axis=(1, 2))
+        dark = up >= down
+    else:
+        dark = np.asarray(dark_inside, bool).reshape(k_n)
+    g = np.where(dark[:, None, None, None], grad, -grad)
+    j = np.argmax(np.where(inner[:, None, None, :], g, -np.inf), axis=3)  # (K, 4, M), in 1..ns-2
+    flat = g.reshape(-1, s_n)
+    rows = np.arange(flat.shape[0])
+    jf = j.ravel()
+    g0, g1, g2 = (flat[rows, jf + o].reshape(j.shape) for o in (-1, 0, 1))
+    den = g0 - 2 * g1 + g2
+    big = np.abs(den) > 1e-6
+    frac = np.where(big, 0.5 * (g0 - g2) / np.where(big, den, 1.0), 0.0)
+    y = lo[:, None, None] + step * (j + np.clip(frac, -0.5, 0.5))
+    wgt = (g1 > np.maximum(2.0, 0.3 * g1.max(axis=2, keepdims=True))).astype(np.float64)
+    ok &= (wgt.sum(axis=2) >= 6).all(axis=1)
+    t = tt[None, None, :] * length[..., None]  # (K, 4, M) position along each side, px
+
+    def fit(wt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        sw = np.maximum(wt.sum(2), 1e-9)
+        st, sy = (wt * t).sum(2), (wt * y).sum(2)
+        stt, sty = (wt * t * t).sum(2), (wt * t * y).sum(2)
+        det = sw * stt - st * st
+        good = np.abs(det) > 1e-9
+        slope = np.where(good, (sw * sty - st * sy) / np.where(good, det, 1.0), 0.0)
+        return slope, (sy - slope * st) / sw
+
+    slope, icpt = fit(wgt)
+    res = np.abs(slope[..., None] * t + icpt[..., None] - y)
+    mean_res = (res * wgt).sum(axis=2) / np.maximum(wgt.sum(axis=2), 1e-9)
+    keep = wgt * (res < np.maximum(0.5, 2.5 * mean_res)[..., None])
+    refit = (keep.sum(axis=2) >= 5).all(axis=1)
+    s2, i2 = fit(keep)
+    slope = np.where(refit[:, None], s2, slope)
+    icpt = np.where(refit[:, None], i2, icpt)
+    p0 = a + icpt[..., None] * n  # a point on each fitted line
+    d = u + slope[..., None] * n
+    d /= np.maximum(np.sqrt((d * d).sum(axis=2, keepdims=True)), 1e-12)
+    prev = [3, 0, 1, 2]
+    p1, d1, p2, d2 = p0[:, prev], d[:, prev], p0, d
+    det = d1[..., 0] * (-d2[..., 1]) + d2[..., 0] * d1[..., 1]
+    ok &= (np.abs(det) >= 1e-6).all(axis=1)
+    r = p2 - p1
+    s1 = (r[..., 0] * (-d2[..., 1]) + d2[..., 0] * r[..., 1]) / np.where(np.abs(det) >= 1e-6, det, 1.0)
+    out = p1 + s1[..., None] * d1
+    return out.astype(np.float32), ok, dark
 
 
 def refine_corners_by_edges(
@@ -64,79 +162,24 @@ def refine_corners_by_edges(
     fronto-parallel printed markers) is pulled back to the true outline, as AprilTag's quad
     refinement does. ``dark_inside=None`` decides the polarity from the image: the sign whose
     steps are stronger along the four sides (the outline is the only full-length step there).
+    :class:`MarkerDetector` runs the same computation on all markers of a frame at once.
 
     Returns the refined (4, 2) float32 corners, or None when an edge could not be found.
     """
-    c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
-    offs = np.arange(-0.5 * cell_px, 0.9 * cell_px + 1e-9, 0.5)
-    ns = len(offs)
-    if ns < 5:
-        return None
-    a, b = c, c[[1, 2, 3, 0]]
-    length = np.linalg.norm(b - a, axis=1)
-    if length.min() < 4:
-        return None
-    u = (b - a) / length[:, None]
-    n = np.stack([u[:, 1], -u[:, 0]], axis=1) if clockwise else np.stack([-u[:, 1], u[:, 0]], axis=1)
-    base = a[:, None, :] + _EDGE_T[None, :, None] * (b - a)[:, None, :]  # (4, M, 2)
-    pts = base[:, :, None, :] + offs[None, None, :, None] * n[:, None, None, :]  # (4, M, S, 2)
-    m = len(_EDGE_T)
-    maps = pts.reshape(4 * m, ns, 2).astype(np.float32)
-    prof = cv2.remap(grey, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    prof = prof.reshape(4, m, ns).astype(np.float32)
-    grad = np.empty_like(prof)
-    grad[..., 1:-1] = 0.5 * (prof[..., 2:] - prof[..., :-2])
-    grad[..., 0] = grad[..., -1] = 0.0
-    if dark_inside is None:
-        up = float(grad.max(axis=2).sum())
-        down = float((-grad).max(axis=2).sum())
-        dark_inside = up >= down
-    g = grad if dark_inside else -grad
-    j = np.clip(np.argmax(g[..., 1:-1], axis=2) + 1, 1, ns - 2)  # (4, M)
-    g0 = np.take_along_axis(g, (j - 1)[..., None], 2)[..., 0]
-    g1 = np.take_along_axis(g, j[..., None], 2)[..., 0]
-    g2 = np.take_along_axis(g, (j + 1)[..., None], 2)[..., 0]
-    den = g0 - 2 * g1 + g2
-    safe = np.where(np.abs(den) > 1e-6, den, 1.0)
-    frac = np.where(np.abs(den) > 1e-6, 0.5 * (g0 - g2) / safe, 0.0)
-    y = offs[j] + np.clip(frac, -0.5, 0.5) * 0.5  # edge offset along the normal, (4, M)
-    wgt = (g1 > np.maximum(2.0, 0.3 * g1.max(axis=1, keepdims=True))).astype(np.float64)
-    if (wgt.sum(axis=1) < 6).any():
-        return None
-    t = _EDGE_T[None, :] * length[:, None]  # (4, M) position along each side, px
-
-    def fit(wt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        sw = wt.sum(1)
-        st, sy = (wt * t).sum(1), (wt * y).sum(1)
-        stt, sty = (wt * t * t).sum(1), (wt * t * y).sum(1)
-        det = sw * stt - st * st
-        slope = np.where(np.abs(det) > 1e-9, (sw * sty - st * sy) / np.where(np.abs(det) > 1e-9, det, 1.0), 0.0)
-        return slope, (sy - slope * st) / sw
-
-    slope, icpt = fit(wgt)
-    res = np.abs(slope[:, None] * t + icpt[:, None] - y)
-    mean_res = (res * wgt).sum(axis=1) / wgt.sum(axis=1)
-    keep = wgt * (res < np.maximum(0.5, 2.5 * mean_res)[:, None])
-    if (keep.sum(axis=1) >= 5).all():
-        slope, icpt = fit(keep)
-    p0 = a + icpt[:, None] * n  # a point on each fitted line
-    d = u + slope[:, None] * n
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    out = np.empty((4, 2))
-    for k in range(4):
-        p1, d1, p2, d2 = p0[k - 1], d[k - 1], p0[k], d[k]
-        det = d1[0] * (-d2[1]) - (-d2[0]) * d1[1]
-        if abs(det) < 1e-6:
-            return None
-        rx, ry = p2 - p1
-        s1 = (rx * (-d2[1]) - (-d2[0]) * ry) / det
-        out[k] = p1 + s1 * d1
-    return out.astype(np.float32)
+    if not isinstance(grey, np.ndarray) or grey.ndim != 2:
+        raise ImarkerError(f"grey must be a (H, W) array, got {getattr(grey, 'shape', type(grey).__name__)}")
+    c = np.asarray(corners, dtype=np.float64)
+    if c.shape not in ((4, 2), (4, 1, 2)):
+        raise ImarkerError(f"corners must be (4, 2), got {c.shape}")
+    out, ok, _ = _edge_lines(
+        grey, c.reshape(1, 4, 2), np.array([cell_px]), np.array([clockwise]), None if dark_inside is None else np.array([dark_inside])
+    )
+    return out[0] if ok[0] else None
 
 
 def _flip_x(corners: np.ndarray, width: int) -> np.ndarray:
     c = np.array(corners, dtype=np.float32)
-    c[:, 0] = (width - 1) - c[:, 0]
+    c[..., 0] = (width - 1) - c[..., 0]
     return c
 
 
@@ -159,19 +202,38 @@ _RING_T = np.array([0.25, 0.5, 0.75])
 _NEXT = np.array([1, 2, 3, 0, 5, 6, 7, 4])
 
 
-def _border_is_bright(image: np.ndarray, corners: np.ndarray, cells: int) -> bool:
-    """True when the marker's border cells are brighter than the quiet zone just outside."""
-    c = corners.astype(np.float64)
-    centre = c.mean(axis=0)
+def _borders_are_bright(image: np.ndarray, corners: np.ndarray, cells: int) -> np.ndarray:
+    """(K,) True where a marker's border cells are brighter than the quiet zone just outside."""
+    c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
+    centre = c.mean(axis=1, keepdims=True)
     d = c - centre
     # the middle of the border ring and a ring half a cell outside the marker: 3 samples per side
-    a = np.concatenate([centre + d * (1.0 - 1.0 / cells), centre + d * (1.0 + 0.5 / cells)])
-    pts = a[:, None, :] + (a[_NEXT] - a)[:, None, :] * _RING_T[None, :, None]
+    a = np.concatenate([centre + d * (1.0 - 1.0 / cells), centre + d * (1.0 + 0.5 / cells)], axis=1)  # (K, 8, 2)
+    pts = a[:, :, None, :] + (a[:, _NEXT] - a)[:, :, None, :] * _RING_T[None, None, :, None]
     h, w = image.shape[:2]
     xi = np.clip(np.rint(pts[..., 0]).astype(np.intp), 0, w - 1)
     yi = np.clip(np.rint(pts[..., 1]).astype(np.intp), 0, h - 1)
-    vals = image[yi, xi].reshape(2, -1)
-    return bool(vals[0].mean() > vals[1].mean())
+    vals = image[yi, xi].reshape(len(c), 2, -1).astype(np.float64)
+    return vals[:, 0].mean(axis=1) > vals[:, 1].mean(axis=1)
+
+
+@lru_cache(maxsize=4)
+def _bilinear_weights(n: int) -> np.ndarray:
+    """(n*n, 4) weights of a quad's corners (clockwise from the first) for an n x n grid over it."""
+    t = (np.arange(n) + 0.5) / n
+    u, v = np.meshgrid(t, t)
+    u, v = u.ravel(), v.ravel()
+    return np.stack([(1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v], axis=1)
+
+
+def _clockwise(quads: np.ndarray) -> np.ndarray:
+    """The quads with their corners in image-clockwise order (y down), as OpenCV orders markers."""
+    q = np.asarray(quads, np.float64)
+    d1, d2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
+    ccw = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] < 0
+    out = q.copy()
+    out[ccw] = q[ccw][:, [0, 3, 2, 1]]
+    return out
 
 
 class MarkerDetector:
@@ -182,15 +244,25 @@ class MarkerDetector:
     marker : MarkerParams
         Dictionary, ids to report, mirrored decoding.
     params : RecognitionParams
-        Upscaling, corner refinement, rejection rules.
+        Thresholding windows, escalation pass, corner refinement, rejection rules.
     binary_input : bool
         True when images are revealed binary masks (one thresholding window suffices);
-        False for grey camera frames (printed mode), which use OpenCV's default windows.
+        False for grey camera frames (printed mode), which use ``params.grey_window_*``.
+
+    Attributes
+    ----------
+    last_timings : dict[str, float]
+        Milliseconds spent in the last :meth:`detect` call: ``candidates`` (OpenCV's search and
+        read), ``escalation`` (the retry pass), ``refinement`` (edge lines and polarity).
     """
 
     def __init__(self, marker: MarkerParams | None = None, params: RecognitionParams | None = None, binary_input: bool = True) -> None:
         self.marker = marker or MarkerParams()
         self.params = params or RecognitionParams()
+        if not isinstance(self.marker, MarkerParams):
+            raise ImarkerError(f"marker must be a MarkerParams, got {type(self.marker).__name__}")
+        if not isinstance(self.params, RecognitionParams):
+            raise ImarkerError(f"params must be a RecognitionParams, got {type(self.params).__name__}")
         self.binary_input = binary_input
         self.dictionary = get_dictionary(self.marker.dictionary)
         self._cells = self.dictionary.markerSize + 2
@@ -198,160 +270,319 @@ class MarkerDetector:
         self._uniform = uniform_code_ids(self.marker.dictionary) if self.params.reject_uniform else frozenset()
         self._detectors: dict[tuple[int, int, bool], cv2.aruco.ArucoDetector] = {}
         self._warned_twins: set[tuple[int, int]] = set()
+        self._grid = self._sample_grid()
+        self._clahe = cv2.createCLAHE(clipLimit=self.params.retry.clahe_clip or 1.0, tileGridSize=(2, 2))
+        self.last_timings: dict[str, float] = {"candidates": 0.0, "escalation": 0.0, "refinement": 0.0}
 
-    def _params_for(self, shape: tuple[int, int], binary: bool) -> cv2.aruco.DetectorParameters:
+    # --- OpenCV's search -------------------------------------------------------------------
+    def _params_for(self, shape: tuple[int, int], binary: bool, scale: float = 1.0) -> cv2.aruco.DetectorParameters:
+        rp = self.params
         p = cv2.aruco.DetectorParameters()
-        p.detectInvertedMarker = bool(self.params.both_polarities)
+        p.detectInvertedMarker = bool(rp.both_polarities)
         # "subpix" runs after detection on the grey refine image (see _refine), with a window
         # scaled to the marker's cell size; OpenCV's own window is capped too small for that.
         method = {
             "subpix": cv2.aruco.CORNER_REFINE_NONE,
             "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
             "none": cv2.aruco.CORNER_REFINE_NONE,
-        }[self.params.corner_refinement]
+        }[rp.corner_refinement]
         p.cornerRefinementMethod = method
         longest = float(max(shape))
-        p.minMarkerPerimeterRate = max(0.001, 4.0 * 0.6 * self.params.min_side_px / longest)
+        # candidates a little under the smallest accepted side: refinement may grow them
+        p.minMarkerPerimeterRate = max(0.001, 4.0 * rp.candidate_side_factor * rp.min_side_px * scale / longest)
         p.maxMarkerPerimeterRate = 4.0
-        p.polygonalApproxAccuracyRate = 0.05
-        p.minCornerDistanceRate = 0.05
+        p.polygonalApproxAccuracyRate = rp.polygon_accuracy
+        p.minCornerDistanceRate = rp.min_corner_distance
         p.minDistanceToBorder = 1
         if binary:
             # a revealed mask is already binary: one thresholding window finds its contours
-            p.adaptiveThreshWinSizeMin = 15
-            p.adaptiveThreshWinSizeMax = 15
+            p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = rp.binary_window
             p.adaptiveThreshWinSizeStep = 10
         else:
-            # grey frames: windows of 5 and 21 px. Measured on 48 simulated UV/IR markers and 60
-            # hot-spot scenes: 46/48 and 57/60 decoded, against 46/48 and 56/60 with OpenCV's
-            # default 3/13/23 px, in 70 % of the time.
-            p.adaptiveThreshWinSizeMin = 5
-            p.adaptiveThreshWinSizeMax = 21
-            p.adaptiveThreshWinSizeStep = 16
+            p.adaptiveThreshWinSizeMin = rp.grey_window_min
+            p.adaptiveThreshWinSizeMax = rp.grey_window_max
+            p.adaptiveThreshWinSizeStep = rp.grey_window_step
         return p
 
-    def _detector(self, shape: tuple[int, int], binary: bool) -> cv2.aruco.ArucoDetector:
-        key = (int(shape[0]), int(shape[1]), binary)
+    def _detector(self, shape: tuple[int, int], binary: bool, scale: float = 1.0) -> cv2.aruco.ArucoDetector:
+        key = (int(shape[0]), int(shape[1]), binary, scale)
         det = self._detectors.get(key)
         if det is None:
             if len(self._detectors) > 32:
                 self._detectors.clear()
-            det = cv2.aruco.ArucoDetector(self.dictionary, self._params_for(shape, binary))
+            det = cv2.aruco.ArucoDetector(self.dictionary, self._params_for(shape, binary, scale))
             self._detectors[key] = det
         return det
 
-    def _raw(self, image: np.ndarray, binary: bool | None = None) -> tuple[list[tuple[int, np.ndarray]], list[np.ndarray]]:
+    def _raw(
+        self, image: np.ndarray, binary: bool | None = None, scale: float = 1.0
+    ) -> tuple[list[tuple[int, np.ndarray]], list[np.ndarray]]:
         binary = self.binary_input if binary is None else binary
-        corners, ids, rejected = self._detector(image.shape[:2], binary).detectMarkers(image)
+        corners, ids, rejected = self._detector(image.shape[:2], binary, scale).detectMarkers(image)
         found = [] if ids is None else [(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
         return found, [r.reshape(4, 2) for r in rejected]
 
-    def _accept(self, marker_id: int, corners: np.ndarray) -> bool:
-        if self._ids and marker_id not in self._ids:
-            return False
-        if marker_id in self._uniform and marker_id not in self._ids:
-            return False
-        return _quad_ok(corners, self.params.min_side_px)
+    def _accept(self, dets: list[Detection]) -> list[Detection]:
+        dets = [d for d in dets if (not self._ids or d.id in self._ids) and (d.id not in self._uniform or d.id in self._ids)]
+        if not dets:
+            return dets
+        ok = _quads_ok(np.stack([d.corners for d in dets]), self.params.min_side_px)
+        return [d for d, good in zip(dets, ok) if good]
 
-    def _retry_small(
-        self, image: np.ndarray, source: np.ndarray, rejected: list[np.ndarray], found: list[Detection], mirrored: bool
-    ) -> list[Detection]:
-        """Decode small rejected candidates again from 3x-upscaled crops of the grey ``source``."""
-        h, w = image.shape[:2]
-        if not rejected:
+    # --- the escalation pass ---------------------------------------------------------------
+    def _sample_grid(self) -> np.ndarray:
+        """Homogeneous sample points in marker cell units: s x s per cell, (3, (N*s)^2)."""
+        rp = self.params.retry
+        s, n = rp.samples_per_cell, self._cells
+        sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * rp.sample_span
+        axis = (np.arange(n)[:, None] + sub[None, :]).ravel()
+        xx, yy = np.meshgrid(axis, axis)
+        return np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])
+
+    def _read_cells(self, grey: np.ndarray, quads: np.ndarray) -> list[tuple[int, np.ndarray] | None]:
+        """Read the cells of K clockwise quads directly and identify them; (id, corners) or None each.
+
+        Each cell is the mean of s x s samples about its centre (through the quad's homography,
+        one ``remap`` for all quads); the cells are split into two classes by a 1-D 2-means; the
+        border ring must fall in one class (dark: a normal marker, bright: an inverted one), the
+        classes must differ by ``min_contrast``, and the inner bits must be within
+        ``max_correction_rate`` of a dictionary code.
+        """
+        rp = self.params.retry
+        k_n, n = len(quads), self._cells
+        if k_n == 0:
             return []
-        rej = np.stack(rejected).astype(np.float32)  # (N, 4, 2)
-        all_sides = np.linalg.norm(rej - np.roll(rej, -1, axis=1), axis=2)
-        sides = all_sides.mean(axis=1)
-        # small markers, and markers foreshortened at steep viewing angles (a short side)
-        short, long_ = all_sides.min(axis=1), all_sides.max(axis=1)
-        small = sides <= _RETRY_MAX_SIDE
-        steep = (short <= _RETRY_MAX_SIDE) & (long_ >= 2.0 * short) & (long_ <= 3 * _RETRY_MAX_SIDE)
-        keep = (small | steep) & (sides >= 0.5 * self.params.min_side_px)
-        if found and keep.any():
-            centres = rej.mean(axis=1)
-            for d in found:
-                keep &= np.linalg.norm(centres - d.center, axis=1) >= d.side_px
-        cands = []
-        for i in np.flatnonzero(keep):
-            r = rej[i]
-            # A code has contrast inside its quad (its cells); a grid or net cell, a blob or a
-            # window pane is flat inside. Rank by the grey-level spread of the quad's inner half.
-            centre = r.mean(axis=0)
-            inner = centre + (r - centre) * 0.6
-            x0, y0 = np.clip(np.floor(inner.min(axis=0)).astype(int), 0, [w - 1, h - 1])
-            x1, y1 = np.clip(np.ceil(inner.max(axis=0)).astype(int), 0, [w - 1, h - 1])
-            patch = source[y0 : y1 + 1, x0 : x1 + 1]
-            if patch.size < 9:
-                continue
-            spread = float(patch.std())
-            if spread >= 8.0:
-                cands.append((spread, float(all_sides[i].min()), r))
-        cands.sort(key=lambda t: -t[0])
-        out: list[Detection] = []
-        for _, short, r in cands[:_MAX_RETRIES]:
-            centre = r.mean(axis=0)
-            if any(np.linalg.norm(d.center - centre) < d.side_px for d in out):
-                continue
-            # upscale until the short side is ~75 px (at most 3x): enough pixels per cell to decode
-            scale = float(np.clip(75.0 / max(short, 1.0), 1.5, _UPSCALE))
-            m = short * 0.75 + 4
-            x0, y0 = int(max(0, r[:, 0].min() - m)), int(max(0, r[:, 1].min() - m))
-            x1, y1 = int(min(w, r[:, 0].max() + m + 1)), int(min(h, r[:, 1].max() + m + 1))
-            crop = source[y0:y1, x0:x1]
-            if crop.shape[0] < 8 or crop.shape[1] < 8:
-                continue
-            up = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
-            binary = source is image and self.binary_input
-            got, _ = self._raw(up, binary=binary)
-            if not got and self.params.both_polarities:
-                # OpenCV's inverted-marker search misses low-contrast white-on-grey codes (an IR
-                # marker whose CSR border saturates against a bright board); the negative finds them
-                got, _ = self._raw(cv2.bitwise_not(up), binary=binary)
-            for marker_id, c in got:
-                c = (c + 0.5) * (np.array(crop.shape[1::-1], np.float32) / np.array(up.shape[1::-1], np.float32)) - 0.5 + np.array([x0, y0], dtype=np.float32)
-                out.append(self._make(image, marker_id, c, mirrored))
+        unit = np.float32([[0, 0], [n, 0], [n, n], [0, n]])
+        hs = np.stack([cv2.getPerspectiveTransform(unit, q.astype(np.float32)) for q in quads])  # (K, 3, 3)
+        p = hs @ self._grid  # (K, 3, P)
+        w = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
+        mx, my = (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32)
+        vals = cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+        s = self.params.retry.samples_per_cell
+        per_cell = vals.reshape(k_n, n, s, n, s).transpose(0, 1, 3, 2, 4).reshape(k_n, n * n, s * s)
+        cells = per_cell.mean(axis=2)  # (K, N*N)
+        if rp.despeckle_kernel:
+            # and the median of each cell's samples: a speck of CSR glitter covers few of them
+            cells = np.concatenate([cells, np.median(per_cell, axis=2)])
+        k_n = len(cells)
+        # Otsu's split of each quad's cell values (sorted, all splits at once through cumulative sums)
+        v = np.sort(cells, axis=1)
+        cs = np.cumsum(v, axis=1)
+        m = v.shape[1]
+        i = np.arange(1, m)
+        m_lo_all = cs[:, :-1] / i
+        m_hi_all = (cs[:, -1:] - cs[:, :-1]) / (m - i)
+        j = np.argmax(i * (m - i) * (m_hi_all - m_lo_all) ** 2, axis=1)
+        rows = np.arange(k_n)
+        m_lo, m_hi = m_lo_all[rows, j], m_hi_all[rows, j]
+        thr = 0.5 * (v[rows, j] + v[rows, j + 1])
+        high = (cells > thr[:, None]).reshape(k_n, n, n)
+        ring = np.ones((n, n), bool)
+        ring[1:-1, 1:-1] = False
+        ring_high = high[:, ring].mean(axis=1)
+        inverted = ring_high > 0.5
+        border_err = np.where(inverted, 1.0 - ring_high, ring_high)
+        good = (border_err <= rp.max_border_errors) & (m_hi - m_lo >= rp.min_contrast)
+        if not self.params.both_polarities:
+            good &= ~inverted
+        bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].astype(np.uint8)
+        out: list[tuple[int, np.ndarray] | None] = [None] * k_n
+        for k in np.flatnonzero(good):
+            found, marker_id, rot = self.dictionary.identify(bits[k], rp.max_correction_rate)
+            if found:
+                out[k] = (int(marker_id), np.roll(quads[k % len(quads)], rot, axis=0).astype(np.float32))
+        if k_n > len(quads):  # the mean read where it decodes, else the median read
+            out = [a if a is not None else b for a, b in zip(out[: len(quads)], out[len(quads) :])]
         return out
 
-    def _make(self, image: np.ndarray, marker_id: int, corners: np.ndarray, mirrored: bool) -> Detection:
-        corners = np.ascontiguousarray(corners, dtype=np.float32)
-        # with sub-pixel refinement the polarity is measured once, on the final outline
-        inverted = False if self.params.corner_refinement == "subpix" else _border_is_bright(image, corners, self._cells)
-        return Detection(marker_id, corners, self.marker.dictionary, mirrored=mirrored, inverted=inverted)
+    def _code_like(self, source: np.ndarray, rejected: list[np.ndarray], found: list[tuple[int, np.ndarray]]) -> np.ndarray:
+        """Rejected quads worth a second look, most inner contrast first, at most max_candidates."""
+        rp = self.params.retry
+        if not rejected or rp.max_candidates == 0:
+            return np.empty((0, 4, 2))
+        rej = _clockwise(np.stack(rejected))
+        sides = np.sqrt(((rej - rej[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1)
+        keep = sides >= rp.min_side_factor * self.params.min_side_px
+        centres = rej.mean(axis=1)
+        for _, c in found:
+            side = np.sqrt(((c - c[[1, 2, 3, 0]]) ** 2).sum(axis=1)).mean()
+            keep &= ((centres - c.mean(axis=0)) ** 2).sum(axis=1) >= side * side
+        if not keep.any():
+            return np.empty((0, 4, 2))
+        rej, centres = rej[keep], centres[keep]
+        # A code has contrast inside its quad (its cells); a grid or net cell, a blob or a window
+        # pane is flat inside. Rank by the grey-level spread of 8 x 8 samples over the quad's
+        # inner part (bilinear in its corners, one remap for all quads).
+        inner = centres[:, None, :] + (rej - centres[:, None, :]) * rp.inner_fraction
+        wts = _bilinear_weights(8)  # (64, 4)
+        pts = np.einsum("pc,kcx->kpx", wts, inner).astype(np.float32)
+        vals = cv2.remap(source, np.ascontiguousarray(pts[..., 0]), np.ascontiguousarray(pts[..., 1]), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        spread = vals.std(axis=1)
+        order = np.argsort(-spread, kind="stable")
+        order = order[spread[order] >= rp.min_spread][: rp.max_candidates]
+        return rej[order]
 
-    def _detect_once(self, image: np.ndarray, source: np.ndarray, mirrored: bool) -> list[Detection]:
-        found, rejected = self._raw(image)
-        dets = [self._make(image, i, c, mirrored) for i, c in found]
-        if self.params.upscale == "auto":
-            dets += self._retry_small(image, source, rejected, dets, mirrored)
-        return dets
+    def _escalate(
+        self, image: np.ndarray, source: np.ndarray, quads: np.ndarray, edged: np.ndarray, ok: np.ndarray
+    ) -> list[tuple[int, np.ndarray]]:
+        rp = self.params.retry
+        out: list[tuple[int, np.ndarray]] = []
+        # 1. direct read at edge-refined corners (the contour may sit half a cell inside)
+        sides = np.sqrt(((quads - quads[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1)
+        use = np.where(ok[:, None, None], edged, quads)
+        reads = self._read_cells(source, use)
+        out += [r for r in reads if r is not None]
+        todo = [k for k, r in enumerate(reads) if r is None]
+        # 2. small or steep quads: a contour search in an upscaled crop (plain, negative, CLAHE)
+        budget = rp.max_crops
+        for k in todo:
+            if budget <= 0:
+                break
+            q = quads[k]
+            all_sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
+            short, long_ = float(all_sides.min()), float(all_sides.max())
+            small = sides[k] <= rp.crop_max_side_px
+            steep = short <= rp.crop_max_side_px and long_ >= rp.crop_steep_ratio * short and long_ <= 3 * rp.crop_max_side_px
+            if not (small or steep):
+                continue
+            centre = q.mean(axis=0)
+            if any(np.linalg.norm(c.mean(axis=0) - centre) < np.linalg.norm(c[0] - c[2]) * 0.5 for _, c in out):
+                continue
+            got, budget = self._crop_search(image, source, q, short, budget)
+            out += got
+        return out
 
-    def _refine(self, grey: np.ndarray, dets: list[Detection]) -> list[Detection]:
-        out = []
-        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
+    def _crop_search(self, image: np.ndarray, source: np.ndarray, q: np.ndarray, short: float, budget: int) -> tuple[list[tuple[int, np.ndarray]], int]:
+        rp = self.params.retry
+        h, w = image.shape[:2]
+        scale = float(np.clip(rp.crop_target_side_px / max(short, 1.0), rp.crop_min_scale, rp.crop_max_scale))
+        m = short * rp.crop_margin + 4
+        x0, y0 = int(max(0, q[:, 0].min() - m)), int(max(0, q[:, 1].min() - m))
+        x1, y1 = int(min(w, q[:, 0].max() + m + 1)), int(min(h, q[:, 1].max() + m + 1))
+        crop = source[y0:y1, x0:x1]
+        if crop.shape[0] < 8 or crop.shape[1] < 8:
+            return [], budget
+        up = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+        binary = source is image and self.binary_input
+        pol = self.params.both_polarities
+        # OpenCV's inverted-marker search misses white-bordered codes on a darker surround (its
+        # contour search follows dark outlines): the negative finds them
+        attempts = [lambda: up] + ([lambda: cv2.bitwise_not(up)] if pol else [])
+        if rp.despeckle_kernel and not binary:
+            attempts.append(lambda: cv2.medianBlur(up, rp.despeckle_kernel))
+            if pol:
+                attempts.append(lambda: cv2.bitwise_not(cv2.medianBlur(up, rp.despeckle_kernel)))
+        if rp.clahe_clip > 0 and not binary:
+            attempts.append(lambda: self._clahe.apply(up))
+        got: list[tuple[int, np.ndarray]] = []
+        for make in attempts:
+            if budget <= 0:
+                break
+            budget -= 1
+            got, _ = self._raw(make(), binary=binary)
+            if got:
+                break
+        sc = np.array(crop.shape[1::-1], np.float32) / np.array(up.shape[1::-1], np.float32)
+        return [(i, (c + 0.5) * sc - 0.5 + np.float32([x0, y0])) for i, c in got], budget
+
+    def _detect_once(
+        self, image: np.ndarray, source: np.ndarray
+    ) -> tuple[list[tuple[int, np.ndarray, tuple | None]], tuple[float, float, float]]:
+        """One pass: OpenCV's search, then one edge-line pass over its markers and the code-like
+        rejected quads together, then the escalation. Items: (id, corners, (edge corners, ok,
+        dark inside) or None)."""
+        rp = self.params
+        t0 = _clock()
+        dec = rp.decimate
+        if dec > 1.0 and not self.binary_input and min(image.shape) / dec >= 64:
+            # AprilTag's quad_decimate: candidates on a smaller image, corners back at full
+            # resolution (then refined there), undecoded quads read at full resolution
+            small = cv2.resize(image, None, fx=1.0 / dec, fy=1.0 / dec, interpolation=cv2.INTER_AREA)
+            found, rejected = self._raw(small, scale=1.0 / dec)
+            sx = np.float32([image.shape[1] / small.shape[1], image.shape[0] / small.shape[0]])
+            found = [(i, (c + 0.5) * sx - 0.5) for i, c in found]
+            rejected = [(r + 0.5) * sx - 0.5 for r in rejected]
+        else:
+            found, rejected = self._raw(image)
+        t1 = _clock()
+        quads = self._code_like(source, rejected, found) if rp.upscale == "auto" else np.empty((0, 4, 2))
+        t1b = _clock()
+        subpix = rp.corner_refinement == "subpix"
+        items: list[tuple[int, np.ndarray, tuple | None]] = [(i, c, None) for i, c in found]
+        if (found and subpix) or len(quads):
+            nf = len(found) if subpix else 0
+            batch = np.concatenate([np.array([c for _, c in found[:nf]], np.float64).reshape(-1, 4, 2), quads])
+            cells = np.sqrt(((batch - batch[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1) / self._cells
+            edged, ok, dark = _edge_lines(
+                source, batch, cells, np.ones(len(batch), bool), None, rp.edge_points, rp.edge_search_in, rp.edge_search_out
+            )
+            ok &= np.abs(edged - batch).max(axis=(1, 2)) <= np.maximum(1.5, rp.edge_max_shift * cells)
+            items[:nf] = [(i, c, (edged[k], bool(ok[k]), bool(dark[k]))) for k, (i, c) in enumerate(found[:nf])]
+            t2 = _clock()
+            if len(quads):
+                items += [(i, c, None) for i, c in self._escalate(image, source, quads, edged[nf:], ok[nf:])]
+        else:
+            t2 = t1b
+        t3 = _clock()
+        # ms: OpenCV's search; the escalation; the shared edge-line pass (counted as refinement)
+        return items, (1000.0 * (t1 - t0), 1000.0 * (t1b - t1 + t3 - t2), 1000.0 * (t2 - t1b))
+
+    # --- corners and polarity --------------------------------------------------------------
+    def _refine(self, grey: np.ndarray, image: np.ndarray, dets: list[Detection], pre: dict[int, tuple]) -> list[Detection]:
+        """Edge-line corners for every detection (from the pass that found it, else one batch
+        now); cornerSubPix where an edge fails. The polarity is measured once, on the outline."""
+        rp = self.params
         h, w = grey.shape[:2]
-        for d in dets:
-            cell = d.side_px / self._cells
-            half = int(min(10, max(2, round(0.5 * cell))))
-            # refine inside a crop around the marker: a contiguous copy of a few hundred pixels
-            # instead of the whole frame (``grey`` may be a strided view such as the V of HSV)
-            m = int(cell) + 6
-            x0, y0 = (max(0, int(v) - m) for v in d.corners.min(axis=0))
-            x1, y1 = min(w, int(d.corners[:, 0].max()) + m + 1), min(h, int(d.corners[:, 1].max()) + m + 1)
-            crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
-            offset = np.array([x0, y0], np.float32)
-            c = (d.corners - offset).reshape(-1, 1, 2).astype(np.float32)
-            edged = refine_corners_by_edges(crop, c.reshape(4, 2), cell, clockwise=not d.mirrored)
-            if edged is not None and float(np.abs(edged - c.reshape(4, 2)).max()) <= max(1.5, 1.2 * cell):
-                c = edged.reshape(-1, 1, 2)
+        corners = np.stack([d.corners for d in dets]).astype(np.float64)
+        cells = np.array([d.side_px for d in dets]) / self._cells
+        x0, y0 = (max(0, int(v) - int(cells.max()) - 6) for v in corners.reshape(-1, 2).min(axis=0))
+        x1 = min(w, int(corners[..., 0].max()) + int(cells.max()) + 7)
+        y1 = min(h, int(corners[..., 1].max()) + int(cells.max()) + 7)
+        # one contiguous crop around all markers (``grey`` may be a strided view such as the V of HSV)
+        crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
+        offset = np.array([x0, y0], np.float32)
+        local = (corners - offset).astype(np.float32)
+        edged = np.empty_like(local)
+        ok = np.zeros(len(dets), bool)
+        dark = np.zeros(len(dets), bool)
+        todo = []
+        for k, d in enumerate(dets):
+            got = pre.get(id(d))
+            if got is None:
+                todo.append(k)
             else:
-                cv2.cornerSubPix(crop, c, (half, half), (-1, -1), crit)
-            c = c.reshape(4, 2) + offset
-            # keep the refinement only when it stayed near the detected corner
-            if np.all(np.linalg.norm(c - d.corners, axis=1) <= max(1.5 * half, 1.3 * cell)) and _quad_ok(c, 1.0):
-                d = Detection(d.id, c, d.dictionary, mirrored=d.mirrored, inverted=d.inverted)
-            out.append(d)
-        return out
+                edged[k], ok[k], dark[k] = got[0] - offset, got[1], got[2]
+        if todo:
+            clockwise = np.array([not dets[k].mirrored for k in todo])
+            e, o, dk = _edge_lines(crop, local[todo], cells[todo], clockwise, None, rp.edge_points, rp.edge_search_in, rp.edge_search_out)
+            edged[todo], ok[todo], dark[todo] = e, o, dk
+        shift = np.abs(edged - local).max(axis=(1, 2))
+        ok &= shift <= np.maximum(1.5, rp.edge_max_shift * cells)
+        half = np.clip(np.rint(0.5 * cells), 2, 10).astype(int)
+        refined = np.where(ok[:, None, None], edged, local)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
+        for k in np.flatnonzero(~ok):  # an edge was not found: a local corner search instead
+            c = local[k].reshape(-1, 1, 2).copy()
+            cv2.cornerSubPix(crop, c, (int(half[k]), int(half[k])), (-1, -1), crit)
+            refined[k] = c.reshape(4, 2)
+        refined = refined + offset
+        # keep the refinement only when it stayed near the detected corner
+        moved = np.sqrt(((refined - corners) ** 2).sum(axis=2)).max(axis=1)
+        keep = (moved <= np.maximum(1.5 * half, 1.3 * cells)) & _quads_ok(refined, 1.0)
+        final = np.where(keep[:, None, None], refined, corners).astype(np.float32)
+        # polarity: from the edge profiles when they were measured on the detector's own image,
+        # else from the border ring against the quiet zone (one vectorised sampling)
+        if grey is image and ok.all():
+            bright = ~dark
+        else:
+            bright = _borders_are_bright(image, final, self._cells)
+            if grey is image:
+                bright = np.where(ok, ~dark, bright)
+        return [
+            Detection(d.id, np.ascontiguousarray(final[k]), d.dictionary, mirrored=d.mirrored, inverted=bool(bright[k]))
+            for k, d in enumerate(dets)
+        ]
 
     def _resolve_mirror_twins(self, dets: list[Detection]) -> list[Detection]:
         """One reading per place when a code and its mirror image are both valid ids.
@@ -383,7 +614,7 @@ class MarkerDetector:
         refine_image : (H, W) uint8, optional
             Grey image in which the marker's edges are soft (the difference image, the V channel):
             corners are refined there to sub-pixel accuracy, free of the binary mask's threshold
-            bias. Defaults to ``image``.
+            bias, and the escalation pass reads cells there. Defaults to ``image``.
 
         Returns
         -------
@@ -393,25 +624,38 @@ class MarkerDetector:
             shape = getattr(image, "shape", None)
             raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
         w = image.shape[1]
-        flipped = cv2.flip(image, 1) if self.marker.allow_mirrored else image
         grey = image if refine_image is None else refine_image
-        if grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:
-            raise ImarkerError(f"refine_image must be (H, W) uint8 like image {image.shape}, got {grey.shape} {grey.dtype}")
-        dets = self._detect_once(image, grey, mirrored=False)
+        if not isinstance(grey, np.ndarray) or grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:
+            raise ImarkerError(
+                f"refine_image must be (H, W) uint8 like image {image.shape}, got {getattr(grey, 'shape', None)} {getattr(grey, 'dtype', None)}"
+            )
+        dictionary = self.marker.dictionary
+        found, ms = self._detect_once(image, grey)
+        pre: dict[int, tuple] = {}
+        dets = []
+        for i, c, e in found:
+            dets.append(Detection(i, np.ascontiguousarray(c, np.float32), dictionary))
+            if e is not None:
+                pre[id(dets[-1])] = e
         if self.marker.allow_mirrored:
+            flipped = cv2.flip(image, 1)
             flipped_grey = flipped if grey is image else cv2.flip(grey, 1)
-            for d in self._detect_once(flipped, flipped_grey, mirrored=True):
-                dets.append(replace(d, corners=_flip_x(d.corners, w), mirrored=True))
-        dets = deduplicate([d for d in dets if self._accept(d.id, d.corners)])
+            found, ms2 = self._detect_once(flipped, flipped_grey)
+            ms = tuple(a + b for a, b in zip(ms, ms2))
+            for i, c, e in found:
+                dets.append(Detection(i, _flip_x(c, w), dictionary, mirrored=True))
+                if e is not None:
+                    pre[id(dets[-1])] = (_flip_x(e[0], w), e[1], e[2])
+        t0 = _clock()
+        dets = deduplicate(self._accept(dets))
         if self.marker.allow_mirrored:
             dets = self._resolve_mirror_twins(dets)
         if dets and self.params.corner_refinement == "subpix":
-            dets = self._refine(grey, dets)
-            # polarity from the final outline (a contour a half cell inside the border misleads it)
-            dets = [
-                replace(d, inverted=_border_is_bright(flipped if d.mirrored else image, _flip_x(d.corners, w) if d.mirrored else d.corners, self._cells))
-                for d in dets
-            ]
+            dets = self._refine(grey, image, dets, pre)
+        elif dets:
+            bright = _borders_are_bright(image, np.stack([d.corners for d in dets]), self._cells)
+            dets = [replace(d, inverted=bool(b)) for d, b in zip(dets, bright)]
+        self.last_timings = {"candidates": ms[0], "escalation": ms[1], "refinement": ms[2] + (_clock() - t0) * 1000.0}
         return dets
 
 
