@@ -317,6 +317,12 @@ class RetryParams(_Model):
         description="bit errors a direct read may correct, as a fraction of the dictionary's correction capacity "
         "(OpenCV's default is 0.6 for its own read); 36h11: 1 bit of 5",
     )
+    max_random_match: float = Field(
+        1e-6, gt=0, le=1,
+        description="the direct read corrects only as many bits as keep the chance that a random cell pattern reads "
+        "as a code below this; dictionaries where even an exact match is likelier (4x4, 5x5, ARUCO_ORIGINAL) are left "
+        "to OpenCV's read (4X4_1000 read 4 false codes on 13 marker-free real photos without this rule)",
+    )
     max_border_errors: float = Field(
         0.1, ge=0, le=1, description="fraction of border cells a direct read may find on the wrong side of its threshold"
     )
@@ -329,7 +335,7 @@ class RetryParams(_Model):
         "the median of each cell's samples; the crop search retries on a median-filtered crop with this kernel",
     )
     max_crops: int = Field(
-        3, ge=0, le=20, description="contour searches in upscaled crops per pass (each ~1 ms; each polarity and CLAHE counts one)"
+        1, ge=0, le=20, description="contour searches in upscaled crops per pass (each ~1 ms; each polarity and CLAHE counts one)"
     )
     crop_max_side_px: float = Field(
         48.0, gt=0, le=1000, description="quads with a mean side up to this many px get the crop search"
@@ -371,9 +377,14 @@ class RecognitionParams(_Model):
     corner_refinement: Literal["subpix", "contour", "none"] = Field(
         "subpix", description="subpix = lines fitted to the four outer edges on the grey image (cornerSubPix where that fails)"
     )
-    min_side_px: float = Field(12.0, gt=0, le=10000, description="smallest marker side to accept, px")
+    min_side_px: float = Field(
+        8.0, gt=0, le=10000,
+        description="smallest marker side to accept, px (AprilTag 3 decodes 36h11 tags of ~8 px; 12 px lost every tag "
+        "of a 320x240 photo of 30 small tags)",
+    )
     candidate_side_factor: float = Field(
-        0.6, gt=0, le=1, description="OpenCV's contour search keeps quads down to this x min_side_px (refinement may grow them)"
+        0.9, gt=0, le=1,
+        description="OpenCV's contour search keeps quads down to this x min_side_px (~7 px: refinement may grow them)",
     )
     decimate: float = Field(
         1.0, ge=1, le=4,

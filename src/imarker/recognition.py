@@ -217,6 +217,23 @@ def _borders_are_bright(image: np.ndarray, corners: np.ndarray, cells: int) -> n
     return vals[:, 0].mean(axis=1) > vals[:, 1].mean(axis=1)
 
 
+def _direct_read_bits(dictionary: cv2.aruco.Dictionary, rate: float, bound: float) -> int:
+    """Bit errors the direct read may correct in ``dictionary``: at most ``rate`` of its correction
+    capacity, and few enough that a random cell pattern reads as some code (any of its 4
+    rotations) with probability <= ``bound``; -1 when even an exact match is likelier (dense
+    dictionaries such as 4X4_1000, ARUCO_ORIGINAL: only OpenCV's own read decodes those)."""
+    from math import comb
+
+    bits = dictionary.markerSize**2
+    codes = 4 * dictionary.bytesList.shape[0]
+    allowed = -1
+    for c in range(int(dictionary.maxCorrectionBits * rate) + 1):
+        if codes * sum(comb(bits, e) for e in range(c + 1)) / 2.0**bits > bound:
+            break
+        allowed = c
+    return allowed
+
+
 @lru_cache(maxsize=4)
 def _bilinear_weights(n: int) -> np.ndarray:
     """(n*n, 4) weights of a quad's corners (clockwise from the first) for an n x n grid over it."""
@@ -271,6 +288,7 @@ class MarkerDetector:
         self._detectors: dict[tuple[int, int, bool], cv2.aruco.ArucoDetector] = {}
         self._warned_twins: set[tuple[int, int]] = set()
         self._grid = self._sample_grid()
+        self._read_bits = _direct_read_bits(self.dictionary, self.params.retry.max_correction_rate, self.params.retry.max_random_match)
         self._clahe = cv2.createCLAHE(clipLimit=self.params.retry.clahe_clip or 1.0, tileGridSize=(2, 2))
         self.last_timings: dict[str, float] = {"candidates": 0.0, "escalation": 0.0, "refinement": 0.0}
 
@@ -339,7 +357,7 @@ class MarkerDetector:
         xx, yy = np.meshgrid(axis, axis)
         return np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])
 
-    def _read_cells(self, grey: np.ndarray, quads: np.ndarray) -> list[tuple[int, np.ndarray] | None]:
+    def _read_cells(self, grey: np.ndarray, quads: np.ndarray, confirm: bool = False) -> list[tuple[int, np.ndarray] | None]:
         """Read the cells of K clockwise quads directly and identify them; (id, corners) or None each.
 
         Each cell is the mean of s x s samples about its centre (through the quad's homography,
@@ -385,10 +403,14 @@ class MarkerDetector:
         good = (border_err <= rp.max_border_errors) & (m_hi - m_lo >= rp.min_contrast)
         if not self.params.both_polarities:
             good &= ~inverted
+        if self._read_bits < 0 and not confirm:
+            good[:] = False
+        # confirm: an exact read, to confirm a decode found another way
+        rate = (0.5 if confirm else self._read_bits + 0.5) / max(1, self.dictionary.maxCorrectionBits)
         bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].astype(np.uint8)
         out: list[tuple[int, np.ndarray] | None] = [None] * k_n
         for k in np.flatnonzero(good):
-            found, marker_id, rot = self.dictionary.identify(bits[k], rp.max_correction_rate)
+            found, marker_id, rot = self.dictionary.identify(bits[k], rate)
             if found:
                 out[k] = (int(marker_id), np.roll(quads[k % len(quads)], rot, axis=0).astype(np.float32))
         if k_n > len(quads):  # the mean read where it decodes, else the median read
@@ -450,6 +472,12 @@ class MarkerDetector:
             if any(np.linalg.norm(c.mean(axis=0) - centre) < np.linalg.norm(c[0] - c[2]) * 0.5 for _, c in out):
                 continue
             got, budget = self._crop_search(image, source, q, short, budget)
+            if got and self._read_bits < 0:
+                # a dense dictionary (a random pattern is a code with probability > max_random_match):
+                # keep a crop-search decode only when an exact direct read at its corners agrees
+                # (a blob in a mask read as a 4x4 code does not survive this)
+                reads = self._read_cells(source, _clockwise(np.stack([c for _, c in got])), confirm=True)
+                got = [g for g, r in zip(got, reads) if r is not None and r[0] == g[0]]
             out += got
         return out
 

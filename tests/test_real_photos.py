@@ -1,0 +1,152 @@
+"""Recognition on real camera photos of printed tags (../shared/real-printed/, never copied into the
+repository) and on the iMarker authors' real captures (../shared/real/).
+
+These are a development split: the claims are relative to plain OpenCV and AprilTag 3 on the same
+photos in the same run, zero false positives, and the pose against the set's stated geometry.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from conftest import REAL_DIR
+from imarker.config import MarkerParams, PipelineConfig, RecognitionParams
+from imarker.pipeline import Pipeline
+from imarker.pose import estimate_pose
+from imarker.recognition import MarkerDetector
+from imarker.types import CameraIntrinsics, Frame
+
+PRINTED_DIR = Path(__file__).resolve().parents[2] / "shared" / "real-printed"
+SWAT = PRINTED_DIR / "swat-mapping"
+PUPIL = PRINTED_DIR / "pupil-rotation"
+
+pytestmark = pytest.mark.skipif(not PRINTED_DIR.is_dir(), reason=f"real printed-tag photos not found at {PRINTED_DIR}")
+
+
+def _score(found: list[int], truth: set[int]) -> tuple[int, int]:
+    hits = set(found) & truth
+    return len(hits), len(found) - len(hits)
+
+
+@pytest.fixture(scope="module")
+def swat():
+    truth = {}
+    for line in (SWAT / "groundtruth.txt").read_text().splitlines():
+        parts = line.split()
+        if parts:
+            truth[parts[0]] = {int(p) for p in parts[1:]}
+    greys = {n: cv2.imread(str(SWAT / n), cv2.IMREAD_GRAYSCALE) for n in sorted(truth)}
+    assert all(g is not None for g in greys.values())
+    return greys, truth
+
+
+def _recall(detect, greys, truth) -> tuple[int, int, int]:
+    tp = fp = 0
+    for n, g in greys.items():
+        a, b = _score(detect(g), truth[n])
+        tp, fp = tp + a, fp + b
+    return tp, fp, sum(len(t) for t in truth.values())
+
+
+def test_printed_mode_recall_on_the_corridor_photos_is_at_least_opencv_and_95_percent_of_apriltag3(swat):
+    greys, truth = swat
+    pipe = Pipeline(PipelineConfig(mode="printed", marker=MarkerParams(dictionary="apriltag_36h11")))
+    ours, our_fp, total = _recall(lambda g: [d.id for d in pipe.process(Frame(g)).detections], greys, truth)
+    cv = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36H11), cv2.aruco.DetectorParameters())
+
+    def opencv(g):
+        ids = cv.detectMarkers(g)[1]
+        return [] if ids is None else [int(i) for i in ids.ravel()]
+
+    theirs, cv_fp, _ = _recall(opencv, greys, truth)
+    assert our_fp == 0
+    assert ours >= theirs, f"imarker {ours}/{total} < OpenCV {theirs}/{total}"
+    apriltag = pytest.importorskip("pupil_apriltags", reason="pupil-apriltags (dev extra) gives the AprilTag 3 reference")
+    at = apriltag.Detector(families="tag36h11", nthreads=1, quad_decimate=1.0)
+    at3, _, _ = _recall(lambda g: [int(r.tag_id) for r in at.detect(g)], greys, truth)
+    assert ours >= 0.95 * at3, f"imarker {ours}/{total} < 95 % of AprilTag 3's {at3}/{total}"
+
+
+def test_escalation_pass_adds_recall_on_the_corridor_photos_without_false_positives(swat):
+    greys, truth = swat
+    marker = MarkerParams(dictionary="apriltag_36h11")
+    full = MarkerDetector(marker, RecognitionParams(), binary_input=False)
+    plain = MarkerDetector(marker, RecognitionParams(upscale="off"), binary_input=False)
+    with_retry, fp, _ = _recall(lambda g: [d.id for d in full.detect(g)], greys, truth)
+    without, fp_off, _ = _recall(lambda g: [d.id for d in plain.detect(g)], greys, truth)
+    assert fp == 0 and fp_off == 0
+    assert with_retry > without
+    assert full.last_timings["escalation"] >= 0.0 and set(full.last_timings) == {"candidates", "escalation", "refinement"}
+
+
+@pytest.fixture(scope="module")
+def pupil():
+    info = yaml.safe_load((PUPIL / "test_info.yaml").read_text())["rotation_test"]
+    k = np.array(info["K"], np.float64).reshape(3, 3)
+    intr = CameraIntrinsics(k, np.zeros(5), int(info["width"]), int(info["height"]))
+    shots = []
+    for name in info["files"]:
+        angle = float(name.rsplit("_", 1)[1][: -len(".png")])
+        g = cv2.imread(str(PUPIL / name), cv2.IMREAD_GRAYSCALE)
+        assert g is not None, name
+        shots.append((angle, g))
+    return info, intr, shots
+
+
+def test_rotated_tag_is_found_in_every_photo_with_the_stated_rotation_and_apriltag3s_position(pupil):
+    """The set states the tag's pose in its scene frame: rotation about the tag's own z axis from
+    -70 to 70 degrees at a fixed place (the scene's z: the tag turns away from the camera). The
+    camera's pose in that frame is not given, so the rotation between each photo and the 0-degree
+    one is checked against the stated angle, and
+    the position against AprilTag 3's pose from the same photos and intrinsics (within 1.5 % of
+    the 0.2 m range; both detectors see the tag's centre drift 14 mm across the set: the stand's
+    axis is not through the tag's centre)."""
+    info, intr, shots = pupil
+    det = MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), binary_input=False)
+    apriltag = pytest.importorskip("pupil_apriltags", reason="pupil-apriltags (dev extra) gives the AprilTag 3 reference")
+    at = apriltag.Detector(families="tag36h11", nthreads=1, quad_decimate=1.0)
+    k = intr.matrix
+    size = float(info["tag_size"])
+    poses = {}
+    for angle, g in shots:
+        found = det.detect(g)
+        assert [d.id for d in found] == [76], angle
+        poses[angle] = estimate_pose(found[0].corners, size, intr)
+        ref = at.detect(g, estimate_tag_pose=True, camera_params=(k[0, 0], k[1, 1], k[0, 2], k[1, 2]), tag_size=size)
+        t_ref = ref[0].pose_t.ravel()
+        assert np.linalg.norm(poses[angle].tvec.ravel() - t_ref) < 0.015 * np.linalg.norm(t_ref), angle
+    r0 = cv2.Rodrigues(poses[0.0].rvec)[0]
+    for angle, p in poses.items():
+        if abs(angle) < 20:
+            continue  # near fronto-parallel a 60 px tag's tilt is ambiguous (AprilTag 3: 3.5 deg off at -10, 2.8 at -20)
+        rel = r0.T @ cv2.Rodrigues(p.rvec)[0]
+        turned = np.degrees(np.arccos(np.clip((np.trace(rel) - 1.0) / 2.0, -1.0, 1.0)))
+        assert abs(turned - abs(angle)) < 4.0, (angle, turned)
+
+
+def _real(name: str) -> np.ndarray:
+    img = cv2.imread(str(REAL_DIR / name), cv2.IMREAD_GRAYSCALE)
+    assert img is not None, name
+    return img
+
+
+@pytest.mark.skipif(not REAL_DIR.is_dir(), reason=f"real captures not found at {REAL_DIR}")
+@pytest.mark.parametrize("dictionary", ["DICT_ARUCO_ORIGINAL", "DICT_4X4_1000", "DICT_6X6_250", "DICT_ARUCO_MIP_36H12", "DICT_APRILTAG_36H11"])
+def test_no_marker_is_reported_in_marker_free_real_scenes(dictionary):
+    """Textured real scenes without these codes: a window view (sky, trees, roofs; the right panel
+    of uv-marker-on-glass.png), a cluttered lab (marker-detected-4.png), a corridor
+    (invisible_marker.jpg), a hand against a window (ir-marker-in-hand.jpg)."""
+    scenes = [
+        _real("uv-marker-on-glass.png")[:, 515:],
+        _real("marker-detected-4.png"),
+        _real("invisible_marker.jpg"),
+        _real("ir-marker-in-hand.jpg"),
+    ]
+    det = MarkerDetector(MarkerParams(dictionary=dictionary, allow_mirrored=True), binary_input=False)
+    for k, g in enumerate(scenes):
+        assert det.detect(g) == [], (dictionary, k)
