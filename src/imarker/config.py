@@ -318,10 +318,12 @@ class RetryParams(_Model):
         "(OpenCV's default is 0.6 for its own read); 36h11: 1 bit of 5",
     )
     max_random_match: float = Field(
-        1e-6, gt=0, le=1,
+        2e-4, gt=0, le=1,
         description="the direct read corrects only as many bits as keep the chance that a random cell pattern reads "
-        "as a code below this; dictionaries where even an exact match is likelier (4x4, 5x5, ARUCO_ORIGINAL) are left "
-        "to OpenCV's read (4X4_1000 read 4 false codes on 13 marker-free real photos without this rule)",
+        "as a code below this; dictionaries where even an exact match is likelier (4x4, 16h5) are left to OpenCV's "
+        "read. 2e-4 admits exact reads of ARUCO_ORIGINAL and 5X5_1000 (1.2e-4, OpenCV's own read takes the same risk "
+        "on every candidate) and decodes a UV marker at 60 deg the crop search misses; 4X4_1000 (6e-2) read 4 false "
+        "codes on 13 marker-free real photos without this rule",
     )
     max_border_errors: float = Field(
         0.1, ge=0, le=1, description="fraction of border cells a direct read may find on the wrong side of its threshold"
