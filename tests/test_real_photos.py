@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 import pytest
 import yaml
-
 from conftest import REAL_DIR
+
 from imarker.config import MarkerParams, PipelineConfig, RecognitionParams
 from imarker.pipeline import Pipeline
 from imarker.pose import estimate_pose
@@ -63,7 +63,7 @@ def test_printed_mode_recall_on_the_corridor_photos_is_at_least_opencv_and_95_pe
         ids = cv.detectMarkers(g)[1]
         return [] if ids is None else [int(i) for i in ids.ravel()]
 
-    theirs, cv_fp, _ = _recall(opencv, greys, truth)
+    theirs, _, _ = _recall(opencv, greys, truth)
     assert our_fp == 0
     assert ours >= theirs, f"imarker {ours}/{total} < OpenCV {theirs}/{total}"
     apriltag = pytest.importorskip("pupil_apriltags", reason="pupil-apriltags (dev extra) gives the AprilTag 3 reference")

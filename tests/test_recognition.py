@@ -5,10 +5,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-
 import scenes
+
 from imarker.config import MarkerParams, RecognitionParams
-from imarker.recognition import MarkerDetector, deduplicate, detect_markers
+from imarker.recognition import (
+    MarkerDetector,
+    deduplicate,
+    detect_markers,
+    refine_corners_by_edges,
+)
 from imarker.types import Detection, ImarkerError
 
 
@@ -162,3 +167,91 @@ def test_unknown_dictionary_in_marker_params_lists_valid_names():
 def test_detect_markers_convenience_function(scene):
     binary, _ = scene
     assert [d.id for d in detect_markers(binary)] == [7]
+
+
+def _blurred_small_tag():
+    img, truth = scenes.printed_scene(marker_id=42, dictionary="DICT_APRILTAG_36H11", distance=1.0, angle=20, roll=10, seed=1)
+    return cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), (0, 0), 2.0), truth
+
+
+def test_escalation_reads_a_blurred_small_tag_that_opencvs_own_read_rejects():
+    grey, truth = _blurred_small_tag()  # a 32 px 36h11 tag under a 2 px Gaussian blur
+    marker = MarkerParams(dictionary="apriltag_36h11")
+    assert MarkerDetector(marker, RecognitionParams(upscale="off"), binary_input=False).detect(grey) == []
+    det = MarkerDetector(marker, binary_input=False)
+    found = det.detect(grey)
+    assert [d.id for d in found] == [42] and not found[0].inverted
+    assert scenes.corner_error(found[0].corners, truth.corners) < 0.6
+    assert det.last_timings["escalation"] > 0.0 and det.last_timings["candidates"] > 0.0
+    # and in the other polarity, read directly too
+    inv = det.detect(255 - grey)
+    assert [d.id for d in inv] == [42] and inv[0].inverted
+
+
+def test_escalation_is_bounded_by_max_candidates():
+    grey, _ = _blurred_small_tag()
+    params = RecognitionParams(retry={"max_candidates": 0, "max_crops": 0})
+    assert MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), params, binary_input=False).detect(grey) == []
+
+
+@pytest.mark.parametrize("dictionary", ["DICT_APRILTAG_36H11", "DICT_ARUCO_MIP_36H12", "DICT_7X7_50", "DICT_ARUCO_ORIGINAL", "DICT_4X4_50", "DICT_4X4_1000"])
+def test_direct_read_corrects_only_bits_a_random_pattern_would_rarely_match(dictionary):
+    from math import comb
+
+    from imarker.dictionaries import get_dictionary
+    from imarker.recognition import _direct_read_bits
+
+    r = RecognitionParams().retry
+    d = get_dictionary(dictionary)
+    n, codes = d.markerSize**2, 4 * d.bytesList.shape[0]
+
+    def chance(c: int) -> float:  # a random n-bit pattern within c bits of some code, any rotation
+        return codes * sum(comb(n, e) for e in range(c + 1)) / 2.0**n
+
+    bits = _direct_read_bits(d, r.max_correction_rate, r.max_random_match)
+    capacity = int(d.maxCorrectionBits * r.max_correction_rate)
+    if bits < 0:
+        assert chance(0) > r.max_random_match  # dense (4x4): left to OpenCV's read
+    else:
+        assert chance(bits) <= r.max_random_match and bits <= capacity
+        assert bits == capacity or chance(bits + 1) > r.max_random_match
+    assert (bits < 0) == dictionary.startswith("DICT_4X4")
+
+
+def test_all_markers_of_a_frame_are_refined_in_one_pass_exactly_as_one_by_one():
+    from imarker.recognition import _edge_lines, refine_corners_by_edges
+
+    grey = np.zeros((scenes.H, scenes.W), np.uint8)
+    truths = []
+    for k, off in enumerate([(-0.12, 0.0), (0.1, 0.02), (0.02, -0.08)]):
+        img, t = scenes.printed_scene(marker_id=7 + k, size=0.05, angle=15.0 * k, roll=20.0 * k, offset=off)
+        mask = np.zeros_like(grey)
+        cv2.fillConvexPoly(mask, np.round(t.corners * 1.3 - t.corners.mean(0) * 0.3).astype(np.int32), 255)
+        grey = np.where(mask > 0, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), np.maximum(grey, 150)).astype(np.uint8)
+        truths.append(t.corners)
+    start = np.stack(truths) + np.random.default_rng(0).normal(0, 0.8, (3, 4, 2))
+    cells = np.sqrt(((start - start[:, [1, 2, 3, 0]]) ** 2).sum(2)).mean(1) / 7
+    batch, ok, dark = _edge_lines(grey, start, cells, np.ones(3, bool), None)
+    assert ok.all() and dark.all()
+    for k in range(3):
+        one = refine_corners_by_edges(grey, start[k], cells[k])
+        np.testing.assert_allclose(batch[k], one, atol=1e-4)
+        assert scenes.corner_error(batch[k], truths[k]) < 1.0
+
+
+def test_refine_corners_by_edges_rejects_malformed_input():
+    with pytest.raises(ImarkerError, match=r"corners must be \(4, 2\)"):
+        refine_corners_by_edges(np.zeros((50, 50), np.uint8), np.zeros((3, 2)), 4.0)
+    with pytest.raises(ImarkerError, match=r"grey must be a \(H, W\) array"):
+        refine_corners_by_edges(np.zeros((50, 50, 3), np.uint8), np.zeros((4, 2)), 4.0)
+
+
+def test_recognition_params_reject_inconsistent_ranges_with_the_fix():
+    with pytest.raises(ValueError, match="grey_window_min .* must be <= grey_window_max"):
+        RecognitionParams(grey_window_min=23, grey_window_max=13)
+    with pytest.raises(ValueError, match="crop_min_scale .* must be <= crop_max_scale"):
+        RecognitionParams(retry={"crop_min_scale": 3.0, "crop_max_scale": 2.0})
+    with pytest.raises(ValueError, match="despeckle_kernel must be 0 .* or an odd integer"):
+        RecognitionParams(retry={"despeckle_kernel": 4})
+    with pytest.raises(ValueError, match="max_candidates"):
+        RecognitionParams(retry={"max_candidates": -1})
