@@ -347,6 +347,11 @@ class RetryParams(_Model):
         description="despeckling against CSR glitter and sensor specks, odd px; 0 = off. The direct read also takes "
         "the median of each cell's samples; the crop search retries on a median-filtered crop with this kernel",
     )
+    edge_search_in: float = Field(
+        0.5, ge=0, le=2,
+        description="the edge search before a direct read reaches this many cells inside the quad "
+        "(recognition.edge_search_in=0.9 here lost one 36h11 tag of 109 on the real corridor photos)",
+    )
     max_crops: int = Field(
         1, ge=0, le=20, description="contour searches in upscaled crops per pass (each ~1 ms; each polarity and CLAHE counts one)"
     )
@@ -427,7 +432,12 @@ class RecognitionParams(_Model):
         0.05, ge=0, le=0.5, description="smallest corner distance, fraction of the perimeter (OpenCV's default 0.05)"
     )
     edge_points: int = Field(14, ge=6, le=64, description="points per side in the edge-line refinement")
-    edge_search_in: float = Field(0.5, ge=0, le=2, description="edge search reaches this many cells inside the quad")
+    edge_search_in: float = Field(
+        0.9, ge=0, le=2,
+        description="edge search reaches this many cells inside the quad (the border's inner edge, a cell in, has the "
+        "other sign). Simulator, 6 setups x 12 poses, corner p95 0.5 -> 0.9: printed 0.56 -> 0.49 px, masking "
+        "0.38 -> 0.37, temporal 0.38 -> 0.34, spatial 0.30 -> 0.28; medians within 0.01 px",
+    )
     edge_search_out: float = Field(0.9, ge=0, le=2, description="edge search reaches this many cells outside the quad")
     edge_max_shift: float = Field(
         1.2, ge=0, le=5, description="an edge-refined corner may move this many cells (at least 1.5 px); else cornerSubPix"

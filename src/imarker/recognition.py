@@ -64,7 +64,7 @@ def _edge_lines(
     clockwise: np.ndarray,
     dark_inside: np.ndarray | None,
     points: int = 14,
-    search_in: float = 0.5,
+    search_in: float | np.ndarray = 0.5,
     search_out: float = 0.9,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Edge-line corners of K quads at once: one ``remap`` for every profile, numpy for the fits.
@@ -542,8 +542,10 @@ class MarkerDetector:
             nf = len(found) if subpix else 0
             batch = np.concatenate([np.array([c for _, c in found[:nf]], np.float64).reshape(-1, 4, 2), quads])
             cells = np.sqrt(((batch - batch[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1) / self._cells
+            # the escalated quads search less far inside: a small undecoded code's inner cells sit close
+            search_in = np.r_[np.full(nf, rp.edge_search_in), np.full(len(quads), rp.retry.edge_search_in)]
             edged, ok, dark = _edge_lines(
-                source, batch, cells, np.ones(len(batch), bool), None, rp.edge_points, rp.edge_search_in, rp.edge_search_out
+                source, batch, cells, np.ones(len(batch), bool), None, rp.edge_points, search_in, rp.edge_search_out
             )
             ok &= np.abs(edged - batch).max(axis=(1, 2)) <= np.maximum(1.5, rp.edge_max_shift * cells)
             items[:nf] = [(i, c, (edged[k], bool(ok[k]), bool(dark[k]))) for k, (i, c) in enumerate(found[:nf])]
