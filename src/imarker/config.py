@@ -433,10 +433,10 @@ class RecognitionParams(_Model):
     )
     edge_points: int = Field(14, ge=6, le=64, description="points per side in the edge-line refinement")
     edge_search_in: float = Field(
-        0.9, ge=0, le=2,
-        description="edge search reaches this many cells inside the quad (the border's inner edge, a cell in, has the "
-        "other sign). Simulator, 6 setups x 12 poses, corner p95 0.5 -> 0.9: printed 0.56 -> 0.49 px, masking "
-        "0.38 -> 0.37, temporal 0.38 -> 0.34, spatial 0.30 -> 0.28; medians within 0.01 px",
+        0.5, ge=0, le=2,
+        description="edge search reaches this many cells inside the quad. 0.9 improved simulator corner p95 in every "
+        "mode (printed 0.56 -> 0.49 px) but moved a fronto-parallel marker's corners 0.04 px and its tilt past 2 deg "
+        "(tests/test_pose.py), so 0.5 stays",
     )
     edge_search_out: float = Field(0.9, ge=0, le=2, description="edge search reaches this many cells outside the quad")
     edge_max_shift: float = Field(
