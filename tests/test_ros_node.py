@@ -255,7 +255,7 @@ def test_unsupported_encoding_is_logged_and_node_keeps_running(ros):
     img, truth = S.masking_scene(distance=0.45, seed=6)
     node = ros.start(cfg_for("masking"))
     diag = ros.listen("/diagnostics", DiagnosticArray)
-    poses = ros.listen("/imarker/poses", PoseArray)
+    _poses = ros.listen("/imarker/poses", PoseArray)  # a subscriber, as a consumer of the node would be
     pub = ros.publisher("image_raw", Image)
     ros.publisher("camera_info", CameraInfo)
     ros.connect()
@@ -431,7 +431,7 @@ def test_parameter_descriptors_carry_ranges_read_only_and_accept_integers_for_fl
 
 
 def test_negative_marker_size_override_is_refused_with_the_parameter_name(ros):
-    with pytest.raises(ImarkerError, match=r"marker.size must be a double in \[0.0, inf\], got -1"):
+    with pytest.raises(ImarkerError, match=r"marker.size must be a double in \[0.0, 1000.0\], got -1"):
         ros.start(cfg_for("masking"), overrides={"marker.size": -1})
 
 
@@ -541,4 +541,22 @@ def test_bad_ros_arguments_and_out_of_range_override_give_one_error_line(capfd, 
     assert len(err) == 1 and err[0].startswith("error: ROS arguments") and "-p marker.size" in err[0], err
     assert main(["ros", "--ros-args", "-p", "marker.size:=-1"]) == 2
     err = capfd.readouterr().err.strip().splitlines()
-    assert err == ["error: parameter marker.size must be a double in [0.0, inf], got -1.0"], err
+    assert err == ["error: parameter marker.size must be a double in [0.0, 1000.0], got -1.0"], err
+
+
+def test_node_publishes_one_pose_per_bundle_of_the_map(ros, tmp_path):
+    """map.file with a one-member bundle: ~/bundle_<name>/pose carries the member's true pose."""
+    import yaml
+
+    img, truth = S.masking_scene(distance=0.45, angle=25, roll=-15, seed=1)
+    layout = tmp_path / "map.yaml"
+    layout.write_text(yaml.safe_dump({"bundles": [{"name": "pad", "frame": "pad_frame",
+                                                   "layout": [{"id": int(truth.id), "size": float(truth.size)}]}]}))
+    ros.start(cfg_for("masking", **{"map.file": str(layout), "marker.size": float(truth.size)}))
+    send_single(ros, [img])  # the first bundle seen creates its publisher
+    got = ros.listen("/imarker/bundle_pad/pose", PoseStamped)
+    assert ros.spin_until(lambda: ros._subs[-1].get_publisher_count() > 0, 10.0), "no ~/bundle_pad/pose publisher"
+    ros.publisher("image_raw", Image).publish(image_msg(img, 101.0))
+    assert ros.spin_until(lambda: len(got) >= 1, 10.0)
+    assert got[0].header.frame_id == "cam_optical"
+    assert_pose_matches(got[0].pose, truth)

@@ -5,20 +5,24 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
+from ..fileio import check_output_file
 from ..types import ImarkerError
 
 _BOARD_HELP = "chessboard:COLSxROWS:SQUARE_M (inner corners) or charuco:SXxSY:SQUARE_M:MARKER_M:DICT"
 
 
+def _no_kind(args: argparse.Namespace) -> int:
+    raise ImarkerError("calibrate needs a KIND: camera or rig (see imarker calibrate --help)")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics) or a dual-vision rig (homography)",
+    p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics), a dual-vision rig (homography) or a marker bundle",
                        description="Calibrate a camera's intrinsics from board views, or a dual-vision rig.")
     kinds = p.add_subparsers(dest="calibrate_kind", metavar="KIND")
-    p.set_defaults(func=lambda args: (p.print_help(sys.stderr), 2)[1])
+    p.set_defaults(func=_no_kind)
 
     cam = kinds.add_parser(
         "camera", help="intrinsics from images, a video or a live camera showing a board",
@@ -56,6 +60,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     rig.add_argument("--json", action="store_true", help="print the result as one JSON object")
     rig.set_defaults(func=run_rig)
 
+    from .common import add_pipeline_options
+
+    bun = kinds.add_parser(
+        "bundle", help="marker-map layout (for --map) from frames showing several markers together",
+        description="Estimate a bundle layout: each member's pose in the frame of a reference member, from frames in "
+        "which several members are seen together (apriltag_ros bundle_calibration workflow). Needs --camera. "
+        "Writes the marker-map YAML that detect --map reads, and prints the RMS reprojection residual.",
+    )
+    bun.add_argument("sources", nargs="+", metavar="SOURCE")
+    bun.add_argument("--out", required=True, metavar="FILE", help="marker-map YAML to write")
+    bun.add_argument("--name", default="bundle", help="bundle name (default: bundle)")
+    bun.add_argument("--frame", default="", help="TF frame of the bundle (default: the name)")
+    bun.add_argument("--reference", type=int, metavar="ID", help="member defining the bundle frame (default: the most seen)")
+    bun.add_argument("--ids", metavar="ID,ID,...", help="members to map (default: every id seen with another)")
+    bun.add_argument("--max-frames", type=int, default=500, metavar="N", help="frames to read at most (default 500)")
+    bun.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    add_pipeline_options(bun)
+    bun.set_defaults(func=run_bundle)
+
 
 def _positive(value: int, name: str) -> None:
     if value < 1:
@@ -72,6 +95,8 @@ def run_camera(args: argparse.Namespace) -> int:
     from ..sources import open_source
 
     board = parse_board(args.board)
+    out = check_output_file(args.out, "--out")
+    ros_out = check_output_file(args.ros_out if args.ros_out else out.with_name(out.stem + "_camera_info.yaml"), "--ros-out")
     for name in ("min_views", "max_views", "every"):
         _positive(getattr(args, name), f"--{name.replace('_', '-')}")
     collector = ViewCollector(board, min_sharpness=args.min_sharpness, duplicate_px=args.duplicate_px)
@@ -96,8 +121,6 @@ def run_camera(args: argparse.Namespace) -> int:
     rej = ", ".join(f"{k} {v}" for k, v in collector.rejected.items() if v)
     _log(f"{len(collector.views)} usable views" + (f" (rejected: {rej})" if rej else ""))
     result = calibrate_camera(collector.views, min_views=args.min_views, model=args.model)
-    out = Path(args.out)
-    ros_out = Path(args.ros_out) if args.ros_out else out.with_name(out.stem + "_camera_info.yaml")
     save_intrinsics(result.intrinsics, out, fmt="opencv", reprojection_error=result.rms_px)
     save_intrinsics(result.intrinsics, ros_out, fmt="ros", camera_name=args.camera_name)
     a, b = load_intrinsics(out), load_intrinsics(ros_out)
@@ -121,6 +144,7 @@ def run_rig(args: argparse.Namespace) -> int:
     from ..rig import save_rig
     from ..sources import open_source
 
+    check_output_file(args.out, "--out")
     _positive(args.pairs, "--pairs")
     _positive(args.every, "--every")
     board = parse_board(args.board) if args.board else None
@@ -154,4 +178,39 @@ def run_rig(args: argparse.Namespace) -> int:
         print("  " + "  ".join(f"{v: .6g}" for v in row))
     print(f"valid for {r.first_size[0]}x{r.first_size[1]} / {r.second_size[0]}x{r.second_size[1]}; "
           f"wrote {args.out}; use with --rig {args.out}")
+    return 0
+
+
+def run_bundle(args: argparse.Namespace) -> int:
+    from ..bundle import calibrate_map, save_maps
+    from ..pipeline import Pipeline
+    from .common import config_from_args, open_sources
+
+    cfg = config_from_args(args)
+    _positive(args.max_frames, "--max-frames")
+    ids = None
+    if args.ids:
+        try:
+            ids = [int(v) for v in args.ids.split(",") if v.strip()]
+        except ValueError:
+            raise ImarkerError(f"--ids must be comma-separated integers, got {args.ids!r}") from None
+    frames = []
+    with open_sources(args.sources, cfg.mode) as source:
+        pipe = Pipeline(cfg)
+        for n, frame in enumerate(source):
+            if n >= args.max_frames:
+                break
+            pipe.adopt_intrinsics(source)
+            frames.append(pipe.process(frame).detections)
+        intrinsics = pipe.intrinsics
+    if intrinsics is None:
+        raise ImarkerError("calibrate bundle needs the camera intrinsics: pass --camera FILE")
+    sizes = {-1: cfg.marker.size, **cfg.marker.sizes}
+    cal = calibrate_map(frames, intrinsics, sizes, name=args.name, frame=args.frame, reference_id=args.reference, ids=ids)
+    save_maps(args.out, [cal.map])
+    if args.json:
+        print(json.dumps(cal.to_dict()))
+    else:
+        print(f"wrote {args.out}: bundle {cal.map.name} with members {cal.map.ids}, {cal.frames_used} frames, "
+              f"residual {cal.residual_px:.3f} px RMS")
     return 0

@@ -8,11 +8,13 @@ import logging
 import sys
 from pathlib import Path
 
-import cv2
+from tqdm import tqdm
 
 from ..drawing import DEBUG_VIEWS, debug_views
+from ..fileio import check_output_dir, check_output_file, write_image
 from ..pipeline import Pipeline
-from ..types import ImarkerError
+from ..results_io import FORMATS, CsvWriter, TumWriter
+from ..types import FrameResult, ImarkerError
 from .common import add_pipeline_options, config_from_args, default_sim_uri, open_sources
 
 log = logging.getLogger("imarker")
@@ -30,7 +32,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("sources", nargs="*", metavar="SOURCE", help="input(s); several image files form a sequence")
     add_pipeline_options(p)
-    p.add_argument("--json", action="store_true", help="print JSON Lines, one object per processed frame")
+    p.add_argument("--json", action="store_true", help="print JSON Lines, one object per processed frame (= --format json)")
+    p.add_argument("--format", choices=FORMATS, help="text (default), json (JSON Lines), tum (one trajectory file per marker id "
+                   "and per bundle into --out DIR, for evo), csv (one row per marker/bundle per frame; --out FILE or stdout)")
+    p.add_argument("--out", metavar="PATH", help="--format tum: folder to write; json/csv: file instead of stdout")
+    p.add_argument("--map", metavar="FILE", help="marker map (bundle layout YAML, or apriltag_ros tag_bundles): one pose per bundle")
+    p.add_argument("--track", action="store_true", help="track poses over time (flip rejection, constant-velocity filter)")
     p.add_argument("--save-dir", metavar="DIR", help="write the raw (and raw2), revealed, detector_input and detections images per frame")
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
     p.add_argument("--topic", metavar="TOPIC", help="image topic to read from a ROS bag")
@@ -38,22 +45,47 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-class _Progress:
-    """A one-line progress bar on stderr, only when stderr is a terminal."""
+#: stages of the summary line, in pipeline order (StageTimings fields)
+_STAGES = ("acquisition", "preprocessing", "processing", "postprocessing", "recognition")
 
-    def __init__(self, total: int | None) -> None:
-        self.total = total
-        self.on = bool(total and total > 5 and sys.stderr.isatty())
 
-    def update(self, n: int) -> None:
-        if self.on:
-            done = int(30 * n / self.total)
-            sys.stderr.write(f"\r[{'#' * done}{' ' * (30 - done)}] {n}/{self.total}")
-            sys.stderr.flush()
+def _progress(total: int | None) -> tqdm:
+    """A tqdm bar on stderr (count, rate, elapsed and, with a known total, ETA) when stderr is a
+    terminal, whatever stdout is (``--json > out.jsonl`` still shows it); a one- to five-frame
+    run gets none."""
+    on = sys.stderr.isatty() and (total is None or total > 5)
+    return tqdm(total=total, file=sys.stderr, unit="frame", disable=not on, dynamic_ncols=True, leave=True)
 
-    def close(self) -> None:
-        if self.on:
-            sys.stderr.write("\n")
+
+class RunSummary:
+    """Totals over a run for the one-line summary: frames, skipped, markers, ms/frame per stage."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.skipped = 0
+        self.with_markers = 0
+        self.markers = 0
+        self.ids: set[int] = set()
+        self.ms = dict.fromkeys(_STAGES, 0.0)
+
+    def add(self, result: FrameResult) -> None:
+        self.frames += 1
+        self.skipped += bool(result.skipped)
+        self.with_markers += bool(result.detections)
+        self.markers += len(result.detections)
+        self.ids.update(d.id for d in result.detections)
+        for stage in _STAGES:
+            self.ms[stage] += getattr(result.timings, stage)
+
+    def line(self) -> str:
+        """``summary: 200 frames (3 skipped), 412 markers in 187 frames (ids 10, 11); ms/frame: ...``."""
+        n = max(self.frames, 1)
+        skipped = f" ({self.skipped} skipped)" if self.skipped else ""
+        ids = f" (ids {', '.join(str(i) for i in sorted(self.ids))})" if self.ids else ""
+        stages = ", ".join(f"{s} {self.ms[s] / n:.1f}" for s in _STAGES)
+        pipeline = sum(self.ms[s] for s in _STAGES[1:]) / n
+        return (f"summary: {self.frames} frames{skipped}, {self.markers} markers in {self.with_markers} frames{ids}; "
+                f"ms/frame: {stages}, pipeline {pipeline:.1f}")
 
 
 def _summary(result, intrinsics_known: bool) -> str:
@@ -71,21 +103,28 @@ def _summary(result, intrinsics_known: bool) -> str:
         elif not intrinsics_known:
             s += f" at ({d.center[0]:.0f}, {d.center[1]:.0f}) px"
         parts.append(s)
+    for b in result.bundles:
+        parts.append(f"bundle {b.name} at {b.pose.distance:.3f} m from {len(b.members)} member(s)"
+                     + (f", rejected {list(b.rejected)}" if b.rejected else ""))
     return f"frame {result.index}: {len(result.detections)} marker(s): " + ", ".join(parts) + f" ({times})"
+
+
+def _check_outputs(args: argparse.Namespace) -> Path | None:
+    """Output paths are checked before any frame is read, not after the work is done."""
+    if args.write_bag:
+        check_output_file(args.write_bag, "--write-bag", overwrite=False)
+    return check_output_dir(args.save_dir, "--save-dir") if args.save_dir else None
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
+    cfg, fmt = _output_options(args, cfg)
     if args.max_frames is not None and args.max_frames < 1:
         raise ImarkerError(f"--max-frames must be >= 1, got {args.max_frames}")
     if not args.sources:
         print(f"note: no SOURCE given; using the built-in simulated scene {default_sim_uri(cfg.mode)}", file=sys.stderr)
-    options: dict = {"topic": args.topic} if args.topic else {}
-    if cfg.reveal.spatial.resize_second:
-        options["resize_second"] = True
-    save_dir = Path(args.save_dir) if args.save_dir else None
-    if save_dir is not None:
-        save_dir.mkdir(parents=True, exist_ok=True)
+    options = _source_options(args, cfg)
+    save_dir = _check_outputs(args)
     with open_sources(args.sources, cfg.mode, **options) as source:
         pipe = Pipeline(cfg, keep_images=save_dir is not None)
         writer = None
@@ -96,32 +135,91 @@ def run(args: argparse.Namespace) -> int:
         total = source.length
         if args.max_frames is not None and total is not None:
             total = min(total, args.max_frames)
-        progress = _Progress(None if args.json else total)
-        n = 0
+        progress = _progress(total)
+        summary = RunSummary()
+        out_stream, tum, table = _open_output(args, fmt)
         try:
             for frame in source:
-                if args.max_frames is not None and n >= args.max_frames:
+                if args.max_frames is not None and summary.frames >= args.max_frames:
                     break
                 pipe.adopt_intrinsics(source)
                 result = pipe.process(frame)
-                n += 1
-                if args.json:
-                    sys.stdout.write(json.dumps(result.to_dict()) + "\n")
-                    sys.stdout.flush()
-                elif not progress.on:
-                    print(_summary(result, pipe.intrinsics is not None))
-                progress.update(n)
+                summary.add(result)
+                _emit(result, fmt, out_stream, tum, table, per_frame_lines=progress.disable, posed=pipe.intrinsics is not None)
+                progress.update(1)
                 if save_dir is not None:
                     _save(save_dir, frame, result, pipe)
                 if writer is not None:
                     writer.write(frame, result, cfg)
         finally:
             progress.close()
+            if tum is not None:
+                tum.close()
+                print(f"wrote {len(tum.paths)} TUM file(s) to {tum.directory}", file=sys.stderr)
+            if out_stream is not sys.stdout:
+                out_stream.close()
             if writer is not None:
                 writer.close()
-    if n == 0:
+    if summary.frames == 0 and not source.lost:
         print("note: the source produced no frames", file=sys.stderr)
+    elif summary.frames > 1:
+        print(summary.line(), file=sys.stderr)
+    if source.lost:
+        raise ImarkerError(f"{len(source.lost)} input(s) could not be read completely (warnings above); "
+                           f"the {summary.frames} good frames were processed")
     return 0
+
+
+def _source_options(args: argparse.Namespace, cfg) -> dict:
+    """The options ``open_sources`` takes from the command line (bag topic, pair resizing)."""
+    options: dict = {"topic": args.topic} if args.topic else {}
+    if cfg.reveal.spatial.resize_second:
+        options["resize_second"] = True
+    return options
+
+
+def _emit(result, fmt: str, out_stream, tum, table, per_frame_lines: bool, posed: bool) -> None:
+    """One frame's output: a JSON line, TUM rows, a table row, or (without a progress bar) a text line."""
+    if fmt == "json":
+        out_stream.write(json.dumps(result.to_dict()) + "\n")
+        out_stream.flush()
+    elif tum is not None:
+        tum.write(result)
+    elif table is not None:
+        table.write(result)
+    elif per_frame_lines:
+        print(_summary(result, posed))
+
+
+def _output_options(args: argparse.Namespace, cfg):
+    """The configuration with --map/--track applied, and the output format."""
+    from ..config import with_overrides
+
+    fmt = args.format or ("json" if args.json else "text")
+    if args.json and args.format not in (None, "json"):
+        raise ImarkerError(f"--json and --format {args.format} contradict each other; use one")
+    if fmt == "tum" and not args.out:
+        raise ImarkerError("--format tum writes one file per marker and bundle: give --out DIR")
+    if args.out and fmt == "text":
+        raise ImarkerError("--out needs --format json, tum or csv")
+    overrides: dict = {}
+    if args.map:
+        if not Path(args.map).is_file():
+            raise ImarkerError(f"--map {args.map}: file not found")
+        overrides["map.file"] = args.map
+    if args.track:
+        overrides["tracking.enabled"] = True
+    return (with_overrides(cfg, overrides) if overrides else cfg), fmt
+
+
+def _open_output(args: argparse.Namespace, fmt: str):
+    """(stream for json/csv, TumWriter or None, CsvWriter or None)."""
+    stream = sys.stdout
+    if args.out and fmt in ("json", "csv"):
+        stream = open(args.out, "w", newline="")
+    tum = TumWriter(args.out) if fmt == "tum" else None
+    table = CsvWriter(stream) if fmt == "csv" else None
+    return stream, tum, table
 
 
 def _save(save_dir: Path, frame, result, pipe: Pipeline) -> None:
@@ -131,4 +229,4 @@ def _save(save_dir: Path, frame, result, pipe: Pipeline) -> None:
     if frame.second is not None:
         views["raw2"] = frame.second
     for name, image in views.items():
-        cv2.imwrite(str(save_dir / f"{stem}_{name}.png"), image)
+        write_image(save_dir / f"{stem}_{name}.png", image)
