@@ -107,7 +107,9 @@ def score(found: list[int], truth: set[int]) -> tuple[int, int]:
     return tp, fp
 
 
-def run(folder: Path, truth: dict[str, set[int]], dictionary: str, repeat: int, aruco3: bool, overrides: dict[str, str] | None = None) -> dict:
+def run(
+    folder: Path, truth: dict[str, set[int]], dictionary: str, repeat: int, aruco3: bool, overrides: dict[str, str] | None = None
+) -> dict:
     names = sorted(n for n in truth if (folder / n).is_file())
     if not names:
         raise SystemExit(f"error: no image of the truth file found in {folder}")
@@ -170,7 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="timed passes per photo (median taken)")
     ap.add_argument("--aruco3", action="store_true", help="add OpenCV with useAruco3Detection")
     ap.add_argument("--misses", action="store_true", help="list missed and false ids per photo")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="imarker config override, e.g. recognition.min_side_px=8")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="imarker config override, e.g. recognition.min_side_px=8"
+    )
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)

@@ -136,7 +136,9 @@ def _real(name: str) -> np.ndarray:
 
 
 @pytest.mark.skipif(not REAL_DIR.is_dir(), reason=f"real captures not found at {REAL_DIR}")
-@pytest.mark.parametrize("dictionary", ["DICT_ARUCO_ORIGINAL", "DICT_4X4_1000", "DICT_6X6_250", "DICT_ARUCO_MIP_36H12", "DICT_APRILTAG_36H11"])
+@pytest.mark.parametrize(
+    "dictionary", ["DICT_ARUCO_ORIGINAL", "DICT_4X4_1000", "DICT_6X6_250", "DICT_ARUCO_MIP_36H12", "DICT_APRILTAG_36H11"]
+)
 def test_no_marker_is_reported_in_marker_free_real_scenes(dictionary):
     """Textured real scenes without these codes: a window view (sky, trees, roofs; the right panel
     of uv-marker-on-glass.png), a cluttered lab (marker-detected-4.png), a corridor

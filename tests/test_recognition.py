@@ -194,7 +194,9 @@ def test_escalation_is_bounded_by_max_candidates():
     assert MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), params, binary_input=False).detect(grey) == []
 
 
-@pytest.mark.parametrize("dictionary", ["DICT_APRILTAG_36H11", "DICT_ARUCO_MIP_36H12", "DICT_7X7_50", "DICT_ARUCO_ORIGINAL", "DICT_4X4_50", "DICT_4X4_1000"])
+@pytest.mark.parametrize(
+    "dictionary", ["DICT_APRILTAG_36H11", "DICT_ARUCO_MIP_36H12", "DICT_7X7_50", "DICT_ARUCO_ORIGINAL", "DICT_4X4_50", "DICT_4X4_1000"]
+)
 def test_direct_read_corrects_only_bits_a_random_pattern_would_rarely_match(dictionary):
     from math import comb
 

@@ -57,7 +57,8 @@ def _edge_t(points: int) -> np.ndarray:
     return np.linspace(0.12, 0.88, points)
 
 
-def _edge_lines(
+def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
+
     grey: np.ndarray,
     corners: np.ndarray,
     cell_px: np.ndarray,
@@ -481,7 +482,9 @@ class MarkerDetector:
             out += got
         return out
 
-    def _crop_search(self, image: np.ndarray, source: np.ndarray, q: np.ndarray, short: float, budget: int) -> tuple[list[tuple[int, np.ndarray]], int]:
+    def _crop_search(
+        self, image: np.ndarray, source: np.ndarray, q: np.ndarray, short: float, budget: int
+    ) -> tuple[list[tuple[int, np.ndarray]], int]:
         rp = self.params.retry
         h, w = image.shape[:2]
         scale = float(np.clip(rp.crop_target_side_px / max(short, 1.0), rp.crop_min_scale, rp.crop_max_scale))
@@ -657,7 +660,8 @@ class MarkerDetector:
         grey = image if refine_image is None else refine_image
         if not isinstance(grey, np.ndarray) or grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:
             raise ImarkerError(
-                f"refine_image must be (H, W) uint8 like image {image.shape}, got {getattr(grey, 'shape', None)} {getattr(grey, 'dtype', None)}"
+                f"refine_image must be (H, W) uint8 like image {image.shape}, "
+                f"got {getattr(grey, 'shape', None)} {getattr(grey, 'dtype', None)}"
             )
         dictionary = self.marker.dictionary
         found, ms = self._detect_once(image, grey)
