@@ -26,7 +26,9 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from frames import MODES, cycle, render_mode  # noqa: E402
+from frames import MODES, cycle, render_mode, render_moving  # noqa: E402
+
+from imarker.types import Frame  # noqa: E402
 from naive import NaiveDetector  # noqa: E402
 
 #: the issue's targets, median ms/frame on this 2-core machine
@@ -96,6 +98,107 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------- side by side with OpenCV
+def _grey(f) -> np.ndarray:
+    return f.image if f.image.ndim == 2 else cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+
+
+def _opencv(dictionary: str, aruco3: bool):
+    from imarker.dictionaries import get_dictionary
+
+    p = cv2.aruco.DetectorParameters()
+    p.useAruco3Detection = aruco3
+    det = cv2.aruco.ArucoDetector(get_dictionary(dictionary), p)
+
+    def run(grey: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        corners, ids, _ = det.detectMarkers(grey)
+        return [] if ids is None else [(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
+
+    return run
+
+
+def side_by_side(mode: str, data, repeat: int = 1) -> dict:
+    """Every contender on every frame in turn (interleaved: machine load hits all alike).
+
+    Contenders: our pipeline with a full search per frame (``full``), with the streaming shortcuts
+    (``tracked``, ``stream.tracking``), OpenCV's ``ArucoDetector`` with default parameters and with
+    ``useAruco3Detection`` on the frame's grey image (the grey conversion is not timed), and the
+    naive baseline. Per contender: median and mean CPU ms/frame, the detection rate (true markers
+    wholly inside the frame found with their id, on frames ours did not skip), the mean corner
+    error of those (px) and false positives (ids not in the frame).
+    """
+    pipes = {"full": data.pipeline(), "tracked": data.pipeline(**{"stream.tracking": True})}
+    cv_def, cv_a3 = _opencv("DICT_ARUCO_ORIGINAL", False), _opencv("DICT_ARUCO_ORIGINAL", True)
+    naive = NaiveDetector(mode, data.intrinsics)
+    greys = [_grey(f) for f in data.frames]
+    names = ["full", "tracked", "opencv", "opencv_aruco3", "naive"]
+    t = {k: [] for k in names}
+    stats = {k: {"hit": 0, "total": 0, "err": [], "fp": 0} for k in names}
+    searches = {"full": 0, "windows": 0}
+    for rep in range(repeat):
+        for p in pipes.values():
+            p.reset()
+        naive.previous = None
+        for n, (f, g) in enumerate(zip(data.frames, greys)):
+            truth = data.truth[n] if data.truth else {}
+            skipped = False
+            for k in names:
+                c0 = time.process_time()
+                if k in pipes:
+                    r = pipes[k].process(Frame(f.image, index=rep * len(data.frames) + n, timestamp=f.timestamp,
+                                               second=f.second, polarization=f.polarization))
+                    got = [(d.id, d.corners) for d in r.detections]
+                    if k == "full":
+                        skipped = bool(r.skipped)
+                    if k == "tracked" and "stream" in r.info:
+                        searches[r.info["stream"]["search"]] += 1
+                elif k == "naive":
+                    got = [(i, None) for i, _ in naive.process(f)]
+                else:
+                    got = (cv_def if k == "opencv" else cv_a3)(g)
+                t[k].append((time.process_time() - c0) * 1000.0)
+                if skipped:
+                    continue
+                st = stats[k]
+                ids = {i: c for i, c in got}
+                for i, c in truth.items():
+                    st["total"] += 1
+                    if i in ids:
+                        st["hit"] += 1
+                        if ids[i] is not None:
+                            st["err"].append(float(np.linalg.norm(np.asarray(ids[i]) - c, axis=1).mean()))
+                st["fp"] += sum(1 for i in ids if i not in truth and i not in data.truth_ids)
+    row: dict = {"mode": mode, "frames": len(data.frames) * repeat, "tracked_full_searches": searches["full"]}
+    for k in names:
+        st = stats[k]
+        row[k] = {
+            "median_ms": float(np.median(t[k])), "mean_ms": float(np.mean(t[k])),
+            "detection_rate": st["hit"] / max(1, st["total"]),
+            "corner_error_px": float(np.mean(st["err"])) if st["err"] else None, "false_positives": st["fp"],
+        }
+    row["opencv_over_tracked"] = row["opencv"]["median_ms"] / row["tracked"]["median_ms"]
+    row["full_over_tracked"] = row["full"]["median_ms"] / row["tracked"]["median_ms"]
+    row["naive_over_full"] = row["naive"]["median_ms"] / row["full"]["median_ms"]
+    return row
+
+
+def comparison_markdown(rows: list[dict], title: str) -> str:
+    cols = ["full", "tracked", "opencv", "opencv_aruco3", "naive"]
+    head = (f"{title}\n\n| mode | " + " | ".join(f"{c} ms (rate, err px)" for c in cols)
+            + " | OpenCV / tracked | full / tracked | naive / full |\n|" + " --- |" * (len(cols) + 4))
+    lines = [head]
+    for r in rows:
+        cells = []
+        for c in cols:
+            v = r[c]
+            err = "-" if v["corner_error_px"] is None else f"{v['corner_error_px']:.2f}"
+            fp = f", {v['false_positives']} FP" if v["false_positives"] else ""
+            cells.append(f"{v['median_ms']:.1f} ({v['detection_rate']:.2f}, {err}{fp})")
+        lines.append(f"| {r['mode']} | " + " | ".join(cells)
+                     + f" | {r['opencv_over_tracked']:.2f}x | {r['full_over_tracked']:.2f}x | {r['naive_over_full']:.2f}x |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--frames", type=int, default=240, help="timed frames per mode (after 10 warm-up frames)")
@@ -103,12 +206,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--modes", default=",".join(MODES), help="comma-separated modes")
     p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     p.add_argument("--profile", metavar="MODE", help="print a cProfile summary of our pipeline on MODE instead")
+    p.add_argument("--compare", action="store_true",
+                   help="side by side with OpenCV (default and useAruco3Detection) and the naive baseline, "
+                        "on still frames and on moving-camera sequences, with detection rate and corner error")
+    p.add_argument("--moving", type=int, default=120, metavar="N", help="frames per moving-camera sequence (--compare)")
+    p.add_argument("--speed", type=float, default=3.0, help="image motion of the moving sequences, px/frame (--compare)")
     args = p.parse_args(argv)
     cv2.setNumThreads(1)
     if args.profile:
         print(profile(args.profile, args.frames, args.render))
         return 0
-    rows = [measure(m.strip(), args.frames, args.render) for m in args.modes.split(",") if m.strip()]
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    if args.compare:
+        still = [side_by_side(m, render_mode(m, args.render), repeat=max(1, args.frames // args.render)) for m in modes]
+        print(comparison_markdown(still, f"Still frames (static camera, {args.render} frames cycled; tracking on a still scene)"))
+        moving = [side_by_side(m, render_moving(m, args.moving, (args.speed, args.speed / 3.0))) for m in modes]
+        print()
+        print(comparison_markdown(moving, f"Moving camera ({args.moving} frames, {args.speed:g} px/frame, markers entering and leaving)"))
+        if args.json:
+            Path(args.json).write_text(json.dumps({"still": still, "moving": moving}, indent=2) + "\n")
+        return 0
+    rows = [measure(m, args.frames, args.render) for m in modes]
     print(markdown(rows))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")

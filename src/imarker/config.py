@@ -33,6 +33,7 @@ __all__ = [
     "PostprocessParams",
     "MarkerParams",
     "RecognitionParams",
+    "StreamParams",
     "PipelineConfig",
     "load_config",
     "dump_config",
@@ -292,6 +293,65 @@ class RecognitionParams(_Model):
     both_polarities: bool = Field(True, description="decode black-on-white and white-on-black markers")
 
 
+class StreamParams(_Model):
+    """Shortcuts for streams (video, cameras, bags): search near the markers of the last frames.
+
+    Off by default: a folder of unrelated photos must be searched whole every time. Measured on
+    simulated 1024x768 moving-camera sequences (markers moving 3 px/frame, entering and
+    leaving; ``benchmarks/throughput.py --moving``) the defaults below detect what the full
+    search detects, with the same corner error, in a fraction of its time.
+    """
+
+    tracking: bool = Field(
+        False,
+        description="between full searches, search only padded windows around the predicted corners of the "
+        "markers of the last frames (full resolution) and the image border (downscaled); off = full search every frame",
+    )
+    full_every: int = Field(
+        10, ge=1, le=1000,
+        description="frames between full-resolution searches while tracking (a lost marker or an empty frame "
+        "triggers one at once); a new marker away from the border is found within this many frames",
+    )
+    window_margin: float = Field(
+        0.3, ge=0.2, le=5.0,
+        description="padding around a tracked marker's predicted quad, in marker sides (the quiet zone and "
+        "the prediction error must fit inside)",
+    )
+    motion_margin: float = Field(
+        2.0, ge=0.0, le=10.0,
+        description="extra padding per px/frame of the marker's last motion, in frames of motion "
+        "(absorbs acceleration between frames)",
+    )
+    border_sides: float = Field(
+        1.2, ge=0.0, le=10.0,
+        description="width of the border strip searched for entering markers, in sides of the largest "
+        "tracked marker (plus twice the fastest motion, px); 0 = no border search (new markers wait for a full search)",
+    )
+    border_every: int = Field(
+        2, ge=1, le=100,
+        description="frames between border-strip searches while tracking (a marker crossing the strip stays "
+        "wholly inside it for (border_sides - 1) sides / its speed frames)",
+    )
+    search_side_px: float = Field(
+        40.0, ge=16.0, le=400.0,
+        description="the border strip is downscaled until the smallest tracked marker's side is this many "
+        "px (ArUco 3's minimum marker size); markers found there are decoded again at full resolution",
+    )
+    track_refine: Literal["auto", "subpix", "edges"] = Field(
+        "auto",
+        description="corner refinement of a tracked marker from its predicted corners: subpix = cv2.cornerSubPix "
+        "(one C call per marker), edges = the detector's edge-line fit (numpy per marker, ~15x slower), auto = edges "
+        "for spatial, subpix otherwise. Measured on simulated pans (predictions ~1.2 px off), mean corner error "
+        "subpix/edges/full search: masking 0.22/0.25/0.25 px, temporal 1.72/1.78/1.77, spatial 0.26/0.19/0.19",
+    )
+    min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
+    prefetch: int = Field(
+        2, ge=0, le=64,
+        description="frames read ahead in a reader thread by imarker batch (acquisition overlapped with "
+        "processing); 0 = read in the processing thread",
+    )
+
+
 class PipelineConfig(_Model):
     """Every pipeline parameter; the YAML file the CLI, GUI and ROS node read."""
 
@@ -301,6 +361,7 @@ class PipelineConfig(_Model):
     reveal: RevealParams = RevealParams()
     postprocess: PostprocessParams = PostprocessParams()
     recognition: RecognitionParams = RecognitionParams()
+    stream: StreamParams = StreamParams()
 
     @field_validator("mode", mode="before")
     @classmethod

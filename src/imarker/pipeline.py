@@ -16,18 +16,48 @@ import time
 from dataclasses import replace
 from typing import Iterable, Iterator
 
+import cv2
+import numpy as np
+
 from .camera import load_intrinsics
 from .config import PipelineConfig
 from .pose import estimate_pose
-from .postprocess import postprocess
-from .recognition import MarkerDetector
+from .postprocess import otsu_level, postprocess
+from .recognition import MarkerDetector, deduplicate, refine_corners_by_edges
 from .reveal import make_revealer
+from .reveal.base import RevealOutput
 from .rig import RigCalibration
-from .types import CameraIntrinsics, Frame, FrameResult, ImarkerError, Mode, StageTimings
+from .streaming import (
+    RoiTracker,
+    SearchPlan,
+    TrackedQuad,
+    Window,
+    _code_distance,
+    marker_window,
+    merge_windows,
+    pack_tiles,
+)
+from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError, Mode, StageTimings
 
 __all__ = ["Pipeline"]
 
 log = logging.getLogger("imarker")
+
+#: modes whose revealer holds no state between frames: crops of the frame are revealed directly
+_CROP_REVEAL = frozenset({Mode.MASKING, Mode.THRESHOLDING, Mode.PRINTED})
+#: px between the windows pasted into one search mosaic (wider than the 3x3 despeckle and the
+#: detector's 15 px threshold window reach into a neighbour only through blank pixels)
+_GAP = 8
+#: share of the dictionary's correctable bits a re-identified code may differ by (OpenCV's
+#: ``errorCorrectionRate`` default, the acceptance of a fresh detection)
+_CORRECTION_RATE = 0.6
+#: cornerSubPix stopping rule, as the detector's own sub-pixel fallback uses
+_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
+
+
+def _whole_blocks(win: Window) -> Window:
+    f = max(1, round(1.0 / win.scale))
+    return Window(win.x0, win.y0, win.x0 + (win.width // f) * f, win.y0 + (win.height // f) * f, win.scale)
 
 
 class Pipeline:
@@ -61,6 +91,8 @@ class Pipeline:
         self.keep_images = keep_images
         self._rig = rig
         self._warned_no_intrinsics = False
+        self._roi_cache: tuple | None = None
+        self._tracker_reset_needed = False
         self._config = config
         self._build(config, None)
 
@@ -79,12 +111,25 @@ class Pipeline:
     def _build(self, new: PipelineConfig, old: PipelineConfig | None) -> None:
         if old is None or new.mode != old.mode or new.reveal != old.reveal:
             self._revealer = make_revealer(new, self._rig)
+        if old is None or new.stream != old.stream or new.marker.dictionary != old.marker.dictionary:
+            from .dictionaries import get_dictionary
+
+            self._tracker = RoiTracker(new.stream, get_dictionary(new.marker.dictionary).markerSize + 2)
+        if old is None or new.mode != old.mode or new.reveal != old.reveal or new.postprocess != old.postprocess:
+            self._tracker_reset_needed = old is not None
         if old is None or new.marker != old.marker or new.recognition != old.recognition:
             # one detector tuned for revealed binary masks, one for grey images (printed markers,
             # multi-window thresholding): chosen per frame by what post-processing produced
             self._detectors = {
                 True: MarkerDetector(new.marker, new.recognition, binary_input=True),
                 False: MarkerDetector(new.marker, new.recognition, binary_input=False),
+            }
+            # the downscaled border search only locates new markers (decoded again at full
+            # resolution in their own window): no small-candidate retries, no corner refinement
+            scout = new.recognition.model_copy(update={"upscale": "off", "corner_refinement": "none"})
+            self._scouts = {
+                True: MarkerDetector(new.marker, scout, binary_input=True),
+                False: MarkerDetector(new.marker, scout, binary_input=False),
             }
 
     def update(self, config: PipelineConfig) -> None:
@@ -95,13 +140,20 @@ class Pipeline:
             self.intrinsics = load_intrinsics(config.camera)
         old, self._config = self._config, config
         self._build(config, old)
+        if self._tracker_reset_needed:
+            self._tracker.reset()
+            self._tracker_reset_needed = False
 
     def reset(self) -> None:
-        """Forget state carried between frames (temporal reference, cached homography)."""
+        """Forget state carried between frames (temporal reference, cached homography, tracked markers)."""
         self._revealer.reset()
+        self._tracker.reset()
 
     def process(self, frame: Frame) -> FrameResult:
         """Run every stage on one frame (or pair).
+
+        With ``config.stream.tracking`` the frame is searched where the markers of the last
+        frames allow (see :mod:`imarker.streaming`); ``result.info["stream"]`` says how.
 
         Raises
         ------
@@ -112,26 +164,59 @@ class Pipeline:
         if not isinstance(frame, Frame):
             raise ImarkerError(f"frame must be an imarker.types.Frame, got {type(frame).__name__}")
         timings = StageTimings(acquisition=float(frame.acquisition_ms))
+        if self._config.stream.tracking:
+            return self._process_tracked(frame, timings)
+        out = self._reveal(frame, timings)
+        result = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=dict(out.info))
+        if out.image is None:
+            result.skipped = out.skipped or "nothing to reveal"
+            return result
+        binary, is_binary, refine = self._binarize(out, timings)
+        detections = self._detect(binary, refine, is_binary, timings)
+        result.detections = self._poses(detections, timings)
+        if self.keep_images:
+            result.mask = out.image
+            result.binary = binary
+        return result
+
+    # -- stages ------------------------------------------------------------------------------
+    def _reveal(self, frame: Frame, timings: StageTimings) -> RevealOutput:
         t0 = time.perf_counter()
         prepared = self._revealer.preprocess(frame)
         t1 = time.perf_counter()
         out = self._revealer.process(prepared)
         t2 = time.perf_counter()
-        timings.preprocessing = (t1 - t0) * 1000.0
-        timings.processing = (t2 - t1) * 1000.0
-        result = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=dict(out.info))
-        if out.image is None:
-            result.skipped = out.skipped or "nothing to reveal"
-            return result
-        pp = self._config.postprocess
+        timings.preprocessing += (t1 - t0) * 1000.0
+        timings.processing += (t2 - t1) * 1000.0
+        return out
+
+    def _binarize(
+        self, out: RevealOutput, timings: StageTimings, pp=None, roi: np.ndarray | None = None
+    ) -> tuple[np.ndarray, bool, np.ndarray | None]:
+        """Post-processed detector input, whether it is binary, and the refine image."""
+        t0 = time.perf_counter()
+        pp = pp or self._config.postprocess
         binary = postprocess(out.image, pp, self._revealer.default_threshold, input_binary=out.binary)
+        if roi is not None:
+            binary = cv2.bitwise_and(binary, roi)
         method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
         is_binary = out.binary or method != "none"
-        t3 = time.perf_counter()
         refine = out.refine if out.refine is not None else (None if out.binary else out.image)
         if refine is not None and refine.shape != binary.shape:
             refine = None
-        detections = self._detectors[is_binary].detect(binary, refine)
+        timings.postprocessing += (time.perf_counter() - t0) * 1000.0
+        return binary, is_binary, refine
+
+    def _detect(
+        self, binary: np.ndarray, refine: np.ndarray | None, is_binary: bool, timings: StageTimings, scout: bool = False
+    ) -> list[Detection]:
+        t0 = time.perf_counter()
+        dets = (self._scouts if scout else self._detectors)[is_binary].detect(binary, refine)
+        timings.recognition += (time.perf_counter() - t0) * 1000.0
+        return dets
+
+    def _poses(self, detections: list[Detection], timings: StageTimings) -> list[Detection]:
+        t0 = time.perf_counter()
         if self.intrinsics is not None:
             marker = self._config.marker
             detections = [
@@ -141,13 +226,238 @@ class Pipeline:
         elif detections and not self._warned_no_intrinsics:
             self._warned_no_intrinsics = True
             log.warning("no camera intrinsics: poses are null; pass --camera FILE (OpenCV or ROS camera_info YAML)")
-        t4 = time.perf_counter()
-        timings.postprocessing = (t3 - t2) * 1000.0
-        timings.recognition = (t4 - t3) * 1000.0
-        result.detections = detections
+        timings.recognition += (time.perf_counter() - t0) * 1000.0
+        return detections
+
+    # -- streams -----------------------------------------------------------------------------
+    def _roi_mask(self, shape: tuple[int, int]) -> np.ndarray | None:
+        """The configured post-processing ROI as a full-frame mask (crops are cut from it)."""
+        roi = self._config.postprocess.roi
+        if roi is None:
+            return None
+        key = (shape, roi)
+        if self._roi_cache is None or self._roi_cache[0] != key:
+            from .postprocess import apply_roi
+
+            self._roi_cache = (key, apply_roi(np.full(shape, 255, np.uint8), roi))
+        return self._roi_cache[1]
+
+    def _search_mosaic(
+        self, frame: Frame, full: RevealOutput | None, wins: list[Window], timings: StageTimings, level: int | None,
+        scout: bool = False,
+    ) -> tuple[list[tuple[Detection, Window]], np.ndarray | None, np.ndarray | None, list[tuple[int, int]]]:
+        """Search several windows at once: their crops pasted into one mosaic (:func:`pack_tiles`),
+        revealed, post-processed and decoded in one call each.
+
+        Returns each detection (full-frame px) with the window it was found in, and the mosaic's
+        reveal and binary images with the windows' positions in it (for ``keep_images``).
+        Revealers without state between frames (masking, thresholding, printed) reveal the
+        mosaic of the frame's crops; the others (temporal, spatial) revealed the whole frame once
+        (``full``) and the mosaic is cut from their output, thresholded at the whole frame's level.
+        """
+        # a downscaled window is cut to a multiple of the (power-of-two) factor: INTER_AREA then
+        # averages whole pixel blocks (its fast path: 0.3 ms where an odd size took 4 ms)
+        wins = [w if w.scale >= 1 else _whole_blocks(w) for w in wins]
+        sizes = [(max(1, round(w.width * w.scale)), max(1, round(w.height * w.scale))) for w in wins]
+        keep = [i for i, (sw, sh) in enumerate(sizes) if min(sw, sh) >= 16]
+        if not keep:
+            return [], None, None, []
+        wins = [wins[i] for i in keep]
+        sizes = [sizes[i] for i in keep]
+        pos, (aw, ah) = pack_tiles(sizes, frame.image.shape[1], gap=_GAP)
+
+        def paste(img: np.ndarray, fill: int = 0) -> np.ndarray:
+            atlas = np.full((ah, aw) + img.shape[2:], fill, np.uint8)
+            for win, (x, y), (sw, sh) in zip(wins, pos, sizes):
+                sub = img[win.y0 : win.y1, win.x0 : win.x1]
+                if win.scale < 1:
+                    sub = cv2.resize(sub, (sw, sh), interpolation=cv2.INTER_AREA)
+                atlas[y : y + sh, x : x + sw] = sub
+            return atlas
+
+        pp = self._config.postprocess
+        full_roi = self._roi_mask(frame.image.shape[:2])
+        roi = None if full_roi is None else paste(full_roi)
+        if full_roi is not None:
+            pp = pp.model_copy(update={"roi": None})
+        t0 = time.perf_counter()
+        if full is None:
+            atlas = paste(frame.image)
+            timings.preprocessing += (time.perf_counter() - t0) * 1000.0
+            out = self._reveal(Frame(atlas, frame.index, frame.timestamp, frame.source, polarization=frame.polarization), timings)
+            if out.image is None:
+                return [], None, None, []
+        else:
+            refine = full.refine if full.refine is not None else (None if full.binary else full.image)
+            out = RevealOutput(paste(full.image), binary=full.binary, refine=None if refine is None else paste(refine))
+            timings.postprocessing += (time.perf_counter() - t0) * 1000.0
+            if level is not None:
+                pp = pp.model_copy(update={"threshold": "binary", "threshold_value": level})
+        binary, is_binary, refine_img = self._binarize(out, timings, pp, roi)
+        t0 = time.perf_counter()
+        # blank the gaps between tiles: whatever the reveal made of them is no image content
+        tiles = np.zeros(binary.shape, np.uint8)
+        for (x, y), (sw, sh) in zip(pos, sizes):
+            tiles[y : y + sh, x : x + sw] = 255
+        binary = cv2.bitwise_and(binary, tiles)
+        timings.postprocessing += (time.perf_counter() - t0) * 1000.0
+        dets = self._detect(binary, refine_img, is_binary, timings, scout)
+        found: list[tuple[Detection, Window]] = []
+        for d in dets:
+            c = d.corners
+            for win, (x, y), (sw, sh) in zip(wins, pos, sizes):
+                # a detection belongs to the tile that holds all of its corners (none spans a gap)
+                if c[:, 0].min() >= x - 1 and c[:, 1].min() >= y - 1 and c[:, 0].max() <= x + sw and c[:, 1].max() <= y + sh:
+                    f = np.array([win.width / sw, win.height / sh], np.float32)
+                    local = (c - np.array([x, y], np.float32) + 0.5) * f - 0.5
+                    found.append((replace(d, corners=local + np.array([win.x0, win.y0], np.float32)), win))
+                    break
+        return found, out.image, binary, pos
+
+    def _reidentify(
+        self, frame: Frame, full: RevealOutput | None, tracks: tuple[TrackedQuad, ...], timings: StageTimings
+    ) -> tuple[list[Detection], list[Window]]:
+        """Tracked markers found again without a detection: the predicted corners are refined on
+        the grey refine image (``cv2.cornerSubPix``, or the detector's edge-line fit
+        :func:`~imarker.recognition.refine_corners_by_edges`, per ``stream.track_refine``) and the code read there must be the tracked id (:func:`~imarker.streaming.marker_code_distance`,
+        OpenCV's error-correction allowance). Returns the markers confirmed, and the windows of
+        the others, to be searched by the detector."""
+        if not tracks:
+            return [], []
+        wins = [t.window for t in tracks]
+        if full is None:
+            # reveal only the tracks' windows, pasted into one mosaic
+            pos, (aw, ah) = pack_tiles([(w.width, w.height) for w in wins], frame.image.shape[1], gap=_GAP)
+            t0 = time.perf_counter()
+            atlas = np.zeros((ah, aw) + frame.image.shape[2:], np.uint8)
+            for w, (x, y) in zip(wins, pos):
+                atlas[y : y + w.height, x : x + w.width] = frame.image[w.y0 : w.y1, w.x0 : w.x1]
+            timings.preprocessing += (time.perf_counter() - t0) * 1000.0
+            out = self._reveal(Frame(atlas, frame.index, frame.timestamp, frame.source, polarization=frame.polarization), timings)
+            grey = out.refine if out.refine is not None else (None if out.binary else out.image)
+            if grey is None:
+                return [], wins
+            tiles = [grey[y : y + w.height, x : x + w.width] for w, (x, y) in zip(wins, pos)]
+        else:
+            grey = full.refine if full.refine is not None else (None if full.binary else full.image)
+            if grey is None:
+                return [], wins
+            tiles = [grey[w.y0 : w.y1, w.x0 : w.x1] for w in wins]
+        t0 = time.perf_counter()
+        detector = self._detectors[True]
+        cells = detector.dictionary.markerSize + 2
+        allowed = int(detector.dictionary.maxCorrectionBits * _CORRECTION_RATE)
+        verified: list[Detection] = []
+        failed: list[Window] = []
+        method = self._config.stream.track_refine
+        if method == "auto":
+            # on a spatial difference image cornerSubPix lands 0.07 px worse than the edge fit
+            method = "edges" if self.mode is Mode.SPATIAL else "subpix"
+        for t, w, tile in zip(tracks, wins, tiles):
+            tile = np.ascontiguousarray(tile)
+            offset = np.array([w.x0, w.y0], np.float64)
+            local = t.corners - offset
+            cell = t.side / cells
+            if method == "edges":
+                edged = refine_corners_by_edges(tile, local, cell)
+            else:
+                half = int(min(10, max(2, round(0.5 * cell))))
+                q = local.astype(np.float32).reshape(-1, 1, 2)
+                edged = cv2.cornerSubPix(tile, q, (half, half), (-1, -1), _SUBPIX_CRITERIA).reshape(4, 2).astype(np.float64)
+            ok = edged is not None and float(np.abs(edged - local).max()) <= 0.5 * cell + 2.0
+            if ok:
+                border, code = _code_distance(tile, edged, detector.dictionary, t.id)
+                ok = code <= allowed and border <= cells - 2
+            if ok:
+                verified.append(Detection(t.id, (edged + offset).astype(np.float32), self._config.marker.dictionary, inverted=t.inverted))
+            else:
+                failed.append(w)
+        timings.recognition += (time.perf_counter() - t0) * 1000.0
+        return verified, failed
+
+    def _full_search(
+        self, frame: Frame, full: RevealOutput | None, timings: StageTimings, result: FrameResult
+    ) -> list[Detection] | None:
+        """Every marker in the whole frame at full resolution (None: the reveal skipped the frame)."""
+        out = full if full is not None else self._reveal(frame, timings)
+        if out.image is None:
+            result.skipped = out.skipped or "nothing to reveal"
+            return None
+        binary, is_binary, refine = self._binarize(out, timings)
         if self.keep_images:
-            result.mask = out.image
-            result.binary = binary
+            result.mask, result.binary = out.image, binary
+        return self._detect(binary, refine, is_binary, timings)
+
+    def _process_tracked(self, frame: Frame, timings: StageTimings) -> FrameResult:
+        shape = frame.image.shape[:2]
+        plan: SearchPlan = self._tracker.plan(frame.image.shape, frame.index)
+        stateless = self.mode in _CROP_REVEAL
+        full: RevealOutput | None = None
+        level: int | None = None
+        info: dict = {}
+        if not stateless:
+            full = self._reveal(frame, timings)
+            info = dict(full.info)
+            if full.image is None:
+                # nothing revealed (first temporal frame, undefined polarization): tracks are kept
+                res = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=info)
+                res.skipped = full.skipped or "nothing to reveal"
+                return res
+            pp = self._config.postprocess
+            method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
+            if method == "otsu" and not plan.full:
+                t0 = time.perf_counter()
+                level = otsu_level(full.image)
+                timings.postprocessing += (time.perf_counter() - t0) * 1000.0
+        result = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=info)
+        reason, searched = plan.reason, 0
+        dets: list[Detection] | None = []
+        if not plan.full:
+            p = self._config.stream
+            verified, failed = self._reidentify(frame, full, plan.tracks, timings)
+            wins = merge_windows(list(plan.windows) + failed)
+            hits, mask_atlas, bin_atlas, pos = self._search_mosaic(frame, full, wins, timings, level)
+            found = verified + [d for d, _ in hits]
+            searched = sum(w.area for w in wins) + sum(t.window.area for t in plan.tracks)
+            confirm = []
+            if plan.strips:
+                scouted, _, _, _ = self._search_mosaic(frame, full, list(plan.strips), timings, level, scout=True)
+                searched += sum(int(w.area * w.scale * w.scale) for w in plan.strips)
+                for d, _ in scouted:
+                    if any(o.id == d.id and np.linalg.norm(o.center - d.center) < max(o.side_px, 1.0) for o in found):
+                        continue
+                    # a new marker found at reduced scale: decode and refine it at full resolution
+                    confirm.append(marker_window(d.corners, shape, p.window_margin * d.side_px + 4.0))
+            if confirm:
+                again, _, _, _ = self._search_mosaic(frame, full, merge_windows(confirm), timings, level)
+                found += [d for d, _ in again]
+                searched += sum(w.area for w in confirm)
+            dets = deduplicate(found) if len(found) > len(verified) else found
+            # a marker predicted wholly inside the image that was not found may have been missed
+            seen = {d.id for d in dets if not d.mirrored}
+            lost = [t.id for t in plan.tracks if t.id not in seen]
+            if lost:
+                reason = "lost " + ", ".join(str(i) for i in lost)
+                plan = SearchPlan(True, reason=reason)
+            elif self.keep_images:
+                # what was searched at full resolution (detection windows), blank elsewhere
+                result.mask, result.binary = np.zeros(shape, np.uint8), np.zeros(shape, np.uint8)
+                if mask_atlas is not None:
+                    for w, (x, y) in zip(wins, pos):
+                        result.mask[w.y0 : w.y1, w.x0 : w.x1] = mask_atlas[y : y + w.height, x : x + w.width]
+                        result.binary[w.y0 : w.y1, w.x0 : w.x1] = bin_atlas[y : y + w.height, x : x + w.width]
+        if plan.full:
+            dets = self._full_search(frame, full, timings, result)
+            searched = shape[0] * shape[1]
+            if dets is None:
+                return result
+        self._tracker.update(dets, frame.index, full=plan.full)
+        result.detections = self._poses(dets, timings)
+        result.info["stream"] = {
+            "search": "full" if plan.full else "windows",
+            "reason": reason,
+            "searched_fraction": round(searched / float(shape[0] * shape[1]), 4),
+        }
         return result
 
     def run(self, frames: Iterable[Frame], max_frames: int | None = None) -> Iterator[FrameResult]:

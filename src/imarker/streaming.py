@@ -1,0 +1,444 @@
+"""Region-of-interest and scale tracking for streams (where to search the next frame, at what scale).
+
+The ArUco 3 idea (Romero-Ramirez et al., "Speeded up detection of squared fiducial markers",
+2018) applied to the whole iMarker path: on video, most of a frame holds no marker, and the
+markers seen in one frame are found again a few pixels away in the next. Between full searches
+the pipeline therefore reveals, post-processes and decodes only
+
+- padded windows around each tracked marker's corners, predicted with its motion over the last
+  frames (full resolution: decoding and corner refinement see the same pixels as a full search),
+- the border strip of the image, where new markers enter, at the scale the smallest tracked
+  marker allows (ArUco 3's "minimum marker size" in the downscaled image); a marker found there
+  is decoded again at full resolution in its own window.
+
+A full-resolution search runs whenever a marker may be missed: no marker tracked, a tracked
+marker (predicted wholly inside the image) not found in its window, and every ``full_every``
+frames. This module holds the pure geometry (:func:`predict_corners`, :func:`marker_window`,
+:func:`merge_windows`, :func:`border_strips`, :func:`choose_scale`) and the small state
+(:class:`RoiTracker`) the pipeline consults; the parameters are :class:`~imarker.config.StreamParams`.
+
+Pose tracking (filtering poses over time) is a different concern, see ``tracking.py``.
+
+Example
+-------
+>>> tracker = RoiTracker(StreamParams(tracking=True))
+>>> tracker.plan((768, 1024), index=0).full      # nothing tracked yet: search everything
+True
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .config import StreamParams
+from .types import Detection, ImarkerError
+
+__all__ = [
+    "Window",
+    "SearchPlan",
+    "TrackedQuad",
+    "predict_corners",
+    "marker_window",
+    "merge_windows",
+    "border_strips",
+    "choose_scale",
+    "quad_inside",
+    "pack_tiles",
+    "marker_code_distance",
+    "RoiTracker",
+]
+
+#: window sizes are rounded up to this many px, so the detector's per-shape objects are reused
+_ALIGN = 16
+
+
+@dataclass(frozen=True)
+class Window:
+    """An axis-aligned image region ``[x0, x1) x [y0, y1)``, px, searched at ``scale``."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    scale: float = 1.0
+
+    @property
+    def width(self) -> int:
+        return self.x1 - self.x0
+
+    @property
+    def height(self) -> int:
+        return self.y1 - self.y0
+
+    @property
+    def area(self) -> int:
+        return self.width * self.height
+
+    def overlaps(self, other: "Window") -> bool:
+        return self.x0 < other.x1 and other.x0 < self.x1 and self.y0 < other.y1 and other.y0 < self.y1
+
+
+@dataclass(frozen=True)
+class TrackedQuad:
+    """A tracked marker's prediction for this frame: re-identified in ``window`` by refining the
+    predicted ``corners`` (full-frame px) and reading its code, without a new detection."""
+
+    id: int
+    corners: np.ndarray
+    window: Window
+    inverted: bool
+    side: float  #: mean side at the last sighting, px
+
+
+@dataclass(frozen=True)
+class SearchPlan:
+    """What to search in one frame: everything (``full``), or the ``tracks`` (re-identified in
+    their windows), ``windows`` to detect in at full resolution (mirrored tracks) and ``strips``
+    (at their own scale) where new markers may enter; ``reason`` says why."""
+
+    full: bool
+    tracks: tuple[TrackedQuad, ...] = ()
+    windows: tuple[Window, ...] = ()
+    strips: tuple[Window, ...] = ()
+    reason: str = ""
+
+
+def _check_shape(shape: tuple[int, ...]) -> tuple[int, int]:
+    if len(shape) < 2 or int(shape[0]) < 8 or int(shape[1]) < 8:
+        raise ImarkerError(f"shape must be (H, W[, C]) with H, W >= 8, got {tuple(shape)}")
+    return int(shape[0]), int(shape[1])
+
+
+def _check_corners(corners: np.ndarray) -> np.ndarray:
+    c = np.asarray(corners, dtype=np.float64)
+    if c.shape != (4, 2) or not np.all(np.isfinite(c)):
+        raise ImarkerError(f"corners must be a finite (4, 2) array, got shape {c.shape}")
+    return c
+
+
+def predict_corners(corners: np.ndarray, velocity: np.ndarray, frames_ahead: float = 1.0) -> np.ndarray:
+    """Corners moved by a constant image velocity: ``corners + velocity * frames_ahead``.
+
+    ``corners`` (4, 2) px, ``velocity`` (2,) or (4, 2) px per frame. Returns (4, 2) float64.
+    """
+    c = _check_corners(corners)
+    v = np.asarray(velocity, dtype=np.float64)
+    if v.shape not in ((2,), (4, 2)):
+        raise ImarkerError(f"velocity must be (2,) or (4, 2) px per frame, got shape {v.shape}")
+    return c + v * float(frames_ahead)
+
+
+def _side(corners: np.ndarray) -> float:
+    d = corners[_NEXT] - corners
+    return float(np.sqrt((d * d).sum(axis=1)).mean())
+
+
+_NEXT = [1, 2, 3, 0]
+_ZERO2 = np.zeros(2)
+_ZERO2.setflags(write=False)
+
+
+def quad_inside(corners: np.ndarray, shape: tuple[int, ...], margin: float = 0.0) -> bool:
+    """True when every corner lies at least ``margin`` px inside an image of ``shape``."""
+    h, w = _check_shape(shape)
+    c = _check_corners(corners)
+    return bool(c[:, 0].min() >= margin and c[:, 1].min() >= margin and c[:, 0].max() <= w - 1 - margin and c[:, 1].max() <= h - 1 - margin)
+
+
+def _fit(lo: float, hi: float, size: int, align: int) -> tuple[int, int]:
+    """[lo, hi) widened to a multiple of ``align`` px and shifted (not cut) to lie in [0, size)."""
+    lo_i, hi_i = int(np.floor(lo)), int(np.ceil(hi))
+    length = min(size, max(align, -(-(hi_i - lo_i) // align) * align))
+    mid = 0.5 * (lo_i + hi_i)
+    a = int(round(mid - length / 2))
+    a = min(max(0, a), size - length)
+    return a, a + length
+
+
+def marker_window(corners: np.ndarray, shape: tuple[int, ...], margin_px: float, align: int = _ALIGN) -> Window:
+    """The padded window around a quad: its bounding box grown by ``margin_px`` on every side,
+    rounded up to a multiple of ``align`` px and shifted to lie inside the image (a window is
+    shifted rather than cut at the image edge, so its size, and the detector set up for it, stay
+    the same from frame to frame).
+
+    >>> marker_window(np.array([[100, 100], [140, 100], [140, 140], [100, 140]]), (480, 640), 20)
+    Window(x0=72, y0=72, x1=168, y1=168, scale=1.0)
+    """
+    h, w = _check_shape(shape)
+    c = _check_corners(corners)
+    if margin_px < 0:
+        raise ImarkerError(f"margin_px must be >= 0, got {margin_px}")
+    if align < 1:
+        raise ImarkerError(f"align must be >= 1 px, got {align}")
+    return _window(c.min(axis=0), c.max(axis=0), (h, w), margin_px, align)
+
+
+def _window(lo: np.ndarray, hi: np.ndarray, hw: tuple[int, int], margin: float, align: int = _ALIGN) -> Window:
+    x0, x1 = _fit(lo[0] - margin, hi[0] + 1 + margin, hw[1], align)
+    y0, y1 = _fit(lo[1] - margin, hi[1] + 1 + margin, hw[0], align)
+    return Window(x0, y0, x1, y1)
+
+
+def merge_windows(windows: list[Window] | tuple[Window, ...]) -> list[Window]:
+    """Overlapping windows replaced by their bounding box until none overlap (a marker seen in two
+    windows would be decoded twice and a window edge could cut it)."""
+    out = list(windows)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                a, b = out[i], out[j]
+                if a.overlaps(b):
+                    out[i] = Window(min(a.x0, b.x0), min(a.y0, b.y0), max(a.x1, b.x1), max(a.y1, b.y1), min(a.scale, b.scale))
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return out
+
+
+def border_strips(shape: tuple[int, ...], width_px: float, scale: float = 1.0) -> list[Window]:
+    """The image border, ``width_px`` wide, as four non-overlapping strips (top, bottom, left,
+    right) searched at ``scale``; empty when ``width_px`` is 0. A strip as wide as half the image
+    or more is the whole image."""
+    h, w = _check_shape(shape)
+    if width_px < 0:
+        raise ImarkerError(f"width_px must be >= 0, got {width_px}")
+    if not 0 < scale <= 1:
+        raise ImarkerError(f"scale must be in (0, 1], got {scale}")
+    b = int(np.ceil(width_px))
+    if b == 0:
+        return []
+    if 2 * b >= min(h, w):
+        return [Window(0, 0, w, h, scale)]
+    return [
+        Window(0, 0, w, b, scale),
+        Window(0, h - b, w, h, scale),
+        Window(0, b, b, h - b, scale),
+        Window(w - b, b, w, h - b, scale),
+    ]
+
+
+def choose_scale(sides_px: list[float] | np.ndarray, target_side_px: float, min_scale: float) -> float:
+    """The smallest power-of-two scale (1, 1/2, 1/4, ...) at which the smallest marker side is
+    still at least ``target_side_px``, and not below ``min_scale`` (ArUco 3's rule: downscale as
+    far as the markers seen allow; powers of two keep ``INTER_AREA`` on its fast integer path,
+    measured 0.3 ms against 2.2 ms for a 0.375x strip of a 1024x768 BGR frame). No sides: 1.
+
+    >>> choose_scale([120.0, 200.0], 40.0, 0.25)
+    0.5
+    """
+    if not target_side_px > 0:
+        raise ImarkerError(f"target_side_px must be > 0, got {target_side_px}")
+    if not 0 < min_scale <= 1:
+        raise ImarkerError(f"min_scale must be in (0, 1], got {min_scale}")
+    s = np.asarray(sides_px, dtype=np.float64).ravel()
+    if s.size == 0:
+        return 1.0
+    if not np.all(s > 0):
+        raise ImarkerError("marker sides must be > 0 px")
+    halvings = int(np.floor(np.log2(max(1.0, float(s.min()) / target_side_px))))
+    scale = 0.5**halvings
+    while scale < min_scale:
+        scale *= 2.0
+    return float(min(1.0, scale))
+
+
+def pack_tiles(sizes: list[tuple[int, int]], max_width: int, gap: int = 8) -> tuple[list[tuple[int, int]], tuple[int, int]]:
+    """Shelf-pack rectangles ``(width, height)`` px into one image, ``gap`` px apart.
+
+    The searched windows of a frame are pasted into one mosaic so that the reveal, the
+    post-processing and the marker detector run once per frame instead of once per window (their
+    per-call cost, 1-3 ms in Python and OpenCV set-up, is what a window saves in pixels).
+    Returns each rectangle's top-left ``(x, y)`` in input order and the mosaic's ``(width,
+    height)``; rows are filled tallest first, each at most ``max(max_width, widest)`` wide.
+
+    >>> pack_tiles([(100, 50), (100, 80)], 256, gap=4)
+    ([(108, 4), (4, 4)], (212, 88))
+    """
+    if gap < 0:
+        raise ImarkerError(f"gap must be >= 0 px, got {gap}")
+    for w, h in sizes:
+        if w < 1 or h < 1:
+            raise ImarkerError(f"tile sizes must be >= 1 px, got {w}x{h}")
+    if not sizes:
+        return [], (0, 0)
+    limit = max(int(max_width), max(w for w, _ in sizes) + 2 * gap)
+    order = sorted(range(len(sizes)), key=lambda i: -sizes[i][1])
+    pos: list[tuple[int, int]] = [(0, 0)] * len(sizes)
+    x = y = gap
+    row_h = 0
+    width = 0
+    for i in order:
+        w, h = sizes[i]
+        if x + w + gap > limit and x > gap:
+            y += row_h + gap
+            x, row_h = gap, 0
+        pos[i] = (x, y)
+        x += w + gap
+        row_h = max(row_h, h)
+        width = max(width, x)
+    return pos, (width, y + row_h + gap)
+
+
+def marker_code_distance(
+    grey: np.ndarray, corners: np.ndarray, dictionary: cv2.aruco.Dictionary, marker_id: int, cell_px: int = 6
+) -> tuple[int, int]:
+    """Bit errors between the code read inside ``corners`` and ``marker_id`` in its corner order.
+
+    The quad is warped to a grid of ``markerSize + 2`` cells (``cell_px`` px each); each cell's
+    centre half is averaged, the cell means are split halfway between the darkest and brightest
+    (a quad with less than 8 grey levels of contrast holds no code: ``(markerSize + 2)**2``), and the polarity is
+    the one that makes most border cells dark (a revealed mask, a difference image and a V
+    channel show CSR cells bright or dark). The count is the border cells of the wrong value
+    and the Hamming distance of the inner bits to ``marker_id`` at rotation 0 (OpenCV's
+    ``getDistanceToId``), returned as ``(border_errors, code_errors)``. A tracked marker is re-identified this way, with the acceptance of
+    OpenCV's own decoding, instead of being detected again. ``grey`` is (H, W) uint8.
+
+    Raises ImarkerError for a non-grey image or bad corners.
+    """
+    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2:
+        raise ImarkerError(f"grey must be a (H, W) uint8 array, got {getattr(grey, 'shape', type(grey).__name__)}")
+    if cell_px < 4:
+        raise ImarkerError(f"cell_px must be >= 4, got {cell_px}")
+    return _code_distance(grey, _check_corners(corners), dictionary, int(marker_id), int(cell_px))
+
+
+def _code_distance(grey: np.ndarray, corners: np.ndarray, dictionary: cv2.aruco.Dictionary, marker_id: int, cell_px: int = 6) -> tuple[int, int]:
+    n = int(dictionary.markerSize) + 2
+    side = n * cell_px
+    dst = np.float32([[0, 0], [side, 0], [side, side], [0, side]])
+    warp = cv2.warpPerspective(grey, cv2.getPerspectiveTransform(corners.astype(np.float32), dst), (side, side), flags=cv2.INTER_LINEAR)
+    q = cell_px // 4
+    cells = warp.reshape(n, cell_px, n, cell_px)[:, q : cell_px - q, :, q : cell_px - q].mean(axis=(1, 3))
+    lo, hi = float(cells.min()), float(cells.max())
+    if hi - lo < 8.0:
+        return 4 * (n - 1), n * n  # flat inside: no code here
+    bits = (cells > 0.5 * (lo + hi)).astype(np.uint8)
+    border = int(bits[0].sum() + bits[-1].sum() + bits[1:-1, 0].sum() + bits[1:-1, -1].sum())
+    if border > 2 * (n - 1):  # most border cells bright: the other polarity
+        bits = 1 - bits
+        border = 4 * (n - 1) - border
+    inner = np.ascontiguousarray(bits[1:-1, 1:-1])
+    return border, int(dictionary.getDistanceToId(inner, marker_id, False))
+
+
+@dataclass
+class _Track:
+    corners: np.ndarray  #: (4, 2) last seen, px
+    index: int  #: frame index where last seen
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  #: px per frame
+    inverted: bool = False
+    side: float = 0.0  #: mean side, px
+    cells: int = 7  #: cells across the marker (code + border)
+
+
+class RoiTracker:
+    """Marker windows carried from frame to frame (the only state of the streaming shortcuts).
+
+    Call :meth:`plan` before a frame, then :meth:`update` with what the frame's search found
+    (or :meth:`lost` to learn whether a tracked marker went missing inside the image).
+    """
+
+    def __init__(self, params: StreamParams | None = None, cells: int = 7) -> None:
+        self.params = params or StreamParams()
+        if cells < 3:
+            raise ImarkerError(f"cells must be >= 3 (code plus border), got {cells}")
+        self.cells = int(cells)  #: cells across a marker of the dictionary (its window's corner search)
+        self.reset()
+
+    def reset(self) -> None:
+        self._tracks: dict[tuple[int, bool], _Track] = {}
+        self._shape: tuple[int, int] | None = None
+        self._last_full: int | None = None
+        self._last_index: int | None = None
+        self._last_strips: int | None = None
+
+    @property
+    def tracked(self) -> int:
+        """Number of markers being tracked."""
+        return len(self._tracks)
+
+    def predicted(self, index: int) -> dict[tuple[int, bool], np.ndarray]:
+        """Each track's corners predicted at frame ``index`` (key: id, mirrored)."""
+        return {k: predict_corners(t.corners, t.velocity, index - t.index) for k, t in self._tracks.items()}
+
+    def plan(self, shape: tuple[int, ...], index: int) -> SearchPlan:
+        """Where to search frame ``index`` of ``shape``."""
+        hw = _check_shape(shape)
+        p = self.params
+        if not p.tracking:
+            return SearchPlan(True, reason="tracking off")
+        if self._shape != hw or (self._last_index is not None and index <= self._last_index):
+            self.reset()
+            self._shape = hw
+        if not self._tracks:
+            return SearchPlan(True, reason="nothing tracked")
+        if self._last_full is None or index - self._last_full >= p.full_every:
+            return SearchPlan(True, reason=f"every {p.full_every} frames")
+        wins, quads, sides = [], [], []
+        h, w = hw
+        for key, t in self._tracks.items():
+            dt = index - t.index
+            c = t.corners + t.velocity * dt
+            side = t.side
+            sides.append(side)
+            speed = float(np.abs(t.velocity).max()) * max(1, dt)
+            lo, hi = c.min(axis=0), c.max(axis=0)
+            inside_by = min(lo[0], lo[1], w - 1 - hi[0], h - 1 - hi[1])
+            if inside_by >= 2.0 + 0.2 * side and not key[1]:
+                # re-identified from its prediction: the window holds the corner search and the
+                # prediction error only (a quiet zone is not needed without a new detection)
+                cell = side / t.cells
+                margin = min(10.0, max(2.0, round(0.5 * cell))) + p.motion_margin * speed + 4.0
+                quads.append(TrackedQuad(key[0], c, _window(lo, hi, hw, margin), t.inverted, side))
+                continue
+            margin = p.window_margin * side + p.motion_margin * speed + 4.0
+            if hi[0] + margin < 0 or hi[1] + margin < 0 or lo[0] - margin > w or lo[1] - margin > h:
+                continue  # left the image: the border strips watch for its return
+            wins.append(_window(lo, hi, hw, margin))  # mirrored, or partly outside: detect it
+        wins = merge_windows(wins)
+        strips: list[Window] = []
+        since = index - (self._last_strips if self._last_strips is not None else -p.border_every)
+        if p.border_sides > 0 and sides and since >= p.border_every:
+            scale = choose_scale(sides, p.search_side_px, p.min_scale)
+            fastest = max((float(np.abs(t.velocity).max()) for t in self._tracks.values()), default=0.0)
+            strips = border_strips(hw, p.border_sides * max(sides) + 2.0 * fastest, scale)
+            self._last_strips = index
+        return SearchPlan(False, tuple(quads), tuple(wins), tuple(strips), reason="tracked windows")
+
+    def lost(self, detections: list[Detection], index: int, shape: tuple[int, ...]) -> list[tuple[int, bool]]:
+        """Tracked markers predicted wholly inside the image at ``index`` but not in ``detections``."""
+        found = {(d.id, d.mirrored) for d in detections}
+        hw = _check_shape(shape)
+        return [k for k, c in self.predicted(index).items() if k not in found and quad_inside(c, hw, 2.0)]
+
+    def update(self, detections: list[Detection], index: int, full: bool) -> None:
+        """Record what frame ``index`` found; a full search replaces the tracks, a windowed one
+        updates the markers it found and keeps the others only while their prediction may still be
+        in the image (the caller runs a full search when one went missing inside it)."""
+        new: dict[tuple[int, bool], _Track] = {}
+        for d in detections:
+            key = (d.id, d.mirrored)
+            c = np.asarray(d.corners, np.float64)
+            side = _side(c)
+            old = self._tracks.get(key)
+            v = _ZERO2
+            if old is not None and index > old.index:
+                step = (c.sum(axis=0) - old.corners.sum(axis=0)) * (0.25 / (index - old.index))
+                # a jump larger than the marker's own side is a different marker of the same id
+                v = step if abs(step[0]) + abs(step[1]) < side else _ZERO2
+            new[key] = _Track(c, index, v, bool(d.inverted), side, self.cells)
+        if not full:
+            for key, t in self._tracks.items():
+                if key not in new and index - t.index < self.params.full_every:
+                    new[key] = t
+        self._tracks = new
+        if full:
+            self._last_full = index
+        self._last_index = index
