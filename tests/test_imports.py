@@ -27,6 +27,7 @@ CORE_LAYERS = {
     "imarker.postprocess": 2,
     "imarker.recognition": 2,
     "imarker.pose": 2,
+    "imarker.streaming": 2,
     "imarker.pipeline": 3,
 }
 FORBIDDEN_THIRD_PARTY = {"rclpy", "aiohttp", "pyrealsense2", "ids_peak", "ray", "matplotlib", "rosbags", "rerun", "playwright"}

@@ -327,10 +327,16 @@ class StreamParams(_Model):
         description="width of the border strip searched for entering markers, in sides of the largest "
         "tracked marker (plus twice the fastest motion, px); 0 = no border search (new markers wait for a full search)",
     )
+    inflow_only: bool = Field(
+        True,
+        description="search only the border strips where the scene enters (opposite to the tracked markers' mean "
+        "image motion; all four while it is below still_px): a pan brings markers in on one or two sides",
+    )
+    still_px: float = Field(0.5, ge=0.0, le=50.0, description="image motion below this (px/frame) counts as no motion for inflow_only")
     border_every: int = Field(
-        2, ge=1, le=100,
-        description="frames between border-strip searches while tracking (a marker crossing the strip stays "
-        "wholly inside it for (border_sides - 1) sides / its speed frames)",
+        1, ge=1, le=100,
+        description="frames between border-strip searches while tracking; 1 = every frame (measured: 2 misses a marker the frame it "
+        "becomes wholly visible, 1 of 44 sightings on a 6 px/frame simulated pan)",
     )
     search_side_px: float = Field(
         40.0, ge=16.0, le=400.0,
@@ -341,8 +347,9 @@ class StreamParams(_Model):
         "auto",
         description="corner refinement of a tracked marker from its predicted corners: subpix = cv2.cornerSubPix "
         "(one C call per marker), edges = the detector's edge-line fit (numpy per marker, ~15x slower), auto = edges "
-        "for spatial, subpix otherwise. Measured on simulated pans (predictions ~1.2 px off), mean corner error "
-        "subpix/edges/full search: masking 0.22/0.25/0.25 px, temporal 1.72/1.78/1.77, spatial 0.26/0.19/0.19",
+        "for spatial and printed, subpix otherwise. Measured on simulated pans, mean corner error subpix/edges/full "
+        "search: masking 0.22/0.25/0.25 px, temporal 1.72/1.78/1.77, spatial 0.26/0.19/0.19; on the real "
+        "pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from the full search's edge fit",
     )
     min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
     prefetch: int = Field(

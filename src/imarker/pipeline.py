@@ -51,6 +51,9 @@ _GAP = 8
 #: share of the dictionary's correctable bits a re-identified code may differ by (OpenCV's
 #: ``errorCorrectionRate`` default, the acceptance of a fresh detection)
 _CORRECTION_RATE = 0.6
+#: largest correction of a predicted corner (cells, plus 1 px) accepted without a new detection;
+#: a constant-velocity prediction is within ~1 px on simulated pans at 3 px/frame
+_MAX_CORRECTION_CELLS = 0.2
 #: cornerSubPix stopping rule, as the detector's own sub-pixel fallback uses
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
 
@@ -351,8 +354,9 @@ class Pipeline:
         failed: list[Window] = []
         method = self._config.stream.track_refine
         if method == "auto":
-            # on a spatial difference image cornerSubPix lands 0.07 px worse than the edge fit
-            method = "edges" if self.mode is Mode.SPATIAL else "subpix"
+            # cornerSubPix lands 0.07 px worse than the edge fit on a spatial difference image, and
+            # up to 2 px from it on real printed tags (pupil-rotation photos): edges there
+            method = "edges" if self.mode in (Mode.SPATIAL, Mode.PRINTED) else "subpix"
         for t, w, tile in zip(tracks, wins, tiles):
             tile = np.ascontiguousarray(tile)
             offset = np.array([w.x0, w.y0], np.float64)
@@ -364,7 +368,9 @@ class Pipeline:
                 half = int(min(10, max(2, round(0.5 * cell))))
                 q = local.astype(np.float32).reshape(-1, 1, 2)
                 edged = cv2.cornerSubPix(tile, q, (half, half), (-1, -1), _SUBPIX_CRITERIA).reshape(4, 2).astype(np.float64)
-            ok = edged is not None and float(np.abs(edged - local).max()) <= 0.5 * cell + 2.0
+            # the prediction is a pixel or two off; a corner that moved further converged on
+            # another feature (the code can still read right): detect the marker again instead
+            ok = edged is not None and float(np.abs(edged - local).max()) <= _MAX_CORRECTION_CELLS * cell + 1.0
             if ok:
                 border, code = _code_distance(tile, edged, detector.dictionary, t.id)
                 ok = code <= allowed and border <= cells - 2

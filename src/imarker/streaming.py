@@ -45,6 +45,7 @@ __all__ = [
     "merge_windows",
     "border_strips",
     "choose_scale",
+    "inflow_edges",
     "quad_inside",
     "pack_tiles",
     "marker_code_distance",
@@ -202,26 +203,62 @@ def merge_windows(windows: list[Window] | tuple[Window, ...]) -> list[Window]:
     return out
 
 
-def border_strips(shape: tuple[int, ...], width_px: float, scale: float = 1.0) -> list[Window]:
-    """The image border, ``width_px`` wide, as four non-overlapping strips (top, bottom, left,
-    right) searched at ``scale``; empty when ``width_px`` is 0. A strip as wide as half the image
-    or more is the whole image."""
+_EDGES = ("top", "bottom", "left", "right")
+
+
+def border_strips(shape: tuple[int, ...], width_px: float, scale: float = 1.0, edges: tuple[str, ...] = _EDGES) -> list[Window]:
+    """The image border, ``width_px`` wide, along ``edges`` (any of top, bottom, left, right) as
+    non-overlapping strips searched at ``scale``; empty when ``width_px`` is 0. A strip as wide
+    as half the image or more is the whole image."""
     h, w = _check_shape(shape)
     if width_px < 0:
         raise ImarkerError(f"width_px must be >= 0, got {width_px}")
     if not 0 < scale <= 1:
         raise ImarkerError(f"scale must be in (0, 1], got {scale}")
+    bad = [e for e in edges if e not in _EDGES]
+    if bad:
+        raise ImarkerError(f"edges must be among {', '.join(_EDGES)}, got {bad}")
     b = int(np.ceil(width_px))
-    if b == 0:
+    if b == 0 or not edges:
         return []
     if 2 * b >= min(h, w):
         return [Window(0, 0, w, h, scale)]
-    return [
-        Window(0, 0, w, b, scale),
-        Window(0, h - b, w, h, scale),
-        Window(0, b, b, h - b, scale),
-        Window(w - b, b, w, h - b, scale),
-    ]
+    y0 = b if "top" in edges else 0
+    y1 = h - b if "bottom" in edges else h
+    out = []
+    if "top" in edges:
+        out.append(Window(0, 0, w, b, scale))
+    if "bottom" in edges:
+        out.append(Window(0, h - b, w, h, scale))
+    if "left" in edges:
+        out.append(Window(0, y0, b, y1, scale))
+    if "right" in edges:
+        out.append(Window(w - b, y0, w, y1, scale))
+    return out
+
+
+def inflow_edges(velocity: np.ndarray, still_px: float = 0.5) -> tuple[str, ...]:
+    """The image edges new scene content enters through for an image motion ``velocity``
+    (px/frame, (2,)): the scene moving right brings content in on the left, and so on; a
+    component below ``still_px`` (jitter) counts both ways.
+
+    >>> inflow_edges(np.array([3.0, 1.0]))
+    ('top', 'left')
+    """
+    v = np.asarray(velocity, dtype=np.float64).reshape(-1)
+    if v.shape != (2,):
+        raise ImarkerError(f"velocity must be (vx, vy) px per frame, got shape {v.shape}")
+    vx, vy = float(v[0]), float(v[1])
+    out = []
+    if vy >= -still_px:
+        out.append("top")
+    if vy <= still_px:
+        out.append("bottom")
+    if vx >= -still_px:
+        out.append("left")
+    if vx <= still_px:
+        out.append("right")
+    return tuple(out)
 
 
 def choose_scale(sides_px: list[float] | np.ndarray, target_side_px: float, min_scale: float) -> float:
@@ -332,7 +369,7 @@ def _code_distance(grey: np.ndarray, corners: np.ndarray, dictionary: cv2.aruco.
 class _Track:
     corners: np.ndarray  #: (4, 2) last seen, px
     index: int  #: frame index where last seen
-    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  #: px per frame
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  #: px per frame, (2,) or per corner (4, 2)
     inverted: bool = False
     side: float = 0.0  #: mean side, px
     cells: int = 7  #: cells across the marker (code + border)
@@ -408,7 +445,10 @@ class RoiTracker:
         if p.border_sides > 0 and sides and since >= p.border_every:
             scale = choose_scale(sides, p.search_side_px, p.min_scale)
             fastest = max((float(np.abs(t.velocity).max()) for t in self._tracks.values()), default=0.0)
-            strips = border_strips(hw, p.border_sides * max(sides) + 2.0 * fastest, scale)
+            # markers enter where the scene comes in: the trailing edges only while the camera pans
+            flow = np.mean([np.asarray(t.velocity).reshape(-1, 2).mean(axis=0) for t in self._tracks.values()], axis=0)
+            edges = inflow_edges(flow, p.still_px) if p.inflow_only else _EDGES
+            strips = border_strips(hw, p.border_sides * max(sides) + 2.0 * fastest, scale, edges)
             self._last_strips = index
         return SearchPlan(False, tuple(quads), tuple(wins), tuple(strips), reason="tracked windows")
 
@@ -430,9 +470,10 @@ class RoiTracker:
             old = self._tracks.get(key)
             v = _ZERO2
             if old is not None and index > old.index:
-                step = (c.sum(axis=0) - old.corners.sum(axis=0)) * (0.25 / (index - old.index))
+                # per-corner velocity: translation, in-plane rotation and scale change alike
+                step = (c - old.corners) * (1.0 / (index - old.index))
                 # a jump larger than the marker's own side is a different marker of the same id
-                v = step if abs(step[0]) + abs(step[1]) < side else _ZERO2
+                v = step if float(np.abs(step).max()) < 0.5 * side else _ZERO2
             new[key] = _Track(c, index, v, bool(d.inverted), side, self.cells)
         if not full:
             for key, t in self._tracks.items():

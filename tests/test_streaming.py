@@ -1,0 +1,276 @@
+"""Streaming shortcuts: ROI/scale geometry, the tracker, and the pipeline with stream.tracking on."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from imarker.config import PipelineConfig, StreamParams, with_overrides
+from imarker.dictionaries import get_dictionary
+from imarker.pipeline import Pipeline
+from imarker.sim import make_scene
+from imarker.sim.panning import panning_offsets, render_panning
+from imarker.streaming import (
+    RoiTracker,
+    Window,
+    border_strips,
+    choose_scale,
+    marker_code_distance,
+    marker_window,
+    merge_windows,
+    pack_tiles,
+    predict_corners,
+    quad_inside,
+)
+from imarker.types import Detection, Frame, ImarkerError
+
+from scenes import code_image, printed_scene
+
+SQUARE = np.array([[100.0, 100.0], [140.0, 100.0], [140.0, 140.0], [100.0, 140.0]])
+REAL_PRINTED = Path(__file__).resolve().parents[2] / "shared" / "real-printed"
+
+
+# ----------------------------------------------------------------------------- pure geometry
+def test_predict_corners_moves_by_velocity_times_frames():
+    out = predict_corners(SQUARE, np.array([3.0, -1.0]), 2)
+    np.testing.assert_allclose(out, SQUARE + [6.0, -2.0])
+    per_corner = predict_corners(SQUARE, np.ones((4, 2)), 0.5)
+    np.testing.assert_allclose(per_corner, SQUARE + 0.5)
+
+
+def test_predict_corners_rejects_bad_shapes():
+    with pytest.raises(ImarkerError, match="corners must be a finite"):
+        predict_corners(np.zeros((3, 2)), np.zeros(2))
+    with pytest.raises(ImarkerError, match="velocity must be"):
+        predict_corners(SQUARE, np.zeros(3))
+
+
+def test_marker_window_pads_aligns_and_stays_inside():
+    w = marker_window(SQUARE, (480, 640), 20)
+    assert (w.x0, w.y0, w.x1, w.y1) == (72, 72, 168, 168)  # 41 + 40 px -> 96 (multiple of 16)
+    assert w.x0 <= 80 and w.x1 >= 161
+    # at the image edge the window is shifted, not cut: same size
+    edge = marker_window(SQUARE - 95, (480, 640), 20)
+    assert (edge.x0, edge.y0) == (0, 0) and edge.width == w.width and edge.height == w.height
+    with pytest.raises(ImarkerError, match="margin_px"):
+        marker_window(SQUARE, (480, 640), -1)
+
+
+def test_merge_windows_joins_overlaps_and_keeps_disjoint():
+    a, b, c = Window(0, 0, 50, 50), Window(40, 40, 90, 90), Window(200, 200, 220, 220)
+    out = merge_windows([a, b, c])
+    assert Window(0, 0, 90, 90) in out and c in out and len(out) == 2
+    assert merge_windows([]) == []
+
+
+def test_inflow_edges_follow_the_image_motion():
+    from imarker.streaming import inflow_edges
+
+    assert inflow_edges(np.array([3.0, 1.0])) == ("top", "left")
+    assert inflow_edges(np.array([-3.0, 0.0])) == ("top", "bottom", "right")
+    assert inflow_edges(np.zeros(2)) == ("top", "bottom", "left", "right")
+    assert [w.x0 for w in border_strips((480, 640), 50, 1.0, ("left",))] == [0]
+    assert border_strips((480, 640), 50, 1.0, ("left",))[0].y0 == 0  # no top strip: the left one runs to the corner
+    with pytest.raises(ImarkerError, match="velocity"):
+        inflow_edges(np.zeros(3))
+    with pytest.raises(ImarkerError, match="edges must be"):
+        border_strips((480, 640), 50, 1.0, ("middle",))
+
+
+def test_border_strips_cover_the_border_without_overlap():
+    strips = border_strips((480, 640), 50, 0.5)
+    assert len(strips) == 4 and all(s.scale == 0.5 for s in strips)
+    cover = np.zeros((480, 640), np.uint8)
+    for s in strips:
+        cover[s.y0 : s.y1, s.x0 : s.x1] += 1
+    ring = np.ones((480, 640), bool)
+    ring[50:430, 50:590] = False
+    assert (cover[ring] == 1).all() and (cover[~ring] == 0).all()
+    assert border_strips((480, 640), 0) == []
+    assert border_strips((480, 640), 300) == [Window(0, 0, 640, 480, 1.0)]
+    with pytest.raises(ImarkerError, match="scale"):
+        border_strips((480, 640), 10, 0.0)
+
+
+def test_choose_scale_keeps_the_smallest_marker_above_the_target():
+    assert choose_scale([120.0, 200.0], 40.0, 0.25) == 0.5  # 120 px -> 60 px >= 40
+    assert choose_scale([170.0], 40.0, 0.25) == 0.25  # 42.5 px
+    assert choose_scale([170.0], 40.0, 0.5) == 0.5  # floor
+    assert choose_scale([30.0], 40.0, 0.25) == 1.0  # small markers: no downscaling
+    assert choose_scale([], 40.0, 0.25) == 1.0
+    with pytest.raises(ImarkerError, match="target_side_px"):
+        choose_scale([100.0], 0.0, 0.25)
+
+
+def test_pack_tiles_places_rectangles_apart_inside_the_mosaic():
+    sizes = [(100, 50), (100, 80), (300, 20), (64, 64)]
+    pos, (w, h) = pack_tiles(sizes, 256, gap=4)
+    boxes = [(x, y, x + sw, y + sh) for (x, y), (sw, sh) in zip(pos, sizes)]
+    for i, a in enumerate(boxes):
+        assert a[0] >= 4 and a[1] >= 4 and a[2] <= w and a[3] <= h
+        for b in boxes[i + 1 :]:
+            assert a[2] + 4 <= b[0] or b[2] + 4 <= a[0] or a[3] + 4 <= b[1] or b[3] + 4 <= a[1]
+    assert pack_tiles([], 100) == ([], (0, 0))
+    with pytest.raises(ImarkerError, match="tile sizes"):
+        pack_tiles([(0, 5)], 100)
+
+
+def test_quad_inside_with_margin():
+    assert quad_inside(SQUARE, (480, 640), 5)
+    assert not quad_inside(SQUARE - 98, (480, 640), 5)
+    with pytest.raises(ImarkerError, match="shape"):
+        quad_inside(SQUARE, (4, 4))
+
+
+def _code_frame(marker_id: int, inverted: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    code, side, q = code_image("DICT_ARUCO_ORIGINAL", marker_id, cells_px=12)
+    img = code if not inverted else 255 - code
+    canvas = np.full((200, 200), 30 if inverted else 225, np.uint8)
+    canvas[40 : 40 + img.shape[0], 40 : 40 + img.shape[1]] = img
+    c = np.array([[40 + q, 40 + q], [40 + q + side, 40 + q], [40 + q + side, 40 + q + side], [40 + q, 40 + q + side]], float) - 0.5
+    return canvas, c
+
+
+def test_marker_code_distance_reads_the_tracked_id_in_either_polarity():
+    d = get_dictionary("DICT_ARUCO_ORIGINAL")
+    for inverted in (False, True):
+        img, c = _code_frame(7, inverted)
+        assert marker_code_distance(img, c, d, 7) == (0, 0)
+        border, code = marker_code_distance(img, c, d, 8)
+        assert code >= 1  # another id differs in its bits
+        assert marker_code_distance(img, np.roll(c, 1, axis=0), d, 7)[1] >= 1  # wrong rotation
+    flat = np.full((200, 200), 128, np.uint8)
+    assert marker_code_distance(flat, c, d, 7)[1] >= 25
+    with pytest.raises(ImarkerError, match="grey must be"):
+        marker_code_distance(np.zeros((20, 20, 3), np.uint8), c, d, 7)
+
+
+def test_roi_tracker_plans_full_then_windows_then_full_every_n():
+    tracker = RoiTracker(StreamParams(tracking=True, full_every=3))
+    assert tracker.plan((480, 640), 0).full
+    det = Detection(7, SQUARE.astype(np.float32), "DICT_ARUCO_ORIGINAL")
+    tracker.update([det], 0, full=True)
+    moved = Detection(7, (SQUARE + [4.0, 0.0]).astype(np.float32), "DICT_ARUCO_ORIGINAL")
+    plan = tracker.plan((480, 640), 1)
+    assert not plan.full and len(plan.tracks) == 1
+    assert plan.strips  # the border is watched for entering markers
+    tracker.update([moved], 1, full=False)
+    plan = tracker.plan((480, 640), 2)
+    np.testing.assert_allclose(plan.tracks[0].corners, SQUARE + [8.0, 0.0])  # constant velocity
+    w = plan.tracks[0].window
+    assert w.x0 <= 108 and w.x1 >= 149 and w.y0 <= 100 and w.y1 >= 141
+    # moving right: new content enters on the left (and top/bottom, no vertical motion), not the right
+    assert {(w.x0 == 0 and w.x1 < 640) for w in plan.strips} == {True, False} and all(w.x1 < 640 or w.y0 in (0, 424) for w in plan.strips)
+    assert len(plan.strips) == 3
+    assert tracker.plan((480, 640), 3).full  # every 3 frames
+    assert RoiTracker(StreamParams()).plan((480, 640), 5).reason == "tracking off"
+
+
+def test_stream_params_validate_their_ranges():
+    with pytest.raises(ImarkerError, match="stream.full_every"):
+        with_overrides(PipelineConfig(), {"stream.full_every": 0})
+    assert with_overrides(PipelineConfig(), {"stream.tracking": True}).stream.tracking
+
+
+# ----------------------------------------------------------------------------- simulator pans
+def test_panning_offsets_and_truth_follow_the_velocity():
+    np.testing.assert_array_equal(panning_offsets(3, (2.0, -1.0), (10, 10)), [[10, 10], [12, 9], [14, 8]])
+    scene = make_scene("printed", "visible", width=360, height=260, distance=0.5, markers=1)
+    frames = list(render_panning(scene, 5, (320, 240), (4.0, 2.0), rng=0, realisations=2))
+    assert frames[0].image.shape[:2] == (240, 320)
+    c0, c4 = frames[0].truth.markers[0].corners, frames[4].truth.markers[0].corners
+    np.testing.assert_allclose(c4 - c0, np.tile([16.0, 8.0], (4, 1)), atol=1e-9)
+    with pytest.raises(ImarkerError, match="does not fit"):
+        list(render_panning(scene, 50, (320, 240), (4.0, 2.0)))
+
+
+# ----------------------------------------------------------------------------- pipeline
+def _printed_pan(n: int, step_m: float = 0.004) -> tuple[list[Frame], list[np.ndarray]]:
+    frames, truth = [], []
+    for k in range(n):
+        img, t = printed_scene(marker_id=7, distance=0.5, offset=(-0.05 + step_m * k, 0.01), seed=k)
+        frames.append(Frame(img, index=k))
+        truth.append(t.corners)
+    return frames, truth
+
+
+def _run(pipe: Pipeline, frames: list[Frame]):
+    return [pipe.process(f) for f in frames]
+
+
+def test_tracking_finds_what_the_full_search_finds_with_no_worse_corners():
+    frames, truth = _printed_pan(14)
+    cfg = PipelineConfig(mode="printed")
+    full = _run(Pipeline(cfg), frames)
+    tracked = _run(Pipeline(with_overrides(cfg, {"stream.tracking": True, "stream.full_every": 10})), frames)
+    searches = [r.info["stream"]["search"] for r in tracked]
+    assert searches.count("windows") >= 10  # most frames searched only near the marker
+    assert max(r.info["stream"]["searched_fraction"] for r in tracked if r.info["stream"]["search"] == "windows") < 0.6
+    err = {"full": [], "tracked": []}
+    for name, results in (("full", full), ("tracked", tracked)):
+        for r, c in zip(results, truth):
+            ids = {d.id: d.corners for d in r.detections}
+            assert set(ids) == {7}, f"{name} frame {r.index}: {sorted(ids)}"
+            err[name].append(float(np.linalg.norm(ids[7] - c, axis=1).mean()))
+    assert np.mean(err["tracked"]) <= np.mean(err["full"]) + 0.05
+
+
+def test_a_lost_marker_triggers_a_full_search_on_the_same_frame():
+    frames, _ = _printed_pan(4)
+    blank = Frame(np.full_like(frames[3].image, 150), index=3)
+    pipe = Pipeline(PipelineConfig(mode="printed", stream=StreamParams(tracking=True)))
+    for f in frames[:3]:
+        pipe.process(f)
+    r = pipe.process(blank)
+    assert r.detections == [] and r.info["stream"]["search"] == "full" and r.info["stream"]["reason"] == "lost 7"
+    # nothing tracked any more: the next frame is searched whole
+    assert pipe.process(Frame(frames[0].image, index=4)).info["stream"]["reason"] == "nothing tracked"
+
+
+def test_tracking_keeps_images_of_the_searched_windows():
+    frames, _ = _printed_pan(3)
+    pipe = Pipeline(PipelineConfig(mode="printed", stream=StreamParams(tracking=True)), keep_images=True)
+    results = _run(pipe, frames)
+    assert all(r.mask is not None and r.mask.shape == frames[0].image.shape[:2] for r in results)
+
+
+def test_tracking_on_a_simulated_masking_pan_with_a_marker_entering():
+    scene = make_scene("static", "visible", width=560, height=300, distance=0.5, markers=2, spacing=3.0)
+    k = scene.camera.intrinsics().matrix
+    cam = dataclasses.replace(scene.camera, matrix=tuple(tuple(float(v) for v in row) for row in k * [[0.7], [0.7], [1]] + [[0, 0, 0], [0, 0, 0], [0, 0, 0]]))
+    scene = scene.replace(camera=cam)
+    frames = list(render_panning(scene, 24, (400, 300), (6.0, 0.0), rng=1, realisations=2))
+    cfg = PipelineConfig(mode="masking")
+    full = _run(Pipeline(cfg), [Frame(r.image, index=i) for i, r in enumerate(frames)])
+    tracked = _run(Pipeline(with_overrides(cfg, {"stream.tracking": True})), [Frame(r.image, index=i) for i, r in enumerate(frames)])
+    hits = {"full": 0, "tracked": 0}
+    total = 0
+    for i, r in enumerate(frames):
+        ids = {m.id for m in r.truth.markers}
+        total += len(ids)
+        hits["full"] += len(ids & {d.id for d in full[i].detections})
+        hits["tracked"] += len(ids & {d.id for d in tracked[i].detections})
+        assert {d.id for d in tracked[i].detections} <= {m.id for m in scene.markers}  # no false positive
+    assert total > 20 and hits["full"] >= 0.9 * total
+    assert hits["tracked"] >= hits["full"] - 0.01 * total
+    assert sum(r.info["stream"]["search"] == "windows" for r in tracked) >= 12
+
+
+@pytest.mark.skipif(not REAL_PRINTED.is_dir(), reason="../shared/real-printed is absent")
+def test_tracking_on_real_rotation_photos_matches_the_full_search():
+    files = sorted((REAL_PRINTED / "pupil-rotation").glob("test_image_rotation_*.png"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    frames = [Frame(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), index=i) for i, p in enumerate(files)]
+    cfg = PipelineConfig(mode="printed", marker={"dictionary": "DICT_APRILTAG_36H11"})
+    full = _run(Pipeline(cfg), frames)
+    tracked = _run(Pipeline(with_overrides(cfg, {"stream.tracking": True})), frames)
+    n_full = sum(len(r.detections) for r in full)
+    assert n_full >= 12
+    assert sum(len(r.detections) for r in tracked) >= n_full
+    for a, b in zip(full, tracked):
+        for d in a.detections:
+            twin = next(x for x in b.detections if x.id == d.id)
+            assert float(np.abs(twin.corners - d.corners).max()) < 1.5
