@@ -274,3 +274,34 @@ def test_tracking_on_real_rotation_photos_matches_the_full_search():
         for d in a.detections:
             twin = next(x for x in b.detections if x.id == d.id)
             assert float(np.abs(twin.corners - d.corners).max()) < 1.5
+
+
+# ----------------------------------------------------------------------------- reader thread
+def test_read_ahead_keeps_order_and_reraises_source_errors():
+    from imarker.pipeline import read_ahead
+
+    assert list(read_ahead(iter(range(7)), 2)) == list(range(7))
+
+    def failing():
+        yield 1
+        yield 2
+        raise ImarkerError("camera unplugged")
+
+    got = []
+    with pytest.raises(ImarkerError, match="camera unplugged"):
+        for x in read_ahead(failing(), 1):
+            got.append(x)
+    assert got == [1, 2]
+    with pytest.raises(ImarkerError, match="depth must be"):
+        list(read_ahead(iter([]), 0))
+
+
+def test_pipeline_run_with_prefetch_gives_the_same_results():
+    frames, _ = _printed_pan(4)
+    cfg = PipelineConfig(mode="printed")
+    plain = [[d.id for d in r.detections] for r in Pipeline(cfg).run(frames)]
+    ahead = [[d.id for d in r.detections] for r in Pipeline(cfg).run(frames, prefetch=2)]
+    assert plain == ahead == [[7]] * 4
+    assert len(list(Pipeline(cfg).run(frames, max_frames=2, prefetch=2))) == 2
+    with pytest.raises(ImarkerError, match="prefetch must be"):
+        list(Pipeline(cfg).run(frames, prefetch=-1))

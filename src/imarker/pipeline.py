@@ -39,7 +39,7 @@ from .streaming import (
 )
 from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError, Mode, StageTimings
 
-__all__ = ["Pipeline"]
+__all__ = ["Pipeline", "read_ahead"]
 
 log = logging.getLogger("imarker")
 
@@ -466,14 +466,81 @@ class Pipeline:
         }
         return result
 
-    def run(self, frames: Iterable[Frame], max_frames: int | None = None) -> Iterator[FrameResult]:
+    def run(self, frames: Iterable[Frame], max_frames: int | None = None, prefetch: int = 0) -> Iterator[FrameResult]:
         """Process a source (or any iterable of frames) lazily, in order.
 
         A source's own intrinsics (simulator, RealSense) are used when the pipeline has none.
+        ``prefetch`` frames are read ahead in a reader thread (:func:`read_ahead`), so acquisition
+        (file decoding, rendering) overlaps processing; OpenCV releases the GIL, so the two share
+        the cores. 0 (the default: live cameras have their own capture thread, and a queue would
+        only add latency) reads in the calling thread; ``imarker batch`` passes
+        ``config.stream.prefetch``. An error of the source
+        is raised here, after the frames read before it were processed.
         """
         if self.intrinsics is None:
             self.intrinsics = getattr(frames, "intrinsics", None)
-        for n, frame in enumerate(frames):
-            if max_frames is not None and n >= max_frames:
+        depth = prefetch
+        if isinstance(depth, bool) or not isinstance(depth, int) or depth < 0:
+            raise ImarkerError(f"prefetch must be an integer >= 0 frames, got {depth!r}")
+        limit = max_frames
+        items = read_ahead(frames, depth) if depth else iter(frames)
+        try:
+            for n, frame in enumerate(items):
+                if limit is not None and n >= limit:
+                    return
+                yield self.process(frame)
+        finally:
+            close = getattr(items, "close", None)
+            if depth and close is not None:
+                close()
+
+
+def read_ahead(frames: Iterable[Frame], depth: int) -> Iterator[Frame]:
+    """Iterate ``frames`` in a reader thread, at most ``depth`` frames ahead of the consumer.
+
+    Order is kept and nothing is dropped; an exception of the iterable is re-raised to the
+    consumer after the frames before it. Closing the generator stops the reader.
+    """
+    import queue
+    import threading
+
+    if depth < 1:
+        raise ImarkerError(f"depth must be >= 1 frame, got {depth}")
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def reader() -> None:
+        item: object = end
+        try:
+            for f in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(f, timeout=0.05)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+        except BaseException as exc:  # handed to the consumer and re-raised there
+            item = exc
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
                 return
-            yield self.process(frame)
+            except queue.Full:
+                continue
+
+    thread = threading.Thread(target=reader, name="imarker reader", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = q.get()
+            if item is end:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join(timeout=2.0)

@@ -85,7 +85,7 @@ def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[Rec
         with open_source(spec) as src:
             if cfg.mode.needs_pair and not src.is_pair:
                 raise ImarkerError(f"{spec}: spatial mode needs a pair source per recording (pair:A,B or sim:setup=dual)")
-            for res in pipe.run(src):
+            for res in pipe.run(src, prefetch=cfg.stream.prefetch):
                 summary.frames += 1
                 if not res.skipped:
                     summary.processed += 1
