@@ -305,3 +305,18 @@ def test_pipeline_run_with_prefetch_gives_the_same_results():
     assert len(list(Pipeline(cfg).run(frames, max_frames=2, prefetch=2))) == 2
     with pytest.raises(ImarkerError, match="prefetch must be"):
         list(Pipeline(cfg).run(frames, prefetch=-1))
+
+
+def test_tracker_backs_off_while_markers_keep_being_lost():
+    tracker = RoiTracker(StreamParams(tracking=True, full_every=10))
+    det = Detection(7, SQUARE.astype(np.float32), "DICT_ARUCO_ORIGINAL")
+    assert tracker.plan((480, 640), 0).full
+    tracker.update([det], 0, full=True)
+    assert not tracker.plan((480, 640), 1).full
+    tracker.report_lost(1)  # first loss: one frame searched whole directly
+    tracker.update([det], 1, full=True)
+    assert tracker.plan((480, 640), 2).reason.startswith("backing off")
+    assert not tracker.plan((480, 640), 3).full
+    tracker.report_lost(3)  # second loss in a row: three frames
+    tracker.update([det], 3, full=True)
+    assert [tracker.plan((480, 640), i).full for i in (4, 5, 6, 7)] == [True, True, True, False]

@@ -445,6 +445,7 @@ class Pipeline:
             if lost:
                 reason = "lost " + ", ".join(str(i) for i in lost)
                 plan = SearchPlan(True, reason=reason)
+                self._tracker.report_lost(frame.index)
             elif self.keep_images:
                 # what was searched at full resolution (detection windows), blank elsewhere
                 result.mask, result.binary = np.zeros(shape, np.uint8), np.zeros(shape, np.uint8)

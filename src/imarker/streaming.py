@@ -395,6 +395,8 @@ class RoiTracker:
         self._last_full: int | None = None
         self._last_index: int | None = None
         self._last_strips: int | None = None
+        self._fail_streak = 0  #: windowed frames in a row that lost a marker
+        self._backoff_until = -1  #: frame index before which full searches run directly
 
     @property
     def tracked(self) -> int:
@@ -418,6 +420,8 @@ class RoiTracker:
             return SearchPlan(True, reason="nothing tracked")
         if self._last_full is None or index - self._last_full >= p.full_every:
             return SearchPlan(True, reason=f"every {p.full_every} frames")
+        if index < self._backoff_until:
+            return SearchPlan(True, reason="backing off: markers were lost in the last windowed frames")
         wins, quads, sides = [], [], []
         h, w = hw
         for key, t in self._tracks.items():
@@ -452,6 +456,14 @@ class RoiTracker:
             self._last_strips = index
         return SearchPlan(False, tuple(quads), tuple(wins), tuple(strips), reason="tracked windows")
 
+    def report_lost(self, index: int) -> None:
+        """A windowed search at ``index`` lost a marker (a full search followed): while that keeps
+        happening (motion too fast or erratic to predict), search whole frames directly for 1, 3,
+        7... frames (at most ``full_every``), so an untrackable stream costs little more than
+        tracking off."""
+        self._fail_streak += 1
+        self._backoff_until = index + 1 + min(2**self._fail_streak - 1, self.params.full_every)
+
     def lost(self, detections: list[Detection], index: int, shape: tuple[int, ...]) -> list[tuple[int, bool]]:
         """Tracked markers predicted wholly inside the image at ``index`` but not in ``detections``."""
         found = {(d.id, d.mirrored) for d in detections}
@@ -476,6 +488,7 @@ class RoiTracker:
                 v = step if float(np.abs(step).max()) < 0.5 * side else _ZERO2
             new[key] = _Track(c, index, v, bool(d.inverted), side, self.cells)
         if not full:
+            self._fail_streak = 0
             for key, t in self._tracks.items():
                 if key not in new and index - t.index < self.params.full_every:
                     new[key] = t
