@@ -235,7 +235,7 @@ def test_tracking_keeps_images_of_the_searched_windows():
     frames, _ = _printed_pan(3)
     pipe = Pipeline(PipelineConfig(mode="printed", stream=StreamParams(tracking=True)), keep_images=True)
     results = _run(pipe, frames)
-    assert all(r.mask is not None and r.mask.shape == frames[0].image.shape[:2] for r in results)
+    assert all(r.revealed is not None and r.revealed.shape == frames[0].image.shape[:2] for r in results)
 
 
 def test_tracking_on_a_simulated_masking_pan_with_a_marker_entering():

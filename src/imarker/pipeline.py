@@ -75,7 +75,8 @@ class Pipeline:
     rig : RigCalibration, optional
         Dual-vision alignment; otherwise ``config.reveal.spatial.rig`` or automatic estimation.
     keep_images : bool
-        Keep the reveal output (``mask``) and the detector input (``binary``) in each result.
+        Keep the reveal output (``revealed``) and the detector input (``detector_input``) in each
+        result (see :class:`~imarker.types.FrameResult`).
     """
 
     def __init__(
@@ -177,9 +178,11 @@ class Pipeline:
         binary, is_binary, refine = self._binarize(out, timings)
         detections = self._detect(binary, refine, is_binary, timings)
         result.detections = self._poses(detections, timings)
+        result.revealed_is_binary = out.binary
+        result.detector_input_is_binary = is_binary
         if self.keep_images:
-            result.mask = out.image
-            result.binary = binary
+            result.revealed = out.image
+            result.detector_input = binary
         return result
 
     # -- stages ------------------------------------------------------------------------------
@@ -390,8 +393,10 @@ class Pipeline:
             result.skipped = out.skipped or "nothing to reveal"
             return None
         binary, is_binary, refine = self._binarize(out, timings)
+        result.revealed_is_binary = out.binary
+        result.detector_input_is_binary = is_binary
         if self.keep_images:
-            result.mask, result.binary = out.image, binary
+            result.revealed, result.detector_input = out.image, binary
         return self._detect(binary, refine, is_binary, timings)
 
     def _process_tracked(self, frame: Frame, timings: StageTimings) -> FrameResult:
@@ -448,11 +453,11 @@ class Pipeline:
                 self._tracker.report_lost(frame.index)
             elif self.keep_images:
                 # what was searched at full resolution (detection windows), blank elsewhere
-                result.mask, result.binary = np.zeros(shape, np.uint8), np.zeros(shape, np.uint8)
+                result.revealed, result.detector_input = np.zeros(shape, np.uint8), np.zeros(shape, np.uint8)
                 if mask_atlas is not None:
                     for w, (x, y) in zip(wins, pos):
-                        result.mask[w.y0 : w.y1, w.x0 : w.x1] = mask_atlas[y : y + w.height, x : x + w.width]
-                        result.binary[w.y0 : w.y1, w.x0 : w.x1] = bin_atlas[y : y + w.height, x : x + w.width]
+                        result.revealed[w.y0 : w.y1, w.x0 : w.x1] = mask_atlas[y : y + w.height, x : x + w.width]
+                        result.detector_input[w.y0 : w.y1, w.x0 : w.x1] = bin_atlas[y : y + w.height, x : x + w.width]
         if plan.full:
             dets = self._full_search(frame, full, timings, result)
             searched = shape[0] * shape[1]
@@ -467,6 +472,12 @@ class Pipeline:
         }
         return result
 
+    def adopt_intrinsics(self, source) -> None:
+        """Use ``source``'s own intrinsics (simulator, RealSense, bag camera_info) when the
+        pipeline has none; the one place every front end takes a source's camera model from."""
+        if self.intrinsics is None:
+            self.intrinsics = getattr(source, "intrinsics", None)
+
     def run(self, frames: Iterable[Frame], max_frames: int | None = None, prefetch: int = 0) -> Iterator[FrameResult]:
         """Process a source (or any iterable of frames) lazily, in order.
 
@@ -478,8 +489,7 @@ class Pipeline:
         ``config.stream.prefetch``. An error of the source
         is raised here, after the frames read before it were processed.
         """
-        if self.intrinsics is None:
-            self.intrinsics = getattr(frames, "intrinsics", None)
+        self.adopt_intrinsics(frames)
         depth = prefetch
         if isinstance(depth, bool) or not isinstance(depth, int) or depth < 0:
             raise ImarkerError(f"prefetch must be an integer >= 0 frames, got {depth!r}")
