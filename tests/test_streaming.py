@@ -74,14 +74,14 @@ def test_inflow_edges_follow_the_image_motion():
     assert inflow_edges(np.array([-3.0, 0.0])) == ("top", "bottom", "right")
     assert inflow_edges(np.zeros(2)) == ("top", "bottom", "left", "right")
     assert [w.x0 for w in border_strips((480, 640), 50, 1.0, ("left",))] == [0]
-    assert border_strips((480, 640), 50, 1.0, ("left",))[0].y0 == 0  # no top strip: the left one runs to the corner
+    assert border_strips((480, 640), 50, 1.0, ("left", "top"))[1].y0 == 0  # the side strip runs to the corner
     with pytest.raises(ImarkerError, match="velocity"):
         inflow_edges(np.zeros(3))
     with pytest.raises(ImarkerError, match="edges must be"):
         border_strips((480, 640), 50, 1.0, ("middle",))
 
 
-def test_border_strips_cover_the_border_without_overlap():
+def test_border_strips_cover_the_border_and_hold_corner_markers_whole():
     strips = border_strips((480, 640), 50, 0.5)
     assert len(strips) == 4 and all(s.scale == 0.5 for s in strips)
     cover = np.zeros((480, 640), np.uint8)
@@ -89,7 +89,9 @@ def test_border_strips_cover_the_border_without_overlap():
         cover[s.y0 : s.y1, s.x0 : s.x1] += 1
     ring = np.ones((480, 640), bool)
     ring[50:430, 50:590] = False
-    assert (cover[ring] == 1).all() and (cover[~ring] == 0).all()
+    assert (cover[ring] >= 1).all() and (cover[~ring] == 0).all()
+    # a marker entering near a corner (straddling the top strip's lower edge) fits in the left strip
+    assert any(s.x0 <= 2 and s.x1 >= 46 and s.y0 <= 30 and s.y1 >= 74 for s in strips)
     assert border_strips((480, 640), 0) == []
     assert border_strips((480, 640), 300) == [Window(0, 0, 640, 480, 1.0)]
     with pytest.raises(ImarkerError, match="scale"):
@@ -164,8 +166,7 @@ def test_roi_tracker_plans_full_then_windows_then_full_every_n():
     w = plan.tracks[0].window
     assert w.x0 <= 108 and w.x1 >= 149 and w.y0 <= 100 and w.y1 >= 141
     # moving right: new content enters on the left (and top/bottom, no vertical motion), not the right
-    assert {(w.x0 == 0 and w.x1 < 640) for w in plan.strips} == {True, False} and all(w.x1 < 640 or w.y0 in (0, 424) for w in plan.strips)
-    assert len(plan.strips) == 3
+    assert len(plan.strips) == 3 and not any(w.x0 > 0 and w.x1 == 640 and w.height == 480 for w in plan.strips)
     assert tracker.plan((480, 640), 3).full  # every 3 frames
     assert RoiTracker(StreamParams()).plan((480, 640), 5).reason == "tracking off"
 

@@ -45,8 +45,8 @@ log = logging.getLogger("imarker")
 
 #: modes whose revealer holds no state between frames: crops of the frame are revealed directly
 _CROP_REVEAL = frozenset({Mode.MASKING, Mode.THRESHOLDING, Mode.PRINTED})
-#: px between the windows pasted into one search mosaic (wider than the 3x3 despeckle and the
-#: detector's 15 px threshold window reach into a neighbour only through blank pixels)
+#: px between the windows pasted into one search mosaic (each tile's edge pixels continue into
+#: half of it; masks are blanked there)
 _GAP = 8
 #: share of the dictionary's correctable bits a re-identified code may differ by (OpenCV's
 #: ``errorCorrectionRate`` default, the acceptance of a fresh detection)
@@ -272,13 +272,17 @@ class Pipeline:
         sizes = [sizes[i] for i in keep]
         pos, (aw, ah) = pack_tiles(sizes, frame.image.shape[1], gap=_GAP)
 
-        def paste(img: np.ndarray, fill: int = 0) -> np.ndarray:
-            atlas = np.full((ah, aw) + img.shape[2:], fill, np.uint8)
+        g = _GAP // 2
+
+        def paste(img: np.ndarray) -> np.ndarray:
+            # each tile continued by its own edge pixels into the gap (as the image edge ends a
+            # marker in a full search: a dark marker at a tile edge must not merge with a dark fill)
+            atlas = np.zeros((ah, aw) + img.shape[2:], np.uint8)
             for win, (x, y), (sw, sh) in zip(wins, pos, sizes):
                 sub = img[win.y0 : win.y1, win.x0 : win.x1]
                 if win.scale < 1:
                     sub = cv2.resize(sub, (sw, sh), interpolation=cv2.INTER_AREA)
-                atlas[y : y + sh, x : x + sw] = sub
+                atlas[y - g : y + sh + g, x - g : x + sw + g] = cv2.copyMakeBorder(sub, g, g, g, g, cv2.BORDER_REPLICATE)
             return atlas
 
         pp = self._config.postprocess
@@ -300,13 +304,14 @@ class Pipeline:
             if level is not None:
                 pp = pp.model_copy(update={"threshold": "binary", "threshold_value": level})
         binary, is_binary, refine_img = self._binarize(out, timings, pp, roi)
-        t0 = time.perf_counter()
-        # blank the gaps between tiles: whatever the reveal made of them is no image content
-        tiles = np.zeros(binary.shape, np.uint8)
-        for (x, y), (sw, sh) in zip(pos, sizes):
-            tiles[y : y + sh, x : x + sw] = 255
-        binary = cv2.bitwise_and(binary, tiles)
-        timings.postprocessing += (time.perf_counter() - t0) * 1000.0
+        if is_binary:
+            t0 = time.perf_counter()
+            # blank the gaps between tiles in a mask: tiles separated by background
+            tiles = np.zeros(binary.shape, np.uint8)
+            for (x, y), (sw, sh) in zip(pos, sizes):
+                tiles[y : y + sh, x : x + sw] = 255
+            binary = cv2.bitwise_and(binary, tiles)
+            timings.postprocessing += (time.perf_counter() - t0) * 1000.0
         dets = self._detect(binary, refine_img, is_binary, timings, scout)
         found: list[tuple[Detection, Window]] = []
         for d in dets:

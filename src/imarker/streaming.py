@@ -208,8 +208,9 @@ _EDGES = ("top", "bottom", "left", "right")
 
 def border_strips(shape: tuple[int, ...], width_px: float, scale: float = 1.0, edges: tuple[str, ...] = _EDGES) -> list[Window]:
     """The image border, ``width_px`` wide, along ``edges`` (any of top, bottom, left, right) as
-    non-overlapping strips searched at ``scale``; empty when ``width_px`` is 0. A strip as wide
-    as half the image or more is the whole image."""
+    strips searched at ``scale``; empty when ``width_px`` is 0. The left and right strips run the
+    full height, so a marker entering at a corner lies wholly inside one strip (top and side strips
+    overlap in the corners). A strip as wide as half the image or more is the whole image."""
     h, w = _check_shape(shape)
     if width_px < 0:
         raise ImarkerError(f"width_px must be >= 0, got {width_px}")
@@ -223,8 +224,7 @@ def border_strips(shape: tuple[int, ...], width_px: float, scale: float = 1.0, e
         return []
     if 2 * b >= min(h, w):
         return [Window(0, 0, w, h, scale)]
-    y0 = b if "top" in edges else 0
-    y1 = h - b if "bottom" in edges else h
+    y0, y1 = 0, h
     out = []
     if "top" in edges:
         out.append(Window(0, 0, w, b, scale))
