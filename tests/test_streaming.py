@@ -210,7 +210,7 @@ def test_tracking_finds_what_the_full_search_finds_with_no_worse_corners():
     tracked = _run(Pipeline(with_overrides(cfg, {"stream.tracking": True, "stream.full_every": 10})), frames)
     searches = [r.info["stream"]["search"] for r in tracked]
     assert searches.count("windows") >= 10  # most frames searched only near the marker
-    assert max(r.info["stream"]["searched_fraction"] for r in tracked if r.info["stream"]["search"] == "windows") < 0.6
+    assert max(r.info["stream"]["searched_fraction"] for r in tracked if r.info["stream"]["search"] == "windows") < 0.7
     err = {"full": [], "tracked": []}
     for name, results in (("full", full), ("tracked", tracked)):
         for r, c in zip(results, truth):

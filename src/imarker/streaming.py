@@ -373,6 +373,7 @@ class _Track:
     inverted: bool = False
     side: float = 0.0  #: mean side, px
     cells: int = 7  #: cells across the marker (code + border)
+    earlier: tuple[np.ndarray, int] | None = None  #: the sighting before the last (corners, index)
 
 
 class RoiTracker:
@@ -481,12 +482,17 @@ class RoiTracker:
             side = _side(c)
             old = self._tracks.get(key)
             v = _ZERO2
+            earlier = None
             if old is not None and index > old.index:
-                # per-corner velocity: translation, in-plane rotation and scale change alike
-                step = (c - old.corners) * (1.0 / (index - old.index))
-                # a jump larger than the marker's own side is a different marker of the same id
+                earlier = (old.corners, old.index)
+                # per-corner velocity over the last two steps: translation, in-plane rotation and
+                # scale change alike, and steady where sightings alternate (the temporal mode's
+                # difference shows the marker where the CSR reflected: every other frame moves)
+                base_c, base_i = old.earlier if old.earlier is not None else earlier
+                step = (c - base_c) * (1.0 / (index - base_i))
+                # a jump larger than half the marker's side per frame is a different marker of the same id
                 v = step if float(np.abs(step).max()) < 0.5 * side else _ZERO2
-            new[key] = _Track(c, index, v, bool(d.inverted), side, self.cells)
+            new[key] = _Track(c, index, v, bool(d.inverted), side, self.cells, earlier)
         if not full:
             self._fail_streak = 0
             for key, t in self._tracks.items():
