@@ -307,10 +307,15 @@ class RecognitionParams(_Model):
 class StreamParams(_Model):
     """Shortcuts for streams (video, cameras, bags): search near the markers of the last frames.
 
-    Off by default: a folder of unrelated photos must be searched whole every time. Measured on
-    simulated 1024x768 moving-camera sequences (markers moving 3 px/frame, entering and
-    leaving; ``benchmarks/throughput.py --moving``) the defaults below detect what the full
-    search detects, with the same corner error, in a fraction of its time.
+    Off by default: a folder of unrelated photos must be searched whole every time. Measured with
+    the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
+    and leaving; ``benchmarks/throughput.py --compare``), tracking against the full search per
+    frame: detection rate equal (temporal 1.00 vs 0.99), mean corner error equal or lower (masking
+    0.22 vs 0.25 px, temporal 1.70 vs 1.76, spatial 0.18 vs 0.18, printed 0.32 vs 0.34) except
+    thresholding (0.24 vs 0.23), median time 1.1x (spatial) to 3.5x (thresholding) lower. On the
+    real-printed photos played as sequences: the same 104/104 (swat-mapping, where tracking keeps
+    failing and backs off: 1.16x the time) and 15/15 ids (pupil-rotation, 2.3x faster, corners
+    within 0.42 px of the full search), no false ids.
     """
 
     tracking: bool = Field(
