@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-import numpy as np
 
 from imarker.config import PipelineConfig
 from imarker.pipeline import Pipeline

@@ -37,6 +37,9 @@ fi
 # (skipped when the installed build matches the interface files).
 bash scripts/build_imarker_msgs.sh .venv
 
+# The lint gate first (pyproject.toml [tool.ruff]: pyflakes, pycodestyle, complexity limits).
+.venv/bin/python -m ruff check .
+
 # ROS 2 traffic never leaves this machine; each ROS test picks its own ROS_DOMAIN_ID.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export MPLBACKEND=Agg
