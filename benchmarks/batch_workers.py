@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
                     "frames_per_s": total / wall, "detections": sum(s.detections for s in summaries),
                 })
     one = next(r["frames_per_s"] for r in rows if r["workers"] == 1 and r["prefetch"] == 0)
-    print(f"| workers | prefetch | frames/s | vs 1 worker, no prefetch | detections |\n|---|---|---|---|---|")
+    print("| workers | prefetch | frames/s | vs 1 worker, no prefetch | detections |\n|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['workers']} | {r['prefetch']} | {r['frames_per_s']:.1f} | {r['frames_per_s'] / one:.2f}x | {r['detections']} |")
     if args.json:

@@ -10,6 +10,8 @@ import dataclasses
 from dataclasses import dataclass, field
 
 
+import numpy as np
+
 from imarker.config import PipelineConfig
 from imarker.pipeline import Pipeline
 from imarker.rig import RigCalibration

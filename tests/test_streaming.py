@@ -241,8 +241,8 @@ def test_tracking_keeps_images_of_the_searched_windows():
 
 def test_tracking_on_a_simulated_masking_pan_with_a_marker_entering():
     scene = make_scene("static", "visible", width=560, height=300, distance=0.5, markers=2, spacing=3.0)
-    k = scene.camera.intrinsics().matrix
-    cam = dataclasses.replace(scene.camera, matrix=tuple(tuple(float(v) for v in row) for row in k * [[0.7], [0.7], [1]] + [[0, 0, 0], [0, 0, 0], [0, 0, 0]]))
+    k = scene.camera.intrinsics().matrix * [[0.7], [0.7], [1.0]]  # a longer lens: ~70 px markers
+    cam = dataclasses.replace(scene.camera, matrix=tuple(tuple(float(v) for v in row) for row in k))
     scene = scene.replace(camera=cam)
     frames = list(render_panning(scene, 24, (400, 300), (6.0, 0.0), rng=1, realisations=2))
     cfg = PipelineConfig(mode="masking")

@@ -330,7 +330,8 @@ class Pipeline:
     ) -> tuple[list[Detection], list[Window]]:
         """Tracked markers found again without a detection: the predicted corners are refined on
         the grey refine image (``cv2.cornerSubPix``, or the detector's edge-line fit
-        :func:`~imarker.recognition.refine_corners_by_edges`, per ``stream.track_refine``) and the code read there must be the tracked id (:func:`~imarker.streaming.marker_code_distance`,
+        :func:`~imarker.recognition.refine_corners_by_edges`, per ``stream.track_refine``) and
+        the code read there must be the tracked id (:func:`~imarker.streaming.marker_code_distance`,
         OpenCV's error-correction allowance). Returns the markers confirmed, and the windows of
         the others, to be searched by the detector."""
         if not tracks:

@@ -346,7 +346,9 @@ def marker_code_distance(
     return _code_distance(grey, _check_corners(corners), dictionary, int(marker_id), int(cell_px))
 
 
-def _code_distance(grey: np.ndarray, corners: np.ndarray, dictionary: cv2.aruco.Dictionary, marker_id: int, cell_px: int = 6) -> tuple[int, int]:
+def _code_distance(
+    grey: np.ndarray, corners: np.ndarray, dictionary: cv2.aruco.Dictionary, marker_id: int, cell_px: int = 6
+) -> tuple[int, int]:
     n = int(dictionary.markerSize) + 2
     side = n * cell_px
     dst = np.float32([[0, 0], [side, 0], [side, side], [0, side]])
