@@ -117,6 +117,7 @@ def test_import_parser_resolves_relative_imports():
 #: the one entry point that dispatches to them)
 LAYERS = {
     "imarker.types": 0,
+    "imarker.fileio": 0,
     "imarker.dictionaries": 1,
     "imarker.camera": 1,
     "imarker.rig": 1,
@@ -128,6 +129,7 @@ LAYERS = {
     "imarker.reveal": 3,
     "imarker.postprocess": 3,
     "imarker.recognition": 3,
+    "imarker.streaming": 3,
     "imarker.pipeline": 4,
     "imarker.calibration": 4,
     "imarker.sources": 5,
