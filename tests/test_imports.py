@@ -33,6 +33,7 @@ CORE_LAYERS = {
     "imarker.pose": 2,
     "imarker.bundle": 2,
     "imarker.tracking": 2,
+    "imarker.streaming": 2,
     "imarker.pipeline": 3,
 }
 FORBIDDEN_THIRD_PARTY = {"rclpy", "aiohttp", "pyrealsense2", "ids_peak", "ray", "matplotlib", "rosbags", "rerun", "playwright"}
@@ -132,6 +133,7 @@ LAYERS = {
     "imarker.recognition": 3,
     "imarker.bundle": 3,
     "imarker.tracking": 3,
+    "imarker.streaming": 3,
     "imarker.pipeline": 4,
     "imarker.results_io": 4,
     "imarker.calibration": 4,

@@ -41,6 +41,7 @@ __all__ = [
     "RetryParams",
     "MapParams",
     "TrackingParams",
+    "StreamParams",
     "PipelineConfig",
     "load_config",
     "dump_config",
@@ -540,6 +541,77 @@ class TrackingParams(_Model):
     max_gap_s: float = Field(0.5, gt=0, description="a track not updated for this long restarts, s")
 
 
+class StreamParams(_Model):
+    """Shortcuts for streams (video, cameras, bags): search near the markers of the last frames.
+
+    Off by default: a folder of unrelated photos must be searched whole every time. Measured with
+    the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
+    and leaving; ``benchmarks/throughput.py --compare``), tracking against the full search per
+    frame: detection rate equal (temporal 1.00 vs 0.99), mean corner error equal or lower (masking
+    0.22 vs 0.25 px, temporal 1.70 vs 1.76, spatial 0.18 vs 0.18, printed 0.32 vs 0.34) except
+    thresholding (0.24 vs 0.23), median time 1.1x (spatial) to 3.5x (thresholding) lower. On the
+    real-printed photos played as sequences: the same 104/104 (swat-mapping, where tracking keeps
+    failing and backs off: 1.16x the time) and 15/15 ids (pupil-rotation, 2.3x faster, corners
+    within 0.42 px of the full search), no false ids.
+    """
+
+    tracking: bool = Field(
+        False,
+        description="between full searches, search only padded windows around the predicted corners of the "
+        "markers of the last frames (full resolution) and the image border (downscaled); off = full search every frame",
+    )
+    full_every: int = Field(
+        10, ge=1, le=1000,
+        description="frames between full-resolution searches while tracking (a lost marker or an empty frame "
+        "triggers one at once); a new marker away from the border is found within this many frames",
+    )
+    window_margin: float = Field(
+        0.3, ge=0.2, le=5.0,
+        description="padding around a tracked marker's predicted quad, in marker sides (the quiet zone and "
+        "the prediction error must fit inside)",
+    )
+    motion_margin: float = Field(
+        2.0, ge=0.0, le=10.0,
+        description="extra padding per px/frame of the marker's last motion, in frames of motion "
+        "(absorbs acceleration between frames)",
+    )
+    border_sides: float = Field(
+        1.2, ge=0.0, le=10.0,
+        description="width of the border strip searched for entering markers, in sides of the largest "
+        "tracked marker (plus twice the fastest motion, px); 0 = no border search (new markers wait for a full search)",
+    )
+    inflow_only: bool = Field(
+        True,
+        description="search only the border strips where the scene enters (opposite to the tracked markers' mean "
+        "image motion; all four while it is below still_px): a pan brings markers in on one or two sides",
+    )
+    still_px: float = Field(0.5, ge=0.0, le=50.0, description="image motion below this (px/frame) counts as no motion for inflow_only")
+    border_every: int = Field(
+        1, ge=1, le=100,
+        description="frames between border-strip searches while tracking; 1 = every frame (measured: 2 misses a marker the frame it "
+        "becomes wholly visible, 1 of 44 sightings on a 6 px/frame simulated pan)",
+    )
+    search_side_px: float = Field(
+        40.0, ge=16.0, le=400.0,
+        description="the border strip is downscaled until the smallest tracked marker's side is this many "
+        "px (ArUco 3's minimum marker size); markers found there are decoded again at full resolution",
+    )
+    track_refine: Literal["auto", "subpix", "edges"] = Field(
+        "auto",
+        description="corner refinement of a tracked marker from its predicted corners: subpix = cv2.cornerSubPix "
+        "(one C call per marker), edges = the detector's edge-line fit (numpy per marker, ~15x slower), auto = edges "
+        "for spatial and printed, subpix otherwise. Measured on simulated pans, mean corner error subpix/edges/full "
+        "search: masking 0.22/0.25/0.25 px, temporal 1.72/1.78/1.77, spatial 0.26/0.19/0.19; on the real "
+        "pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from the full search's edge fit",
+    )
+    min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
+    prefetch: int = Field(
+        2, ge=0, le=64,
+        description="frames read ahead in a reader thread by imarker batch (acquisition overlapped with "
+        "processing); 0 = read in the processing thread",
+    )
+
+
 class PipelineConfig(_Model):
     """Every pipeline parameter; the YAML file the CLI, GUI and ROS node read."""
 
@@ -551,6 +623,7 @@ class PipelineConfig(_Model):
     recognition: RecognitionParams = RecognitionParams()
     map: MapParams = MapParams()
     tracking: TrackingParams = TrackingParams()
+    stream: StreamParams = StreamParams()
 
     @field_validator("mode", mode="before")
     @classmethod
