@@ -33,7 +33,7 @@ from ..dictionaries import get_dictionary
 from ..types import CameraIntrinsics, ImarkerError, Polarization
 from . import optics
 from .optics import Analyzer
-from .scene import Background, BoardSpec, MarkerSpec, Scene
+from .scene import Background, BoardSpec, Effects, MarkerSpec, Scene
 
 __all__ = [
     "MarkerTruth",
@@ -182,10 +182,13 @@ def pair_homography(setup, width: int) -> np.ndarray:
 
 
 @lru_cache(maxsize=256)
-def _marker_layers(dictionary: str, marker_id: int, cell_px: int, csr_cells: str, kind: str, sheet_cells: float):
-    """Coverage layers (3, N, N) float32 and (margin_px, side_px) of a marker texture.
+def _marker_layers(dictionary: str, marker_id: int, cell_px: int, csr_cells: str, kind: str, sheet_cells: float,
+                   size: float = 0.0, effects: Effects | None = None):
+    """Coverage layers (L, N, N) float32 and (margin_px, side_px) of a marker texture.
 
-    imarker: [csr, glue (non-CSR cells), sheet (transparent margin)].
+    imarker: [csr, glue (non-CSR cells), sheet (transparent margin), glitter (reflectance factor
+    of the specks, own handedness), frost (relative modulation of the film's return), edge (cut
+    edge band coverage), glare (sheen profile, 0-1)].
     printed: [ink, paper, 0].
     """
     d = get_dictionary(dictionary)
@@ -214,7 +217,38 @@ def _marker_layers(dictionary: str, marker_id: int, cell_px: int, csr_cells: str
         csr = inside - code_black
     glue = inside - csr
     sheet_l = 1.0 - inside
-    return np.stack([csr, glue, sheet_l]), margin, side
+    layers = [csr, glue, sheet_l]
+    if effects is None or size <= 0:
+        return np.stack(layers), margin, side
+    ef = effects
+    texel_mm = 1000.0 * size / side
+    # the marker's own reflectors: fixed by its id (the same physical marker glitters the same)
+    g = np.random.default_rng([7211, marker_id, cell_px])
+    glit = np.zeros((total, total), np.float32)
+    if ef.glitter_density_per_cm2 > 0 and ef.glitter_energy_mm2 > 0:
+        area_cm2 = float(csr.sum()) * (texel_mm / 10.0) ** 2
+        count = int(g.poisson(ef.glitter_density_per_cm2 * area_cm2))
+        ys = g.integers(0, total, count)
+        xs = g.integers(0, total, count)
+        energy = ef.glitter_energy_mm2 * np.exp(ef.glitter_spread * g.standard_normal(count))
+        keep = csr[ys, xs] > 0.5
+        np.add.at(glit, (ys[keep], xs[keep]), (energy[keep] / texel_mm**2).astype(np.float32))
+    frost = np.zeros((total, total), np.float32)
+    if ef.frost_contrast > 0:
+        f = _smooth_noise(g, total, total, max(ef.frost_grain_mm / texel_mm, 1.0))
+        frost = (ef.frost_contrast * f / (float(f.std()) + 1e-6) * inside).astype(np.float32)
+    edge = np.zeros((total, total), np.float32)
+    if ef.edge_glow > 0:
+        wpx = max(1, int(round(ef.edge_glow_width_mm / texel_mm)))
+        edge[:wpx, :] = edge[-wpx:, :] = 1.0
+        edge[:, :wpx] = edge[:, -wpx:] = 1.0
+    glare = np.zeros((total, total), np.float32)
+    if ef.glare_peak > 0:
+        yy, xx = np.mgrid[0:total, 0:total].astype(np.float32)
+        c = (total - 1) / 2.0
+        rad = ef.glare_radius_mm / texel_mm
+        glare = np.exp(-((xx - c) ** 2 + (yy - c) ** 2) / (2 * rad**2)).astype(np.float32)
+    return np.stack(layers + [glit, frost, edge, glare]), margin, side
 
 
 def _texture_to_plane(margin_px: int, side_px: int, size: float) -> np.ndarray:
@@ -641,7 +675,8 @@ class _Renderer:
         px = proj[:, :2] / proj[:, 2:3]
         side_ss = max(np.linalg.norm(px - np.roll(px, 1, 0), axis=1).max(), 1.0) * ss
         cell_px = int(np.clip(math.ceil(side_ss / n), 3, 48))
-        layers, margin, side = _marker_layers(m.dictionary, m.id, cell_px, m.csr_cells, kind, m.sheet_margin_cells)
+        ef = self.scene.effects if kind == "imarker" else None
+        layers, margin, side = _marker_layers(m.dictionary, m.id, cell_px, m.csr_cells, kind, m.sheet_margin_cells, m.size, ef)
         h_tex = _plane_homography(kc, r, t) @ _texture_to_plane(margin, side, m.size)
         tw = layers.shape[2]
         tex_c = _project_h(h_tex, np.array([[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, tw - 0.5], [-0.5, tw - 0.5]]))
@@ -675,7 +710,7 @@ class _Renderer:
             cov = self._warp_layers(layers, h_tex, bb, ss)
             if ss > 1:
                 cov = cv2.resize(cov, (bb[2] - bb[0], bb[3] - bb[1]), interpolation=cv2.INTER_AREA)
-            cov = cov.reshape(bb[3] - bb[1], bb[2] - bb[0], 3)
+            cov = cov.reshape(bb[3] - bb[1], bb[2] - bb[0], layers.shape[0])
             if label is not None:
                 sub = label[bb[1] : bb[3], bb[0] : bb[2]]
                 sub[(cov[..., 0] + cov[..., 1]) > 0.5] = 1
@@ -728,6 +763,18 @@ class _Renderer:
         const = c * (a_self + veil) + g * (a_haze + veil) + s * (a_haze + veil)  # (h, w, 5)
         perrho = c * (a_sub - a.t_u) + g * (a_glue - a.t_u) + s * (a_glue - a.t_u)
         amb = const + rho * perrho
+        ef = self.scene.effects
+        extra = cov.shape[2] > 3
+        if extra:
+            glit, frost, edge, glare = cov[..., 3:4], cov[..., 4:5], cov[..., 5:6], cov[..., 6:7]
+            # frost: the film's own return (marker return minus what the bare substrate gives)
+            # modulated in place; glitter: specks in the CSR's own handedness, dimmed away from
+            # normal illumination (ambient light: taken as arriving along the line of sight)
+            film = amb + rho * a.t_u * (c + g + s)
+            amb = amb + frost * film
+            own = an(0.0, 1.0, 0.0) if m.material.handedness == "right" else an(0.0, 0.0, 1.0)
+            ang_f = cos_v ** ef.glitter_angle_exp
+            amb = amb + glit * (own * ang_f) + edge * (a.t_u * ef.edge_glow) + glare * (a.t_u * ef.glare_peak)
         shp = amb.shape
         d_sig = (amb.reshape(-1, 5) @ view.w_amb.T.astype(np.float32)).reshape(shp[0], shp[1], -1)
         if lam is not None:
@@ -736,6 +783,10 @@ class _Renderer:
             d = float(np.linalg.norm(t))
             retro = c * (m.material.retro_gain * a_retro) * (prof_b / d**2)
             tor = retro + (c * a_self - c * (a_retro) + g * a_haze + s * a_haze) * lam_b + rho * perrho * lam_b
+            if extra:
+                tor = tor + frost * (tor + rho * a.t_u * (c + g + s) * lam_b)
+                tor = tor + glit * (own * ang_f * m.material.retro_gain) * (prof_b / d**2)
+                tor = tor + (edge * (a.t_u * ef.edge_glow) + glare * (a.t_u * ef.glare_peak)) * lam_b
             d_sig += (tor.reshape(-1, 5) @ view.w_torch.T.astype(np.float32)).reshape(shp[0], shp[1], -1)
         sig[y0:y1, x0:x1] += d_sig
 
@@ -792,8 +843,9 @@ class _Renderer:
                         kern[iy, ix] += 1
                 kern /= kern.sum()
                 lin = cv2.filter2D(lin, -1, kern, borderType=cv2.BORDER_REPLICATE)
-        if sc.defocus_px > 0:
-            lin = cv2.GaussianBlur(lin, (0, 0), sc.defocus_px)
+        sigma = math.hypot(sc.defocus_px, sc.effects.defocus_mrad * 1e-3 * self.intr.fx)
+        if sigma > 0.05:
+            lin = cv2.GaussianBlur(lin, (0, 0), sigma)
         return lin
 
     def _resample(self, lin: np.ndarray, which: str) -> np.ndarray:
@@ -827,6 +879,8 @@ class _Renderer:
         if self.c == 1:
             img = img[..., 0]
         img = np.ascontiguousarray(img)
+        if cam.denoise_sigma_px > 0 or cam.sharpen_amount > 0:
+            img = _isp(img, cam.denoise_sigma_px, cam.sharpen_amount, cam.sharpen_sigma_px)
         if cam.jpeg_quality:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(cam.jpeg_quality)])
             img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
@@ -916,6 +970,17 @@ def sc_albedo(name: str):
 def _gamma_lut(gamma: float) -> np.ndarray:
     x = np.arange(4096, dtype=np.float64) / 4095.0
     return np.clip(np.round(255.0 * x ** (1.0 / gamma)), 0, 255).astype(np.uint8)
+
+
+def _isp(img: np.ndarray, denoise_sigma: float, amount: float, sharpen_sigma: float) -> np.ndarray:
+    """A camera ISP's spatial stages on the encoded 8-bit image: Gaussian denoise, then unsharp
+    masking (``out = x + amount (x - blur(x))``), re-quantized to 8 bit."""
+    x = img.astype(np.float32)
+    if denoise_sigma > 0.05:
+        x = cv2.GaussianBlur(x, (0, 0), denoise_sigma)
+    if amount > 0:
+        x = x + np.float32(amount) * (x - cv2.GaussianBlur(x, (0, 0), max(sharpen_sigma, 0.3)))
+    return np.clip(np.round(x), 0, 255).astype(np.uint8).reshape(img.shape)
 
 
 def _bayer_roundtrip(v: np.ndarray) -> np.ndarray:

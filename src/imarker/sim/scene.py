@@ -31,6 +31,10 @@ __all__ = [
     "BoardSpec",
     "Background",
     "Occluder",
+    "Effects",
+    "EFFECT_PRESETS",
+    "ISP_PRESETS",
+    "effects_for",
     "Scene",
     "make_scene",
     "pose_facing",
@@ -164,8 +168,15 @@ class CameraSpec(_Serial):
     jpeg_quality: int = 0  #: 0 = no JPEG round trip, else 1-100
     supersample: int = 2  #: anti-aliasing factor for planar objects (1-4)
     bayer: bool = False  #: simulate a Bayer mosaic + demosaicing (rgb only)
+    denoise_sigma_px: float = 0.0  #: ISP spatial denoise: Gaussian low-pass sigma, output px (0 = off)
+    sharpen_amount: float = 0.0  #: ISP unsharp mask gain (0 = off; 1 doubles detail above the sharpen scale)
+    sharpen_sigma_px: float = 1.0  #: ISP unsharp mask scale (Gaussian sigma), output px
 
     def __post_init__(self) -> None:
+        for name in ("denoise_sigma_px", "sharpen_amount", "sharpen_sigma_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 20):
+                raise ImarkerError(f"camera {name} must be a finite number in [0, 20], got {v}")
         if self.width < 16 or self.height < 16:
             raise ImarkerError(f"camera width and height must be >= 16 px, got {self.width}x{self.height}")
         _check_choice("camera kind", self.kind, ("rgb", "uv", "ir"))
@@ -378,6 +389,108 @@ class Occluder(_Serial):
 
 
 @dataclass(frozen=True)
+class Effects(_Serial):
+    """Appearance effects of real iMarkers and real cameras, each with its unit.
+
+    Values per setup come from measurements on real captures (:data:`EFFECT_PRESETS`,
+    ``docs/simulator.md``); ``Effects()`` (all zero) is the ideal, clean marker and camera.
+
+    - glitter: single CSR shells catching the light, isolated bright specks over the CSR film.
+      ``glitter_density_per_cm2`` specks per cm2 of CSR cells, each returning
+      ``glitter_energy_mm2`` (median, lognormal with ``glitter_spread`` log-sigma) of
+      reflectance factor x mm2 in the CSR's own handedness, scaled by
+      ``cos(illumination angle) ** glitter_angle_exp`` (a shell's cap reflects back toward a
+      light near the film's normal). Under a coaxial torch they retroreflect (``retro_gain``).
+    - frost: the CSR/glue film's mottled texture, relative standard deviation
+      ``frost_contrast`` of its return with correlation length ``frost_grain_mm``.
+    - edge glow: the laminate's cut edge scattering light, a band ``edge_glow_width_mm`` wide
+      at the sheet's outer edge adding ``edge_glow`` (reflectance factor, unpolarized).
+    - glare: specular sheen of the laminate (linearly polarized: passes circular analyzers at
+      1/2), a Gaussian patch of peak ``glare_peak`` (reflectance factor) and radius
+      ``glare_radius_mm`` centred on the marker.
+    - defocus: Gaussian blur of sigma ``defocus_mrad`` (milliradians of view angle, so the same
+      lens blurs the same at any output resolution).
+    """
+
+    glitter_density_per_cm2: float = 0.0
+    glitter_energy_mm2: float = 0.0
+    glitter_spread: float = 0.5
+    glitter_angle_exp: float = 2.0
+    frost_contrast: float = 0.0
+    frost_grain_mm: float = 0.5
+    edge_glow: float = 0.0
+    edge_glow_width_mm: float = 1.0
+    glare_peak: float = 0.0
+    glare_radius_mm: float = 20.0
+    defocus_mrad: float = 0.0
+
+    def __post_init__(self) -> None:
+        limits = {
+            "glitter_density_per_cm2": (0, 1000), "glitter_energy_mm2": (0, 10), "glitter_spread": (0, 3),
+            "glitter_angle_exp": (0, 20), "frost_contrast": (0, 1), "frost_grain_mm": (0.05, 20),
+            "edge_glow": (0, 2), "edge_glow_width_mm": (0.05, 10), "glare_peak": (0, 5),
+            "glare_radius_mm": (1, 1000), "defocus_mrad": (0, 20),
+        }
+        for name, (lo, hi) in limits.items():
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ImarkerError(f"effects {name} must be a finite number in [{lo}, {hi}], got {v}")
+
+
+#: Measured effect values per (setup, variant); see docs/simulator.md for image, region and method.
+EFFECT_PRESETS: dict[tuple[str, str], Effects] = {}
+
+#: Measured camera processing per (setup, variant): CameraSpec keyword arguments.
+ISP_PRESETS: dict[tuple[str, str], dict[str, Any]] = {}
+
+
+def _set_presets() -> None:
+    # docs/simulator.md, "Calibration to the real captures": image, region and method per value
+    film = dict(glitter_density_per_cm2=GLITTER_DENSITY, glitter_energy_mm2=GLITTER_ENERGY, glitter_spread=0.5)
+    vis = Effects(**film, frost_contrast=FROST_VISIBLE, edge_glow=GLOW_FRONT, defocus_mrad=DEFOCUS_RGB, glare_peak=GLARE_VISIBLE,
+                  glare_radius_mm=60.0)
+    EFFECT_PRESETS.update({
+        ("static", "visible"): vis,
+        ("dynamic", "visible"): vis,
+        ("dual", "visible"): dataclasses.replace(vis, edge_glow=GLOW_DUAL, edge_glow_width_mm=2.0, glare_peak=GLARE_DUAL),
+        ("printed", "visible"): Effects(defocus_mrad=DEFOCUS_RGB),
+        ("static", "uv"): Effects(**film, frost_contrast=FROST_UV, frost_grain_mm=3.0, edge_glow=GLOW_FRONT, defocus_mrad=DEFOCUS_UV),
+        ("printed", "uv"): Effects(defocus_mrad=DEFOCUS_UV),
+        ("static", "ir"): dataclasses.replace(vis, defocus_mrad=DEFOCUS_RGB),
+        ("printed", "ir"): Effects(defocus_mrad=DEFOCUS_RGB),
+    })
+    rgb = {"denoise_sigma_px": DENOISE_RGB, "sharpen_amount": SHARPEN_RGB, "sharpen_sigma_px": 1.0}
+    ISP_PRESETS.update({
+        ("static", "visible"): rgb, ("dynamic", "visible"): rgb, ("printed", "visible"): rgb,
+        ("dual", "visible"): {**rgb, "denoise_sigma_px": DENOISE_DUAL},
+        ("static", "uv"): {**rgb, "denoise_sigma_px": DENOISE_UV}, ("printed", "uv"): {**rgb, "denoise_sigma_px": DENOISE_UV},
+        ("static", "ir"): rgb, ("printed", "ir"): rgb,
+    })
+
+
+#: the measured values (docs/simulator.md); _set_presets() builds the tables from them
+GLITTER_DENSITY = 16.0  #: specks per cm2 of CSR film (ir-marker-in-hand.jpg, frosted cells)
+GLITTER_ENERGY = 0.006  #: reflectance factor x mm2 per speck, median
+FROST_VISIBLE = 0.16  #: relative std of the film's return (marker-detected-4.png)
+FROST_UV = 0.3  #: (marker-detected-3.png)
+GLOW_FRONT = 0.025  #: reflectance factor of the cut edge, front-lit (ir-marker-in-hand.jpg)
+GLOW_DUAL = 1.5  #: (marker-detected-2.png, side-lit edge)
+GLARE_DUAL = 0.0  #: laminate sheen peak (marker-detected-2.png)
+GLARE_VISIBLE = 0.05  #: laminate sheen peak (marker-detected-4.png, CSR/board contrast)
+DEFOCUS_RGB = 0.0  #: mrad (marker-detected-4.png)
+DEFOCUS_UV = 10.5  #: mrad (marker-detected-3.png)
+DENOISE_RGB = 0.42  #: px (marker-detected-4.png, board noise spectrum)
+DENOISE_UV = 0.82  #: px (marker-detected-3.png)
+DENOISE_DUAL = 0.67  #: px (marker-detected-2.png)
+SHARPEN_RGB = 0.0
+
+
+def effects_for(setup: str, variant: str) -> Effects:
+    """The calibrated :class:`Effects` of a make_scene setup and variant (clean if unmeasured)."""
+    return EFFECT_PRESETS.get((setup, variant), EFFECT_PRESETS.get(("*", variant), Effects()))
+
+
+@dataclass(frozen=True)
 class Scene(_Serial):
     """Everything needed to render frames. Randomness (background content, noise) comes only from
     the ``rng`` given to the renderer."""
@@ -392,6 +505,7 @@ class Scene(_Serial):
     defocus_px: float = 0.0  #: Gaussian defocus blur sigma, px
     motion_blur: bool = True  #: blur by the camera motion during the exposure
     name: str = "scene"
+    effects: Effects = field(default_factory=Effects)  #: glitter, frost, edge glow, glare, defocus
 
     def __post_init__(self) -> None:
         if self.defocus_px < 0:
@@ -474,7 +588,7 @@ def make_scene(
     lux: float | None = None,
     background: str = "clutter",
     fps: float = 30.0,
-    jpeg: int = 0,
+    jpeg: int | None = None,
     csr_cells: str = "black",
     motion: float = 0.0,
     polarizer: str | None = None,
@@ -489,6 +603,7 @@ def make_scene(
     defocus: float = 0.0,
     distortion: tuple[float, ...] = (),
     spacing: float = 1.7,
+    realism: str = "calibrated",
 ) -> Scene:
     """A ready-made scene for one sensor setup and iMarker variant (what ``sim:`` URIs build).
 
@@ -506,8 +621,13 @@ def make_scene(
       camera for the ir/uv variants), no polarizer.
 
     ``background`` other than ``board`` puts the board in front of that background (board width
-    = the marker layout plus a margin). Raises :class:`ImarkerError` for invalid values.
+    = the marker layout plus a margin). ``realism="calibrated"`` (default) turns on the effects
+    and camera processing measured on real captures for this setup (:data:`EFFECT_PRESETS`,
+    :data:`ISP_PRESETS`); ``"clean"`` renders the ideal marker and camera. ``jpeg`` (quality
+    1-100, 0 = off) overrides the preset's JPEG quality. Raises :class:`ImarkerError` for
+    invalid values.
     """
+    _check_choice("realism", realism, ("calibrated", "clean"))
     _check_choice("setup", setup, SETUPS)
     _check_choice("variant", variant, VARIANTS)
     _check_choice("background", background, BACKGROUNDS)
@@ -520,8 +640,11 @@ def make_scene(
     # static visible: exposure metered without the polarizer and locked (how the real capture
     # marker-detected-4.png was exposed: the polarized view is ~0.55x the unpolarized in 8-bit)
     metering = "unpolarized" if (setup == "static" and variant == "visible") else "sensor"
+    isp = dict(ISP_PRESETS.get((setup, variant), {})) if realism == "calibrated" else {}
+    if jpeg is not None:
+        isp["jpeg_quality"] = jpeg
     camera = CameraSpec(
-        width=width, height=height, kind=cam_kind, jpeg_quality=jpeg, distortion=tuple(distortion), ae_metering=metering
+        width=width, height=height, kind=cam_kind, distortion=tuple(distortion), ae_metering=metering, **isp
     )
     printed = setup == "printed"
     if polarizer is None:
@@ -618,4 +741,8 @@ def make_scene(
         occluders=tuple(occ),
         defocus_px=defocus,
         name=f"{setup}-{variant}",
+        effects=effects_for(setup, variant) if realism == "calibrated" else Effects(),
     )
+
+
+_set_presets()
