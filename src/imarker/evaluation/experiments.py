@@ -347,69 +347,81 @@ PAPER_LOW_LIGHT = [
 _IR_EXPOSURE_MS = 8.0
 
 
-#: camera motion during the low-light protocol, px per frame at 1024 px wide (UAV hover jitter). Without it the
-#: simulated RGB camera decodes the printed marker down to 2 lux (6/6 frames); with it the
-#: printed marker falls to 2/6 at 2 lux while the IR iMarker stays at 6/6, the paper's trend.
+#: the extra (not the paper's) low-light row: camera motion, px per frame at 1024 px wide (UAV hover jitter)
 _LOW_LIGHT_MOTION_PX = 6.0
+
+#: illuminance levels: the paper's 15/10/5 and "<= 5" (2), then 1 and 0.5 lux, where the still
+#: simulated RGB camera finally loses the printed marker
+_LOW_LIGHT_LEVELS = [15.0, 10.0, 5.0, 2.0, 1.0, 0.5]
 
 
 def low_light(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None) -> ExperimentResult:
-    """Detection and false-positive rates of printed (RGB) vs IR iMarkers at 15/10/5/2 lux."""
+    """Detection and false-positive rates of printed (RGB) vs IR iMarkers per lux level.
+
+    The paper's protocol: still camera (``protocol="still"``); an extra row per level repeats
+    it with the camera moving ``_LOW_LIGHT_MOTION_PX`` px per frame (``protocol="moving"``).
+    """
     t0 = time.perf_counter()
-    n = frames or (4 if quick else 100)
+    n = frames or (4 if quick else 50)
     if n < 1:
         raise ImarkerError(f"frames must be >= 1, got {n}")
-    levels = [15.0, 2.0] if quick else [15.0, 10.0, 5.0, 2.0]
+    levels = [15.0, 0.5] if quick else list(_LOW_LIGHT_LEVELS)
+    protocols = ["still"] if quick else ["still", "moving"]
     image = dict(_FULL)  # the protocol fixes the marker at ~42 px: keep full size even when quick
     chunk = 10
     jobs = []
-    for li, lux in enumerate(levels):
-        for mi, m in enumerate(["printed", "imarker-ir"]):
-            done = 0
-            c = 0
-            while done < n:
-                k = min(chunk, n - done)
-                bg = ("grid", "net")[c % 2]
-                # small pose changes between chunks (a hand-held UAV-landing approach)
-                angle = float((c * 7) % 25)
-                kw = {**image, "distance": 1.0, "angle": angle, "size": 0.06, "lux": lux, "background": bg,
-                      "motion": _LOW_LIGHT_MOTION_PX * image["width"] / 1024.0}  # same angular motion at any size
-                if m == "imarker-ir":
-                    kw["exposure_ms"] = _IR_EXPOSURE_MS
-                jobs.append(Condition(m, kw,
-                                      k, seed + 100000 * li + 1000 * mi + c, {"marker": m, "lux": lux, "background": bg}))
-                done += k
-                c += 1
+    for pi, proto in enumerate(protocols):
+        for li, lux in enumerate(levels):
+            for mi, m in enumerate(["printed", "imarker-ir"]):
+                done = 0
+                c = 0
+                while done < n:
+                    k = min(chunk, n - done)
+                    bg = ("grid", "net")[c % 2]
+                    # small pose changes between chunks (the marker re-placed in front of the tripod)
+                    angle = float((c * 7) % 25)
+                    kw = {**image, "distance": 1.0, "angle": angle, "size": 0.06, "lux": lux, "background": bg}
+                    if proto == "moving":
+                        kw["motion"] = _LOW_LIGHT_MOTION_PX * image["width"] / 1024.0  # same angular motion at any size
+                    if m == "imarker-ir":
+                        kw["exposure_ms"] = _IR_EXPOSURE_MS
+                    jobs.append(Condition(m, kw, k, seed + 1000000 * pi + 100000 * li + 1000 * mi + c,
+                                          {"marker": m, "lux": lux, "background": bg, "protocol": proto}))
+                    done += k
+                    c += 1
     per_frame = [row for rows in _pool_map(score_condition, jobs, _workers(workers)) for row in rows]
     table = []
-    for lux in levels:
-        for m in ["printed", "imarker-ir"]:
-            rs = [r for r in per_frame if r["marker"] == m and r["lux"] == lux]
-            det = rate_estimate(sum(r["detected"] for r in rs), len(rs))
-            fp = rate_estimate(sum(r["false_positive"] for r in rs), len(rs))
-            table.append({"lux": lux, "marker": m, "frames": len(rs), "detection_rate": det.rate, "detection_low": det.low,
-                          "detection_high": det.high, "detected": det.k, "false_positive_rate": fp.rate,
-                          "false_positive_low": fp.low, "false_positive_high": fp.high, "false_positives": fp.k})
-    cols = [("lux", "lux", "g"), ("marker", "marker", ""), ("frames", "frames", "d"), ("detection_rate", "detection rate", ".2f"),
-            ("detection_low", "95 % low", ".2f"), ("detection_high", "95 % high", ".2f"),
-            ("false_positive_rate", "false-positive rate", ".2f"), ("false_positive_low", "95 % low", ".2f"),
-            ("false_positive_high", "95 % high", ".2f")]
+    for proto in protocols:
+        for lux in levels:
+            for m in ["printed", "imarker-ir"]:
+                rs = [r for r in per_frame if r["marker"] == m and r["lux"] == lux and r["protocol"] == proto]
+                det = rate_estimate(sum(r["detected"] for r in rs), len(rs))
+                fp = rate_estimate(sum(r["false_positive"] for r in rs), len(rs))
+                table.append({"protocol": proto, "lux": lux, "marker": m, "frames": len(rs), "detection_rate": det.rate,
+                              "detection_low": det.low, "detection_high": det.high, "detected": det.k,
+                              "false_positive_rate": fp.rate, "false_positive_low": fp.low, "false_positive_high": fp.high,
+                              "false_positives": fp.k})
+    cols = [("protocol", "camera", ""), ("lux", "lux", "g"), ("marker", "marker", ""), ("frames", "frames", "d"),
+            ("detection_rate", "detection rate", ".2f"), ("detection_low", "95 % low", ".2f"),
+            ("detection_high", "95 % high", ".2f"), ("false_positive_rate", "false-positive rate", ".2f"),
+            ("false_positive_low", "95 % low", ".2f"), ("false_positive_high", "95 % high", ".2f")]
     return ExperimentResult(
         name="low-light",
         title="Detection under low light",
         description=f"6 cm markers at 1 m (viewing angle 0-21 deg), {n} frames per level and marker, half in front of a grid "
-        f"and half in front of a net background; the camera moves {_LOW_LIGHT_MOTION_PX:g} px per frame (a hovering UAV), "
-        "so the RGB camera's exposure, which grows as the light falls, smears the printed marker while the torch-lit IR "
-        "camera keeps a short exposure. Printed: RGB camera, plain ArUco. IR iMarker: IR camera, 850 nm torch, "
-        f"thresholding, exposure locked at {_IR_EXPOSURE_MS:g} ms (auto-exposure on the dark background saturates the torch-lit "
-        "marker). A frame detects when the right id is found at the right place; a frame has a false positive when "
-        "any detection has a wrong id or a wrong place. Intervals: 95 % Wilson.",
+        "and half in front of a net background, the camera still (the paper's protocol). Extra rows (camera = moving, not "
+        f"the paper's protocol): the camera moves {_LOW_LIGHT_MOTION_PX:g} px per frame, so the RGB exposure, which "
+        "grows as the light falls, smears the printed marker. Printed: RGB camera, plain ArUco. IR iMarker: IR camera, "
+        f"850 nm torch, thresholding, exposure locked at {_IR_EXPOSURE_MS:g} ms (auto-exposure on the dark background "
+        "saturates the torch-lit marker). Levels below the paper's (1 and 0.5 lux) show where the still simulated camera "
+        "loses the printed marker. A frame detects when the right id is found at the right place; a frame has a false "
+        "positive when any detection has a wrong id or a wrong place. Intervals: 95 % Wilson.",
         tables={"low_light": table},
         columns={"low_light": cols},
         paper=PAPER_LOW_LIGHT,
         paper_note="The paper: 18 frames per level, 6 cm markers at 1 m, RealSense RGB vs IR camera with an Ultrafire "
         "A100-IR torch (Table tab_low_light_benchmark).",
-        params={"frames": n, "seed": seed, "levels": levels, **image},
+        params={"frames": n, "seed": seed, "levels": levels, "protocols": protocols, **image},
         seconds=time.perf_counter() - t0,
     )
 

@@ -145,7 +145,9 @@ def plot_low_light(res: ExperimentResult, path: Path) -> None:
     plt = _pyplot()
     rows = res.tables["low_light"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-    groups = _by(rows, "marker")
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(f"{r['marker']} ({r.get('protocol', 'still')})", []).append(r)
     levels = sorted({r["lux"] for r in rows}, reverse=True)
     width = 0.8 / max(1, len(groups))
     for (key, label), ax in zip([("detection", "detection rate"), ("false_positive", "false-positive rate")], axes):
