@@ -289,7 +289,9 @@ def test_reflection_inverts_handedness_so_csr_is_bright_in_one_view_and_blocked_
 
 
 def _flat_scene(lux: float) -> Scene:
-    sc = make_scene("printed", width=160, height=120, lux=lux, background="plain", distance=3.0, markers=1, size=0.02)
+    # the sensor model alone: no ISP denoise (tests/test_realism.py covers the calibrated camera)
+    sc = make_scene("printed", width=160, height=120, lux=lux, background="plain", distance=3.0, markers=1, size=0.02,
+                    realism="clean")
     cam = dataclasses.replace(sc.camera, exposure_ms=2.0, gain=4.0, gamma=1.0, read_noise_e=0.0)
     return sc.replace(camera=cam)
 
@@ -317,7 +319,8 @@ def test_low_light_collapses_rgb_contrast_to_noise_while_the_ir_torch_view_stays
     out = {}
     for name, setup, variant in (("rgb", "printed", "visible"), ("ir", "static", "ir")):
         for lux in (300.0, 2.0):
-            sc = small(setup, variant, lux=lux, distance=1.0, size=0.06, width=480, height=360, markers=1)
+            # photometry alone: no ISP, no film texture (tests/test_realism.py covers those)
+            sc = small(setup, variant, lux=lux, distance=1.0, size=0.06, width=480, height=360, markers=1, realism="clean")
             img, tr = render_frame(sc, rng=0)
             out[(name, lux)] = (cnr(img, render_labels(sc, rng=0)), tr)
     assert out[("rgb", 2.0)][0] < 0.35 * out[("rgb", 300.0)][0]

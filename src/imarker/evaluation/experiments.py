@@ -168,13 +168,15 @@ PAPER_POSE = [
 ]
 
 
-def pose_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None) -> ExperimentResult:
-    """Pose error vs viewing angle for 7 cm markers at 0.6 m: printed vs static/dynamic/dual iMarkers."""
+def pose_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None,
+                  angles: Sequence[float] | None = None) -> ExperimentResult:
+    """Pose error vs viewing angle for 7 cm markers at 0.6 m: printed vs static/dynamic/dual iMarkers
+    (``angles`` in degrees overrides the protocol's 0-75 in 15 degree steps)."""
     t0 = time.perf_counter()
     n = frames or (3 if quick else 20)
     if n < 1:
         raise ImarkerError(f"frames must be >= 1, got {n}")
-    angles = [0, 40, 75] if quick else list(range(0, 76, 15))
+    angles = list(angles) if angles is not None else ([0, 40, 75] if quick else list(range(0, 76, 15)))
     markers = ["printed", "imarker-static", "imarker-dynamic"] if quick else ["printed", "imarker-static", "imarker-dynamic", "imarker-dual"]
     size = dict(_QUICK if quick else _FULL)
     jobs = [
@@ -287,18 +289,22 @@ def range_search(job: RangeJob) -> dict[str, Any]:
             "range_low_m": lo, "range_high_m": hi, "probes": probes}
 
 
-def range_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None) -> ExperimentResult:
-    """Largest distance with >= 90 % detection over N noise seeds, per angle and marker."""
+def range_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None,
+                   angles: Sequence[float] | None = None, resolution: float | None = None) -> ExperimentResult:
+    """Largest distance with >= 90 % detection over N noise seeds, per angle and marker (``angles``,
+    degrees, and the bisection's relative ``resolution`` override the protocol's)."""
     t0 = time.perf_counter()
     n = frames or (4 if quick else 10)
     if n < 1:
         raise ImarkerError(f"frames must be >= 1, got {n}")
-    angles = [0, 60] if quick else list(range(0, 76, 15))
+    angles = list(angles) if angles is not None else ([0, 60] if quick else list(range(0, 76, 15)))
     kinds = [("printed-6cm", "printed", 0.06), ("printed-7cm", "printed", 0.07), ("imarker-static-7cm", "imarker-static", 0.07)]
     if not quick:
         kinds.append(("imarker-dynamic-7cm", "imarker-dynamic", 0.07))
     image = dict(_QUICK if quick else _FULL)
-    res = 0.08 if quick else 0.03
+    res = resolution if resolution is not None else (0.08 if quick else 0.03)
+    if not 0 < res < 1:
+        raise ImarkerError(f"resolution must be in (0, 1), got {res}")
     jobs = [RangeJob(m, s, float(a), n, seed + 31 * i, res, image) for i, a in enumerate(angles) for _, m, s in kinds]
     found = _pool_map(range_search, jobs, _workers(workers))
     label = {(m, s): name for name, m, s in kinds}
@@ -355,7 +361,8 @@ _LOW_LIGHT_MOTION_PX = 6.0
 _LOW_LIGHT_LEVELS = [15.0, 10.0, 5.0, 2.0, 1.0, 0.5]
 
 
-def low_light(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None) -> ExperimentResult:
+def low_light(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None,
+              levels: Sequence[float] | None = None) -> ExperimentResult:
     """Detection and false-positive rates of printed (RGB) vs IR iMarkers per lux level.
 
     The paper's protocol: still camera (``protocol="still"``); an extra row per level repeats
@@ -365,7 +372,7 @@ def low_light(frames: int | None = None, seed: int = 0, quick: bool = False, wor
     n = frames or (4 if quick else 50)
     if n < 1:
         raise ImarkerError(f"frames must be >= 1, got {n}")
-    levels = [15.0, 0.5] if quick else list(_LOW_LIGHT_LEVELS)
+    levels = [float(v) for v in levels] if levels is not None else ([15.0, 0.5] if quick else list(_LOW_LIGHT_LEVELS))
     protocols = ["still"] if quick else ["still", "moving"]
     image = dict(_FULL)  # the protocol fixes the marker at ~42 px: keep full size even when quick
     chunk = 10

@@ -240,8 +240,16 @@ def _marker_layers(dictionary: str, marker_id: int, cell_px: int, csr_cells: str
     edge = np.zeros((total, total), np.float32)
     if ef.edge_glow > 0:
         wpx = max(1, int(round(ef.edge_glow_width_mm / texel_mm)))
-        edge[:wpx, :] = edge[-wpx:, :] = 1.0
-        edge[:, :wpx] = edge[:, -wpx:] = 1.0
+        k = ef.edge_glow_directional
+
+        def lit(normal_deg: float) -> float:
+            return (1.0 - k) + k * max(0.0, math.cos(math.radians(normal_deg - ef.edge_glow_azimuth_deg)))
+
+        # texture rows run top to bottom: the top edge's outward normal is +y of the marker (90 deg)
+        edge[:, -wpx:] = np.maximum(edge[:, -wpx:], lit(0.0))
+        edge[:wpx, :] = np.maximum(edge[:wpx, :], lit(90.0))
+        edge[:, :wpx] = np.maximum(edge[:, :wpx], lit(180.0))
+        edge[-wpx:, :] = np.maximum(edge[-wpx:, :], lit(270.0))
     glare = np.zeros((total, total), np.float32)
     if ef.glare_peak > 0:
         yy, xx = np.mgrid[0:total, 0:total].astype(np.float32)
@@ -843,10 +851,20 @@ class _Renderer:
                         kern[iy, ix] += 1
                 kern /= kern.sum()
                 lin = cv2.filter2D(lin, -1, kern, borderType=cv2.BORDER_REPLICATE)
-        sigma = math.hypot(sc.defocus_px, sc.effects.defocus_mrad * 1e-3 * self.intr.fx)
+        sigma = math.hypot(sc.defocus_px, self._defocus_rad() * self.intr.fx)
         if sigma > 0.05:
             lin = cv2.GaussianBlur(lin, (0, 0), sigma)
         return lin
+
+    def _defocus_rad(self) -> float:
+        """Blur sigma (rad) of the fixed-focus lens at the first marker's (or the background's) distance."""
+        ef = self.scene.effects
+        if ef.blur_aperture_mm <= 0:
+            return 0.0
+        sc = self.scene
+        d = float(np.linalg.norm(sc.markers[0].tvec)) if sc.markers else sc.background.distance
+        inv_f = 1.0 / ef.focus_distance_m if ef.focus_distance_m > 0 else 0.0
+        return ef.blur_aperture_mm * 1e-3 * abs(1.0 / d - inv_f)
 
     def _resample(self, lin: np.ndarray, which: str) -> np.ndarray:
         if which == "first" and self._is_identity_first():

@@ -404,12 +404,17 @@ class Effects(_Serial):
     - frost: the CSR/glue film's mottled texture, relative standard deviation
       ``frost_contrast`` of its return with correlation length ``frost_grain_mm``.
     - edge glow: the laminate's cut edge scattering light, a band ``edge_glow_width_mm`` wide
-      at the sheet's outer edge adding ``edge_glow`` (reflectance factor, unpolarized).
+      at the sheet's outer edge adding ``edge_glow`` (reflectance factor, unpolarized); with
+      ``edge_glow_directional`` k in [0, 1] an edge whose outward normal is at phi (marker
+      plane, degrees counter-clockwise from the marker's +x) glows by
+      ``(1 - k) + k max(0, cos(phi - edge_glow_azimuth_deg))``: a side light lights one edge.
     - glare: specular sheen of the laminate (linearly polarized: passes circular analyzers at
       1/2), a Gaussian patch of peak ``glare_peak`` (reflectance factor) and radius
       ``glare_radius_mm`` centred on the marker.
-    - defocus: Gaussian blur of sigma ``defocus_mrad`` (milliradians of view angle, so the same
-      lens blurs the same at any output resolution).
+    - defocus: a fixed-focus lens focused at ``focus_distance_m`` (0 = infinity) blurs an object
+      at distance d by a Gaussian of sigma ``blur_aperture_mm * |1/d - 1/focus|`` milliradians
+      (thin-lens blur angle; the aperture is the blur's sigma-equivalent diameter), the same at
+      any output resolution; d is the first marker's distance.
     """
 
     glitter_density_per_cm2: float = 0.0
@@ -420,16 +425,20 @@ class Effects(_Serial):
     frost_grain_mm: float = 0.5
     edge_glow: float = 0.0
     edge_glow_width_mm: float = 1.0
+    edge_glow_directional: float = 0.0
+    edge_glow_azimuth_deg: float = 270.0
     glare_peak: float = 0.0
     glare_radius_mm: float = 20.0
-    defocus_mrad: float = 0.0
+    blur_aperture_mm: float = 0.0
+    focus_distance_m: float = 0.0
 
     def __post_init__(self) -> None:
         limits = {
             "glitter_density_per_cm2": (0, 1000), "glitter_energy_mm2": (0, 10), "glitter_spread": (0, 3),
             "glitter_angle_exp": (0, 20), "frost_contrast": (0, 1), "frost_grain_mm": (0.05, 20),
-            "edge_glow": (0, 2), "edge_glow_width_mm": (0.05, 10), "glare_peak": (0, 5),
-            "glare_radius_mm": (1, 1000), "defocus_mrad": (0, 20),
+            "edge_glow": (0, 2), "edge_glow_width_mm": (0.05, 10), "edge_glow_directional": (0, 1),
+            "edge_glow_azimuth_deg": (-360, 360), "glare_peak": (0, 5),
+            "glare_radius_mm": (1, 1000), "blur_aperture_mm": (0, 50), "focus_distance_m": (0, 1000),
         }
         for name, (lo, hi) in limits.items():
             v = getattr(self, name)
@@ -447,17 +456,18 @@ ISP_PRESETS: dict[tuple[str, str], dict[str, Any]] = {}
 def _set_presets() -> None:
     # docs/simulator.md, "Calibration to the real captures": image, region and method per value
     film = dict(glitter_density_per_cm2=GLITTER_DENSITY, glitter_energy_mm2=GLITTER_ENERGY, glitter_spread=0.5)
-    vis = Effects(**film, frost_contrast=FROST_VISIBLE, edge_glow=GLOW_FRONT, defocus_mrad=DEFOCUS_RGB, glare_peak=GLARE_VISIBLE,
+    vis = Effects(**film, frost_contrast=FROST_VISIBLE, edge_glow=GLOW_FRONT, blur_aperture_mm=APERTURE_RGB, glare_peak=GLARE_VISIBLE,
                   glare_radius_mm=60.0)
     EFFECT_PRESETS.update({
         ("static", "visible"): vis,
         ("dynamic", "visible"): vis,
-        ("dual", "visible"): dataclasses.replace(vis, edge_glow=GLOW_DUAL, edge_glow_width_mm=2.0, glare_peak=GLARE_DUAL),
-        ("printed", "visible"): Effects(defocus_mrad=DEFOCUS_RGB),
-        ("static", "uv"): Effects(**film, frost_contrast=FROST_UV, frost_grain_mm=3.0, edge_glow=GLOW_FRONT, defocus_mrad=DEFOCUS_UV),
-        ("printed", "uv"): Effects(defocus_mrad=DEFOCUS_UV),
-        ("static", "ir"): dataclasses.replace(vis, defocus_mrad=DEFOCUS_RGB),
-        ("printed", "ir"): Effects(defocus_mrad=DEFOCUS_RGB),
+        ("dual", "visible"): dataclasses.replace(vis, edge_glow=GLOW_DUAL, edge_glow_width_mm=2.0, edge_glow_directional=1.0,
+                                                 glare_peak=GLARE_DUAL),
+        ("printed", "visible"): Effects(blur_aperture_mm=APERTURE_RGB),
+        ("static", "uv"): Effects(**film, frost_contrast=FROST_UV, frost_grain_mm=3.0, edge_glow=GLOW_FRONT, blur_aperture_mm=APERTURE_UV),
+        ("printed", "uv"): Effects(blur_aperture_mm=APERTURE_UV),
+        ("static", "ir"): dataclasses.replace(vis, blur_aperture_mm=APERTURE_RGB),
+        ("printed", "ir"): Effects(blur_aperture_mm=APERTURE_RGB),
     })
     rgb = {"denoise_sigma_px": DENOISE_RGB, "sharpen_amount": SHARPEN_RGB, "sharpen_sigma_px": 1.0}
     ISP_PRESETS.update({
@@ -477,8 +487,8 @@ GLOW_FRONT = 0.025  #: reflectance factor of the cut edge, front-lit (ir-marker-
 GLOW_DUAL = 1.5  #: (marker-detected-2.png, side-lit edge)
 GLARE_DUAL = 0.0  #: laminate sheen peak (marker-detected-2.png)
 GLARE_VISIBLE = 0.05  #: laminate sheen peak (marker-detected-4.png, CSR/board contrast)
-DEFOCUS_RGB = 0.0  #: mrad (marker-detected-4.png)
-DEFOCUS_UV = 10.5  #: mrad (marker-detected-3.png)
+APERTURE_RGB = 0.0  #: blur aperture, mm, focus at infinity (marker-detected-4.png)
+APERTURE_UV = 1.71  #: mm: 10.5 mrad sigma at 0.163 m, focus at infinity (marker-detected-3.png)
 DENOISE_RGB = 0.42  #: px (marker-detected-4.png, board noise spectrum)
 DENOISE_UV = 0.82  #: px (marker-detected-3.png)
 DENOISE_DUAL = 0.67  #: px (marker-detected-2.png)
