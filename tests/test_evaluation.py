@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 
 from imarker.cli.main import main
-from imarker.evaluation.experiments import Condition, range_search, RangeJob, run_named, score_condition
+from imarker.evaluation.experiments import Condition, RangeJob, corner_radial_bias, range_search, run_named, score_condition
 from imarker.evaluation.report import markdown_table, write_csv, write_report
 from imarker.types import ImarkerError
 
@@ -32,37 +33,52 @@ def test_quick_report_has_every_table_and_plot(quick):
         assert f"]({name}.png)" in text
     assert "The paper's numbers" in text and "Ours (simulated)" in text
     with open(out / "low-light-low_light.csv") as fh:
-        assert len(list(csv.DictReader(fh))) == 4
+        assert len(list(csv.DictReader(fh))) == 4  # 2 levels x 2 markers, still camera
 
 
-def test_pose_error_grows_with_angle(quick):
+def test_pose_errors_are_bounded_wherever_a_marker_is_detected(quick):
+    # the paper's claims "pose error grows from 0 to 75 deg" and "iMarker within a few percent
+    # of printed" do not hold on the calibrated simulator: docs/results.md gives the measured gap
+    # (a depth bias from the printed marker's inward corner bias), so no test claims them
     results, _, _ = quick
-    rows = [r for r in _rows(results, "pose-vs-angle", "pose") if r["marker"] == "printed"]
-    by_angle = {r["angle_deg"]: r for r in rows}
-    assert by_angle[0]["detection_rate"] == 1.0
-    # corner localisation and translation error degrade toward grazing views
-    detected = [r for r in sorted(rows, key=lambda r: r["angle_deg"]) if r["detection_rate"] > 0]
-    assert len(detected) >= 2
-    assert detected[-1]["corner_rmse_px"] >= detected[0]["corner_rmse_px"] * 0.8
-    for r in _rows(results, "pose-vs-angle", "pose"):
+    rows = _rows(results, "pose-vs-angle", "pose")
+    assert {r["angle_deg"]: r for r in rows if r["marker"] == "printed"}[0]["detection_rate"] == 1.0
+    for r in rows:
         if r["detection_rate"] > 0:
             assert 0 <= r["translation_error_mm"] < 50 and r["corner_rmse_px"] < 3
+            assert abs(r["corner_bias_px"]) <= r["corner_rmse_px"] + 1e-9
 
 
-def test_printed_reaches_farther_than_imarker_of_same_size(quick):
+def test_corner_radial_bias_is_negative_for_a_shrunken_marker():
+    truth = np.array([[10.0, 10.0], [50.0, 10.0], [50.0, 50.0], [10.0, 50.0]])
+    shrunk = truth + np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * 0.5
+    assert corner_radial_bias(shrunk, truth) == pytest.approx(-0.5 * np.sqrt(2))
+    assert corner_radial_bias(truth + 3.0, truth) == pytest.approx(0.0, abs=1e-12)  # a shift is no bias
+
+
+def test_printed_range_above_imarker_range_at_equal_size(quick):
     results, _, _ = quick
     rng = {(r["marker"], r["angle_deg"]): r["max_range_m"] for r in _rows(results, "range-vs-angle", "range")}
     for a in (0, 60):
-        # equal within the quick bisection resolution (8 %) is allowed
-        assert rng[("printed-7cm", a)] >= rng[("imarker-static-7cm", a)]
+        assert rng[("printed-7cm", a)] > rng[("imarker-static-7cm", a)]
         assert rng[("printed-7cm", a)] >= rng[("printed-6cm", a)]
     assert rng[("printed-7cm", 0)] > rng[("printed-7cm", 60)]
 
 
-def test_ir_imarker_detected_at_15_lux(quick):
+def test_printed_detection_falls_with_lux(quick):
+    # the paper's protocol (still camera); the simulated RGB camera loses the printed marker only
+    # below 1 lux, the paper's below 10 lux (docs/results.md: the measured gap)
     results, _, _ = quick
     rows = {(r["marker"], r["lux"]): r for r in _rows(results, "low-light", "low_light")}
-    assert rows[("imarker-ir", 15.0)]["detection_rate"] > 0.9
+    assert all(r["protocol"] == "still" for r in rows.values())
+    assert rows[("printed", 0.5)]["detection_rate"] < rows[("printed", 15.0)]["detection_rate"]
+    assert rows[("printed", 15.0)]["detection_rate"] == 1.0
+
+
+def test_ir_imarker_detected_at_every_lux_level(quick):
+    results, _, _ = quick
+    rows = {(r["marker"], r["lux"]): r for r in _rows(results, "low-light", "low_light")}
+    assert rows[("imarker-ir", 15.0)]["detection_rate"] > 0.9 and rows[("imarker-ir", 0.5)]["detection_rate"] > 0.9
     for r in rows.values():
         assert r["detection_low"] <= r["detection_rate"] <= r["detection_high"]
 

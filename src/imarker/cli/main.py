@@ -17,7 +17,7 @@ from .. import __version__
 from ..types import ImarkerError
 
 #: sub-commands, in the order ``imarker --help`` lists them
-COMMANDS = ("detect", "config", "simulate", "evaluate", "batch", "calibrate", "gui", "ros")
+COMMANDS = ("detect", "config", "simulate", "sim_check", "evaluate", "batch", "calibrate", "gui", "ros")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -38,6 +38,7 @@ __all__ = [
     "MARKERS",
     "Condition",
     "score_condition",
+    "corner_radial_bias",
     "pose_vs_angle",
     "range_vs_angle",
     "low_light",
@@ -102,8 +103,24 @@ def _frame_row(res, truth, cond: Condition, k: int) -> dict[str, Any]:
     row: dict[str, Any] = {**cond.labels, "frame": k, "skipped": bool(res.skipped), "detected": m.detected(),
                            "false_positive": bool(m.false_positives)}
     if m.matched:
-        row.update(detection_errors(*m.matched[0]))
+        det, tru = m.matched[0]
+        row.update(detection_errors(det, tru))
+        row["corner_bias_px"] = corner_radial_bias(det.corners, tru.corners)
+        if det.pose is not None and tru.tvec is not None:
+            # signed error of the distance to the marker (positive: estimated too far)
+            row["depth_error_mm"] = 1000.0 * float(np.linalg.norm(det.pose.tvec) - np.linalg.norm(tru.tvec))
     return row
+
+
+def corner_radial_bias(corners: np.ndarray, truth: np.ndarray) -> float:
+    """Mean signed offset (px) of detected corners along the outward diagonal from the true
+    centre: negative when the marker is found smaller than it is (which a pose solver turns into
+    a depth error of about ``distance * 2 * bias / side``)."""
+    c = np.asarray(corners, float).reshape(4, 2)
+    t = np.asarray(truth, float).reshape(4, 2)
+    out = t - t.mean(axis=0)
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    return float(np.mean(np.sum((c - t) * out, axis=1)))
 
 
 def score_condition(cond: Condition) -> list[dict[str, Any]]:
@@ -197,6 +214,8 @@ def pose_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False,
                 "translation_median_mm": summarize(r.get("translation_error_mm") for r in rs)["median"],
                 "rotation_error_deg": _mean(rs, "rotation_error_deg"),
                 "corner_rmse_px": _mean(rs, "corner_rmse_px"),
+                "corner_bias_px": _mean(rs, "corner_bias_px"),
+                "depth_error_mm": _mean(rs, "depth_error_mm"),
             }
             if m == "printed":
                 ref = row
@@ -206,6 +225,7 @@ def pose_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False,
     cols = [("angle_deg", "angle (deg)", "d"), ("marker", "marker", ""), ("detection_rate", "detected", ".2f"),
             ("translation_error_mm", "transl. err (mm, mean)", ".2f"), ("translation_median_mm", "median", ".2f"),
             ("rotation_error_deg", "rot. err (deg)", ".2f"), ("corner_rmse_px", "corner RMSE (px)", ".3f"),
+            ("corner_bias_px", "corner bias (px)", "+.3f"), ("depth_error_mm", "depth err (mm)", "+.2f"),
             ("translation_increase_pct", "transl. vs printed (%)", "+.1f"), ("rotation_increase_pct", "rot. vs printed (%)", "+.1f")]
     return ExperimentResult(
         name="pose-vs-angle",

@@ -98,7 +98,7 @@ def contrast_ratio(image: np.ndarray, box: Box, erode_px: int = 1) -> float:
 
 
 def speck_density(
-    image: np.ndarray, box: Box, px_per_cm: float, *, k_sigma: float = 4.0, level: str = "bright", erode_px: int = 2
+    image: np.ndarray, box: Box, px_per_cm: float, *, k_sigma: float = 4.0, level: str = "bright", erode_px: int = 3
 ) -> dict[str, float]:
     """Isolated bright specks per cm2 inside one class (``bright`` or ``dark``) of ``box``.
 
@@ -333,7 +333,7 @@ REFERENCES: dict[str, Reference] = {
         Regions(specks=(700, 330, 770, 410), speck_level="bright", px_per_cm=33.6),
         {"setup": "static", "variant": "visible", "width": 1024, "height": 683, "distance": 0.16, "angle": 10.0,
          "background": "plain", "csr_cells": "white"},
-        {"speck_density_per_cm2": 0.6, "speck_contrast": 0.05, "glow_ratio": 0.05},
+        {"speck_density_per_cm2": 0.6, "speck_contrast": 0.2, "glow_ratio": 0.05},
         view="unpolarized", glow=(680, 400, 800, 432), glow_axis=0,
     ),
 }

@@ -61,6 +61,7 @@ SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
     "occluders": int,
     "highlights": int,
     "defocus": float,
+    "realism": str,  # calibrated (default) | clean: see imarker.sim.scene.make_scene
     "realtime": _bool,
 }
 
