@@ -190,3 +190,14 @@ def test_cli_sim_check_prints_both_sides_and_fails_cleanly_on_a_bad_file(capsys,
     assert len(err) == 1 and err[0].startswith("error: cannot read image")
     assert main(["sim-check", str(REAL / "marker-detected-3.png"), "--setup", "static-uv", "--flat", "1,2,3"]) == 2
     assert "X0,Y0,X1,Y1" in capsys.readouterr().err
+
+
+def test_image_statistics_computes_what_the_regions_ask_for_and_needs_a_scale_for_specks():
+    img = np.full((60, 60), 60, np.uint8)
+    img[:, 30:] = 180
+    out = R.image_statistics(img, R.Regions(marker=(0, 0, 60, 60), edge=(10, 0, 50, 60), edge_axis=1))
+    assert set(out) == {"contrast_ratio", "edge_width_px"} and out["contrast_ratio"] == pytest.approx(3.0)
+    with pytest.raises(ImarkerError, match="px_per_cm"):
+        R.image_statistics(img, R.Regions(specks=(0, 0, 60, 60)))
+    with pytest.raises(ImarkerError, match="uint8"):
+        R.as_gray(np.zeros((4, 4), np.float32))
