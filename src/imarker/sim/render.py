@@ -16,7 +16,12 @@ Pipeline for one view of one frame (all in float32, band axis last):
 4. Sensor. Photon rate per pixel (e-/s) from the band photon fluxes, QE, pixel area and
    f-number; exposure and analog gain from a capped auto-exposure, locked on frame 0; motion and
    defocus blur; photon shot noise (Poisson, Gaussian approximation above 20 e-), read noise;
-   white balance; gamma; 8-bit quantization; optional Bayer demosaicing and JPEG.
+   white balance; gamma; 8-bit quantization; ISP denoise and sharpening; optional Bayer
+   demosaicing and JPEG.
+
+Real-capture effects (``Scene.effects``, measured values in docs/simulator.md) enter as extra
+marker texture layers (glitter specks, frost modulation, cut-edge glow band, sheen profile) and
+as the thin-lens defocus.
 """
 
 from __future__ import annotations
