@@ -47,7 +47,7 @@ def test_control_specs_carry_types_bounds_and_choices_from_the_model():
 
 
 def test_file_valued_keys_are_read_only_paths():
-    assert set(path_keys()) == {"camera", "reveal.spatial.rig"}
+    assert set(path_keys()) == {"camera", "reveal.spatial.rig", "map.file"}
 
 
 def test_mode_sections_show_only_the_mode_reveal_group():
@@ -233,7 +233,8 @@ def test_foreign_host_and_origin_are_refused(server):
     assert status == 403 and "Host" in data["error"]
     status, data = _request(server, "GET", "/api/state", headers={"Origin": "http://evil.example"})
     assert status == 403 and "Origin" in data["error"]
-    status, _ = _request(server, "GET", "/api/state", headers={"Origin": f"http://localhost:{server.port}", "Host": f"localhost:{server.port}"})
+    local = f"localhost:{server.port}"
+    status, _ = _request(server, "GET", "/api/state", headers={"Origin": f"http://{local}", "Host": local})
     assert status == 200
 
 
@@ -253,8 +254,9 @@ def test_path_traversal_is_refused(server):
 def test_snapshot_writes_all_views_and_json(server):
     status, data = _request(server, "POST", "/api/snapshot", {"name": "snap 1"})
     assert status == 200
-    assert sorted(data["files"]) == sorted(f"snap_1_{v}.png" for v in ("raw", "revealed", "detector_input", "detections")) + ["snap_1.json"] or \
-        set(data["files"]) == {f"snap_1_{v}.png" for v in ("raw", "revealed", "detector_input", "detections")} | {"snap_1.json"}
+    views = ("raw", "revealed", "detector_input", "detections")
+    assert sorted(data["files"]) == sorted(f"snap_1_{v}.png" for v in views) + ["snap_1.json"] or \
+        set(data["files"]) == {f"snap_1_{v}.png" for v in views} | {"snap_1.json"}
     doc = json.loads((server.out_dir / "snap_1.json").read_text())
     assert doc["config"]["mode"] == "masking" and "markers" in doc
     assert cv2.imread(str(server.out_dir / "snap_1_raw.png")).shape == (480, 640, 3)
@@ -268,6 +270,17 @@ def test_export_and_load_round_trip(server):
     _request(server, "POST", "/api/set", {"changes": {"postprocess.close_kernel": 0}})
     status, data = _request(server, "POST", "/api/config", text, {"Content-Type": "text/yaml"})
     assert status == 200 and data["flat"]["postprocess.close_kernel"] == 5
+    # the ROS params file written beside it loads too (and is what imarker-ros --params-file reads)
+    ros_text = (server.out_dir / "roundtrip.ros.yaml").read_text()
+    assert "ros__parameters" in ros_text
+    _request(server, "POST", "/api/set", {"changes": {"postprocess.close_kernel": 0}})
+    status, data = _request(server, "POST", "/api/config", ros_text, {"Content-Type": "text/yaml"})
+    assert status == 200 and data["flat"]["postprocess.close_kernel"] == 5
+    status, data = _request(server, "POST", "/api/export", {"name": "roundtrip", "format": "ros"})
+    assert status == 200 and data["file"] == "roundtrip.ros.yaml" and data["yaml"] == ros_text
+    status, data = _request(server, "POST", "/api/config", "/**: {ros__parameters: {marker: {size: -1}}}\n",
+                            {"Content-Type": "text/yaml"})
+    assert status == 400 and "marker.size" in data["error"]
     status, data = _request(server, "POST", "/api/config", "postprocess: {open_kernel: 2}\n", {"Content-Type": "text/yaml"})
     assert status == 400 and "odd" in data["error"]
     _request(server, "POST", "/api/set", {"changes": {"postprocess.close_kernel": 0}})

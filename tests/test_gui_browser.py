@@ -100,7 +100,9 @@ def test_page_loads_and_frames_arrive(gui, page):
     srv = gui()
     page.goto(srv.url)
     wait_frames(page, 3)
-    sizes = page.evaluate("[...document.querySelectorAll('.view canvas')].map(c => [c.dataset.view, c.width, c.height, c.getBoundingClientRect().width])")
+    sizes = page.evaluate(
+        "[...document.querySelectorAll('.view canvas')].map(c => [c.dataset.view, c.width, c.height, c.getBoundingClientRect().width])"
+    )
     assert [s[0] for s in sizes] == ["raw", "revealed", "detector_input", "detections"]
     for _, w, h, shown in sizes:  # encoded at the displayed size (never above the frame's), 4:3 kept
         assert w <= 640 and abs(w - min(640, shown)) <= 3 and abs(h - w * 3 / 4) <= 1
@@ -210,7 +212,7 @@ def test_path_traversal_from_the_page_is_refused(gui, page):
                 (await post('/api/export', {name: 'fine'})).status]; }"""
     )
     assert statuses[:4] == [400, 400, 404, 404] and statuses[4] == 200
-    assert sorted(p.name for p in srv.out_dir.iterdir()) == ["fine.yaml"]
+    assert sorted(p.name for p in srv.out_dir.iterdir()) == ["fine.ros.yaml", "fine.yaml"]  # CLI YAML + ROS params
 
 
 def test_invalid_value_is_refused_with_the_reason(gui, page):

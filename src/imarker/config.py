@@ -24,6 +24,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 
+from .fileio import load_yaml, yaml_problem
 from .types import ImarkerError, Mode
 
 __all__ = [
@@ -37,6 +38,8 @@ __all__ = [
     "PostprocessParams",
     "MarkerParams",
     "RecognitionParams",
+    "MapParams",
+    "TrackingParams",
     "PipelineConfig",
     "load_config",
     "dump_config",
@@ -62,13 +65,30 @@ COLOR_PRESETS: dict[str, tuple[tuple[int, int, int], tuple[int, int, int]]] = {
 }
 
 
+#: Largest image side, px, any pixel parameter may refer to: OpenCV's warp and remap functions
+#: (spatial alignment, undistortion) require sides below SHRT_MAX = 32767.
+MAX_IMAGE_SIDE = 32767
+
+#: Largest morphology/median/blur kernel, px. A 101 px Gaussian blur already costs ~0.1 s on a
+#: 1920x1080 frame (255 px: 0.6 s) and any kernel wider than a marker cell erases the marker;
+#: unbounded kernels hung the process or tried to allocate terabytes.
+MAX_KERNEL = 101
+
+#: Largest adaptive-threshold window, odd px (a box filter, so the cost does not grow with it).
+MAX_BLOCK = 1001
+
+
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # allow_inf_nan=False: inf and NaN fail every float field with a clear message instead of
+    # passing comparisons (NaN) or bounds (inf) and breaking the stage that uses them.
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 def _odd_or_zero(name: str, v: int) -> int:
     if v != 0 and (v < 1 or v % 2 == 0):
         raise ValueError(f"{name} must be 0 (off) or an odd integer >= 1, got {v}")
+    if v > MAX_KERNEL:
+        raise ValueError(f"{name} must be at most {MAX_KERNEL} px (wider kernels erase markers and take seconds per frame), got {v}")
     return v
 
 
@@ -142,7 +162,7 @@ class ThresholdingParams(_Model):
     adaptive_block_size: int = Field(
         0, description="adaptive window, odd px; 0 = several windows inside the detector (robust default)"
     )
-    adaptive_c: float = Field(4.0, description="adaptive offset, grey levels below the local mean")
+    adaptive_c: float = Field(4.0, ge=-255, le=255, description="adaptive offset, grey levels below the local mean")
 
     @field_validator("range")
     @classmethod
@@ -159,6 +179,8 @@ class ThresholdingParams(_Model):
     def _block(cls, v: int) -> int:
         if v != 0 and (v < 3 or v % 2 == 0):
             raise ValueError(f"adaptive_block_size must be 0 (auto) or odd >= 3, got {v}")
+        if v > MAX_BLOCK:
+            raise ValueError(f"adaptive_block_size must be at most {MAX_BLOCK} px, got {v}")
         return v
 
 
@@ -168,7 +190,7 @@ class TemporalParams(_Model):
     align: Literal["auto", "off", "ecc"] = Field(
         "auto", description="camera-motion compensation: auto = ECC translation, applied only when it helps; ecc = ECC rotation+translation"
     )
-    max_shift_px: float = Field(25.0, gt=0, description="largest inter-frame motion to compensate, px")
+    max_shift_px: float = Field(25.0, gt=0, le=MAX_IMAGE_SIDE, description="largest inter-frame motion to compensate, px")
     undefined_ratio: float = Field(
         0.6, gt=0, lt=1, description="a pair is undefined when its signal is below this fraction of the typical signal"
     )
@@ -194,8 +216,8 @@ class SpatialParams(_Model):
     requalify_drop: float = Field(
         0.25, gt=0, lt=1, description="re-estimate the homography when registration quality falls by this fraction"
     )
-    check_every: int = Field(10, ge=1, description="frames between registration-quality checks")
-    max_features: int = Field(3000, ge=100, description="ORB features for automatic alignment")
+    check_every: int = Field(10, ge=1, le=1_000_000, description="frames between registration-quality checks")
+    max_features: int = Field(3000, ge=100, le=100_000, description="ORB features for automatic alignment (memory grows with it)")
     resize_second: bool = Field(False, description="resize the second view to the first when sizes differ")
 
 
@@ -210,11 +232,11 @@ class RoiParams(_Model):
     """Region of interest in pixels of the first view; outside it the binary image is cleared."""
 
     shape: Literal["rect", "circle"] = "rect"
-    x: int = Field(0, ge=0, description="rect: left, px; circle: centre x, px")
-    y: int = Field(0, ge=0, description="rect: top, px; circle: centre y, px")
-    width: int = Field(0, ge=0, description="rect width, px")
-    height: int = Field(0, ge=0, description="rect height, px")
-    radius: int = Field(0, ge=0, description="circle radius, px")
+    x: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect: left, px; circle: centre x, px")
+    y: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect: top, px; circle: centre y, px")
+    width: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect width, px")
+    height: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect height, px")
+    radius: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="circle radius, px")
 
     @model_validator(mode="after")
     def _size(self) -> "RoiParams":
@@ -232,18 +254,20 @@ class PostprocessParams(_Model):
         "auto", description="auto = the mode's default (none for masks, otsu for differences)"
     )
     threshold_value: int = Field(40, ge=0, le=255, description="binary threshold, grey levels")
-    adaptive_block_size: int = Field(31, description="adaptive threshold window, odd px >= 3")
-    adaptive_c: float = Field(-5.0, description="adaptive threshold offset, grey levels")
+    adaptive_block_size: int = Field(31, description=f"adaptive threshold window, odd px 3-{MAX_BLOCK}")
+    adaptive_c: float = Field(-5.0, ge=-255, le=255, description="adaptive threshold offset, grey levels")
     invert: bool = Field(False, description="invert the binary image (polarity is automatic anyway)")
     despeckle: bool = Field(
         True, description="open binary masks with a 3x3 kernel, removing sensor-noise specks (grey images are left alone)"
     )
-    median_kernel: int = Field(0, description="median filter kernel (removes specks of both polarities), odd px; 0 = off")
-    open_kernel: int = Field(0, description="morphological opening kernel, odd px; 0 = off")
-    close_kernel: int = Field(0, description="morphological closing kernel, odd px; 0 = off")
-    erode_kernel: int = Field(0, description="erosion kernel, odd px; 0 = off")
+    median_kernel: int = Field(
+        0, description="median filter kernel (removes specks of both polarities), odd px 1-101 (MAX_KERNEL); 0 = off"
+    )
+    open_kernel: int = Field(0, description="morphological opening kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
+    close_kernel: int = Field(0, description="morphological closing kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
+    erode_kernel: int = Field(0, description="erosion kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     erode_iterations: int = Field(1, ge=1, le=20, description="erosion iterations")
-    blur_kernel: int = Field(0, description="Gaussian blur kernel, odd px; 0 = off")
+    blur_kernel: int = Field(0, description="Gaussian blur kernel, odd px 1-101 (MAX_KERNEL); 0 = off")
     roi: RoiParams | None = Field(None, description="region of interest; None = whole frame")
 
     @field_validator("median_kernel", "open_kernel", "close_kernel", "erode_kernel", "blur_kernel")
@@ -256,6 +280,8 @@ class PostprocessParams(_Model):
     def _block(cls, v: int) -> int:
         if v < 3 or v % 2 == 0:
             raise ValueError(f"adaptive_block_size must be an odd integer >= 3, got {v}")
+        if v > MAX_BLOCK:
+            raise ValueError(f"adaptive_block_size must be at most {MAX_BLOCK} px, got {v}")
         return v
 
 
@@ -263,7 +289,7 @@ class MarkerParams(_Model):
     """Which markers to look for and their physical sizes."""
 
     dictionary: str = Field("DICT_ARUCO_ORIGINAL", description="ArUco/AprilTag dictionary, e.g. 4x4_50, apriltag_36h11")
-    size: float = Field(0.07, gt=0, description="default marker side length (black border, outer edge), metres")
+    size: float = Field(0.07, gt=0, le=1000, description="default marker side length (black border, outer edge), metres")
     sizes: dict[int, float] = Field(default_factory=dict, description="per-id side lengths, metres")
     ids: list[int] = Field(default_factory=list, description="ids to report; empty = all")
     frames: dict[int, str] = Field(default_factory=dict, description="per-id TF child frame names")
@@ -282,6 +308,16 @@ class MarkerParams(_Model):
         for k, s in v.items():
             if not s > 0:
                 raise ValueError(f"marker size for id {k} must be > 0 metres, got {s}")
+            if not s <= 1000:
+                raise ValueError(f"marker size for id {k} must be at most 1000 metres, got {s}")
+        return v
+
+    @field_validator("ids")
+    @classmethod
+    def _ids(cls, v: list[int]) -> list[int]:
+        bad = [i for i in v if not 0 <= i < 2**31]
+        if bad:
+            raise ValueError(f"marker ids must be in 0-{2**31 - 1}, got {bad[:5]}")
         return v
 
     def size_of(self, marker_id: int) -> float:
@@ -303,6 +339,56 @@ class RecognitionParams(_Model):
     both_polarities: bool = Field(True, description="decode black-on-white and white-on-black markers")
 
 
+class MapParams(_Model):
+    """Marker maps (bundles): one pose per visible bundle from all its members' corners.
+
+    Defaults measured on rendered 640x480 printed bundles (5 cm members at 0.7 m; plane at 0 and
+    30 deg, box; 3 seeds each): under the best IPPE pose of one member, the other members' RMS
+    reprojection error is 0.018 of their side (median), 0.048 at most; after refinement a member's
+    RMS error is 0.24 px (median), 0.44 px at most. A member whose corners are 7 px off is rejected.
+    """
+
+    file: str | None = Field(None, description="marker-map YAML file (imarker layout or apriltag_ros tag_bundles); None = no bundles")
+    min_members: int = Field(1, ge=1, description="fewest visible members for a bundle pose")
+    seed_inlier_fraction: float = Field(
+        0.1, gt=0, le=1, description="a member agrees with a seed pose when its RMS reprojection error is below this share of its side, px/px"
+    )
+    outlier_px: float = Field(3.0, gt=0, description="after refinement, a member whose RMS reprojection error exceeds this is rejected, px")
+    alternative_min_deg: float = Field(
+        5.0, gt=0, description="a refined seed whose rotation differs by more than this is the bundle's alternative (flip) solution, deg"
+    )
+
+
+class TrackingParams(_Model):
+    """Pose over time, per marker id and per bundle: flip rejection and a constant-velocity filter.
+
+    Defaults from rendered 640x480 sequences of a 7 cm marker at 0.6 m (30 frames, 1 px/frame
+    camera jitter, masking mode): IPPE ambiguity 0.33-0.86 at 0 deg, 0.04-0.45 at 20 deg. Median
+    rotation error raw -> tracked: 5.15 -> 0.11 deg at 0 deg, 2.47 -> 1.36 at 5 deg, 2.00 -> 1.02
+    at 10 deg, 0.65 -> 0.49 at 20 deg (alpha 0.4 / beta 0.05 gave 0.12, 1.12, 0.83, 0.42 there but
+    lagged 3.3 deg behind a camera turning 3.6 deg/frame, 0.5 / 0.15 lags 0.9-1.0 deg:
+    benchmarks/bundle_sequences.py). On the real turntable set (pupil-rotation, 10 deg steps) the
+    8 deg jump threshold restarts the filter on every step but one.
+    """
+
+    enabled: bool = Field(False, description="track poses; outputs keep the raw pose and add tracked_pose")
+    ambiguity_threshold: float = Field(
+        0.3, ge=0, le=1, description="above this IPPE ambiguity the solution nearer the predicted pose is chosen"
+    )
+    merge_deg: float = Field(
+        3.0, ge=0, description="two ambiguous IPPE solutions closer than this are averaged (a frontal view: neither is better), deg"
+    )
+    merge_penalty: float = Field(
+        0.25, ge=0, description="the solutions' mean competes with them at its distance to the prediction plus this share of their separation"
+    )
+    filter: bool = Field(True, description="constant-velocity filter on position and rotation")
+    alpha: float = Field(0.5, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")
+    beta: float = Field(0.15, ge=0, le=1, description="filter gain on the velocity innovation (0 = constant position)")
+    jump_m: float = Field(0.05, gt=0, description="an innovation larger than this resets the track, m")
+    jump_deg: float = Field(8.0, gt=0, description="a rotation innovation larger than this resets the track, deg")
+    max_gap_s: float = Field(0.5, gt=0, description="a track not updated for this long restarts, s")
+
+
 class PipelineConfig(_Model):
     """Every pipeline parameter; the YAML file the CLI, GUI and ROS node read."""
 
@@ -312,6 +398,8 @@ class PipelineConfig(_Model):
     reveal: RevealParams = RevealParams()
     postprocess: PostprocessParams = PostprocessParams()
     recognition: RecognitionParams = RecognitionParams()
+    map: MapParams = MapParams()
+    tracking: TrackingParams = TrackingParams()
 
     @field_validator("mode", mode="before")
     @classmethod
@@ -429,6 +517,25 @@ def config_from_dict(data: Mapping[str, Any]) -> PipelineConfig:
         raise ImarkerError(str(exc)) from None
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: set = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                duplicate = key in seen
+                seen.add(key)
+            except TypeError:  # an unhashable key: the base class reports it
+                continue
+            if duplicate:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} is given twice", key_node.start_mark
+                )
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_config(path: str | Path) -> PipelineConfig:
     """Read a YAML configuration file.
 
@@ -441,9 +548,11 @@ def load_config(path: str | Path) -> PipelineConfig:
     if not p.is_file():
         raise ImarkerError(f"config file not found: {p}; pass an existing YAML file (imarker config --defaults prints one)")
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        data = load_yaml(p.read_text(encoding="utf-8"), _UniqueKeyLoader)
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ImarkerError(f"config file {p} is not valid YAML: {exc}") from None
+        raise ImarkerError(f"config file {p} is not valid YAML: {yaml_problem(exc)}") from None
+    except ImarkerError as exc:
+        raise ImarkerError(f"config file {p}: {exc}") from None
     if data is None:
         data = {}
     try:
@@ -523,7 +632,8 @@ def with_overrides(cfg: PipelineConfig, overrides: Mapping[str, Any]) -> Pipelin
         node: Any = data
         for i, part in enumerate(parts[:-1]):
             if not isinstance(node, dict) or part not in node:
-                raise ImarkerError(f"unknown config key '{'.'.join(parts[: i + 1])}'; valid keys here: {', '.join(node) if isinstance(node, dict) else '(none: not a section)'}")
+                valid = ", ".join(node) if isinstance(node, dict) else "(none: not a section)"
+                raise ImarkerError(f"unknown config key '{'.'.join(parts[: i + 1])}'; valid keys here: {valid}")
             if node[part] is None:
                 node[part] = {}
             node = node[part]

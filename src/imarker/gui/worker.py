@@ -23,10 +23,11 @@ import numpy as np
 
 from ..config import PipelineConfig, config_to_dict
 from ..drawing import DEBUG_VIEWS, debug_views
+from ..fileio import write_image, write_text
 from ..pipeline import Pipeline
 from ..sources import Source
 from ..types import Frame, FrameResult, ImarkerError, Mode
-from .eyedropper import hsv_range_from_pixels
+from .eyedropper import hsv_range_from_pixels, marker_cells_hint
 from .files import output_path
 
 __all__ = ["VIEWS", "Packet", "LiveSession", "render_views"]
@@ -39,7 +40,8 @@ VIEWS = DEBUG_VIEWS
 
 @dataclass
 class Packet:
-    """One published frame: JSON metadata and the JPEG bytes of the views being watched."""
+    """One published frame: JSON metadata and the encoded images of the views being watched
+    (JPEG; lossless PNG for 0/255 masks, so a mask stays a mask in the page)."""
 
     seq: int
     meta: dict[str, Any]
@@ -125,9 +127,20 @@ class LiveSession:
         self._recent: deque[Frame] = deque(maxlen=2)  # enough to re-run a temporal pair
         self._images: deque[tuple[int, np.ndarray]] = deque(maxlen=8)  # (seq, raw) for the eyedropper
         self._last: tuple[Frame, FrameResult] | None = None
+        self._pending: Frame | None = None
         self._source = self._open(config.mode)
-        self._pipe = Pipeline(config, keep_images=True)
-        self._begin(self._source)
+        try:
+            self._pipe = Pipeline(config, keep_images=True)
+            self._begin(self._source)
+            # read the first frame now: a source that opens but cannot deliver (an unreadable
+            # image, a dead camera) is an error at start-up (exit 2), not a server with a dead worker
+            try:
+                self._pending = next(self._it)
+            except StopIteration:
+                raise ImarkerError(f"source {self._source.name!r} produced no frames") from None
+        except BaseException:
+            self._source.close()
+            raise
 
     # -- public API (any thread) ------------------------------------------------------------
     @property
@@ -223,21 +236,26 @@ class LiveSession:
             image = self._images[-1][1]
         return hsv_range_from_pixels(image, region, **kw)
 
+    def eyedropper_hint(self, region) -> str:
+        """A hint when ``region`` lies on a marker the current frame's result found ("" otherwise)."""
+        if self._last is None:
+            return ""
+        frame, result = self._last
+        return marker_cells_hint(frame.image.shape, region, {d.id: d.corners for d in result.detections})
+
     def snapshot(self, out_dir: str | Path, name: str) -> list[str]:
         """Write every view (PNG) and the result JSON of the current frame; returns file names."""
         if self._last is None:
             raise ImarkerError("no frame yet: wait for the first frame before saving a snapshot")
         frame, result = self._last
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
         written = []
         for view, img in render_views(frame, result, self._pipe, VIEWS).items():
             path = output_path(out_dir, f"{name}_{view}", ".png")
-            if not cv2.imwrite(str(path), img):
-                raise ImarkerError(f"could not write {path}; check the output folder's permissions")
+            write_image(path, img)  # atomic; raises ImarkerError naming the path
             written.append(path.name)
         path = output_path(out_dir, name, ".json")
         doc = {**_result_meta(result), "config": config_to_dict(self._pipe.config)}
-        path.write_text(json.dumps(doc, indent=2), encoding="utf-8")
+        write_text(path, json.dumps(doc, indent=2))
         written.append(path.name)
         return written
 
@@ -268,7 +286,13 @@ class LiveSession:
                     self._serve(timeout=0.1)
                     continue
                 t0 = time.perf_counter()
-                frame = self._next_frame()
+                try:
+                    frame = self._next_frame()
+                except Exception as exc:  # noqa: BLE001 - a failing source pauses, the worker lives
+                    log.warning("gui: source %s failed: %s", self._source.name, exc)
+                    self.paused, self._steps = True, 0
+                    self._publish_error(f"source failed: {exc}; press step or play to retry")
+                    continue
                 if frame is None:
                     continue
                 if self._steps:
@@ -302,6 +326,9 @@ class LiveSession:
                 return
 
     def _next_frame(self) -> Frame | None:
+        if self._pending is not None:
+            frame, self._pending = self._pending, None
+            return self._keep(frame)
         try:
             frame = next(self._it)
         except StopIteration:
@@ -319,6 +346,9 @@ class LiveSession:
                 self._source.close()
                 self._begin(self._open(self._pipe.config.mode))
             return None
+        return self._keep(frame)
+
+    def _keep(self, frame: Frame) -> Frame:
         self._frames_this_pass += 1
         if self._cache is not None and not self._replaying:
             self._cache_bytes += frame.image.nbytes + (0 if frame.second is None else frame.second.nbytes)
@@ -339,6 +369,12 @@ class LiveSession:
                 log.warning("gui: %s", exc)
             self._publish_error(str(exc), frame)
             return
+        except Exception as exc:  # noqa: BLE001 - one bad frame or setting must not kill the worker
+            message = f"internal error on this frame: {type(exc).__name__}: {exc}"
+            if message != self._error:
+                log.warning("gui: %s", message)
+            self._publish_error(message, frame)
+            return
         self._error = ""
         self._last = (frame, result)
         now = time.perf_counter()
@@ -346,7 +382,10 @@ class LiveSession:
             dt = now - self._last_t
             self._fps = 1.0 / dt if not self._fps else 0.9 * self._fps + 0.1 / max(dt, 1e-6)
         self._last_t = now
-        self._publish()
+        try:
+            self._publish()
+        except Exception as exc:  # noqa: BLE001 - drawing/encoding one frame failed: shown, loop goes on
+            self._publish_error(f"could not draw this frame: {exc}", frame)
 
     def _reprocess(self) -> None:
         """Re-run the kept frames under the new settings (paused: show their effect at once)."""
@@ -354,8 +393,8 @@ class LiveSession:
         for f in self._recent:
             try:
                 result = self._pipe.process(f)
-            except ImarkerError as exc:
-                self._publish_error(str(exc), f)
+            except Exception as exc:  # noqa: BLE001 - shown in the page; the worker goes on
+                self._publish_error(str(exc) if isinstance(exc, ImarkerError) else f"internal error: {exc!r}", f)
                 return
             self._last = (f, result)
         self._publish()
@@ -388,14 +427,19 @@ class LiveSession:
         self._images.append((self._seq, frame.image))
         t0 = time.perf_counter()
         jpegs = {}
+        binary = {"revealed": result.revealed_is_binary, "detector_input": result.detector_input_is_binary}
         for view, img in render_views(frame, result, self._pipe, sorted(self._views)).items():
+            mask = binary.get(view, False)
             if self._max_width is not None and img.shape[1] > self._max_width:
                 # encode at the size shown: a quarter of the pixels for a side-by-side grid
                 size = (self._max_width, max(1, round(img.shape[0] * self._max_width / img.shape[1])))
-                img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-            ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+                img = cv2.resize(img, size, interpolation=cv2.INTER_NEAREST if mask else cv2.INTER_AREA)
+            if mask:
+                ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            else:
+                ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             if not ok:
-                raise ImarkerError(f"JPEG encoding of the {view} view failed")
+                raise ImarkerError(f"image encoding of the {view} view failed")
             jpegs[view] = buf.tobytes()
         meta = self._base_meta()
         meta.update(_result_meta(result))
@@ -408,7 +452,7 @@ class LiveSession:
             t_acquired=frame.meta.get("gui_acquired", time.time()),
             t_published=time.time(),
             skipped=result.skipped,
-            binary_views={"revealed": result.revealed_is_binary, "detector_input": result.detector_input_is_binary},
+            binary_views=binary,
             info={k: v for k, v in result.info.items() if isinstance(v, (int, float, str, bool))},
         )
         self._emit(Packet(self._seq, meta, jpegs))

@@ -8,11 +8,14 @@ with :meth:`Source.close` or a ``with`` block. URI options are parsed by
 
 from __future__ import annotations
 
+import logging
 import time
 from abc import ABC, abstractmethod
 from typing import Any, Iterator
 
 from ..types import CameraIntrinsics, Frame, ImarkerError
+
+log = logging.getLogger("imarker")
 
 __all__ = ["Source", "missing_extra"]
 
@@ -32,6 +35,20 @@ class Source(ABC):
         #: Intrinsics the device reports (RealSense, simulator); None when unknown.
         self.intrinsics: CameraIntrinsics | None = None
         self._closed = False
+        self._lost: list[str] = []
+
+    @property
+    def lost(self) -> list[str]:
+        """One line per input frame that could not be read (unreadable file, corrupt video frame).
+
+        Sources with several frames skip such a frame, log a warning naming it and go on, so
+        the good frames are all processed; front ends report the count and exit non-zero.
+        """
+        return list(self._lost)
+
+    def _lose(self, what: str) -> None:
+        self._lost.append(what)
+        log.warning("%s", what)
 
     @abstractmethod
     def _frames(self) -> Iterator[Frame]:
