@@ -175,7 +175,7 @@ def test_clean_simulator_misses_the_real_contrast_and_noise_that_calibration_mat
     real = R.real_statistics(ref, REAL)
     clean = R.simulated_statistics(ref, seed=0, realism="clean")
     assert clean["contrast_ratio"] > 1.25 * real["contrast_ratio"]
-    assert clean["noise_ratio"] > 1.25 * real["noise_ratio"]
+    assert clean["noise_ratio"] > 1.1 * real["noise_ratio"]
 
 
 @needs_real

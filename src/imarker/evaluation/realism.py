@@ -302,6 +302,7 @@ class Reference:
     view: str = "sensor"
     glow: Box | None = None  #: box across the laminate's cut edge
     glow_axis: int = 0
+    renders: int = 1  #: simulated frames (seeds) the statistics are averaged over
 
 
 #: One reference per setup with a real capture (docs/simulator.md: what each box covers).
@@ -334,7 +335,7 @@ REFERENCES: dict[str, Reference] = {
         {"setup": "static", "variant": "visible", "width": 1024, "height": 683, "distance": 0.16, "angle": 10.0,
          "background": "plain", "csr_cells": "white"},
         {"speck_density_per_cm2": 0.6, "speck_contrast": 0.2, "glow_ratio": 0.05},
-        view="unpolarized", glow=(680, 400, 800, 432), glow_axis=0,
+        view="unpolarized", glow=(680, 400, 800, 432), glow_axis=0, renders=3,
     ),
 }
 
@@ -392,7 +393,13 @@ def simulated_regions(corners: np.ndarray, cells: int, width: int, height: int, 
 
 
 def simulated_statistics(ref: Reference, seed: int = 0, **scene_overrides: Any) -> dict[str, float]:
-    """The reference's statistics on a simulated frame of its setup (calibrated effects)."""
+    """The reference's statistics on simulated frames of its setup (calibrated effects), averaged
+    over ``ref.renders`` seeds from ``seed`` (speck counts of one frame are a few dozen)."""
+    runs = [_simulated_once(ref, seed + k, **scene_overrides) for k in range(max(1, ref.renders))]
+    return {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
+
+
+def _simulated_once(ref: Reference, seed: int, **scene_overrides: Any) -> dict[str, float]:
     from ..dictionaries import get_dictionary
     from ..sim import make_scene, render_frame
 
