@@ -15,7 +15,7 @@ import signal
 import sys
 
 #: sub-commands, in the order ``imarker --help`` lists them
-COMMANDS = ("detect", "config", "simulate", "evaluate", "batch", "calibrate", "gui", "ros")
+COMMANDS = ("detect", "config", "simulate", "sim_check", "evaluate", "batch", "calibrate", "gui", "ros")
 
 
 class UsageError(Exception):

@@ -39,6 +39,7 @@ __all__ = [
     "MARKERS",
     "Condition",
     "score_condition",
+    "corner_radial_bias",
     "pose_vs_angle",
     "range_vs_angle",
     "low_light",
@@ -103,8 +104,24 @@ def _frame_row(res, truth, cond: Condition, k: int) -> dict[str, Any]:
     row: dict[str, Any] = {**cond.labels, "frame": k, "skipped": bool(res.skipped), "detected": m.detected(),
                            "false_positive": bool(m.false_positives)}
     if m.matched:
-        row.update(detection_errors(*m.matched[0]))
+        det, tru = m.matched[0]
+        row.update(detection_errors(det, tru))
+        row["corner_bias_px"] = corner_radial_bias(det.corners, tru.corners)
+        if det.pose is not None and tru.tvec is not None:
+            # signed error of the distance to the marker (positive: estimated too far)
+            row["depth_error_mm"] = 1000.0 * float(np.linalg.norm(det.pose.tvec) - np.linalg.norm(tru.tvec))
     return row
+
+
+def corner_radial_bias(corners: np.ndarray, truth: np.ndarray) -> float:
+    """Mean signed offset (px) of detected corners along the outward diagonal from the true
+    centre: negative when the marker is found smaller than it is (which a pose solver turns into
+    a depth error of about ``distance * 2 * bias / side``)."""
+    c = np.asarray(corners, float).reshape(4, 2)
+    t = np.asarray(truth, float).reshape(4, 2)
+    out = t - t.mean(axis=0)
+    out /= np.linalg.norm(out, axis=1, keepdims=True)
+    return float(np.mean(np.sum((c - t) * out, axis=1)))
 
 
 def score_condition(cond: Condition) -> list[dict[str, Any]]:
@@ -169,13 +186,15 @@ PAPER_POSE = [
 ]
 
 
-def pose_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None) -> ExperimentResult:
-    """Pose error vs viewing angle for 7 cm markers at 0.6 m: printed vs static/dynamic/dual iMarkers."""
+def pose_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None,
+                  angles: Sequence[float] | None = None) -> ExperimentResult:
+    """Pose error vs viewing angle for 7 cm markers at 0.6 m: printed vs static/dynamic/dual iMarkers
+    (``angles`` in degrees overrides the protocol's 0-75 in 15 degree steps)."""
     t0 = time.perf_counter()
     n = frames or (3 if quick else 20)
     if n < 1:
         raise ImarkerError(f"frames must be >= 1, got {n}")
-    angles = [0, 40, 75] if quick else list(range(0, 76, 15))
+    angles = list(angles) if angles is not None else ([0, 40, 75] if quick else list(range(0, 76, 15)))
     markers = ["printed", "imarker-static", "imarker-dynamic"]
     if not quick:
         markers.append("imarker-dual")
@@ -198,6 +217,8 @@ def pose_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False,
                 "translation_median_mm": summarize(r.get("translation_error_mm") for r in rs)["median"],
                 "rotation_error_deg": _mean(rs, "rotation_error_deg"),
                 "corner_rmse_px": _mean(rs, "corner_rmse_px"),
+                "corner_bias_px": _mean(rs, "corner_bias_px"),
+                "depth_error_mm": _mean(rs, "depth_error_mm"),
             }
             if m == "printed":
                 ref = row
@@ -207,6 +228,7 @@ def pose_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False,
     cols = [("angle_deg", "angle (deg)", "d"), ("marker", "marker", ""), ("detection_rate", "detected", ".2f"),
             ("translation_error_mm", "transl. err (mm, mean)", ".2f"), ("translation_median_mm", "median", ".2f"),
             ("rotation_error_deg", "rot. err (deg)", ".2f"), ("corner_rmse_px", "corner RMSE (px)", ".3f"),
+            ("corner_bias_px", "corner bias (px)", "+.3f"), ("depth_error_mm", "depth err (mm)", "+.2f"),
             ("translation_increase_pct", "transl. vs printed (%)", "+.1f"), ("rotation_increase_pct", "rot. vs printed (%)", "+.1f")]
     return ExperimentResult(
         name="pose-vs-angle",
@@ -293,18 +315,22 @@ def range_search(job: RangeJob) -> dict[str, Any]:
             "range_low_m": lo, "range_high_m": hi, "probes": probes}
 
 
-def range_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None) -> ExperimentResult:
-    """Largest distance with >= 90 % detection over N noise seeds, per angle and marker."""
+def range_vs_angle(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None,
+                   angles: Sequence[float] | None = None, resolution: float | None = None) -> ExperimentResult:
+    """Largest distance with >= 90 % detection over N noise seeds, per angle and marker (``angles``,
+    degrees, and the bisection's relative ``resolution`` override the protocol's)."""
     t0 = time.perf_counter()
     n = frames or (4 if quick else 10)
     if n < 1:
         raise ImarkerError(f"frames must be >= 1, got {n}")
-    angles = [0, 60] if quick else list(range(0, 76, 15))
+    angles = list(angles) if angles is not None else ([0, 60] if quick else list(range(0, 76, 15)))
     kinds = [("printed-6cm", "printed", 0.06), ("printed-7cm", "printed", 0.07), ("imarker-static-7cm", "imarker-static", 0.07)]
     if not quick:
         kinds.append(("imarker-dynamic-7cm", "imarker-dynamic", 0.07))
     image = dict(_QUICK if quick else _FULL)
-    res = 0.08 if quick else 0.03
+    res = resolution if resolution is not None else (0.08 if quick else 0.03)
+    if not 0 < res < 1:
+        raise ImarkerError(f"resolution must be in (0, 1), got {res}")
     jobs = [RangeJob(m, s, float(a), n, seed + 31 * i, res, image) for i, a in enumerate(angles) for _, m, s in kinds]
     found = _pool_map(range_search, jobs, _workers(workers))
     label = {(m, s): name for name, m, s in kinds}
@@ -355,69 +381,82 @@ PAPER_LOW_LIGHT = [
 _IR_EXPOSURE_MS = 8.0
 
 
-#: camera motion during the low-light protocol, px per frame at 1024 px wide (UAV hover jitter). Without it the
-#: simulated RGB camera decodes the printed marker down to 2 lux (6/6 frames); with it the
-#: printed marker falls to 2/6 at 2 lux while the IR iMarker stays at 6/6, the paper's trend.
+#: the extra (not the paper's) low-light row: camera motion, px per frame at 1024 px wide (UAV hover jitter)
 _LOW_LIGHT_MOTION_PX = 6.0
 
+#: illuminance levels: the paper's 15/10/5 and "<= 5" (2), then 1 and 0.5 lux, where the still
+#: simulated RGB camera finally loses the printed marker
+_LOW_LIGHT_LEVELS = [15.0, 10.0, 5.0, 2.0, 1.0, 0.5]
 
-def low_light(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None) -> ExperimentResult:
-    """Detection and false-positive rates of printed (RGB) vs IR iMarkers at 15/10/5/2 lux."""
+
+def low_light(frames: int | None = None, seed: int = 0, quick: bool = False, workers: int | None = None,
+              levels: Sequence[float] | None = None) -> ExperimentResult:
+    """Detection and false-positive rates of printed (RGB) vs IR iMarkers per lux level.
+
+    The paper's protocol: still camera (``protocol="still"``); an extra row per level repeats
+    it with the camera moving ``_LOW_LIGHT_MOTION_PX`` px per frame (``protocol="moving"``).
+    """
     t0 = time.perf_counter()
-    n = frames or (4 if quick else 100)
+    n = frames or (4 if quick else 50)
     if n < 1:
         raise ImarkerError(f"frames must be >= 1, got {n}")
-    levels = [15.0, 2.0] if quick else [15.0, 10.0, 5.0, 2.0]
+    levels = [float(v) for v in levels] if levels is not None else ([15.0, 0.5] if quick else list(_LOW_LIGHT_LEVELS))
+    protocols = ["still"] if quick else ["still", "moving"]
     image = dict(_FULL)  # the protocol fixes the marker at ~42 px: keep full size even when quick
     chunk = 10
     jobs = []
-    for li, lux in enumerate(levels):
-        for mi, m in enumerate(["printed", "imarker-ir"]):
-            done = 0
-            c = 0
-            while done < n:
-                k = min(chunk, n - done)
-                bg = ("grid", "net")[c % 2]
-                # small pose changes between chunks (a hand-held UAV-landing approach)
-                angle = float((c * 7) % 25)
-                kw = {**image, "distance": 1.0, "angle": angle, "size": 0.06, "lux": lux, "background": bg,
-                      "motion": _LOW_LIGHT_MOTION_PX * image["width"] / 1024.0}  # same angular motion at any size
-                if m == "imarker-ir":
-                    kw["exposure_ms"] = _IR_EXPOSURE_MS
-                jobs.append(Condition(m, kw,
-                                      k, seed + 100000 * li + 1000 * mi + c, {"marker": m, "lux": lux, "background": bg}))
-                done += k
-                c += 1
+    for pi, proto in enumerate(protocols):
+        for li, lux in enumerate(levels):
+            for mi, m in enumerate(["printed", "imarker-ir"]):
+                done = 0
+                c = 0
+                while done < n:
+                    k = min(chunk, n - done)
+                    bg = ("grid", "net")[c % 2]
+                    # small pose changes between chunks (the marker re-placed in front of the tripod)
+                    angle = float((c * 7) % 25)
+                    kw = {**image, "distance": 1.0, "angle": angle, "size": 0.06, "lux": lux, "background": bg}
+                    if proto == "moving":
+                        kw["motion"] = _LOW_LIGHT_MOTION_PX * image["width"] / 1024.0  # same angular motion at any size
+                    if m == "imarker-ir":
+                        kw["exposure_ms"] = _IR_EXPOSURE_MS
+                    jobs.append(Condition(m, kw, k, seed + 1000000 * pi + 100000 * li + 1000 * mi + c,
+                                          {"marker": m, "lux": lux, "background": bg, "protocol": proto}))
+                    done += k
+                    c += 1
     per_frame = [row for rows in _pool_map(score_condition, jobs, _workers(workers)) for row in rows]
     table = []
-    for lux in levels:
-        for m in ["printed", "imarker-ir"]:
-            rs = [r for r in per_frame if r["marker"] == m and r["lux"] == lux]
-            det = rate_estimate(sum(r["detected"] for r in rs), len(rs))
-            fp = rate_estimate(sum(r["false_positive"] for r in rs), len(rs))
-            table.append({"lux": lux, "marker": m, "frames": len(rs), "detection_rate": det.rate, "detection_low": det.low,
-                          "detection_high": det.high, "detected": det.k, "false_positive_rate": fp.rate,
-                          "false_positive_low": fp.low, "false_positive_high": fp.high, "false_positives": fp.k})
-    cols = [("lux", "lux", "g"), ("marker", "marker", ""), ("frames", "frames", "d"), ("detection_rate", "detection rate", ".2f"),
-            ("detection_low", "95 % low", ".2f"), ("detection_high", "95 % high", ".2f"),
-            ("false_positive_rate", "false-positive rate", ".2f"), ("false_positive_low", "95 % low", ".2f"),
-            ("false_positive_high", "95 % high", ".2f")]
+    for proto in protocols:
+        for lux in levels:
+            for m in ["printed", "imarker-ir"]:
+                rs = [r for r in per_frame if r["marker"] == m and r["lux"] == lux and r["protocol"] == proto]
+                det = rate_estimate(sum(r["detected"] for r in rs), len(rs))
+                fp = rate_estimate(sum(r["false_positive"] for r in rs), len(rs))
+                table.append({"protocol": proto, "lux": lux, "marker": m, "frames": len(rs), "detection_rate": det.rate,
+                              "detection_low": det.low, "detection_high": det.high, "detected": det.k,
+                              "false_positive_rate": fp.rate, "false_positive_low": fp.low, "false_positive_high": fp.high,
+                              "false_positives": fp.k})
+    cols = [("protocol", "camera", ""), ("lux", "lux", "g"), ("marker", "marker", ""), ("frames", "frames", "d"),
+            ("detection_rate", "detection rate", ".2f"), ("detection_low", "95 % low", ".2f"),
+            ("detection_high", "95 % high", ".2f"), ("false_positive_rate", "false-positive rate", ".2f"),
+            ("false_positive_low", "95 % low", ".2f"), ("false_positive_high", "95 % high", ".2f")]
     return ExperimentResult(
         name="low-light",
         title="Detection under low light",
         description=f"6 cm markers at 1 m (viewing angle 0-21 deg), {n} frames per level and marker, half in front of a grid "
-        f"and half in front of a net background; the camera moves {_LOW_LIGHT_MOTION_PX:g} px per frame (a hovering UAV), "
-        "so the RGB camera's exposure, which grows as the light falls, smears the printed marker while the torch-lit IR "
-        "camera keeps a short exposure. Printed: RGB camera, plain ArUco. IR iMarker: IR camera, 850 nm torch, "
-        f"thresholding, exposure locked at {_IR_EXPOSURE_MS:g} ms (auto-exposure on the dark background saturates the torch-lit "
-        "marker). A frame detects when the right id is found at the right place; a frame has a false positive when "
-        "any detection has a wrong id or a wrong place. Intervals: 95 % Wilson.",
+        "and half in front of a net background, the camera still (the paper's protocol). Extra rows (camera = moving, not "
+        f"the paper's protocol): the camera moves {_LOW_LIGHT_MOTION_PX:g} px per frame, so the RGB exposure, which "
+        "grows as the light falls, smears the printed marker. Printed: RGB camera, plain ArUco. IR iMarker: IR camera, "
+        f"850 nm torch, thresholding, exposure locked at {_IR_EXPOSURE_MS:g} ms (auto-exposure on the dark background "
+        "saturates the torch-lit marker). Levels below the paper's (1 and 0.5 lux) show where the still simulated camera "
+        "loses the printed marker. A frame detects when the right id is found at the right place; a frame has a false "
+        "positive when any detection has a wrong id or a wrong place. Intervals: 95 % Wilson.",
         tables={"low_light": table},
         columns={"low_light": cols},
         paper=PAPER_LOW_LIGHT,
         paper_note="The paper: 18 frames per level, 6 cm markers at 1 m, RealSense RGB vs IR camera with an Ultrafire "
         "A100-IR torch (Table tab_low_light_benchmark).",
-        params={"frames": n, "seed": seed, "levels": levels, **image},
+        params={"frames": n, "seed": seed, "levels": levels, "protocols": protocols, **image},
         seconds=time.perf_counter() - t0,
     )
 

@@ -55,6 +55,7 @@ SIM_OPTIONS: dict[str, Callable[[str], Any]] = {
     "occluders": int,
     "highlights": int,
     "defocus": float,
+    "realism": str,  # calibrated (default) | clean: see imarker.sim.scene.make_scene
     "realtime": parse_bool,
     # marker bundles and moving-camera sequences (make_bundle_scene, camera_path)
     "bundle": str,
