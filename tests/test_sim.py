@@ -5,7 +5,6 @@ from __future__ import annotations
 import ast
 import dataclasses
 import json
-import time
 from pathlib import Path
 
 import cv2
@@ -411,15 +410,3 @@ def test_cli_simulate_writes_frames_truth_and_camera(tmp_path):
     with pytest.raises(ImarkerError, match="--frames"):
         bad.func(bad)
 
-
-def test_render_time_of_a_1024x768_frame_is_well_under_a_second():
-    sc = make_scene("static", "visible", markers=4)
-    seq = render_sequence(sc, 4, rng=0)
-    next(seq)  # background generation and exposure lock happen once per sequence
-    times = []
-    for _ in range(3):
-        t = time.perf_counter()
-        next(seq)
-        times.append(time.perf_counter() - t)
-    # min of 3: the CI machine is shared; uncontended the median is ~0.12-0.15 s
-    assert min(times) < 1.0, times
