@@ -656,6 +656,8 @@ class MarkerDetector:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
             shape = getattr(image, "shape", None)
             raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
+        if image.size == 0:
+            raise ImarkerError(f"image is empty ({image.shape[0]}x{image.shape[1]}); pass a frame with pixels")
         w = image.shape[1]
         grey = image if refine_image is None else refine_image
         if not isinstance(grey, np.ndarray) or grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:

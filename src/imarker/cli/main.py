@@ -130,9 +130,15 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     try:
-        from ..types import ImarkerError
+        # numpy's C start-up turns a Ctrl-C that lands mid-import into an ImportError with a
+        # traceback; hold SIGINT back while the core imports run, then deliver it as usual
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            from ..types import ImarkerError
 
-        parser = build_parser()
+            parser = build_parser()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
         try:
             args, unknown = parser.parse_known_args(argv)
             if unknown:  # reported by the sub-command's parser: its name, not the top-level one
