@@ -83,6 +83,15 @@ def _classes(crop: np.ndarray, erode_px: int) -> tuple[np.ndarray, np.ndarray]:
     return dark.astype(bool), bright.astype(bool)
 
 
+def _class_region(image: np.ndarray, box: Box, level: str, erode_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """The grey crop of ``box`` and the mask of its ``level`` ("bright" or "dark") class."""
+    if level not in ("bright", "dark"):
+        raise ImarkerError(f"level must be 'bright' or 'dark', got {level!r}")
+    crop = _crop(as_gray(image), box, "box", min_side=8)
+    dark, bright = _classes(crop, erode_px)
+    return crop, (bright if level == "bright" else dark)
+
+
 def contrast_ratio(image: np.ndarray, box: Box, erode_px: int = 1) -> float:
     """Median grey level of the bright class over the dark class inside ``box`` (>= 1).
 
@@ -110,11 +119,7 @@ def speck_density(
     """
     if not (math.isfinite(px_per_cm) and px_per_cm > 0):
         raise ImarkerError(f"px_per_cm must be a finite number > 0, got {px_per_cm}")
-    if level not in ("bright", "dark"):
-        raise ImarkerError(f"level must be 'bright' or 'dark', got {level!r}")
-    crop = _crop(as_gray(image), box, "box", min_side=8)
-    dark, bright = _classes(crop, erode_px)
-    region = bright if level == "bright" else dark
+    crop, region = _class_region(image, box, level, erode_px)
     if region.sum() < 16:
         return {"density_per_cm2": 0.0, "count": 0.0, "area_cm2": 0.0, "contrast": 1.0}
     bg = cv2.medianBlur(crop, 5).astype(np.float32)
@@ -215,11 +220,7 @@ def class_texture(image: np.ndarray, box: Box, level: str = "bright", erode_px: 
     """Robust relative standard deviation (1.4826 MAD / median) of one class of ``box`` after
     removing its large-scale shading (Gaussian, sigma 8 px): the film's frosted mottling plus
     noise, dimensionless."""
-    if level not in ("bright", "dark"):
-        raise ImarkerError(f"level must be 'bright' or 'dark', got {level!r}")
-    crop = _crop(as_gray(image), box, "box", min_side=8)
-    dark, bright = _classes(crop, erode_px)
-    region = bright if level == "bright" else dark
+    crop, region = _class_region(image, box, level, erode_px)
     if region.sum() < 16:
         raise ImarkerError(f"box {box} holds < 16 px of the {level} class after erosion; enlarge it")
     f = crop.astype(np.float32)
