@@ -241,3 +241,14 @@ def test_pipeline_rejects_non_frames_and_bad_config():
         _pipe("masking").process(np.zeros((10, 10, 3), np.uint8))
     with pytest.raises(ImarkerError, match="PipelineConfig"):
         Pipeline({"mode": "masking"})  # type: ignore[arg-type]
+
+
+def test_frame_result_reports_the_recognition_stage_parts_within_its_time():
+    img, truth = S.printed_scene(distance=0.45, angle=20, seed=3)
+    result = _pipe("printed").process(Frame(img))
+    parts = result.info["recognition_ms"]
+    assert set(parts) == {"candidates", "escalation", "refinement"}
+    assert all(v >= 0 for v in parts.values())
+    # the parts are inside the recognition stage, which also counts pose estimation
+    assert sum(parts.values()) <= result.timings.recognition + 1e-6
+    assert [d.id for d in result.detections] == [truth.id]

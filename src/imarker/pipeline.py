@@ -186,6 +186,9 @@ class Pipeline:
             return result
         binary, is_binary, refine = self._binarize(out, timings)
         detections = self._detect(binary, refine, is_binary, timings)
+        # the recognition stage's parts (candidate search, the bounded escalation pass, corner
+        # refinement), ms: what the escalation's worst-case budget cost on this frame
+        result.info["recognition_ms"] = dict(self._detectors[is_binary].last_timings)
         result.detections = self._poses(detections, timings, result)
         result.revealed_is_binary = out.binary
         result.detector_input_is_binary = is_binary
