@@ -11,6 +11,7 @@ import time
 import cv2
 import numpy as np
 import pytest
+from http_helpers import http_request
 
 from imarker.cli.common import open_sources
 from imarker.config import PipelineConfig, flatten_config
@@ -163,19 +164,8 @@ def server(tmp_path_factory):
 
 
 def _request(srv, method, path, body=None, headers=None):
-    conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=30)
-    hdrs = {"Host": f"127.0.0.1:{srv.port}", **(headers or {})}
-    data = None if body is None else (body if isinstance(body, (bytes, str)) else json.dumps(body))
-    if data is not None and "Content-Type" not in hdrs:
-        hdrs["Content-Type"] = "application/json"
-    conn.request(method, path, body=data, headers=hdrs)
-    r = conn.getresponse()
-    raw = r.read()
-    conn.close()
-    try:
-        return r.status, json.loads(raw)
-    except ValueError:
-        return r.status, raw
+    status, data, _ = http_request(srv.port, method, path, body, headers, timeout=30)
+    return status, data
 
 
 def test_worker_loops_a_finite_source_and_detects(server):

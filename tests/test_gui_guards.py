@@ -5,12 +5,12 @@ required off loopback."""
 from __future__ import annotations
 
 import asyncio
-import http.client
 import json
 import time
 
 import numpy as np
 import pytest
+from http_helpers import http_request
 import yaml
 
 from imarker.cli.common import open_sources
@@ -102,20 +102,7 @@ def _wait_frame(session, after: int = 0, timeout: float = 30.0) -> int:
 
 
 def _request(port, method, path, body=None, headers=None, host=None):
-    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=40)
-    hdrs = {"Host": host or f"127.0.0.1:{port}", **(headers or {})}
-    data = None if body is None else (body if isinstance(body, (bytes, str)) else json.dumps(body))
-    if data is not None and "Content-Type" not in hdrs:
-        hdrs["Content-Type"] = "application/json"
-    conn.request(method, path, body=data, headers=hdrs)
-    r = conn.getresponse()
-    raw = r.read()
-    cookie = r.getheader("Set-Cookie")
-    conn.close()
-    try:
-        return r.status, json.loads(raw), cookie
-    except ValueError:
-        return r.status, raw, cookie
+    return http_request(port, method, path, body, headers, host)
 
 
 def _req(srv, method, path, body=None, headers=None):
