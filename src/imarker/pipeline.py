@@ -513,20 +513,17 @@ class Pipeline:
         is raised here, after the frames read before it were processed.
         """
         self.adopt_intrinsics(frames)
-        depth = prefetch
-        if isinstance(depth, bool) or not isinstance(depth, int) or depth < 0:
-            raise ImarkerError(f"prefetch must be an integer >= 0 frames, got {depth!r}")
-        limit = max_frames
-        items = read_ahead(frames, depth) if depth else iter(frames)
+        if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 0:
+            raise ImarkerError(f"prefetch must be an integer >= 0 frames, got {prefetch!r}")
+        items = read_ahead(frames, prefetch) if prefetch else iter(frames)
         try:
             for n, frame in enumerate(items):
-                if limit is not None and n >= limit:
+                if max_frames is not None and n >= max_frames:
                     return
                 yield self.process(frame)
         finally:
-            close = getattr(items, "close", None)
-            if depth and close is not None:
-                close()
+            if prefetch:
+                items.close()  # stops the reader thread
 
 
 def read_ahead(frames: Iterable[Frame], depth: int) -> Iterator[Frame]:
@@ -544,26 +541,25 @@ def read_ahead(frames: Iterable[Frame], depth: int) -> Iterator[Frame]:
     stop = threading.Event()
     end = object()
 
+    def put(item: object) -> bool:
+        """Queue ``item`` as soon as there is room; False when the consumer stopped first."""
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
     def reader() -> None:
         item: object = end
         try:
             for f in frames:
-                while not stop.is_set():
-                    try:
-                        q.put(f, timeout=0.05)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
+                if not put(f):
                     return
         except BaseException as exc:  # handed to the consumer and re-raised there
             item = exc
-        while not stop.is_set():
-            try:
-                q.put(item, timeout=0.05)
-                return
-            except queue.Full:
-                continue
+        put(item)
 
     thread = threading.Thread(target=reader, name="imarker reader", daemon=True)
     thread.start()
