@@ -14,8 +14,8 @@ import dataclasses
 import json
 from pathlib import Path
 
-import cv2
 
+from ..sources.files import read_image
 from ..types import ImarkerError
 
 __all__ = ["register", "run"]
@@ -60,9 +60,10 @@ def run(args) -> int:
 
     ref = R.REFERENCES[args.setup]
     path = Path(args.image)
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ImarkerError(f"cannot read image {path}; give a PNG or JPEG file")
+    try:
+        img = read_image(path)  # checks the file before decoding: no OpenCV warning beside the error line
+    except ImarkerError as exc:
+        raise ImarkerError(f"cannot read image {path} ({exc}); give a PNG or JPEG file") from None
     given = any(getattr(args, k) for k in ("marker", "edge", "flat", "specks", "glow"))
     if given:
         regions = R.Regions(

@@ -354,10 +354,12 @@ def real_statistics(ref: Reference, folder) -> dict[str, float]:
     """The reference's statistics on its real capture in ``folder`` (raises if it is missing)."""
     from pathlib import Path
 
+    from ..sources.files import read_image
+
     path = Path(folder) / ref.file
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ImarkerError(f"cannot read the real capture {path}; point the folder at ../shared/real")
+    if not path.is_file():
+        raise ImarkerError(f"real capture {path} not found; point the folder at ../shared/real")
+    img = read_image(path)
     return _stats(img, ref.regions, ref.glow, ref.glow_axis)
 
 
