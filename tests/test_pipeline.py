@@ -51,7 +51,8 @@ def _check(result: FrameResult, truth: S.Truth, corner_tol=CORNER_TOL_PX):
 @pytest.mark.parametrize("angle", [0, 30, 55])
 def test_printed_mode_decodes_with_accurate_pose(angle):
     img, truth = S.printed_scene(distance=0.45, angle=angle, roll=12, seed=angle)
-    _check(_pipe("printed").process(Frame(img)), truth)
+    # this scene's grey levels are linear (no camera encoding): edges are located on them as they are
+    _check(_pipe("printed", **{"recognition.edge_gamma": 1.0}).process(Frame(img)), truth)
 
 
 @pytest.mark.parametrize("angle", [0, 30, 55])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import scenes
-from imarker.config import MarkerParams
+from imarker.config import MarkerParams, RecognitionParams
 from imarker.pose import estimate_pose, estimate_poses, marker_object_points
 from imarker.recognition import MarkerDetector
 from imarker.types import CameraIntrinsics, Detection, ImarkerError
@@ -33,7 +33,8 @@ def test_marker_object_points_reject_bad_sizes(size):
 def test_pose_from_detected_corners_is_accurate_on_clean_scenes(angle):
     img, truth = scenes.printed_scene(marker_id=7, angle=angle, distance=0.5, size=0.1, noise=1.0, roll=5.0)
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    dets = MarkerDetector(binary_input=False).detect(gray)
+    # this scene's grey levels are linear (no camera encoding): edges are located on them as they are
+    dets = MarkerDetector(params=RecognitionParams(edge_gamma=1.0), binary_input=False).detect(gray)
     assert [d.id for d in dets] == [7]
     pose = estimate_pose(dets[0].corners, truth.size, scenes.K)
     dist = float(np.linalg.norm(truth.tvec))

@@ -178,7 +178,9 @@ def test_escalation_reads_a_blurred_small_tag_that_opencvs_own_read_rejects():
     grey, truth = _blurred_small_tag()  # a 32 px 36h11 tag under a 2 px Gaussian blur
     marker = MarkerParams(dictionary="apriltag_36h11")
     assert MarkerDetector(marker, RecognitionParams(upscale="off"), binary_input=False).detect(grey) == []
-    det = MarkerDetector(marker, binary_input=False)
+    # the blur here acts on encoded grey levels (as rectification or an ISP's would): edges are
+    # located on them as they are
+    det = MarkerDetector(marker, RecognitionParams(edge_gamma=1.0), binary_input=False)
     found = det.detect(grey)
     assert [d.id for d in found] == [42] and not found[0].inverted
     assert scenes.corner_error(found[0].corners, truth.corners) < 0.6

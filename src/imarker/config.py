@@ -476,6 +476,29 @@ class RecognitionParams(_Model):
         "(tests/test_pose.py), so 0.5 stays",
     )
     edge_search_out: float = Field(0.9, ge=0, le=2, description="edge search reaches this many cells outside the quad")
+    edge_gamma: float = Field(
+        1.6, ge=0.2, le=5,
+        description="edges are located on grey levels linearised as (v / 255) ** edge_gamma: a blurred step's "
+        "gradient peaks on the dark side of gamma-encoded levels, which put corners inside the outline; 1 = off; not "
+        "applied to the difference images of the temporal and spatial modes. 1.6 is where a code's dark and bright "
+        "cells come out equally wide on the 36 real corridor photos (phone JPEG; 1.0: bright ones 0.09 cell "
+        "wider, 2.2: dark ones 0.08 cell wider); the rectified rotation photos equalise below 1 (blur after "
+        "encoding), the simulator's camera at 2.2 (benchmarks/sim_corners.py)",
+    )
+    edge_peak_px: float = Field(
+        2.5, gt=0, le=5,
+        description="each edge point is the centroid of its step's gradient within this many px of the gradient's "
+        "maximum (the first maximum sat up to 0.5 px inside on sharp steps; 1.5 px truncated blurred ones: printed "
+        "corner p95 0.25 vs 0.10 px)",
+    )
+    edge_peak_floor: float = Field(
+        0.25, ge=0, lt=1, description="the centroid keeps the contiguous gradient samples above this fraction of the maximum"
+    )
+    edge_peak_cells: float = Field(
+        0.3, gt=0, le=2,
+        description="and within this many cells of the maximum: a UV iMarker's sheet margin (0.6 cell) puts a second "
+        "step just outside the code; simulated UV corners at 512x384: median 0.99 px without this limit, 0.54 with it",
+    )
     edge_max_shift: float = Field(
         1.2, ge=0, le=5, description="an edge-refined corner may move this many cells (at least 1.5 px); else cornerSubPix"
     )

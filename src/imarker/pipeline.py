@@ -229,7 +229,9 @@ class Pipeline:
         self, binary: np.ndarray, refine: np.ndarray | None, is_binary: bool, timings: StageTimings, scout: bool = False
     ) -> list[Detection]:
         t0 = time.perf_counter()
-        dets = (self._scouts if scout else self._detectors)[is_binary].detect(binary, refine)
+        # temporal and spatial refine on difference images, not on a camera's encoded grey levels
+        encoded = self._config.mode not in ("temporal", "spatial")
+        dets = (self._scouts if scout else self._detectors)[is_binary].detect(binary, refine, refine_encoded=encoded)
         timings.recognition += (time.perf_counter() - t0) * 1000.0
         return dets
 

@@ -57,6 +57,30 @@ def _edge_t(points: int) -> np.ndarray:
     return np.linspace(0.12, 0.88, points)
 
 
+@lru_cache(maxsize=4)
+def _linear_lut(gamma: float) -> np.ndarray:
+    return (255.0 * (np.arange(256) / 255.0) ** gamma).astype(np.float32)
+
+
+def _sample(grey: np.ndarray, mx: np.ndarray, my: np.ndarray, gamma: float) -> np.ndarray:
+    """Bilinear samples of ``grey`` at (mx, my) (border replicated), float32; with ``gamma`` != 1
+    the pixels are linearised first (``255 (v / 255) ** gamma``, a LUT on the samples' bounding
+    box), then interpolated."""
+    if gamma == 1.0:
+        src = grey
+        x0 = y0 = 0
+    else:
+        h, w = grey.shape[:2]
+        x0, y0 = (max(0, int(np.floor(v.min())) - 1) for v in (mx, my))
+        x1, y1 = min(w, int(np.ceil(mx.max())) + 2), min(h, int(np.ceil(my.max())) + 2)
+        if x1 <= x0 or y1 <= y0:  # every sample beyond one border: replicate its nearest pixels
+            x0, y0 = min(x0, w - 1), min(y0, h - 1)
+            x1, y1 = x0 + 1, y0 + 1
+        src = cv2.LUT(np.ascontiguousarray(grey[y0:y1, x0:x1]), _linear_lut(float(gamma)))
+    return cv2.remap(src, np.ascontiguousarray(mx - np.float32(x0)), np.ascontiguousarray(my - np.float32(y0)), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+
+
 def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
 
     grey: np.ndarray,
@@ -67,9 +91,17 @@ def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
     points: int = 14,
     search_in: float | np.ndarray = 0.5,
     search_out: float = 0.9,
+    gamma: float | np.ndarray = 1.0,
+    peak_px: float = 2.5,
+    peak_floor: float = 0.25,
+    peak_cells: float = 0.3,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Edge-line corners of K quads at once: one ``remap`` for every profile, numpy for the fits.
+    """Edge-line corners of K quads at once: one sampling pass for every profile, numpy for the fits.
 
+    The step is chosen on the grey levels; it is located on levels linearised as
+    ``255 (v / 255) ** gamma`` (bilinear between linearised pixels; 1 = as they are), at the
+    centroid of its gradient: the contiguous samples above ``peak_floor`` of the gradient's maximum
+    within ``min(peak_px, peak_cells * cell)`` of it.
     Returns (corners (K, 4, 2) float32, ok (K,) bool, dark_inside (K,) bool).
     """
     c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
@@ -92,10 +124,14 @@ def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
     base = a[:, :, None, :] + tt[None, None, :, None] * (b - a)[:, :, None, :]  # (K, 4, M, 2)
     pts = base[:, :, :, None, :] + offs[:, None, None, :, None] * n[:, :, None, None, :]  # (K, 4, M, S, 2)
     maps = pts.reshape(k_n * 4 * points, s_n, 2).astype(np.float32)
-    prof = cv2.remap(
-        grey, np.ascontiguousarray(maps[..., 0]), np.ascontiguousarray(maps[..., 1]), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-    )
-    prof = prof.reshape(k_n, 4, points, s_n).astype(np.float32)
+    gam = np.broadcast_to(np.asarray(gamma, np.float64), (k_n,))
+    prof = _sample(grey, maps[..., 0], maps[..., 1], 1.0).reshape(k_n, 4, points, s_n)
+    lin = prof.copy()
+    for k in np.flatnonzero(gam != 1.0):  # one LUT'd crop per quad: its bounding box only
+        rows_k = slice(k * 4 * points, (k + 1) * 4 * points)
+        lin[k] = _sample(grey, maps[rows_k, :, 0], maps[rows_k, :, 1], float(gam[k])).reshape(4, points, s_n)
+    # the step is chosen (polarity, strongest step, weights) on the encoded grey levels, as the
+    # contour search sees them; it is located on the linearised ones
     grad = np.zeros_like(prof)
     grad[..., 1:-1] = 0.5 * (prof[..., 2:] - prof[..., :-2])
     grad *= inner[:, None, None, :]
@@ -105,16 +141,37 @@ def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
         dark = up >= down
     else:
         dark = np.asarray(dark_inside, bool).reshape(k_n)
-    g = np.where(dark[:, None, None, None], grad, -grad)
+    sign = np.where(dark, 1.0, -1.0).astype(np.float32)[:, None, None, None]
+    g = grad * sign
     j = np.argmax(np.where(inner[:, None, None, :], g, -np.inf), axis=3)  # (K, 4, M), in 1..ns-2
-    flat = g.reshape(-1, s_n)
-    rows = np.arange(flat.shape[0])
-    jf = j.ravel()
-    g0, g1, g2 = (flat[rows, jf + o].reshape(j.shape) for o in (-1, 0, 1))
-    den = g0 - 2 * g1 + g2
-    big = np.abs(den) > 1e-6
-    frac = np.where(big, 0.5 * (g0 - g2) / np.where(big, den, 1.0), 0.0)
-    y = lo[:, None, None] + step * (j + np.clip(frac, -0.5, 0.5))
+    rows = np.arange(j.size)
+    g1 = g.reshape(-1, s_n)[rows, j.ravel()].reshape(j.shape)
+    if (gam != 1.0).any():
+        grad = np.zeros_like(lin)
+        grad[..., 1:-1] = 0.5 * (lin[..., 2:] - lin[..., :-2])
+    flat = np.where(inner[:, None, None, :], np.maximum(grad * sign, 0.0), 0.0).reshape(-1, s_n)
+    # the step's centre of mass around the linearised gradient's maximum near the chosen step. A
+    # sharp step's gradient is flat over the pixel between two pixel centres, where its first
+    # maximum (and a parabola through it) sat up to half a pixel inside; the centroid is its 50 %
+    # crossing (of the linear levels: encoded ones put a blurred step's peak on its dark side)
+    half = max(1, int(round(peak_px / step)))
+    win = np.arange(-half, half + 1)
+    cols = j.ravel()[:, None] + win[None, :]
+    wv = np.where((cols >= 0) & (cols < s_n), flat[rows[:, None], np.clip(cols, 0, s_n - 1)], 0.0)
+    jl = np.argmax(wv, axis=1)
+    cols = (cols[rows, jl])[:, None] + win[None, :]
+    wv = np.where((cols >= 0) & (cols < s_n), flat[rows[:, None], np.clip(cols, 0, s_n - 1)], 0.0)
+    # contiguous, above peak_floor, within peak_cells of a cell (a second step a sheet margin
+    # outside, such as a laminate's cut edge, is not part of this one)
+    reach = np.maximum(1.0, np.minimum(peak_px, peak_cells * np.repeat(cell, 4 * points)) / step)
+    keep = (wv >= peak_floor * wv[:, half : half + 1]) & (np.abs(win)[None, :] <= reach[:, None] + 1e-9)
+    right = np.cumprod(keep[:, half:], axis=1).astype(bool)
+    left = np.cumprod(keep[:, half::-1], axis=1).astype(bool)[:, ::-1]
+    lobe = np.concatenate([left[:, :-1], right], axis=1)
+    wv = wv * lobe
+    tot = wv.sum(axis=1)
+    centre = np.where(tot > 1e-9, (wv * cols).sum(axis=1) / np.maximum(tot, 1e-9), j.ravel())
+    y = lo[:, None, None] + step * centre.reshape(j.shape)
     wgt = (g1 > np.maximum(2.0, 0.3 * g1.max(axis=2, keepdims=True))).astype(np.float64)
     ok &= (wgt.sum(axis=2) >= 6).all(axis=1)
     t = tt[None, None, :] * length[..., None]  # (K, 4, M) position along each side, px
@@ -150,13 +207,23 @@ def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
 
 
 def refine_corners_by_edges(
-    grey: np.ndarray, corners: np.ndarray, cell_px: float, dark_inside: bool | None = None, clockwise: bool = True
+    grey: np.ndarray,
+    corners: np.ndarray,
+    cell_px: float,
+    dark_inside: bool | None = None,
+    clockwise: bool = True,
+    gamma: float = 1.0,
+    peak_px: float = 2.5,
+    peak_floor: float = 0.25,
+    peak_cells: float = 0.3,
 ) -> np.ndarray | None:
     """Corners as intersections of lines fitted to the marker's four outer edges.
 
     Along each side, 14 points are moved to the strongest grey-level step of the expected sign
     along the side's outward normal (dark border to bright quiet zone, or the reverse for an
-    inverted marker; within -0.5..+0.9 cell, sub-pixel by a parabola through the gradient peak),
+    inverted marker; within -0.5..+0.9 cell; sub-pixel at the centroid of the step's gradient,
+    the contiguous samples within ``peak_px`` above ``peak_floor`` of its peak, on grey levels
+    linearised as ``(v / 255) ** gamma``: pass ``RecognitionParams().edge_gamma`` for camera frames),
     a line is fitted to them (one round of outlier rejection), and adjacent lines are
     intersected. Unlike a corner search this uses the whole edge and knows which edge it wants,
     so a quad that a contour placed half a cell inside the border (OpenCV's contours do this on
@@ -173,7 +240,8 @@ def refine_corners_by_edges(
     if c.shape not in ((4, 2), (4, 1, 2)):
         raise ImarkerError(f"corners must be (4, 2), got {c.shape}")
     out, ok, _ = _edge_lines(
-        grey, c.reshape(1, 4, 2), np.array([cell_px]), np.array([clockwise]), None if dark_inside is None else np.array([dark_inside])
+        grey, c.reshape(1, 4, 2), np.array([cell_px]), np.array([clockwise]), None if dark_inside is None else np.array([dark_inside]),
+        gamma=gamma, peak_px=peak_px, peak_floor=peak_floor, peak_cells=peak_cells,
     )
     return out[0] if ok[0] else None
 
@@ -294,7 +362,9 @@ class MarkerDetector:
         self.last_timings: dict[str, float] = {"candidates": 0.0, "escalation": 0.0, "refinement": 0.0}
 
     # --- OpenCV's search -------------------------------------------------------------------
-    def _params_for(self, shape: tuple[int, int], binary: bool, scale: float = 1.0) -> cv2.aruco.DetectorParameters:
+    def _params_for(
+        self, shape: tuple[int, int], binary: bool, scale: float = 1.0, window: int = 0
+    ) -> cv2.aruco.DetectorParameters:
         rp = self.params
         p = cv2.aruco.DetectorParameters()
         p.detectInvertedMarker = bool(rp.both_polarities)
@@ -313,7 +383,10 @@ class MarkerDetector:
         p.polygonalApproxAccuracyRate = rp.polygon_accuracy
         p.minCornerDistanceRate = rp.min_corner_distance
         p.minDistanceToBorder = 1
-        if binary:
+        if window:
+            p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = window
+            p.adaptiveThreshWinSizeStep = 10
+        elif binary:
             # a revealed mask is already binary: one thresholding window finds its contours
             p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = rp.binary_window
             p.adaptiveThreshWinSizeStep = 10
@@ -323,21 +396,21 @@ class MarkerDetector:
             p.adaptiveThreshWinSizeStep = rp.grey_window_step
         return p
 
-    def _detector(self, shape: tuple[int, int], binary: bool, scale: float = 1.0) -> cv2.aruco.ArucoDetector:
-        key = (int(shape[0]), int(shape[1]), binary, scale)
+    def _detector(self, shape: tuple[int, int], binary: bool, scale: float = 1.0, window: int = 0) -> cv2.aruco.ArucoDetector:
+        key = (int(shape[0]), int(shape[1]), binary, scale, window)
         det = self._detectors.get(key)
         if det is None:
             if len(self._detectors) > 32:
                 self._detectors.clear()
-            det = cv2.aruco.ArucoDetector(self.dictionary, self._params_for(shape, binary, scale))
+            det = cv2.aruco.ArucoDetector(self.dictionary, self._params_for(shape, binary, scale, window))
             self._detectors[key] = det
         return det
 
     def _raw(
-        self, image: np.ndarray, binary: bool | None = None, scale: float = 1.0
+        self, image: np.ndarray, binary: bool | None = None, scale: float = 1.0, window: int = 0
     ) -> tuple[list[tuple[int, np.ndarray]], list[np.ndarray]]:
         binary = self.binary_input if binary is None else binary
-        corners, ids, rejected = self._detector(image.shape[:2], binary, scale).detectMarkers(image)
+        corners, ids, rejected = self._detector(image.shape[:2], binary, scale, window).detectMarkers(image)
         found = [] if ids is None else [(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
         return found, [r.reshape(4, 2) for r in rejected]
 
@@ -518,7 +591,7 @@ class MarkerDetector:
         return [(i, (c + 0.5) * sc - 0.5 + np.float32([x0, y0])) for i, c in got], budget
 
     def _detect_once(
-        self, image: np.ndarray, source: np.ndarray
+        self, image: np.ndarray, source: np.ndarray, gamma: float = 1.0
     ) -> tuple[list[tuple[int, np.ndarray, tuple | None]], tuple[float, float, float]]:
         """One pass: OpenCV's search, then one edge-line pass over its markers and the code-like
         rejected quads together, then the escalation. Items: (id, corners, (edge corners, ok,
@@ -547,8 +620,13 @@ class MarkerDetector:
             cells = np.sqrt(((batch - batch[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1) / self._cells
             # the escalated quads search less far inside: a small undecoded code's inner cells sit close
             search_in = np.r_[np.full(nf, rp.edge_search_in), np.full(len(quads), rp.retry.edge_search_in)]
+            # the direct read of escalated quads reads at the encoded edges (where the contour search
+            # and OpenCV's read put them; linearised ones lost a 26 px tag of 109 on the corridor
+            # photos); a decode is refined again afterwards, linearised
+            gammas = np.r_[np.full(nf, gamma), np.ones(len(quads))]
             edged, ok, dark = _edge_lines(
-                source, batch, cells, np.ones(len(batch), bool), None, rp.edge_points, search_in, rp.edge_search_out
+                source, batch, cells, np.ones(len(batch), bool), None, rp.edge_points, search_in, rp.edge_search_out,
+                gammas, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells,
             )
             ok &= np.abs(edged - batch).max(axis=(1, 2)) <= np.maximum(1.5, rp.edge_max_shift * cells)
             items[:nf] = [(i, c, (edged[k], bool(ok[k]), bool(dark[k]))) for k, (i, c) in enumerate(found[:nf])]
@@ -562,7 +640,9 @@ class MarkerDetector:
         return items, (1000.0 * (t1 - t0), 1000.0 * (t1b - t1 + t3 - t2), 1000.0 * (t2 - t1b))
 
     # --- corners and polarity --------------------------------------------------------------
-    def _refine(self, grey: np.ndarray, image: np.ndarray, dets: list[Detection], pre: dict[int, tuple]) -> list[Detection]:
+    def _refine(
+        self, grey: np.ndarray, image: np.ndarray, dets: list[Detection], pre: dict[int, tuple], gamma: float = 1.0
+    ) -> list[Detection]:
         """Edge-line corners for every detection (from the pass that found it, else one batch
         now); cornerSubPix where an edge fails. The polarity is measured once, on the outline."""
         rp = self.params
@@ -588,7 +668,8 @@ class MarkerDetector:
                 edged[k], ok[k], dark[k] = got[0] - offset, got[1], got[2]
         if todo:
             clockwise = np.array([not dets[k].mirrored for k in todo])
-            e, o, dk = _edge_lines(crop, local[todo], cells[todo], clockwise, None, rp.edge_points, rp.edge_search_in, rp.edge_search_out)
+            e, o, dk = _edge_lines(crop, local[todo], cells[todo], clockwise, None, rp.edge_points, rp.edge_search_in, rp.edge_search_out,
+                                   gamma, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells)
             edged[todo], ok[todo], dark[todo] = e, o, dk
         shift = np.abs(edged - local).max(axis=(1, 2))
         ok &= shift <= np.maximum(1.5, rp.edge_max_shift * cells)
@@ -637,7 +718,7 @@ class MarkerDetector:
                 )
         return out
 
-    def detect(self, image: np.ndarray, refine_image: np.ndarray | None = None) -> list[Detection]:
+    def detect(self, image: np.ndarray, refine_image: np.ndarray | None = None, refine_encoded: bool = True) -> list[Detection]:
         """Decode every marker in ``image``.
 
         Parameters
@@ -648,6 +729,10 @@ class MarkerDetector:
             Grey image in which the marker's edges are soft (the difference image, the V channel):
             corners are refined there to sub-pixel accuracy, free of the binary mask's threshold
             bias, and the escalation pass reads cells there. Defaults to ``image``.
+        refine_encoded : bool
+            True when the refine image holds a camera's gamma-encoded grey levels (a frame, its grey
+            or V channel): edges are located on linearised levels (``params.edge_gamma``). False for
+            difference images (temporal, spatial modes), whose levels are not a camera encoding.
 
         Returns
         -------
@@ -666,7 +751,8 @@ class MarkerDetector:
                 f"got {getattr(grey, 'shape', None)} {getattr(grey, 'dtype', None)}"
             )
         dictionary = self.marker.dictionary
-        found, ms = self._detect_once(image, grey)
+        gamma = self.params.edge_gamma if refine_encoded else 1.0
+        found, ms = self._detect_once(image, grey, gamma)
         pre: dict[int, tuple] = {}
         dets = []
         for i, c, e in found:
@@ -676,7 +762,7 @@ class MarkerDetector:
         if self.marker.allow_mirrored:
             flipped = cv2.flip(image, 1)
             flipped_grey = flipped if grey is image else cv2.flip(grey, 1)
-            found, ms2 = self._detect_once(flipped, flipped_grey)
+            found, ms2 = self._detect_once(flipped, flipped_grey, gamma)
             ms = tuple(a + b for a, b in zip(ms, ms2))
             for i, c, e in found:
                 dets.append(Detection(i, _flip_x(c, w), dictionary, mirrored=True))
@@ -687,7 +773,7 @@ class MarkerDetector:
         if self.marker.allow_mirrored:
             dets = self._resolve_mirror_twins(dets)
         if dets and self.params.corner_refinement == "subpix":
-            dets = self._refine(grey, image, dets, pre)
+            dets = self._refine(grey, image, dets, pre, gamma)
         elif dets:
             bright = _borders_are_bright(image, np.stack([d.corners for d in dets]), self._cells)
             dets = [replace(d, inverted=bool(b)) for d, b in zip(dets, bright)]
