@@ -15,7 +15,7 @@ import pytest
 import yaml
 from conftest import REAL_DIR
 
-from imarker.config import MarkerParams, PipelineConfig, RecognitionParams
+from imarker.config import MarkerParams, PipelineConfig, RecognitionParams, with_overrides
 from imarker.pipeline import Pipeline
 from imarker.pose import estimate_pose
 from imarker.recognition import MarkerDetector
@@ -141,10 +141,12 @@ def _real(name: str) -> np.ndarray:
 )
 def test_no_marker_is_reported_in_marker_free_real_scenes(dictionary):
     """Textured real scenes without these codes: a window view (sky, trees, roofs; the right panel
-    of uv-marker-on-glass.png), a cluttered lab (marker-detected-4.png), a corridor
+    of uv-marker-on-glass.png, and the left one below the marker: a 10 px 4X4_1000 "code" there was
+    reported until small dense-dictionary decodes needed an exact direct read), a cluttered lab (marker-detected-4.png), a corridor
     (invisible_marker.jpg), a hand against a window (ir-marker-in-hand.jpg)."""
     scenes = [
         _real("uv-marker-on-glass.png")[:, 515:],
+        _real("uv-marker-on-glass.png")[430:, :510],
         _real("marker-detected-4.png"),
         _real("invisible_marker.jpg"),
         _real("ir-marker-in-hand.jpg"),
@@ -152,3 +154,17 @@ def test_no_marker_is_reported_in_marker_free_real_scenes(dictionary):
     det = MarkerDetector(MarkerParams(dictionary=dictionary, allow_mirrored=True), binary_input=False)
     for k, g in enumerate(scenes):
         assert det.detect(g) == [], (dictionary, k)
+
+
+@pytest.mark.skipif(not REAL_DIR.is_dir(), reason=f"real captures not found at {REAL_DIR}")
+def test_real_uv_capture_of_a_mirrored_mip_36h12_code_decodes_through_the_coarse_negative_search():
+    """marker-detected-3.png, UV panel: a grey CSR code with dark cells, darker than its torch-lit
+    surround, seen mirrored. Its outline only closes with a threshold window near the marker's size
+    (OpenCV: the negative with an 83 px window); the coarse search finds it at 4x 23 px."""
+    img = cv2.imread(str(REAL_DIR / "marker-detected-3.png"))[123:378, 344:679]
+    cfg = PipelineConfig(mode="thresholding", marker=MarkerParams(dictionary="DICT_ARUCO_MIP_36H12", allow_mirrored=True))
+    found = Pipeline(cfg).process(Frame(img)).detections
+    assert [(d.id, d.mirrored) for d in found] == [(177, True)]
+    assert np.linalg.norm(found[0].center - np.array([200.0, 102.0])) < 6.0 and 85.0 < found[0].side_px < 110.0
+    off = Pipeline(with_overrides(cfg, {"recognition.retry.coarse_factor": 0}))
+    assert off.process(Frame(img)).detections == []

@@ -259,3 +259,36 @@ def test_recognition_params_reject_inconsistent_ranges_with_the_fix():
         RecognitionParams(retry={"despeckle_kernel": 4})
     with pytest.raises(ValueError, match="max_candidates"):
         RecognitionParams(retry={"max_candidates": -1})
+    with pytest.raises(ValueError, match=r"coarse_factor \(1.0\) must be 0 \(off\) or > 1"):
+        RecognitionParams(retry={"coarse_factor": 1.0})
+
+
+def _sim_printed_frame():
+    from imarker.sim import make_scene, render_sequence
+
+    sc = make_scene("printed", "visible", width=512, height=384, angle=20.0, distance=0.6)  # camera gamma 2.2
+    r = next(iter(render_sequence(sc, 1, rng=4)))
+    return cv2.cvtColor(r.image, cv2.COLOR_BGR2GRAY) if r.image.ndim == 3 else r.image, r.truth.markers[0]
+
+
+def test_edge_corners_sit_on_the_true_outline_when_levels_are_linearised_with_the_cameras_gamma():
+    from imarker.evaluation.experiments import corner_radial_bias
+
+    grey, truth = _sim_printed_frame()
+    bias = {}
+    for gamma in (1.0, 2.2):
+        found = MarkerDetector(params=RecognitionParams(edge_gamma=gamma), binary_input=False).detect(grey)
+        assert [d.id for d in found] == [truth.id]
+        bias[gamma] = corner_radial_bias(found[0].corners, truth.corners)
+    # encoded levels put a blurred step's gradient peak on its dark side: corners inside the outline
+    assert bias[1.0] < -0.1
+    assert abs(bias[2.2]) < 0.1, bias
+
+
+def test_difference_images_are_refined_without_linearisation():
+    grey, _ = _sim_printed_frame()
+    default = MarkerDetector(binary_input=False)
+    plain = MarkerDetector(params=RecognitionParams(edge_gamma=1.0), binary_input=False)
+    as_difference = default.detect(grey, refine_encoded=False)
+    np.testing.assert_array_equal(as_difference[0].corners, plain.detect(grey)[0].corners)
+    assert np.abs(default.detect(grey)[0].corners - as_difference[0].corners).max() > 0.01

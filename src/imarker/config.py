@@ -407,6 +407,16 @@ class RetryParams(_Model):
     clahe_clip: float = Field(
         2.0, ge=0, le=40, description="CLAHE clip limit of the last crop search (faint transparent markers); 0 = skip it"
     )
+    coarse_factor: float = Field(
+        4.0, ge=0, le=16,
+        description="grey frames in which the full-resolution search decoded nothing: the negative of the frame "
+        "shrunk by this factor is searched once more with coarse_window, and its quads join the escalated ones "
+        "(large low-contrast markers whose outline a 13 px window breaks up, e.g. a UV marker darker than its lit "
+        "surround, marker-detected-3.png: found at 4 x 23 px, not at 13 px); about 1/16 of a search; 0 = off",
+    )
+    coarse_window: int = Field(
+        23, ge=3, le=255, description="the coarse search's one adaptive-threshold window, px of the shrunk frame"
+    )
 
     @field_validator("despeckle_kernel")
     @classmethod
@@ -415,6 +425,8 @@ class RetryParams(_Model):
 
     @model_validator(mode="after")
     def _scales(self) -> RetryParams:
+        if 0 < self.coarse_factor <= 1:
+            raise ValueError(f"coarse_factor ({self.coarse_factor}) must be 0 (off) or > 1")
         if self.crop_min_scale > self.crop_max_scale:
             raise ValueError(f"crop_min_scale ({self.crop_min_scale}) must be <= crop_max_scale ({self.crop_max_scale})")
         return self

@@ -64,21 +64,21 @@ def _linear_lut(gamma: float) -> np.ndarray:
 
 def _sample(grey: np.ndarray, mx: np.ndarray, my: np.ndarray, gamma: float) -> np.ndarray:
     """Bilinear samples of ``grey`` at (mx, my) (border replicated), float32; with ``gamma`` != 1
-    the pixels are linearised first (``255 (v / 255) ** gamma``, a LUT on the samples' bounding
-    box), then interpolated."""
+    the four pixels around each sample are linearised first (``255 (v / 255) ** gamma``)."""
     if gamma == 1.0:
-        src = grey
-        x0 = y0 = 0
-    else:
-        h, w = grey.shape[:2]
-        x0, y0 = (max(0, int(np.floor(v.min())) - 1) for v in (mx, my))
-        x1, y1 = min(w, int(np.ceil(mx.max())) + 2), min(h, int(np.ceil(my.max())) + 2)
-        if x1 <= x0 or y1 <= y0:  # every sample beyond one border: replicate its nearest pixels
-            x0, y0 = min(x0, w - 1), min(y0, h - 1)
-            x1, y1 = x0 + 1, y0 + 1
-        src = cv2.LUT(np.ascontiguousarray(grey[y0:y1, x0:x1]), _linear_lut(float(gamma)))
-    return cv2.remap(src, np.ascontiguousarray(mx - np.float32(x0)), np.ascontiguousarray(my - np.float32(y0)), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        return cv2.remap(grey, np.ascontiguousarray(mx), np.ascontiguousarray(my), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    h, w = grey.shape[:2]
+    x = np.clip(mx, 0, w - 1)
+    y = np.clip(my, 0, h - 1)
+    x0 = np.minimum(x.astype(np.intp), max(w - 2, 0))
+    y0 = np.minimum(y.astype(np.intp), max(h - 2, 0))
+    fx, fy = x - x0, y - y0
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    lut = _linear_lut(float(gamma))
+    top = lut[grey[y0, x0]] * (1 - fx) + lut[grey[y0, x1]] * fx
+    bot = lut[grey[y1, x0]] * (1 - fx) + lut[grey[y1, x1]] * fx
+    return (top * (1 - fy) + bot * fy).astype(np.float32)
 
 
 def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
@@ -125,11 +125,15 @@ def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
     pts = base[:, :, :, None, :] + offs[:, None, None, :, None] * n[:, :, None, None, :]  # (K, 4, M, S, 2)
     maps = pts.reshape(k_n * 4 * points, s_n, 2).astype(np.float32)
     gam = np.broadcast_to(np.asarray(gamma, np.float64), (k_n,))
+    if len(np.unique(gam[gam != 1.0])) > 1:
+        raise ImarkerError(f"one gamma per call (besides 1.0), got {sorted(set(gam.tolist()))}")
     prof = _sample(grey, maps[..., 0], maps[..., 1], 1.0).reshape(k_n, 4, points, s_n)
-    lin = prof.copy()
-    for k in np.flatnonzero(gam != 1.0):  # one LUT'd crop per quad: its bounding box only
-        rows_k = slice(k * 4 * points, (k + 1) * 4 * points)
-        lin[k] = _sample(grey, maps[rows_k, :, 0], maps[rows_k, :, 1], float(gam[k])).reshape(4, points, s_n)
+    lin = prof
+    lined = np.flatnonzero(gam != 1.0)
+    if len(lined):  # linearised samples of those quads (one gamma)
+        sub = maps.reshape(k_n, 4 * points * s_n, 2)[lined]
+        lin = prof.copy()
+        lin[lined] = _sample(grey, sub[..., 0], sub[..., 1], float(gam[lined[0]])).reshape(len(lined), 4, points, s_n)
     # the step is chosen (polarity, strongest step, weights) on the encoded grey levels, as the
     # contour search sees them; it is located on the linearised ones
     grad = np.zeros_like(prof)
@@ -146,21 +150,23 @@ def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
     j = np.argmax(np.where(inner[:, None, None, :], g, -np.inf), axis=3)  # (K, 4, M), in 1..ns-2
     rows = np.arange(j.size)
     g1 = g.reshape(-1, s_n)[rows, j.ravel()].reshape(j.shape)
-    if (gam != 1.0).any():
+    if lin is not prof:
         grad = np.zeros_like(lin)
         grad[..., 1:-1] = 0.5 * (lin[..., 2:] - lin[..., :-2])
-    flat = np.where(inner[:, None, None, :], np.maximum(grad * sign, 0.0), 0.0).reshape(-1, s_n)
+        grad *= inner[:, None, None, :]
     # the step's centre of mass around the linearised gradient's maximum near the chosen step. A
     # sharp step's gradient is flat over the pixel between two pixel centres, where its first
     # maximum (and a parabola through it) sat up to half a pixel inside; the centroid is its 50 %
     # crossing (of the linear levels: encoded ones put a blurred step's peak on its dark side)
     half = max(1, int(round(peak_px / step)))
     win = np.arange(-half, half + 1)
-    cols = j.ravel()[:, None] + win[None, :]
-    wv = np.where((cols >= 0) & (cols < s_n), flat[rows[:, None], np.clip(cols, 0, s_n - 1)], 0.0)
-    jl = np.argmax(wv, axis=1)
-    cols = (cols[rows, jl])[:, None] + win[None, :]
-    wv = np.where((cols >= 0) & (cols < s_n), flat[rows[:, None], np.clip(cols, 0, s_n - 1)], 0.0)
+    pad = 2 * half
+    fp = np.zeros((rows.size, s_n + 2 * pad), np.float32)  # zero-padded: windows need no clipping
+    fp[:, pad : pad + s_n] = np.maximum(grad * sign, 0.0).reshape(-1, s_n)
+    cols = j.reshape(-1, 1) + win[None, :]
+    jl = np.argmax(fp[rows[:, None], cols + pad], axis=1)
+    cols = cols[rows, jl][:, None] + win[None, :]
+    wv = fp[rows[:, None], cols + pad]
     # contiguous, above peak_floor, within peak_cells of a cell (a second step a sheet margin
     # outside, such as a laminate's cut edge, is not part of this one)
     reach = np.maximum(1.0, np.minimum(peak_px, peak_cells * np.repeat(cell, 4 * points)) / step)
@@ -609,7 +615,26 @@ class MarkerDetector:
             rejected = [(r + 0.5) * sx - 0.5 for r in rejected]
         else:
             found, rejected = self._raw(image)
+        if found and self._read_bits < 0:
+            # a dense dictionary (a random pattern is a code with probability > max_random_match): a
+            # small decode of OpenCV's own read is kept only when an exact direct read agrees (a
+            # 10 px 4X4_1000 "code" on a real roof photo did not)
+            quad = _clockwise(np.stack([c for _, c in found]).astype(np.float64))
+            small = np.sqrt(((quad - quad[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1) <= rp.retry.crop_max_side_px
+            keep = np.ones(len(found), bool)
+            idx = np.flatnonzero(small)
+            for k, r in zip(idx, self._read_cells(source, quad[idx], confirm=True) if len(idx) else []):
+                keep[k] = r is not None and r[0] == found[k][0]
+            found = [f for f, good in zip(found, keep) if good]
         t1 = _clock()
+        cf = rp.retry.coarse_factor
+        if cf > 1 and not found and not self.binary_input and rp.upscale == "auto" and min(image.shape) / cf >= 32:
+            # a coarse look at the negative for large low-contrast outlines: its quads (and its
+            # decodes, read again at full resolution) join the rejected ones
+            small = cv2.bitwise_not(cv2.resize(image, None, fx=1.0 / cf, fy=1.0 / cf, interpolation=cv2.INTER_AREA))
+            got, extra = self._raw(small, scale=1.0 / cf, window=rp.retry.coarse_window)
+            sx = np.float32([image.shape[1] / small.shape[1], image.shape[0] / small.shape[0]])
+            rejected = rejected + [(r + 0.5) * sx - 0.5 for r in [c for _, c in got] + extra]
         quads = self._code_like(source, rejected, found) if rp.upscale == "auto" else np.empty((0, 4, 2))
         t1b = _clock()
         subpix = rp.corner_refinement == "subpix"
