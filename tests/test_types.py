@@ -119,7 +119,7 @@ def test_detection_center_side_and_dict():
     assert det.side_px == pytest.approx(20.0)
     d = json.loads(json.dumps(det.to_dict()))
     assert d == {"id": 5, "corners": [[10, 10], [30, 10], [30, 30], [10, 30]], "pose": None, "dictionary": "DICT_4X4_50",
-                 "mirrored": False, "inverted": False}
+                 "mirrored": False, "inverted": False, "hamming": -1, "margin": -1.0}  # -1: not measured
 
 
 def test_stage_timings_total_and_dict_cover_the_five_stages():

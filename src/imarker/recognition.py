@@ -34,7 +34,7 @@ from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
 from .types import Detection, ImarkerError
 
-__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges"]
+__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "decode_confidence"]
 
 _log = logging.getLogger("imarker")
 #: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
@@ -691,6 +691,7 @@ class MarkerDetector:
         elif dets:
             bright = _borders_are_bright(image, np.stack([d.corners for d in dets]), self._cells)
             dets = [replace(d, inverted=bool(b)) for d, b in zip(dets, bright)]
+        dets = decode_confidence(grey, dets, self.params)
         self.last_timings = {"candidates": ms[0], "escalation": ms[1], "refinement": ms[2] + (_clock() - t0) * 1000.0}
         return dets
 
@@ -704,3 +705,76 @@ def detect_markers(
     """One-shot convenience over :class:`MarkerDetector` (build the class once for streams)."""
     marker = MarkerParams(dictionary=dictionary, allow_mirrored=allow_mirrored)
     return MarkerDetector(marker, RecognitionParams(), binary_input=binary_input).detect(image)
+
+
+@lru_cache(maxsize=8)
+def _code_bits(dictionary: str) -> np.ndarray:
+    """(N, m, m) uint8: every code of ``dictionary`` at rotation 0 (1 = white cell)."""
+    d = get_dictionary(dictionary)
+    return np.stack([cv2.aruco.Dictionary.getBitsFromByteList(d.bytesList[i : i + 1], d.markerSize) for i in range(len(d.bytesList))])
+
+
+def decode_confidence(grey: np.ndarray, detections: list[Detection], params: RecognitionParams | None = None) -> list[Detection]:
+    """The detections with ``hamming`` and ``margin`` measured on ``grey`` at their corners.
+
+    Every cell is read as in the escalation's direct read (the mean of ``retry.samples_per_cell``
+    squared samples over ``retry.sample_span`` of the cell, through the quad's homography; one
+    ``remap`` for all markers). The corners are in the marker's own order, so the cells line up
+    with the code of ``id`` at rotation 0, mirrored or not. The black level is the mean of the
+    border ring, the white level the mean of the inner cells the code says are white (their order
+    gives the polarity, so white-on-black markers score alike), the threshold halfway between:
+
+    - ``hamming``: inner cells on the other side of the threshold than the code says (AprilTag's
+      ``hamming``; OpenCV's own read corrects such errors without reporting them; without
+      contrast no cell reads either way and every bit counts);
+    - ``margin``: the smallest distance of an inner cell from the threshold, toward the side the
+      code expects, over half the black/white contrast, clipped to 0..1 (1: every cell at least as
+      far out as the class means; 0: a cell at or past the threshold). AprilTag's
+      ``decision_margin`` is a per-class mean in grey levels; this is the worst cell, normalised.
+
+    Raises
+    ------
+    ImarkerError
+        When ``grey`` is not a (H, W) uint8 image, a detection's corners are not (4, 2), its
+        dictionary is unknown or its id is not in it.
+    """
+    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
+        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    if not detections:
+        return []
+    retry = (params or RecognitionParams()).retry
+    out = list(detections)
+    for name in dict.fromkeys(d.dictionary for d in detections):  # one vectorised pass per dictionary
+        idx = [k for k, d in enumerate(detections) if d.dictionary == name]
+        codes = _code_bits(name)
+        ids = np.array([detections[k].id for k in idx])
+        if ids.min() < 0 or ids.max() >= len(codes):
+            raise ImarkerError(f"marker id {int(ids.max() if ids.max() >= len(codes) else ids.min())} is not in {name} (0..{len(codes) - 1})")
+        quads = [np.asarray(detections[k].corners, np.float32) for k in idx]
+        if any(q.shape != (4, 2) for q in quads):
+            raise ImarkerError(f"detection corners must be (4, 2), got {[q.shape for q in quads if q.shape != (4, 2)][0]}")
+        m, s = codes.shape[1], retry.samples_per_cell
+        n = m + 2
+        sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * retry.sample_span
+        axis = (np.arange(n)[:, None] + sub[None, :]).ravel()
+        xx, yy = np.meshgrid(axis, axis)
+        unit = np.float32([[0, 0], [n, 0], [n, n], [0, n]])
+        hs = np.stack([cv2.getPerspectiveTransform(unit, q) for q in quads])  # (K, 3, 3)
+        p = hs @ np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])  # (K, 3, P)
+        w = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
+        vals = cv2.remap(grey, (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+        cells = vals.reshape(len(idx), n, s, n, s).mean(axis=(2, 4))  # (K, n, n)
+        inner, code = cells[:, 1:-1, 1:-1].reshape(len(idx), -1), codes[ids].reshape(len(idx), -1).astype(bool)
+        ring = np.ones((n, n), bool)
+        ring[1:-1, 1:-1] = False
+        black = cells[:, ring].mean(axis=1)
+        n_white = code.sum(axis=1)
+        white = np.where(n_white > 0, (inner * code).sum(axis=1) / np.maximum(n_white, 1), inner.max(axis=1))
+        contrast = white - black  # negative: a white-on-black marker
+        toward = (inner - 0.5 * (white + black)[:, None]) * np.sign(contrast)[:, None] * np.where(code, 1.0, -1.0)
+        hamming = (toward <= 0).sum(axis=1)
+        margin = np.clip(toward.min(axis=1) / np.maximum(0.5 * np.abs(contrast), 1e-9), 0.0, 1.0) + 0.0  # no -0.0
+        for j, k in enumerate(idx):
+            out[k] = replace(detections[k], hamming=int(hamming[j]), margin=float(margin[j]))
+    return out

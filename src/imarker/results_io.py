@@ -172,7 +172,8 @@ def read_results(path: str | Path) -> list[FrameResult]:
             try:
                 corners = np.asarray(m["corners"], dtype=np.float32).reshape(4, 2)
                 dets.append(Detection(int(m["id"]), corners, str(m.get("dictionary", "")), bool(m.get("mirrored", False)),
-                                      bool(m.get("inverted", False)), _pose(m.get("pose"), where), _pose(m.get("tracked_pose"), where)))
+                                      bool(m.get("inverted", False)), _pose(m.get("pose"), where), _pose(m.get("tracked_pose"), where),
+                                      int(m.get("hamming", -1)), float(m.get("margin", -1.0))))
             except (KeyError, TypeError, ValueError):
                 raise ImarkerError(f"{where}: a marker needs id and 4 corners") from None
         bundles = []

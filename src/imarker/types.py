@@ -226,6 +226,13 @@ class Detection:
     inverted: bool = False  #: decoded as white-on-black (CSR cells formed the white cells)
     pose: Pose | None = None
     tracked_pose: Pose | None = None  #: pose after flip rejection and filtering (tracking on)
+    #: code bits read wrong: the inner cells read at ``corners`` against the dictionary code of
+    #: ``id`` (apriltag's ``hamming``); -1 = not measured
+    hamming: int = -1
+    #: decision margin 0..1: the code cell nearest the black/white threshold, its distance from it
+    #: on the side the code expects over half the black/white contrast (0 when any bit reads wrong;
+    #: :meth:`imarker.recognition.MarkerDetector.decode_confidence`); -1 = not measured
+    margin: float = -1.0
 
     @property
     def center(self) -> np.ndarray:
@@ -245,6 +252,8 @@ class Detection:
             "dictionary": self.dictionary,
             "mirrored": bool(self.mirrored),
             "inverted": bool(self.inverted),
+            "hamming": int(self.hamming),
+            "margin": round(float(self.margin), 4),
             **({"tracked_pose": self.tracked_pose.to_dict()} if self.tracked_pose is not None else {}),
         }
 
