@@ -749,7 +749,8 @@ def decode_confidence(grey: np.ndarray, detections: list[Detection], params: Rec
         codes = _code_bits(name)
         ids = np.array([detections[k].id for k in idx])
         if ids.min() < 0 or ids.max() >= len(codes):
-            raise ImarkerError(f"marker id {int(ids.max() if ids.max() >= len(codes) else ids.min())} is not in {name} (0..{len(codes) - 1})")
+            bad = int(ids.max() if ids.max() >= len(codes) else ids.min())
+            raise ImarkerError(f"marker id {bad} is not in {name} (0..{len(codes) - 1})")
         quads = [np.asarray(detections[k].corners, np.float32) for k in idx]
         if any(q.shape != (4, 2) for q in quads):
             raise ImarkerError(f"detection corners must be (4, 2), got {[q.shape for q in quads if q.shape != (4, 2)][0]}")
