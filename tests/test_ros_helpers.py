@@ -324,13 +324,17 @@ def test_image_geometry_accepts_equal_and_binned_sizes_and_refuses_others():
 
 
 def test_detection_array_has_every_marker_and_poses_only_when_calibrated():
+    from imarker.bundle import BundlePose
+
     ts = get_typestore(Stores.ROS2_KILTED)
     m.register_imarker_msgs(ts)
     make = m.rosbags_factory(ts)
     corners = np.array([[10, 20], [30, 20], [30, 40], [10, 40]], np.float32)
-    posed = Detection(7, corners, "DICT_4X4_50", mirrored=True, pose=_detection().pose)
-    bare = Detection(9, corners + 100, "DICT_4X4_50")
-    result = FrameResult(0, "t", [posed, bare], StageTimings())
+    posed = Detection(7, corners, "DICT_4X4_50", mirrored=True, pose=_detection().pose, hamming=1, margin=0.0)
+    bare = Detection(9, corners + 100, "DICT_4X4_50", hamming=0, margin=0.75)
+    cov = np.diag(np.arange(1.0, 7.0)) * 1e-6
+    bundle = BundlePose("pad", "pad_frame", _detection(z=0.7).pose, (7, 9), (4,), cov, tracked=_detection(z=0.8).pose)
+    result = FrameResult(0, "t", [posed, bare], StageTimings(), bundles=[bundle])
     cfg = with_overrides(PipelineConfig(), {"marker.sizes": {9: 0.2}})
     msg = m.detection_array(make, m.header(make, 1.0, "cam"), result, cfg.marker, "masking", True)
     assert [d.id for d in msg.detections] == [7, 9] and msg.calibrated and msg.mode == "masking"
@@ -338,9 +342,18 @@ def test_detection_array_has_every_marker_and_poses_only_when_calibrated():
     assert (msg.detections[1].centre.x, msg.detections[1].centre.y) == (120.0, 130.0)
     assert msg.detections[1].size == 0.2 and msg.detections[0].size == cfg.marker.size
     assert msg.detections[0].pose[0].pose.position.z == pytest.approx(0.5)
-    assert len(ts.serialize_cdr(msg, "imarker_msgs/msg/MarkerDetectionArray")) > 0
+    assert [(d.hamming, d.decision_margin) for d in msg.detections] == [(1, 0.0), (0, 0.75)]
+    (b,) = msg.bundles
+    assert (b.name, b.frame, list(b.members), list(b.rejected)) == ("pad", "pad_frame", [7, 9], [4])
+    assert b.pose.pose.position.z == pytest.approx(0.7) and b.tracked_pose[0].pose.position.z == pytest.approx(0.8)
+    assert np.asarray(b.covariance).reshape(6, 6) == pytest.approx(cov)
+    raw = ts.serialize_cdr(msg, "imarker_msgs/msg/MarkerDetectionArray")
+    back = ts.deserialize_cdr(raw, "imarker_msgs/msg/MarkerDetectionArray")
+    assert back.bundles[0].name == "pad" and back.detections[1].decision_margin == pytest.approx(0.75)
+    untracked = m.bundle_detection(make, BundlePose("pad", "pad_frame", _detection(z=0.7).pose, (7,)))
+    assert len(untracked.tracked_pose) == 0 and np.isinf(untracked.covariance).all()
     uncalibrated = m.detection_array(make, m.header(make, 1.0, "cam"), result, cfg.marker, "masking", False)
-    assert [len(d.pose) for d in uncalibrated.detections] == [0, 0]
+    assert [len(d.pose) for d in uncalibrated.detections] == [0, 0] and len(uncalibrated.bundles) == 0
 
 
 def test_shipped_ros_params_file_loads():
@@ -399,9 +412,11 @@ def test_apriltag_array_fits_either_apriltag_msgs_release(release):
     ts.register(types)
     make = m.rosbags_factory(ts)
     corners = np.array([[10, 20], [30, 20], [30, 40], [10, 40]], np.float32)
-    msg = m.apriltag_detection_array(make, m.header(make, 1.0, "cam"), [Detection(5, corners, "DICT_APRILTAG_36h11")], fields)
+    det = Detection(5, corners, "DICT_APRILTAG_36h11", hamming=2, margin=0.25)
+    msg = m.apriltag_detection_array(make, m.header(make, 1.0, "cam"), [det], fields)
     (d,) = msg.detections
     assert d.id == 5 and d.family == "DICT_APRILTAG_36h11"
+    assert d.hamming == 2 and d.decision_margin == pytest.approx(0.25) and d.goodness == 0.0
     if release == "point":
         assert (d.centre.x, d.centre.y) == (20.0, 30.0) and (d.corners[2].x, d.corners[2].y) == (30.0, 40.0)
     else:

@@ -560,3 +560,38 @@ def test_node_publishes_one_pose_per_bundle_of_the_map(ros, tmp_path):
     assert ros.spin_until(lambda: len(got) >= 1, 10.0)
     assert got[0].header.frame_id == "cam_optical"
     assert_pose_matches(got[0].pose, truth)
+
+
+def test_detections_message_carries_decode_confidence_and_the_bundle_pose(ros, tmp_path):
+    """A simulated 4-member plane bundle: every marker with its id, corners, pose, hamming 0 and a high
+    margin; the bundle with its members and its true pose in the same message."""
+    from types import SimpleNamespace
+
+    import yaml
+
+    from imarker.sim import render_frame
+    from imarker.sim.scene import bundle_layout, bundle_pose_of, make_bundle_scene
+
+    kw = dict(markers=4, size=0.05, spacing=1.6)
+    scene = make_bundle_scene("plane", setup="printed", width=320, height=240, distance=0.45, angle=15, **kw)
+    img, ft = render_frame(scene, rng=2)
+    layout = dict(bundle_layout("plane", **kw), name="pad", frame="pad_frame")
+    (tmp_path / "map.yaml").write_text(yaml.safe_dump({"bundles": [layout]}))
+    t_bundle = bundle_pose_of(scene, layout)
+    ros.start(cfg_for("printed", **{"map.file": str(tmp_path / "map.yaml"), "marker.size": 0.05}))
+    dets = ros.listen("/imarker/detections", MarkerDetectionArray)
+    send_single(ros, [img], info=info_msg(scene.camera.intrinsics()))
+    assert ros.spin_until(lambda: len(dets) >= 1, 10.0)
+    msg = dets[-1]
+    truth = {t.id: t for t in ft.markers}
+    assert sorted(d.id for d in msg.detections) == sorted(truth) == sorted(e["id"] for e in layout["layout"])
+    for d in msg.detections:
+        assert d.hamming == 0 and 0.5 < d.decision_margin <= 1.0, (d.id, d.hamming, d.decision_margin)
+        assert S.corner_error(np.array([[c.x, c.y] for c in d.corners]), truth[d.id].corners) < 1.0
+        assert_pose_matches(d.pose[0].pose, truth[d.id])
+    (b,) = msg.bundles
+    assert (b.name, b.frame, sorted(b.members), list(b.rejected)) == ("pad", "pad_frame", sorted(truth), [])
+    assert_pose_matches(b.pose.pose, SimpleNamespace(tvec=t_bundle[:3, 3], rvec=cv2.Rodrigues(t_bundle[:3, :3])[0].reshape(3)))
+    assert 0 <= b.pose.reprojection_error_px < 1.0 and len(b.tracked_pose) == 0
+    cov = np.asarray(b.covariance).reshape(6, 6)
+    assert np.all(np.isfinite(cov)) and np.all(np.diag(cov) > 0)

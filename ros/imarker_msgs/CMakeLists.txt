@@ -12,6 +12,7 @@ find_package(sensor_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/MarkerPose.msg"
   "msg/MarkerDetection.msg"
+  "msg/BundleDetection.msg"
   "msg/MarkerDetectionArray.msg"
   "srv/DetectMarkers.srv"
   DEPENDENCIES std_msgs geometry_msgs sensor_msgs

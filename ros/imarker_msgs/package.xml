@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>imarker_msgs</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>Messages and services of the imarker ROS 2 node: per-frame iMarker detections with ids, corners, poses and decode quality; a detect-once service.</description>
   <maintainer email="imarker@example.org">imarker developers</maintainer>
   <license>MIT</license>

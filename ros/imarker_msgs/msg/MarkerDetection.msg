@@ -19,6 +19,15 @@ bool mirrored
 # The marker was decoded white-on-black (the reflective cells formed the white cells).
 bool inverted
 
+# Decode confidence, measured on the image the corners were refined on (imarker.recognition.decode_confidence):
+# code bits read wrong at these corners against the code of id (as apriltag_msgs' hamming; OpenCV's read
+# corrects up to its dictionary's capacity without saying so); -1 = not measured.
+int32 hamming
+# The worst code cell's distance from the black/white threshold, toward the side the code expects, over half
+# the black/white contrast: 1 = every cell clear, 0 = a cell at or past the threshold; -1 = not measured.
+# (apriltag_msgs' decision_margin is a per-class mean in grey levels, not normalised.)
+float32 decision_margin
+
 # Marker side length used for the pose, metres (marker.size or marker.sizes[id]).
 float64 size
 

@@ -13,3 +13,6 @@ bool calibrated
 string skipped
 
 MarkerDetection[] detections
+
+# One entry per bundle of map.file with a pose in this frame (empty without a map or calibration).
+BundleDetection[] bundles

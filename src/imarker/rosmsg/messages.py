@@ -42,6 +42,7 @@ __all__ = [
     "image_msg",
     "compressed_image_msg",
     "marker_detection",
+    "bundle_detection",
     "detection_array",
     "apriltag_detection_array",
     "IMARKER_MSGS",
@@ -57,7 +58,7 @@ MSG_DIR = next((d for d in (Path(__file__).resolve().parents[3] / "ros" / "imark
 
 #: imarker_msgs message type -> its .msg file (for a rosbags typestore), dependencies first
 IMARKER_MSGS = {f"imarker_msgs/msg/{name}": MSG_DIR / f"{name}.msg"
-                for name in ("MarkerPose", "MarkerDetection", "MarkerDetectionArray")}
+                for name in ("MarkerPose", "MarkerDetection", "BundleDetection", "MarkerDetectionArray")}
 
 #: ``make("geometry_msgs/msg/Pose", position=..., orientation=...)`` -> a message
 Make = Callable[..., Any]
@@ -270,26 +271,43 @@ def _point(make: Make, x: float, y: float) -> Any:
 def marker_detection(make: Make, detection: Detection, marker: MarkerParams, with_pose: bool = True) -> Any:
     """``imarker_msgs/MarkerDetection`` of one marker; ``pose`` is empty without a pose (or ``with_pose=False``)."""
     corners = np.asarray(detection.corners, dtype=np.float64).reshape(4, 2)
-    poses = []
-    if with_pose and detection.pose is not None:
-        poses = [make("imarker_msgs/msg/MarkerPose", pose=pose_msg(make, detection.pose),
-                      reprojection_error_px=float(detection.pose.reprojection_error_px),
-                      ambiguity=float(detection.pose.ambiguity))]
+    poses = [_marker_pose(make, detection.pose)] if with_pose and detection.pose is not None else []
     cx, cy = corners.mean(axis=0)
     return make(
         "imarker_msgs/msg/MarkerDetection", id=int(detection.id), dictionary=str(detection.dictionary),
         corners=[_point(make, x, y) for x, y in corners], centre=_point(make, cx, cy),
         mirrored=bool(detection.mirrored), inverted=bool(detection.inverted),
+        hamming=int(detection.hamming), decision_margin=float(detection.margin),
         size=float(marker.size_of(detection.id)), pose=poses,
     )
 
 
+def _marker_pose(make: Make, pose: Pose) -> Any:
+    return make("imarker_msgs/msg/MarkerPose", pose=pose_msg(make, pose), reprojection_error_px=float(pose.reprojection_error_px),
+                ambiguity=float(pose.ambiguity))
+
+
+def bundle_detection(make: Make, bundle: Any) -> Any:
+    """``imarker_msgs/BundleDetection`` of a :class:`imarker.bundle.BundlePose`: name, frame, members used
+    and rejected, the raw pose, the tracked pose when tracking is on, and the covariance (row-major)."""
+    cov = np.asarray(bundle.covariance, dtype=np.float64).reshape(36)
+    return make(
+        "imarker_msgs/msg/BundleDetection", name=str(bundle.name), frame=str(bundle.frame),
+        members=[int(i) for i in bundle.members], rejected=[int(i) for i in bundle.rejected],
+        pose=_marker_pose(make, bundle.pose),
+        tracked_pose=[_marker_pose(make, bundle.tracked)] if getattr(bundle, "tracked", None) is not None else [],
+        covariance=[float(v) for v in cov],
+    )
+
+
 def detection_array(make: Make, hdr: Any, result: FrameResult, marker: MarkerParams, mode: str, calibrated: bool) -> Any:
-    """``imarker_msgs/MarkerDetectionArray`` of one processed frame (every detection, posed or not)."""
+    """``imarker_msgs/MarkerDetectionArray`` of one processed frame: every detection, posed or not, and
+    every bundle posed in it (none when uncalibrated)."""
     return make(
         "imarker_msgs/msg/MarkerDetectionArray", header=hdr, mode=str(mode), calibrated=bool(calibrated),
         skipped=str(result.skipped or ""),
         detections=[marker_detection(make, d, marker, calibrated) for d in result.detections],
+        bundles=[bundle_detection(make, b) for b in result.bundles] if calibrated else [],
     )
 
 
@@ -309,8 +327,9 @@ def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detectio
     ``fields`` is ``AprilTagDetection``'s field -> type map (rclpy's ``get_fields_and_field_types()``);
     apriltag_msgs releases differ (``centre``/``corners`` as ``apriltag_msgs/Point`` or as
     ``double[2]``/``double[8]``; ``goodness`` only in some), so only the fields it has are filled.
-    ``family`` is the dictionary name; ``hamming``, ``goodness`` and ``decision_margin`` are 0 (the
-    OpenCV decoder does not report them).
+    ``family`` is the dictionary name; ``hamming`` and ``decision_margin`` are the detection's
+    ``hamming`` and ``margin`` (:func:`imarker.recognition.decode_confidence`; the margin is 0..1,
+    apriltag's is in grey levels; -1 = not measured); ``goodness`` is 0 (not computed).
     """
     fields = dict(fields or {"family": "string", "id": "int32", "hamming": "int32", "goodness": "float",
                              "decision_margin": "float", "centre": "apriltag_msgs/Point",
@@ -327,7 +346,8 @@ def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detectio
     items = []
     for d in detections:
         corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2)
-        values = {"family": str(d.dictionary), "id": int(d.id), "hamming": 0, "goodness": 0.0, "decision_margin": 0.0,
+        values = {"family": str(d.dictionary), "id": int(d.id), "hamming": int(d.hamming), "goodness": 0.0,
+                  "decision_margin": float(d.margin),
                   "centre": points(corners.mean(axis=0), fields.get("centre", "double[2]")),
                   "corners": points(corners, fields.get("corners", "double[8]")), "homography": _homography(corners)}
         items.append(make("apriltag_msgs/msg/AprilTagDetection", **{k: v for k, v in values.items() if k in fields}))
