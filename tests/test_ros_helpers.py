@@ -443,3 +443,25 @@ def test_bundle_pose_and_tf_messages_use_the_tracked_pose_and_the_bundle_frame()
     assert tf.child_frame_id == "door_frame" and tf.transform.translation.z == pytest.approx(0.6)
     assert len(ts.serialize_cdr(tf, "geometry_msgs/msg/TransformStamped")) > 0
     assert m.bundle_topic("door 1") == "~/bundle_door_1/pose" and m.bundle_transforms(make, hdr, []) == []
+
+
+def test_launch_file_names_the_node_parameters_and_topics_it_remaps():
+    """ros2 launch needs launch/launch_ros (no pip wheels: docs/ros.md); without them, check the file
+    compiles and that what it sets and remaps are the node's own parameter and topic names."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    tree = ast.parse((root / "launch" / "imarker.launch.py").read_text(encoding="utf-8"))
+    compile(tree, "imarker.launch.py", "exec")
+    node = next(n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "Node")
+    kw = {k.arg: k.value for k in node.keywords}
+    assert ast.literal_eval(kw["executable"]) == "imarker-ros" and ast.literal_eval(kw["name"]) == "imarker"
+    names = {s.name for s in parameter_specs(PipelineConfig(), NodeOptions())}
+    (overrides,) = [d for d in kw["parameters"].elts if isinstance(d, ast.Dict)]
+    assert {ast.literal_eval(k) for k in overrides.keys} <= names
+    remapped = {ast.literal_eval(t.elts[0]) for t in kw["remappings"].elts}
+    assert remapped == {f"{p}{t}" for p in ("", "left/", "right/") for t in ("image_raw", "camera_info")}
+    defaults = {ast.literal_eval(c.args[0]): ast.literal_eval(next(k.value for k in c.keywords if k.arg == "default_value"))
+                for c in ast.walk(tree) if isinstance(c, ast.Call) and getattr(c.func, "id", "") == "DeclareLaunchArgument"}
+    load_params_file(root / defaults["params_file"])  # the default params file loads
