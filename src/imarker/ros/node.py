@@ -19,7 +19,8 @@ subscribed                     type                                when
 =============================  ==================================  ===================================
 
 Published: ``~/detections`` (imarker_msgs/MarkerDetectionArray, every frame, with or without
-calibration), ``~/poses`` (PoseArray), ``~/markers`` (MarkerArray), ``~/bundle_<name>/pose`` (one
+calibration: per marker id, corners, pose, hamming and decision margin; per bundle its pose),
+``~/poses`` (PoseArray), ``~/markers`` (MarkerArray), ``~/bundle_<name>/pose`` (one
 PoseStamped per bundle of ``map.file``, image frame, tracked pose with tracking on), ``~/marker_<id>/pose``
 (PoseStamped, for ``marker.ids``), ``~/detections/apriltag`` (apriltag_msgs, when installed),
 ``~/debug/raw|revealed|detector_input|detections`` (Image, only computed while subscribed), ``/diagnostics``
