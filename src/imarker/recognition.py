@@ -763,7 +763,11 @@ def decode_confidence(grey: np.ndarray, detections: list[Detection], params: Rec
         hs = np.stack([cv2.getPerspectiveTransform(unit, q) for q in quads])  # (K, 3, 3)
         p = hs @ np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])  # (K, 3, P)
         w = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
-        vals = cv2.remap(grey, (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32), cv2.INTER_LINEAR,
+        # one contiguous crop around the markers (``grey`` may be a strided view, e.g. the V of HSV)
+        box = np.stack(quads).reshape(-1, 2)
+        x0, y0 = (int(max(0, np.floor(v) - 2)) for v in box.min(axis=0))
+        crop = np.ascontiguousarray(grey[y0 : int(np.ceil(box[:, 1].max())) + 3, x0 : int(np.ceil(box[:, 0].max())) + 3])
+        vals = cv2.remap(crop, (p[:, 0] / w - x0).astype(np.float32), (p[:, 1] / w - y0).astype(np.float32), cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
         cells = vals.reshape(len(idx), n, s, n, s).mean(axis=(2, 4))  # (K, n, n)
         inner, code = cells[:, 1:-1, 1:-1].reshape(len(idx), -1), codes[ids].reshape(len(idx), -1).astype(bool)
