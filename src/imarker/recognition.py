@@ -351,12 +351,7 @@ class MarkerDetector:
     # --- the escalation pass ---------------------------------------------------------------
     def _sample_grid(self) -> np.ndarray:
         """Homogeneous sample points in marker cell units: s x s per cell, (3, (N*s)^2)."""
-        rp = self.params.retry
-        s, n = rp.samples_per_cell, self._cells
-        sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * rp.sample_span
-        axis = (np.arange(n)[:, None] + sub[None, :]).ravel()
-        xx, yy = np.meshgrid(axis, axis)
-        return np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])
+        return _cell_grid(self._cells, self.params.retry.samples_per_cell, self.params.retry.sample_span)
 
     def _read_cells(self, grey: np.ndarray, quads: np.ndarray, confirm: bool = False) -> list[tuple[int, np.ndarray] | None]:
         """Read the cells of K clockwise quads directly and identify them; (id, corners) or None each.
@@ -371,14 +366,7 @@ class MarkerDetector:
         k_n, n = len(quads), self._cells
         if k_n == 0:
             return []
-        unit = np.float32([[0, 0], [n, 0], [n, n], [0, n]])
-        hs = np.stack([cv2.getPerspectiveTransform(unit, q.astype(np.float32)) for q in quads])  # (K, 3, 3)
-        p = hs @ self._grid  # (K, 3, P)
-        w = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
-        mx, my = (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32)
-        vals = cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-        s = self.params.retry.samples_per_cell
-        per_cell = vals.reshape(k_n, n, s, n, s).transpose(0, 1, 3, 2, 4).reshape(k_n, n * n, s * s)
+        per_cell = _cell_samples(grey, quads, self._grid, n, self.params.retry.samples_per_cell)
         cells = per_cell.mean(axis=2)  # (K, N*N)
         if rp.despeckle_kernel:
             # and the median of each cell's samples: a speck of CSR glitter covers few of them
@@ -707,6 +695,28 @@ def detect_markers(
     return MarkerDetector(marker, RecognitionParams(), binary_input=binary_input).detect(image)
 
 
+@lru_cache(maxsize=16)
+def _cell_grid(n: int, s: int, span: float) -> np.ndarray:
+    """Homogeneous sample points in cell units of an n x n marker: s x s per cell over ``span`` of
+    the cell about its centre, row by row, (3, (n*s)^2)."""
+    sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * span
+    axis = (np.arange(n)[:, None] + sub[None, :]).ravel()
+    xx, yy = np.meshgrid(axis, axis)
+    return np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])
+
+
+def _cell_samples(grey: np.ndarray, quads: np.ndarray, grid: np.ndarray, n: int, s: int) -> np.ndarray:
+    """(K, n*n, s*s) grey values of every cell's samples in K quads (corners in marker order),
+    through each quad's homography, one ``remap`` for all."""
+    unit = np.float32([[0, 0], [n, 0], [n, n], [0, n]])
+    hs = np.stack([cv2.getPerspectiveTransform(unit, np.asarray(q, np.float32)) for q in quads])  # (K, 3, 3)
+    p = hs @ grid  # (K, 3, P)
+    w = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
+    mx, my = (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32)
+    vals = cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    return vals.reshape(len(quads), n, s, n, s).transpose(0, 1, 3, 2, 4).reshape(len(quads), n * n, s * s)
+
+
 @lru_cache(maxsize=8)
 def _code_bits(dictionary: str) -> np.ndarray:
     """(N, m, m) uint8: every code of ``dictionary`` at rotation 0 (1 = white cell)."""
@@ -756,20 +766,12 @@ def decode_confidence(grey: np.ndarray, detections: list[Detection], params: Rec
             raise ImarkerError(f"detection corners must be (4, 2), got {[q.shape for q in quads if q.shape != (4, 2)][0]}")
         m, s = codes.shape[1], retry.samples_per_cell
         n = m + 2
-        sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * retry.sample_span
-        axis = (np.arange(n)[:, None] + sub[None, :]).ravel()
-        xx, yy = np.meshgrid(axis, axis)
-        unit = np.float32([[0, 0], [n, 0], [n, n], [0, n]])
-        hs = np.stack([cv2.getPerspectiveTransform(unit, q) for q in quads])  # (K, 3, 3)
-        p = hs @ np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])  # (K, 3, P)
-        w = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
         # one contiguous crop around the markers (``grey`` may be a strided view, e.g. the V of HSV)
         box = np.stack(quads).reshape(-1, 2)
         x0, y0 = (int(max(0, np.floor(v) - 2)) for v in box.min(axis=0))
         crop = np.ascontiguousarray(grey[y0 : int(np.ceil(box[:, 1].max())) + 3, x0 : int(np.ceil(box[:, 0].max())) + 3])
-        vals = cv2.remap(crop, (p[:, 0] / w - x0).astype(np.float32), (p[:, 1] / w - y0).astype(np.float32), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-        cells = vals.reshape(len(idx), n, s, n, s).mean(axis=(2, 4))  # (K, n, n)
+        local = np.stack(quads) - np.float32([x0, y0])
+        cells = _cell_samples(crop, local, _cell_grid(n, s, retry.sample_span), n, s).mean(axis=2).reshape(len(idx), n, n)
         inner, code = cells[:, 1:-1, 1:-1].reshape(len(idx), -1), codes[ids].reshape(len(idx), -1).astype(bool)
         ring = np.ones((n, n), bool)
         ring[1:-1, 1:-1] = False
