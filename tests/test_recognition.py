@@ -287,8 +287,8 @@ def test_edge_corners_sit_on_the_true_outline_when_levels_are_linearised_with_th
 
 def test_difference_images_are_refined_without_linearisation():
     grey, _ = _sim_printed_frame()
-    default = MarkerDetector(binary_input=False)
+    linearised = MarkerDetector(params=RecognitionParams(edge_gamma=2.2), binary_input=False)
     plain = MarkerDetector(params=RecognitionParams(edge_gamma=1.0), binary_input=False)
-    as_difference = default.detect(grey, refine_encoded=False)
+    as_difference = linearised.detect(grey, refine_encoded=False)
     np.testing.assert_array_equal(as_difference[0].corners, plain.detect(grey)[0].corners)
-    assert np.abs(default.detect(grey)[0].corners - as_difference[0].corners).max() > 0.01
+    assert np.abs(linearised.detect(grey)[0].corners - as_difference[0].corners).max() > 0.01
