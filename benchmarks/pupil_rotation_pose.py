@@ -51,7 +51,8 @@ def run(data: Path = DATA) -> list[dict]:
         img = cv2.imread(str(data / f))
         res = {name: p.process(Frame(img, index=n, timestamp=n / 10.0)) for name, p in pipes.items()}
         d = res["flip"].detections[0]
-        rows.append({"file": f, "angle": a, "raw_r": d.pose.rotation_matrix, "raw_t": d.pose.tvec, "amb": d.pose.ambiguity,
+        side = float(np.mean(np.linalg.norm(d.corners - np.roll(d.corners, -1, axis=0), axis=1)))
+        rows.append({"file": f, "angle": a, "raw_r": d.pose.rotation_matrix, "raw_t": d.pose.tvec, "amb": d.pose.ambiguity, "side_px": side,
                      "flip_r": d.tracked_pose.rotation_matrix, "filter_r": res["filter"].detections[0].tracked_pose.rotation_matrix})
     # not stated: the sign of the turn, how the camera is mounted (its pitch) and how the code
     # sits on the stand. Fit both fixed rotations (camera <- turntable C, turntable <- tag D,
@@ -86,6 +87,12 @@ def run(data: Path = DATA) -> list[dict]:
         cos = float(r["raw_t"] @ tt / np.linalg.norm(r["raw_t"]) / np.linalg.norm(tt))
         r["bearing_deg"] = float(np.degrees(np.arccos(min(1.0, cos))))
         r["range_ratio"] = float(np.linalg.norm(r["raw_t"]) / np.linalg.norm(tt))
+    # one common scale (the stated range and the stated tag size disagree, see main): position
+    # error after every measured position is multiplied by 1 / the median range ratio
+    scale = 1.0 / float(np.median([r["range_ratio"] for r in rows]))
+    for r in rows:
+        r["scaled_pos_mm"] = 1000 * float(np.linalg.norm(scale * r["raw_t"] - truth(r["angle"], sign)[1]))
+        r["scale"] = scale
     return rows
 
 
@@ -97,11 +104,19 @@ def main() -> int:
     c, d = rows[0]["fit"]
     print(f"turn sign {rows[0]['sign']:+.0f}; fitted camera<-turntable rotation {np.degrees(cv2.Rodrigues(c)[0].ravel()).round(1)} deg "
           f"(rvec), turntable<-tag {np.degrees(cv2.Rodrigues(d)[0].ravel()).round(1)} deg")
-    print("| angle | ambiguity | raw rot err deg | tracked (flip only) | tracked (+filter) | pos err mm | bearing err deg | range ratio |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| angle | ambiguity | raw rot err deg | tracked (flip only) | tracked (+filter) | pos err mm | bearing err deg "
+          "| range ratio | pos err mm, common scale | side px |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['angle']} | {r['amb']:.2f} | {r['raw_deg']:.2f} | {r['flip_deg']:.2f} | {r['filter_deg']:.2f} | "
-              f"{r['pos_mm']:.0f} | {r['bearing_deg']:.2f} | {r['range_ratio']:.3f} |")
+              f"{r['pos_mm']:.0f} | {r['bearing_deg']:.2f} | {r['range_ratio']:.3f} | {r['scaled_pos_mm']:.1f} | {r['side_px']:.1f} |")
+    zero = next(r for r in rows if r["angle"] == 0)
+    info = yaml.safe_load((DATA / "test_info.yaml").read_text())["rotation_test"]
+    stated = float(np.linalg.norm(truth(0, 1)[1]))
+    f = float(np.mean([info["K"][0], info["K"][4]]))
+    print(f"at 0 deg: tag side {zero['side_px']:.1f} px, range {np.linalg.norm(zero['raw_t']):.3f} m; the stated {stated:.3f} m "
+          f"and {info['tag_size']} m would give a {f * info['tag_size'] / stated:.1f} px side; the measured side at the stated "
+          f"range means a {info['tag_size'] * stated / np.linalg.norm(zero['raw_t']):.4f} m tag (common scale {zero['scale']:.3f})")
     for key in ("raw_deg", "flip_deg", "filter_deg"):
         v = [r[key] for r in rows]
         print(f"{key}: median {np.median(v):.2f}, max {np.max(v):.2f}")

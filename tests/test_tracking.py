@@ -11,11 +11,19 @@ from imarker.config import PipelineConfig, TrackingParams
 from imarker.pipeline import Pipeline
 from imarker.pose import estimate_pose
 from imarker.sim import make_scene, render_sequence
-from imarker.tracking import PoseTracker, mean_rotation, select_solution
+from imarker.tracking import PoseTracker, frontal_separation_deg, image_side_px, mean_rotation, select_solution
 from imarker.types import CameraIntrinsics, Detection, Frame, ImarkerError, Pose
 
 K = CameraIntrinsics.from_fov(640, 480, 60.0)
 ON = TrackingParams(enabled=True)
+
+
+def _corners(tilt_deg: float, distance=0.6, noise=0.0, rng=0, size=0.07) -> tuple[np.ndarray, np.ndarray]:
+    r = cv2.Rodrigues(np.array([0.0, np.radians(tilt_deg), 0.0]))[0] @ cv2.Rodrigues(np.array([np.pi, 0.0, 0.0]))[0]
+    h = size / 2
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)
+    pts, _ = cv2.projectPoints(obj, cv2.Rodrigues(r)[0], np.array([0.0, 0.0, distance]), K.matrix, K.distortion)
+    return pts.reshape(4, 2) + np.random.default_rng(rng).normal(0, noise, (4, 2)), r
 
 
 def _pose(tilt_deg: float, distance=0.6, noise=0.0, rng=0) -> tuple[Pose, np.ndarray]:
@@ -31,7 +39,7 @@ def test_select_solution_takes_the_alternative_nearer_the_prediction():
     p, r_true = _pose(12.0, noise=0.4, rng=0)
     raw_alt = cv2.Rodrigues(p.alternative_rvec)[0]
     # predicted rotation = the alternative: it must be chosen whenever the pose is ambiguous enough
-    params = TrackingParams(enabled=True, ambiguity_threshold=0.0, merge_deg=0.0)
+    params = TrackingParams(enabled=True, ambiguity_threshold=0.0, corner_noise_px=0.0)
     chosen, how = select_solution(p, raw_alt, params)
     assert how == "alternative"
     np.testing.assert_allclose(chosen.rvec, p.alternative_rvec)
@@ -48,11 +56,47 @@ def test_unambiguous_poses_pass_unchanged():
 
 
 def test_close_solutions_are_merged_to_their_mean():
-    p, r_true = _pose(0.0, noise=0.15, rng=3)
+    corners, r_true = _corners(0.0, noise=0.15, rng=3)
+    p = estimate_pose(corners, 0.07, K)
+    side = image_side_px(corners)
     sep = rotation_angle_deg(p.rotation_matrix, cv2.Rodrigues(p.alternative_rvec)[0])
-    chosen, how = select_solution(p, None, TrackingParams(enabled=True, merge_deg=sep + 1.0, ambiguity_threshold=0.0))
-    assert how == "merged"
-    assert rotation_angle_deg(chosen.rotation_matrix, r_true) < rotation_angle_deg(p.rotation_matrix, r_true)
+    assert sep < ON.frontal_margin * frontal_separation_deg(side, ON.corner_noise_px)
+    for prediction in (None, p.rotation_matrix):  # frontal within noise: the mean, whatever the prediction
+        chosen, how = select_solution(p, prediction, ON, side_px=side)
+        assert how == "merged"
+        assert rotation_angle_deg(chosen.rotation_matrix, r_true) < 0.3 * rotation_angle_deg(p.rotation_matrix, r_true)
+    assert select_solution(p, None, ON)[1] == "best"  # no image size: no frontal test
+
+
+def test_frontal_separation_matches_monte_carlo():
+    """The IPPE pair of a face-on square with noisy corners is 4 sqrt(noise / side) rad apart:
+    Monte Carlo median 0.92x, 95th percentile 1.30x (the default frontal_margin)."""
+    seps, side = [], None
+    for k in range(300):
+        corners, _ = _corners(0.0, noise=0.25, rng=k)
+        p = estimate_pose(corners, 0.07, K)
+        seps.append(rotation_angle_deg(p.rotation_matrix, cv2.Rodrigues(p.alternative_rvec)[0]))
+        side = image_side_px(_corners(0.0)[0])
+    expected = frontal_separation_deg(side, 0.25)
+    assert 0.85 < np.median(seps) / expected < 1.0
+    assert 1.2 < np.percentile(seps, 95) / expected < 1.4
+    # a real 20 deg tilt is far outside it: not merged
+    corners, _ = _corners(20.0, noise=0.25, rng=0)
+    p = estimate_pose(corners, 0.07, K)
+    params = TrackingParams(enabled=True, ambiguity_threshold=0.0)
+    assert select_solution(p, p.rotation_matrix, params, image_side_px(corners))[1] != "merged"
+
+
+def test_image_side_px_is_a_squares_side():
+    sq = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], float)
+    assert image_side_px(sq) == pytest.approx(10.0)
+    assert image_side_px(np.concatenate([sq, sq + 30])) == pytest.approx(np.sqrt(40 * 40 - 2 * 30 * 30 / 2))
+    with pytest.raises(ImarkerError, match="at least 3"):
+        image_side_px(sq[:2])
+    with pytest.raises(ImarkerError, match="side_px"):
+        frontal_separation_deg(0.0, 0.2)
+    with pytest.raises(ImarkerError, match="corner_noise_px"):
+        frontal_separation_deg(50.0, float("nan"))
 
 
 def test_select_solution_rejects_bad_input():
@@ -65,6 +109,8 @@ def test_select_solution_rejects_bad_input():
         mean_rotation([])
     with pytest.raises(ImarkerError, match="TrackingParams"):
         PoseTracker({"enabled": True})  # type: ignore[arg-type]
+    with pytest.raises(ImarkerError, match="side_px"):
+        select_solution(p, None, ON, side_px=-1.0)
 
 
 def test_filter_smooths_a_static_pose_and_resets_on_a_jump():
@@ -113,12 +159,13 @@ def test_track_fills_tracked_pose_and_skips_duplicates():
     assert bundles == [] and "tracked_pose" in out[0].to_dict() and "tracked_pose" not in out[3].to_dict()
 
 
-@pytest.mark.parametrize("angle", [0.0])
-def test_tracking_brings_the_0_deg_rotation_error_below_1_deg(angle):
-    """Simulated static iMarker (masking mode, 1 px/frame camera jitter), 20 frames at 0 deg:
-    raw median rotation error ~5 deg (the IPPE pair straddles the truth), tracked ~0.1 deg."""
-    scene = make_scene("static", width=640, height=480, distance=0.6, angle=angle, markers=1, motion=1.0)
-    pipe = Pipeline(PipelineConfig(mode="masking", tracking={"enabled": True}), intrinsics=scene.camera.intrinsics())
+@pytest.mark.parametrize("mode,setup,distance,size", [("masking", "static", 0.6, 0.07), ("printed", "printed", 0.7, 0.05)])
+def test_tracking_brings_the_0_deg_rotation_error_below_1_deg(mode, setup, distance, size):
+    """Simulated static marker at 0 deg (1 px/frame camera jitter), 20 frames: raw median rotation
+    error ~5 deg (the IPPE pair straddles the truth), tracked ~0.1 deg (the pair is within the
+    separation corner noise gives a face-on marker: merged)."""
+    scene = make_scene(setup, width=640, height=480, distance=distance, size=size, angle=0.0, markers=1, motion=1.0)
+    pipe = Pipeline(PipelineConfig(mode=mode, marker={"size": size}, tracking={"enabled": True}), intrinsics=scene.camera.intrinsics())
     raw, tracked = [], []
     for r in render_sequence(scene, 20, rng=1):
         res = pipe.process(Frame(r.image, index=r.truth.index, timestamp=r.truth.timestamp))
@@ -158,3 +205,20 @@ def test_real_turntable_steps_are_10_deg_and_never_flip():
     steps = [rotation_angle_deg(a, b) for a, b in zip(rots, rots[1:])]
     assert 8.0 < np.median(steps) < 12.0 and max(steps) < 16.0, np.round(steps, 1)
     assert max(bearings) < 5.0
+
+
+def test_a_marker_turning_through_face_on_never_locks_onto_the_mirror_branch():
+    """Synthetic corners (0.2 px noise) of a 7 cm marker at 0.6 m turning -30..30 deg at 4 deg/frame:
+    near face-on the pair is merged (the track's tilt direction is lost), so on the way out the
+    prediction is as near both mirror solutions and must not pick one; a wrong pick would follow
+    the mirror branch (20-60 deg off) while the ambiguity stays high."""
+    worst = []
+    for seed in range(5):
+        tr = PoseTracker(ON)
+        errs = []
+        for k, tilt in enumerate(np.linspace(-30, 30, 16)):
+            corners, r_true = _corners(float(tilt), noise=0.2, rng=100 * seed + k)
+            out = tr.update("m", estimate_pose(corners, 0.07, K), k / 30.0, image_side_px(corners))
+            errs.append(rotation_angle_deg(out.rotation_matrix, r_true))
+        worst.append(max(errs))
+    assert max(worst) < 12.0, np.round(worst, 1)

@@ -512,26 +512,37 @@ class MapParams(_Model):
 class TrackingParams(_Model):
     """Pose over time, per marker id and per bundle: flip rejection and a constant-velocity filter.
 
-    Defaults from rendered 640x480 sequences of a 7 cm marker at 0.6 m (30 frames, 1 px/frame
-    camera jitter, masking mode): IPPE ambiguity 0.33-0.86 at 0 deg, 0.04-0.45 at 20 deg. Median
-    rotation error raw -> tracked: 5.22 -> 0.22 deg at 0 deg, 2.38 -> 2.15 at 5 deg, 1.86 -> 1.05
-    at 10 deg (merge_deg 8; 3 gave 3.40 at 0 deg once the first frame's pair was 3-8 deg apart);
-    (alpha 0.4 / beta 0.05 gave lower static errors but
-    lagged 3.3 deg behind a camera turning 3.6 deg/frame, 0.5 / 0.15 lags 0.9-1.0 deg:
-    benchmarks/bundle_sequences.py). On the real turntable set (pupil-rotation, 10 deg steps) the
-    8 deg jump threshold restarts the filter on every step but one.
+    The frontal test (``corner_noise_px``, ``frontal_margin``) has a physical scale instead of a
+    tuned angle: noise alone gives a face-on square's IPPE pair a separation of about
+    4 sqrt(noise / side) rad (Monte Carlo). On 15 rendered sequences (masking, printed, UV
+    thresholding; 27-150 px sides; 40 and 300 lux; static and turning through 0 deg at 0.4 and
+    4 deg/frame; ``benchmarks/flip_sequences.py``) the median random corner error was 0.05-0.22 px
+    (pooled median 0.14, 75th percentile 0.22); with 0.2 the tracked error at 0 deg is 0.1-0.3 deg
+    on every static sequence (raw 3.6-7.0 deg). The price: a tilt smaller than the noise tilt
+    (about 2 sqrt(noise / side) rad, 5-7 deg for a 30-55 px marker) is merged to face-on, so a
+    static 5 deg marker is tracked at 5.0 deg (raw 2.7-4.3). The filter gains alpha 0.5 / beta 0.15:
+    0.4 / 0.05 lagged 3.3 deg behind a camera turning 3.6 deg/frame, 0.5 / 0.15 lags 0.9-1.0 deg
+    (``benchmarks/bundle_sequences.py``). On the real turntable set (pupil-rotation, 10 deg steps)
+    the 8 deg jump threshold restarts the filter on every step but one.
     """
 
     enabled: bool = Field(False, description="track poses; outputs keep the raw pose and add tracked_pose")
     ambiguity_threshold: float = Field(
-        0.3, ge=0, le=1, description="above this IPPE ambiguity the solution nearer the predicted pose is chosen"
+        0.3, ge=0, le=1,
+        description="outside the frontal test, at or above this IPPE ambiguity the prediction may pick the alternative solution "
+        "(when it is nearer it by more than the frontal threshold)",
     )
-    merge_deg: float = Field(
-        8.0, ge=0, description="two ambiguous IPPE solutions closer than this are averaged (a frontal view: neither is better), deg"
+    corner_noise_px: float = Field(
+        0.2, ge=0,
+        description="random corner error (after removing shift, scale and rotation) the frontal test assumes, px; measured "
+        "on 15 rendered sequences: median 0.14, 75th percentile 0.22. An IPPE pair closer than frontal_margin x "
+        "4 sqrt(corner_noise_px / side_px) rad is what noise gives a face-on target (tracking.frontal_separation_deg): "
+        "their mean is used; 0 = never merge",
     )
-    merge_penalty: float = Field(
-        0.25, ge=0,
-        description="the solutions' mean competes with them at its distance to the prediction plus this share of their separation"
+    frontal_margin: float = Field(
+        1.3, gt=0,
+        description="the frontal test's threshold in units of 4 sqrt(corner_noise_px / side_px) rad: 1.30 is the 95th "
+        "percentile of the separation noise gives a face-on square (Monte Carlo, IPPE_SQUARE), 1.44 the 99th",
     )
     filter: bool = Field(True, description="constant-velocity filter on position and rotation")
     alpha: float = Field(0.5, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")

@@ -1,15 +1,16 @@
 """Pose over time: flip rejection and a constant-velocity filter, per marker id and per bundle.
 
 A planar target seen nearly face-on admits two poses (IPPE's pair, ``Pose.alternative_*``) that
-fit the corners almost equally (``ambiguity`` near 1). Frame by frame the better-fitting one is a
-coin toss; over time the previous pose tells them apart. :func:`select_solution` picks, when
-``ambiguity >= ambiguity_threshold``:
+fit the corners almost equally (``ambiguity`` near 1). :func:`select_solution` decides with a
+noise model instead of a tuned angle: noise alone gives a face-on square of side ``L`` px with
+``s`` px of random corner error a pair about ``4 sqrt(s / L)`` rad apart (mirrored tilts of
+``2 sqrt(s / L)``: :func:`frontal_separation_deg`). So:
 
-- the solution nearer the predicted rotation, when the two are more than ``merge_deg`` apart
-  (a real flip: one is wrong by twice the tilt);
-- their mean, when they are closer than ``merge_deg``: the frontal case, where noise tilts the
-  estimated normal one way and its IPPE mirror the other way by the same angle, so the mean is
-  the better estimate and neither single solution is.
+- a pair closer than ``frontal_margin`` times that is face-on within noise: the tilt's direction is
+  not measured and their mean (face-on) is used, with or without history;
+- otherwise, when ``ambiguity >= ambiguity_threshold``, the prediction overrules the better fit
+  only when it is nearer the alternative by more than that separation (a face-on prediction, as
+  after merged frames, is equally near both mirror solutions and must not pick one).
 
 :class:`PoseTracker` then runs an alpha-beta (constant-velocity) filter on position and rotation,
 restarting a track on a jump (innovation above ``jump_m`` / ``jump_deg``) or after ``max_gap_s``
@@ -33,7 +34,7 @@ import numpy as np
 from .config import TrackingParams
 from .types import Detection, ImarkerError, Pose
 
-__all__ = ["select_solution", "PoseTracker", "TrackState", "mean_rotation"]
+__all__ = ["select_solution", "PoseTracker", "TrackState", "mean_rotation", "frontal_separation_deg", "image_side_px"]
 
 
 def _rot(rvec: np.ndarray) -> np.ndarray:
@@ -61,8 +62,40 @@ def mean_rotation(rotations: Sequence[np.ndarray]) -> np.ndarray:
     return r
 
 
-def select_solution(pose: Pose, predicted_rotation: np.ndarray | None, params: TrackingParams) -> tuple[Pose, str]:
+def frontal_separation_deg(side_px: float, corner_noise_px: float) -> float:
+    """Separation of the IPPE pair that corner noise alone gives a face-on square, deg.
+
+    A face-on square of side ``side_px`` whose corners carry ``corner_noise_px`` of random error
+    looks foreshortened by about ``corner_noise_px / side_px``; a tilt ``t`` foreshortens by
+    ``t^2 / 2``, so noise alone fits tilts of about ``2 sqrt(corner_noise_px / side_px)`` rad, one
+    per IPPE solution, mirrored: the pair is ``4 sqrt(corner_noise_px / side_px)`` rad apart.
+    Monte Carlo (IPPE_SQUARE, sides 30-240 px, noise 0.1-0.5 px): the median separation is 0.92x
+    this value, the 90th percentile 1.23x.
+    """
+    if not (math.isfinite(side_px) and side_px > 0):
+        raise ImarkerError(f"side_px must be a positive number of pixels, got {side_px!r}")
+    if not (math.isfinite(corner_noise_px) and corner_noise_px >= 0):
+        raise ImarkerError(f"corner_noise_px must be a non-negative number of pixels, got {corner_noise_px!r}")
+    return math.degrees(4.0 * math.sqrt(corner_noise_px / side_px))
+
+
+def image_side_px(points: np.ndarray) -> float:
+    """Square root of the area of the convex hull of image points (N, 2): a square's side, px."""
+    pts = np.asarray(points, dtype=np.float32).reshape(-1, 2)
+    if pts.shape[0] < 3 or not np.all(np.isfinite(pts)):
+        raise ImarkerError(f"points must be at least 3 finite (x, y) image points, got shape {np.asarray(points).shape}")
+    return math.sqrt(abs(cv2.contourArea(cv2.convexHull(pts.reshape(-1, 1, 2)))))
+
+
+def select_solution(
+    pose: Pose, predicted_rotation: np.ndarray | None, params: TrackingParams, side_px: float | None = None
+) -> tuple[Pose, str]:
     """The IPPE solution to use for ``pose`` given the predicted rotation (None: no history).
+
+    ``side_px`` is the target's size in the image (:func:`image_side_px` of its corners); with it,
+    a pair closer than ``params.frontal_margin`` x :func:`frontal_separation_deg` is what noise
+    gives a face-on target and their mean is returned. Without it (size unknown) there is no
+    frontal test and the prediction alone decides between the two solutions.
 
     Returns ``(pose, how)`` with ``how`` one of ``"best"`` (the better-fitting solution),
     ``"alternative"`` (the other one, nearer the prediction) or ``"merged"`` (their mean).
@@ -72,25 +105,30 @@ def select_solution(pose: Pose, predicted_rotation: np.ndarray | None, params: T
         raise ImarkerError(f"pose must be an imarker.types.Pose, got {type(pose).__name__}")
     if predicted_rotation is not None and np.asarray(predicted_rotation).shape != (3, 3):
         raise ImarkerError(f"predicted_rotation must be a (3, 3) rotation matrix, got shape {np.asarray(predicted_rotation).shape}")
-    if pose.alternative_rvec is None or pose.ambiguity < params.ambiguity_threshold:
+    if side_px is not None and not (isinstance(side_px, (int, float, np.floating)) and math.isfinite(side_px) and side_px > 0):
+        raise ImarkerError(f"side_px must be a positive number of pixels or None, got {side_px!r}")
+    if pose.alternative_rvec is None:
         return pose, "best"
     r_best, r_alt = _rot(pose.rvec), _rot(pose.alternative_rvec)
-    r_mid = mean_rotation([r_best, r_alt])
-    t_mid = (np.asarray(pose.tvec) + np.asarray(pose.alternative_tvec)) / 2.0
-    merged = Pose(_rvec(r_mid), t_mid, pose.reprojection_error_px, pose.ambiguity, pose.rvec, pose.tvec)
-    if _angle_deg(r_best, r_alt) < params.merge_deg:
-        return merged, "merged"
-    if predicted_rotation is None:
+    separation = _angle_deg(r_best, r_alt)
+    noise_deg = 0.0 if side_px is None else params.frontal_margin * frontal_separation_deg(float(side_px), params.corner_noise_px)
+    if separation < noise_deg:
+        # the pair is what noise gives a face-on target: the tilt's direction is not measured,
+        # their mean (face-on) is the estimate, whatever the fit ratio or the prediction
+        r_mid = mean_rotation([r_best, r_alt])
+        t_mid = (np.asarray(pose.tvec) + np.asarray(pose.alternative_tvec)) / 2.0
+        return Pose(_rvec(r_mid), t_mid, pose.reprojection_error_px, pose.ambiguity, pose.rvec, pose.tvec), "merged"
+    if predicted_rotation is None or pose.ambiguity < params.ambiguity_threshold:
         return pose, "best"
+    # a real tilt: the prediction overrules the better fit only when it is nearer the alternative
+    # by more than noise moves a solution (a face-on prediction, e.g. after merged frames, is as
+    # near both mirror solutions and decides nothing)
     pr = np.asarray(predicted_rotation, dtype=np.float64)
-    alt_err = pose.reprojection_error_px / pose.ambiguity if pose.ambiguity > 0 else pose.reprojection_error_px
-    alternative = Pose(np.asarray(pose.alternative_rvec), np.asarray(pose.alternative_tvec), float(alt_err), pose.ambiguity,
-                       pose.rvec, pose.tvec)
-    # the prediction decides between the two solutions and their mean (still facing the camera)
-    options = [(_angle_deg(r_best, pr), 0, pose, "best"), (_angle_deg(r_alt, pr), 1, alternative, "alternative"),
-               (_angle_deg(r_mid, pr) + params.merge_penalty * _angle_deg(r_best, r_alt), 2, merged, "merged")]
-    _, _, chosen, how = min(options, key=lambda o: (o[0], o[1]))
-    return chosen, how
+    if _angle_deg(r_alt, pr) + noise_deg < _angle_deg(r_best, pr):
+        alt_err = pose.reprojection_error_px / pose.ambiguity if pose.ambiguity > 0 else pose.reprojection_error_px
+        return Pose(np.asarray(pose.alternative_rvec), np.asarray(pose.alternative_tvec), float(alt_err), pose.ambiguity,
+                    pose.rvec, pose.tvec), "alternative"
+    return pose, "best"
 
 
 @dataclass
@@ -131,8 +169,9 @@ class PoseTracker:
         self._tracks.clear()
         self.last_choice.clear()
 
-    def update(self, key: Hashable, pose: Pose, timestamp: float) -> Pose:
-        """Tracked pose of ``key`` after the raw measurement ``pose`` at ``timestamp`` (s)."""
+    def update(self, key: Hashable, pose: Pose, timestamp: float, side_px: float | None = None) -> Pose:
+        """Tracked pose of ``key`` after the raw measurement ``pose`` at ``timestamp`` (s);
+        ``side_px`` as for :func:`select_solution`."""
         if not isinstance(pose, Pose):
             raise ImarkerError(f"pose must be an imarker.types.Pose, got {type(pose).__name__}")
         if not math.isfinite(timestamp):
@@ -142,7 +181,7 @@ class PoseTracker:
         if st is not None and (timestamp - st.timestamp > p.max_gap_s or timestamp < st.timestamp):
             st = None
         pred = st.predict(timestamp) if st is not None else None
-        chosen, how = select_solution(pose, None if pred is None else pred[0], p)
+        chosen, how = select_solution(pose, None if pred is None else pred[0], p, side_px)
         self.last_choice[key] = how
         r_z, t_z = _rot(chosen.rvec), np.asarray(chosen.tvec, dtype=np.float64)
         if st is not None and pred is not None:
@@ -175,9 +214,17 @@ class PoseTracker:
         counts: dict[int, int] = {}
         for d in detections:
             counts[d.id] = counts.get(d.id, 0) + 1
+        corners = {d.id: np.asarray(d.corners, dtype=np.float64).reshape(-1, 2) for d in detections if counts[d.id] == 1}
+
+        def side(ids: Sequence[int]) -> float | None:  # the target's size in the image; None when degenerate
+            pts = [corners[i] for i in ids if i in corners]
+            s = image_side_px(np.concatenate(pts)) if pts else 0.0
+            return s if s > 0 else None
+
         dets = [
-            replace(d, tracked_pose=self.update(("marker", d.id), d.pose, timestamp)) if d.pose is not None and counts[d.id] == 1 else d
+            replace(d, tracked_pose=self.update(("marker", d.id), d.pose, timestamp, side([d.id])))
+            if d.pose is not None and counts[d.id] == 1 else d
             for d in detections
         ]
-        bps = [replace(b, tracked=self.update(("bundle", b.name), b.pose, timestamp)) for b in bundles]
+        bps = [replace(b, tracked=self.update(("bundle", b.name), b.pose, timestamp, side(b.members))) for b in bundles]
         return dets, bps
