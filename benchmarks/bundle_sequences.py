@@ -50,7 +50,7 @@ def run(shape: str, frames: int, markers: int, seed: int = 0) -> dict[str, list]
         p.write_text(yaml.safe_dump({"bundles": [layout]}))
         cfg = PipelineConfig(mode="printed", marker={"size": 0.05}, map={"file": str(p)}, tracking={"enabled": True})
         pipe = Pipeline(cfg, intrinsics=world.camera.intrinsics())
-        out: dict[str, list] = {k: [] for k in ("b_rot", "b_tr", "bt_rot", "bt_tr", "s_rot", "s_tr", "b_vec", "m_vec", "b_sd")}
+        out: dict[str, list] = {k: [] for k in ("b_rot", "b_tr", "bt_rot", "bt_tr", "s_rot", "s_tr", "b_vec", "m_vec", "b_sd", "rejected")}
         for k, (ts, t_wc) in enumerate(camera_path(frames, radius=0.7, sweep_deg=40.0)):
             scene = scene_from_camera(world, t_wc)
             truth = bundle_pose_of(scene, layout)
@@ -64,6 +64,7 @@ def run(shape: str, frames: int, markers: int, seed: int = 0) -> dict[str, list]
             out["bt_rot"].append(rotation_angle_deg(b.tracked.rotation_matrix, truth[:3, :3]))
             out["bt_tr"].append(1000 * float(np.linalg.norm(b.tracked.tvec - truth[:3, 3])))
             out["b_vec"].append(1000 * (b.pose.tvec - truth[:3, 3]))
+            out["rejected"].append(len(b.rejected))
             out["b_sd"].append(1000 * float(np.sqrt(np.trace(b.covariance[3:, 3:]))))
             singles = []
             members = {}
@@ -102,13 +103,14 @@ def main() -> int:
         m_bias = np.mean([p[0] for p in per], axis=0)
         m_spread = float(np.mean([p[1] for p in per]))
         m_tr = float(np.mean([np.median([np.linalg.norm(m[i]) for m in r["m_vec"] if i in m]) for i in ids]))
-        rows.append((shape, n, len(r["b_rot"]), med, b_bias, b_spread, m_bias, m_spread, m_tr, float(np.median(r["b_sd"]))))
+        rows.append((shape, n, f"{len(r['b_rot'])} ({sum(r['rejected'])} members rejected)", med, b_bias, b_spread, m_bias, m_spread, m_tr,
+                     float(np.median(r["b_sd"]))))
     frames = args.frames * args.seeds
-    print("| bundle | frames posed | rotation err deg: bundle / tracked / best member "
+    print(f"| bundle | frames posed (of {frames}) | rotation err deg: bundle / tracked / best member "
           "| translation err mm: bundle / tracked / best member / a member |")
     print("|---|---|---|---|")
     for shape, n, posed, med, *_rest, m_tr, _sd in rows:
-        print(f"| {shape} ({n}) | {posed}/{frames} | {med['b_rot']:.3f} / {med['bt_rot']:.3f} / {med['s_rot']:.3f} | "
+        print(f"| {shape} ({n}) | {posed} | {med['b_rot']:.3f} / {med['bt_rot']:.3f} / {med['s_rot']:.3f} | "
               f"{med['b_tr']:.2f} / {med['bt_tr']:.2f} / {med['s_tr']:.2f} / {m_tr:.2f} |")
     print()
     print("| bundle | bundle bias x, y, z mm (norm) | bundle spread mm (covariance says) "
