@@ -34,7 +34,7 @@ from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
 from .types import Detection, ImarkerError
 
-__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges"]
+__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "decode_confidence"]
 
 _log = logging.getLogger("imarker")
 #: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
@@ -351,12 +351,7 @@ class MarkerDetector:
     # --- the escalation pass ---------------------------------------------------------------
     def _sample_grid(self) -> np.ndarray:
         """Homogeneous sample points in marker cell units: s x s per cell, (3, (N*s)^2)."""
-        rp = self.params.retry
-        s, n = rp.samples_per_cell, self._cells
-        sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * rp.sample_span
-        axis = (np.arange(n)[:, None] + sub[None, :]).ravel()
-        xx, yy = np.meshgrid(axis, axis)
-        return np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])
+        return _cell_grid(self._cells, self.params.retry.samples_per_cell, self.params.retry.sample_span)
 
     def _read_cells(self, grey: np.ndarray, quads: np.ndarray, confirm: bool = False) -> list[tuple[int, np.ndarray] | None]:
         """Read the cells of K clockwise quads directly and identify them; (id, corners) or None each.
@@ -371,14 +366,7 @@ class MarkerDetector:
         k_n, n = len(quads), self._cells
         if k_n == 0:
             return []
-        unit = np.float32([[0, 0], [n, 0], [n, n], [0, n]])
-        hs = np.stack([cv2.getPerspectiveTransform(unit, q.astype(np.float32)) for q in quads])  # (K, 3, 3)
-        p = hs @ self._grid  # (K, 3, P)
-        w = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
-        mx, my = (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32)
-        vals = cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-        s = self.params.retry.samples_per_cell
-        per_cell = vals.reshape(k_n, n, s, n, s).transpose(0, 1, 3, 2, 4).reshape(k_n, n * n, s * s)
+        per_cell = _cell_samples(grey, quads, self._grid, n, self.params.retry.samples_per_cell)
         cells = per_cell.mean(axis=2)  # (K, N*N)
         if rp.despeckle_kernel:
             # and the median of each cell's samples: a speck of CSR glitter covers few of them
@@ -691,6 +679,7 @@ class MarkerDetector:
         elif dets:
             bright = _borders_are_bright(image, np.stack([d.corners for d in dets]), self._cells)
             dets = [replace(d, inverted=bool(b)) for d, b in zip(dets, bright)]
+        dets = decode_confidence(grey, dets, self.params)
         self.last_timings = {"candidates": ms[0], "escalation": ms[1], "refinement": ms[2] + (_clock() - t0) * 1000.0}
         return dets
 
@@ -704,3 +693,95 @@ def detect_markers(
     """One-shot convenience over :class:`MarkerDetector` (build the class once for streams)."""
     marker = MarkerParams(dictionary=dictionary, allow_mirrored=allow_mirrored)
     return MarkerDetector(marker, RecognitionParams(), binary_input=binary_input).detect(image)
+
+
+@lru_cache(maxsize=16)
+def _cell_grid(n: int, s: int, span: float) -> np.ndarray:
+    """Homogeneous sample points in cell units of an n x n marker: s x s per cell over ``span`` of
+    the cell about its centre, row by row, (3, (n*s)^2)."""
+    sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * span
+    axis = (np.arange(n)[:, None] + sub[None, :]).ravel()
+    xx, yy = np.meshgrid(axis, axis)
+    return np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])
+
+
+def _cell_samples(grey: np.ndarray, quads: np.ndarray, grid: np.ndarray, n: int, s: int) -> np.ndarray:
+    """(K, n*n, s*s) grey values of every cell's samples in K quads (corners in marker order),
+    through each quad's homography, one ``remap`` for all."""
+    unit = np.float32([[0, 0], [n, 0], [n, n], [0, n]])
+    hs = np.stack([cv2.getPerspectiveTransform(unit, np.asarray(q, np.float32)) for q in quads])  # (K, 3, 3)
+    p = hs @ grid  # (K, 3, P)
+    w = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
+    mx, my = (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32)
+    vals = cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    return vals.reshape(len(quads), n, s, n, s).transpose(0, 1, 3, 2, 4).reshape(len(quads), n * n, s * s)
+
+
+@lru_cache(maxsize=8)
+def _code_bits(dictionary: str) -> np.ndarray:
+    """(N, m, m) uint8: every code of ``dictionary`` at rotation 0 (1 = white cell)."""
+    d = get_dictionary(dictionary)
+    return np.stack([cv2.aruco.Dictionary.getBitsFromByteList(d.bytesList[i : i + 1], d.markerSize) for i in range(len(d.bytesList))])
+
+
+def decode_confidence(grey: np.ndarray, detections: list[Detection], params: RecognitionParams | None = None) -> list[Detection]:
+    """The detections with ``hamming`` and ``margin`` measured on ``grey`` at their corners.
+
+    Every cell is read as in the escalation's direct read (the mean of ``retry.samples_per_cell``
+    squared samples over ``retry.sample_span`` of the cell, through the quad's homography; one
+    ``remap`` for all markers). The corners are in the marker's own order, so the cells line up
+    with the code of ``id`` at rotation 0, mirrored or not. The black level is the mean of the
+    border ring, the white level the mean of the inner cells the code says are white (their order
+    gives the polarity, so white-on-black markers score alike), the threshold halfway between:
+
+    - ``hamming``: inner cells on the other side of the threshold than the code says (AprilTag's
+      ``hamming``; OpenCV's own read corrects such errors without reporting them; without
+      contrast no cell reads either way and every bit counts);
+    - ``margin``: the smallest distance of an inner cell from the threshold, toward the side the
+      code expects, over half the black/white contrast, clipped to 0..1 (1: every cell at least as
+      far out as the class means; 0: a cell at or past the threshold). AprilTag's
+      ``decision_margin`` is a per-class mean in grey levels; this is the worst cell, normalised.
+
+    Raises
+    ------
+    ImarkerError
+        When ``grey`` is not a (H, W) uint8 image, a detection's corners are not (4, 2), its
+        dictionary is unknown or its id is not in it.
+    """
+    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
+        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    if not detections:
+        return []
+    retry = (params or RecognitionParams()).retry
+    out = list(detections)
+    for name in dict.fromkeys(d.dictionary for d in detections):  # one vectorised pass per dictionary
+        idx = [k for k, d in enumerate(detections) if d.dictionary == name]
+        codes = _code_bits(name)
+        ids = np.array([detections[k].id for k in idx])
+        if ids.min() < 0 or ids.max() >= len(codes):
+            bad = int(ids.max() if ids.max() >= len(codes) else ids.min())
+            raise ImarkerError(f"marker id {bad} is not in {name} (0..{len(codes) - 1})")
+        quads = [np.asarray(detections[k].corners, np.float32) for k in idx]
+        if any(q.shape != (4, 2) for q in quads):
+            raise ImarkerError(f"detection corners must be (4, 2), got {[q.shape for q in quads if q.shape != (4, 2)][0]}")
+        m, s = codes.shape[1], retry.samples_per_cell
+        n = m + 2
+        # one contiguous crop around the markers (``grey`` may be a strided view, e.g. the V of HSV)
+        box = np.stack(quads).reshape(-1, 2)
+        x0, y0 = (int(max(0, np.floor(v) - 2)) for v in box.min(axis=0))
+        crop = np.ascontiguousarray(grey[y0 : int(np.ceil(box[:, 1].max())) + 3, x0 : int(np.ceil(box[:, 0].max())) + 3])
+        local = np.stack(quads) - np.float32([x0, y0])
+        cells = _cell_samples(crop, local, _cell_grid(n, s, retry.sample_span), n, s).mean(axis=2).reshape(len(idx), n, n)
+        inner, code = cells[:, 1:-1, 1:-1].reshape(len(idx), -1), codes[ids].reshape(len(idx), -1).astype(bool)
+        ring = np.ones((n, n), bool)
+        ring[1:-1, 1:-1] = False
+        black = cells[:, ring].mean(axis=1)
+        n_white = code.sum(axis=1)
+        white = np.where(n_white > 0, (inner * code).sum(axis=1) / np.maximum(n_white, 1), inner.max(axis=1))
+        contrast = white - black  # negative: a white-on-black marker
+        toward = (inner - 0.5 * (white + black)[:, None]) * np.sign(contrast)[:, None] * np.where(code, 1.0, -1.0)
+        hamming = (toward <= 0).sum(axis=1)
+        margin = np.clip(toward.min(axis=1) / np.maximum(0.5 * np.abs(contrast), 1e-9), 0.0, 1.0) + 0.0  # no -0.0
+        for j, k in enumerate(idx):
+            out[k] = replace(detections[k], hamming=int(hamming[j]), margin=float(margin[j]))
+    return out
