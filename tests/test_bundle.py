@@ -153,6 +153,41 @@ def test_bundle_rotation_error_is_well_below_the_best_single_member_at_0_deg():
     assert np.median(b_err) < 0.6 * np.median(s_best)
 
 
+def _inset(dets: list[Detection], px: float) -> list[Detection]:
+    """Every member's corners moved ``px`` towards its centre (a corner detector's common bias)."""
+    out = []
+    for d in dets:
+        c = d.corners.astype(np.float64)
+        v = c - c.mean(axis=0)
+        out.append(Detection(d.id, (c - px * v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32), d.dictionary))
+    return out
+
+
+@pytest.mark.parametrize("tilt", [0.0, 25.0])
+def test_corner_offset_fit_removes_the_depth_bias_of_inset_corners(tilt):
+    """Corners 0.3 px inside the outline (0.05 px noise): every member looks 0.6 % farther (4 mm at
+    0.7 m); the plain bundle pose, held by the members' spacing, is still about 2 mm too far.
+    Fitting one common offset removes it."""
+    truth = _facing(0.7, tilt)
+    plain, fitted = [], []
+    for seed in range(5):
+        dets = _inset(_detections(PLANE, truth, noise_px=0.05, rng=seed), 0.3)
+        plain.append(estimate_bundle_poses(dets, [PLANE], K, MapParams(corner_offset=False))[0].pose.tvec[2] - truth[2, 3])
+        fitted.append(estimate_bundle_poses(dets, [PLANE], K)[0].pose.tvec[2] - truth[2, 3])
+    assert np.median(plain) > 0.0015, plain
+    assert abs(np.median(fitted)) < 0.25 * np.median(plain), fitted
+
+
+def test_corner_offset_fit_costs_little_without_an_offset():
+    truth = _facing(0.7, 10.0)
+    plain, fitted = [], []
+    for seed in range(10):
+        dets = _detections(PLANE, truth, noise_px=0.1, rng=seed)
+        plain.append(np.linalg.norm(estimate_bundle_poses(dets, [PLANE], K, MapParams(corner_offset=False))[0].pose.tvec - truth[:3, 3]))
+        fitted.append(np.linalg.norm(estimate_bundle_poses(dets, [PLANE], K)[0].pose.tvec - truth[:3, 3]))
+    assert np.median(fitted) < 2.5 * np.median(plain) and np.median(fitted) < 0.003
+
+
 def test_a_displaced_member_is_rejected_as_an_outlier():
     truth = _facing(0.7, 15.0)
     dets = _detections(PLANE, truth, noise_px=0.1, shift={12: (6.0, -4.0)})

@@ -17,7 +17,12 @@ every visible member's corners:
    rejected (the worst first, then refine again) while at least ``min_members`` remain;
 4. covariance: ``sigma^2 (J^T J)^-1`` of the 6 pose parameters (rvec rad, tvec m) with sigma^2
    the residual variance (``2N - 6`` degrees of freedom; a zero matrix is never returned for
-   fewer than 4 points: the covariance is then infinite).
+   fewer than 4 points: the covariance is then infinite);
+5. corner offset (``corner_offset``, 2+ members): the pose is refitted with one more unknown, a
+   corner offset common to every member (px along each member's image diagonals). Corners that
+   sit inside the outline by a common amount make every member look farther alike, a bias no
+   averaging over members removes; the layout's spacing fixes the depth, the members' sizes then
+   give the offset.
 
 Layouts load from our YAML (:func:`load_maps`), apriltag_ros's ``tag_bundles`` parameter
 (:func:`maps_from_apriltag_ros`) and OpenCV GridBoard / ChArUco definitions
@@ -424,6 +429,63 @@ def _covariance(t: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np
     return sigma2 * np.linalg.inv(jtj)
 
 
+def _refine_offset(
+    t0: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics, iterations: int
+) -> tuple[np.ndarray, float, float, np.ndarray] | None:
+    """Gauss-Newton over the pose and one corner offset common to every used member (px, along
+    each member's image diagonals, + = outward): ``(T, rms error, offset, 6x6 covariance)``, or
+    None when the offset cannot be told from the depth (ill-conditioned)."""
+    obj = np.concatenate([seen[k][0].corners() for k in np.flatnonzero(use)])
+    img = np.concatenate([seen[k][1] for k in np.flatnonzero(use)])
+    rvec, tvec = _rt(t0)
+    x = np.concatenate([rvec, tvec, [0.0]])
+
+    def model(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pts, jac = cv2.projectPoints(obj.reshape(-1, 1, 3), x[:3], x[3:6], intr.matrix, intr.distortion)
+        pts = pts.reshape(-1, 4, 2)
+        out = pts - pts.mean(axis=1, keepdims=True)
+        out /= np.maximum(np.linalg.norm(out, axis=2, keepdims=True), 1e-9)
+        j = np.concatenate([jac[:, :6], out.reshape(-1, 1)], axis=1)
+        return (pts + x[6] * out).reshape(-1, 2), j
+
+    pred, j = model(x)
+    cost = float(np.sum((img - pred) ** 2))
+    for _ in range(iterations):
+        jtj = j.T @ j
+        if np.linalg.cond(jtj) > 1e12:
+            return None
+        step = np.linalg.solve(jtj, j.T @ (img - pred).reshape(-1))
+        x_new = x + step
+        pred_new, j_new = model(x_new)
+        cost_new = float(np.sum((img - pred_new) ** 2))
+        if cost_new > cost:
+            break
+        x, pred, j, done = x_new, pred_new, j_new, cost - cost_new < 1e-10 * max(cost, 1e-12)
+        cost = cost_new
+        if done:
+            break
+    n = img.size
+    jtj = j.T @ j
+    if n <= 7 or np.linalg.cond(jtj) > 1e12:
+        return None
+    cov = cost / (n - 7) * np.linalg.inv(jtj)
+    return _matrix(x[:3], x[3:6]), math.sqrt(cost / len(img)), float(x[6]), cov[:6, :6]
+
+
+def _final_pose(
+    t: np.ndarray, err: float, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics, params: MapParams
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """The refined pose, its error and covariance; with ``params.corner_offset`` and 2+ members,
+    refit with a common corner offset: corners inside (or outside) the outline by a common amount
+    bias every member's depth alike, and the layout's spacing tells depth from member size (one
+    member alone cannot separate them)."""
+    if params.corner_offset and use.sum() >= 2:
+        fitted = _refine_offset(t, seen, use, intr, params.corner_offset_iterations)
+        if fitted is not None and abs(fitted[2]) <= params.corner_offset_max_px:
+            return fitted[0], fitted[1], fitted[3]
+    return t, err, _covariance(t, seen, use, intr)
+
+
 def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: CameraIntrinsics, params: MapParams) -> BundlePose | None:
     side_px = np.array([float(np.linalg.norm(img - img[[1, 2, 3, 0]], axis=1).mean()) for _, img in seen])
     # 1. seeds: both IPPE solutions of every visible member, as bundle poses, with their support
@@ -481,12 +543,13 @@ def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: C
         if rotation_angle_deg(tr[:3, :3], t_best[:3, :3]) > params.alternative_min_deg:
             alt_t, alt_err = tr, e2
             break
-    rvec, tvec = _rt(t_best)
     if alt_t is not None and alt_err is not None:
         ambiguity = min(1.0, err / alt_err) if alt_err > 1e-9 else 1.0
         arv, atv = _rt(alt_t)
     else:
         ambiguity, arv, atv = 0.0, None, None
+    t_best, err, covariance = _final_pose(t_best, err, seen, use, intr, params)
+    rvec, tvec = _rt(t_best)
     pose = Pose(rvec, tvec, float(err), float(ambiguity), arv, atv)
     ids = [m.id for m, _ in seen]
     return BundlePose(
@@ -495,7 +558,7 @@ def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: C
         pose,
         tuple(i for i, u in zip(ids, use) if u),
         tuple(i for i, u in zip(ids, use) if not u),
-        _covariance(t_best, seen, use, intr),
+        covariance,
     )
 
 

@@ -507,6 +507,18 @@ class MapParams(_Model):
     alternative_min_deg: float = Field(
         5.0, gt=0, description="a refined seed whose rotation differs by more than this is the bundle's alternative (flip) solution, deg"
     )
+    corner_offset: bool = Field(
+        True,
+        description="with 2+ members, estimate one corner offset common to all members (px along their diagonals) with the "
+        "pose: corners inside the outline make every member look farther alike, which averaging cannot remove. Median "
+        "translation error off -> on: rendered printed bundles on a 40 deg arc (12 frames) plane 2.03 -> 0.90 mm, box "
+        "4.11 -> 0.45 mm (fitted offset -0.15 / -0.22 px); synthetic corners 0.3 px inside: depth error 2.1 -> 0.05-0.15 mm; "
+        "no offset, 0.1 px noise: 0.17 -> 0.14 mm",
+    )
+    corner_offset_max_px: float = Field(
+        2.0, gt=0, description="a fitted common corner offset larger than this is not believed (the plain pose is kept), px"
+    )
+    corner_offset_iterations: int = Field(10, ge=1, le=100, description="Gauss-Newton iterations of the corner-offset fit")
 
 
 class TrackingParams(_Model):
