@@ -12,7 +12,7 @@ shrunk or grown by the same fraction make every member look farther or nearer) d
 split is given for each member alone (its pose carried to the bundle frame), as the mean over
 members.
 
-    PYTHONPATH=src python benchmarks/bundle_sequences.py [--frames N] [--seeds N]
+    PYTHONPATH=src python benchmarks/bundle_sequences.py [--frames N] [--seeds N] [--no-corner-offset]
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def _t(rvec, tvec) -> np.ndarray:
     return t
 
 
-def run(shape: str, frames: int, markers: int, seed: int = 0) -> dict[str, list]:
+def run(shape: str, frames: int, markers: int, seed: int = 0, corner_offset: bool = True) -> dict[str, list]:
     kw = dict(markers=markers, size=0.05, spacing=1.6)
     world = make_bundle_scene(shape, setup="printed", width=640, height=480, distance=0.7, **kw)
     layout = bundle_layout(shape, **kw)
@@ -48,7 +48,8 @@ def run(shape: str, frames: int, markers: int, seed: int = 0) -> dict[str, list]
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "map.yaml"
         p.write_text(yaml.safe_dump({"bundles": [layout]}))
-        cfg = PipelineConfig(mode="printed", marker={"size": 0.05}, map={"file": str(p)}, tracking={"enabled": True})
+        cfg = PipelineConfig(mode="printed", marker={"size": 0.05}, map={"file": str(p), "corner_offset": corner_offset},
+                             tracking={"enabled": True})
         pipe = Pipeline(cfg, intrinsics=world.camera.intrinsics())
         out: dict[str, list] = {k: [] for k in ("b_rot", "b_tr", "bt_rot", "bt_tr", "s_rot", "s_tr", "b_vec", "m_vec", "b_sd", "rejected")}
         for k, (ts, t_wc) in enumerate(camera_path(frames, radius=0.7, sweep_deg=40.0)):
@@ -89,12 +90,13 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--seeds", type=int, default=1, help="noise seeds per layout (sequences rendered again)")
+    ap.add_argument("--no-corner-offset", action="store_true", help="map.corner_offset off (the plain bundle fit)")
     args = ap.parse_args()
     rows = []
     for shape, n in (("plane", 4), ("box", 3)):
         r: dict[str, list] = {}
         for seed in range(args.seeds):
-            for key, v in run(shape, args.frames, n, seed).items():
+            for key, v in run(shape, args.frames, n, seed, not args.no_corner_offset).items():
                 r.setdefault(key, []).extend(v)
         med = {k: float(np.median(r[k])) for k in ("b_rot", "bt_rot", "s_rot", "b_tr", "bt_tr", "s_tr")}
         b_bias, b_spread = split(r["b_vec"])
