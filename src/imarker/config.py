@@ -552,10 +552,11 @@ class TrackingParams(_Model):
     4 sqrt(noise / side) rad (Monte Carlo). On 15 rendered sequences (masking, printed, UV
     thresholding; 27-150 px sides; 40 and 300 lux; static and turning through 0 deg at 0.4 and
     4 deg/frame; ``benchmarks/flip_sequences.py``) the median random corner error was 0.05-0.22 px
-    (pooled median 0.14, 75th percentile 0.22); with 0.2 the tracked error at 0 deg is 0.1-0.3 deg
-    on every static sequence (raw 3.6-7.0 deg). The price: a tilt smaller than the noise tilt
-    (about 2 sqrt(noise / side) rad, 5-7 deg for a 30-55 px marker) is merged to face-on, so a
-    static 5 deg marker is tracked at 5.0 deg (raw 2.7-4.3). The filter gains alpha 0.5 / beta 0.15:
+    (pooled median 0.14, 75th percentile 0.22; 0.03-0.20 after the edge-centroid corners); with 0.2
+    the tracked error at 0 deg is 0.05-0.3 deg on every static sequence (raw 2.0-7.0 deg). The
+    price: a tilt smaller than the noise tilt (about 2 sqrt(noise / side) rad, 4-7 deg for a
+    30-55 px marker) is merged to face-on, so a static 5 deg marker is tracked at 5.0 deg (raw
+    1.4-4.3). The filter gains alpha 0.5 / beta 0.15:
     0.4 / 0.05 lagged 3.3 deg behind a camera turning 3.6 deg/frame, 0.5 / 0.15 lags 0.9-1.0 deg
     (``benchmarks/bundle_sequences.py``). On the real turntable set (pupil-rotation, 10 deg steps)
     the 8 deg jump threshold restarts the filter on every step but one.
@@ -570,7 +571,9 @@ class TrackingParams(_Model):
     corner_noise_px: float = Field(
         0.2, ge=0,
         description="random corner error (after removing shift, scale and rotation) the frontal test assumes, px; measured "
-        "on 15 rendered sequences: median 0.14, 75th percentile 0.22. An IPPE pair closer than frontal_margin x "
+        "on 15 rendered sequences: pooled median 0.14, 75th percentile 0.22 (per-sequence medians 0.03-0.20 with the "
+        "edge-centroid corners); 0.1 or 0.12 left 0 deg UV / 40 lux at 0.2-2.3 deg (p90 8-9), 0.2 gives 0.1-0.2. "
+        "An IPPE pair closer than frontal_margin x "
         "4 sqrt(corner_noise_px / side_px) rad is what noise gives a face-on target (tracking.frontal_separation_deg): "
         "their mean is used; 0 = never merge",
     )
