@@ -321,3 +321,134 @@ def test_tracker_backs_off_while_markers_keep_being_lost():
     tracker.report_lost(3)  # second loss in a row: three frames
     tracker.update([det], 3, full=True)
     assert [tracker.plan((480, 640), i).full for i in (4, 5, 6, 7)] == [True, True, True, False]
+
+
+# ----------------------------------------------------------------------------- batched calls, windowed reveals
+def _pan(mode: str, n: int, size=(480, 360), velocity=(3.0, 1.0), markers: int = 3):
+    """A small moving-camera sequence of ``mode`` (as benchmarks/frames.py render_moving, smaller):
+    frames, per-frame truth {id: corners} and the pipeline config (spatial: its known rig)."""
+    from imarker.rig import RigCalibration
+    from imarker.sim import pair_homography
+
+    setup, variant = {"masking": ("static", "visible"), "temporal": ("dynamic", "visible"),
+                      "spatial": ("dual", "visible"), "printed": ("printed", "visible")}[mode]
+    w, h = size
+    big_w, big_h = w + int(abs(velocity[0]) * n) + 2, h + int(abs(velocity[1]) * n) + 2
+    scene = make_scene(setup, variant, width=big_w, height=big_h, distance=0.5, size=0.05, markers=markers, spacing=3.0)
+    fx = scene.camera.intrinsics().matrix[0, 0] * w / big_w * 1.6
+    cam = dataclasses.replace(scene.camera, matrix=((fx, 0.0, (big_w - 1) / 2), (0.0, fx, (big_h - 1) / 2), (0.0, 0.0, 1.0)))
+    scene = scene.replace(camera=cam)
+    frames, truth = [], []
+    for k, r in enumerate(render_panning(scene, n, size, velocity, rng=0, realisations=2)):
+        frames.append(Frame(r.image, index=k, timestamp=k / 30.0, second=r.second, polarization=r.truth.polarization))
+        truth.append({m.id: m.corners for m in r.truth.markers})
+    rig = None
+    if mode == "spatial":
+        small = make_scene(setup, variant, width=w, height=h, distance=0.5, size=0.05)
+        rig = RigCalibration(pair_homography(small.setup, w), (w, h), (w, h), mirrored=True)
+    return frames, truth, rig
+
+
+def test_refine_corners_batch_equals_the_one_marker_fit_and_checks_its_input():
+    from imarker.recognition import refine_corners_batch, refine_corners_by_edges
+
+    img, t = printed_scene(marker_id=7, distance=0.5, offset=(0.0, 0.0), seed=3)
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+    c = t.corners.astype(np.float64)
+    cell = float(np.linalg.norm(c[1] - c[0])) / 7
+    starts = np.stack([c + 1.0, c - [1.0, 0.5], c])
+    out, ok = refine_corners_batch(grey, starts, cell)
+    assert ok.all()
+    for k in range(3):
+        np.testing.assert_allclose(out[k], refine_corners_by_edges(grey, starts[k], cell), atol=1e-4)
+        assert float(np.linalg.norm(out[k] - c, axis=1).max()) < 0.6  # back on the true outline
+    empty, ok0 = refine_corners_batch(grey, np.zeros((0, 4, 2)), cell)
+    assert empty.shape == (0, 4, 2) and ok0.shape == (0,)
+    with pytest.raises(ImarkerError, match="corners must be"):
+        refine_corners_batch(grey, c, cell)
+    with pytest.raises(ImarkerError, match="cell_px"):
+        refine_corners_batch(grey, starts, 0.0)
+
+
+def test_marker_code_distances_equal_the_single_reads():
+    from imarker.streaming import marker_code_distances
+
+    d = get_dictionary("DICT_ARUCO_ORIGINAL")
+    img, c = _code_frame(7, False)
+    quads = np.stack([c, np.roll(c, 1, axis=0), c])
+    ids = [7, 7, 8]
+    got = marker_code_distances(img, quads, d, ids)
+    assert got.shape == (3, 2) and tuple(got[0]) == (0, 0)
+    for q, i, row in zip(quads, ids, got):
+        assert marker_code_distance(img, q, d, i) == tuple(row)
+    assert marker_code_distances(img, np.zeros((0, 4, 2)), d, []).shape == (0, 2)
+    with pytest.raises(ImarkerError, match="one id per quad"):
+        marker_code_distances(img, quads, d, [7])
+
+
+@pytest.mark.parametrize("mode", ["temporal", "spatial"])
+def test_windowed_reveal_equals_the_whole_frame_reveal_in_each_window(mode):
+    from imarker.reveal import make_revealer
+
+    frames, _, rig = _pan(mode, 6)
+    cfg = PipelineConfig(mode=mode)
+    whole, windowed = make_revealer(cfg, rig), make_revealer(cfg, rig)
+    regions = [(0, 0, 480, 360), (32, 16, 160, 144), (400, 300, 480, 360)]
+    compared = 0
+    for f in frames:
+        a = whole.process(whole.preprocess(f))
+        b = windowed.process_windowed(windowed.preprocess(f))
+        assert (a.image is None) == (b.crop is None and b.image is None)
+        assert a.skipped == b.skipped
+        if a.image is None:
+            continue
+        img = a.image if b.crop is None else None
+        for x0, y0, x1, y1 in regions:
+            got = img[y0:y1, x0:x1] if img is not None else b.crop(x0, y0, x1, y1)
+            # warps of the whole frame and of a window round the same samples alike (within a grey level)
+            assert int(np.abs(got.astype(int) - a.image[y0:y1, x0:x1]).max()) <= 1
+            compared += 1
+    assert compared >= 6
+
+
+def test_masking_crop_reveal_keeps_the_whole_frame_bound():
+    from imarker.reveal import ColorRevealer
+
+    frames, _, _ = _pan("masking", 1)
+    rev = ColorRevealer()
+    whole = rev.process(rev.preprocess(frames[0]))
+    crop = Frame(np.ascontiguousarray(frames[0].image[40:200, 60:300]), index=1)
+    out = rev.process_crop(rev.preprocess(crop))
+    np.testing.assert_array_equal(out.image, whole.image[40:200, 60:300])
+
+
+def _score(results, truth):
+    hits, total, err = 0, 0, []
+    for r, t in zip(results, truth):
+        got = {d.id: d.corners for d in r.detections}
+        assert set(got) <= set().union(*truth), f"frame {r.index}: a false id in {sorted(got)}"
+        for i, c in t.items():
+            total += 1
+            if i in got:
+                hits += 1
+                err.append(float(np.linalg.norm(got[i] - c, axis=1).mean()))
+    return hits, total, float(np.mean(err))
+
+
+@pytest.mark.parametrize("mode, overrides", [
+    ("temporal", {"stream.window_reveal": True}),
+    ("spatial", {"stream.window_reveal": True}),
+    ("masking", {"stream.turn_strips": True}),
+])
+def test_windowed_tracking_finds_what_the_full_search_finds(mode, overrides):
+    frames, truth, rig = _pan(mode, 24)
+    # spatial: the known rig kept (no re-qualification: the pan changes the registration's NCC)
+    cfg = with_overrides(PipelineConfig(mode=mode), {"reveal.spatial.check_every": 1000} if mode == "spatial" else {})
+    full = _run(Pipeline(cfg, rig=rig), frames)
+    tracked = _run(Pipeline(with_overrides(cfg, {"stream.tracking": True, **overrides}), rig=rig), frames)
+    assert sum(r.info.get("stream", {}).get("search") == "windows" for r in tracked) >= 12
+    h_full, total, e_full = _score(full, truth)
+    h_tr, _, e_tr = _score(tracked, truth)
+    assert total >= 30 and h_full >= 0.9 * total
+    assert h_tr >= h_full - 0.01 * total
+    assert e_tr <= e_full + 0.05

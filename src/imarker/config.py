@@ -598,11 +598,24 @@ class StreamParams(_Model):
     )
     track_refine: Literal["auto", "subpix", "edges"] = Field(
         "auto",
-        description="corner refinement of a tracked marker from its predicted corners: subpix = cv2.cornerSubPix "
-        "(one C call per marker), edges = the detector's edge-line fit (numpy per marker, ~15x slower), auto = edges "
-        "for spatial and printed, subpix otherwise. Measured on simulated pans, mean corner error subpix/edges/full "
-        "search: masking 0.22/0.25/0.25 px, temporal 1.72/1.78/1.77, spatial 0.26/0.19/0.19; on the real "
-        "pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from the full search's edge fit",
+        description="corner refinement of the tracked markers from their predicted corners: edges = the detector's "
+        "edge-line fit (recognition.refine_corners_batch, one vectorised call for every track), subpix = "
+        "cv2.cornerSubPix (one call per search size), auto = edges. Measured on small simulated pans (24 frames, "
+        "tests/test_streaming.py scenes), mean corner error edges/subpix/full search: masking 0.15/0.22/0.18 px, "
+        "temporal 1.59/1.78/1.59; on the real pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from "
+        "the full search's edge fit",
+    )
+    turn_strips: bool = Field(
+        True,
+        description="paste the left and right border strips into the search mosaic turned a quarter (they then "
+        "share a row with the top or bottom strip: a ~3x smaller mosaic to reveal and search); off = upright",
+    )
+    window_reveal: bool = Field(
+        True,
+        description="temporal and spatial modes between full searches: compute the difference image only in the "
+        "searched windows (the reference or second view warped into each window) instead of the whole frame; "
+        "off = the whole frame is revealed and the windows cut from it. Masking, thresholding and printed always "
+        "reveal only the windows",
     )
     min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
     prefetch: int = Field(

@@ -24,7 +24,7 @@ from .camera import load_intrinsics
 from .config import PipelineConfig
 from .pose import estimate_pose
 from .postprocess import otsu_level, postprocess
-from .recognition import MarkerDetector, deduplicate, refine_corners_by_edges
+from .recognition import MarkerDetector, deduplicate, refine_corners_batch
 from .reveal import make_revealer
 from .reveal.base import RevealOutput
 from .rig import RigCalibration
@@ -34,7 +34,7 @@ from .streaming import (
     SearchPlan,
     TrackedQuad,
     Window,
-    _code_distance,
+    marker_code_distances,
     marker_window,
     merge_windows,
     pack_tiles,
@@ -198,11 +198,16 @@ class Pipeline:
         return result
 
     # -- stages ------------------------------------------------------------------------------
-    def _reveal(self, frame: Frame, timings: StageTimings) -> RevealOutput:
+    def _reveal(self, frame: Frame, timings: StageTimings, how: str = "frame") -> RevealOutput:
+        """The reveal of a whole frame (``how="frame"``), of a mosaic of its crops (``"crop"``: the
+        revealer's state measured on whole frames is used, not updated) or of the regions asked
+        for later (``"windowed"``: ``RevealOutput.crop``; revealers without it reveal the frame)."""
         t0 = time.perf_counter()
         prepared = self._revealer.preprocess(frame)
         t1 = time.perf_counter()
-        out = self._revealer.process(prepared)
+        process = getattr(self._revealer, {"frame": "process", "crop": "process_crop", "windowed": "process_windowed"}[how],
+                          self._revealer.process)
+        out = process(prepared)
         t2 = time.perf_counter()
         timings.preprocessing += (t1 - t0) * 1000.0
         timings.processing += (t2 - t1) * 1000.0
@@ -287,18 +292,28 @@ class Pipeline:
             return [], None, None, []
         wins = [wins[i] for i in keep]
         sizes = [sizes[i] for i in keep]
-        pos, (aw, ah) = pack_tiles(sizes, frame.image.shape[1], gap=_GAP)
+        # a tall border strip is pasted turned a quarter clockwise (the side strips then share one
+        # shelf with the top or bottom one: a mosaic about 3x smaller than with them upright,
+        # and the reveal and the detector cost by the pixel); a turn keeps corner order
+        turned = [scout and self._config.stream.turn_strips and sh > 2 * sw for sw, sh in sizes]
+        packed = [(sh, sw) if t else (sw, sh) for t, (sw, sh) in zip(turned, sizes)]
+        pos, (aw, ah) = pack_tiles(packed, frame.image.shape[1], gap=_GAP)
 
         g = _GAP // 2
 
-        def paste(img: np.ndarray) -> np.ndarray:
+        def paste(img: np.ndarray | None, cut=None) -> np.ndarray:
             # each tile continued by its own edge pixels into the gap (as the image edge ends a
             # marker in a full search: a dark marker at a tile edge must not merge with a dark fill)
-            atlas = np.zeros((ah, aw) + img.shape[2:], np.uint8)
-            for win, (x, y), (sw, sh) in zip(wins, pos, sizes):
-                sub = img[win.y0 : win.y1, win.x0 : win.x1]
+            atlas = None
+            for win, (x, y), (sw, sh), turn in zip(wins, pos, sizes, turned):
+                sub = img[win.y0 : win.y1, win.x0 : win.x1] if cut is None else cut(win.x0, win.y0, win.x1, win.y1)
+                if atlas is None:
+                    atlas = np.zeros((ah, aw) + sub.shape[2:], np.uint8)
                 if win.scale < 1:
                     sub = cv2.resize(sub, (sw, sh), interpolation=cv2.INTER_AREA)
+                if turn:
+                    sub = cv2.rotate(sub, cv2.ROTATE_90_CLOCKWISE)
+                    sw, sh = sh, sw
                 atlas[y - g : y + sh + g, x - g : x + sw + g] = cv2.copyMakeBorder(sub, g, g, g, g, cv2.BORDER_REPLICATE)
             return atlas
 
@@ -311,9 +326,17 @@ class Pipeline:
         if full is None:
             atlas = paste(frame.image)
             timings.preprocessing += (time.perf_counter() - t0) * 1000.0
-            out = self._reveal(Frame(atlas, frame.index, frame.timestamp, frame.source, polarization=frame.polarization), timings)
+            out = self._reveal(Frame(atlas, frame.index, frame.timestamp, frame.source, polarization=frame.polarization), timings, "crop")
             if out.image is None:
                 return [], None, None, []
+        elif full.crop is not None:
+            # a windowed reveal (temporal, spatial): each tile revealed on its own, difference images
+            # (their own refine image)
+            tile_img = paste(None, full.crop)
+            out = RevealOutput(tile_img, binary=full.binary, refine=None if full.binary else tile_img)
+            timings.processing += (time.perf_counter() - t0) * 1000.0
+            if level is not None:
+                pp = pp.model_copy(update={"threshold": "binary", "threshold_value": level})
         else:
             refine = full.refine if full.refine is not None else (None if full.binary else full.image)
             out = RevealOutput(paste(full.image), binary=full.binary, refine=None if refine is None else paste(refine))
@@ -325,7 +348,7 @@ class Pipeline:
             t0 = time.perf_counter()
             # blank the gaps between tiles in a mask: tiles separated by background
             tiles = np.zeros(binary.shape, np.uint8)
-            for (x, y), (sw, sh) in zip(pos, sizes):
+            for (x, y), (sw, sh) in zip(pos, packed):
                 tiles[y : y + sh, x : x + sw] = 255
             binary = cv2.bitwise_and(binary, tiles)
             timings.postprocessing += (time.perf_counter() - t0) * 1000.0
@@ -333,11 +356,14 @@ class Pipeline:
         found: list[tuple[Detection, Window]] = []
         for d in dets:
             c = d.corners
-            for win, (x, y), (sw, sh) in zip(wins, pos, sizes):
+            for win, (x, y), (sw, sh), (pw, ph), turn in zip(wins, pos, sizes, packed, turned):
                 # a detection belongs to the tile that holds all of its corners (none spans a gap)
-                if c[:, 0].min() >= x - 1 and c[:, 1].min() >= y - 1 and c[:, 0].max() <= x + sw and c[:, 1].max() <= y + sh:
+                if c[:, 0].min() >= x - 1 and c[:, 1].min() >= y - 1 and c[:, 0].max() <= x + pw and c[:, 1].max() <= y + ph:
                     f = np.array([win.width / sw, win.height / sh], np.float32)
-                    local = (c - np.array([x, y], np.float32) + 0.5) * f - 0.5
+                    local = c - np.array([x, y], np.float32)
+                    if turn:  # the clockwise quarter turn undone: (u, v) in the turned tile was (v, sh - 1 - u)
+                        local = np.stack([local[:, 1], sh - 1 - local[:, 0]], axis=1)
+                    local = (local + 0.5) * f - 0.5
                     found.append((replace(d, corners=local + np.array([win.x0, win.y0], np.float32)), win))
                     break
         return found, out.image, binary, pos
@@ -347,8 +373,9 @@ class Pipeline:
     ) -> tuple[list[Detection], list[Window]]:
         """Tracked markers found again without a detection: the predicted corners are refined on
         the grey refine image (``cv2.cornerSubPix``, or the detector's edge-line fit
-        :func:`~imarker.recognition.refine_corners_by_edges`, per ``stream.track_refine``) and
-        the code read there must be the tracked id (:func:`~imarker.streaming.marker_code_distance`,
+        :func:`~imarker.recognition.refine_corners_batch`, per ``stream.track_refine``; one call for
+        every track) and the code read there must be the tracked id
+        (:func:`~imarker.streaming.marker_code_distances`,
         OpenCV's error-correction allowance). Returns the markers confirmed, and the windows of
         the others, to be searched by the detector."""
         if not tracks:
@@ -362,46 +389,66 @@ class Pipeline:
             for w, (x, y) in zip(wins, pos):
                 atlas[y : y + w.height, x : x + w.width] = frame.image[w.y0 : w.y1, w.x0 : w.x1]
             timings.preprocessing += (time.perf_counter() - t0) * 1000.0
-            out = self._reveal(Frame(atlas, frame.index, frame.timestamp, frame.source, polarization=frame.polarization), timings)
+            out = self._reveal(Frame(atlas, frame.index, frame.timestamp, frame.source, polarization=frame.polarization), timings, "crop")
             grey = out.refine if out.refine is not None else (None if out.binary else out.image)
             if grey is None:
                 return [], wins
-            tiles = [grey[y : y + w.height, x : x + w.width] for w, (x, y) in zip(wins, pos)]
+            offsets = np.array([[x - w.x0, y - w.y0] for w, (x, y) in zip(wins, pos)], np.float64)
+        elif full.crop is not None:
+            # a windowed reveal: the tracks' windows revealed into one mosaic (a difference image
+            # is its own refine image)
+            if full.binary:
+                return [], wins
+            pos, (aw, ah) = pack_tiles([(w.width, w.height) for w in wins], frame.image.shape[1], gap=_GAP)
+            t0 = time.perf_counter()
+            grey = np.zeros((ah, aw), np.uint8)
+            for w, (x, y) in zip(wins, pos):
+                grey[y : y + w.height, x : x + w.width] = full.crop(w.x0, w.y0, w.x1, w.y1)
+            timings.processing += (time.perf_counter() - t0) * 1000.0
+            offsets = np.array([[x - w.x0, y - w.y0] for w, (x, y) in zip(wins, pos)], np.float64)
         else:
             grey = full.refine if full.refine is not None else (None if full.binary else full.image)
             if grey is None:
                 return [], wins
-            tiles = [grey[w.y0 : w.y1, w.x0 : w.x1] for w in wins]
+            offsets = np.zeros((len(wins), 2))
         t0 = time.perf_counter()
+        grey = np.ascontiguousarray(grey)
         detector = self._detectors[True]
         cells = detector.dictionary.markerSize + 2
         allowed = int(detector.dictionary.maxCorrectionBits * _CORRECTION_RATE)
-        verified: list[Detection] = []
-        failed: list[Window] = []
         method = self._config.stream.track_refine
         if method == "auto":
-            # cornerSubPix lands 0.07 px worse than the edge fit on a spatial difference image, and
-            # up to 2 px from it on real printed tags (pupil-rotation photos): edges there
-            method = "edges" if self.mode in (Mode.SPATIAL, Mode.PRINTED) else "subpix"
-        for t, w, tile in zip(tracks, wins, tiles):
-            tile = np.ascontiguousarray(tile)
-            offset = np.array([w.x0, w.y0], np.float64)
-            local = t.corners - offset
-            cell = t.side / cells
-            if method == "edges":
-                edged = refine_corners_by_edges(tile, local, cell)
-            else:
-                half = int(min(10, max(2, round(0.5 * cell))))
-                q = local.astype(np.float32).reshape(-1, 1, 2)
-                edged = cv2.cornerSubPix(tile, q, (half, half), (-1, -1), _SUBPIX_CRITERIA).reshape(4, 2).astype(np.float64)
-            # the prediction is a pixel or two off; a corner that moved further converged on
-            # another feature (the code can still read right): detect the marker again instead
-            ok = edged is not None and float(np.abs(edged - local).max()) <= _MAX_CORRECTION_CELLS * cell + 1.0
-            if ok:
-                border, code = _code_distance(tile, edged, detector.dictionary, t.id)
-                ok = code <= allowed and border <= cells - 2
-            if ok:
-                verified.append(Detection(t.id, (edged + offset).astype(np.float32), self._config.marker.dictionary, inverted=t.inverted))
+            # the full search's own refinement, one batched call for every track (see StreamParams.track_refine)
+            method = "edges"
+        # every track's predicted corners in ``grey``'s px (the mosaic's, or the frame's)
+        local = np.stack([t.corners for t in tracks]) + offsets[:, None, :]
+        cell = np.array([t.side / cells for t in tracks])
+        if method == "edges":
+            # one vectorised edge-line pass over every tracked marker
+            rp = self._config.recognition
+            edged, ok = refine_corners_batch(grey, local, cell, None, True, rp.edge_points, rp.edge_search_in, rp.edge_search_out)
+            edged = edged.astype(np.float64)
+        else:
+            edged, ok = local.copy(), np.ones(len(tracks), bool)
+            half = np.clip(np.rint(0.5 * cell), 2, 10).astype(int)
+            for hv in np.unique(half):  # one cornerSubPix call per search size (usually one)
+                sel = np.flatnonzero(half == hv)
+                q = local[sel].astype(np.float32).reshape(-1, 1, 2)
+                cv2.cornerSubPix(grey, q, (int(hv), int(hv)), (-1, -1), _SUBPIX_CRITERIA)
+                edged[sel] = q.reshape(-1, 4, 2)
+        # the prediction is a pixel or two off; a corner that moved further converged on
+        # another feature (the code can still read right): detect the marker again instead
+        ok &= np.abs(edged - local).max(axis=(1, 2)) <= _MAX_CORRECTION_CELLS * cell + 1.0
+        verified: list[Detection] = []
+        failed: list[Window] = []
+        sel = np.flatnonzero(ok)
+        if len(sel):
+            dist = marker_code_distances(grey, edged[sel], detector.dictionary, [tracks[k].id for k in sel])
+            ok[sel] = (dist[:, 1] <= allowed) & (dist[:, 0] <= cells - 2)
+        for k, (t, w) in enumerate(zip(tracks, wins)):
+            if ok[k]:
+                corners = (edged[k] - offsets[k]).astype(np.float32)
+                verified.append(Detection(t.id, corners, self._config.marker.dictionary, inverted=t.inverted))
             else:
                 failed.append(w)
         timings.recognition += (time.perf_counter() - t0) * 1000.0
@@ -412,6 +459,11 @@ class Pipeline:
     ) -> list[Detection] | None:
         """Every marker in the whole frame at full resolution (None: the reveal skipped the frame)."""
         out = full if full is not None else self._reveal(frame, timings)
+        if out.crop is not None:  # a windowed reveal, needed whole after all (a marker was lost)
+            t0 = time.perf_counter()
+            whole = out.crop(0, 0, frame.image.shape[1], frame.image.shape[0])
+            timings.processing += (time.perf_counter() - t0) * 1000.0
+            out = RevealOutput(whole, binary=out.binary, info=out.info)
         if out.image is None:
             result.skipped = out.skipped or "nothing to reveal"
             return None
@@ -430,9 +482,10 @@ class Pipeline:
         level: int | None = None
         info: dict = {}
         if not stateless:
-            full = self._reveal(frame, timings)
+            windowed = not plan.full and self._config.stream.window_reveal
+            full = self._reveal(frame, timings, "windowed" if windowed else "frame")
             info = dict(full.info)
-            if full.image is None:
+            if full.image is None and full.crop is None:
                 # nothing revealed (first temporal frame, undefined polarization): tracks are kept
                 res = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=info)
                 res.skipped = full.skipped or "nothing to reveal"
@@ -441,7 +494,13 @@ class Pipeline:
             method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
             if method == "otsu" and not plan.full:
                 t0 = time.perf_counter()
-                level = otsu_level(full.image)
+                if full.crop is None:
+                    level = otsu_level(full.image)
+                else:
+                    # Otsu's level of the tracked markers' windows (the frame's difference image is
+                    # not computed; the markers' cells and their surround are what is split)
+                    regions = [t.window for t in plan.tracks] or list(plan.windows) or list(plan.strips)
+                    level = otsu_level(np.concatenate([full.crop(w.x0, w.y0, w.x1, w.y1).ravel() for w in regions])[None, :])
                 timings.postprocessing += (time.perf_counter() - t0) * 1000.0
         result = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=info)
         reason, searched = plan.reason, 0

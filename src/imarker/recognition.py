@@ -34,7 +34,7 @@ from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
 from .types import Detection, ImarkerError
 
-__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges"]
+__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "refine_corners_batch"]
 
 _log = logging.getLogger("imarker")
 #: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
@@ -176,6 +176,42 @@ def refine_corners_by_edges(
         grey, c.reshape(1, 4, 2), np.array([cell_px]), np.array([clockwise]), None if dark_inside is None else np.array([dark_inside])
     )
     return out[0] if ok[0] else None
+
+
+def refine_corners_batch(
+    grey: np.ndarray,
+    corners: np.ndarray,
+    cell_px: np.ndarray | float,
+    dark_inside: np.ndarray | None = None,
+    clockwise: np.ndarray | bool = True,
+    points: int = 14,
+    search_in: float = 0.5,
+    search_out: float = 0.9,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`refine_corners_by_edges` for K quads in one vectorised pass (one ``remap``).
+
+    ``grey`` (H, W) uint8, ``corners`` (K, 4, 2) px, ``cell_px`` (K,) or one value (px per
+    marker cell), ``dark_inside`` (K,) bool or None (measured per quad), ``clockwise`` (K,) or
+    one bool; ``points``, ``search_in``, ``search_out`` as ``RecognitionParams.edge_points``,
+    ``edge_search_in``, ``edge_search_out``. Returns ``(refined (K, 4, 2) float32, ok (K,) bool)``;
+    where ``ok`` is False no edge was found and the row holds no usable corners. K = 0 gives
+    empty arrays.
+    """
+    if not isinstance(grey, np.ndarray) or grey.ndim != 2:
+        raise ImarkerError(f"grey must be a (H, W) array, got {getattr(grey, 'shape', type(grey).__name__)}")
+    c = np.asarray(corners, dtype=np.float64)
+    if c.ndim != 3 or c.shape[1:] != (4, 2):
+        raise ImarkerError(f"corners must be (K, 4, 2), got {c.shape}")
+    k_n = len(c)
+    if k_n == 0:
+        return np.zeros((0, 4, 2), np.float32), np.zeros(0, bool)
+    cell = np.broadcast_to(np.asarray(cell_px, np.float64), (k_n,))
+    if not np.all(cell > 0):
+        raise ImarkerError("cell_px must be > 0 px")
+    cw = np.broadcast_to(np.asarray(clockwise, bool), (k_n,))
+    dark = None if dark_inside is None else np.broadcast_to(np.asarray(dark_inside, bool), (k_n,))
+    out, ok, _ = _edge_lines(np.ascontiguousarray(grey), c, cell, cw, dark, points, search_in, search_out)
+    return out, ok
 
 
 def _flip_x(corners: np.ndarray, width: int) -> np.ndarray:

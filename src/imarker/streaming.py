@@ -29,6 +29,7 @@ True
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -49,6 +50,7 @@ __all__ = [
     "quad_inside",
     "pack_tiles",
     "marker_code_distance",
+    "marker_code_distances",
     "RoiTracker",
 ]
 
@@ -328,43 +330,80 @@ def marker_code_distance(
 ) -> tuple[int, int]:
     """Bit errors between the code read inside ``corners`` and ``marker_id`` in its corner order.
 
-    The quad is warped to a grid of ``markerSize + 2`` cells (``cell_px`` px each); each cell's
-    centre half is averaged, the cell means are split halfway between the darkest and brightest
-    (a quad with less than 8 grey levels of contrast holds no code: ``(markerSize + 2)**2``), and the polarity is
-    the one that makes most border cells dark (a revealed mask, a difference image and a V
-    channel show CSR cells bright or dark). The count is the border cells of the wrong value
-    and the Hamming distance of the inner bits to ``marker_id`` at rotation 0 (OpenCV's
-    ``getDistanceToId``), returned as ``(border_errors, code_errors)``. A tracked marker is re-identified this way, with the acceptance of
-    OpenCV's own decoding, instead of being detected again. ``grey`` is (H, W) uint8.
+    The quad is sampled on a grid of ``markerSize + 2`` cells (``cell_px`` px each, as a warp to
+    that grid would); each cell's centre half is averaged, the cell means are split halfway
+    between the darkest and brightest (a quad with less than 8 grey levels of contrast holds no
+    code: ``(markerSize + 2)**2``), and the polarity is the one that makes most border cells dark
+    (a revealed mask, a difference image and a V channel show CSR cells bright or dark). The
+    count is the border cells of the wrong value and the Hamming distance of the inner bits to
+    ``marker_id`` at rotation 0 (OpenCV's ``getDistanceToId``), returned as ``(border_errors,
+    code_errors)``. A tracked marker is re-identified this way, with the acceptance of OpenCV's
+    own decoding, instead of being detected again. ``grey`` is (H, W) uint8.
+    :func:`marker_code_distances` reads many quads in one call.
 
     Raises ImarkerError for a non-grey image or bad corners.
     """
+    c = _check_corners(corners)
+    return tuple(int(v) for v in marker_code_distances(grey, c[None], dictionary, [marker_id], cell_px)[0])
+
+
+def marker_code_distances(
+    grey: np.ndarray, corners: np.ndarray, dictionary: cv2.aruco.Dictionary, marker_ids, cell_px: int = 6
+) -> np.ndarray:
+    """:func:`marker_code_distance` of K quads (``corners`` (K, 4, 2) px, ``marker_ids`` (K,)) in
+    one ``remap`` of every quad's sample points; returns (K, 2) int ``(border_errors,
+    code_errors)`` rows. K = 0 gives a (0, 2) array."""
     if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2:
         raise ImarkerError(f"grey must be a (H, W) uint8 array, got {getattr(grey, 'shape', type(grey).__name__)}")
     if cell_px < 4:
         raise ImarkerError(f"cell_px must be >= 4, got {cell_px}")
-    return _code_distance(grey, _check_corners(corners), dictionary, int(marker_id), int(cell_px))
-
-
-def _code_distance(
-    grey: np.ndarray, corners: np.ndarray, dictionary: cv2.aruco.Dictionary, marker_id: int, cell_px: int = 6
-) -> tuple[int, int]:
-    n = int(dictionary.markerSize) + 2
+    q = np.asarray(corners, np.float64)
+    ids = [int(i) for i in np.asarray(marker_ids).reshape(-1)]
+    if q.ndim != 3 or q.shape[1:] != (4, 2) or not np.all(np.isfinite(q)):
+        raise ImarkerError(f"corners must be a finite (K, 4, 2) array, got shape {q.shape}")
+    if len(ids) != len(q):
+        raise ImarkerError(f"marker_ids must give one id per quad: {len(ids)} ids for {len(q)} quads")
+    k_n, n = len(q), int(dictionary.markerSize) + 2
+    out = np.zeros((k_n, 2), np.int64)
+    if k_n == 0:
+        return out
+    cell_px = int(cell_px)
     side = n * cell_px
+    grid = _code_grid(n, cell_px)  # (3, P): the centre half of every cell, warped-grid px
     dst = np.float32([[0, 0], [side, 0], [side, side], [0, side]])
-    warp = cv2.warpPerspective(grey, cv2.getPerspectiveTransform(corners.astype(np.float32), dst), (side, side), flags=cv2.INTER_LINEAR)
-    q = cell_px // 4
-    cells = warp.reshape(n, cell_px, n, cell_px)[:, q : cell_px - q, :, q : cell_px - q].mean(axis=(1, 3))
-    lo, hi = float(cells.min()), float(cells.max())
-    if hi - lo < 8.0:
-        return 4 * (n - 1), n * n  # flat inside: no code here
-    bits = (cells > 0.5 * (lo + hi)).astype(np.uint8)
-    border = int(bits[0].sum() + bits[-1].sum() + bits[1:-1, 0].sum() + bits[1:-1, -1].sum())
-    if border > 2 * (n - 1):  # most border cells bright: the other polarity
-        bits = 1 - bits
-        border = 4 * (n - 1) - border
-    inner = np.ascontiguousarray(bits[1:-1, 1:-1])
-    return border, int(dictionary.getDistanceToId(inner, marker_id, False))
+    hs = np.stack([cv2.getPerspectiveTransform(dst, c.astype(np.float32)) for c in q])  # grid -> image
+    p = hs @ grid
+    w = np.where(np.abs(p[:, 2]) > 1e-12, p[:, 2], 1e-12)
+    vals = cv2.remap(grey, (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    cells = vals.astype(np.float64).reshape(k_n, n * n, -1).mean(axis=2).reshape(k_n, n, n)
+    ring = np.ones((n, n), bool)
+    ring[1:-1, 1:-1] = False
+    for k in range(k_n):
+        cl = cells[k]
+        lo, hi = float(cl.min()), float(cl.max())
+        if hi - lo < 8.0:
+            out[k] = (4 * (n - 1), n * n)  # flat inside: no code here
+            continue
+        bits = (cl > 0.5 * (lo + hi)).astype(np.uint8)
+        border = int(bits[ring].sum())
+        if border > 2 * (n - 1):  # most border cells bright: the other polarity
+            bits = 1 - bits
+            border = 4 * (n - 1) - border
+        out[k] = (border, int(dictionary.getDistanceToId(np.ascontiguousarray(bits[1:-1, 1:-1]), ids[k], False)))
+    return out
+
+
+@lru_cache(maxsize=8)
+def _code_grid(n: int, cell_px: int) -> np.ndarray:
+    """Homogeneous sample points (3, n*n*m*m), grouped by cell in row-major cell order: the pixel
+    centres of each cell's centre half on an ``n * cell_px`` px square grid."""
+    qq = cell_px // 4
+    inner = np.arange(qq, cell_px - qq)
+    cy, cx, iy, ix = np.meshgrid(np.arange(n), np.arange(n), inner, inner, indexing="ij")
+    xs = (cx * cell_px + ix).ravel().astype(np.float64)
+    ys = (cy * cell_px + iy).ravel().astype(np.float64)
+    return np.stack([xs, ys, np.ones_like(xs)])
 
 
 @dataclass

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Callable, Protocol
 
 import cv2
 import numpy as np
@@ -35,6 +35,10 @@ class RevealOutput:
     #: grey image with soft marker edges for sub-pixel corner refinement (None: use ``image``)
     refine: np.ndarray | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    #: a windowed reveal (``process_windowed`` of the temporal and spatial revealers, for streams
+    #: searched in windows): ``crop(x0, y0, x1, y1)`` gives the reveal of that region, equal to
+    #: the same region of the whole frame's; ``image`` is None then and ``skipped`` empty
+    crop: Callable[[int, int, int, int], np.ndarray] | None = None
 
 
 class Revealer(Protocol):
@@ -45,6 +49,19 @@ class Revealer(Protocol):
     def process(self, prepared: Any) -> RevealOutput: ...
 
     def reset(self) -> None: ...
+
+
+def _memo(fn: Callable[[int, int, int, int], np.ndarray]) -> Callable[[int, int, int, int], np.ndarray]:
+    """``fn`` with its results kept per region (one frame's windows are cut more than once)."""
+    done: dict[tuple[int, int, int, int], np.ndarray] = {}
+
+    def crop(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        key = (int(x0), int(y0), int(x1), int(y1))
+        if key not in done:
+            done[key] = fn(*key)
+        return done[key]
+
+    return crop
 
 
 def check_image(image: np.ndarray, name: str = "image", color: bool | None = None) -> np.ndarray:

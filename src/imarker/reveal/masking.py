@@ -124,6 +124,15 @@ class ColorRevealer:
         # (a strided view: only the pixels around detections are ever copied)
         return RevealOutput(cv2.bitwise_not(inside), binary=True, refine=hsv[:, :, 2])
 
+    def process_crop(self, hsv: np.ndarray) -> RevealOutput:
+        """:meth:`process` of a crop (or a mosaic of crops) of the frame: the board-value bound
+        measured on the last whole frame is used and kept (a crop around the markers holds
+        another mix of board and cells than the frame)."""
+        if self._bound_shape is None:
+            return self.process(hsv)
+        inside = hsv_in_range(hsv, self._lower_eff, self._upper)
+        return RevealOutput(cv2.bitwise_not(inside), binary=True, refine=hsv[:, :, 2])
+
     def reset(self) -> None:
         self._count = 0
         self._lower_eff = self._lower

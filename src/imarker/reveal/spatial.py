@@ -17,7 +17,7 @@ import numpy as np
 from ..config import SpatialParams
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, check_image, ecc_warp, to_gray
+from .base import RevealOutput, _memo, check_image, ecc_warp, to_gray
 
 __all__ = [
     "AlignmentEstimate",
@@ -336,6 +336,28 @@ class SpatialRevealer:
             aligned = apply_gain(aligned, self._gain, p.gain_tolerance)
         return RevealOutput(spatial_difference(g1, aligned, self._valid), info=info)
 
+    def process_windowed(self, prepared: tuple[np.ndarray, np.ndarray]) -> RevealOutput:
+        """:meth:`process` without the whole difference image: the output's ``crop(x0, y0, x1,
+        y1)`` warps the second view into that region only (the registration's homography moved
+        to the region's pixel grid) and subtracts it there, equal to the same region of
+        :meth:`process`'s image. The gain and the registration are re-qualified on whole frames
+        only (:meth:`process`). For streams searched in windows."""
+        g1, g2 = prepared
+        if self._h is None or self._valid is None or self._valid.shape[:2] != g1.shape:
+            return self.process(prepared)  # registration first: a whole frame
+        p = self.params
+        h, valid = self._h, self._valid
+        gain = self._gain if p.gain_normalize else 1.0
+
+        def crop(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+            m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ h
+            aligned = cv2.warpPerspective(g2, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+            if p.gain_normalize:
+                aligned = apply_gain(aligned, gain, p.gain_tolerance)
+            return spatial_difference(np.ascontiguousarray(g1[y0:y1, x0:x1]), aligned, np.ascontiguousarray(valid[y0:y1, x0:x1]))
+
+        return RevealOutput(None, crop=_memo(crop))
+
     def _check(self, g1: np.ndarray, g2: np.ndarray, aligned: np.ndarray, info: dict) -> bool:
         """Re-measure the gain and the registration quality; True when re-estimated."""
         p = self.params
@@ -351,11 +373,15 @@ class SpatialRevealer:
         if self._quality0 is None:
             self._quality0 = q
             return False
-        if q < (1.0 - p.requalify_drop) * self._quality0:
+        if q < self._quality0 - p.requalify_drop * abs(self._quality0):  # a fall, whatever the sign
             try:
                 self._estimate(g1, g2, info)
             except ImarkerError as exc:
                 info["reestimate_failed"] = str(exc)
+                # the registration kept is judged against today's quality from now on: a scene
+                # that cannot be registered (too little texture) is not re-estimated (~2 s) at
+                # every check
+                self._quality0 = q
                 return False
             info["reestimated"] = True
             return True

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..config import TemporalParams
 from ..types import Frame, ImarkerError, Polarization
-from .base import RevealOutput, check_image, ecc_warp, to_gray
+from .base import RevealOutput, _memo, check_image, ecc_warp, to_gray
 
 __all__ = ["temporal_difference", "difference_signal", "estimate_shift", "TemporalRevealer"]
 
@@ -134,55 +134,63 @@ class TemporalRevealer:
     def _accept(self, gray: np.ndarray, state: Polarization) -> None:
         self._ref, self._ref_state = gray, state
 
-    def _align(self, ref: np.ndarray, gray: np.ndarray, info: dict) -> np.ndarray:
-        """The reference laid over the current frame when the camera moved between them."""
+    def _warp(self, ref: np.ndarray, gray: np.ndarray, info: dict) -> np.ndarray | None:
+        """The (2, 3) warp laying the reference over the current frame, or None (no camera
+        motion worth compensating, or none measurable)."""
         p = self.params
         shift = estimate_shift(ref, gray, "euclidean" if p.align == "ecc" else "translation")
         if not shift.converged:
             info["align"] = "ecc failed; frames used unaligned"
-            return ref
+            return None
         if shift.response < 0.5:
             info["align"] = "ecc (too little texture to trust) failed; frames used unaligned"
-            return ref
+            return None
         dx, dy = shift.dx, shift.dy
         info["shift_px"] = (round(dx, 3), round(dy, 3))
         if np.hypot(dx, dy) < 0.3 and abs(float(shift.warp[0, 1])) < 1e-3:
             # Apply only when it helps: below ECC's measured accuracy (~0.05 px) plus margin, a
             # warp would only blur the reference.
-            return ref
+            return None
         if np.hypot(dx, dy) > p.max_shift_px:
             info["align"] = f"motion {np.hypot(dx, dy):.1f} px exceeds max_shift_px; frames used unaligned"
-            return ref
+            return None
         # ECC's warp maps reference (template) coordinates to current (input) ones: warping the
         # reference forward with it lays it over the current frame.
         info["aligned"] = True
-        return cv2.warpAffine(ref, shift.warp, (ref.shape[1], ref.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return shift.warp
 
-    def process(self, prepared: tuple[np.ndarray, Polarization]) -> RevealOutput:
-        gray, state = prepared
-        p = self.params
+    def _align(self, ref: np.ndarray, gray: np.ndarray, info: dict) -> np.ndarray:
+        """The reference laid over the current frame when the camera moved between them."""
+        warp = self._warp(ref, gray, info)
+        if warp is None:
+            return ref
+        return cv2.warpAffine(ref, warp, (ref.shape[1], ref.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def _pair(self, gray: np.ndarray, state: Polarization) -> tuple[RevealOutput | None, bool]:
+        """The skip output when this frame cannot be paired with the reference (None: it can),
+        and whether both polarization states are known."""
         if self._ref is None:
             if state is Polarization.UNDEFINED:
-                return RevealOutput(None, skipped="undefined polarization (flagged by the source)")
+                return RevealOutput(None, skipped="undefined polarization (flagged by the source)"), False
             self._accept(gray, state)
-            return RevealOutput(None, skipped="first frame: temporal mode needs a previous frame")
+            return RevealOutput(None, skipped="first frame: temporal mode needs a previous frame"), False
         if self._ref.shape != gray.shape:
             raise ImarkerError(
                 f"frame size changed from {self._ref.shape} to {gray.shape}; temporal mode needs a fixed camera size"
             )
         if state is Polarization.UNDEFINED:
-            return RevealOutput(None, skipped="undefined polarization (flagged by the source)")
+            return RevealOutput(None, skipped="undefined polarization (flagged by the source)"), False
         known = state is not Polarization.UNKNOWN and self._ref_state is not Polarization.UNKNOWN
         if known and state is self._ref_state:
             self._accept(gray, state)
-            return RevealOutput(None, skipped="same polarization as the previous frame")
-        info: dict = {}
-        ref = self._ref if p.align == "off" else self._align(self._ref, gray, info)
-        diff = temporal_difference(ref, gray)
-        signal = difference_signal(diff)
+            return RevealOutput(None, skipped="same polarization as the previous frame"), known
+        return None, known
+
+    def _judge(self, signal: float, known: bool, info: dict) -> RevealOutput | None:
+        """The skip output when the pair's ``signal`` is too weak (undefined polarization)."""
         info["signal"] = signal
         typical = self.typical_signal
-        if not known and len(self._signals) >= 2 and signal < p.undefined_ratio * typical:
+        if not known and len(self._signals) >= 2 and signal < self.params.undefined_ratio * typical:
             info["typical_signal"] = typical
             return RevealOutput(
                 None,
@@ -190,5 +198,55 @@ class TemporalRevealer:
                 info=info,
             )
         self._signals.append(signal)
+        return None
+
+    def process(self, prepared: tuple[np.ndarray, Polarization]) -> RevealOutput:
+        gray, state = prepared
+        skip, known = self._pair(gray, state)
+        if skip is not None:
+            return skip
+        info: dict = {}
+        ref = self._ref if self.params.align == "off" else self._align(self._ref, gray, info)
+        diff = temporal_difference(ref, gray)
+        skip = self._judge(difference_signal(diff), known, info)
+        if skip is not None:
+            return skip
         self._accept(gray, state)
         return RevealOutput(diff, info=info)
+
+    def process_windowed(self, prepared: tuple[np.ndarray, Polarization]) -> RevealOutput:
+        """:meth:`process` without the whole difference image: the output's ``crop(x0, y0, x1, y1)``
+        gives the difference of that region (the reference warped into it only), equal to the
+        same region of :meth:`process`'s image. The pair is judged (undefined polarization) on
+        every second pixel of every second row, as :func:`difference_signal` samples it, and the
+        reference advances as in :meth:`process`. For streams searched in windows."""
+        gray, state = prepared
+        skip, known = self._pair(gray, state)
+        if skip is not None:
+            return skip
+        info: dict = {}
+        ref = self._ref
+        warp = None if self.params.align == "off" else self._warp(ref, gray, info)
+        sub_g = gray[::2, ::2]
+        if warp is None:
+            sub_r = ref[::2, ::2]
+        else:
+            half = warp.copy()
+            half[:, 2] *= 0.5  # the warp in the half-size grid of the subsample
+            sub_r = cv2.warpAffine(np.ascontiguousarray(ref[::2, ::2]), half, (sub_g.shape[1], sub_g.shape[0]),
+                                   flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        skip = self._judge(difference_signal(cv2.absdiff(np.ascontiguousarray(sub_r), np.ascontiguousarray(sub_g))), known, info)
+        if skip is not None:
+            return skip
+        self._accept(gray, state)
+
+        def crop(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+            cur = gray[y0:y1, x0:x1]
+            if warp is None:
+                return cv2.absdiff(ref[y0:y1, x0:x1], cur)
+            m = warp.copy()
+            m[:, 2] -= (x0, y0)  # the window's own pixel grid
+            r = cv2.warpAffine(ref, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            return cv2.absdiff(r, cur)
+
+        return RevealOutput(None, info=info, crop=_memo(crop))
