@@ -26,6 +26,8 @@ from imarker.streaming import (
     predict_corners,
     quad_inside,
 )
+from imarker.sources.base import Source
+from imarker.sources.capture import ThreadedCapture
 from imarker.types import Detection, Frame, ImarkerError
 
 from scenes import code_image, printed_scene
@@ -278,34 +280,48 @@ def test_tracking_on_real_rotation_photos_matches_the_full_search():
 
 
 # ----------------------------------------------------------------------------- reader thread
-def test_read_ahead_keeps_order_and_reraises_source_errors():
-    from imarker.pipeline import read_ahead
+class _ListSource(Source):
+    """Frames from a list, then (optionally) an error: an offline source read in a thread."""
 
-    assert list(read_ahead(iter(range(7)), 2)) == list(range(7))
+    def __init__(self, frames, error: str | None = None) -> None:
+        super().__init__("list")
+        self._items, self._error = list(frames), error
 
-    def failing():
-        yield 1
-        yield 2
-        raise ImarkerError("camera unplugged")
+    @property
+    def length(self):
+        return len(self._items)
 
+    def _frames(self):
+        yield from self._items
+        if self._error:
+            raise ImarkerError(self._error)
+
+
+def test_threaded_capture_never_dropping_keeps_order_and_reraises_source_errors():
+    frames = [Frame(np.full((16, 16), k, np.uint8), index=k) for k in range(7)]
+    with ThreadedCapture(_ListSource(frames), queue_size=2, drop="never") as cap:
+        assert [f.index for f in cap] == list(range(7))
+        assert cap.stats.dropped == 0
     got = []
     with pytest.raises(ImarkerError, match="camera unplugged"):
-        for x in read_ahead(failing(), 1):
-            got.append(x)
-    assert got == [1, 2]
-    with pytest.raises(ImarkerError, match="depth must be"):
-        list(read_ahead(iter([]), 0))
+        for f in ThreadedCapture(_ListSource(frames[:2], "camera unplugged"), queue_size=1, drop="never"):
+            got.append(f.index)
+    assert got == [0, 1]
+    with pytest.raises(ImarkerError, match="queue_size must be"):
+        ThreadedCapture(_ListSource(frames), queue_size=0, drop="never")
 
 
-def test_pipeline_run_with_prefetch_gives_the_same_results():
+def test_pipeline_run_on_a_threaded_source_gives_the_same_results():
     frames, _ = _printed_pan(4)
     cfg = PipelineConfig(mode="printed")
     plain = [[d.id for d in r.detections] for r in Pipeline(cfg).run(frames)]
-    ahead = [[d.id for d in r.detections] for r in Pipeline(cfg).run(frames, prefetch=2)]
+    with ThreadedCapture(_ListSource(frames), queue_size=2, drop="never") as cap:
+        ahead = [[d.id for d in r.detections] for r in Pipeline(cfg).run(cap)]
     assert plain == ahead == [[7]] * 4
-    assert len(list(Pipeline(cfg).run(frames, max_frames=2, prefetch=2))) == 2
-    with pytest.raises(ImarkerError, match="prefetch must be"):
-        list(Pipeline(cfg).run(frames, prefetch=-1))
+    cap = ThreadedCapture(_ListSource(frames), queue_size=2, drop="never")
+    assert len(list(Pipeline(cfg).run(cap, max_frames=2))) == 2
+    cap.close()  # stops the reader thread early
+    assert not cap._thread.is_alive()
 
 
 def test_tracker_backs_off_while_markers_keep_being_lost():

@@ -620,8 +620,8 @@ class StreamParams(_Model):
     min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
     prefetch: int = Field(
         2, ge=0, le=64,
-        description="frames read ahead in a reader thread by imarker batch (acquisition overlapped with "
-        "processing); 0 = read in the processing thread",
+        description="frames read ahead in a reader thread by imarker batch (sources.capture.ThreadedCapture, "
+        "drop='never': acquisition overlapped with processing, no frame lost); 0 = read in the processing thread",
     )
 
 

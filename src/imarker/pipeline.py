@@ -41,7 +41,7 @@ from .streaming import (
 )
 from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError, Mode, StageTimings
 
-__all__ = ["Pipeline", "read_ahead"]
+__all__ = ["Pipeline"]
 
 log = logging.getLogger("imarker")
 
@@ -560,76 +560,18 @@ class Pipeline:
         if self.intrinsics is None:
             self.intrinsics = getattr(source, "intrinsics", None)
 
-    def run(self, frames: Iterable[Frame], max_frames: int | None = None, prefetch: int = 0) -> Iterator[FrameResult]:
+    def run(self, frames: Iterable[Frame], max_frames: int | None = None) -> Iterator[FrameResult]:
         """Process a source (or any iterable of frames) lazily, in order.
 
         A source's own intrinsics (simulator, RealSense) are used when the pipeline has none.
-        ``prefetch`` frames are read ahead in a reader thread (:func:`read_ahead`), so acquisition
-        (file decoding, rendering) overlaps processing; OpenCV releases the GIL, so the two share
-        the cores. 0 (the default: live cameras have their own capture thread, and a queue would
-        only add latency) reads in the calling thread; ``imarker batch`` passes
-        ``config.stream.prefetch``. An error of the source
-        is raised here, after the frames read before it were processed.
+        To overlap acquisition (file decoding, rendering) with processing, pass the source
+        wrapped in :class:`~imarker.sources.capture.ThreadedCapture` with ``drop="never"``
+        (``imarker batch`` does, ``config.stream.prefetch`` frames ahead); OpenCV releases the
+        GIL, so the two threads share the cores. An error of the source is raised here, after
+        the frames read before it were processed.
         """
         self.adopt_intrinsics(frames)
-        if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 0:
-            raise ImarkerError(f"prefetch must be an integer >= 0 frames, got {prefetch!r}")
-        items = read_ahead(frames, prefetch) if prefetch else iter(frames)
-        try:
-            for n, frame in enumerate(items):
-                if max_frames is not None and n >= max_frames:
-                    return
-                yield self.process(frame)
-        finally:
-            if prefetch:
-                items.close()  # stops the reader thread
-
-
-def read_ahead(frames: Iterable[Frame], depth: int) -> Iterator[Frame]:
-    """Iterate ``frames`` in a reader thread, at most ``depth`` frames ahead of the consumer.
-
-    Order is kept and nothing is dropped; an exception of the iterable is re-raised to the
-    consumer after the frames before it. Closing the generator stops the reader.
-    """
-    import queue
-    import threading
-
-    if depth < 1:
-        raise ImarkerError(f"depth must be >= 1 frame, got {depth}")
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-    end = object()
-
-    def put(item: object) -> bool:
-        """Queue ``item`` as soon as there is room; False when the consumer stopped first."""
-        while not stop.is_set():
-            try:
-                q.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def reader() -> None:
-        item: object = end
-        try:
-            for f in frames:
-                if not put(f):
-                    return
-        except BaseException as exc:  # handed to the consumer and re-raised there
-            item = exc
-        put(item)
-
-    thread = threading.Thread(target=reader, name="imarker reader", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item = q.get()
-            if item is end:
+        for n, frame in enumerate(frames):
+            if max_frames is not None and n >= max_frames:
                 return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-    finally:
-        stop.set()
-        thread.join(timeout=2.0)
+            yield self.process(frame)

@@ -82,6 +82,7 @@ def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[Rec
 
     from ..pipeline import Pipeline
     from ..sources import open_source
+    from ..sources.capture import ThreadedCapture
 
     cv2.setNumThreads(1)
     summary = RecordingSummary(input=spec, name=name)
@@ -90,18 +91,24 @@ def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[Rec
     try:
         cfg = config_from_dict(config)
         pipe = Pipeline(cfg)
-        with open_source(spec) as src:
-            if cfg.mode.needs_pair and not src.is_pair:
+        with open_source(spec) as opened:
+            if cfg.mode.needs_pair and not opened.is_pair:
                 raise ImarkerError(f"{spec}: spatial mode needs a pair source per recording (pair:A,B or sim:setup=dual)")
-            for res in pipe.run(src, prefetch=cfg.stream.prefetch):
-                summary.frames += 1
-                if not res.skipped:
-                    summary.processed += 1
-                summary.detections += len(res.detections)
-                for mid in sorted({d.id for d in res.detections}):
-                    summary.ids[str(mid)] = summary.ids.get(str(mid), 0) + 1
-                totals.append(res.timings.total)
-                lines.append(_frame_line(res))
+            # frames read ahead in a reader thread, none dropped: decoding overlaps processing
+            ahead = cfg.stream.prefetch
+            src = ThreadedCapture(opened, queue_size=ahead, drop="never") if ahead else opened
+            try:
+                for res in pipe.run(src):
+                    summary.frames += 1
+                    if not res.skipped:
+                        summary.processed += 1
+                    summary.detections += len(res.detections)
+                    for mid in sorted({d.id for d in res.detections}):
+                        summary.ids[str(mid)] = summary.ids.get(str(mid), 0) + 1
+                    totals.append(res.timings.total)
+                    lines.append(_frame_line(res))
+            finally:
+                src.close()  # stops the reader thread (the source closes twice: safe)
     except ImarkerError as exc:
         summary.error = str(exc)
     except Exception as exc:  # noqa: BLE001 - reported in the summary; the batch goes on
