@@ -453,6 +453,7 @@ def _score(results, truth):
 
 @pytest.mark.parametrize("mode, overrides", [
     ("temporal", {"stream.window_reveal": True}),
+    ("temporal", {"stream.window_reveal": True, "stream.window_motion": "ecc"}),
     ("spatial", {"stream.window_reveal": True}),
     ("masking", {"stream.turn_strips": True}),
 ])

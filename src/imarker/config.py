@@ -605,6 +605,12 @@ class StreamParams(_Model):
         "temporal 1.59/1.78/1.59; on the real pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from "
         "the full search's edge fit",
     )
+    window_motion: Literal["tracks", "ecc"] = Field(
+        "tracks",
+        description="temporal mode between full searches (with window_reveal): the reference frame is laid over "
+        "the current one by the tracked markers' mean image motion (tracks) instead of ECC on the whole frame "
+        "(ecc, ~3 ms at 1024x768); full searches always use the revealer's own alignment",
+    )
     turn_strips: bool = Field(
         True,
         description="paste the left and right border strips into the search mosaic turned a quarter (they then "

@@ -198,16 +198,17 @@ class Pipeline:
         return result
 
     # -- stages ------------------------------------------------------------------------------
-    def _reveal(self, frame: Frame, timings: StageTimings, how: str = "frame") -> RevealOutput:
+    def _reveal(self, frame: Frame, timings: StageTimings, how: str = "frame", **kw) -> RevealOutput:
         """The reveal of a whole frame (``how="frame"``), of a mosaic of its crops (``"crop"``: the
         revealer's state measured on whole frames is used, not updated) or of the regions asked
         for later (``"windowed"``: ``RevealOutput.crop``; revealers without it reveal the frame)."""
         t0 = time.perf_counter()
         prepared = self._revealer.preprocess(frame)
         t1 = time.perf_counter()
-        process = getattr(self._revealer, {"frame": "process", "crop": "process_crop", "windowed": "process_windowed"}[how],
-                          self._revealer.process)
-        out = process(prepared)
+        process = getattr(self._revealer, {"frame": "process", "crop": "process_crop", "windowed": "process_windowed"}[how], None)
+        if process is None:  # a revealer without that variant reveals the whole frame
+            process, kw = self._revealer.process, {}
+        out = process(prepared, **kw)
         t2 = time.perf_counter()
         timings.preprocessing += (t1 - t0) * 1000.0
         timings.processing += (t2 - t1) * 1000.0
@@ -474,6 +475,30 @@ class Pipeline:
             result.revealed, result.detector_input = out.image, binary
         return self._detect(binary, refine, is_binary, timings)
 
+    def _stream_reveal(self, frame: Frame, plan: SearchPlan, timings: StageTimings) -> tuple[RevealOutput, int | None]:
+        """A stateful revealer's output for a tracked frame (only the windows between full
+        searches, per ``stream.window_reveal``) and the Otsu level its windows are split at."""
+        stream = self._config.stream
+        if not plan.full and stream.window_reveal:
+            motion = plan.flow if stream.window_motion == "tracks" else None
+            full = self._reveal(frame, timings, "windowed", motion=motion)
+        else:
+            full = self._reveal(frame, timings)
+        pp = self._config.postprocess
+        method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
+        if method != "otsu" or plan.full or (full.image is None and full.crop is None):
+            return full, None
+        t0 = time.perf_counter()
+        if full.crop is None:
+            level = otsu_level(full.image)
+        else:
+            # Otsu's level of the tracked markers' windows (the frame's difference image is not
+            # computed; the markers' cells and their surround are what is split)
+            regions = [t.window for t in plan.tracks] or list(plan.windows) or list(plan.strips)
+            level = otsu_level(np.concatenate([full.crop(w.x0, w.y0, w.x1, w.y1).ravel() for w in regions])[None, :])
+        timings.postprocessing += (time.perf_counter() - t0) * 1000.0
+        return full, level
+
     def _process_tracked(self, frame: Frame, timings: StageTimings) -> FrameResult:
         shape = frame.image.shape[:2]
         plan: SearchPlan = self._roi_tracker.plan(frame.image.shape, frame.index)
@@ -482,26 +507,13 @@ class Pipeline:
         level: int | None = None
         info: dict = {}
         if not stateless:
-            windowed = not plan.full and self._config.stream.window_reveal
-            full = self._reveal(frame, timings, "windowed" if windowed else "frame")
+            full, level = self._stream_reveal(frame, plan, timings)
             info = dict(full.info)
             if full.image is None and full.crop is None:
                 # nothing revealed (first temporal frame, undefined polarization): tracks are kept
                 res = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=info)
                 res.skipped = full.skipped or "nothing to reveal"
                 return res
-            pp = self._config.postprocess
-            method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
-            if method == "otsu" and not plan.full:
-                t0 = time.perf_counter()
-                if full.crop is None:
-                    level = otsu_level(full.image)
-                else:
-                    # Otsu's level of the tracked markers' windows (the frame's difference image is
-                    # not computed; the markers' cells and their surround are what is split)
-                    regions = [t.window for t in plan.tracks] or list(plan.windows) or list(plan.strips)
-                    level = otsu_level(np.concatenate([full.crop(w.x0, w.y0, w.x1, w.y1).ravel() for w in regions])[None, :])
-                timings.postprocessing += (time.perf_counter() - t0) * 1000.0
         result = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=info)
         reason, searched = plan.reason, 0
         dets: list[Detection] | None = []

@@ -107,6 +107,8 @@ class SearchPlan:
     windows: tuple[Window, ...] = ()
     strips: tuple[Window, ...] = ()
     reason: str = ""
+    #: the tracked markers' mean image motion, px per frame (0, 0 when nothing is tracked)
+    flow: tuple[float, float] = (0.0, 0.0)
 
 
 def _check_shape(shape: tuple[int, ...]) -> tuple[int, int]:
@@ -486,17 +488,19 @@ class RoiTracker:
                 continue  # left the image: the border strips watch for its return
             wins.append(_window(lo, hi, hw, margin))  # mirrored, or partly outside: detect it
         wins = merge_windows(wins)
+        # the markers' mean image motion: where the scene enters, and the temporal windows' alignment
+        flow = np.mean([np.asarray(t.velocity).reshape(-1, 2).mean(axis=0) for t in self._tracks.values()], axis=0)
         strips: list[Window] = []
         since = index - (self._last_strips if self._last_strips is not None else -p.border_every)
         if p.border_sides > 0 and sides and since >= p.border_every:
             scale = choose_scale(sides, p.search_side_px, p.min_scale)
             fastest = max((float(np.abs(t.velocity).max()) for t in self._tracks.values()), default=0.0)
             # markers enter where the scene comes in: the trailing edges only while the camera pans
-            flow = np.mean([np.asarray(t.velocity).reshape(-1, 2).mean(axis=0) for t in self._tracks.values()], axis=0)
             edges = inflow_edges(flow, p.still_px) if p.inflow_only else _EDGES
             strips = border_strips(hw, p.border_sides * max(sides) + 2.0 * fastest, scale, edges)
             self._last_strips = index
-        return SearchPlan(False, tuple(quads), tuple(wins), tuple(strips), reason="tracked windows")
+        return SearchPlan(False, tuple(quads), tuple(wins), tuple(strips), reason="tracked windows",
+                          flow=(float(flow[0]), float(flow[1])))
 
     def report_lost(self, index: int) -> None:
         """A windowed search at ``index`` lost a marker (a full search followed): while that keeps

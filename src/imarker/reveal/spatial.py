@@ -336,12 +336,13 @@ class SpatialRevealer:
             aligned = apply_gain(aligned, self._gain, p.gain_tolerance)
         return RevealOutput(spatial_difference(g1, aligned, self._valid), info=info)
 
-    def process_windowed(self, prepared: tuple[np.ndarray, np.ndarray]) -> RevealOutput:
+    def process_windowed(self, prepared: tuple[np.ndarray, np.ndarray], motion: tuple[float, float] | None = None) -> RevealOutput:
         """:meth:`process` without the whole difference image: the output's ``crop(x0, y0, x1,
         y1)`` warps the second view into that region only (the registration's homography moved
         to the region's pixel grid) and subtracts it there, equal to the same region of
         :meth:`process`'s image. The gain and the registration are re-qualified on whole frames
-        only (:meth:`process`). For streams searched in windows."""
+        only (:meth:`process`). For streams searched in windows; ``motion`` is not used (the two
+        views are taken at once)."""
         g1, g2 = prepared
         if self._h is None or self._valid is None or self._valid.shape[:2] != g1.shape:
             return self.process(prepared)  # registration first: a whole frame

@@ -118,6 +118,7 @@ class TemporalRevealer:
 
     def reset(self) -> None:
         self._ref: np.ndarray | None = None
+        self._age = 0  #: frames since the reference was taken
         self._ref_state = Polarization.UNKNOWN
         self._signals: deque[float] = deque(maxlen=self.params.history)
 
@@ -132,7 +133,7 @@ class TemporalRevealer:
         return gray, state
 
     def _accept(self, gray: np.ndarray, state: Polarization) -> None:
-        self._ref, self._ref_state = gray, state
+        self._ref, self._ref_state, self._age = gray, state, 0
 
     def _warp(self, ref: np.ndarray, gray: np.ndarray, info: dict) -> np.ndarray | None:
         """The (2, 3) warp laying the reference over the current frame, or None (no camera
@@ -202,6 +203,7 @@ class TemporalRevealer:
 
     def process(self, prepared: tuple[np.ndarray, Polarization]) -> RevealOutput:
         gray, state = prepared
+        self._age += 1
         skip, known = self._pair(gray, state)
         if skip is not None:
             return skip
@@ -214,19 +216,34 @@ class TemporalRevealer:
         self._accept(gray, state)
         return RevealOutput(diff, info=info)
 
-    def process_windowed(self, prepared: tuple[np.ndarray, Polarization]) -> RevealOutput:
+    def process_windowed(self, prepared: tuple[np.ndarray, Polarization], motion: tuple[float, float] | None = None) -> RevealOutput:
         """:meth:`process` without the whole difference image: the output's ``crop(x0, y0, x1, y1)``
         gives the difference of that region (the reference warped into it only), equal to the
         same region of :meth:`process`'s image. The pair is judged (undefined polarization) on
         every second pixel of every second row, as :func:`difference_signal` samples it, and the
-        reference advances as in :meth:`process`. For streams searched in windows."""
+        reference advances as in :meth:`process`. For streams searched in windows.
+
+        ``motion`` (px per frame, the tracked markers' mean image motion) replaces the ECC
+        estimate (3 ms at 1024x768) with a translation by ``motion`` times the frames since the
+        reference, when alignment is on (``align`` not ``off``) and the motion is at least 0.3 px:
+        the markers themselves are then laid over their last sighting."""
         gray, state = prepared
+        self._age += 1
         skip, known = self._pair(gray, state)
         if skip is not None:
             return skip
         info: dict = {}
         ref = self._ref
-        warp = None if self.params.align == "off" else self._warp(ref, gray, info)
+        if self.params.align == "off":
+            warp = None
+        elif motion is not None:
+            d = np.asarray(motion, np.float64).reshape(2) * self._age
+            warp = np.array([[1.0, 0.0, d[0]], [0.0, 1.0, d[1]]]) if float(np.hypot(*d)) >= 0.3 else None
+            if warp is not None:
+                info["shift_px"] = (round(float(d[0]), 3), round(float(d[1]), 3))
+                info["aligned"] = "tracks"
+        else:
+            warp = self._warp(ref, gray, info)
         sub_g = gray[::2, ::2]
         if warp is None:
             sub_r = ref[::2, ::2]
