@@ -379,20 +379,20 @@ def marker_code_distances(
     vals = cv2.remap(grey, (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     cells = vals.astype(np.float64).reshape(k_n, n * n, -1).mean(axis=2).reshape(k_n, n, n)
+    lo, hi = cells.min(axis=(1, 2)), cells.max(axis=(1, 2))
+    bits = (cells > (0.5 * (lo + hi))[:, None, None]).astype(np.uint8)
     ring = np.ones((n, n), bool)
     ring[1:-1, 1:-1] = False
-    for k in range(k_n):
-        cl = cells[k]
-        lo, hi = float(cl.min()), float(cl.max())
-        if hi - lo < 8.0:
-            out[k] = (4 * (n - 1), n * n)  # flat inside: no code here
-            continue
-        bits = (cl > 0.5 * (lo + hi)).astype(np.uint8)
-        border = int(bits[ring].sum())
-        if border > 2 * (n - 1):  # most border cells bright: the other polarity
-            bits = 1 - bits
-            border = 4 * (n - 1) - border
-        out[k] = (border, int(dictionary.getDistanceToId(np.ascontiguousarray(bits[1:-1, 1:-1]), ids[k], False)))
+    border = bits[:, ring].sum(axis=1).astype(np.int64)
+    flip = border > 2 * (n - 1)  # most border cells bright: the other polarity
+    bits[flip] = 1 - bits[flip]
+    border = np.where(flip, 4 * (n - 1) - border, border)
+    flat = hi - lo < 8.0  # flat inside: no code here
+    out[:, 0] = np.where(flat, 4 * (n - 1), border)
+    out[:, 1] = n * n
+    inner = np.ascontiguousarray(bits[:, 1:-1, 1:-1])
+    for k in np.flatnonzero(~flat):
+        out[k, 1] = int(dictionary.getDistanceToId(inner[k], ids[k], False))
     return out
 
 
