@@ -609,19 +609,25 @@ class StreamParams(_Model):
         "tracks",
         description="temporal mode between full searches (with window_reveal): the reference frame is laid over "
         "the current one by the tracked markers' mean image motion (tracks) instead of ECC on the whole frame "
-        "(ecc, ~3 ms at 1024x768); full searches always use the revealer's own alignment",
+        "(ecc, ~3 ms at 1024x768); full searches always use the revealer's own alignment. Measured on the 90-frame "
+        "simulated temporal pan (same run): tracks 12.4 ms, rate 0.989, corner error 0.54 px; ecc 16.3 ms, 0.989, "
+        "1.79 px; tracking off 16.9 ms, 0.985, 1.79 px (ECC finds no texture there and leaves the frames unaligned)",
     )
     turn_strips: bool = Field(
         True,
         description="paste the left and right border strips into the search mosaic turned a quarter (they then "
-        "share a row with the top or bottom strip: a ~3x smaller mosaic to reveal and search); off = upright",
+        "share a row with the top or bottom strip: a ~3x smaller mosaic to reveal and search); off = upright. "
+        "Measured on the 90-frame simulated pans (same run): masking 13.4 against 15.7 ms, printed 7.3 against "
+        "7.9 ms, detection rate and corner error unchanged",
     )
     window_reveal: bool = Field(
         True,
         description="temporal and spatial modes between full searches: compute the difference image only in the "
         "searched windows (the reference or second view warped into each window) instead of the whole frame; "
         "off = the whole frame is revealed and the windows cut from it. Masking, thresholding and printed always "
-        "reveal only the windows",
+        "reveal only the windows. Measured on the 90-frame simulated pans of benchmarks/throughput.py (3 px/frame, "
+        "same run, CPU ms median): spatial 16.7 on / 18.8 off / 19.5 tracking off, detection rate 0.996 each, "
+        "corner error 0.167/0.165/0.173 px",
     )
     min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
     prefetch: int = Field(
