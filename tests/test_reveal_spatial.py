@@ -207,3 +207,30 @@ def test_ecc_warp_recovers_a_known_translation_and_reports_failure():
     assert ecc_warp(np.zeros((32, 32), np.float32), np.zeros((32, 32), np.float32)) == (None, 0.0)
     with pytest.raises(ImarkerError, match="motion must be one of"):
         ecc_warp(img, moved, "projective")
+
+
+def test_spatial_revealer_does_not_retry_a_failed_re_estimation_at_every_check():
+    first, second, _, h_true = scenes.dual_pair()
+    rig = RigCalibration(h_true, (scenes.W, scenes.H), (scenes.W, scenes.H), mirrored=True)
+    rev = SpatialRevealer(SpatialParams(check_every=1), rig=rig)
+    _process(rev, first, second)
+    flat = np.full_like(second, 128)  # the second view goes blank: nothing to register on
+    out = _process(rev, first, flat)
+    assert "reestimate_failed" in out.info and rev.estimates == 0
+    later = [_process(rev, first, flat) for _ in range(2)]
+    # the same (low) quality again is no new fall: the rig is kept, no ~2 s estimate attempt per check
+    assert all("reestimate_failed" not in o.info and "registration_quality" in o.info for o in later)
+    np.testing.assert_allclose(rev.homography, h_true)
+
+
+def test_spatial_revealer_windowed_crop_is_the_whole_difference_there():
+    first, second, _, h_true = scenes.dual_pair()
+    rig = RigCalibration(h_true, (scenes.W, scenes.H), (scenes.W, scenes.H), mirrored=True)
+    whole, windowed = SpatialRevealer(rig=rig), SpatialRevealer(rig=rig)
+    a = _process(whole, first, second)
+    _process(windowed, first, second)  # the first frame registers and qualifies on the whole frame
+    prepared = windowed.preprocess(Frame(first, second=second))
+    b = windowed.process_windowed(prepared)
+    assert b.image is None and b.crop is not None
+    x0, y0, x1, y1 = 16, 8, scenes.W // 2, scenes.H // 2
+    assert int(np.abs(b.crop(x0, y0, x1, y1).astype(int) - a.image[y0:y1, x0:x1]).max()) <= 1
