@@ -419,8 +419,9 @@ class Pipeline:
         allowed = int(detector.dictionary.maxCorrectionBits * _CORRECTION_RATE)
         method = self._config.stream.track_refine
         if method == "auto":
-            # the full search's own refinement, one batched call for every track (see StreamParams.track_refine)
-            method = "edges"
+            # measured per mode (see StreamParams.track_refine): cornerSubPix on the grey or V image
+            # of the binary-revealed modes, the full search's edge fit on difference images and print
+            method = "subpix" if self.mode in (Mode.MASKING, Mode.THRESHOLDING) else "edges"
         # every track's predicted corners in ``grey``'s px (the mosaic's, or the frame's)
         local = np.stack([t.corners for t in tracks]) + offsets[:, None, :]
         cell = np.array([t.side / cells for t in tracks])
