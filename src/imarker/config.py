@@ -546,13 +546,15 @@ class StreamParams(_Model):
 
     Off by default: a folder of unrelated photos must be searched whole every time. Measured with
     the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
-    and leaving; ``benchmarks/throughput.py --compare``), tracking against the full search per
-    frame: detection rate equal (temporal 1.00 vs 0.99), mean corner error equal or lower (masking
-    0.22 vs 0.25 px, temporal 1.70 vs 1.76, spatial 0.18 vs 0.18, printed 0.32 vs 0.34) except
-    thresholding (0.24 vs 0.23), median time 1.1x (spatial) to 3.5x (thresholding) lower. On the
-    real-printed photos played as sequences: the same 104/104 (swat-mapping, where tracking keeps
-    failing and backs off: 1.16x the time) and 15/15 ids (pupil-rotation, 2.3x faster, corners
-    within 0.42 px of the full search), no false ids.
+    and leaving; ``benchmarks/throughput.py --compare``, one run on a loaded machine), tracking
+    against the full search per frame: detection rate within 0.5 % (masking 0.991 vs 0.996,
+    temporal 0.996 vs 0.992, the others equal), mean corner error equal or lower (masking 0.18 vs
+    0.23 px, thresholding 1.37 vs 1.51, temporal 0.54 vs 1.79, spatial 0.17 vs 0.17, printed 0.32
+    vs 0.34), median time 1.3x (spatial) to 2.0x (masking, thresholding) lower; against OpenCV's
+    default ``detectMarkers`` on the grey frames 0.82x (spatial) to 1.94x (thresholding). On the
+    real-printed photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps
+    failing and backs off) and 15/15 ids (pupil-rotation, 2.3x faster, corners within 0.44 px of
+    the full search), no false ids.
     """
 
     tracking: bool = Field(
