@@ -235,7 +235,9 @@ class Pipeline:
         self, binary: np.ndarray, refine: np.ndarray | None, is_binary: bool, timings: StageTimings, scout: bool = False
     ) -> list[Detection]:
         t0 = time.perf_counter()
-        dets = (self._scouts if scout else self._detectors)[is_binary].detect(binary, refine)
+        # temporal and spatial refine on difference images, not on a camera's encoded grey levels
+        encoded = self._config.mode not in ("temporal", "spatial")
+        dets = (self._scouts if scout else self._detectors)[is_binary].detect(binary, refine, refine_encoded=encoded)
         timings.recognition += (time.perf_counter() - t0) * 1000.0
         return dets
 
@@ -428,7 +430,10 @@ class Pipeline:
         if method == "edges":
             # one vectorised edge-line pass over every tracked marker
             rp = self._config.recognition
-            edged, ok = refine_corners_batch(grey, local, cell, None, True, rp.edge_points, rp.edge_search_in, rp.edge_search_out)
+            # camera grey levels are linearised, difference images are not (as the detector does)
+            gamma = rp.edge_gamma if self.mode not in (Mode.TEMPORAL, Mode.SPATIAL) else 1.0
+            edged, ok = refine_corners_batch(grey, local, cell, None, True, rp.edge_points, rp.edge_search_in, rp.edge_search_out,
+                                             gamma, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells)
             edged = edged.astype(np.float64)
         else:
             edged, ok = local.copy(), np.ones(len(tracks), bool)
