@@ -625,11 +625,11 @@ class StreamParams(_Model):
         "auto",
         description="corner refinement of the tracked markers from their predicted corners: edges = the detector's "
         "edge-line fit (recognition.refine_corners_batch, one vectorised call for every track), subpix = "
-        "cv2.cornerSubPix (one call per search size), auto = subpix for masking and thresholding, edges otherwise. "
-        "Measured on the 90-frame simulated pans of benchmarks/throughput.py (same run), mean corner error and median "
-        "ms edges/subpix/full search: masking 0.23/0.18/0.23 px, 12.1/10.0/17.7 ms; thresholding 1.44/1.37/1.51 px, "
-        "5.2/4.1/7.9 ms; on a small 24-frame temporal pan 1.59/1.78/1.59 px (masking there 0.15/0.22/0.18); on the "
-        "real pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from the full search's edge fit",
+        "cv2.cornerSubPix (one call per search size), auto = edges. Measured on the 90-frame simulated pans of "
+        "benchmarks/throughput.py (same run, with recognition's gamma-linearised edge centroid), mean corner error and "
+        "median ms edges/subpix/full search: masking 0.081/0.159/0.084 px, 15.3/10.0/23.9 ms; thresholding "
+        "0.64/1.28/0.92 px, 7.5/4.6/11.0 ms; on a small 24-frame temporal pan 1.59/1.78/1.59 px; on the real "
+        "pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from the full search's edge fit",
     )
     window_motion: Literal["tracks", "ecc"] = Field(
         "tracks",

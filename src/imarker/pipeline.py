@@ -421,9 +421,9 @@ class Pipeline:
         allowed = int(detector.dictionary.maxCorrectionBits * _CORRECTION_RATE)
         method = self._config.stream.track_refine
         if method == "auto":
-            # measured per mode (see StreamParams.track_refine): cornerSubPix on the grey or V image
-            # of the binary-revealed modes, the full search's edge fit on difference images and print
-            method = "subpix" if self.mode in (Mode.MASKING, Mode.THRESHOLDING) else "edges"
+            # the full search's own edge fit, one batched call (see StreamParams.track_refine:
+            # cornerSubPix is faster but lands further from the truth than the full search)
+            method = "edges"
         # every track's predicted corners in ``grey``'s px (the mosaic's, or the frame's)
         local = np.stack([t.corners for t in tracks]) + offsets[:, None, :]
         cell = np.array([t.side / cells for t in tracks])
