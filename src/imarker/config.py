@@ -571,13 +571,13 @@ class StreamParams(_Model):
     the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
     and leaving; ``benchmarks/throughput.py --compare``, one run on a loaded machine), tracking
     against the full search per frame: detection rate within 0.5 % (masking 0.991 vs 0.996,
-    temporal 0.996 vs 0.992, the others equal), mean corner error equal or lower (masking 0.18 vs
-    0.23 px, thresholding 1.37 vs 1.51, temporal 0.54 vs 1.79, spatial 0.17 vs 0.17, printed 0.32
-    vs 0.34), median time 1.3x (spatial) to 2.0x (masking, thresholding) lower; against OpenCV's
-    default ``detectMarkers`` on the grey frames 0.82x (spatial) to 1.94x (thresholding). On the
-    real-printed photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps
-    failing and backs off) and 15/15 ids (pupil-rotation, 2.3x faster, corners within 0.44 px of
-    the full search), no false ids.
+    temporal 0.996 vs 0.992, the others equal), mean corner error equal or lower (masking 0.081 vs
+    0.084 px, thresholding 0.64 vs 0.92, temporal 0.49 vs 1.75, spatial 0.120 vs 0.122, printed
+    0.077 vs 0.083), median time 1.3x (spatial) to 1.6x (printed) lower; against OpenCV's default
+    ``detectMarkers`` on the grey frames 0.60x (masking) to 1.35x (temporal). On the real-printed
+    photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps failing and
+    backs off) and 15/15 ids (pupil-rotation, 3x faster, corners within 0.30 px of the full
+    search), no false ids.
     """
 
     tracking: bool = Field(
