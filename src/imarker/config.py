@@ -595,13 +595,15 @@ class StreamParams(_Model):
 
     Off by default: a folder of unrelated photos must be searched whole every time. Measured with
     the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
-    and leaving; ``benchmarks/throughput.py --compare``), tracking against the full search per
-    frame: detection rate equal (temporal 1.00 vs 0.99), mean corner error equal or lower (masking
-    0.22 vs 0.25 px, temporal 1.70 vs 1.76, spatial 0.18 vs 0.18, printed 0.32 vs 0.34) except
-    thresholding (0.24 vs 0.23), median time 1.1x (spatial) to 3.5x (thresholding) lower. On the
-    real-printed photos played as sequences: the same 104/104 (swat-mapping, where tracking keeps
-    failing and backs off: 1.16x the time) and 15/15 ids (pupil-rotation, 2.3x faster, corners
-    within 0.42 px of the full search), no false ids.
+    and leaving; ``benchmarks/throughput.py --compare``, one run on a loaded machine), tracking
+    against the full search per frame: detection rate within 0.5 % (masking 0.991 vs 0.996,
+    temporal 0.996 vs 0.992, the others equal), mean corner error equal or lower (masking 0.081 vs
+    0.084 px, thresholding 0.64 vs 0.92, temporal 0.49 vs 1.75, spatial 0.120 vs 0.122, printed
+    0.077 vs 0.083), median time 1.3x (spatial) to 1.6x (printed) lower; against OpenCV's default
+    ``detectMarkers`` on the grey frames 0.60x (masking) to 1.35x (temporal). On the real-printed
+    photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps failing and
+    backs off) and 15/15 ids (pupil-rotation, 3x faster, corners within 0.30 px of the full
+    search), no false ids.
     """
 
     tracking: bool = Field(
@@ -647,17 +649,43 @@ class StreamParams(_Model):
     )
     track_refine: Literal["auto", "subpix", "edges"] = Field(
         "auto",
-        description="corner refinement of a tracked marker from its predicted corners: subpix = cv2.cornerSubPix "
-        "(one C call per marker), edges = the detector's edge-line fit (numpy per marker, ~15x slower), auto = edges "
-        "for spatial and printed, subpix otherwise. Measured on simulated pans, mean corner error subpix/edges/full "
-        "search: masking 0.22/0.25/0.25 px, temporal 1.72/1.78/1.77, spatial 0.26/0.19/0.19; on the real "
+        description="corner refinement of the tracked markers from their predicted corners: edges = the detector's "
+        "edge-line fit (recognition.refine_corners_batch, one vectorised call for every track), subpix = "
+        "cv2.cornerSubPix (one call per search size), auto = edges. Measured on the 90-frame simulated pans of "
+        "benchmarks/throughput.py (same run, with recognition's gamma-linearised edge centroid), mean corner error and "
+        "median ms edges/subpix/full search: masking 0.081/0.159/0.084 px, 15.3/10.0/23.9 ms; thresholding "
+        "0.64/1.28/0.92 px, 7.5/4.6/11.0 ms; on a small 24-frame temporal pan 1.59/1.78/1.59 px; on the real "
         "pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from the full search's edge fit",
+    )
+    window_motion: Literal["tracks", "ecc"] = Field(
+        "tracks",
+        description="temporal mode between full searches (with window_reveal): the reference frame is laid over "
+        "the current one by the tracked markers' mean image motion (tracks) instead of ECC on the whole frame "
+        "(ecc, ~3 ms at 1024x768); full searches always use the revealer's own alignment. Measured on the 90-frame "
+        "simulated temporal pan (same run): tracks 12.4 ms, rate 0.989, corner error 0.54 px; ecc 16.3 ms, 0.989, "
+        "1.79 px; tracking off 16.9 ms, 0.985, 1.79 px (ECC finds no texture there and leaves the frames unaligned)",
+    )
+    turn_strips: bool = Field(
+        True,
+        description="paste the left and right border strips into the search mosaic turned a quarter (they then "
+        "share a row with the top or bottom strip: a ~3x smaller mosaic to reveal and search); off = upright. "
+        "Measured on the 90-frame simulated pans (same run): masking 13.4 against 15.7 ms, printed 7.3 against "
+        "7.9 ms, detection rate and corner error unchanged",
+    )
+    window_reveal: bool = Field(
+        True,
+        description="temporal and spatial modes between full searches: compute the difference image only in the "
+        "searched windows (the reference or second view warped into each window) instead of the whole frame; "
+        "off = the whole frame is revealed and the windows cut from it. Masking, thresholding and printed always "
+        "reveal only the windows. Measured on the 90-frame simulated pans of benchmarks/throughput.py (3 px/frame, "
+        "same run, CPU ms median): spatial 16.7 on / 18.8 off / 19.5 tracking off, detection rate 0.996 each, "
+        "corner error 0.167/0.165/0.173 px",
     )
     min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
     prefetch: int = Field(
         2, ge=0, le=64,
-        description="frames read ahead in a reader thread by imarker batch (acquisition overlapped with "
-        "processing); 0 = read in the processing thread",
+        description="frames read ahead in a reader thread by imarker batch (sources.capture.ThreadedCapture, "
+        "drop='never': acquisition overlapped with processing, no frame lost); 0 = read in the processing thread",
     )
 
 
