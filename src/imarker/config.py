@@ -542,31 +542,57 @@ class MapParams(_Model):
     alternative_min_deg: float = Field(
         5.0, gt=0, description="a refined seed whose rotation differs by more than this is the bundle's alternative (flip) solution, deg"
     )
+    corner_offset: bool = Field(
+        True,
+        description="with 2+ members, estimate one corner offset common to all members (px along their diagonals) with the "
+        "pose: corners inside the outline make every member look farther alike, which averaging cannot remove. Median "
+        "translation error off -> on: rendered printed bundles on a 40 deg arc (12 frames) plane 2.03 -> 0.90 mm, box "
+        "4.11 -> 0.45 mm (fitted offset -0.15 / -0.22 px); synthetic corners 0.3 px inside: depth error 2.1 -> 0.05-0.15 mm; "
+        "no offset, 0.1 px noise: 0.17 -> 0.14 mm",
+    )
+    corner_offset_max_px: float = Field(
+        2.0, gt=0, description="a fitted common corner offset larger than this is not believed (the plain pose is kept), px"
+    )
+    corner_offset_iterations: int = Field(10, ge=1, le=100, description="Gauss-Newton iterations of the corner-offset fit")
 
 
 class TrackingParams(_Model):
     """Pose over time, per marker id and per bundle: flip rejection and a constant-velocity filter.
 
-    Defaults from rendered 640x480 sequences of a 7 cm marker at 0.6 m (30 frames, 1 px/frame
-    camera jitter, masking mode): IPPE ambiguity 0.33-0.86 at 0 deg, 0.04-0.45 at 20 deg. Median
-    rotation error raw -> tracked: 5.22 -> 0.22 deg at 0 deg, 2.38 -> 2.15 at 5 deg, 1.86 -> 1.05
-    at 10 deg (merge_deg 8; 3 gave 3.40 at 0 deg once the first frame's pair was 3-8 deg apart);
-    (alpha 0.4 / beta 0.05 gave lower static errors but
-    lagged 3.3 deg behind a camera turning 3.6 deg/frame, 0.5 / 0.15 lags 0.9-1.0 deg:
-    benchmarks/bundle_sequences.py). On the real turntable set (pupil-rotation, 10 deg steps) the
-    8 deg jump threshold restarts the filter on every step but one.
+    The frontal test (``corner_noise_px``, ``frontal_margin``) has a physical scale instead of a
+    tuned angle: noise alone gives a face-on square's IPPE pair a separation of about
+    4 sqrt(noise / side) rad (Monte Carlo). On 15 rendered sequences (masking, printed, UV
+    thresholding; 27-150 px sides; 40 and 300 lux; static and turning through 0 deg at 0.4 and
+    4 deg/frame; ``benchmarks/flip_sequences.py``) the median random corner error was 0.05-0.22 px
+    (pooled median 0.14, 75th percentile 0.22; 0.03-0.20 after the edge-centroid corners); with 0.2
+    the tracked error at 0 deg is 0.05-0.3 deg on every static sequence (raw 2.0-7.0 deg). The
+    price: a tilt smaller than the noise tilt (about 2 sqrt(noise / side) rad, 4-7 deg for a
+    30-55 px marker) is merged to face-on, so a static 5 deg marker is tracked at 5.0 deg (raw
+    1.4-4.3). The filter gains alpha 0.5 / beta 0.15:
+    0.4 / 0.05 lagged 3.3 deg behind a camera turning 3.6 deg/frame, 0.5 / 0.15 lags 0.9-1.0 deg
+    (``benchmarks/bundle_sequences.py``). On the real turntable set (pupil-rotation, 10 deg steps)
+    the 8 deg jump threshold restarts the filter on every step but one.
     """
 
     enabled: bool = Field(False, description="track poses; outputs keep the raw pose and add tracked_pose")
     ambiguity_threshold: float = Field(
-        0.3, ge=0, le=1, description="above this IPPE ambiguity the solution nearer the predicted pose is chosen"
+        0.3, ge=0, le=1,
+        description="outside the frontal test, at or above this IPPE ambiguity the prediction may pick the alternative solution "
+        "(when it is nearer it by more than the frontal threshold)",
     )
-    merge_deg: float = Field(
-        8.0, ge=0, description="two ambiguous IPPE solutions closer than this are averaged (a frontal view: neither is better), deg"
+    corner_noise_px: float = Field(
+        0.2, ge=0,
+        description="random corner error (after removing shift, scale and rotation) the frontal test assumes, px; measured "
+        "on 15 rendered sequences: pooled median 0.14, 75th percentile 0.22 (per-sequence medians 0.03-0.20 with the "
+        "edge-centroid corners); 0.1 or 0.12 left 0 deg UV / 40 lux at 0.2-2.3 deg (p90 8-9), 0.2 gives 0.1-0.2. "
+        "An IPPE pair closer than frontal_margin x "
+        "4 sqrt(corner_noise_px / side_px) rad is what noise gives a face-on target (tracking.frontal_separation_deg): "
+        "their mean is used; 0 = never merge",
     )
-    merge_penalty: float = Field(
-        0.25, ge=0,
-        description="the solutions' mean competes with them at its distance to the prediction plus this share of their separation"
+    frontal_margin: float = Field(
+        1.3, gt=0,
+        description="the frontal test's threshold in units of 4 sqrt(corner_noise_px / side_px) rad: 1.30 is the 95th "
+        "percentile of the separation noise gives a face-on square (Monte Carlo, IPPE_SQUARE), 1.44 the 99th",
     )
     filter: bool = Field(True, description="constant-velocity filter on position and rotation")
     alpha: float = Field(0.5, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")
@@ -581,13 +607,15 @@ class StreamParams(_Model):
 
     Off by default: a folder of unrelated photos must be searched whole every time. Measured with
     the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
-    and leaving; ``benchmarks/throughput.py --compare``), tracking against the full search per
-    frame: detection rate equal (temporal 1.00 vs 0.99), mean corner error equal or lower (masking
-    0.22 vs 0.25 px, temporal 1.70 vs 1.76, spatial 0.18 vs 0.18, printed 0.32 vs 0.34) except
-    thresholding (0.24 vs 0.23), median time 1.1x (spatial) to 3.5x (thresholding) lower. On the
-    real-printed photos played as sequences: the same 104/104 (swat-mapping, where tracking keeps
-    failing and backs off: 1.16x the time) and 15/15 ids (pupil-rotation, 2.3x faster, corners
-    within 0.42 px of the full search), no false ids.
+    and leaving; ``benchmarks/throughput.py --compare``, one run on a loaded machine), tracking
+    against the full search per frame: detection rate within 0.5 % (masking 0.991 vs 0.996,
+    temporal 0.996 vs 0.992, the others equal), mean corner error equal or lower (masking 0.081 vs
+    0.084 px, thresholding 0.64 vs 0.92, temporal 0.49 vs 1.75, spatial 0.120 vs 0.122, printed
+    0.077 vs 0.083), median time 1.3x (spatial) to 1.6x (printed) lower; against OpenCV's default
+    ``detectMarkers`` on the grey frames 0.60x (masking) to 1.35x (temporal). On the real-printed
+    photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps failing and
+    backs off) and 15/15 ids (pupil-rotation, 3x faster, corners within 0.30 px of the full
+    search), no false ids.
     """
 
     tracking: bool = Field(
@@ -633,17 +661,43 @@ class StreamParams(_Model):
     )
     track_refine: Literal["auto", "subpix", "edges"] = Field(
         "auto",
-        description="corner refinement of a tracked marker from its predicted corners: subpix = cv2.cornerSubPix "
-        "(one C call per marker), edges = the detector's edge-line fit (numpy per marker, ~15x slower), auto = edges "
-        "for spatial and printed, subpix otherwise. Measured on simulated pans, mean corner error subpix/edges/full "
-        "search: masking 0.22/0.25/0.25 px, temporal 1.72/1.78/1.77, spatial 0.26/0.19/0.19; on the real "
+        description="corner refinement of the tracked markers from their predicted corners: edges = the detector's "
+        "edge-line fit (recognition.refine_corners_batch, one vectorised call for every track), subpix = "
+        "cv2.cornerSubPix (one call per search size), auto = edges. Measured on the 90-frame simulated pans of "
+        "benchmarks/throughput.py (same run, with recognition's gamma-linearised edge centroid), mean corner error and "
+        "median ms edges/subpix/full search: masking 0.081/0.159/0.084 px, 15.3/10.0/23.9 ms; thresholding "
+        "0.64/1.28/0.92 px, 7.5/4.6/11.0 ms; on a small 24-frame temporal pan 1.59/1.78/1.59 px; on the real "
         "pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from the full search's edge fit",
+    )
+    window_motion: Literal["tracks", "ecc"] = Field(
+        "tracks",
+        description="temporal mode between full searches (with window_reveal): the reference frame is laid over "
+        "the current one by the tracked markers' mean image motion (tracks) instead of ECC on the whole frame "
+        "(ecc, ~3 ms at 1024x768); full searches always use the revealer's own alignment. Measured on the 90-frame "
+        "simulated temporal pan (same run): tracks 12.4 ms, rate 0.989, corner error 0.54 px; ecc 16.3 ms, 0.989, "
+        "1.79 px; tracking off 16.9 ms, 0.985, 1.79 px (ECC finds no texture there and leaves the frames unaligned)",
+    )
+    turn_strips: bool = Field(
+        True,
+        description="paste the left and right border strips into the search mosaic turned a quarter (they then "
+        "share a row with the top or bottom strip: a ~3x smaller mosaic to reveal and search); off = upright. "
+        "Measured on the 90-frame simulated pans (same run): masking 13.4 against 15.7 ms, printed 7.3 against "
+        "7.9 ms, detection rate and corner error unchanged",
+    )
+    window_reveal: bool = Field(
+        True,
+        description="temporal and spatial modes between full searches: compute the difference image only in the "
+        "searched windows (the reference or second view warped into each window) instead of the whole frame; "
+        "off = the whole frame is revealed and the windows cut from it. Masking, thresholding and printed always "
+        "reveal only the windows. Measured on the 90-frame simulated pans of benchmarks/throughput.py (3 px/frame, "
+        "same run, CPU ms median): spatial 16.7 on / 18.8 off / 19.5 tracking off, detection rate 0.996 each, "
+        "corner error 0.167/0.165/0.173 px",
     )
     min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
     prefetch: int = Field(
         2, ge=0, le=64,
-        description="frames read ahead in a reader thread by imarker batch (acquisition overlapped with "
-        "processing); 0 = read in the processing thread",
+        description="frames read ahead in a reader thread by imarker batch (sources.capture.ThreadedCapture, "
+        "drop='never': acquisition overlapped with processing, no frame lost); 0 = read in the processing thread",
     )
 
 
