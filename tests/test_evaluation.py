@@ -38,8 +38,9 @@ def test_quick_report_has_every_table_and_plot(quick):
 
 def test_pose_errors_are_bounded_wherever_a_marker_is_detected(quick):
     # the paper's claims "pose error grows from 0 to 75 deg" and "iMarker within a few percent
-    # of printed" do not hold on the calibrated simulator: docs/results.md gives the measured gap
-    # (a depth bias from the printed marker's inward corner bias), so no test claims them
+    # of printed" do not hold on the calibrated simulator: docs/results.md (1) gives the measured
+    # reasons (sub-mm errors set by the residual corner bias, printed edges encoded with gamma 2.2
+    # against recognition's edge_gamma 1.6; no shared mocap term), so no test claims them
     results, _, _ = quick
     rows = _rows(results, "pose-vs-angle", "pose")
     assert {r["angle_deg"]: r for r in rows if r["marker"] == "printed"}[0]["detection_rate"] == 1.0
