@@ -34,7 +34,7 @@ from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
 from .types import Detection, ImarkerError
 
-__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "decode_confidence"]
+__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "refine_corners_batch", "decode_confidence"]
 
 _log = logging.getLogger("imarker")
 #: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
@@ -244,6 +244,49 @@ def refine_corners_by_edges(
         gamma=gamma, peak_px=peak_px, peak_floor=peak_floor, peak_cells=peak_cells,
     )
     return out[0] if ok[0] else None
+
+
+def refine_corners_batch(
+    grey: np.ndarray,
+    corners: np.ndarray,
+    cell_px: np.ndarray | float,
+    dark_inside: np.ndarray | None = None,
+    clockwise: np.ndarray | bool = True,
+    points: int = 14,
+    search_in: float = 0.5,
+    search_out: float = 0.9,
+    gamma: float = 1.0,
+    peak_px: float = 2.5,
+    peak_floor: float = 0.25,
+    peak_cells: float = 0.3,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`refine_corners_by_edges` for K quads in one vectorised pass (one ``remap``).
+
+    ``grey`` (H, W) uint8, ``corners`` (K, 4, 2) px, ``cell_px`` (K,) or one value (px per
+    marker cell), ``dark_inside`` (K,) bool or None (measured per quad), ``clockwise`` (K,) or
+    one bool; ``points``, ``search_in``, ``search_out``, ``gamma``, ``peak_px``, ``peak_floor``,
+    ``peak_cells`` as ``RecognitionParams.edge_points``, ``edge_search_in``, ``edge_search_out``,
+    ``edge_gamma`` (camera grey levels; 1 for difference images), ``edge_peak_px``,
+    ``edge_peak_floor``, ``edge_peak_cells``. Returns ``(refined (K, 4, 2) float32, ok (K,) bool)``;
+    where ``ok`` is False no edge was found and the row holds no usable corners. K = 0 gives
+    empty arrays.
+    """
+    if not isinstance(grey, np.ndarray) or grey.ndim != 2:
+        raise ImarkerError(f"grey must be a (H, W) array, got {getattr(grey, 'shape', type(grey).__name__)}")
+    c = np.asarray(corners, dtype=np.float64)
+    if c.ndim != 3 or c.shape[1:] != (4, 2):
+        raise ImarkerError(f"corners must be (K, 4, 2), got {c.shape}")
+    k_n = len(c)
+    if k_n == 0:
+        return np.zeros((0, 4, 2), np.float32), np.zeros(0, bool)
+    cell = np.broadcast_to(np.asarray(cell_px, np.float64), (k_n,))
+    if not np.all(cell > 0):
+        raise ImarkerError("cell_px must be > 0 px")
+    cw = np.broadcast_to(np.asarray(clockwise, bool), (k_n,))
+    dark = None if dark_inside is None else np.broadcast_to(np.asarray(dark_inside, bool), (k_n,))
+    out, ok, _ = _edge_lines(np.ascontiguousarray(grey), c, cell, cw, dark, points, search_in, search_out,
+                             gamma, peak_px, peak_floor, peak_cells)
+    return out, ok
 
 
 def _flip_x(corners: np.ndarray, width: int) -> np.ndarray:
