@@ -220,6 +220,10 @@ def test_tracking_finds_what_the_full_search_finds_with_no_worse_corners():
             assert set(ids) == {7}, f"{name} frame {r.index}: {sorted(ids)}"
             err[name].append(float(np.linalg.norm(ids[7] - c, axis=1).mean()))
     assert np.mean(err["tracked"]) <= np.mean(err["full"]) + 0.05
+    # markers re-found in windows carry the same decode confidence a full search reports
+    for r in tracked:
+        for d in r.detections:
+            assert d.hamming == 0 and d.margin > 0.5, (r.info["stream"]["search"], d.hamming, d.margin)
 
 
 def test_a_lost_marker_triggers_a_full_search_on_the_same_frame():

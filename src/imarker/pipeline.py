@@ -24,7 +24,7 @@ from .camera import load_intrinsics
 from .config import PipelineConfig
 from .pose import estimate_pose
 from .postprocess import otsu_level, postprocess
-from .recognition import MarkerDetector, deduplicate, refine_corners_batch
+from .recognition import MarkerDetector, decode_confidence, deduplicate, refine_corners_batch
 from .reveal import make_revealer
 from .reveal.base import RevealOutput
 from .rig import RigCalibration
@@ -446,18 +446,20 @@ class Pipeline:
         # the prediction is a pixel or two off; a corner that moved further converged on
         # another feature (the code can still read right): detect the marker again instead
         ok &= np.abs(edged - local).max(axis=(1, 2)) <= _MAX_CORRECTION_CELLS * cell + 1.0
-        verified: list[Detection] = []
         failed: list[Window] = []
         sel = np.flatnonzero(ok)
         if len(sel):
             dist = marker_code_distances(grey, edged[sel], detector.dictionary, [tracks[k].id for k in sel])
             ok[sel] = (dist[:, 1] <= allowed) & (dist[:, 0] <= cells - 2)
+        found: list[tuple[int, Detection]] = []  # (track index, detection in grey's px)
         for k, (t, w) in enumerate(zip(tracks, wins)):
             if ok[k]:
-                corners = (edged[k] - offsets[k]).astype(np.float32)
-                verified.append(Detection(t.id, corners, self._config.marker.dictionary, inverted=t.inverted))
+                found.append((k, Detection(t.id, edged[k].astype(np.float32), self._config.marker.dictionary, inverted=t.inverted)))
             else:
                 failed.append(w)
+        # the same decode confidence as a full search reports, read where the corners were refined
+        scored = decode_confidence(grey, [d for _, d in found], self._config.recognition)
+        verified = [replace(d, corners=(d.corners - offsets[k]).astype(np.float32)) for (k, _), d in zip(found, scored)]
         timings.recognition += (time.perf_counter() - t0) * 1000.0
         return verified, failed
 
