@@ -5,7 +5,8 @@ printed and UV thresholding; 4-10 cm markers at 0.5-1.2 m (27-150 px sides); 300
 static at 0, 5, 10, 15 deg; turning slowly through 0 deg (-8..8 and -6..6 deg over 41 frames) and
 fast (-30..30 deg at 4 deg/frame; a +-25 deg swing over 30 frames). Per sequence: median rotation
 error of the raw pose (best IPPE solution), of the tracked pose without the frontal merge
-(``corner_noise_px=0``: the prediction picks a solution) and with the defaults, over all frames
+(``corner_noise_px=0``: the prediction picks a solution), with the frontal merge but no branch
+evidence (``evidence_min_frames`` huge: the rule before the evidence) and with the defaults, over all frames
 and over the frames within 1 deg of face-on; also the marker's side (px) and the random corner
 error (after removing shift, scale and rotation against the truth, px) that
 ``tracking.corner_noise_px`` stands for. Takes about 15 minutes on one core.
@@ -96,9 +97,11 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", nargs="*", help="sequence names (default: all)")
     args = ap.parse_args()
-    variants = {"no merge": TrackingParams(enabled=True, corner_noise_px=0.0), "defaults": TrackingParams(enabled=True)}
-    print("| sequence | posed | side px | corner err px (median) | rotation err deg, all frames: raw / no merge / defaults "
-          "| within 1 deg of face-on: raw / no merge / defaults |")
+    variants = {"no merge": TrackingParams(enabled=True, corner_noise_px=0.0),
+                "merge only": TrackingParams(enabled=True, evidence_min_frames=10**9),
+                "defaults": TrackingParams(enabled=True)}
+    print("| sequence | posed | side px | corner err px (median) | rotation err deg, all frames: raw / no merge / merge only / "
+          "defaults | within 1 deg of face-on: raw / no merge / merge only / defaults |")
     print("|---|---|---|---|---|---|")
     for name, (mode, setup, variant, kw, angles) in sequences().items():
         if args.only and name not in args.only:
@@ -120,8 +123,9 @@ def main() -> int:
         side = np.median([image_side_px(r["corners"]) for r in rows])
         shape = np.median([r["shape_px"] for r in rows])
         print(f"| {name} | {len(rows)}/{len(angles) * len(seeds)} | {side:.0f} | {shape:.2f} | "
-              f"{med(raw)} / {med(trk['no merge'])} / {med(trk['defaults'])} | "
-              f"{med(raw, near)} / {med(trk['no merge'], near)} / {med(trk['defaults'], near)} |", flush=True)
+              f"{med(raw)} / {med(trk['no merge'])} / {med(trk['merge only'])} / {med(trk['defaults'])} | "
+              f"{med(raw, near)} / {med(trk['no merge'], near)} / {med(trk['merge only'], near)} / {med(trk['defaults'], near)} |",
+              flush=True)
     return 0
 
 

@@ -11,7 +11,7 @@ from imarker.config import PipelineConfig, TrackingParams
 from imarker.pipeline import Pipeline
 from imarker.pose import estimate_pose
 from imarker.sim import make_scene, render_sequence
-from imarker.tracking import PoseTracker, frontal_separation_deg, image_side_px, mean_rotation, select_solution
+from imarker.tracking import PoseTracker, branch_tilt, frontal_separation_deg, image_side_px, mean_rotation, select_solution
 from imarker.types import CameraIntrinsics, Detection, Frame, ImarkerError, Pose
 
 K = CameraIntrinsics.from_fov(640, 480, 60.0)
@@ -111,6 +111,26 @@ def test_select_solution_rejects_bad_input():
         PoseTracker({"enabled": True})  # type: ignore[arg-type]
     with pytest.raises(ImarkerError, match="side_px"):
         select_solution(p, None, ON, side_px=-1.0)
+    with pytest.raises(ImarkerError, match="branch"):
+        select_solution(p, None, ON, side_px=50.0, branch=np.array([1.0, np.nan, 0.0]))
+    with pytest.raises(ImarkerError, match="alternative"):
+        branch_tilt(Pose(p.rvec, p.tvec, 0.1, 0.0))
+    for bad in ({"evidence_ratio": -1.0}, {"evidence_frames": 0.0}, {"evidence_min_frames": 0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            TrackingParams(enabled=True, **bad)
+
+
+def test_branch_picks_the_solution_tilted_along_it_inside_the_frontal_test():
+    corners, _ = _corners(0.0, noise=0.15, rng=3)
+    p = estimate_pose(corners, 0.07, K)
+    v = branch_tilt(p)
+    np.testing.assert_allclose(branch_tilt(Pose(p.alternative_rvec, p.alternative_tvec, 0.1, p.ambiguity, p.rvec, p.tvec)),
+                               -v, atol=1e-6)  # the mirror solution tilts the other way
+    same, how = select_solution(p, None, ON, side_px=image_side_px(corners), branch=v)
+    assert how == "evidence" and same is p
+    other, how = select_solution(p, None, ON, side_px=image_side_px(corners), branch=-v)
+    assert how == "evidence"
+    np.testing.assert_allclose(other.rvec, p.alternative_rvec)
 
 
 def test_filter_smooths_a_static_pose_and_resets_on_a_jump():
@@ -175,6 +195,27 @@ def test_tracking_brings_the_0_deg_rotation_error_below_1_deg(mode, setup, dista
             tracked.append(rotation_angle_deg(d.tracked_pose.rotation_matrix, r_true))
     assert len(raw) >= 18
     assert np.median(tracked) < 1.0 < np.median(raw)
+
+
+def test_a_still_5_deg_tilt_is_tracked_no_worse_than_raw():
+    """Simulated masking marker (7 cm, 0.6 m, 54 px) held at 5 deg, 20 frames: its IPPE pair lies
+    within the frontal test (merged alone: 5.0 deg off), but the true solution fits better frame
+    after frame, the branch evidence picks it after evidence_min_frames, and the tracked median
+    is no worse than the raw one (benchmarks/flip_sequences.py, 3 seeds x 30 frames: raw 1.44,
+    tracked 0.96, merged only 5.00)."""
+    scene = make_scene("static", width=640, height=480, distance=0.6, size=0.07, angle=5.0, markers=1, motion=1.0)
+    pipe = Pipeline(PipelineConfig(mode="masking", marker={"size": 0.07}, tracking={"enabled": True}),
+                    intrinsics=scene.camera.intrinsics())
+    raw, tracked = [], []
+    for r in render_sequence(scene, 20, rng=1):
+        res = pipe.process(Frame(r.image, index=r.truth.index, timestamp=r.truth.timestamp))
+        r_true = cv2.Rodrigues(r.truth.markers[0].rvec)[0]
+        for d in res.detections:
+            raw.append(rotation_angle_deg(d.pose.rotation_matrix, r_true))
+            tracked.append(rotation_angle_deg(d.tracked_pose.rotation_matrix, r_true))
+    assert len(raw) >= 18
+    assert np.median(tracked) < np.median(raw) + 0.3, (np.median(tracked), np.median(raw))
+    assert np.median(tracked[8:]) < 3.0  # not the 5 deg of a merge
 
 
 REAL = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "real-printed" / "pupil-rotation"

@@ -566,9 +566,10 @@ class TrackingParams(_Model):
     4 deg/frame; ``benchmarks/flip_sequences.py``) the median random corner error was 0.05-0.22 px
     (pooled median 0.14, 75th percentile 0.22; 0.03-0.20 after the edge-centroid corners); with 0.2
     the tracked error at 0 deg is 0.05-0.3 deg on every static sequence (raw 2.0-7.0 deg). The
-    price: a tilt smaller than the noise tilt (about 2 sqrt(noise / side) rad, 4-7 deg for a
-    30-55 px marker) is merged to face-on, so a static 5 deg marker is tracked at 5.0 deg (raw
-    1.4-4.3). The filter gains alpha 0.5 / beta 0.15:
+    merge alone took a tilt smaller than the noise tilt (about 2 sqrt(noise / side) rad, 4-7 deg
+    for a 30-55 px marker) to face-on: a static 5 deg marker was tracked at 5.0 deg (raw 1.4-1.6);
+    the branch evidence over frames (``evidence_*``) picks the tilt direction the frames agree on
+    (docs/maps.md, tracking). The filter gains alpha 0.5 / beta 0.15:
     0.4 / 0.05 lagged 3.3 deg behind a camera turning 3.6 deg/frame, 0.5 / 0.15 lags 0.9-1.0 deg
     (``benchmarks/bundle_sequences.py``). On the real turntable set (pupil-rotation, 10 deg steps)
     the 8 deg jump threshold restarts the filter on every step but one.
@@ -593,6 +594,25 @@ class TrackingParams(_Model):
         1.3, gt=0,
         description="the frontal test's threshold in units of 4 sqrt(corner_noise_px / side_px) rad: 1.30 is the 95th "
         "percentile of the separation noise gives a face-on square (Monte Carlo, IPPE_SQUARE), 1.44 the 99th",
+    )
+    evidence_ratio: float = Field(
+        3.0, ge=0,
+        description="within the frontal test, the tilt direction whose running evidence reaches this is used instead of the "
+        "pair's mean: |exponentially weighted sum over frames of (better solution's unit tilt direction, "
+        "tracking.branch_tilt) x (other's - better's squared reprojection error)| / (same sum of the better's squared "
+        "error), a ratio. Measured on rendered static sequences (benchmarks/flip_sequences.py, 3 seeds, after 5 frames): "
+        "0 deg -2.0..1.7, 5 deg 3.3..28. 2 left 0 deg UV at 1.16 deg median (3: 0.31), 4 printed 5 deg at 1.86 (3: 1.76, "
+        "raw 1.59)",
+    )
+    evidence_frames: float = Field(
+        5.0, gt=0,
+        description="time constant of the branch evidence, frames (each older frame weighs exp(-1 / evidence_frames) less); "
+        "15 kept a marker turning 0.4 deg/frame on its old tilt direction through face-on (2.64 deg there, 5: 0.45)",
+    )
+    evidence_min_frames: int = Field(
+        5, ge=1,
+        description="frames of a track before its branch evidence may pick a tilt direction: 3 left 0 deg UV at 0.43 deg "
+        "median (5: 0.31; one seed's evidence was 8.8 after 3 frames)",
     )
     filter: bool = Field(True, description="constant-velocity filter on position and rotation")
     alpha: float = Field(0.5, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")

@@ -6,8 +6,10 @@ noise model instead of a tuned angle: noise alone gives a face-on square of side
 ``s`` px of random corner error a pair about ``4 sqrt(s / L)`` rad apart (mirrored tilts of
 ``2 sqrt(s / L)``: :func:`frontal_separation_deg`). So:
 
-- a pair closer than ``frontal_margin`` times that is face-on within noise: the tilt's direction is
-  not measured and their mean (face-on) is used, with or without history;
+- a pair closer than ``frontal_margin`` times that is face-on within noise in one frame: their mean
+  (face-on) is used, unless the track's branch evidence (:class:`PoseTracker`: over frames, how much
+  better one tilt direction fits than the other, against the better fit's own residual) reaches
+  ``evidence_ratio``, and then that direction's solution is used (a still 5 deg tilt);
 - otherwise, when ``ambiguity >= ambiguity_threshold``, the prediction overrules the better fit
   only when it is nearer the alternative by more than that separation (a face-on prediction, as
   after merged frames, is equally near both mirror solutions and must not pick one).
@@ -25,7 +27,7 @@ Example
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Hashable, Sequence
 
 import cv2
@@ -34,7 +36,9 @@ import numpy as np
 from .config import TrackingParams
 from .types import Detection, ImarkerError, Pose
 
-__all__ = ["select_solution", "PoseTracker", "TrackState", "mean_rotation", "frontal_separation_deg", "image_side_px"]
+__all__ = [
+    "select_solution", "PoseTracker", "TrackState", "mean_rotation", "frontal_separation_deg", "image_side_px", "branch_tilt",
+]
 
 
 def _rot(rvec: np.ndarray) -> np.ndarray:
@@ -87,18 +91,34 @@ def image_side_px(points: np.ndarray) -> float:
     return math.sqrt(abs(cv2.contourArea(cv2.convexHull(pts.reshape(-1, 1, 2)))))
 
 
+def branch_tilt(pose: Pose) -> np.ndarray:
+    """Rotation vector (rad) from the mean of ``pose``'s IPPE pair to its better solution.
+
+    The alternative's is about the negative: the sign of its dot product with a fixed axis names
+    the branch (tilt direction) from frame to frame.
+    """
+    if not isinstance(pose, Pose) or pose.alternative_rvec is None:
+        raise ImarkerError("pose must be an imarker.types.Pose with an alternative solution (alternative_rvec)")
+    r_best, r_alt = _rot(pose.rvec), _rot(pose.alternative_rvec)
+    return _rvec(r_best @ mean_rotation([r_best, r_alt]).T)
+
+
 def select_solution(
-    pose: Pose, predicted_rotation: np.ndarray | None, params: TrackingParams, side_px: float | None = None
+    pose: Pose, predicted_rotation: np.ndarray | None, params: TrackingParams, side_px: float | None = None,
+    branch: np.ndarray | None = None,
 ) -> tuple[Pose, str]:
     """The IPPE solution to use for ``pose`` given the predicted rotation (None: no history).
 
     ``side_px`` is the target's size in the image (:func:`image_side_px` of its corners); with it,
     a pair closer than ``params.frontal_margin`` x :func:`frontal_separation_deg` is what noise
     gives a face-on target and their mean is returned. Without it (size unknown) there is no
-    frontal test and the prediction alone decides between the two solutions.
+    frontal test and the prediction alone decides between the two solutions. ``branch`` (a 3-vector,
+    from the tracker's evidence): within the frontal test, the solution whose :func:`branch_tilt`
+    points along it is returned instead of the mean.
 
     Returns ``(pose, how)`` with ``how`` one of ``"best"`` (the better-fitting solution),
-    ``"alternative"`` (the other one, nearer the prediction) or ``"merged"`` (their mean).
+    ``"alternative"`` (the other one, nearer the prediction), ``"merged"`` (their mean) or
+    ``"evidence"`` (within the frontal test, the solution on ``branch``).
     The returned pose keeps the other solution as its alternative.
     """
     if not isinstance(pose, Pose):
@@ -107,6 +127,8 @@ def select_solution(
         raise ImarkerError(f"predicted_rotation must be a (3, 3) rotation matrix, got shape {np.asarray(predicted_rotation).shape}")
     if side_px is not None and not (isinstance(side_px, (int, float, np.floating)) and math.isfinite(side_px) and side_px > 0):
         raise ImarkerError(f"side_px must be a positive number of pixels or None, got {side_px!r}")
+    if branch is not None and (np.asarray(branch).shape != (3,) or not np.all(np.isfinite(branch))):
+        raise ImarkerError(f"branch must be a finite 3-vector or None, got {branch!r}")
     if pose.alternative_rvec is None:
         return pose, "best"
     r_best, r_alt = _rot(pose.rvec), _rot(pose.alternative_rvec)
@@ -116,6 +138,10 @@ def select_solution(
         # the pair is what noise gives a face-on target: the tilt's direction is not measured,
         # their mean (face-on) is the estimate, whatever the fit ratio or the prediction
         r_mid = mean_rotation([r_best, r_alt])
+        if branch is not None:
+            if float(_rvec(r_best @ r_mid.T) @ np.asarray(branch, dtype=np.float64)) >= 0:
+                return pose, "evidence"
+            return _swap(pose), "evidence"
         t_mid = (np.asarray(pose.tvec) + np.asarray(pose.alternative_tvec)) / 2.0
         return Pose(_rvec(r_mid), t_mid, pose.reprojection_error_px, pose.ambiguity, pose.rvec, pose.tvec), "merged"
     if predicted_rotation is None or pose.ambiguity < params.ambiguity_threshold:
@@ -125,10 +151,31 @@ def select_solution(
     # near both mirror solutions and decides nothing)
     pr = np.asarray(predicted_rotation, dtype=np.float64)
     if _angle_deg(r_alt, pr) + noise_deg < _angle_deg(r_best, pr):
-        alt_err = pose.reprojection_error_px / pose.ambiguity if pose.ambiguity > 0 else pose.reprojection_error_px
-        return Pose(np.asarray(pose.alternative_rvec), np.asarray(pose.alternative_tvec), float(alt_err), pose.ambiguity,
-                    pose.rvec, pose.tvec), "alternative"
+        return _swap(pose), "alternative"
     return pose, "best"
+
+
+def _swap(pose: Pose) -> Pose:
+    """``pose`` with its two IPPE solutions exchanged."""
+    alt_err = pose.reprojection_error_px / pose.ambiguity if pose.ambiguity > 0 else pose.reprojection_error_px
+    return Pose(np.asarray(pose.alternative_rvec), np.asarray(pose.alternative_tvec), float(alt_err), pose.ambiguity,
+                pose.rvec, pose.tvec)
+
+
+@dataclass
+class BranchEvidence:
+    """Running evidence between the two tilt directions of a track's IPPE pairs.
+
+    ``num``: exponentially weighted sum over frames of the better solution's tilt direction (unit
+    :func:`branch_tilt`) times how much worse the other fits (difference of squared reprojection
+    errors, px^2): a 3-vector pointing along the tilt the frames agree on, averaging out where
+    noise picks directions at random; ``den``: the same sum of the better fit's squared error, px^2;
+    ``frames``: measurements taken.
+    """
+
+    num: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    den: float = 0.0
+    frames: int = 0
 
 
 @dataclass
@@ -163,11 +210,34 @@ class PoseTracker:
         self._tracks: dict[Hashable, TrackState] = {}
         #: per key: how the last measurement was chosen (best, alternative, merged) and resets
         self.last_choice: dict[Hashable, str] = {}
+        self.evidence: dict[Hashable, BranchEvidence] = {}
         self.resets = 0
 
     def reset(self) -> None:
         self._tracks.clear()
         self.last_choice.clear()
+        self.evidence.clear()
+
+    def _branch(self, key: Hashable, pose: Pose) -> np.ndarray | None:
+        """Update ``key``'s branch evidence with ``pose``; the branch axis when it is significant."""
+        p = self.params
+        if pose.alternative_rvec is None or not (0 < pose.ambiguity <= 1):
+            return None
+        v = branch_tilt(pose)
+        nv = float(np.linalg.norm(v))
+        if nv == 0:
+            return None
+        ev = self.evidence.setdefault(key, BranchEvidence())
+        e0 = pose.reprojection_error_px
+        e1 = e0 / pose.ambiguity
+        decay = math.exp(-1.0 / p.evidence_frames)
+        ev.num = decay * ev.num + (v / nv) * (e1 * e1 - e0 * e0)
+        ev.den = decay * ev.den + e0 * e0
+        ev.frames += 1
+        strength = float(np.linalg.norm(ev.num))
+        if ev.frames < p.evidence_min_frames or strength == 0 or strength < p.evidence_ratio * ev.den:
+            return None
+        return ev.num.copy()
 
     def update(self, key: Hashable, pose: Pose, timestamp: float, side_px: float | None = None) -> Pose:
         """Tracked pose of ``key`` after the raw measurement ``pose`` at ``timestamp`` (s);
@@ -180,8 +250,10 @@ class PoseTracker:
         st = self._tracks.get(key)
         if st is not None and (timestamp - st.timestamp > p.max_gap_s or timestamp < st.timestamp):
             st = None
+        if st is None:
+            self.evidence.pop(key, None)
         pred = st.predict(timestamp) if st is not None else None
-        chosen, how = select_solution(pose, None if pred is None else pred[0], p, side_px)
+        chosen, how = select_solution(pose, None if pred is None else pred[0], p, side_px, self._branch(key, pose))
         self.last_choice[key] = how
         r_z, t_z = _rot(chosen.rvec), np.asarray(chosen.tvec, dtype=np.float64)
         if st is not None and pred is not None:
