@@ -7,8 +7,8 @@ noise model instead of a tuned angle: noise alone gives a face-on square of side
 ``2 sqrt(s / L)``: :func:`frontal_separation_deg`). So:
 
 - a pair closer than ``frontal_margin`` times that is face-on within noise in one frame: their mean
-  (face-on) is used, unless the track's branch evidence (:class:`PoseTracker`: over frames, how much
-  better one tilt direction fits than the other, against the better fit's own residual) reaches
+  (face-on) is used, unless the track's branch evidence (:class:`PoseTracker`: over the frames inside the
+  frontal test, how much better one tilt direction fits than the other, against the better fit's own residual) reaches
   ``evidence_ratio``, and then that direction's solution is used (a still 5 deg tilt);
 - otherwise, when ``ambiguity >= ambiguity_threshold``, the prediction overrules the better fit
   only when it is nearer the alternative by more than that separation (a face-on prediction, as
@@ -218,10 +218,19 @@ class PoseTracker:
         self.last_choice.clear()
         self.evidence.clear()
 
-    def _branch(self, key: Hashable, pose: Pose) -> np.ndarray | None:
-        """Update ``key``'s branch evidence with ``pose``; the branch axis when it is significant."""
+    def _branch(self, key: Hashable, pose: Pose, side_px: float | None) -> np.ndarray | None:
+        """Update ``key``'s branch evidence with ``pose``; the branch axis when it is significant.
+
+        Only frames inside the frontal test count: one outside (a tilt one frame measures) starts
+        the evidence again, so a marker swinging through face-on arrives there with none.
+        """
         p = self.params
         if pose.alternative_rvec is None or not (0 < pose.ambiguity <= 1):
+            return None
+        if side_px is None or _angle_deg(_rot(pose.rvec), _rot(pose.alternative_rvec)) >= (
+            p.frontal_margin * frontal_separation_deg(float(side_px), p.corner_noise_px)
+        ):
+            self.evidence.pop(key, None)
             return None
         v = branch_tilt(pose)
         nv = float(np.linalg.norm(v))
@@ -253,7 +262,7 @@ class PoseTracker:
         if st is None:
             self.evidence.pop(key, None)
         pred = st.predict(timestamp) if st is not None else None
-        chosen, how = select_solution(pose, None if pred is None else pred[0], p, side_px, self._branch(key, pose))
+        chosen, how = select_solution(pose, None if pred is None else pred[0], p, side_px, self._branch(key, pose, side_px))
         self.last_choice[key] = how
         r_z, t_z = _rot(chosen.rvec), np.asarray(chosen.tvec, dtype=np.float64)
         if st is not None and pred is not None:
