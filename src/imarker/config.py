@@ -601,8 +601,8 @@ class TrackingParams(_Model):
         "pair's mean: |exponentially weighted sum over frames of (better solution's unit tilt direction, "
         "tracking.branch_tilt) x (other's - better's squared reprojection error)| / (same sum of the better's squared "
         "error), a ratio. Measured on rendered static sequences (benchmarks/flip_sequences.py, 3 seeds, after 5 frames): "
-        "0 deg -2.0..1.7, 5 deg 3.3..28. 2 left 0 deg UV at 1.16 deg median (3: 0.31), 4 printed 5 deg at 1.86 (3: 1.76, "
-        "raw 1.59)",
+        "0 deg -2.0..1.7, 5 deg 3.3..28. 2 left 0 deg UV at 1.16 deg median (3: 0.31, before counting only frames "
+        "inside the frontal test; 0.21 after), 4 printed 5 deg at 1.86 (3: 1.76, raw 1.59)",
     )
     evidence_frames: float = Field(
         5.0, gt=0,
