@@ -201,10 +201,15 @@ class TemporalRevealer:
         self._signals.append(signal)
         return None
 
-    def process(self, prepared: tuple[np.ndarray, Polarization]) -> RevealOutput:
+    def _begin(self, prepared: tuple[np.ndarray, Polarization]) -> tuple[np.ndarray, Polarization, bool, RevealOutput | None]:
+        """One frame in: (grey, state, known, skip), ``skip`` set when the frame pairs with nothing."""
         gray, state = prepared
         self._age += 1
         skip, known = self._pair(gray, state)
+        return gray, state, known, skip
+
+    def process(self, prepared: tuple[np.ndarray, Polarization]) -> RevealOutput:
+        gray, state, known, skip = self._begin(prepared)
         if skip is not None:
             return skip
         info: dict = {}
@@ -227,9 +232,7 @@ class TemporalRevealer:
         estimate (3 ms at 1024x768) with a translation by ``motion`` times the frames since the
         reference, when alignment is on (``align`` not ``off``) and the motion is at least 0.3 px:
         the markers themselves are then laid over their last sighting."""
-        gray, state = prepared
-        self._age += 1
-        skip, known = self._pair(gray, state)
+        gray, state, known, skip = self._begin(prepared)
         if skip is not None:
             return skip
         info: dict = {}
