@@ -179,6 +179,18 @@ def test_track_fills_tracked_pose_and_skips_duplicates():
     assert bundles == [] and "tracked_pose" in out[0].to_dict() and "tracked_pose" not in out[3].to_dict()
 
 
+def _raw_and_tracked_rotation_errors(pipe: Pipeline, scene, frames: int = 20) -> tuple[list[float], list[float]]:
+    """Per detection over ``frames`` rendered frames: the raw and the tracked pose's rotation error, deg."""
+    raw, tracked = [], []
+    for r in render_sequence(scene, frames, rng=1):
+        res = pipe.process(Frame(r.image, index=r.truth.index, timestamp=r.truth.timestamp))
+        r_true = cv2.Rodrigues(r.truth.markers[0].rvec)[0]
+        for d in res.detections:
+            raw.append(rotation_angle_deg(d.pose.rotation_matrix, r_true))
+            tracked.append(rotation_angle_deg(d.tracked_pose.rotation_matrix, r_true))
+    return raw, tracked
+
+
 @pytest.mark.parametrize("mode,setup,distance,size", [("masking", "static", 0.6, 0.07), ("printed", "printed", 0.7, 0.05)])
 def test_tracking_brings_the_0_deg_rotation_error_below_1_deg(mode, setup, distance, size):
     """Simulated static marker at 0 deg (1 px/frame camera jitter), 20 frames: raw median rotation
@@ -186,13 +198,7 @@ def test_tracking_brings_the_0_deg_rotation_error_below_1_deg(mode, setup, dista
     separation corner noise gives a face-on marker: merged)."""
     scene = make_scene(setup, width=640, height=480, distance=distance, size=size, angle=0.0, markers=1, motion=1.0)
     pipe = Pipeline(PipelineConfig(mode=mode, marker={"size": size}, tracking={"enabled": True}), intrinsics=scene.camera.intrinsics())
-    raw, tracked = [], []
-    for r in render_sequence(scene, 20, rng=1):
-        res = pipe.process(Frame(r.image, index=r.truth.index, timestamp=r.truth.timestamp))
-        r_true = cv2.Rodrigues(r.truth.markers[0].rvec)[0]
-        for d in res.detections:
-            raw.append(rotation_angle_deg(d.pose.rotation_matrix, r_true))
-            tracked.append(rotation_angle_deg(d.tracked_pose.rotation_matrix, r_true))
+    raw, tracked = _raw_and_tracked_rotation_errors(pipe, scene)
     assert len(raw) >= 18
     assert np.median(tracked) < 1.0 < np.median(raw)
 
@@ -206,13 +212,7 @@ def test_a_still_5_deg_tilt_is_tracked_no_worse_than_raw():
     scene = make_scene("static", width=640, height=480, distance=0.6, size=0.07, angle=5.0, markers=1, motion=1.0)
     pipe = Pipeline(PipelineConfig(mode="masking", marker={"size": 0.07}, tracking={"enabled": True}),
                     intrinsics=scene.camera.intrinsics())
-    raw, tracked = [], []
-    for r in render_sequence(scene, 20, rng=1):
-        res = pipe.process(Frame(r.image, index=r.truth.index, timestamp=r.truth.timestamp))
-        r_true = cv2.Rodrigues(r.truth.markers[0].rvec)[0]
-        for d in res.detections:
-            raw.append(rotation_angle_deg(d.pose.rotation_matrix, r_true))
-            tracked.append(rotation_angle_deg(d.tracked_pose.rotation_matrix, r_true))
+    raw, tracked = _raw_and_tracked_rotation_errors(pipe, scene)
     assert len(raw) >= 18
     assert np.median(tracked) < np.median(raw) + 0.3, (np.median(tracked), np.median(raw))
     assert np.median(tracked[8:]) < 3.0  # not the 5 deg of a merge

@@ -242,15 +242,11 @@ def refine_corners_by_edges(
 
     Returns the refined (4, 2) float32 corners, or None when an edge could not be found.
     """
-    if not isinstance(grey, np.ndarray) or grey.ndim != 2:
-        raise ImarkerError(f"grey must be a (H, W) array, got {getattr(grey, 'shape', type(grey).__name__)}")
     c = np.asarray(corners, dtype=np.float64)
     if c.shape not in ((4, 2), (4, 1, 2)):
         raise ImarkerError(f"corners must be (4, 2), got {c.shape}")
-    out, ok, _ = _edge_lines(
-        grey, c.reshape(1, 4, 2), np.array([cell_px]), np.array([clockwise]), None if dark_inside is None else np.array([dark_inside]),
-        gamma=gamma, peak_px=peak_px, peak_floor=peak_floor, peak_cells=peak_cells,
-    )
+    out, ok = refine_corners_batch(grey, c.reshape(1, 4, 2), cell_px, dark_inside, clockwise,
+                                   gamma=gamma, peak_px=peak_px, peak_floor=peak_floor, peak_cells=peak_cells)
     return out[0] if ok[0] else None
 
 
