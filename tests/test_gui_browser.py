@@ -83,6 +83,13 @@ def wait_new_frame(page, seq, timeout=15000):
     page.wait_for_function(f"window.imarker.stats.lastSeq > {seq}", timeout=timeout)
 
 
+def wait_state(page, key, value, timeout=15000):
+    """Wait until the page holds the server's answer to an edit: the re-rendered frame of a paused
+    source can arrive over the websocket before the HTTP reply that carries the new state."""
+    expected = json.dumps(value, separators=(",", ":"))
+    page.wait_for_function("([k, v]) => JSON.stringify(window.imarker.state.flat[k]) === v", arg=[key, expected], timeout=timeout)
+
+
 def view_mean(page, view):
     return page.evaluate(
         """(v) => { const c = document.querySelector(`.view.${v} canvas`);
@@ -125,14 +132,14 @@ def test_moving_the_threshold_control_changes_the_next_mask(gui, page):
     row = page.locator('[data-key="reveal.thresholding.range"]')
     seq = seq_now(page)
     row.locator("input[type=checkbox]").check()  # fixed range 0..255
+    wait_state(page, "reveal.thresholding.range", [0, 255])
     wait_new_frame(page, seq)
-    assert page.evaluate("window.imarker.state.flat['reveal.thresholding.range']") == [0, 255]
     before = view_mean(page, "revealed")
     seq = seq_now(page)
     row.locator("input[type=number]").nth(1).fill("90")
     row.locator("input[type=number]").nth(1).dispatch_event("change")
+    wait_state(page, "reveal.thresholding.range", [0, 90])
     wait_new_frame(page, seq)
-    assert page.evaluate("window.imarker.state.flat['reveal.thresholding.range']") == [0, 90]
     after = view_mean(page, "revealed")
     assert abs(after - before) > 20, (before, after)
 
