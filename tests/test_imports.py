@@ -23,6 +23,7 @@ PKG = Path(__file__).resolve().parents[1] / "src" / "imarker"
 CORE_LAYERS = {
     "imarker.types": 0,
     "imarker.fileio": 0,
+    "imarker.kernels": 1,
     "imarker.dictionaries": 1,
     "imarker.config": 1,
     "imarker.camera": 1,
@@ -120,6 +121,7 @@ def test_import_parser_resolves_relative_imports():
 LAYERS = {
     "imarker.types": 0,
     "imarker.fileio": 0,
+    "imarker.kernels": 1,
     "imarker.dictionaries": 1,
     "imarker.camera": 1,
     "imarker.rig": 1,

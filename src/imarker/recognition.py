@@ -32,6 +32,8 @@ import numpy as np
 
 from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
+from .kernels import cell_samples, inner_spread
+from .kernels import edge_lines as _edge_lines
 from .types import Detection, ImarkerError
 
 __all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "refine_corners_batch", "decode_confidence"]
@@ -50,168 +52,6 @@ def _quads_ok(c: np.ndarray, min_side: float) -> np.ndarray:
     cross = e[..., 0] * en[..., 1] - e[..., 1] * en[..., 0]
     convex = (cross > 0).all(axis=1) | (cross < 0).all(axis=1)
     return (sides.mean(axis=1) >= min_side) & (sides.min(axis=1) >= 3.0) & convex
-
-
-@lru_cache(maxsize=8)
-def _edge_t(points: int) -> np.ndarray:
-    return np.linspace(0.12, 0.88, points)
-
-
-@lru_cache(maxsize=4)
-def _linear_lut(gamma: float) -> np.ndarray:
-    return (255.0 * (np.arange(256) / 255.0) ** gamma).astype(np.float32)
-
-
-def _sample(grey: np.ndarray, mx: np.ndarray, my: np.ndarray, gamma: float) -> np.ndarray:
-    """Bilinear samples of ``grey`` at (mx, my) (border replicated), float32; with ``gamma`` != 1
-    the four pixels around each sample are linearised first (``255 (v / 255) ** gamma``)."""
-    if gamma == 1.0:
-        return cv2.remap(grey, np.ascontiguousarray(mx), np.ascontiguousarray(my), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    # linearise only the samples' bounding box (one LUT call), then one float remap: the same
-    # bilinear-between-linearised-pixels as a gather, at a C call's cost (0.76 -> ~0.1 ms here)
-    h, w = grey.shape[:2]
-    x0 = max(int(np.floor(float(mx.min()))) - 1, 0)
-    y0 = max(int(np.floor(float(my.min()))) - 1, 0)
-    x1 = min(int(np.ceil(float(mx.max()))) + 2, w)
-    y1 = min(int(np.ceil(float(my.max()))) + 2, h)
-    if x1 <= x0 or y1 <= y0:  # every sample outside the image: the replicated border pixel
-        x0, y0 = min(max(x0, 0), w - 1), min(max(y0, 0), h - 1)
-        x1, y1 = x0 + 1, y0 + 1
-    crop = cv2.LUT(np.ascontiguousarray(grey[y0:y1, x0:x1]), _linear_lut(float(gamma)))
-    return cv2.remap(crop, np.ascontiguousarray(mx - x0, dtype=np.float32), np.ascontiguousarray(my - y0, dtype=np.float32),
-                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
-def _edge_lines(  # noqa: PLR0915 - one vectorised pass, kept in one piece
-
-    grey: np.ndarray,
-    corners: np.ndarray,
-    cell_px: np.ndarray,
-    clockwise: np.ndarray,
-    dark_inside: np.ndarray | None,
-    points: int = 14,
-    search_in: float | np.ndarray = 0.5,
-    search_out: float = 0.9,
-    gamma: float | np.ndarray = 1.0,
-    peak_px: float = 2.5,
-    peak_floor: float = 0.25,
-    peak_cells: float = 0.3,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Edge-line corners of K quads at once: one sampling pass for every profile, numpy for the fits.
-
-    The step is chosen on the grey levels; it is located on levels linearised as
-    ``255 (v / 255) ** gamma`` (bilinear between linearised pixels; 1 = as they are), at the
-    centroid of its gradient: the contiguous samples above ``peak_floor`` of the gradient's maximum
-    within ``min(peak_px, peak_cells * cell)`` of it.
-    Returns (corners (K, 4, 2) float32, ok (K,) bool, dark_inside (K,) bool).
-    """
-    c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
-    k_n = len(c)
-    cell = np.asarray(cell_px, dtype=np.float64).reshape(k_n)
-    step = 0.5
-    lo, hi = -search_in * cell, search_out * cell
-    ns = np.floor((hi - lo) / step + 1e-9).astype(int) + 1  # samples along each normal, per quad
-    s_n = max(int(ns.max()), 5)
-    a, b = c, c[:, [1, 2, 3, 0]]
-    length = np.sqrt(((b - a) ** 2).sum(axis=2))  # (K, 4)
-    ok = (ns >= 5) & (length.min(axis=1) >= 4)
-    u = (b - a) / np.maximum(length, 1e-9)[..., None]
-    sgn = np.where(np.asarray(clockwise, bool).reshape(k_n), 1.0, -1.0)[:, None]
-    n = np.stack([sgn * u[..., 1], -sgn * u[..., 0]], axis=2)  # outward normals (K, 4, 2)
-    tt = _edge_t(points)
-    offs = lo[:, None] + step * np.arange(s_n)[None, :]  # (K, S)
-    idx = np.arange(s_n)[None, :]
-    inner = (idx >= 1) & (idx <= ns[:, None] - 2)  # where a central difference is defined
-    base = a[:, :, None, :] + tt[None, None, :, None] * (b - a)[:, :, None, :]  # (K, 4, M, 2)
-    pts = base[:, :, :, None, :] + offs[:, None, None, :, None] * n[:, :, None, None, :]  # (K, 4, M, S, 2)
-    maps = pts.reshape(k_n * 4 * points, s_n, 2).astype(np.float32)
-    gam = np.broadcast_to(np.asarray(gamma, np.float64), (k_n,))
-    if len(np.unique(gam[gam != 1.0])) > 1:
-        raise ImarkerError(f"one gamma per call (besides 1.0), got {sorted(set(gam.tolist()))}")
-    prof = _sample(grey, maps[..., 0], maps[..., 1], 1.0).reshape(k_n, 4, points, s_n)
-    lin = prof
-    lined = np.flatnonzero(gam != 1.0)
-    if len(lined):  # linearised samples of those quads (one gamma)
-        sub = maps.reshape(k_n, 4 * points * s_n, 2)[lined]
-        lin = prof.copy()
-        lin[lined] = _sample(grey, sub[..., 0], sub[..., 1], float(gam[lined[0]])).reshape(len(lined), 4, points, s_n)
-    # the step is chosen (polarity, strongest step, weights) on the encoded grey levels, as the
-    # contour search sees them; it is located on the linearised ones
-    grad = np.zeros_like(prof)
-    grad[..., 1:-1] = 0.5 * (prof[..., 2:] - prof[..., :-2])
-    grad *= inner[:, None, None, :]
-    if dark_inside is None:
-        up = grad.max(axis=3).sum(axis=(1, 2))
-        down = (-grad).max(axis=3).sum(axis=(1, 2))
-        dark = up >= down
-    else:
-        dark = np.asarray(dark_inside, bool).reshape(k_n)
-    sign = np.where(dark, 1.0, -1.0).astype(np.float32)[:, None, None, None]
-    g = grad * sign
-    j = np.argmax(np.where(inner[:, None, None, :], g, -np.inf), axis=3)  # (K, 4, M), in 1..ns-2
-    rows = np.arange(j.size)
-    g1 = g.reshape(-1, s_n)[rows, j.ravel()].reshape(j.shape)
-    if lin is not prof:
-        grad = np.zeros_like(lin)
-        grad[..., 1:-1] = 0.5 * (lin[..., 2:] - lin[..., :-2])
-        grad *= inner[:, None, None, :]
-    # the step's centre of mass around the linearised gradient's maximum near the chosen step. A
-    # sharp step's gradient is flat over the pixel between two pixel centres, where its first
-    # maximum (and a parabola through it) sat up to half a pixel inside; the centroid is its 50 %
-    # crossing (of the linear levels: encoded ones put a blurred step's peak on its dark side)
-    half = max(1, int(round(peak_px / step)))
-    win = np.arange(-half, half + 1)
-    pad = 2 * half
-    fp = np.zeros((rows.size, s_n + 2 * pad), np.float32)  # zero-padded: windows need no clipping
-    fp[:, pad : pad + s_n] = np.maximum(grad * sign, 0.0).reshape(-1, s_n)
-    cols = j.reshape(-1, 1) + win[None, :]
-    jl = np.argmax(fp[rows[:, None], cols + pad], axis=1)
-    cols = cols[rows, jl][:, None] + win[None, :]
-    wv = fp[rows[:, None], cols + pad]
-    # contiguous, above peak_floor, within peak_cells of a cell (a second step a sheet margin
-    # outside, such as a laminate's cut edge, is not part of this one)
-    reach = np.maximum(1.0, np.minimum(peak_px, peak_cells * np.repeat(cell, 4 * points)) / step)
-    keep = (wv >= peak_floor * wv[:, half : half + 1]) & (np.abs(win)[None, :] <= reach[:, None] + 1e-9)
-    right = np.cumprod(keep[:, half:], axis=1).astype(bool)
-    left = np.cumprod(keep[:, half::-1], axis=1).astype(bool)[:, ::-1]
-    lobe = np.concatenate([left[:, :-1], right], axis=1)
-    wv = wv * lobe
-    tot = wv.sum(axis=1)
-    centre = np.where(tot > 1e-9, (wv * cols).sum(axis=1) / np.maximum(tot, 1e-9), j.ravel())
-    y = lo[:, None, None] + step * centre.reshape(j.shape)
-    wgt = (g1 > np.maximum(2.0, 0.3 * g1.max(axis=2, keepdims=True))).astype(np.float64)
-    ok &= (wgt.sum(axis=2) >= 6).all(axis=1)
-    t = tt[None, None, :] * length[..., None]  # (K, 4, M) position along each side, px
-
-    def fit(wt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        sw = np.maximum(wt.sum(2), 1e-9)
-        st, sy = (wt * t).sum(2), (wt * y).sum(2)
-        stt, sty = (wt * t * t).sum(2), (wt * t * y).sum(2)
-        det = sw * stt - st * st
-        good = np.abs(det) > 1e-9
-        slope = np.where(good, (sw * sty - st * sy) / np.where(good, det, 1.0), 0.0)
-        return slope, (sy - slope * st) / sw
-
-    slope, icpt = fit(wgt)
-    res = np.abs(slope[..., None] * t + icpt[..., None] - y)
-    mean_res = (res * wgt).sum(axis=2) / np.maximum(wgt.sum(axis=2), 1e-9)
-    keep = wgt * (res < np.maximum(0.5, 2.5 * mean_res)[..., None])
-    refit = (keep.sum(axis=2) >= 5).all(axis=1)
-    s2, i2 = fit(keep)
-    slope = np.where(refit[:, None], s2, slope)
-    icpt = np.where(refit[:, None], i2, icpt)
-    p0 = a + icpt[..., None] * n  # a point on each fitted line
-    d = u + slope[..., None] * n
-    d /= np.maximum(np.sqrt((d * d).sum(axis=2, keepdims=True)), 1e-12)
-    prev = [3, 0, 1, 2]
-    p1, d1, p2, d2 = p0[:, prev], d[:, prev], p0, d
-    det = d1[..., 0] * (-d2[..., 1]) + d2[..., 0] * d1[..., 1]
-    ok &= (np.abs(det) >= 1e-6).all(axis=1)
-    r = p2 - p1
-    s1 = (r[..., 0] * (-d2[..., 1]) + d2[..., 0] * r[..., 1]) / np.where(np.abs(det) >= 1e-6, det, 1.0)
-    out = p1 + s1[..., None] * d1
-    return out.astype(np.float32), ok, dark
 
 
 def refine_corners_by_edges(
@@ -264,7 +104,7 @@ def refine_corners_batch(
     peak_floor: float = 0.25,
     peak_cells: float = 0.3,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`refine_corners_by_edges` for K quads in one vectorised pass (one ``remap``).
+    """:func:`refine_corners_by_edges` for K quads in one compiled pass (:mod:`imarker.kernels`).
 
     ``grey`` (H, W) uint8, ``corners`` (K, 4, 2) px, ``cell_px`` (K,) or one value (px per
     marker cell), ``dark_inside`` (K,) bool or None (measured per quad), ``clockwise`` (K,) or
@@ -288,7 +128,7 @@ def refine_corners_batch(
         raise ImarkerError("cell_px must be > 0 px")
     cw = np.broadcast_to(np.asarray(clockwise, bool), (k_n,))
     dark = None if dark_inside is None else np.broadcast_to(np.asarray(dark_inside, bool), (k_n,))
-    out, ok, _ = _edge_lines(np.ascontiguousarray(grey), c, cell, cw, dark, points, search_in, search_out,
+    out, ok, _ = _edge_lines(grey, c, cell, cw, dark, points, search_in, search_out,
                              gamma, peak_px, peak_floor, peak_cells)
     return out, ok
 
@@ -350,15 +190,6 @@ def _direct_read_bits(dictionary: cv2.aruco.Dictionary, rate: float, bound: floa
     return allowed
 
 
-@lru_cache(maxsize=4)
-def _bilinear_weights(n: int) -> np.ndarray:
-    """(n*n, 4) weights of a quad's corners (clockwise from the first) for an n x n grid over it."""
-    t = (np.arange(n) + 0.5) / n
-    u, v = np.meshgrid(t, t)
-    u, v = u.ravel(), v.ravel()
-    return np.stack([(1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v], axis=1)
-
-
 def _clockwise(quads: np.ndarray) -> np.ndarray:
     """The quads with their corners in image-clockwise order (y down), as OpenCV orders markers."""
     q = np.asarray(quads, np.float64)
@@ -403,7 +234,6 @@ class MarkerDetector:
         self._uniform = uniform_code_ids(self.marker.dictionary) if self.params.reject_uniform else frozenset()
         self._detectors: dict[tuple[int, int, bool], cv2.aruco.ArucoDetector] = {}
         self._warned_twins: set[tuple[int, int]] = set()
-        self._grid = self._sample_grid()
         self._read_bits = _direct_read_bits(self.dictionary, self.params.retry.max_correction_rate, self.params.retry.max_random_match)
         self._clahe = cv2.createCLAHE(clipLimit=self.params.retry.clahe_clip or 1.0, tileGridSize=(2, 2))
         self.last_timings: dict[str, float] = {"candidates": 0.0, "escalation": 0.0, "refinement": 0.0}
@@ -455,11 +285,11 @@ class MarkerDetector:
 
     def _raw(
         self, image: np.ndarray, binary: bool | None = None, scale: float = 1.0, window: int = 0
-    ) -> tuple[list[tuple[int, np.ndarray]], list[np.ndarray]]:
+    ) -> tuple[list[tuple[int, np.ndarray]], np.ndarray]:
         binary = self.binary_input if binary is None else binary
         corners, ids, rejected = self._detector(image.shape[:2], binary, scale, window).detectMarkers(image)
         found = [] if ids is None else [(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
-        return found, [r.reshape(4, 2) for r in rejected]
+        return found, np.asarray(rejected, np.float32).reshape(-1, 4, 2)
 
     def _accept(self, dets: list[Detection]) -> list[Detection]:
         dets = [d for d in dets if (not self._ids or d.id in self._ids) and (d.id not in self._uniform or d.id in self._ids)]
@@ -469,10 +299,6 @@ class MarkerDetector:
         return [d for d, good in zip(dets, ok) if good]
 
     # --- the escalation pass ---------------------------------------------------------------
-    def _sample_grid(self) -> np.ndarray:
-        """Homogeneous sample points in marker cell units: s x s per cell, (3, (N*s)^2)."""
-        return _cell_grid(self._cells, self.params.retry.samples_per_cell, self.params.retry.sample_span)
-
     def _read_cells(self, grey: np.ndarray, quads: np.ndarray, confirm: bool = False) -> list[tuple[int, np.ndarray] | None]:
         """Read the cells of K clockwise quads directly and identify them; (id, corners) or None each.
 
@@ -486,7 +312,7 @@ class MarkerDetector:
         k_n, n = len(quads), self._cells
         if k_n == 0:
             return []
-        per_cell = _cell_samples(grey, quads, self._grid, n, self.params.retry.samples_per_cell)
+        per_cell = cell_samples(grey, quads, n, rp.samples_per_cell, rp.sample_span)
         cells = per_cell.mean(axis=2)  # (K, N*N)
         if rp.despeckle_kernel:
             # and the median of each cell's samples: a speck of CSR glitter covers few of them
@@ -526,30 +352,26 @@ class MarkerDetector:
             out = [a if a is not None else b for a, b in zip(out[: len(quads)], out[len(quads) :])]
         return out
 
-    def _code_like(self, source: np.ndarray, rejected: list[np.ndarray], found: list[tuple[int, np.ndarray]]) -> np.ndarray:
+    def _code_like(self, source: np.ndarray, rejected: np.ndarray, found: list[tuple[int, np.ndarray]]) -> np.ndarray:
         """Rejected quads worth a second look, most inner contrast first, at most max_candidates."""
         rp = self.params.retry
-        if not rejected or rp.max_candidates == 0:
+        if not len(rejected) or rp.max_candidates == 0:
             return np.empty((0, 4, 2))
-        rej = _clockwise(np.stack(rejected))
+        rej = _clockwise(rejected)
         sides = np.sqrt(((rej - rej[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1)
         keep = sides >= rp.min_side_factor * self.params.min_side_px
         centres = rej.mean(axis=1)
-        for _, c in found:
-            side = np.sqrt(((c - c[[1, 2, 3, 0]]) ** 2).sum(axis=1)).mean()
-            keep &= ((centres - c.mean(axis=0)) ** 2).sum(axis=1) >= side * side
+        if found:  # not within a side of a decoded marker's centre
+            fq = np.stack([c for _, c in found]).astype(np.float64)
+            side = np.sqrt(((fq - fq[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1)
+            near = ((centres[:, None, :] - fq.mean(axis=1)[None]) ** 2).sum(axis=2) < side[None] ** 2
+            keep &= ~near.any(axis=1)
         if not keep.any():
             return np.empty((0, 4, 2))
-        rej, centres = rej[keep], centres[keep]
+        rej = rej[keep]
         # A code has contrast inside its quad (its cells); a grid or net cell, a blob or a window
-        # pane is flat inside. Rank by the grey-level spread of 8 x 8 samples over the quad's
-        # inner part (bilinear in its corners, one remap for all quads).
-        inner = centres[:, None, :] + (rej - centres[:, None, :]) * rp.inner_fraction
-        wts = _bilinear_weights(8)  # (64, 4)
-        pts = np.einsum("pc,kcx->kpx", wts, inner).astype(np.float32)
-        vals = cv2.remap(source, np.ascontiguousarray(pts[..., 0]), np.ascontiguousarray(pts[..., 1]), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-        spread = vals.std(axis=1)
+        # pane is flat inside. Rank by the grey-level spread of 8 x 8 samples over the quad's inner part.
+        spread = inner_spread(source, rej, rp.inner_fraction, 8)
         order = np.argsort(-spread, kind="stable")
         order = order[spread[order] >= rp.min_spread][: rp.max_candidates]
         return rej[order]
@@ -641,7 +463,7 @@ class MarkerDetector:
             found, rejected = self._raw(small, scale=1.0 / dec)
             sx = np.float32([image.shape[1] / small.shape[1], image.shape[0] / small.shape[0]])
             found = [(i, (c + 0.5) * sx - 0.5) for i, c in found]
-            rejected = [(r + 0.5) * sx - 0.5 for r in rejected]
+            rejected = (rejected + 0.5) * sx - 0.5
         else:
             found, rejected = self._raw(image)
         if found and self._read_bits < 0:
@@ -663,7 +485,8 @@ class MarkerDetector:
             small = cv2.bitwise_not(cv2.resize(image, None, fx=1.0 / cf, fy=1.0 / cf, interpolation=cv2.INTER_AREA))
             got, extra = self._raw(small, scale=1.0 / cf, window=rp.retry.coarse_window)
             sx = np.float32([image.shape[1] / small.shape[1], image.shape[0] / small.shape[0]])
-            rejected = rejected + [(r + 0.5) * sx - 0.5 for r in [c for _, c in got] + extra]
+            more = np.concatenate([np.asarray([c for _, c in got], np.float32).reshape(-1, 4, 2), extra])
+            rejected = np.concatenate([rejected, (more + 0.5) * sx - 0.5])
         quads = self._code_like(source, rejected, found) if rp.upscale == "auto" else np.empty((0, 4, 2))
         t1b = _clock()
         subpix = rp.corner_refinement == "subpix"
@@ -702,12 +525,12 @@ class MarkerDetector:
         rp = self.params
         h, w = grey.shape[:2]
         corners = np.stack([d.corners for d in dets]).astype(np.float64)
-        cells = np.array([d.side_px for d in dets]) / self._cells
+        cells = np.sqrt(((corners - corners[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1) / self._cells
         x0, y0 = (max(0, int(v) - int(cells.max()) - 6) for v in corners.reshape(-1, 2).min(axis=0))
         x1 = min(w, int(corners[..., 0].max()) + int(cells.max()) + 7)
         y1 = min(h, int(corners[..., 1].max()) + int(cells.max()) + 7)
-        # one contiguous crop around all markers (``grey`` may be a strided view such as the V of HSV)
-        crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
+        # the crop around all markers (a view; copied only where a C call needs it contiguous)
+        crop = grey[y0:y1, x0:x1]
         offset = np.array([x0, y0], np.float32)
         local = (corners - offset).astype(np.float32)
         edged = np.empty_like(local)
@@ -730,6 +553,8 @@ class MarkerDetector:
         half = np.clip(np.rint(0.5 * cells), 2, 10).astype(int)
         refined = np.where(ok[:, None, None], edged, local)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
+        if not ok.all():
+            crop = np.ascontiguousarray(crop)
         for k in np.flatnonzero(~ok):  # an edge was not found: a local corner search instead
             c = local[k].reshape(-1, 1, 2).copy()
             cv2.cornerSubPix(crop, c, (int(half[k]), int(half[k])), (-1, -1), crit)
@@ -847,28 +672,6 @@ def detect_markers(
     return MarkerDetector(marker, RecognitionParams(), binary_input=binary_input).detect(image)
 
 
-@lru_cache(maxsize=16)
-def _cell_grid(n: int, s: int, span: float) -> np.ndarray:
-    """Homogeneous sample points in cell units of an n x n marker: s x s per cell over ``span`` of
-    the cell about its centre, row by row, (3, (n*s)^2)."""
-    sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * span
-    axis = (np.arange(n)[:, None] + sub[None, :]).ravel()
-    xx, yy = np.meshgrid(axis, axis)
-    return np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])
-
-
-def _cell_samples(grey: np.ndarray, quads: np.ndarray, grid: np.ndarray, n: int, s: int) -> np.ndarray:
-    """(K, n*n, s*s) grey values of every cell's samples in K quads (corners in marker order),
-    through each quad's homography, one ``remap`` for all."""
-    unit = np.float32([[0, 0], [n, 0], [n, n], [0, n]])
-    hs = np.stack([cv2.getPerspectiveTransform(unit, np.asarray(q, np.float32)) for q in quads])  # (K, 3, 3)
-    p = hs @ grid  # (K, 3, P)
-    w = np.where(np.abs(p[:, 2]) > 1e-9, p[:, 2], 1e-9)
-    mx, my = (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32)
-    vals = cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-    return vals.reshape(len(quads), n, s, n, s).transpose(0, 1, 3, 2, 4).reshape(len(quads), n * n, s * s)
-
-
 @lru_cache(maxsize=8)
 def _code_bits(dictionary: str) -> np.ndarray:
     """(N, m, m) uint8: every code of ``dictionary`` at rotation 0 (1 = white cell)."""
@@ -918,12 +721,7 @@ def decode_confidence(grey: np.ndarray, detections: list[Detection], params: Rec
             raise ImarkerError(f"detection corners must be (4, 2), got {[q.shape for q in quads if q.shape != (4, 2)][0]}")
         m, s = codes.shape[1], retry.samples_per_cell
         n = m + 2
-        # one contiguous crop around the markers (``grey`` may be a strided view, e.g. the V of HSV)
-        box = np.stack(quads).reshape(-1, 2)
-        x0, y0 = (int(max(0, np.floor(v) - 2)) for v in box.min(axis=0))
-        crop = np.ascontiguousarray(grey[y0 : int(np.ceil(box[:, 1].max())) + 3, x0 : int(np.ceil(box[:, 0].max())) + 3])
-        local = np.stack(quads) - np.float32([x0, y0])
-        cells = _cell_samples(crop, local, _cell_grid(n, s, retry.sample_span), n, s).mean(axis=2).reshape(len(idx), n, n)
+        cells = cell_samples(grey, np.stack(quads), n, s, retry.sample_span).mean(axis=2).reshape(len(idx), n, n)
         inner, code = cells[:, 1:-1, 1:-1].reshape(len(idx), -1), codes[ids].reshape(len(idx), -1).astype(bool)
         ring = np.ones((n, n), bool)
         ring[1:-1, 1:-1] = False

@@ -1,0 +1,90 @@
+"""The compiled inner loops (imarker.kernels) against independent ground truth."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from imarker.kernels import cell_samples, edge_lines, inner_spread
+from imarker.types import ImarkerError
+
+
+def _antialiased_square(corners: np.ndarray, size: int = 120, ss: int = 16) -> np.ndarray:
+    """A dark quad on white, area-sampled from a 16x supersampled polygon (exact coverage to 1/256)."""
+    big = np.full((size * ss, size * ss), 255, np.uint8)
+    pts = np.rint(((corners + 0.5) * ss - 0.5) * 16).astype(np.int32)  # 4 fractional bits
+    cv2.fillPoly(big, [pts], 0, lineType=cv2.LINE_8, shift=4)
+    return cv2.resize(big, (size, size), interpolation=cv2.INTER_AREA)
+
+
+def test_edge_lines_pull_a_contour_from_a_pixel_inside_to_a_tenth_of_a_pixel_of_the_true_outline():
+    truth = np.array([[30.3, 25.6], [90.7, 28.2], [88.1, 91.4], [27.9, 87.8]])
+    grey = cv2.GaussianBlur(_antialiased_square(truth), (0, 0), 1.0)  # a camera's blur
+    start = truth + np.array([[1.0, 0.8], [-0.9, 1.1], [-1.0, -0.7], [0.8, -1.0]])  # a contour inside
+    out, ok, dark = edge_lines(grey, start[None], np.array([60.0 / 7]), np.ones(1, bool), None)
+    assert ok[0] and dark[0]  # dark inside, measured
+    err = np.linalg.norm(out[0] - truth, axis=1)
+    assert np.linalg.norm(start - truth, axis=1).min() > 1.2
+    assert err.max() < 0.12, err
+
+
+def test_edge_lines_on_a_strided_view_equal_those_on_a_copy():
+    truth = np.array([[30.3, 25.6], [90.7, 28.2], [88.1, 91.4], [27.9, 87.8]])
+    grey = _antialiased_square(truth)
+    bgr = np.dstack([grey, 255 - grey, grey])  # the first channel: a strided view
+    a = edge_lines(bgr[..., 0], truth[None] + 0.7, 8.6, True, None, gamma=1.6)
+    b = edge_lines(grey.copy(), truth[None] + 0.7, 8.6, True, None, gamma=1.6)
+    np.testing.assert_allclose(a[0], b[0], atol=1e-4)
+    assert a[1][0] and b[1][0]
+
+
+def test_cell_samples_match_opencvs_homography_and_remap():
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:200, 0:200]
+    grey = (127 + 60 * np.sin(xx / 9.0) + 50 * np.cos(yy / 7.0)).astype(np.uint8)  # smooth: remap's 1/32 px grid is negligible
+    n, s, span = 6, 3, 0.5
+    quads = np.array([[[40, 50], [120, 45], [130, 140], [35, 130]], [[150, 20], [190, 30], [185, 70], [145, 60]]], float)
+    quads += rng.normal(0, 0.3, quads.shape)
+    got = cell_samples(grey, quads, n, s, span)
+    assert got.shape == (2, n * n, s * s)
+    sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * span
+    for k, q in enumerate(quads):
+        h = cv2.getPerspectiveTransform(np.float32([[0, 0], [n, 0], [n, n], [0, n]]), q.astype(np.float32))
+        for cell in (0, 7, 35):
+            r, c = divmod(cell, n)
+            pts = np.array([[c + sub[b], r + sub[a]] for a in range(s) for b in range(s)], np.float32)
+            img = cv2.perspectiveTransform(pts[None], h)[0]
+            ref = cv2.remap(grey, img[:, 0].reshape(1, -1).copy(), img[:, 1].reshape(1, -1).copy(), cv2.INTER_LINEAR)[0]
+            np.testing.assert_allclose(got[k, cell], ref, atol=1.5)
+
+
+def test_inner_spread_is_zero_on_flat_quads_and_half_the_contrast_on_two_halves():
+    grey = np.full((100, 100), 90, np.uint8)
+    quad = np.array([[[20, 20], [80, 20], [80, 80], [20, 80]]], float)
+    assert inner_spread(grey, quad, 0.6)[0] == pytest.approx(0.0, abs=1e-9)
+    grey[:, 50:] = 210  # the quad's inner part: half 90, half 210 (the 8 x 8 samples split 4 / 4 columns)
+    assert inner_spread(grey, quad, 0.6)[0] == pytest.approx(60.0, abs=1e-6)
+
+
+def test_kernels_give_empty_results_for_no_quads():
+    grey = np.zeros((10, 10), np.uint8)
+    out, ok, dark = edge_lines(grey, np.zeros((0, 4, 2)), 5.0, True, None)
+    assert out.shape == (0, 4, 2) and ok.shape == (0,) and dark.shape == (0,)
+    assert cell_samples(grey, np.zeros((0, 4, 2)), 6, 3, 0.5).shape == (0, 36, 9)
+    assert inner_spread(grey, np.zeros((0, 4, 2)), 0.6).shape == (0,)
+
+
+@pytest.mark.parametrize("fn", [
+    lambda g, q: edge_lines(g, q, 5.0, True, None),
+    lambda g, q: cell_samples(g, q, 6, 3, 0.5),
+    lambda g, q: inner_spread(g, q, 0.6),
+])
+def test_kernels_reject_colour_or_float_images_and_malformed_quads(fn):
+    quad = np.array([[[2, 2], [8, 2], [8, 8], [2, 8]]], float)
+    with pytest.raises(ImarkerError, match="grey must be .*uint8.*cvtColor"):
+        fn(np.zeros((10, 10, 3), np.uint8), quad)
+    with pytest.raises(ImarkerError, match="grey must be"):
+        fn(np.zeros((10, 10), np.float32), quad)
+    with pytest.raises(ImarkerError, match=r"must be \(K, 4, 2\)"):
+        fn(np.zeros((10, 10), np.uint8), np.zeros((4, 2)))
