@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from imarker.kernels import cell_samples, edge_lines, inner_spread
+from imarker.kernels import cell_levels, edge_lines, inner_spread
 from imarker.types import ImarkerError
 
 
@@ -39,15 +39,15 @@ def test_edge_lines_on_a_strided_view_equal_those_on_a_copy():
     assert a[1][0] and b[1][0]
 
 
-def test_cell_samples_match_opencvs_homography_and_remap():
+def test_cell_levels_match_opencvs_homography_and_remap():
     rng = np.random.default_rng(3)
     yy, xx = np.mgrid[0:200, 0:200]
     grey = (127 + 60 * np.sin(xx / 9.0) + 50 * np.cos(yy / 7.0)).astype(np.uint8)  # smooth: remap's 1/32 px grid is negligible
     n, s, span = 6, 3, 0.5
     quads = np.array([[[40, 50], [120, 45], [130, 140], [35, 130]], [[150, 20], [190, 30], [185, 70], [145, 60]]], float)
     quads += rng.normal(0, 0.3, quads.shape)
-    got = cell_samples(grey, quads, n, s, span)
-    assert got.shape == (2, n * n, s * s)
+    means, medians = cell_levels(grey, quads, n, s, span)
+    assert means.shape == medians.shape == (2, n * n)
     sub = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * span
     for k, q in enumerate(quads):
         h = cv2.getPerspectiveTransform(np.float32([[0, 0], [n, 0], [n, n], [0, n]]), q.astype(np.float32))
@@ -56,7 +56,8 @@ def test_cell_samples_match_opencvs_homography_and_remap():
             pts = np.array([[c + sub[b], r + sub[a]] for a in range(s) for b in range(s)], np.float32)
             img = cv2.perspectiveTransform(pts[None], h)[0]
             ref = cv2.remap(grey, img[:, 0].reshape(1, -1).copy(), img[:, 1].reshape(1, -1).copy(), cv2.INTER_LINEAR)[0]
-            np.testing.assert_allclose(got[k, cell], ref, atol=1.5)
+            assert means[k, cell] == pytest.approx(ref.mean(), abs=1.5)
+            assert medians[k, cell] == pytest.approx(np.median(ref), abs=1.5)
 
 
 def test_inner_spread_is_zero_on_flat_quads_and_half_the_contrast_on_two_halves():
@@ -71,13 +72,13 @@ def test_kernels_give_empty_results_for_no_quads():
     grey = np.zeros((10, 10), np.uint8)
     out, ok, dark = edge_lines(grey, np.zeros((0, 4, 2)), 5.0, True, None)
     assert out.shape == (0, 4, 2) and ok.shape == (0,) and dark.shape == (0,)
-    assert cell_samples(grey, np.zeros((0, 4, 2)), 6, 3, 0.5).shape == (0, 36, 9)
+    assert cell_levels(grey, np.zeros((0, 4, 2)), 6, 3, 0.5)[0].shape == (0, 36)
     assert inner_spread(grey, np.zeros((0, 4, 2)), 0.6).shape == (0,)
 
 
 @pytest.mark.parametrize("fn", [
     lambda g, q: edge_lines(g, q, 5.0, True, None),
-    lambda g, q: cell_samples(g, q, 6, 3, 0.5),
+    lambda g, q: cell_levels(g, q, 6, 3, 0.5),
     lambda g, q: inner_spread(g, q, 0.6),
 ])
 def test_kernels_reject_colour_or_float_images_and_malformed_quads(fn):

@@ -15,8 +15,8 @@ the gradient's maximum within ``min(peak_px, peak_cells * cell)`` of it. A weigh
 per side (one round of outlier rejection, against the median residual) and adjacent lines are
 intersected.
 
-:func:`cell_samples`: the grey levels of s x s samples per cell of an n x n marker grid through
-each quad's homography. :func:`inner_spread`: the grey-level spread inside each quad.
+:func:`cell_levels`: the mean and median grey level of each cell of an n x n marker grid (s x s
+samples per cell through each quad's homography). :func:`inner_spread`: the grey-level spread inside each quad.
 
 Compiled on first use and cached on disk (``NUMBA_CACHE_DIR`` chooses where): the first call in a
 fresh install takes some seconds, later processes load the cached machine code.
@@ -32,7 +32,7 @@ from numba import njit
 
 from .types import ImarkerError
 
-__all__ = ["cell_samples", "edge_lines", "inner_spread"]
+__all__ = ["cell_levels", "edge_lines", "inner_spread"]
 
 _STEP = 0.5  # px between profile samples
 _IDENT = np.arange(256).astype(np.float64)  # the identity level table
@@ -290,9 +290,24 @@ def _t(points: int) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _cell_samples(grey, quads, n, s, span):
+def _median_inplace(v):
+    """The median of a short array, sorted in place (insertion sort: no allocation)."""
+    for i in range(1, len(v)):
+        x, j = v[i], i - 1
+        while j >= 0 and v[j] > x:
+            v[j + 1] = v[j]
+            j -= 1
+        v[j + 1] = x
+    m = len(v) // 2
+    return v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _cell_levels(grey, quads, n, s, span):
     k_n = quads.shape[0]
-    out = np.empty((k_n, n * n, s * s))
+    means = np.empty((k_n, n * n))
+    medians = np.empty((k_n, n * n))
+    vals = np.empty(s * s)
     sub = np.empty(s)
     for a in range(s):
         sub[a] = 0.5 + ((a + 0.5) / s - 0.5) * span
@@ -306,7 +321,7 @@ def _cell_samples(grey, quads, n, s, span):
         dy1, dy2, dy3 = y1 - y2, y3 - y2, y0 - y1 + y2 - y3
         den = dx1 * dy2 - dx2 * dy1
         if abs(den) < 1e-12:
-            den = 1e-12  # a degenerate quad: finite, unusable samples
+            den = 1e-12  # a degenerate quad: finite, unusable levels
         g = (dx3 * dy2 - dx2 * dy3) / den
         h = (dx1 * dy3 - dx3 * dy1) / den
         ha, hb, hd, he = x1 - x0 + g * x1, x3 - x0 + h * x3, y1 - y0 + g * y1, y3 - y0 + h * y3
@@ -319,17 +334,19 @@ def _cell_samples(grey, quads, n, s, span):
                         w = g * u + h * v + 1.0
                         if abs(w) < 1e-9:
                             w = 1e-9
-                        out[k, r * n + c, a * s + b] = _bilinear(grey, _IDENT, (ha * u + hb * v + x0) / w, (hd * u + he * v + y0) / w)
-    return out
+                        vals[a * s + b] = _bilinear(grey, _IDENT, (ha * u + hb * v + x0) / w, (hd * u + he * v + y0) / w)
+                means[k, r * n + c] = vals.mean()
+                medians[k, r * n + c] = _median_inplace(vals)
+    return means, medians
 
 
-def cell_samples(grey: np.ndarray, quads: np.ndarray, n: int, s: int, span: float) -> np.ndarray:
-    """(K, n*n, s*s) grey levels: for each of K quads (corners in marker order) and each cell of its
-    n x n grid (row by row), s x s samples over ``span`` of the cell about its centre (row by row),
-    through the quad's homography. ``grey`` (H, W) uint8."""
+def cell_levels(grey: np.ndarray, quads: np.ndarray, n: int, s: int, span: float) -> tuple[np.ndarray, np.ndarray]:
+    """The grey level of every cell of an n x n marker grid in K quads (corners in marker order):
+    the mean and the median of s x s samples over ``span`` of the cell about its centre, through
+    the quad's homography; two (K, n*n) arrays, cells row by row. ``grey`` (H, W) uint8."""
     q = _checked(grey, quads, "quads")
     g, offset = _contiguous(grey, q, 2.0)
-    return _cell_samples(g, q - offset, int(n), int(s), float(span))
+    return _cell_levels(g, q - offset, int(n), int(s), float(span))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

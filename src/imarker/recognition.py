@@ -32,7 +32,7 @@ import numpy as np
 
 from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
-from .kernels import cell_samples, inner_spread
+from .kernels import cell_levels, inner_spread
 from .kernels import edge_lines as _edge_lines
 from .types import Detection, ImarkerError
 
@@ -312,11 +312,10 @@ class MarkerDetector:
         k_n, n = len(quads), self._cells
         if k_n == 0:
             return []
-        per_cell = cell_samples(grey, quads, n, rp.samples_per_cell, rp.sample_span)
-        cells = per_cell.mean(axis=2)  # (K, N*N)
+        cells, medians = cell_levels(grey, quads, n, rp.samples_per_cell, rp.sample_span)  # (K, N*N)
         if rp.despeckle_kernel:
             # and the median of each cell's samples: a speck of CSR glitter covers few of them
-            cells = np.concatenate([cells, np.median(per_cell, axis=2)])
+            cells = np.concatenate([cells, medians])
         k_n = len(cells)
         # Otsu's split of each quad's cell values (sorted, all splits at once through cumulative sums)
         v = np.sort(cells, axis=1)
@@ -721,7 +720,7 @@ def decode_confidence(grey: np.ndarray, detections: list[Detection], params: Rec
             raise ImarkerError(f"detection corners must be (4, 2), got {[q.shape for q in quads if q.shape != (4, 2)][0]}")
         m, s = codes.shape[1], retry.samples_per_cell
         n = m + 2
-        cells = cell_samples(grey, np.stack(quads), n, s, retry.sample_span).mean(axis=2).reshape(len(idx), n, n)
+        cells = cell_levels(grey, np.stack(quads), n, s, retry.sample_span)[0].reshape(len(idx), n, n)
         inner, code = cells[:, 1:-1, 1:-1].reshape(len(idx), -1), codes[ids].reshape(len(idx), -1).astype(bool)
         ring = np.ones((n, n), bool)
         ring[1:-1, 1:-1] = False
