@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from imarker.kernels import cell_levels, edge_lines, inner_spread
+from imarker.kernels import cell_levels, clockwise, edge_lines, inner_spread, quad_sides
 from imarker.types import ImarkerError
 
 
@@ -89,3 +89,18 @@ def test_kernels_reject_colour_or_float_images_and_malformed_quads(fn):
         fn(np.zeros((10, 10), np.float32), quad)
     with pytest.raises(ImarkerError, match=r"must be \(K, 4, 2\)"):
         fn(np.zeros((10, 10), np.uint8), np.zeros((4, 2)))
+
+
+def test_quad_sides_and_clockwise_against_hand_computed_quads():
+    square = np.array([[0, 0], [4, 0], [4, 4], [0, 4]], float)  # clockwise in the image (y down)
+    ccw = square[[0, 3, 2, 1]]
+    dart = np.array([[0, 0], [4, 0], [1, 1], [0, 4]], float)  # not convex
+    mean_side, shortest, convex = quad_sides(np.stack([square, ccw, dart]))
+    np.testing.assert_allclose(mean_side, [4.0, 4.0, (4 + np.hypot(3, 1) * 2 + 4) / 4])
+    np.testing.assert_allclose(shortest, [4.0, 4.0, np.hypot(3, 1)])
+    assert convex.tolist() == [True, True, False]
+    np.testing.assert_array_equal(clockwise(np.stack([square, ccw])), np.stack([square, square]))
+    with pytest.raises(ImarkerError, match=r"quads must be \(K, 4, 2\)"):
+        quad_sides(np.zeros((3, 2)))
+    with pytest.raises(ImarkerError, match=r"quads must be \(K, 4, 2\)"):
+        clockwise(np.zeros((1, 3, 2)))

@@ -32,7 +32,7 @@ from numba import njit
 
 from .types import ImarkerError
 
-__all__ = ["cell_levels", "edge_lines", "inner_spread"]
+__all__ = ["cell_levels", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
 
 _STEP = 0.5  # px between profile samples
 _IDENT = np.arange(256).astype(np.float64)  # the identity level table
@@ -377,3 +377,51 @@ def inner_spread(grey: np.ndarray, quads: np.ndarray, fraction: float, n: int = 
     q = _checked(grey, quads, "quads")
     g, offset = _contiguous(grey, q, 2.0)
     return _inner_spread(g, q - offset, float(fraction), int(n))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _quad_sides(quads):
+    k_n = quads.shape[0]
+    mean_side, min_side = np.empty(k_n), np.empty(k_n)
+    convex = np.empty(k_n, np.bool_)
+    for k in range(k_n):
+        tot, low, pos, neg = 0.0, np.inf, 0, 0
+        for e in range(4):
+            ex, ey = quads[k, (e + 1) % 4, 0] - quads[k, e, 0], quads[k, (e + 1) % 4, 1] - quads[k, e, 1]
+            nx, ny = quads[k, (e + 2) % 4, 0] - quads[k, (e + 1) % 4, 0], quads[k, (e + 2) % 4, 1] - quads[k, (e + 1) % 4, 1]
+            side = math.sqrt(ex * ex + ey * ey)
+            tot += side
+            low = min(low, side)
+            cross = ex * ny - ey * nx
+            pos += cross > 0
+            neg += cross < 0
+        mean_side[k], min_side[k], convex[k] = 0.25 * tot, low, pos == 4 or neg == 4
+    return mean_side, min_side, convex
+
+
+def quad_sides(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per quad of (K, 4, 2) corners: mean side (px), shortest side (px), and whether it is convex."""
+    q = np.ascontiguousarray(quads, dtype=np.float64)
+    if q.ndim != 3 or q.shape[1:] != (4, 2):
+        raise ImarkerError(f"quads must be (K, 4, 2) px, got {q.shape}")
+    return _quad_sides(q)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _clockwise(quads):
+    out = quads.copy()
+    for k in range(quads.shape[0]):
+        d1x, d1y = quads[k, 1, 0] - quads[k, 0, 0], quads[k, 1, 1] - quads[k, 0, 1]
+        d2x, d2y = quads[k, 2, 0] - quads[k, 0, 0], quads[k, 2, 1] - quads[k, 0, 1]
+        if d1x * d2y - d1y * d2x < 0:  # counter-clockwise in the image (y down): 0 3 2 1
+            out[k, 1], out[k, 3] = quads[k, 3], quads[k, 1]
+    return out
+
+
+def clockwise(quads: np.ndarray) -> np.ndarray:
+    """(K, 4, 2) float64: the quads with their corners in image-clockwise order (y down), as OpenCV
+    orders markers (a counter-clockwise quad keeps its first corner and runs the other way)."""
+    q = np.ascontiguousarray(quads, dtype=np.float64)
+    if q.ndim != 3 or q.shape[1:] != (4, 2):
+        raise ImarkerError(f"quads must be (K, 4, 2) px, got {q.shape}")
+    return _clockwise(q)

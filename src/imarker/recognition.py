@@ -32,7 +32,8 @@ import numpy as np
 
 from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
-from .kernels import cell_levels, inner_spread
+from .kernels import cell_levels, inner_spread, quad_sides
+from .kernels import clockwise as _clockwise
 from .kernels import edge_lines as _edge_lines
 from .types import Detection, ImarkerError
 
@@ -45,13 +46,8 @@ _clock = time.perf_counter
 
 def _quads_ok(c: np.ndarray, min_side: float) -> np.ndarray:
     """(K,) True where a quad is convex, with a mean side >= ``min_side`` and every side >= 3 px."""
-    q = np.asarray(c, np.float64).reshape(-1, 4, 2)
-    e = q[:, [1, 2, 3, 0]] - q
-    sides = np.sqrt((e * e).sum(axis=2))
-    en = e[:, [1, 2, 3, 0]]
-    cross = e[..., 0] * en[..., 1] - e[..., 1] * en[..., 0]
-    convex = (cross > 0).all(axis=1) | (cross < 0).all(axis=1)
-    return (sides.mean(axis=1) >= min_side) & (sides.min(axis=1) >= 3.0) & convex
+    mean_side, shortest, convex = quad_sides(np.asarray(c, np.float64).reshape(-1, 4, 2))
+    return (mean_side >= min_side) & (shortest >= 3.0) & convex
 
 
 def refine_corners_by_edges(
@@ -188,16 +184,6 @@ def _direct_read_bits(dictionary: cv2.aruco.Dictionary, rate: float, bound: floa
             break
         allowed = c
     return allowed
-
-
-def _clockwise(quads: np.ndarray) -> np.ndarray:
-    """The quads with their corners in image-clockwise order (y down), as OpenCV orders markers."""
-    q = np.asarray(quads, np.float64)
-    d1, d2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
-    ccw = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] < 0
-    out = q.copy()
-    out[ccw] = q[ccw][:, [0, 3, 2, 1]]
-    return out
 
 
 class MarkerDetector:
@@ -357,12 +343,12 @@ class MarkerDetector:
         if not len(rejected) or rp.max_candidates == 0:
             return np.empty((0, 4, 2))
         rej = _clockwise(rejected)
-        sides = np.sqrt(((rej - rej[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1)
+        sides = quad_sides(rej)[0]
         keep = sides >= rp.min_side_factor * self.params.min_side_px
         centres = rej.mean(axis=1)
         if found:  # not within a side of a decoded marker's centre
             fq = np.stack([c for _, c in found]).astype(np.float64)
-            side = np.sqrt(((fq - fq[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1)
+            side = quad_sides(fq)[0]
             near = ((centres[:, None, :] - fq.mean(axis=1)[None]) ** 2).sum(axis=2) < side[None] ** 2
             keep &= ~near.any(axis=1)
         if not keep.any():
@@ -381,7 +367,7 @@ class MarkerDetector:
         rp = self.params.retry
         out: list[tuple[int, np.ndarray]] = []
         # 1. direct read at edge-refined corners (the contour may sit half a cell inside)
-        sides = np.sqrt(((quads - quads[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1)
+        sides = quad_sides(quads)[0]
         use = np.where(ok[:, None, None], edged, quads)
         reads = self._read_cells(source, use)
         out += [r for r in reads if r is not None]
@@ -470,7 +456,7 @@ class MarkerDetector:
             # small decode of OpenCV's own read is kept only when an exact direct read agrees (a
             # 10 px 4X4_1000 "code" on a real roof photo did not)
             quad = _clockwise(np.stack([c for _, c in found]).astype(np.float64))
-            small = np.sqrt(((quad - quad[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1) <= rp.retry.crop_max_side_px
+            small = quad_sides(quad)[0] <= rp.retry.crop_max_side_px
             keep = np.ones(len(found), bool)
             idx = np.flatnonzero(small)
             for k, r in zip(idx, self._read_cells(source, quad[idx], confirm=True) if len(idx) else []):
@@ -493,7 +479,7 @@ class MarkerDetector:
         if (found and subpix) or len(quads):
             nf = len(found) if subpix else 0
             batch = np.concatenate([np.array([c for _, c in found[:nf]], np.float64).reshape(-1, 4, 2), quads])
-            cells = np.sqrt(((batch - batch[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1) / self._cells
+            cells = quad_sides(batch)[0] / self._cells
             # the escalated quads search less far inside: a small undecoded code's inner cells sit close
             search_in = np.r_[np.full(nf, rp.edge_search_in), np.full(len(quads), rp.retry.edge_search_in)]
             # the direct read of escalated quads reads at the encoded edges (where the contour search
@@ -524,7 +510,7 @@ class MarkerDetector:
         rp = self.params
         h, w = grey.shape[:2]
         corners = np.stack([d.corners for d in dets]).astype(np.float64)
-        cells = np.sqrt(((corners - corners[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1) / self._cells
+        cells = quad_sides(corners)[0] / self._cells
         x0, y0 = (max(0, int(v) - int(cells.max()) - 6) for v in corners.reshape(-1, 2).min(axis=0))
         x1 = min(w, int(corners[..., 0].max()) + int(cells.max()) + 7)
         y1 = min(h, int(corners[..., 1].max()) + int(cells.max()) + 7)
