@@ -7,12 +7,16 @@ Parses every module's imports (no execution) and holds these lines:
   they test);
 - every module of the package has a floor (LAYERS) and imports only from its floor or below;
   the front ends (GUI, ROS node, evaluation, bag writer) never import one another;
-- no two modules import each other, directly or round a circle.
+- no two modules import each other, directly or round a circle;
+- numba (the compiled kernels) is imported on the first compiled call, not with the package.
 """
 
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -24,6 +28,7 @@ CORE_LAYERS = {
     "imarker.types": 0,
     "imarker.fileio": 0,
     "imarker.kernels": 1,
+    "imarker._compiled": 1,
     "imarker.dictionaries": 1,
     "imarker.config": 1,
     "imarker.camera": 1,
@@ -122,6 +127,7 @@ LAYERS = {
     "imarker.types": 0,
     "imarker.fileio": 0,
     "imarker.kernels": 1,
+    "imarker._compiled": 1,
     "imarker.dictionaries": 1,
     "imarker.camera": 1,
     "imarker.rig": 1,
@@ -224,3 +230,17 @@ def test_circle_finder_finds_a_circle_and_reads_real_edges():
     assert "imarker.sources.base" in graph["imarker.sources.files"]
     # the sources mend: the source modules never import the opener back
     assert all("imarker.sources.opener" not in graph[m] for m in graph if m.startswith("imarker.sources.") and m != "imarker.sources")
+
+
+def test_numba_is_imported_on_the_first_compiled_call_not_with_the_package():
+    code = (
+        "import sys, numpy as np\n"
+        "import imarker.cli.main, imarker.pipeline\n"
+        "assert 'numba' not in sys.modules, 'numba imported with the package'\n"
+        "from imarker.kernels import quad_sides\n"
+        "quad_sides(np.zeros((1, 4, 2)))\n"
+        "assert 'numba' in sys.modules\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(PKG.parent)}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert run.returncode == 0, run.stderr
