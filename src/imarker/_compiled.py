@@ -9,7 +9,6 @@ import numpy as np
 from numba import njit, uintp
 
 _STEP = 0.5  # px between profile samples
-_IDENT = np.arange(256).astype(np.float64)  # the identity level table
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -47,9 +46,10 @@ def _fit(wt: np.ndarray, t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _gradients(grey, c, nx, ny, lo, ns, tt, lut, linear):
+def _gradients(grey, c, nx, ny, lo, ns, tt, ident, lut, linear):
     """Central-difference gradients of every normal profile of one quad, (4, M, ns) twice: on the
-    grey levels as they are and on ``lut`` of them (the same when not ``linear``); 0 at the ends."""
+    grey levels as they are (``ident``: the identity table) and on ``lut`` of them (the same when not
+    ``linear``); 0 at the ends."""
     points = len(tt)
     gp = np.zeros((4, points, ns))
     gl = np.zeros((4, points, ns))
@@ -62,7 +62,7 @@ def _gradients(grey, c, nx, ny, lo, ns, tt, lut, linear):
             for s in range(ns):
                 off = lo + _STEP * s
                 x, y = px + off * nx[e], py + off * ny[e]
-                prof[s] = _bilinear(grey, _IDENT, x, y)
+                prof[s] = _bilinear(grey, ident, x, y)
                 lin[s] = _bilinear(grey, lut, x, y) if linear else prof[s]
             for s in range(1, ns - 1):
                 gp[e, m, s] = 0.5 * (prof[s + 1] - prof[s - 1])
@@ -148,7 +148,8 @@ def _edge_lines(grey, corners, cell, clockwise, dark_given, dark_in, search_in, 
     out = np.zeros((k_n, 4, 2), np.float32)
     ok = np.zeros(k_n, np.bool_)
     dark_out = np.zeros(k_n, np.bool_)
-    lut, lut_gamma = _IDENT.copy(), 1.0
+    ident = np.arange(256).astype(np.float64)  # a local table: a global array is unpickled per call
+    lut, lut_gamma = ident.copy(), 1.0
     half = max(1, int(round(peak_px / _STEP)))
     for k in range(k_n):
         c = corners[k]
@@ -165,7 +166,7 @@ def _edge_lines(grey, corners, cell, clockwise, dark_given, dark_in, search_in, 
             length[e] = math.sqrt(dx * dx + dy * dy)
             ux[e], uy[e] = dx / max(length[e], 1e-9), dy / max(length[e], 1e-9)
             nx[e], ny[e] = sgn * uy[e], -sgn * ux[e]  # outward normal
-        gp, gl = _gradients(grey, c, nx, ny, lo, ns, tt, lut, gamma[k] != 1.0)
+        gp, gl = _gradients(grey, c, nx, ny, lo, ns, tt, ident, lut, gamma[k] != 1.0)
         dark = dark_in[k] if dark_given else _dark_inside(gp)
         sign = 1.0 if dark else -1.0
         reach = max(1.0, min(peak_px, peak_cells * cell[k]) / _STEP)
@@ -210,6 +211,7 @@ def _median_inplace(v):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _cell_levels(grey, quads, n, s, span):
     k_n = quads.shape[0]
+    ident = np.arange(256).astype(np.float64)
     means = np.empty((k_n, n * n))
     medians = np.empty((k_n, n * n))
     vals = np.empty(s * s)
@@ -239,7 +241,7 @@ def _cell_levels(grey, quads, n, s, span):
                         w = g * u + h * v + 1.0
                         if abs(w) < 1e-9:
                             w = 1e-9
-                        vals[a * s + b] = _bilinear(grey, _IDENT, (ha * u + hb * v + x0) / w, (hd * u + he * v + y0) / w)
+                        vals[a * s + b] = _bilinear(grey, ident, (ha * u + hb * v + x0) / w, (hd * u + he * v + y0) / w)
                 means[k, r * n + c] = vals.mean()
                 medians[k, r * n + c] = _median_inplace(vals)
     return means, medians
@@ -248,6 +250,7 @@ def _cell_levels(grey, quads, n, s, span):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _inner_spread(grey, quads, fraction, n):
     k_n = quads.shape[0]
+    ident = np.arange(256).astype(np.float64)
     out = np.empty(k_n)
     vals = np.empty(n * n)
     for k in range(k_n):
@@ -261,7 +264,7 @@ def _inner_spread(grey, quads, fraction, n):
                 w0, w1, w2, w3 = (1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v
                 x = w0 * ix[0] + w1 * ix[1] + w2 * ix[2] + w3 * ix[3]
                 y = w0 * iy[0] + w1 * iy[1] + w2 * iy[2] + w3 * iy[3]
-                vals[r * n + c] = _bilinear(grey, _IDENT, x, y)
+                vals[r * n + c] = _bilinear(grey, ident, x, y)
         out[k] = vals.std()
     return out
 
