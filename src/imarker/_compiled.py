@@ -114,28 +114,58 @@ def _step_at(gp, gl, sign, half, reach, peak_floor):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _median_inplace(v):
+    """The median of a short array, sorted in place (insertion sort: no allocation)."""
+    for i in range(1, len(v)):
+        x, j = v[i], i - 1
+        while j >= 0 and v[j] > x:
+            v[j + 1] = v[j]
+            j -= 1
+        v[j + 1] = x
+    m = len(v) // 2
+    return v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _side_lines(ys, g1, length, tt):
     """Weighted line fits (slope, intercept) of the four sides' step positions ``ys`` (4, M): weights
-    from the step strengths ``g1``, one round of outlier rejection; and whether enough points held."""
+    from the step strengths ``g1`` (a point counts when its step is above 2 grey levels and 0.3 of
+    the side's strongest), one round of outlier rejection (residual under 3.125 median residuals,
+    at least 0.5 px: 2.5 mean residuals for a half-normal spread, robust to one wrong step);
+    and whether every side kept 6 points. Scalar loops: array expressions cost numba seconds to compile."""
     points = len(tt)
     wgt = np.zeros((4, points))
     keep = np.zeros((4, points))
     tpos = np.empty((4, points))
+    res = np.empty(points)
+    sel = np.empty(points)
     slope, icpt = np.empty(4), np.empty(4)
     good = refit = True
     for e in range(4):
-        gmax = g1[e].max()
+        gmax = -np.inf
+        for m in range(points):
+            gmax = max(gmax, g1[e, m])
+        n_w = 0
         for m in range(points):
             tpos[e, m] = tt[m] * length[e]
-            wgt[e, m] = 1.0 if g1[e, m] > max(2.0, 0.3 * gmax) else 0.0
-        good = good and wgt[e].sum() >= 6
+            if g1[e, m] > max(2.0, 0.3 * gmax):
+                wgt[e, m] = 1.0
+                n_w += 1
+        good = good and n_w >= 6
         slope[e], icpt[e] = _fit(wgt[e], tpos[e], ys[e])
-        res = np.abs(slope[e] * tpos[e] + icpt[e] - ys[e])
-        sel = res[wgt[e] > 0]
-        lim = max(0.5, 2.5 * (np.median(sel) * 1.25 if len(sel) else 0.0))
+        n_s = 0
         for m in range(points):
-            keep[e, m] = 1.0 if wgt[e, m] > 0 and res[m] < lim else 0.0
-        refit = refit and keep[e].sum() >= 5
+            res[m] = abs(slope[e] * tpos[e, m] + icpt[e] - ys[e, m])
+            if wgt[e, m] > 0:
+                sel[n_s] = res[m]
+                n_s += 1
+        lim = max(0.5, 3.125 * _median_inplace(sel[:n_s])) if n_s else 0.5
+        n_k = 0
+        for m in range(points):
+            if wgt[e, m] > 0 and res[m] < lim:
+                keep[e, m] = 1.0
+                n_k += 1
+        refit = refit and n_k >= 5
     if refit:
         for e in range(4):
             slope[e], icpt[e] = _fit(keep[e], tpos[e], ys[e])
@@ -148,8 +178,9 @@ def _edge_lines(grey, corners, cell, clockwise, dark_given, dark_in, search_in, 
     out = np.zeros((k_n, 4, 2), np.float32)
     ok = np.zeros(k_n, np.bool_)
     dark_out = np.zeros(k_n, np.bool_)
-    ident = np.arange(256).astype(np.float64)  # a local table: a global array is unpickled per call
-    lut, lut_gamma = ident.copy(), 1.0
+    ident, lut, lut_gamma = np.empty(256), np.empty(256), 1.0  # local tables: a global array is unpickled per call
+    for v in range(256):
+        ident[v] = lut[v] = v
     half = max(1, int(round(peak_px / _STEP)))
     for k in range(k_n):
         c = corners[k]
@@ -176,7 +207,7 @@ def _edge_lines(grey, corners, cell, clockwise, dark_given, dark_in, search_in, 
                 centre, g1[e, m] = _step_at(gp[e, m], gl[e, m], sign, half, reach, peak_floor)
                 ys[e, m] = lo + _STEP * centre
         slope, icpt, good = _side_lines(ys, g1, length, tt)
-        good = good and ns >= 5 and length.min() >= 4.0
+        good = good and ns >= 5 and min(min(length[0], length[1]), min(length[2], length[3])) >= 4.0
         # a point and a unit direction per fitted line; adjacent lines intersected
         p0x, p0y, dx_, dy_ = np.empty(4), np.empty(4), np.empty(4), np.empty(4)
         for e in range(4):
@@ -196,22 +227,11 @@ def _edge_lines(grey, corners, cell, clockwise, dark_given, dark_in, search_in, 
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _median_inplace(v):
-    """The median of a short array, sorted in place (insertion sort: no allocation)."""
-    for i in range(1, len(v)):
-        x, j = v[i], i - 1
-        while j >= 0 and v[j] > x:
-            v[j + 1] = v[j]
-            j -= 1
-        v[j + 1] = x
-    m = len(v) // 2
-    return v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m])
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def _cell_levels(grey, quads, n, s, span):
     k_n = quads.shape[0]
-    ident = np.arange(256).astype(np.float64)
+    ident = np.empty(256)
+    for v in range(256):
+        ident[v] = v
     means = np.empty((k_n, n * n))
     medians = np.empty((k_n, n * n))
     vals = np.empty(s * s)
@@ -242,7 +262,10 @@ def _cell_levels(grey, quads, n, s, span):
                         if abs(w) < 1e-9:
                             w = 1e-9
                         vals[a * s + b] = _bilinear(grey, ident, (ha * u + hb * v + x0) / w, (hd * u + he * v + y0) / w)
-                means[k, r * n + c] = vals.mean()
+                tot = 0.0
+                for i in range(s * s):
+                    tot += vals[i]
+                means[k, r * n + c] = tot / (s * s)
                 medians[k, r * n + c] = _median_inplace(vals)
     return means, medians
 
@@ -250,13 +273,17 @@ def _cell_levels(grey, quads, n, s, span):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _inner_spread(grey, quads, fraction, n):
     k_n = quads.shape[0]
-    ident = np.arange(256).astype(np.float64)
+    ident = np.empty(256)
+    for v in range(256):
+        ident[v] = v
     out = np.empty(k_n)
-    vals = np.empty(n * n)
+    ix, iy = np.empty(4), np.empty(4)
     for k in range(k_n):
-        q = quads[k]
-        cx, cy = 0.25 * (q[0, 0] + q[1, 0] + q[2, 0] + q[3, 0]), 0.25 * (q[0, 1] + q[1, 1] + q[2, 1] + q[3, 1])
-        ix, iy = cx + (q[:, 0] - cx) * fraction, cy + (q[:, 1] - cy) * fraction
+        cx = 0.25 * (quads[k, 0, 0] + quads[k, 1, 0] + quads[k, 2, 0] + quads[k, 3, 0])
+        cy = 0.25 * (quads[k, 0, 1] + quads[k, 1, 1] + quads[k, 2, 1] + quads[k, 3, 1])
+        for i in range(4):
+            ix[i], iy[i] = cx + (quads[k, i, 0] - cx) * fraction, cy + (quads[k, i, 1] - cy) * fraction
+        tot = tot2 = 0.0
         for r in range(n):
             v = (r + 0.5) / n
             for c in range(n):
@@ -264,8 +291,11 @@ def _inner_spread(grey, quads, fraction, n):
                 w0, w1, w2, w3 = (1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v
                 x = w0 * ix[0] + w1 * ix[1] + w2 * ix[2] + w3 * ix[3]
                 y = w0 * iy[0] + w1 * iy[1] + w2 * iy[2] + w3 * iy[3]
-                vals[r * n + c] = _bilinear(grey, ident, x, y)
-        out[k] = vals.std()
+                val = _bilinear(grey, ident, x, y)
+                tot += val
+                tot2 += val * val
+        mean = tot / (n * n)
+        out[k] = math.sqrt(max(tot2 / (n * n) - mean * mean, 0.0))
     return out
 
 
@@ -291,10 +321,13 @@ def _quad_sides(quads):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _clockwise(quads):
-    out = quads.copy()
-    for k in range(quads.shape[0]):
+    k_n = quads.shape[0]
+    out = np.empty((k_n, 4, 2))
+    for k in range(k_n):
         d1x, d1y = quads[k, 1, 0] - quads[k, 0, 0], quads[k, 1, 1] - quads[k, 0, 1]
         d2x, d2y = quads[k, 2, 0] - quads[k, 0, 0], quads[k, 2, 1] - quads[k, 0, 1]
-        if d1x * d2y - d1y * d2x < 0:  # counter-clockwise in the image (y down): 0 3 2 1
-            out[k, 1], out[k, 3] = quads[k, 3], quads[k, 1]
+        ccw = d1x * d2y - d1y * d2x < 0  # counter-clockwise in the image (y down): 0 3 2 1
+        for i in range(4):
+            src = (4 - i) % 4 if ccw else i
+            out[k, i, 0], out[k, i, 1] = quads[k, src, 0], quads[k, src, 1]
     return out
