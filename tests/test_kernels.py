@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from imarker.kernels import cell_levels, clockwise, edge_lines, inner_spread, quad_sides
+from imarker.kernels import EdgeRules, cell_levels, clockwise, edge_lines, inner_spread, quad_sides
 from imarker.types import ImarkerError
 
 
@@ -104,3 +104,18 @@ def test_quad_sides_and_clockwise_against_hand_computed_quads():
         quad_sides(np.zeros((3, 2)))
     with pytest.raises(ImarkerError, match=r"quads must be \(K, 4, 2\)"):
         clockwise(np.zeros((1, 3, 2)))
+
+
+def test_edge_rules_come_from_the_recognition_config_and_change_the_fit():
+    from imarker.config import RecognitionParams
+    from imarker.recognition import edge_rules
+
+    assert edge_rules(RecognitionParams()) == EdgeRules()
+    truth = np.array([[30.3, 25.6], [90.7, 28.2], [88.1, 91.4], [27.9, 87.8]])
+    grey = cv2.GaussianBlur(_antialiased_square(truth), (0, 0), 1.0)
+    start = truth[None] + 0.8
+    strict = edge_rules(RecognitionParams(edge_min_step=200.0))  # no step of this blurred edge is that strong: no line
+    assert not edge_lines(grey, start, 8.6, True, None, rules=strict)[1][0]
+    coarse = edge_lines(grey, start, 8.6, True, None, rules=edge_rules(RecognitionParams(edge_step_px=1.0)))[0][0]
+    fine = edge_lines(grey, start, 8.6, True, None)[0][0]
+    assert np.abs(coarse - fine).max() > 1e-3  # the sample spacing is used

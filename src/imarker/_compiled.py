@@ -8,7 +8,6 @@ import math
 import numpy as np
 from numba import njit, uintp
 
-_STEP = 0.5  # px between profile samples
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -46,7 +45,7 @@ def _fit(wt: np.ndarray, t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _gradients(grey, c, nx, ny, lo, ns, tt, ident, lut, linear):
+def _gradients(grey, c, nx, ny, lo, step, ns, tt, ident, lut, linear):
     """Central-difference gradients of every normal profile of one quad, (4, M, ns) twice: on the
     grey levels as they are (``ident``: the identity table) and on ``lut`` of them (the same when not
     ``linear``); 0 at the ends."""
@@ -60,7 +59,7 @@ def _gradients(grey, c, nx, ny, lo, ns, tt, ident, lut, linear):
         for m in range(points):
             px, py = ax + tt[m] * dx, ay + tt[m] * dy
             for s in range(ns):
-                off = lo + _STEP * s
+                off = lo + step * s
                 x, y = px + off * nx[e], py + off * ny[e]
                 prof[s] = _bilinear(grey, ident, x, y)
                 lin[s] = _bilinear(grey, lut, x, y) if linear else prof[s]
@@ -127,12 +126,13 @@ def _median_inplace(v):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _side_lines(ys, g1, length, tt):
+def _side_lines(ys, g1, length, tt, rules):
     """Weighted line fits (slope, intercept) of the four sides' step positions ``ys`` (4, M): weights
-    from the step strengths ``g1`` (a point counts when its step is above 2 grey levels and 0.3 of
-    the side's strongest), one round of outlier rejection (residual under 3.125 median residuals,
-    at least 0.5 px: 2.5 mean residuals for a half-normal spread, robust to one wrong step);
-    and whether every side kept 6 points. Scalar loops: array expressions cost numba seconds to compile."""
+    from the step strengths ``g1`` (a point counts when its step is above ``rules[1]`` grey levels
+    and ``rules[2]`` of the side's strongest), one round of outlier rejection (residual under
+    ``rules[4]`` median residuals, at least ``rules[5]`` px; a refit needs ``rules[3] - 1`` points
+    per side); and whether every side kept ``rules[3]`` points. Scalar loops: array expressions
+    cost numba seconds to compile."""
     points = len(tt)
     wgt = np.zeros((4, points))
     keep = np.zeros((4, points))
@@ -148,10 +148,10 @@ def _side_lines(ys, g1, length, tt):
         n_w = 0
         for m in range(points):
             tpos[e, m] = tt[m] * length[e]
-            if g1[e, m] > max(2.0, 0.3 * gmax):
+            if g1[e, m] > max(rules[1], rules[2] * gmax):
                 wgt[e, m] = 1.0
                 n_w += 1
-        good = good and n_w >= 6
+        good = good and n_w >= rules[3]
         slope[e], icpt[e] = _fit(wgt[e], tpos[e], ys[e])
         n_s = 0
         for m in range(points):
@@ -159,13 +159,13 @@ def _side_lines(ys, g1, length, tt):
             if wgt[e, m] > 0:
                 sel[n_s] = res[m]
                 n_s += 1
-        lim = max(0.5, 3.125 * _median_inplace(sel[:n_s])) if n_s else 0.5
+        lim = max(rules[5], rules[4] * _median_inplace(sel[:n_s])) if n_s else rules[5]
         n_k = 0
         for m in range(points):
             if wgt[e, m] > 0 and res[m] < lim:
                 keep[e, m] = 1.0
                 n_k += 1
-        refit = refit and n_k >= 5
+        refit = refit and n_k >= rules[3] - 1
     if refit:
         for e in range(4):
             slope[e], icpt[e] = _fit(keep[e], tpos[e], ys[e])
@@ -173,7 +173,9 @@ def _side_lines(ys, g1, length, tt):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _edge_lines(grey, corners, cell, clockwise, dark_given, dark_in, search_in, search_out, gamma, tt, peak_px, peak_floor, peak_cells):
+def _edge_lines(
+    grey, corners, cell, clockwise, dark_given, dark_in, search_in, search_out, gamma, tt, peak_px, peak_floor, peak_cells, rules
+):
     k_n, points = corners.shape[0], len(tt)
     out = np.zeros((k_n, 4, 2), np.float32)
     ok = np.zeros(k_n, np.bool_)
@@ -181,11 +183,12 @@ def _edge_lines(grey, corners, cell, clockwise, dark_given, dark_in, search_in, 
     ident, lut, lut_gamma = np.empty(256), np.empty(256), 1.0  # local tables: a global array is unpickled per call
     for v in range(256):
         ident[v] = lut[v] = v
-    half = max(1, int(round(peak_px / _STEP)))
+    step = rules[0]  # px between the samples of a profile
+    half = max(1, int(round(peak_px / step)))
     for k in range(k_n):
         c = corners[k]
         lo = -search_in[k] * cell[k]
-        ns = int(math.floor((search_out * cell[k] - lo) / _STEP + 1e-9)) + 1
+        ns = int(math.floor((search_out * cell[k] - lo) / step + 1e-9)) + 1
         if gamma[k] != 1.0 and gamma[k] != lut_gamma:
             for v in range(256):
                 lut[v] = 255.0 * (v / 255.0) ** gamma[k]
@@ -197,16 +200,16 @@ def _edge_lines(grey, corners, cell, clockwise, dark_given, dark_in, search_in, 
             length[e] = math.sqrt(dx * dx + dy * dy)
             ux[e], uy[e] = dx / max(length[e], 1e-9), dy / max(length[e], 1e-9)
             nx[e], ny[e] = sgn * uy[e], -sgn * ux[e]  # outward normal
-        gp, gl = _gradients(grey, c, nx, ny, lo, ns, tt, ident, lut, gamma[k] != 1.0)
+        gp, gl = _gradients(grey, c, nx, ny, lo, step, ns, tt, ident, lut, gamma[k] != 1.0)
         dark = dark_in[k] if dark_given else _dark_inside(gp)
         sign = 1.0 if dark else -1.0
-        reach = max(1.0, min(peak_px, peak_cells * cell[k]) / _STEP)
+        reach = max(1.0, min(peak_px, peak_cells * cell[k]) / step)
         ys, g1 = np.empty((4, points)), np.empty((4, points))
         for e in range(4):
             for m in range(points):
                 centre, g1[e, m] = _step_at(gp[e, m], gl[e, m], sign, half, reach, peak_floor)
-                ys[e, m] = lo + _STEP * centre
-        slope, icpt, good = _side_lines(ys, g1, length, tt)
+                ys[e, m] = lo + step * centre
+        slope, icpt, good = _side_lines(ys, g1, length, tt, rules)
         good = good and ns >= 5 and min(min(length[0], length[1]), min(length[2], length[3])) >= 4.0
         # a point and a unit direction per fitted line; adjacent lines intersected
         p0x, p0y, dx_, dy_ = np.empty(4), np.empty(4), np.empty(4), np.empty(4)

@@ -514,6 +514,30 @@ class RecognitionParams(_Model):
     edge_max_shift: float = Field(
         1.2, ge=0, le=5, description="an edge-refined corner may move this many cells (at least 1.5 px); else cornerSubPix"
     )
+    edge_step_px: float = Field(
+        0.5, ge=0.1, le=2, description="spacing of the edge search's samples along each side's normal, px (half a pixel: "
+        "the centroid of a sharp step's gradient needs two samples per pixel)",
+    )
+    edge_min_step: float = Field(
+        2.0, ge=0, le=255, description="a point of the edge line counts only when its step exceeds this many grey levels"
+    )
+    edge_weight_fraction: float = Field(
+        0.3, ge=0, le=1, description="... and this fraction of its side's strongest step (points on a glare or a shadow drop out)",
+    )
+    edge_min_points: int = Field(
+        6, ge=2, le=64, description="points each side needs for its line (a refit after outlier rejection: one fewer); else "
+        "the corner falls back to cornerSubPix",
+    )
+    edge_outlier_medians: float = Field(
+        3.125, gt=0, le=20,
+        description="a point farther from its side's first line than this many median residuals is dropped and the "
+        "line refitted (2.5 mean residuals of a half-normal spread). The median, not the mean: one point on a second "
+        "step 5 px out inflated the mean and kept another outlier on a corridor photo (a corner 0.3 px off); "
+        "simulated UV corner p95 0.740 (mean rule) -> 0.684 px with exact bilinear samples, other modes unchanged",
+    )
+    edge_outlier_floor_px: float = Field(
+        0.5, ge=0, le=10, description="... and at least this many px (residuals of sharp straight edges are ~0.05 px)",
+    )
     retry: RetryParams = RetryParams()
 
     @model_validator(mode="after")

@@ -31,12 +31,25 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 from types import ModuleType
+from typing import NamedTuple
 
 import numpy as np
 
 from .types import ImarkerError
 
-__all__ = ["cell_levels", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
+__all__ = ["EdgeRules", "cell_levels", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
+
+
+class EdgeRules(NamedTuple):
+    """The edge-line fit's sampling and line-fit rules (``RecognitionParams.edge_*`` holds them with
+    their units and the measurements behind the defaults)."""
+
+    step_px: float = 0.5  #: spacing of the samples along each normal, px
+    min_step: float = 2.0  #: a point's step must exceed this many grey levels ...
+    weight_fraction: float = 0.3  #: ... and this fraction of its side's strongest step
+    min_points: int = 6  #: points a side needs (a refit after outlier rejection: one fewer)
+    outlier_medians: float = 3.125  #: a point is an outlier beyond this many median residuals ...
+    outlier_floor_px: float = 0.5  #: ... and beyond this many px
 
 def edge_lines(
     grey: np.ndarray,
@@ -51,6 +64,7 @@ def edge_lines(
     peak_px: float = 2.5,
     peak_floor: float = 0.25,
     peak_cells: float = 0.3,
+    rules: EdgeRules = EdgeRules(),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Edge-line corners of K quads: (corners (K, 4, 2) float32, ok (K,) bool, dark_inside (K,) bool).
 
@@ -66,7 +80,9 @@ def edge_lines(
     s_in = np.broadcast_to(np.asarray(search_in, np.float64), (k_n,))
     reach = float(np.max(np.maximum(s_in, search_out) * cells)) if k_n else 0.0
     g, offset = _contiguous(grey, c, reach + 3.0)
-    out, ok, dark = _call(g, c - offset, cells, clockwise, dark_inside, points, s_in, search_out, gamma, peak_px, peak_floor, peak_cells)
+    out, ok, dark = _call(
+        g, c - offset, cells, clockwise, dark_inside, points, s_in, search_out, gamma, peak_px, peak_floor, peak_cells, rules
+    )
     out += offset.astype(np.float32)
     return out, ok, dark
 
@@ -94,14 +110,14 @@ def _contiguous(grey: np.ndarray, pts: np.ndarray, margin: float) -> tuple[np.nd
     return np.ascontiguousarray(grey[y0 : max(y1, y0 + 1), x0 : max(x1, x0 + 1)]), np.array([x0, y0], np.float64)
 
 
-def _call(g, c, cell_px, clockwise, dark_inside, points, search_in, search_out, gamma, peak_px, peak_floor, peak_cells):
+def _call(g, c, cell_px, clockwise, dark_inside, points, search_in, search_out, gamma, peak_px, peak_floor, peak_cells, rules):
     k_n = len(c)
     vec = lambda v, dt=np.float64: np.array(np.broadcast_to(np.asarray(v, dt), (k_n,)), dt)  # noqa: E731
     given = dark_inside is not None
     dark = vec(dark_inside if given else False, np.bool_)
     return _jit()._edge_lines(
         g, c, vec(cell_px), vec(clockwise, np.bool_), given, dark, vec(search_in), float(search_out), vec(gamma),
-        _t(int(points)), float(peak_px), float(peak_floor), float(peak_cells),
+        _t(int(points)), float(peak_px), float(peak_floor), float(peak_cells), np.array(rules, np.float64),
     )
 
 

@@ -24,7 +24,7 @@ from .camera import load_intrinsics
 from .config import PipelineConfig
 from .pose import estimate_pose
 from .postprocess import otsu_level, postprocess
-from .recognition import MarkerDetector, decode_confidence, deduplicate, refine_corners_batch
+from .recognition import MarkerDetector, decode_confidence, deduplicate, edge_rules, refine_corners_batch
 from .reveal import make_revealer
 from .reveal.base import RevealOutput
 from .rig import RigCalibration
@@ -433,7 +433,7 @@ class Pipeline:
             # camera grey levels are linearised, difference images are not (as the detector does)
             gamma = rp.edge_gamma if self.mode not in (Mode.TEMPORAL, Mode.SPATIAL) else 1.0
             edged, ok = refine_corners_batch(grey, local, cell, None, True, rp.edge_points, rp.edge_search_in, rp.edge_search_out,
-                                             gamma, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells)
+                                             gamma, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells, edge_rules(rp))
             edged = edged.astype(np.float64)
         else:
             edged, ok = local.copy(), np.ones(len(tracks), bool)

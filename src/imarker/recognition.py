@@ -32,12 +32,14 @@ import numpy as np
 
 from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
-from .kernels import cell_levels, inner_spread, quad_sides
+from .kernels import EdgeRules, cell_levels, inner_spread, quad_sides
 from .kernels import clockwise as _clockwise
 from .kernels import edge_lines as _edge_lines
 from .types import Detection, ImarkerError
 
-__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "refine_corners_batch", "decode_confidence"]
+__all__ = [
+    "MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "refine_corners_batch", "decode_confidence", "edge_rules",
+]
 
 _log = logging.getLogger("imarker")
 #: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
@@ -48,6 +50,12 @@ def _quads_ok(c: np.ndarray, min_side: float) -> np.ndarray:
     """(K,) True where a quad is convex, with a mean side >= ``min_side`` and every side >= 3 px."""
     mean_side, shortest, convex = quad_sides(np.asarray(c, np.float64).reshape(-1, 4, 2))
     return (mean_side >= min_side) & (shortest >= 3.0) & convex
+
+
+def edge_rules(params: RecognitionParams) -> EdgeRules:
+    """The edge-line fit's rules from ``params`` (``edge_step_px`` ... ``edge_outlier_floor_px``)."""
+    return EdgeRules(params.edge_step_px, params.edge_min_step, params.edge_weight_fraction, params.edge_min_points,
+                     params.edge_outlier_medians, params.edge_outlier_floor_px)
 
 
 def refine_corners_by_edges(
@@ -99,6 +107,7 @@ def refine_corners_batch(
     peak_px: float = 2.5,
     peak_floor: float = 0.25,
     peak_cells: float = 0.3,
+    rules: EdgeRules = EdgeRules(),
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`refine_corners_by_edges` for K quads in one compiled pass (:mod:`imarker.kernels`).
 
@@ -107,7 +116,8 @@ def refine_corners_batch(
     one bool; ``points``, ``search_in``, ``search_out``, ``gamma``, ``peak_px``, ``peak_floor``,
     ``peak_cells`` as ``RecognitionParams.edge_points``, ``edge_search_in``, ``edge_search_out``,
     ``edge_gamma`` (camera grey levels; 1 for difference images), ``edge_peak_px``,
-    ``edge_peak_floor``, ``edge_peak_cells``. Returns ``(refined (K, 4, 2) float32, ok (K,) bool)``;
+    ``edge_peak_floor``, ``edge_peak_cells``; ``rules`` the fit's other settings
+    (:func:`edge_rules` of the ``RecognitionParams``). Returns ``(refined (K, 4, 2) float32, ok (K,) bool)``;
     where ``ok`` is False no edge was found and the row holds no usable corners. K = 0 gives
     empty arrays.
     """
@@ -125,7 +135,7 @@ def refine_corners_batch(
     cw = np.broadcast_to(np.asarray(clockwise, bool), (k_n,))
     dark = None if dark_inside is None else np.broadcast_to(np.asarray(dark_inside, bool), (k_n,))
     out, ok, _ = _edge_lines(grey, c, cell, cw, dark, points, search_in, search_out,
-                             gamma, peak_px, peak_floor, peak_cells)
+                             gamma, peak_px, peak_floor, peak_cells, rules)
     return out, ok
 
 
@@ -216,6 +226,7 @@ class MarkerDetector:
         self.binary_input = binary_input
         self.dictionary = get_dictionary(self.marker.dictionary)
         self._cells = self.dictionary.markerSize + 2
+        self._rules = edge_rules(self.params)
         self._ids = frozenset(self.marker.ids)
         self._uniform = uniform_code_ids(self.marker.dictionary) if self.params.reject_uniform else frozenset()
         self._detectors: dict[tuple[int, int, bool], cv2.aruco.ArucoDetector] = {}
@@ -488,7 +499,7 @@ class MarkerDetector:
             gammas = np.r_[np.full(nf, gamma), np.ones(len(quads))]
             edged, ok, dark = _edge_lines(
                 source, batch, cells, np.ones(len(batch), bool), None, rp.edge_points, search_in, rp.edge_search_out,
-                gammas, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells,
+                gammas, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells, self._rules,
             )
             ok &= np.abs(edged - batch).max(axis=(1, 2)) <= np.maximum(1.5, rp.edge_max_shift * cells)
             items[:nf] = [(i, c, (edged[k], bool(ok[k]), bool(dark[k]))) for k, (i, c) in enumerate(found[:nf])]
@@ -531,7 +542,7 @@ class MarkerDetector:
         if todo:
             clockwise = np.array([not dets[k].mirrored for k in todo])
             e, o, dk = _edge_lines(crop, local[todo], cells[todo], clockwise, None, rp.edge_points, rp.edge_search_in, rp.edge_search_out,
-                                   gamma, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells)
+                                   gamma, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells, self._rules)
             edged[todo], ok[todo], dark[todo] = e, o, dk
         shift = np.abs(edged - local).max(axis=(1, 2))
         ok &= shift <= np.maximum(1.5, rp.edge_max_shift * cells)
