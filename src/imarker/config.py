@@ -515,14 +515,17 @@ class RecognitionParams(_Model):
         1.2, ge=0, le=5, description="an edge-refined corner may move this many cells (at least 1.5 px); else cornerSubPix"
     )
     edge_step_px: float = Field(
-        0.5, ge=0.1, le=2, description="spacing of the edge search's samples along each side's normal, px (half a pixel: "
-        "the centroid of a sharp step's gradient needs two samples per pixel)",
+        0.5, ge=0.1, le=2, description="spacing of the edge search's samples along each side's normal, px. 0.25 (twice the "
+        "samples) was mixed on calibrated simulated scenes (median masking 0.112 -> 0.102 px, UV 0.372 -> 0.429; p95 "
+        "printed 0.170 -> 0.182, spatial 0.213 -> 0.225) and lost one tag of 109 on the corridor photos",
     )
     edge_min_step: float = Field(
-        2.0, ge=0, le=255, description="a point of the edge line counts only when its step exceeds this many grey levels"
+        2.0, ge=0, le=255, description="a point of the edge line counts only when its step exceeds this many grey levels "
+        "(the gradient over one px); 6 lost a masking frame of 24 and a UV frame of 24 on calibrated simulated scenes"
     )
     edge_weight_fraction: float = Field(
-        0.3, ge=0, le=1, description="... and this fraction of its side's strongest step (points on a glare or a shadow drop out)",
+        0.3, ge=0, le=1, description="... and this fraction of its side's strongest step (points on a glare or a shadow drop "
+        "out); 0.2 and 0.45 gave the same simulated corners (every mode within 0.001 px) and the same 107/109 real tags",
     )
     edge_min_points: int = Field(
         6, ge=2, le=64, description="points each side needs for its line (a refit after outlier rejection: one fewer); else "
@@ -531,7 +534,8 @@ class RecognitionParams(_Model):
     edge_outlier_medians: float = Field(
         3.125, gt=0, le=20,
         description="a point farther from its side's first line than this many median residuals is dropped and the "
-        "line refitted (2.5 mean residuals of a half-normal spread). The median, not the mean: one point on a second "
+        "line refitted (2.5 mean residuals of a half-normal spread; 2.0 changed no simulated corner by more than 0.003 "
+        "px). The median, not the mean: one point on a second "
         "step 5 px out inflated the mean and kept another outlier on a corridor photo (a corner 0.3 px off); "
         "simulated UV corner p95 0.740 (mean rule) -> 0.684 px with exact bilinear samples, other modes unchanged",
     )
