@@ -713,6 +713,15 @@ class StreamParams(_Model):
         "same run, CPU ms median): spatial 16.7 on / 18.8 off / 19.5 tracking off, detection rate 0.996 each, "
         "corner error 0.167/0.165/0.173 px",
     )
+    blank_known: bool = Field(
+        True,
+        description="clear the markers already found in a frame (grown by one cell plus 2 px) from the border "
+        "strips' binary detector input before the strip search (masking, temporal, spatial): they are not detected "
+        "and decoded a second time; grey detector inputs (printed, adaptive thresholding) are searched as they are. "
+        "Measured on the 90-frame simulated pans (3 px/frame, interleaved in one run, median CPU ms off/on): masking 12.5/12.3, "
+        "temporal 17.6/16.6, spatial 17.8/16.4; detection rate and corner error unchanged (0.991/0.081 px, 0.996/0.49, "
+        "0.996/0.120)",
+    )
     min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
     prefetch: int = Field(
         2, ge=0, le=64,

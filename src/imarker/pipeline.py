@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Iterable, Iterator
 
 import cv2
@@ -63,6 +63,86 @@ _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
 def _whole_blocks(win: Window) -> Window:
     f = max(1, round(1.0 / win.scale))
     return Window(win.x0, win.y0, win.x0 + (win.width // f) * f, win.y0 + (win.height // f) * f, win.scale)
+
+
+@dataclass(frozen=True)
+class _Mosaic:
+    """Where a frame's searched windows sit in one search mosaic: each window ``wins[k]``
+    reduced to ``sizes[k]`` (w, h), turned a quarter clockwise when ``turned[k]`` (then
+    ``packed[k]`` is its (w, h) in the mosaic), its top-left at ``pos[k]``; ``shape`` (h, w)."""
+
+    wins: list[Window]
+    pos: list[tuple[int, int]]
+    sizes: list[tuple[int, int]]
+    packed: list[tuple[int, int]]
+    turned: list[bool]
+    shape: tuple[int, int]
+
+    def paste(self, img: np.ndarray | None, cut=None) -> np.ndarray:
+        """The windows of ``img`` (or the regions ``cut`` reveals) pasted into the mosaic, each
+        tile continued by its own edge pixels into the gap (as the image edge ends a marker in a
+        full search: a dark marker at a tile edge must not merge with a dark fill)."""
+        g = _GAP // 2
+        atlas = None
+        for win, (x, y), (sw, sh), turn in zip(self.wins, self.pos, self.sizes, self.turned):
+            if cut is not None:  # a windowed reveal reduces its inputs before comparing them
+                sub = cut(win.x0, win.y0, win.x1, win.y1, (sw, sh) if win.scale < 1 else None)
+            else:
+                sub = img[win.y0 : win.y1, win.x0 : win.x1]
+                if win.scale < 1:
+                    sub = cv2.resize(sub, (sw, sh), interpolation=cv2.INTER_AREA)
+            if atlas is None:
+                atlas = np.zeros(self.shape + sub.shape[2:], np.uint8)
+            if turn:
+                sub = cv2.rotate(sub, cv2.ROTATE_90_CLOCKWISE)
+                sw, sh = sh, sw
+            atlas[y - g : y + sh + g, x - g : x + sw + g] = cv2.copyMakeBorder(sub, g, g, g, g, cv2.BORDER_REPLICATE)
+        return atlas
+
+    def tiles_only(self, binary: np.ndarray) -> np.ndarray:
+        """``binary`` blanked in the gaps between tiles (tiles separated by background)."""
+        tiles = np.zeros(binary.shape, np.uint8)
+        for (x, y), (pw, ph) in zip(self.pos, self.packed):
+            tiles[y : y + ph, x : x + pw] = 255
+        return cv2.bitwise_and(binary, tiles)
+
+    def blank(self, binary: np.ndarray, quads: list[np.ndarray], cells: int) -> None:
+        """Clear in ``binary`` (the mosaic's) each full-frame quad of ``quads`` grown by one
+        marker cell plus 2 px (the marker and its quiet zone), in every tile it falls in (drawn
+        clipped to the tile)."""
+        q = np.asarray(quads, np.float64).reshape(-1, 4, 2)
+        centre = q.mean(axis=1, keepdims=True)
+        side = np.sqrt(((q - q[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1)
+        grown = centre + (q - centre) * (1.0 + (2.0 * side / cells + 4.0) / np.maximum(side, 1.0))[:, None, None]
+        for win, (x, y), (sw, sh), (pw, ph), turn in zip(self.wins, self.pos, self.sizes, self.packed, self.turned):
+            local = (grown - (win.x0, win.y0) + 0.5) * (sw / win.width, sh / win.height) - 0.5
+            lo, hi = local.min(axis=1), local.max(axis=1)
+            hit = np.flatnonzero((hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < sw) & (lo[:, 1] < sh))
+            if not len(hit):
+                continue
+            local = local[hit]
+            if turn:  # the clockwise quarter turn: (u, v) upright is (sh - 1 - v, u) turned
+                local = np.stack([sh - 1 - local[..., 1], local[..., 0]], axis=-1)
+            tile = binary[y : y + ph, x : x + pw]
+            for poly in np.rint(local).astype(np.int32):
+                cv2.fillConvexPoly(tile, poly, 0)
+
+    def to_frame(self, dets: list[Detection]) -> list[tuple[Detection, Window]]:
+        """Each detection in the mosaic moved to full-frame px, with the window it was found in."""
+        found: list[tuple[Detection, Window]] = []
+        for d in dets:
+            c = d.corners
+            for win, (x, y), (sw, sh), (pw, ph), turn in zip(self.wins, self.pos, self.sizes, self.packed, self.turned):
+                # a detection belongs to the tile that holds all of its corners (none spans a gap)
+                if c[:, 0].min() >= x - 1 and c[:, 1].min() >= y - 1 and c[:, 0].max() <= x + pw and c[:, 1].max() <= y + ph:
+                    f = np.array([win.width / sw, win.height / sh], np.float32)
+                    local = c - np.array([x, y], np.float32)
+                    if turn:  # the clockwise quarter turn undone: (u, v) in the turned tile was (v, sh - 1 - u)
+                        local = np.stack([local[:, 1], sh - 1 - local[:, 0]], axis=1)
+                    local = (local + 0.5) * f - 0.5
+                    found.append((replace(d, corners=local + np.array([win.x0, win.y0], np.float32)), win))
+                    break
+        return found
 
 
 class Pipeline:
@@ -275,7 +355,7 @@ class Pipeline:
 
     def _search_mosaic(
         self, frame: Frame, full: RevealOutput | None, wins: list[Window], timings: StageTimings, level: int | None,
-        scout: bool = False,
+        scout: bool = False, known: list[np.ndarray] | None = None,
     ) -> tuple[list[tuple[Detection, Window]], np.ndarray | None, np.ndarray | None, list[tuple[int, int]]]:
         """Search several windows at once: their crops pasted into one mosaic (:func:`pack_tiles`),
         revealed, post-processed and decoded in one call each.
@@ -285,6 +365,8 @@ class Pipeline:
         Revealers without state between frames (masking, thresholding, printed) reveal the
         mosaic of the frame's crops; the others (temporal, spatial) revealed the whole frame once
         (``full``) and the mosaic is cut from their output, thresholded at the whole frame's level.
+        ``known``: full-frame corners of markers already found in this frame; with
+        ``stream.blank_known`` they are blanked in a binary detector input (not searched again).
         """
         # a downscaled window is cut to a multiple of the (power-of-two) factor: INTER_AREA then
         # averages whole pixel blocks (its fast path: 0.3 ms where an odd size took 4 ms)
@@ -301,24 +383,8 @@ class Pipeline:
         turned = [scout and self._config.stream.turn_strips and sh > 2 * sw for sw, sh in sizes]
         packed = [(sh, sw) if t else (sw, sh) for t, (sw, sh) in zip(turned, sizes)]
         pos, (aw, ah) = pack_tiles(packed, frame.image.shape[1], gap=_GAP)
-
-        g = _GAP // 2
-
-        def paste(img: np.ndarray | None, cut=None) -> np.ndarray:
-            # each tile continued by its own edge pixels into the gap (as the image edge ends a
-            # marker in a full search: a dark marker at a tile edge must not merge with a dark fill)
-            atlas = None
-            for win, (x, y), (sw, sh), turn in zip(wins, pos, sizes, turned):
-                sub = img[win.y0 : win.y1, win.x0 : win.x1] if cut is None else cut(win.x0, win.y0, win.x1, win.y1)
-                if atlas is None:
-                    atlas = np.zeros((ah, aw) + sub.shape[2:], np.uint8)
-                if win.scale < 1:
-                    sub = cv2.resize(sub, (sw, sh), interpolation=cv2.INTER_AREA)
-                if turn:
-                    sub = cv2.rotate(sub, cv2.ROTATE_90_CLOCKWISE)
-                    sw, sh = sh, sw
-                atlas[y - g : y + sh + g, x - g : x + sw + g] = cv2.copyMakeBorder(sub, g, g, g, g, cv2.BORDER_REPLICATE)
-            return atlas
+        mosaic = _Mosaic(wins, pos, sizes, packed, turned, (ah, aw))
+        paste = mosaic.paste
 
         pp = self._config.postprocess
         full_roi = self._roi_mask(frame.image.shape[:2])
@@ -349,27 +415,61 @@ class Pipeline:
         binary, is_binary, refine_img = self._binarize(out, timings, pp, roi)
         if is_binary:
             t0 = time.perf_counter()
-            # blank the gaps between tiles in a mask: tiles separated by background
-            tiles = np.zeros(binary.shape, np.uint8)
-            for (x, y), (sw, sh) in zip(pos, packed):
-                tiles[y : y + sh, x : x + sw] = 255
-            binary = cv2.bitwise_and(binary, tiles)
+            binary = mosaic.tiles_only(binary)
+            if known and self._config.stream.blank_known:
+                mosaic.blank(binary, known, self._roi_tracker.cells)
             timings.postprocessing += (time.perf_counter() - t0) * 1000.0
-        dets = self._detect(binary, refine_img, is_binary, timings, scout)
-        found: list[tuple[Detection, Window]] = []
-        for d in dets:
-            c = d.corners
-            for win, (x, y), (sw, sh), (pw, ph), turn in zip(wins, pos, sizes, packed, turned):
-                # a detection belongs to the tile that holds all of its corners (none spans a gap)
-                if c[:, 0].min() >= x - 1 and c[:, 1].min() >= y - 1 and c[:, 0].max() <= x + pw and c[:, 1].max() <= y + ph:
-                    f = np.array([win.width / sw, win.height / sh], np.float32)
-                    local = c - np.array([x, y], np.float32)
-                    if turn:  # the clockwise quarter turn undone: (u, v) in the turned tile was (v, sh - 1 - u)
-                        local = np.stack([local[:, 1], sh - 1 - local[:, 0]], axis=1)
-                    local = (local + 0.5) * f - 0.5
-                    found.append((replace(d, corners=local + np.array([win.x0, win.y0], np.float32)), win))
-                    break
+        found = mosaic.to_frame(self._detect(binary, refine_img, is_binary, timings, scout))
         return found, out.image, binary, pos
+
+    def _track_grey(
+        self, frame: Frame, full: RevealOutput | None, wins: list[Window], timings: StageTimings
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The grey image tracked markers are re-identified on, and each window's offset (px)
+        from frame to that image; None when the reveal gives no grey image."""
+        if full is None and frame.image.ndim == 2 and hasattr(self._revealer, "refine_view"):
+            # a grey frame is its own refine image (thresholding, printed): read it in place
+            t0 = time.perf_counter()
+            grey = self._revealer.refine_view(frame.image)
+            timings.preprocessing += (time.perf_counter() - t0) * 1000.0
+            offsets = np.zeros((len(wins), 2))
+        elif full is None:
+            # only the refine image of the tracks' windows (the V channel, the grey), pasted into
+            # one mosaic: the rest of the reveal is not needed to re-identify a marker
+            pos, (aw, ah) = pack_tiles([(w.width, w.height) for w in wins], frame.image.shape[1], gap=_GAP)
+            t0 = time.perf_counter()
+            atlas = np.zeros((ah, aw) + frame.image.shape[2:], np.uint8)
+            for w, (x, y) in zip(wins, pos):
+                atlas[y : y + w.height, x : x + w.width] = frame.image[w.y0 : w.y1, w.x0 : w.x1]
+            if hasattr(self._revealer, "refine_view"):
+                grey = self._revealer.refine_view(atlas)
+                timings.preprocessing += (time.perf_counter() - t0) * 1000.0
+            else:
+                timings.preprocessing += (time.perf_counter() - t0) * 1000.0
+                crop_frame = Frame(atlas, frame.index, frame.timestamp, frame.source, polarization=frame.polarization)
+                out = self._reveal(crop_frame, timings, "crop")
+                grey = out.refine if out.refine is not None else (None if out.binary else out.image)
+            if grey is None:
+                return None
+            offsets = np.array([[x - w.x0, y - w.y0] for w, (x, y) in zip(wins, pos)], np.float64)
+        elif full.crop is not None:
+            # a windowed reveal: the tracks' windows revealed into one mosaic (a difference image
+            # is its own refine image)
+            if full.binary:
+                return None
+            pos, (aw, ah) = pack_tiles([(w.width, w.height) for w in wins], frame.image.shape[1], gap=_GAP)
+            t0 = time.perf_counter()
+            grey = np.zeros((ah, aw), np.uint8)
+            for w, (x, y) in zip(wins, pos):
+                grey[y : y + w.height, x : x + w.width] = full.crop(w.x0, w.y0, w.x1, w.y1)
+            timings.processing += (time.perf_counter() - t0) * 1000.0
+            offsets = np.array([[x - w.x0, y - w.y0] for w, (x, y) in zip(wins, pos)], np.float64)
+        else:
+            grey = full.refine if full.refine is not None else (None if full.binary else full.image)
+            if grey is None:
+                return None
+            offsets = np.zeros((len(wins), 2))
+        return grey, offsets
 
     def _reidentify(
         self, frame: Frame, full: RevealOutput | None, tracks: tuple[TrackedQuad, ...], timings: StageTimings
@@ -384,36 +484,10 @@ class Pipeline:
         if not tracks:
             return [], []
         wins = [t.window for t in tracks]
-        if full is None:
-            # reveal only the tracks' windows, pasted into one mosaic
-            pos, (aw, ah) = pack_tiles([(w.width, w.height) for w in wins], frame.image.shape[1], gap=_GAP)
-            t0 = time.perf_counter()
-            atlas = np.zeros((ah, aw) + frame.image.shape[2:], np.uint8)
-            for w, (x, y) in zip(wins, pos):
-                atlas[y : y + w.height, x : x + w.width] = frame.image[w.y0 : w.y1, w.x0 : w.x1]
-            timings.preprocessing += (time.perf_counter() - t0) * 1000.0
-            out = self._reveal(Frame(atlas, frame.index, frame.timestamp, frame.source, polarization=frame.polarization), timings, "crop")
-            grey = out.refine if out.refine is not None else (None if out.binary else out.image)
-            if grey is None:
-                return [], wins
-            offsets = np.array([[x - w.x0, y - w.y0] for w, (x, y) in zip(wins, pos)], np.float64)
-        elif full.crop is not None:
-            # a windowed reveal: the tracks' windows revealed into one mosaic (a difference image
-            # is its own refine image)
-            if full.binary:
-                return [], wins
-            pos, (aw, ah) = pack_tiles([(w.width, w.height) for w in wins], frame.image.shape[1], gap=_GAP)
-            t0 = time.perf_counter()
-            grey = np.zeros((ah, aw), np.uint8)
-            for w, (x, y) in zip(wins, pos):
-                grey[y : y + w.height, x : x + w.width] = full.crop(w.x0, w.y0, w.x1, w.y1)
-            timings.processing += (time.perf_counter() - t0) * 1000.0
-            offsets = np.array([[x - w.x0, y - w.y0] for w, (x, y) in zip(wins, pos)], np.float64)
-        else:
-            grey = full.refine if full.refine is not None else (None if full.binary else full.image)
-            if grey is None:
-                return [], wins
-            offsets = np.zeros((len(wins), 2))
+        got = self._track_grey(frame, full, wins, timings)
+        if got is None:
+            return [], wins
+        grey, offsets = got
         t0 = time.perf_counter()
         grey = np.ascontiguousarray(grey)
         detector = self._detectors[True]
@@ -534,7 +608,8 @@ class Pipeline:
             searched = sum(w.area for w in wins) + sum(t.window.area for t in plan.tracks)
             confirm = []
             if plan.strips:
-                scouted, _, _, _ = self._search_mosaic(frame, full, list(plan.strips), timings, level, scout=True)
+                scouted, _, _, _ = self._search_mosaic(frame, full, list(plan.strips), timings, level, scout=True,
+                                                       known=[d.corners for d in found])
                 searched += sum(int(w.area * w.scale * w.scale) for w in plan.strips)
                 for d, _ in scouted:
                     if any(o.id == d.id and np.linalg.norm(o.center - d.center) < max(o.side_px, 1.0) for o in found):

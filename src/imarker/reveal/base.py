@@ -37,8 +37,11 @@ class RevealOutput:
     info: dict[str, Any] = field(default_factory=dict)
     #: a windowed reveal (``process_windowed`` of the temporal and spatial revealers, for streams
     #: searched in windows): ``crop(x0, y0, x1, y1)`` gives the reveal of that region, equal to
-    #: the same region of the whole frame's; ``image`` is None then and ``skipped`` empty
-    crop: Callable[[int, int, int, int], np.ndarray] | None = None
+    #: the same region of the whole frame's; ``crop(x0, y0, x1, y1, (w, h))`` the region reduced
+    #: to ``w x h`` px (both inputs reduced with ``INTER_AREA`` first, then compared: the
+    #: downscaled border search never computes a full-resolution difference); ``image`` is None
+    #: then and ``skipped`` empty
+    crop: Callable[..., np.ndarray] | None = None
 
 
 class Revealer(Protocol):
@@ -51,17 +54,47 @@ class Revealer(Protocol):
     def reset(self) -> None: ...
 
 
-def _memo(fn: Callable[[int, int, int, int], np.ndarray]) -> Callable[[int, int, int, int], np.ndarray]:
-    """``fn`` with its results kept per region (one frame's windows are cut more than once)."""
-    done: dict[tuple[int, int, int, int], np.ndarray] = {}
+def _memo(fn: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
+    """``fn`` with its results kept per region and size (one frame's windows are cut more than once)."""
+    done: dict[tuple, np.ndarray] = {}
 
-    def crop(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
-        key = (int(x0), int(y0), int(x1), int(y1))
+    def crop(x0: int, y0: int, x1: int, y1: int, size: tuple[int, int] | None = None) -> np.ndarray:
+        key = (int(x0), int(y0), int(x1), int(y1), None if size is None else (int(size[0]), int(size[1])))
         if key not in done:
             done[key] = fn(*key)
         return done[key]
 
     return crop
+
+
+def reduced_map(m: np.ndarray, src_shape: tuple[int, int], src_size: tuple[int, int], box: tuple[int, int, int, int],
+                size: tuple[int, int]) -> np.ndarray:
+    """A full-resolution map ``m`` (3x3, or 2x3 affine) from a source image of ``src_shape``
+    (H, W) to the frame, moved to the reduced grids: from the source reduced to ``src_size``
+    (w, h) to the frame region ``box`` (x0, y0, x1, y1) reduced to ``size`` (w, h). Pixel centres
+    follow ``INTER_AREA``'s convention (reduced px ``u`` covers full px ``(u + 0.5) / f - 0.5``).
+    Returns a 3x3 float64 matrix (take ``[:2]`` for ``warpAffine``)."""
+    full = np.eye(3)
+    full[: np.asarray(m).shape[0]] = m
+    sx, sy = src_size[0] / src_shape[1], src_size[1] / src_shape[0]
+    x0, y0, x1, y1 = box
+    fx, fy = size[0] / (x1 - x0), size[1] / (y1 - y0)
+    up = np.array([[1.0 / sx, 0.0, 0.5 / sx - 0.5], [0.0, 1.0 / sy, 0.5 / sy - 0.5], [0.0, 0.0, 1.0]])
+    down = np.array([[fx, 0.0, (0.5 - x0) * fx - 0.5], [0.0, fy, (0.5 - y0) * fy - 0.5], [0.0, 0.0, 1.0]])
+    return down @ full @ up
+
+
+def reducer(image: np.ndarray) -> Callable[[float, float], np.ndarray]:
+    """``image`` reduced by ``(fx, fy)`` with ``INTER_AREA``, computed once per factor pair."""
+    done: dict[tuple[int, int], np.ndarray] = {}
+
+    def reduce(fx: float, fy: float) -> np.ndarray:
+        size = (max(1, round(image.shape[1] * fx)), max(1, round(image.shape[0] * fy)))
+        if size not in done:
+            done[size] = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        return done[size]
+
+    return reduce
 
 
 def check_image(image: np.ndarray, name: str = "image", color: bool | None = None) -> np.ndarray:

@@ -133,6 +133,15 @@ class ColorRevealer:
         inside = hsv_in_range(hsv, self._lower_eff, self._upper)
         return RevealOutput(cv2.bitwise_not(inside), binary=True, refine=hsv[:, :, 2])
 
+    def refine_view(self, image: np.ndarray) -> np.ndarray:
+        """The grey image corners are refined on (the V channel :meth:`process` returns as
+        ``refine``) of a BGR frame or crop, without the rest of the reveal: V = max(B, G, R), the
+        same values as OpenCV's HSV conversion (measured 0.36 ms against 0.68 ms for HSV on a
+        700x300 mosaic). For streams, where tracked markers are re-identified on it."""
+        image = check_image(image, "image", color=True)
+        b, g, r = cv2.split(image)
+        return cv2.max(cv2.max(b, g), r)
+
     def reset(self) -> None:
         self._count = 0
         self._lower_eff = self._lower

@@ -23,5 +23,10 @@ class PrintedRevealer:
     def process(self, gray: np.ndarray) -> RevealOutput:
         return RevealOutput(gray, binary=False)
 
+    def refine_view(self, image: np.ndarray) -> np.ndarray:
+        """The grey image corners are refined on (the frame's grey) of a frame or crop; a grey
+        frame is returned as is."""
+        return to_gray(check_image(image, "image"))
+
     def reset(self) -> None:
         pass

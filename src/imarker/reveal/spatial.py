@@ -17,7 +17,7 @@ import numpy as np
 from ..config import SpatialParams
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, _memo, check_image, ecc_warp, to_gray
+from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
 
 __all__ = [
     "AlignmentEstimate",
@@ -350,12 +350,23 @@ class SpatialRevealer:
         h, valid = self._h, self._valid
         gain = self._gain if p.gain_normalize else 1.0
 
-        def crop(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
-            m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ h
-            aligned = cv2.warpPerspective(g2, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+        small_second = reducer(g2)
+
+        def crop(x0: int, y0: int, x1: int, y1: int, size: tuple[int, int] | None = None) -> np.ndarray:
+            first, inside = g1[y0:y1, x0:x1], valid[y0:y1, x0:x1]
+            if size is None:
+                m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ h
+                aligned = cv2.warpPerspective(g2, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+                first, inside = np.ascontiguousarray(first), np.ascontiguousarray(inside)
+            else:  # reduced first, then warped and differenced (the border search's scale)
+                src = small_second(size[0] / (x1 - x0), size[1] / (y1 - y0))
+                m = reduced_map(h, g2.shape, src.shape[1::-1], (x0, y0, x1, y1), size)
+                aligned = cv2.warpPerspective(src, m, size, flags=cv2.INTER_LINEAR)
+                first = cv2.resize(first, size, interpolation=cv2.INTER_AREA)
+                inside = cv2.resize(inside, size, interpolation=cv2.INTER_NEAREST)
             if p.gain_normalize:
                 aligned = apply_gain(aligned, gain, p.gain_tolerance)
-            return spatial_difference(np.ascontiguousarray(g1[y0:y1, x0:x1]), aligned, np.ascontiguousarray(valid[y0:y1, x0:x1]))
+            return spatial_difference(first, aligned, inside)
 
         return RevealOutput(None, crop=_memo(crop))
 

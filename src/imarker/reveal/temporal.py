@@ -26,7 +26,7 @@ import numpy as np
 
 from ..config import TemporalParams
 from ..types import Frame, ImarkerError, Polarization
-from .base import RevealOutput, _memo, check_image, ecc_warp, to_gray
+from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
 
 __all__ = ["temporal_difference", "difference_signal", "estimate_shift", "TemporalRevealer"]
 
@@ -260,8 +260,17 @@ class TemporalRevealer:
             return skip
         self._accept(gray, state)
 
-        def crop(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        small_ref = reducer(ref)
+
+        def crop(x0: int, y0: int, x1: int, y1: int, size: tuple[int, int] | None = None) -> np.ndarray:
             cur = gray[y0:y1, x0:x1]
+            if size is not None:  # reduced first, then differenced (the border search's scale)
+                cur = cv2.resize(cur, size, interpolation=cv2.INTER_AREA)
+                if warp is None:
+                    return cv2.absdiff(cv2.resize(ref[y0:y1, x0:x1], size, interpolation=cv2.INTER_AREA), cur)
+                src = small_ref(size[0] / (x1 - x0), size[1] / (y1 - y0))
+                m = reduced_map(warp, ref.shape, src.shape[1::-1], (x0, y0, x1, y1), size)[:2]
+                return cv2.absdiff(cv2.warpAffine(src, m, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), cur)
             if warp is None:
                 return cv2.absdiff(ref[y0:y1, x0:x1], cur)
             m = warp.copy()

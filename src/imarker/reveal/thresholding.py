@@ -101,5 +101,10 @@ class RangeRevealer:
             return RevealOutput(cv2.medianBlur(gray, 3), binary=False, refine=gray)
         return RevealOutput(auto_threshold(gray, p.method, p.adaptive_block_size, p.adaptive_c), binary=True, refine=gray)
 
+    def refine_view(self, image: np.ndarray) -> np.ndarray:
+        """The grey image corners are refined on (:meth:`process`'s ``refine``: the selected
+        channel) of a frame or crop, without the reveal; a grey frame is returned as is."""
+        return select_channel(image, self.params.channel)
+
     def reset(self) -> None:
         pass
