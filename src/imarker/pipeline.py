@@ -12,6 +12,7 @@ Example
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import Iterable, Iterator
@@ -110,22 +111,27 @@ class _Mosaic:
         """Clear in ``binary`` (the mosaic's) each full-frame quad of ``quads`` grown by one
         marker cell plus 2 px (the marker and its quiet zone), in every tile it falls in (drawn
         clipped to the tile)."""
-        q = np.asarray(quads, np.float64).reshape(-1, 4, 2)
-        centre = q.mean(axis=1, keepdims=True)
-        side = np.sqrt(((q - q[:, [1, 2, 3, 0]]) ** 2).sum(axis=2)).mean(axis=1)
-        grown = centre + (q - centre) * (1.0 + (2.0 * side / cells + 4.0) / np.maximum(side, 1.0))[:, None, None]
+        # plain floats: a handful of points, where each numpy call costs more than the arithmetic
+        grown = []
+        for c in quads:
+            pts = np.asarray(c, np.float64).reshape(4, 2).tolist()
+            cx, cy = sum(p[0] for p in pts) / 4.0, sum(p[1] for p in pts) / 4.0
+            side = sum(math.dist(pts[k], pts[k - 1]) for k in range(4)) / 4.0
+            f = 1.0 + (2.0 * side / cells + 4.0) / max(side, 1.0)
+            grown.append([(cx + (px - cx) * f, cy + (py - cy) * f) for px, py in pts])
         for win, (x, y), (sw, sh), (pw, ph), turn in zip(self.wins, self.pos, self.sizes, self.packed, self.turned):
-            local = (grown - (win.x0, win.y0) + 0.5) * (sw / win.width, sh / win.height) - 0.5
-            lo, hi = local.min(axis=1), local.max(axis=1)
-            hit = np.flatnonzero((hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < sw) & (lo[:, 1] < sh))
-            if not len(hit):
-                continue
-            local = local[hit]
-            if turn:  # the clockwise quarter turn: (u, v) upright is (sh - 1 - v, u) turned
-                local = np.stack([sh - 1 - local[..., 1], local[..., 0]], axis=-1)
-            tile = binary[y : y + ph, x : x + pw]
-            for poly in np.rint(local).astype(np.int32):
-                cv2.fillConvexPoly(tile, poly, 0)
+            fx, fy = sw / win.width, sh / win.height
+            tile = None
+            for g in grown:
+                if max(p[0] for p in g) < win.x0 or max(p[1] for p in g) < win.y0 or min(p[0] for p in g) >= win.x1 \
+                        or min(p[1] for p in g) >= win.y1:
+                    continue
+                uv = [((px - win.x0 + 0.5) * fx - 0.5, (py - win.y0 + 0.5) * fy - 0.5) for px, py in g]
+                if turn:  # the clockwise quarter turn: (u, v) upright is (sh - 1 - v, u) turned
+                    uv = [(sh - 1 - v, u) for u, v in uv]
+                if tile is None:
+                    tile = binary[y : y + ph, x : x + pw]
+                cv2.fillConvexPoly(tile, np.rint(uv).astype(np.int32), 0)
 
     def to_frame(self, dets: list[Detection]) -> list[tuple[Detection, Window]]:
         """Each detection in the mosaic moved to full-frame px, with the window it was found in."""

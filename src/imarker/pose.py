@@ -7,6 +7,9 @@ or fronto-parallel markers), and the other is kept as the alternative.
 
 from __future__ import annotations
 
+import math
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -44,35 +47,43 @@ def estimate_pose(corners: np.ndarray, size: float, intrinsics: CameraIntrinsics
         On malformed corners, a non-positive size, or when PnP finds no solution.
     """
     c = np.asarray(corners, dtype=np.float64)
-    if c.shape != (4, 2) or not np.all(np.isfinite(c)):
+    # one reduction for the finiteness check: a sum is finite only when every corner is
+    if c.shape != (4, 2) or not math.isfinite(float(c.sum())):
         raise ImarkerError(f"corners must be a finite (4, 2) array, got shape {c.shape}")
     if not isinstance(intrinsics, CameraIntrinsics):
         raise ImarkerError(f"intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}")
-    obj = marker_object_points(size)
+    obj = _object_points(float(size)) if isinstance(size, (int, float, np.floating)) else marker_object_points(size)
     img = c[[1, 0, 3, 2]] if mirrored else c
     n, rvecs, tvecs, errs = cv2.solvePnPGeneric(
         obj, img.reshape(4, 1, 2), intrinsics.matrix, intrinsics.distortion, flags=cv2.SOLVEPNP_IPPE_SQUARE
     )
     if n < 1:
         raise ImarkerError("pose estimation found no solution for these corners")
-    errs = np.asarray(errs, dtype=np.float64).reshape(-1)
-    order = np.argsort(errs)
-    best = int(order[0])
+    e = np.asarray(errs, dtype=np.float64).reshape(-1).tolist()
+    best = min(range(len(e)), key=e.__getitem__)
     rv = [np.asarray(r, dtype=np.float64).reshape(3) for r in rvecs]
     tv = [np.asarray(t, dtype=np.float64).reshape(3) for t in tvecs]
     if mirrored:
         for i in range(len(rv)):
             r, _ = cv2.Rodrigues(rv[i])
             rv[i] = cv2.Rodrigues(r @ _BACK_TO_MARKER)[0].reshape(3)
-    e0 = float(errs[best])
+    e0 = e[best]
     if n > 1:
-        other = int(order[1])
-        e1 = float(errs[other])
+        other = min((i for i in range(len(e)) if i != best), key=e.__getitem__)
+        e1 = e[other]
         ambiguity = e0 / e1 if e1 > 1e-9 else 1.0
         alt_r, alt_t = rv[other], tv[other]
     else:
         ambiguity, alt_r, alt_t = 0.0, None, None
     return Pose(rv[best], tv[best], e0, float(min(1.0, ambiguity)), alt_r, alt_t)
+
+
+@lru_cache(maxsize=64)
+def _object_points(size: float) -> np.ndarray:
+    """:func:`marker_object_points`, built once per size (read-only)."""
+    obj = marker_object_points(size)
+    obj.setflags(write=False)
+    return obj
 
 
 def estimate_poses(

@@ -28,6 +28,7 @@ True
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -142,8 +143,6 @@ def _side(corners: np.ndarray) -> float:
 
 
 _NEXT = [1, 2, 3, 0]
-_ZERO2 = np.zeros(2)
-_ZERO2.setflags(write=False)
 
 
 def quad_inside(corners: np.ndarray, shape: tuple[int, ...], margin: float = 0.0) -> bool:
@@ -155,7 +154,7 @@ def quad_inside(corners: np.ndarray, shape: tuple[int, ...], margin: float = 0.0
 
 def _fit(lo: float, hi: float, size: int, align: int) -> tuple[int, int]:
     """[lo, hi) widened to a multiple of ``align`` px and shifted (not cut) to lie in [0, size)."""
-    lo_i, hi_i = int(np.floor(lo)), int(np.ceil(hi))
+    lo_i, hi_i = math.floor(lo), math.ceil(hi)
     length = min(size, max(align, -(-(hi_i - lo_i) // align) * align))
     mid = 0.5 * (lo_i + hi_i)
     a = int(round(mid - length / 2))
@@ -181,9 +180,9 @@ def marker_window(corners: np.ndarray, shape: tuple[int, ...], margin_px: float,
     return _window(c.min(axis=0), c.max(axis=0), (h, w), margin_px, align)
 
 
-def _window(lo: np.ndarray, hi: np.ndarray, hw: tuple[int, int], margin: float, align: int = _ALIGN) -> Window:
-    x0, x1 = _fit(lo[0] - margin, hi[0] + 1 + margin, hw[1], align)
-    y0, y1 = _fit(lo[1] - margin, hi[1] + 1 + margin, hw[0], align)
+def _window(lo, hi, hw: tuple[int, int], margin: float, align: int = _ALIGN) -> Window:
+    x0, x1 = _fit(float(lo[0]) - margin, float(hi[0]) + 1 + margin, hw[1], align)
+    y0, y1 = _fit(float(lo[1]) - margin, float(hi[1]) + 1 + margin, hw[0], align)
     return Window(x0, y0, x1, y1)
 
 
@@ -252,7 +251,10 @@ def inflow_edges(velocity: np.ndarray, still_px: float = 0.5) -> tuple[str, ...]
     v = np.asarray(velocity, dtype=np.float64).reshape(-1)
     if v.shape != (2,):
         raise ImarkerError(f"velocity must be (vx, vy) px per frame, got shape {v.shape}")
-    vx, vy = float(v[0]), float(v[1])
+    return _inflow(float(v[0]), float(v[1]), still_px)
+
+
+def _inflow(vx: float, vy: float, still_px: float) -> tuple[str, ...]:
     out = []
     if vy >= -still_px:
         out.append("top")
@@ -412,7 +414,7 @@ def _code_grid(n: int, cell_px: int) -> np.ndarray:
 class _Track:
     corners: np.ndarray  #: (4, 2) last seen, px
     index: int  #: frame index where last seen
-    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  #: px per frame, (2,) or per corner (4, 2)
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros((4, 2)))  #: px per frame, per corner (4, 2)
     inverted: bool = False
     side: float = 0.0  #: mean side, px
     cells: int = 7  #: cells across the marker (code + border)
@@ -466,37 +468,43 @@ class RoiTracker:
             return SearchPlan(True, reason=f"every {p.full_every} frames")
         if index < self._backoff_until:
             return SearchPlan(True, reason="backing off: markers were lost in the last windowed frames")
-        wins, quads, sides = [], [], []
         h, w = hw
-        for key, t in self._tracks.items():
-            dt = index - t.index
-            c = t.corners + t.velocity * dt
+        keys = list(self._tracks)
+        tracks = [self._tracks[k] for k in keys]
+        # every track in one array pass (numpy calls on tiny arrays cost more than their arithmetic)
+        vel = np.stack([t.velocity for t in tracks])  # (K, 4, 2) px per frame
+        dts = [index - t.index for t in tracks]
+        pred = np.stack([t.corners for t in tracks]) + vel * np.array(dts, np.float64)[:, None, None]
+        los, his = pred.min(axis=1).tolist(), pred.max(axis=1).tolist()
+        peak = np.abs(vel).max(axis=(1, 2)).tolist()  # fastest corner of each track, px per frame
+        # the markers' mean image motion: where the scene enters, and the temporal windows' alignment
+        flow = vel.mean(axis=(0, 1)).tolist()
+        wins, quads, sides = [], [], []
+        for k, (key, t) in enumerate(zip(keys, tracks)):
             side = t.side
             sides.append(side)
-            speed = float(np.abs(t.velocity).max()) * max(1, dt)
-            lo, hi = c.min(axis=0), c.max(axis=0)
-            inside_by = min(lo[0], lo[1], w - 1 - hi[0], h - 1 - hi[1])
+            speed = peak[k] * max(1, dts[k])
+            (lx, ly), (hx, hy) = los[k], his[k]
+            inside_by = min(lx, ly, w - 1 - hx, h - 1 - hy)
             if inside_by >= 2.0 + 0.2 * side and not key[1]:
                 # re-identified from its prediction: the window holds the corner search and the
                 # prediction error only (a quiet zone is not needed without a new detection)
                 cell = side / t.cells
                 margin = min(10.0, max(2.0, round(0.5 * cell))) + p.motion_margin * speed + 4.0
-                quads.append(TrackedQuad(key[0], c, _window(lo, hi, hw, margin), t.inverted, side))
+                quads.append(TrackedQuad(key[0], pred[k], _window(los[k], his[k], hw, margin), t.inverted, side))
                 continue
             margin = p.window_margin * side + p.motion_margin * speed + 4.0
-            if hi[0] + margin < 0 or hi[1] + margin < 0 or lo[0] - margin > w or lo[1] - margin > h:
+            if hx + margin < 0 or hy + margin < 0 or lx - margin > w or ly - margin > h:
                 continue  # left the image: the border strips watch for its return
-            wins.append(_window(lo, hi, hw, margin))  # mirrored, or partly outside: detect it
+            wins.append(_window(los[k], his[k], hw, margin))  # mirrored, or partly outside: detect it
         wins = merge_windows(wins)
-        # the markers' mean image motion: where the scene enters, and the temporal windows' alignment
-        flow = np.mean([np.asarray(t.velocity).reshape(-1, 2).mean(axis=0) for t in self._tracks.values()], axis=0)
         strips: list[Window] = []
         since = index - (self._last_strips if self._last_strips is not None else -p.border_every)
         if p.border_sides > 0 and sides and since >= p.border_every:
             scale = choose_scale(sides, p.search_side_px, p.min_scale)
-            fastest = max((float(np.abs(t.velocity).max()) for t in self._tracks.values()), default=0.0)
+            fastest = max(peak)
             # markers enter where the scene comes in: the trailing edges only while the camera pans
-            edges = inflow_edges(flow, p.still_px) if p.inflow_only else _EDGES
+            edges = _inflow(flow[0], flow[1], p.still_px) if p.inflow_only else _EDGES
             strips = border_strips(hw, p.border_sides * max(sides) + 2.0 * fastest, scale, edges)
             self._last_strips = index
         return SearchPlan(False, tuple(quads), tuple(wins), tuple(strips), reason="tracked windows",
@@ -521,23 +529,26 @@ class RoiTracker:
         updates the markers it found and keeps the others only while their prediction may still be
         in the image (the caller runs a full search when one went missing inside it)."""
         new: dict[tuple[int, bool], _Track] = {}
-        for d in detections:
-            key = (d.id, d.mirrored)
-            c = np.asarray(d.corners, np.float64)
-            side = _side(c)
-            old = self._tracks.get(key)
-            v = _ZERO2
-            earlier = None
-            if old is not None and index > old.index:
-                earlier = (old.corners, old.index)
+        if detections:
+            # every detection in one array pass (numpy calls on tiny arrays cost more than their arithmetic)
+            cs = np.stack([np.asarray(d.corners, np.float64) for d in detections])  # (K, 4, 2)
+            sides = np.sqrt(((cs[:, _NEXT] - cs) ** 2).sum(axis=2)).mean(axis=1).tolist()
+            olds = [self._tracks.get((d.id, d.mirrored)) for d in detections]
+            moving = [k for k, old in enumerate(olds) if old is not None and index > old.index]
+            vel = np.zeros(cs.shape)
+            if moving:
                 # per-corner velocity over the last two steps: translation, in-plane rotation and
                 # scale change alike, and steady where sightings alternate (the temporal mode's
                 # difference shows the marker where the CSR reflected: every other frame moves)
-                base_c, base_i = old.earlier if old.earlier is not None else earlier
-                step = (c - base_c) * (1.0 / (index - base_i))
+                bases = [olds[k].earlier if olds[k].earlier is not None else (olds[k].corners, olds[k].index) for k in moving]
+                steps = (cs[moving] - np.stack([b[0] for b in bases])) / np.array([index - b[1] for b in bases], np.float64)[:, None, None]
                 # a jump larger than half the marker's side per frame is a different marker of the same id
-                v = step if float(np.abs(step).max()) < 0.5 * side else _ZERO2
-            new[key] = _Track(c, index, v, bool(d.inverted), side, self.cells, earlier)
+                same = np.abs(steps).max(axis=(1, 2)) < 0.5 * np.array([sides[k] for k in moving])
+                vel[moving] = np.where(same[:, None, None], steps, 0.0)
+            for k, d in enumerate(detections):
+                old = olds[k]
+                earlier = (old.corners, old.index) if old is not None and index > old.index else None
+                new[(d.id, d.mirrored)] = _Track(cs[k], index, vel[k], bool(d.inverted), sides[k], self.cells, earlier)
         if not full:
             self._fail_streak = 0
             for key, t in self._tracks.items():
