@@ -713,6 +713,27 @@ class StreamParams(_Model):
         "same run, CPU ms median): spatial 16.7 on / 18.8 off / 19.5 tracking off, detection rate 0.996 each, "
         "corner error 0.167/0.165/0.173 px",
     )
+    reidentify_inside_px: float = Field(
+        2.0, ge=0.0, le=100.0,
+        description="a tracked marker predicted at least this many px (plus reidentify_inside_sides of its side) inside "
+        "the image is re-identified from its predicted corners; nearer the edge it is detected again in a padded window",
+    )
+    reidentify_inside_sides: float = Field(
+        0.2, ge=0.0, le=2.0,
+        description="the part of the re-identification's distance from the image edge that grows with the marker, in "
+        "marker sides. Measured on the 90-frame simulated pans (3 px/frame, interleaved in one run, median CPU ms, "
+        "detection rate, mean corner error, 0.2 against 0): masking 11.4/11.0 ms, 0.991/0.996, 0.081/0.083 px; spatial "
+        "14.2/14.8 ms, 0.996 both, 0.120/0.124 px (its full search: 0.122): 0 re-identifies leaving markers the window "
+        "search misses, but lands worse on spatial differences near the edge",
+    )
+    drop_outside_px: float | None = Field(
+        2.0, ge=0.0, le=100.0,
+        description="a tracked marker predicted more than this many px outside the image is no longer searched until "
+        "the border strips find it whole again (a quad cut by the image edge cannot be decoded); None = searched in a "
+        "window until it is a window's margin outside. Measured on the 90-frame simulated pans (same run, median CPU ms "
+        "None/2): masking 11.0/10.4 (with reidentify_inside_sides 0), temporal 13.7/11.8, printed 11.0/10.1, "
+        "thresholding 7.9/7.5, spatial 14.8/14.2; detection rate and corner error unchanged",
+    )
     blank_known: bool = Field(
         True,
         description="clear the markers already found in a frame (grown by one cell plus 2 px) from the border "

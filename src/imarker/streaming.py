@@ -486,7 +486,7 @@ class RoiTracker:
             speed = peak[k] * max(1, dts[k])
             (lx, ly), (hx, hy) = los[k], his[k]
             inside_by = min(lx, ly, w - 1 - hx, h - 1 - hy)
-            if inside_by >= 2.0 + 0.2 * side and not key[1]:
+            if inside_by >= p.reidentify_inside_px + p.reidentify_inside_sides * side and not key[1]:
                 # re-identified from its prediction: the window holds the corner search and the
                 # prediction error only (a quiet zone is not needed without a new detection)
                 cell = side / t.cells
@@ -496,6 +496,8 @@ class RoiTracker:
             margin = p.window_margin * side + p.motion_margin * speed + 4.0
             if hx + margin < 0 or hy + margin < 0 or lx - margin > w or ly - margin > h:
                 continue  # left the image: the border strips watch for its return
+            if p.drop_outside_px is not None and inside_by < -p.drop_outside_px and not key[1]:
+                continue  # cut by the image edge: it cannot be decoded until it comes back whole
             wins.append(_window(los[k], his[k], hw, margin))  # mirrored, or partly outside: detect it
         wins = merge_windows(wins)
         strips: list[Window] = []
