@@ -473,3 +473,83 @@ def test_windowed_tracking_finds_what_the_full_search_finds(mode, overrides):
     assert total >= 30 and h_full >= 0.9 * total
     assert h_tr >= h_full - 0.01 * total
     assert e_tr <= e_full + 0.05
+
+
+# ----------------------------------------------------------------------------- cheaper windowed frames
+def test_refine_view_equals_the_reveals_refine_image_without_the_reveal():
+    from imarker.reveal import ColorRevealer, PrintedRevealer, RangeRevealer
+
+    frames, _, _ = _pan("masking", 1)
+    img = frames[0].image
+    rev = ColorRevealer()
+    np.testing.assert_array_equal(rev.refine_view(img), rev.process(rev.preprocess(frames[0])).refine)
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    assert RangeRevealer().refine_view(grey) is grey and PrintedRevealer().refine_view(grey) is grey
+    np.testing.assert_array_equal(PrintedRevealer().refine_view(img), grey)
+    with pytest.raises(ImarkerError, match="colour"):
+        rev.refine_view(grey)
+
+
+def test_reduced_map_lays_a_reduced_image_on_a_reduced_window():
+    from imarker.reveal.base import reduced_map, reducer
+
+    rng = np.random.default_rng(3)
+    img = cv2.GaussianBlur(rng.integers(0, 255, (96, 128), dtype=np.uint8), (0, 0), 3)
+    reduce = reducer(img)
+    small = reduce(0.5, 0.5)
+    assert small.shape == (48, 64) and reduce(0.5, 0.5) is small  # reduced once per factor
+    box = (32, 16, 96, 80)
+    m = reduced_map(np.eye(3), img.shape, (64, 48), box, (32, 32))
+    got = cv2.warpAffine(small, m[:2], (32, 32), flags=cv2.INTER_LINEAR)
+    np.testing.assert_array_equal(got, cv2.resize(img[16:80, 32:96], (32, 32), interpolation=cv2.INTER_AREA))
+    # a 6 px shift at full resolution is a 3 px shift of the reduced window
+    shift = np.array([[1.0, 0.0, 6.0], [0.0, 1.0, 0.0]])
+    moved = cv2.warpAffine(small, reduced_map(shift, img.shape, (64, 48), box, (32, 32))[:2], (32, 32), flags=cv2.INTER_LINEAR)
+    np.testing.assert_array_equal(moved[:, 3:], got[:, :-3])
+
+
+@pytest.mark.parametrize("mode", ["temporal", "spatial"])
+def test_windowed_reveal_reduced_crop_matches_the_reduced_difference(mode):
+    from imarker.reveal import make_revealer
+
+    frames, _, rig = _pan(mode, 4)
+    rev = make_revealer(PipelineConfig(mode=mode), rig)
+    outs = [rev.process(rev.preprocess(f)) for f in frames[:2]]
+    out = rev.process_windowed(rev.preprocess(frames[2]), motion=(3.0, 1.0))
+    assert outs[1].image is not None and out.crop is not None
+    box = (0, 0, 480, 96)
+    small = out.crop(*box, (240, 48))
+    assert small.shape == (48, 240) and out.crop(*box, (240, 48)) is small  # kept per region and size
+    ref = cv2.resize(out.crop(*box), (240, 48), interpolation=cv2.INTER_AREA).astype(int)
+    # reduced before differencing: the noise averages out, the cells' difference stays
+    assert np.abs(small.astype(int) - ref).mean() < 3.0
+    assert np.corrcoef(small.ravel(), ref.ravel())[0, 1] > 0.8
+
+
+def test_tracker_drops_a_marker_cut_by_the_image_edge():
+    det = Detection(7, (SQUARE - [100.0, 0.0]).astype(np.float32), "DICT_ARUCO_ORIGINAL")  # x from 0 to 40
+    left = Detection(7, (SQUARE - [103.0, 0.0]).astype(np.float32), "DICT_ARUCO_ORIGINAL")  # moving left
+    plans = {}
+    for drop in (None, 2.0):
+        tracker = RoiTracker(StreamParams(tracking=True, drop_outside_px=drop))
+        tracker.plan((480, 640), 0)
+        tracker.update([det], 0, full=True)
+        tracker.plan((480, 640), 1)
+        tracker.update([left], 1, full=False)  # predicted 6 px outside at frame 2
+        plans[drop] = tracker.plan((480, 640), 2)
+    assert not plans[None].tracks and len(plans[None].windows) == 1
+    assert not plans[2.0].tracks and not plans[2.0].windows and plans[2.0].strips
+
+
+def test_blanking_known_markers_in_the_strips_changes_no_detection():
+    frames, truth, _ = _pan("masking", 16)
+    cfg = with_overrides(PipelineConfig(mode="masking"), {"stream.tracking": True})
+    on = _run(Pipeline(cfg), frames)
+    off = _run(Pipeline(with_overrides(cfg, {"stream.blank_known": False})), frames)
+    assert sum(r.info["stream"]["search"] == "windows" for r in on) >= 8
+    for a, b in zip(on, off):
+        assert sorted(d.id for d in a.detections) == sorted(d.id for d in b.detections)
+        ca, cb = {d.id: d.corners for d in a.detections}, {d.id: d.corners for d in b.detections}
+        for i in ca:
+            np.testing.assert_allclose(ca[i], cb[i], atol=1e-3)
+    assert _score(on, truth)[0] >= 0.9 * _score(on, truth)[1]

@@ -730,9 +730,10 @@ class StreamParams(_Model):
         2.0, ge=0.0, le=100.0,
         description="a tracked marker predicted more than this many px outside the image is no longer searched until "
         "the border strips find it whole again (a quad cut by the image edge cannot be decoded); None = searched in a "
-        "window until it is a window's margin outside. Measured on the 90-frame simulated pans (same run, median CPU ms "
-        "None/2): masking 11.0/10.4 (with reidentify_inside_sides 0), temporal 13.7/11.8, printed 11.0/10.1, "
-        "thresholding 7.9/7.5, spatial 14.8/14.2; detection rate and corner error unchanged",
+        "window until it is a window's margin outside. Measured on the 90-frame simulated pans (3 px/frame, interleaved per "
+        "mode, median / mean CPU ms None against 2): masking 13.1/16.4 against 12.8/15.5, thresholding 7.3/8.3 against "
+        "6.9/7.4, temporal 18.4/19.7 against 17.8/18.5, spatial 12.1/14.9 against 11.9/13.8, printed 11.8/12.8 against "
+        "11.5/12.0; detection rate and corner error unchanged in every mode",
     )
     blank_known: bool = Field(
         True,
