@@ -553,3 +553,23 @@ def test_blanking_known_markers_in_the_strips_changes_no_detection():
         for i in ca:
             np.testing.assert_allclose(ca[i], cb[i], atol=1e-3)
     assert _score(on, truth)[0] >= 0.9 * _score(on, truth)[1]
+
+
+@pytest.mark.parametrize("border_every", [1, 2])
+def test_a_marker_entering_is_found_within_border_every_frames_of_the_full_search(border_every):
+    # the camera pans up and left: markers enter through the top edge, touching it
+    frames, truth, _ = _pan("masking", 24, velocity=(4.0, 5.0), markers=9)
+    cfg = PipelineConfig(mode="masking")
+    full = _run(Pipeline(cfg), frames)
+    tracked = _run(Pipeline(with_overrides(cfg, {"stream.tracking": True, "stream.border_every": border_every})), frames)
+    entered = 0
+    for mid in set().union(*truth):
+        first = next(i for i, t in enumerate(truth) if mid in t)
+        seen_full = next((i for i, r in enumerate(full) if mid in {d.id for d in r.detections}), None)
+        if first == 0 or seen_full is None:
+            continue
+        entered += 1
+        seen_tracked = next((i for i, r in enumerate(tracked) if mid in {d.id for d in r.detections}), len(tracked))
+        assert seen_tracked - seen_full <= border_every - 1, f"id {mid}: full search at {seen_full}, tracking at {seen_tracked}"
+    assert entered >= 2
+    assert sum(r.info["stream"]["search"] == "windows" for r in tracked) >= 12

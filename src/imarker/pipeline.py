@@ -78,6 +78,9 @@ class _Mosaic:
     packed: list[tuple[int, int]]
     turned: list[bool]
     shape: tuple[int, int]
+    #: per tile, px of its own replicated edge added (left, top, right, bottom) where its window
+    #: meets the image border (as the image border continues a frame for the edge-line fit)
+    pads: list[tuple[int, int, int, int]] | None = None
 
     def paste(self, img: np.ndarray | None, cut=None) -> np.ndarray:
         """The windows of ``img`` (or the regions ``cut`` reveals) pasted into the mosaic, each
@@ -85,7 +88,8 @@ class _Mosaic:
         full search: a dark marker at a tile edge must not merge with a dark fill)."""
         g = _GAP // 2
         atlas = None
-        for win, (x, y), (sw, sh), turn in zip(self.wins, self.pos, self.sizes, self.turned):
+        pads = self.pads or [(0, 0, 0, 0)] * len(self.wins)
+        for win, (x, y), (sw, sh), turn, (pl, pt, pr, pb) in zip(self.wins, self.pos, self.sizes, self.turned, pads):
             if cut is not None:  # a windowed reveal reduces its inputs before comparing them
                 sub = cut(win.x0, win.y0, win.x1, win.y1, (sw, sh) if win.scale < 1 else None)
             else:
@@ -97,7 +101,8 @@ class _Mosaic:
             if turn:
                 sub = cv2.rotate(sub, cv2.ROTATE_90_CLOCKWISE)
                 sw, sh = sh, sw
-            atlas[y - g : y + sh + g, x - g : x + sw + g] = cv2.copyMakeBorder(sub, g, g, g, g, cv2.BORDER_REPLICATE)
+            atlas[y - g - pt : y + sh + g + pb, x - g - pl : x + sw + g + pr] = cv2.copyMakeBorder(
+                sub, g + pt, g + pb, g + pl, g + pr, cv2.BORDER_REPLICATE)
         return atlas
 
     def tiles_only(self, binary: np.ndarray) -> np.ndarray:
@@ -388,8 +393,20 @@ class Pipeline:
         # and the reveal and the detector cost by the pixel); a turn keeps corner order
         turned = [scout and self._config.stream.turn_strips and sh > 2 * sw for sw, sh in sizes]
         packed = [(sh, sw) if t else (sw, sh) for t, (sw, sh) in zip(turned, sizes)]
-        pos, (aw, ah) = pack_tiles(packed, frame.image.shape[1], gap=_GAP)
-        mosaic = _Mosaic(wins, pos, sizes, packed, turned, (ah, aw))
+        # a full-resolution window on the image border gets its edge replicated beyond the gap, as
+        # far as the edge-line fit looks outside a marker (edge_search_out cells, a cell taken as
+        # the window's short side over the cells across a marker): a marker touching the image
+        # edge is refined as in a full search, not against the mosaic's blank fill
+        hh, ww = frame.image.shape[:2]
+        out_cells = self._config.recognition.edge_search_out
+        pads = []
+        for win, turn in zip(wins, turned):
+            p = 0 if scout or turn or win.scale < 1 else math.ceil(out_cells * min(win.width, win.height) / self._roi_tracker.cells)
+            pads.append((p * (win.x0 == 0), p * (win.y0 == 0), p * (win.x1 == ww), p * (win.y1 == hh)))
+        pos, (aw, ah) = pack_tiles([(pw + a + c, ph + b + d) for (pw, ph), (a, b, c, d) in zip(packed, pads)],
+                                   frame.image.shape[1], gap=_GAP)
+        pos = [(x + a, y + b) for (x, y), (a, b, _, _) in zip(pos, pads)]
+        mosaic = _Mosaic(wins, pos, sizes, packed, turned, (ah, aw), pads)
         paste = mosaic.paste
 
         pp = self._config.postprocess
