@@ -154,7 +154,7 @@ def test_marker_code_distance_reads_the_tracked_id_in_either_polarity():
 
 
 def test_roi_tracker_plans_full_then_windows_then_full_every_n():
-    tracker = RoiTracker(StreamParams(tracking=True, full_every=3))
+    tracker = RoiTracker(StreamParams(tracking=True, full_every=3, border_every=1))
     assert tracker.plan((480, 640), 0).full
     det = Detection(7, SQUARE.astype(np.float32), "DICT_ARUCO_ORIGINAL")
     tracker.update([det], 0, full=True)
@@ -531,7 +531,7 @@ def test_tracker_drops_a_marker_cut_by_the_image_edge():
     left = Detection(7, (SQUARE - [103.0, 0.0]).astype(np.float32), "DICT_ARUCO_ORIGINAL")  # moving left
     plans = {}
     for drop in (None, 2.0):
-        tracker = RoiTracker(StreamParams(tracking=True, drop_outside_px=drop))
+        tracker = RoiTracker(StreamParams(tracking=True, drop_outside_px=drop, border_every=1))
         tracker.plan((480, 640), 0)
         tracker.update([det], 0, full=True)
         tracker.plan((480, 640), 1)
