@@ -118,6 +118,7 @@ class TemporalRevealer:
 
     def reset(self) -> None:
         self._ref: np.ndarray | None = None
+        self._ref_half: np.ndarray | None = None
         self._age = 0  #: frames since the reference was taken
         self._ref_state = Polarization.UNKNOWN
         self._signals: deque[float] = deque(maxlen=self.params.history)
@@ -132,8 +133,10 @@ class TemporalRevealer:
         state = frame.polarization if self.params.use_polarization_flags else Polarization.UNKNOWN
         return gray, state
 
-    def _accept(self, gray: np.ndarray, state: Polarization) -> None:
-        self._ref, self._ref_state, self._age = gray, state, 0
+    def _accept(self, gray: np.ndarray, state: Polarization, half: np.ndarray | None = None) -> None:
+        # ``half``: gray's every second pixel of every second row, when already taken (the
+        # windowed judge's sample, kept for the next frame's)
+        self._ref, self._ref_state, self._age, self._ref_half = gray, state, 0, half
 
     def _warp(self, ref: np.ndarray, gray: np.ndarray, info: dict) -> np.ndarray | None:
         """The (2, 3) warp laying the reference over the current frame, or None (no camera
@@ -247,18 +250,20 @@ class TemporalRevealer:
                 info["aligned"] = "tracks"
         else:
             warp = self._warp(ref, gray, info)
-        sub_g = gray[::2, ::2]
+        sub_g = np.ascontiguousarray(gray[::2, ::2])
+        # the reference's subsample was taken when it was judged itself (one strided copy per frame)
+        ref_half = self._ref_half if self._ref_half is not None else np.ascontiguousarray(ref[::2, ::2])
         if warp is None:
-            sub_r = ref[::2, ::2]
+            sub_r = ref_half
         else:
             half = warp.copy()
             half[:, 2] *= 0.5  # the warp in the half-size grid of the subsample
-            sub_r = cv2.warpAffine(np.ascontiguousarray(ref[::2, ::2]), half, (sub_g.shape[1], sub_g.shape[0]),
-                                   flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        skip = self._judge(difference_signal(cv2.absdiff(np.ascontiguousarray(sub_r), np.ascontiguousarray(sub_g))), known, info)
+            sub_r = cv2.warpAffine(ref_half, half, (sub_g.shape[1], sub_g.shape[0]), flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_REPLICATE)
+        skip = self._judge(difference_signal(cv2.absdiff(sub_r, sub_g)), known, info)
         if skip is not None:
             return skip
-        self._accept(gray, state)
+        self._accept(gray, state, sub_g)
 
         small_ref = reducer(ref)
 
