@@ -233,4 +233,23 @@ def test_spatial_revealer_windowed_crop_is_the_whole_difference_there():
     b = windowed.process_windowed(prepared)
     assert b.image is None and b.crop is not None
     x0, y0, x1, y1 = 16, 8, scenes.W // 2, scenes.H // 2
-    assert int(np.abs(b.crop(x0, y0, x1, y1).astype(int) - a.image[y0:y1, x0:x1]).max()) <= 1
+    diff = np.abs(b.crop(x0, y0, x1, y1).astype(int) - a.image[y0:y1, x0:x1])
+    # the window's warp rounds a few samples differently (1/32 px), a grey level the gain can make two
+    assert int(diff.max()) <= 2 and np.count_nonzero(diff) < 0.001 * diff.size
+
+
+def test_view_pair_converts_only_the_regions_asked_and_unpacks_as_the_grey_pair():
+    from imarker.reveal.spatial import ViewPair
+
+    first, second, _, h_true = scenes.dual_pair()
+    rev = SpatialRevealer(rig=RigCalibration(h_true, (scenes.W, scenes.H), (scenes.W, scenes.H), mirrored=True))
+    pair = rev.preprocess_windowed(Frame(first, second=second))
+    assert isinstance(pair, ViewPair) and pair.shape == (scenes.H, scenes.W)
+    g1, g2 = rev.preprocess(Frame(first, second=second))
+    np.testing.assert_array_equal(pair.first_grey(10, 20, 90, 70), g1[20:70, 10:90])
+    np.testing.assert_array_equal(pair.second_grey(0, 0, 64, 32), g2[:32, :64])
+    a, b = pair
+    np.testing.assert_array_equal(a, g1)
+    np.testing.assert_array_equal(b, g2)
+    with pytest.raises(ImarkerError, match="views differ in size"):
+        ViewPair(first, second[:100])

@@ -294,7 +294,9 @@ class Pipeline:
         revealer's state measured on whole frames is used, not updated) or of the regions asked
         for later (``"windowed"``: ``RevealOutput.crop``; revealers without it reveal the frame)."""
         t0 = time.perf_counter()
-        prepared = self._revealer.preprocess(frame)
+        # a windowed reveal may prepare less (the spatial revealer converts only the windows to grey)
+        prep = getattr(self._revealer, "preprocess_windowed", None) if how == "windowed" else None
+        prepared = (prep or self._revealer.preprocess)(frame)
         t1 = time.perf_counter()
         process = getattr(self._revealer, {"frame": "process", "crop": "process_crop", "windowed": "process_windowed"}[how], None)
         if process is None:  # a revealer without that variant reveals the whole frame

@@ -17,10 +17,11 @@ import numpy as np
 from ..config import SpatialParams
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
+from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, to_gray
 
 __all__ = [
     "AlignmentEstimate",
+    "ViewPair",
     "mirror_matrix",
     "estimate_homography",
     "registration_quality",
@@ -255,6 +256,47 @@ def spatial_difference(first: np.ndarray, second_aligned: np.ndarray, valid: np.
     return diff
 
 
+class ViewPair:
+    """A pair's two views (BGR or grey, same size), converted to grey only where asked: whole
+    (:meth:`grey`) or one region at a time (:meth:`first_grey`, :meth:`second_grey`; a region
+    of a view already converted whole is a slice of it). Unpacks as ``g1, g2 = pair``."""
+
+    def __init__(self, first: np.ndarray, second: np.ndarray) -> None:
+        if first.shape[:2] != second.shape[:2]:
+            raise ImarkerError(f"views differ in size: {first.shape[:2]} vs {second.shape[:2]}")
+        self.first, self.second = first, second
+        self._whole: list[np.ndarray | None] = [None, None]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of the views."""
+        return self.first.shape[:2]
+
+    def grey(self) -> tuple[np.ndarray, np.ndarray]:
+        """Both views whole, grey (converted once)."""
+        for k, img in enumerate((self.first, self.second)):
+            if self._whole[k] is None:
+                self._whole[k] = to_gray(img)
+        return self._whole[0], self._whole[1]
+
+    def __iter__(self):
+        return iter(self.grey())
+
+    def _region(self, k: int, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        whole = self._whole[k]
+        if whole is not None:
+            return whole[y0:y1, x0:x1]
+        return to_gray((self.first, self.second)[k][y0:y1, x0:x1])
+
+    def first_grey(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        """The first view's grey in ``[x0, x1) x [y0, y1)``."""
+        return self._region(0, x0, y0, x1, y1)
+
+    def second_grey(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        """The second view's grey in ``[x0, x1) x [y0, y1)``."""
+        return self._region(1, x0, y0, x1, y1)
+
+
 class SpatialRevealer:
     """Stateful dual-vision revealer: caches the registration and the gain ratio across frames.
 
@@ -284,7 +326,8 @@ class SpatialRevealer:
     def homography(self) -> np.ndarray | None:
         return self._h
 
-    def preprocess(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+    def _views(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """The pair's two checked images, the second resized to the first when configured."""
         if frame.second is None:
             raise ImarkerError("spatial mode needs a pair of views: pass SOURCE and SOURCE2 (or a pair: source)")
         first = check_image(frame.image, "first view")
@@ -299,7 +342,17 @@ class SpatialRevealer:
             second = cv2.resize(second, (first.shape[1], first.shape[0]), interpolation=cv2.INTER_AREA)
         if self.rig is not None:
             self.rig.check_sizes(first.shape, second.shape)
+        return first, second
+
+    def preprocess(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        first, second = self._views(frame)
         return to_gray(first), to_gray(second)
+
+    def preprocess_windowed(self, frame: Frame) -> "ViewPair":
+        """:meth:`preprocess` for :meth:`process_windowed`: the views converted to grey only
+        where a window asks (two whole-frame conversions, ~1 ms at 1024x768, are most of a
+        windowed frame's reveal otherwise)."""
+        return ViewPair(*self._views(frame))
 
     def _set_homography(self, h: np.ndarray, shape: tuple[int, int], second_shape: tuple[int, int]) -> None:
         # warpPerspective with the matrix beats remap with precomputed maps here (measured at
@@ -336,34 +389,63 @@ class SpatialRevealer:
             aligned = apply_gain(aligned, self._gain, p.gain_tolerance)
         return RevealOutput(spatial_difference(g1, aligned, self._valid), info=info)
 
-    def process_windowed(self, prepared: tuple[np.ndarray, np.ndarray], motion: tuple[float, float] | None = None) -> RevealOutput:
+    def process_windowed(
+        self, prepared: "tuple[np.ndarray, np.ndarray] | ViewPair", motion: tuple[float, float] | None = None
+    ) -> RevealOutput:
         """:meth:`process` without the whole difference image: the output's ``crop(x0, y0, x1,
         y1)`` warps the second view into that region only (the registration's homography moved
         to the region's pixel grid) and subtracts it there, equal to the same region of
         :meth:`process`'s image. The gain and the registration are re-qualified on whole frames
         only (:meth:`process`). For streams searched in windows; ``motion`` is not used (the two
-        views are taken at once)."""
-        g1, g2 = prepared
-        if self._h is None or self._valid is None or self._valid.shape[:2] != g1.shape:
-            return self.process(prepared)  # registration first: a whole frame
+        views are taken at once). ``prepared`` is :meth:`preprocess`'s pair of grey views or
+        :meth:`preprocess_windowed`'s :class:`ViewPair` (grey only where a window reads)."""
+        views = prepared if isinstance(prepared, ViewPair) else ViewPair(*prepared)
+        if self._h is None or self._valid is None or self._valid.shape[:2] != views.shape:
+            return self.process(views.grey())  # registration first: a whole frame
         p = self.params
         h, valid = self._h, self._valid
+        inv = np.linalg.inv(h)
         gain = self._gain if p.gain_normalize else 1.0
+        hh, ww = views.shape
 
-        small_second = reducer(g2)
+        def source(x0: int, y0: int, x1: int, y1: int, step: int) -> tuple[np.ndarray, tuple[int, int]] | None:
+            # the second view's grey where the window's pixels come from (the window's corners
+            # mapped back, 2 px for the interpolation), its corner on a multiple of ``step``
+            pts = inv @ np.array([[x0, x1, x1, x0], [y0, y0, y1, y1], [1.0, 1.0, 1.0, 1.0]])
+            if np.any(np.abs(pts[2]) < 1e-12):
+                return views.second_grey(0, 0, ww, hh), (0, 0)
+            px, py = pts[0] / pts[2], pts[1] / pts[2]
+            rx0, ry0 = max(0, int(np.floor(px.min())) - 2) // step * step, max(0, int(np.floor(py.min())) - 2) // step * step
+            rx1, ry1 = min(ww, int(np.ceil(px.max())) + 3), min(hh, int(np.ceil(py.max())) + 3)
+            rx1, ry1 = rx0 + (rx1 - rx0) // step * step, ry0 + (ry1 - ry0) // step * step
+            if rx1 <= rx0 or ry1 <= ry0:
+                return None
+            return views.second_grey(rx0, ry0, rx1, ry1), (rx0, ry0)
 
         def crop(x0: int, y0: int, x1: int, y1: int, size: tuple[int, int] | None = None) -> np.ndarray:
-            first, inside = g1[y0:y1, x0:x1], valid[y0:y1, x0:x1]
-            if size is None:
-                m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ h
-                aligned = cv2.warpPerspective(g2, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
-                first, inside = np.ascontiguousarray(first), np.ascontiguousarray(inside)
-            else:  # reduced first, then warped and differenced (the border search's scale)
-                src = small_second(size[0] / (x1 - x0), size[1] / (y1 - y0))
-                m = reduced_map(h, g2.shape, src.shape[1::-1], (x0, y0, x1, y1), size)
-                aligned = cv2.warpPerspective(src, m, size, flags=cv2.INTER_LINEAR)
+            first, inside = views.first_grey(x0, y0, x1, y1), valid[y0:y1, x0:x1]
+            out_size = (x1 - x0, y1 - y0) if size is None else size
+            step = 1 if size is None else max(1, round((x1 - x0) / size[0]))
+            got = source(x0, y0, x1, y1, step)
+            if got is None:  # the window sees nothing of the second view
+                aligned = np.zeros(out_size[::-1], np.uint8)
+            else:
+                src, (rx0, ry0) = got
+                m = h @ np.array([[1.0, 0.0, rx0], [0.0, 1.0, ry0], [0.0, 0.0, 1.0]])  # region px -> first view
+                if size is None:
+                    m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ m
+                else:  # reduced first, then warped and differenced (the border search's scale)
+                    fx, fy = size[0] / (x1 - x0), size[1] / (y1 - y0)
+                    small = (max(1, round(src.shape[1] * fx)), max(1, round(src.shape[0] * fy)))
+                    big = src.shape
+                    src = cv2.resize(src, small, interpolation=cv2.INTER_AREA)
+                    m = reduced_map(m, big, small, (x0, y0, x1, y1), size)
+                aligned = cv2.warpPerspective(src, m, out_size, flags=cv2.INTER_LINEAR)
+            if size is not None:
                 first = cv2.resize(first, size, interpolation=cv2.INTER_AREA)
                 inside = cv2.resize(inside, size, interpolation=cv2.INTER_NEAREST)
+            else:
+                inside = np.ascontiguousarray(inside)
             if p.gain_normalize:
                 aligned = apply_gain(aligned, gain, p.gain_tolerance)
             return spatial_difference(first, aligned, inside)
