@@ -292,10 +292,14 @@ class Pipeline:
     def _reveal(self, frame: Frame, timings: StageTimings, how: str = "frame", **kw) -> RevealOutput:
         """The reveal of a whole frame (``how="frame"``), of a mosaic of its crops (``"crop"``: the
         revealer's state measured on whole frames is used, not updated) or of the regions asked
-        for later (``"windowed"``: ``RevealOutput.crop``; revealers without it reveal the frame)."""
+        for later (``"windowed"``: ``RevealOutput.crop``; revealers without it reveal the frame;
+        ``lazy=True``: prepared with the revealer's ``preprocess_windowed`` when it has one)."""
         t0 = time.perf_counter()
-        # a windowed reveal may prepare less (the spatial revealer converts only the windows to grey)
-        prep = getattr(self._revealer, "preprocess_windowed", None) if how == "windowed" else None
+        # a windowed reveal of a few windows may prepare less (the spatial revealer converts only
+        # the windows to grey; measured on the simulated 1024x768 pan, six tracked windows: 2.34
+        # against 2.67 ms; with the border strips as well, whole conversions are cheaper)
+        lazy = kw.pop("lazy", False)
+        prep = getattr(self._revealer, "preprocess_windowed", None) if how == "windowed" and lazy else None
         prepared = (prep or self._revealer.preprocess)(frame)
         t1 = time.perf_counter()
         process = getattr(self._revealer, {"frame": "process", "crop": "process_crop", "windowed": "process_windowed"}[how], None)
@@ -588,7 +592,7 @@ class Pipeline:
         stream = self._config.stream
         if not plan.full and stream.window_reveal:
             motion = plan.flow if stream.window_motion == "tracks" else None
-            full = self._reveal(frame, timings, "windowed", motion=motion)
+            full = self._reveal(frame, timings, "windowed", motion=motion, lazy=not plan.strips)
         else:
             full = self._reveal(frame, timings)
         pp = self._config.postprocess

@@ -9,6 +9,7 @@ camera's gain is matched to the first once, on the registered view, before subtr
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -17,7 +18,7 @@ import numpy as np
 from ..config import SpatialParams
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, to_gray
+from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
 
 __all__ = [
     "AlignmentEstimate",
@@ -404,48 +405,51 @@ class SpatialRevealer:
             return self.process(views.grey())  # registration first: a whole frame
         p = self.params
         h, valid = self._h, self._valid
-        inv = np.linalg.inv(h)
+        inv = np.linalg.inv(h).tolist()
         gain = self._gain if p.gain_normalize else 1.0
         hh, ww = views.shape
+        small_second = None
 
-        def source(x0: int, y0: int, x1: int, y1: int, step: int) -> tuple[np.ndarray, tuple[int, int]] | None:
-            # the second view's grey where the window's pixels come from (the window's corners
-            # mapped back, 2 px for the interpolation), its corner on a multiple of ``step``
-            pts = inv @ np.array([[x0, x1, x1, x0], [y0, y0, y1, y1], [1.0, 1.0, 1.0, 1.0]])
-            if np.any(np.abs(pts[2]) < 1e-12):
-                return views.second_grey(0, 0, ww, hh), (0, 0)
-            px, py = pts[0] / pts[2], pts[1] / pts[2]
-            rx0, ry0 = max(0, int(np.floor(px.min())) - 2) // step * step, max(0, int(np.floor(py.min())) - 2) // step * step
-            rx1, ry1 = min(ww, int(np.ceil(px.max())) + 3), min(hh, int(np.ceil(py.max())) + 3)
-            rx1, ry1 = rx0 + (rx1 - rx0) // step * step, ry0 + (ry1 - ry0) // step * step
+        def source(x0: int, y0: int, x1: int, y1: int) -> tuple[np.ndarray, tuple[int, int]] | None:
+            # the second view's grey where the window's pixels come from: its corners mapped back
+            # (plain floats: four points), 2 px more for the interpolation
+            xs, ys = [], []
+            for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1)):
+                w = inv[2][0] * x + inv[2][1] * y + inv[2][2]
+                if abs(w) < 1e-12:
+                    return views.second_grey(0, 0, ww, hh), (0, 0)
+                xs.append((inv[0][0] * x + inv[0][1] * y + inv[0][2]) / w)
+                ys.append((inv[1][0] * x + inv[1][1] * y + inv[1][2]) / w)
+            rx0, ry0 = max(0, math.floor(min(xs)) - 2), max(0, math.floor(min(ys)) - 2)
+            rx1, ry1 = min(ww, math.ceil(max(xs)) + 3), min(hh, math.ceil(max(ys)) + 3)
             if rx1 <= rx0 or ry1 <= ry0:
                 return None
             return views.second_grey(rx0, ry0, rx1, ry1), (rx0, ry0)
 
         def crop(x0: int, y0: int, x1: int, y1: int, size: tuple[int, int] | None = None) -> np.ndarray:
-            first, inside = views.first_grey(x0, y0, x1, y1), valid[y0:y1, x0:x1]
-            out_size = (x1 - x0, y1 - y0) if size is None else size
-            step = 1 if size is None else max(1, round((x1 - x0) / size[0]))
-            got = source(x0, y0, x1, y1, step)
-            if got is None:  # the window sees nothing of the second view
-                aligned = np.zeros(out_size[::-1], np.uint8)
+            nonlocal small_second
+            inside = valid[y0:y1, x0:x1]
+            if size is None:
+                first, inside = views.first_grey(x0, y0, x1, y1), np.ascontiguousarray(inside)
+                got = source(x0, y0, x1, y1)
+                if got is None:  # the window sees nothing of the second view
+                    aligned = np.zeros(first.shape, np.uint8)
+                else:
+                    src, (rx0, ry0) = got
+                    m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ h @ np.array(
+                        [[1.0, 0.0, rx0], [0.0, 1.0, ry0], [0.0, 0.0, 1.0]])  # region px -> window px
+                    aligned = cv2.warpPerspective(src, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
             else:
-                src, (rx0, ry0) = got
-                m = h @ np.array([[1.0, 0.0, rx0], [0.0, 1.0, ry0], [0.0, 0.0, 1.0]])  # region px -> first view
-                if size is None:
-                    m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ m
-                else:  # reduced first, then warped and differenced (the border search's scale)
-                    fx, fy = size[0] / (x1 - x0), size[1] / (y1 - y0)
-                    small = (max(1, round(src.shape[1] * fx)), max(1, round(src.shape[0] * fy)))
-                    big = src.shape
-                    src = cv2.resize(src, small, interpolation=cv2.INTER_AREA)
-                    m = reduced_map(m, big, small, (x0, y0, x1, y1), size)
-                aligned = cv2.warpPerspective(src, m, out_size, flags=cv2.INTER_LINEAR)
-            if size is not None:
-                first = cv2.resize(first, size, interpolation=cv2.INTER_AREA)
+                # reduced first, then warped and differenced (the border search's scale); the strips
+                # cover a third of a frame or more: both views are converted whole, in one call each
+                g1, g2 = views.grey()
+                if small_second is None:
+                    small_second = reducer(g2)
+                src = small_second(size[0] / (x1 - x0), size[1] / (y1 - y0))
+                m = reduced_map(h, g2.shape, src.shape[1::-1], (x0, y0, x1, y1), size)
+                aligned = cv2.warpPerspective(src, m, size, flags=cv2.INTER_LINEAR)
+                first = cv2.resize(g1[y0:y1, x0:x1], size, interpolation=cv2.INTER_AREA)
                 inside = cv2.resize(inside, size, interpolation=cv2.INTER_NEAREST)
-            else:
-                inside = np.ascontiguousarray(inside)
             if p.gain_normalize:
                 aligned = apply_gain(aligned, gain, p.gain_tolerance)
             return spatial_difference(first, aligned, inside)
