@@ -627,15 +627,16 @@ class StreamParams(_Model):
 
     Off by default: a folder of unrelated photos must be searched whole every time. Measured with
     the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
-    and leaving; ``benchmarks/throughput.py --compare``, one run on a loaded machine), tracking
-    against the full search per frame: detection rate within 0.5 % (masking 0.991 vs 0.996,
-    temporal 0.996 vs 0.992, the others equal), mean corner error equal or lower (masking 0.081 vs
-    0.084 px, thresholding 0.64 vs 0.92, temporal 0.49 vs 1.75, spatial 0.120 vs 0.122, printed
-    0.077 vs 0.083), median time 1.3x (spatial) to 1.6x (printed) lower; against OpenCV's default
-    ``detectMarkers`` on the grey frames 0.60x (masking) to 1.35x (temporal). On the real-printed
-    photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps failing and
-    backs off) and 15/15 ids (pupil-rotation, 3x faster, corners within 0.30 px of the full
-    search), no false ids.
+    and leaving; ``benchmarks/throughput.py --compare``, two runs on a loaded machine, with the
+    compiled edge-line fit), tracking against the full search per frame: detection rate equal or
+    higher (masking 1.000 vs 0.996, temporal 1.000 vs 0.992, spatial 1.000 vs 0.996, thresholding
+    0.341 and printed 1.000 both), mean corner error equal or lower (masking 0.081 vs 0.084 px,
+    thresholding 0.64 vs 0.92, temporal 0.47 vs 1.76, spatial 0.120 vs 0.122, printed 0.077 vs
+    0.083), median time 1.4x (spatial) to 2.4x (masking) lower; against OpenCV's default
+    ``detectMarkers`` on the grey frames 1.1x (spatial, masking) to 2.2x (thresholding). On the
+    real-printed photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps
+    failing and backs off) and 15/15 ids (pupil-rotation, 3x faster, corners within 0.30 px of the
+    full search), no false ids.
     """
 
     tracking: bool = Field(
