@@ -154,7 +154,7 @@ def test_marker_code_distance_reads_the_tracked_id_in_either_polarity():
 
 
 def test_roi_tracker_plans_full_then_windows_then_full_every_n():
-    tracker = RoiTracker(StreamParams(tracking=True, full_every=3))
+    tracker = RoiTracker(StreamParams(tracking=True, full_every=3, border_every=1))
     assert tracker.plan((480, 640), 0).full
     det = Detection(7, SQUARE.astype(np.float32), "DICT_ARUCO_ORIGINAL")
     tracker.update([det], 0, full=True)
@@ -473,3 +473,103 @@ def test_windowed_tracking_finds_what_the_full_search_finds(mode, overrides):
     assert total >= 30 and h_full >= 0.9 * total
     assert h_tr >= h_full - 0.01 * total
     assert e_tr <= e_full + 0.05
+
+
+# ----------------------------------------------------------------------------- cheaper windowed frames
+def test_refine_view_equals_the_reveals_refine_image_without_the_reveal():
+    from imarker.reveal import ColorRevealer, PrintedRevealer, RangeRevealer
+
+    frames, _, _ = _pan("masking", 1)
+    img = frames[0].image
+    rev = ColorRevealer()
+    np.testing.assert_array_equal(rev.refine_view(img), rev.process(rev.preprocess(frames[0])).refine)
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    assert RangeRevealer().refine_view(grey) is grey and PrintedRevealer().refine_view(grey) is grey
+    np.testing.assert_array_equal(PrintedRevealer().refine_view(img), grey)
+    with pytest.raises(ImarkerError, match="colour"):
+        rev.refine_view(grey)
+
+
+def test_reduced_map_lays_a_reduced_image_on_a_reduced_window():
+    from imarker.reveal.base import reduced_map, reducer
+
+    rng = np.random.default_rng(3)
+    img = cv2.GaussianBlur(rng.integers(0, 255, (96, 128), dtype=np.uint8), (0, 0), 3)
+    reduce = reducer(img)
+    small = reduce(0.5, 0.5)
+    assert small.shape == (48, 64) and reduce(0.5, 0.5) is small  # reduced once per factor
+    box = (32, 16, 96, 80)
+    m = reduced_map(np.eye(3), img.shape, (64, 48), box, (32, 32))
+    got = cv2.warpAffine(small, m[:2], (32, 32), flags=cv2.INTER_LINEAR)
+    np.testing.assert_array_equal(got, cv2.resize(img[16:80, 32:96], (32, 32), interpolation=cv2.INTER_AREA))
+    # a 6 px shift at full resolution is a 3 px shift of the reduced window
+    shift = np.array([[1.0, 0.0, 6.0], [0.0, 1.0, 0.0]])
+    moved = cv2.warpAffine(small, reduced_map(shift, img.shape, (64, 48), box, (32, 32))[:2], (32, 32), flags=cv2.INTER_LINEAR)
+    np.testing.assert_array_equal(moved[:, 3:], got[:, :-3])
+
+
+@pytest.mark.parametrize("mode", ["temporal", "spatial"])
+def test_windowed_reveal_reduced_crop_matches_the_reduced_difference(mode):
+    from imarker.reveal import make_revealer
+
+    frames, _, rig = _pan(mode, 4)
+    rev = make_revealer(PipelineConfig(mode=mode), rig)
+    outs = [rev.process(rev.preprocess(f)) for f in frames[:2]]
+    out = rev.process_windowed(rev.preprocess(frames[2]), motion=(3.0, 1.0))
+    assert outs[1].image is not None and out.crop is not None
+    box = (0, 0, 480, 96)
+    small = out.crop(*box, (240, 48))
+    assert small.shape == (48, 240) and out.crop(*box, (240, 48)) is small  # kept per region and size
+    ref = cv2.resize(out.crop(*box), (240, 48), interpolation=cv2.INTER_AREA).astype(int)
+    # reduced before differencing: the noise averages out, the cells' difference stays
+    assert np.abs(small.astype(int) - ref).mean() < 3.0
+    assert np.corrcoef(small.ravel(), ref.ravel())[0, 1] > 0.8
+
+
+def test_tracker_drops_a_marker_cut_by_the_image_edge():
+    det = Detection(7, (SQUARE - [100.0, 0.0]).astype(np.float32), "DICT_ARUCO_ORIGINAL")  # x from 0 to 40
+    left = Detection(7, (SQUARE - [103.0, 0.0]).astype(np.float32), "DICT_ARUCO_ORIGINAL")  # moving left
+    plans = {}
+    for drop in (None, 2.0):
+        tracker = RoiTracker(StreamParams(tracking=True, drop_outside_px=drop, border_every=1))
+        tracker.plan((480, 640), 0)
+        tracker.update([det], 0, full=True)
+        tracker.plan((480, 640), 1)
+        tracker.update([left], 1, full=False)  # predicted 6 px outside at frame 2
+        plans[drop] = tracker.plan((480, 640), 2)
+    assert not plans[None].tracks and len(plans[None].windows) == 1
+    assert not plans[2.0].tracks and not plans[2.0].windows and plans[2.0].strips
+
+
+def test_blanking_known_markers_in_the_strips_changes_no_detection():
+    frames, truth, _ = _pan("masking", 16)
+    cfg = with_overrides(PipelineConfig(mode="masking"), {"stream.tracking": True})
+    on = _run(Pipeline(cfg), frames)
+    off = _run(Pipeline(with_overrides(cfg, {"stream.blank_known": False})), frames)
+    assert sum(r.info["stream"]["search"] == "windows" for r in on) >= 8
+    for a, b in zip(on, off):
+        assert sorted(d.id for d in a.detections) == sorted(d.id for d in b.detections)
+        ca, cb = {d.id: d.corners for d in a.detections}, {d.id: d.corners for d in b.detections}
+        for i in ca:
+            np.testing.assert_allclose(ca[i], cb[i], atol=1e-3)
+    assert _score(on, truth)[0] >= 0.9 * _score(on, truth)[1]
+
+
+@pytest.mark.parametrize("border_every", [1, 2])
+def test_a_marker_entering_is_found_within_border_every_frames_of_the_full_search(border_every):
+    # the camera pans up and left: markers enter through the top edge, touching it
+    frames, truth, _ = _pan("masking", 24, velocity=(4.0, 5.0), markers=9)
+    cfg = PipelineConfig(mode="masking")
+    full = _run(Pipeline(cfg), frames)
+    tracked = _run(Pipeline(with_overrides(cfg, {"stream.tracking": True, "stream.border_every": border_every})), frames)
+    entered = 0
+    for mid in set().union(*truth):
+        first = next(i for i, t in enumerate(truth) if mid in t)
+        seen_full = next((i for i, r in enumerate(full) if mid in {d.id for d in r.detections}), None)
+        if first == 0 or seen_full is None:
+            continue
+        entered += 1
+        seen_tracked = next((i for i, r in enumerate(tracked) if mid in {d.id for d in r.detections}), len(tracked))
+        assert seen_tracked - seen_full <= border_every - 1, f"id {mid}: full search at {seen_full}, tracking at {seen_tracked}"
+    assert entered >= 2
+    assert sum(r.info["stream"]["search"] == "windows" for r in tracked) >= 12

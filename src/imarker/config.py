@@ -655,15 +655,16 @@ class StreamParams(_Model):
 
     Off by default: a folder of unrelated photos must be searched whole every time. Measured with
     the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
-    and leaving; ``benchmarks/throughput.py --compare``, one run on a loaded machine), tracking
-    against the full search per frame: detection rate within 0.5 % (masking 0.991 vs 0.996,
-    temporal 0.996 vs 0.992, the others equal), mean corner error equal or lower (masking 0.081 vs
-    0.084 px, thresholding 0.64 vs 0.92, temporal 0.49 vs 1.75, spatial 0.120 vs 0.122, printed
-    0.077 vs 0.083), median time 1.3x (spatial) to 1.6x (printed) lower; against OpenCV's default
-    ``detectMarkers`` on the grey frames 0.60x (masking) to 1.35x (temporal). On the real-printed
-    photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps failing and
-    backs off) and 15/15 ids (pupil-rotation, 3x faster, corners within 0.30 px of the full
-    search), no false ids.
+    and leaving; ``benchmarks/throughput.py --compare``, two runs on a loaded machine, with the
+    compiled edge-line fit), tracking against the full search per frame: detection rate equal or
+    higher (masking 1.000 vs 0.996, temporal 1.000 vs 0.992, spatial 1.000 vs 0.996, thresholding
+    0.341 and printed 1.000 both), mean corner error equal or lower (masking 0.081 vs 0.084 px,
+    thresholding 0.64 vs 0.92, temporal 0.47 vs 1.76, spatial 0.120 vs 0.122, printed 0.077 vs
+    0.083), median time 1.4x (spatial) to 2.4x (masking) lower; against OpenCV's default
+    ``detectMarkers`` on the grey frames 1.1x (spatial, masking) to 2.2x (thresholding). On the
+    real-printed photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps
+    failing and backs off) and 15/15 ids (pupil-rotation, 3x faster, corners within 0.30 px of the
+    full search), no false ids.
     """
 
     tracking: bool = Field(
@@ -698,9 +699,13 @@ class StreamParams(_Model):
     )
     still_px: float = Field(0.5, ge=0.0, le=50.0, description="image motion below this (px/frame) counts as no motion for inflow_only")
     border_every: int = Field(
-        1, ge=1, le=100,
-        description="frames between border-strip searches while tracking; 1 = every frame (measured: 2 misses a marker the frame it "
-        "becomes wholly visible, 1 of 44 sightings on a 6 px/frame simulated pan)",
+        2, ge=1, le=100,
+        description="frames between border-strip searches while tracking; 1 = every frame. A marker entering is found at most "
+        "border_every - 1 frames after it becomes wholly visible (tests/test_streaming.py holds that bound against the full "
+        "search). Measured (same run per sequence, every 1/2/3: median CPU ms, detection rate, entering latency in frames): "
+        "simulated 1024x768 masking pan, 90 frames at 3 px/frame, 2 entries: 9.0/8.2/8.0 ms, 1.000/1.000/0.998, "
+        "latency 0,0 / 0,0 / 1,0 (full search 0.996); 80 frames at 6 px/frame, 12 markers, 4 entries: masking 15.6/14.0/12.4 ms, "
+        "temporal 15.7/13.5/13.0 ms, printed 14.0/13.0/12.2 ms, detection rate 1.000 and latency 0 in each",
     )
     search_side_px: float = Field(
         40.0, ge=16.0, le=400.0,
@@ -740,6 +745,37 @@ class StreamParams(_Model):
         "reveal only the windows. Measured on the 90-frame simulated pans of benchmarks/throughput.py (3 px/frame, "
         "same run, CPU ms median): spatial 16.7 on / 18.8 off / 19.5 tracking off, detection rate 0.996 each, "
         "corner error 0.167/0.165/0.173 px",
+    )
+    reidentify_inside_px: float = Field(
+        2.0, ge=0.0, le=100.0,
+        description="a tracked marker predicted at least this many px (plus reidentify_inside_sides of its side) inside "
+        "the image is re-identified from its predicted corners; nearer the edge it is detected again in a padded window",
+    )
+    reidentify_inside_sides: float = Field(
+        0.2, ge=0.0, le=2.0,
+        description="the part of the re-identification's distance from the image edge that grows with the marker, in "
+        "marker sides. Measured on the 90-frame simulated pans (3 px/frame, interleaved in one run, median CPU ms, "
+        "detection rate, mean corner error, 0.2 against 0): masking 11.4/11.0 ms, 0.991/0.996, 0.081/0.083 px; spatial "
+        "14.2/14.8 ms, 0.996 both, 0.120/0.124 px (its full search: 0.122): 0 re-identifies leaving markers the window "
+        "search misses, but lands worse on spatial differences near the edge",
+    )
+    drop_outside_px: float | None = Field(
+        2.0, ge=0.0, le=100.0,
+        description="a tracked marker predicted more than this many px outside the image is no longer searched until "
+        "the border strips find it whole again (a quad cut by the image edge cannot be decoded); None = searched in a "
+        "window until it is a window's margin outside. Measured on the 90-frame simulated pans (3 px/frame, interleaved per "
+        "mode, median / mean CPU ms None against 2): masking 13.1/16.4 against 12.8/15.5, thresholding 7.3/8.3 against "
+        "6.9/7.4, temporal 18.4/19.7 against 17.8/18.5, spatial 12.1/14.9 against 11.9/13.8, printed 11.8/12.8 against "
+        "11.5/12.0; detection rate and corner error unchanged in every mode",
+    )
+    blank_known: bool = Field(
+        True,
+        description="clear the markers already found in a frame (grown by one cell plus 2 px) from the border "
+        "strips' binary detector input before the strip search (masking, temporal, spatial): they are not detected "
+        "and decoded a second time; grey detector inputs (printed, adaptive thresholding) are searched as they are. "
+        "Measured on the 90-frame simulated pans (3 px/frame, interleaved in one run, median CPU ms off/on): masking 12.5/12.3, "
+        "temporal 17.6/16.6, spatial 17.8/16.4; detection rate and corner error unchanged (0.991/0.081 px, 0.996/0.49, "
+        "0.996/0.120)",
     )
     min_scale: float = Field(0.25, gt=0.0, le=1.0, description="lowest downscaling factor of the border search")
     prefetch: int = Field(

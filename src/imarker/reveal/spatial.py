@@ -9,6 +9,7 @@ camera's gain is matched to the first once, on the registered view, before subtr
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -17,10 +18,11 @@ import numpy as np
 from ..config import SpatialParams
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, _memo, check_image, ecc_warp, to_gray
+from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
 
 __all__ = [
     "AlignmentEstimate",
+    "ViewPair",
     "mirror_matrix",
     "estimate_homography",
     "registration_quality",
@@ -255,6 +257,47 @@ def spatial_difference(first: np.ndarray, second_aligned: np.ndarray, valid: np.
     return diff
 
 
+class ViewPair:
+    """A pair's two views (BGR or grey, same size), converted to grey only where asked: whole
+    (:meth:`grey`) or one region at a time (:meth:`first_grey`, :meth:`second_grey`; a region
+    of a view already converted whole is a slice of it). Unpacks as ``g1, g2 = pair``."""
+
+    def __init__(self, first: np.ndarray, second: np.ndarray) -> None:
+        if first.shape[:2] != second.shape[:2]:
+            raise ImarkerError(f"views differ in size: {first.shape[:2]} vs {second.shape[:2]}")
+        self.first, self.second = first, second
+        self._whole: list[np.ndarray | None] = [None, None]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of the views."""
+        return self.first.shape[:2]
+
+    def grey(self) -> tuple[np.ndarray, np.ndarray]:
+        """Both views whole, grey (converted once)."""
+        for k, img in enumerate((self.first, self.second)):
+            if self._whole[k] is None:
+                self._whole[k] = to_gray(img)
+        return self._whole[0], self._whole[1]
+
+    def __iter__(self):
+        return iter(self.grey())
+
+    def _region(self, k: int, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        whole = self._whole[k]
+        if whole is not None:
+            return whole[y0:y1, x0:x1]
+        return to_gray((self.first, self.second)[k][y0:y1, x0:x1])
+
+    def first_grey(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        """The first view's grey in ``[x0, x1) x [y0, y1)``."""
+        return self._region(0, x0, y0, x1, y1)
+
+    def second_grey(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        """The second view's grey in ``[x0, x1) x [y0, y1)``."""
+        return self._region(1, x0, y0, x1, y1)
+
+
 class SpatialRevealer:
     """Stateful dual-vision revealer: caches the registration and the gain ratio across frames.
 
@@ -284,7 +327,8 @@ class SpatialRevealer:
     def homography(self) -> np.ndarray | None:
         return self._h
 
-    def preprocess(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+    def _views(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """The pair's two checked images, the second resized to the first when configured."""
         if frame.second is None:
             raise ImarkerError("spatial mode needs a pair of views: pass SOURCE and SOURCE2 (or a pair: source)")
         first = check_image(frame.image, "first view")
@@ -299,7 +343,17 @@ class SpatialRevealer:
             second = cv2.resize(second, (first.shape[1], first.shape[0]), interpolation=cv2.INTER_AREA)
         if self.rig is not None:
             self.rig.check_sizes(first.shape, second.shape)
+        return first, second
+
+    def preprocess(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        first, second = self._views(frame)
         return to_gray(first), to_gray(second)
+
+    def preprocess_windowed(self, frame: Frame) -> "ViewPair":
+        """:meth:`preprocess` for :meth:`process_windowed`: the views converted to grey only
+        where a window asks (two whole-frame conversions, ~1 ms at 1024x768, are most of a
+        windowed frame's reveal otherwise)."""
+        return ViewPair(*self._views(frame))
 
     def _set_homography(self, h: np.ndarray, shape: tuple[int, int], second_shape: tuple[int, int]) -> None:
         # warpPerspective with the matrix beats remap with precomputed maps here (measured at
@@ -336,26 +390,69 @@ class SpatialRevealer:
             aligned = apply_gain(aligned, self._gain, p.gain_tolerance)
         return RevealOutput(spatial_difference(g1, aligned, self._valid), info=info)
 
-    def process_windowed(self, prepared: tuple[np.ndarray, np.ndarray], motion: tuple[float, float] | None = None) -> RevealOutput:
+    def process_windowed(
+        self, prepared: "tuple[np.ndarray, np.ndarray] | ViewPair", motion: tuple[float, float] | None = None
+    ) -> RevealOutput:
         """:meth:`process` without the whole difference image: the output's ``crop(x0, y0, x1,
         y1)`` warps the second view into that region only (the registration's homography moved
         to the region's pixel grid) and subtracts it there, equal to the same region of
         :meth:`process`'s image. The gain and the registration are re-qualified on whole frames
         only (:meth:`process`). For streams searched in windows; ``motion`` is not used (the two
-        views are taken at once)."""
-        g1, g2 = prepared
-        if self._h is None or self._valid is None or self._valid.shape[:2] != g1.shape:
-            return self.process(prepared)  # registration first: a whole frame
+        views are taken at once). ``prepared`` is :meth:`preprocess`'s pair of grey views or
+        :meth:`preprocess_windowed`'s :class:`ViewPair` (grey only where a window reads)."""
+        views = prepared if isinstance(prepared, ViewPair) else ViewPair(*prepared)
+        if self._h is None or self._valid is None or self._valid.shape[:2] != views.shape:
+            return self.process(views.grey())  # registration first: a whole frame
         p = self.params
         h, valid = self._h, self._valid
+        inv = np.linalg.inv(h).tolist()
         gain = self._gain if p.gain_normalize else 1.0
+        hh, ww = views.shape
+        small_second = None
 
-        def crop(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
-            m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ h
-            aligned = cv2.warpPerspective(g2, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+        def source(x0: int, y0: int, x1: int, y1: int) -> tuple[np.ndarray, tuple[int, int]] | None:
+            # the second view's grey where the window's pixels come from: its corners mapped back
+            # (plain floats: four points), 2 px more for the interpolation
+            xs, ys = [], []
+            for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1)):
+                w = inv[2][0] * x + inv[2][1] * y + inv[2][2]
+                if abs(w) < 1e-12:
+                    return views.second_grey(0, 0, ww, hh), (0, 0)
+                xs.append((inv[0][0] * x + inv[0][1] * y + inv[0][2]) / w)
+                ys.append((inv[1][0] * x + inv[1][1] * y + inv[1][2]) / w)
+            rx0, ry0 = max(0, math.floor(min(xs)) - 2), max(0, math.floor(min(ys)) - 2)
+            rx1, ry1 = min(ww, math.ceil(max(xs)) + 3), min(hh, math.ceil(max(ys)) + 3)
+            if rx1 <= rx0 or ry1 <= ry0:
+                return None
+            return views.second_grey(rx0, ry0, rx1, ry1), (rx0, ry0)
+
+        def crop(x0: int, y0: int, x1: int, y1: int, size: tuple[int, int] | None = None) -> np.ndarray:
+            nonlocal small_second
+            inside = valid[y0:y1, x0:x1]
+            if size is None:
+                first, inside = views.first_grey(x0, y0, x1, y1), np.ascontiguousarray(inside)
+                got = source(x0, y0, x1, y1)
+                if got is None:  # the window sees nothing of the second view
+                    aligned = np.zeros(first.shape, np.uint8)
+                else:
+                    src, (rx0, ry0) = got
+                    m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ h @ np.array(
+                        [[1.0, 0.0, rx0], [0.0, 1.0, ry0], [0.0, 0.0, 1.0]])  # region px -> window px
+                    aligned = cv2.warpPerspective(src, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+            else:
+                # reduced first, then warped and differenced (the border search's scale); the strips
+                # cover a third of a frame or more: both views are converted whole, in one call each
+                g1, g2 = views.grey()
+                if small_second is None:
+                    small_second = reducer(g2)
+                src = small_second(size[0] / (x1 - x0), size[1] / (y1 - y0))
+                m = reduced_map(h, g2.shape, src.shape[1::-1], (x0, y0, x1, y1), size)
+                aligned = cv2.warpPerspective(src, m, size, flags=cv2.INTER_LINEAR)
+                first = cv2.resize(g1[y0:y1, x0:x1], size, interpolation=cv2.INTER_AREA)
+                inside = cv2.resize(inside, size, interpolation=cv2.INTER_NEAREST)
             if p.gain_normalize:
                 aligned = apply_gain(aligned, gain, p.gain_tolerance)
-            return spatial_difference(np.ascontiguousarray(g1[y0:y1, x0:x1]), aligned, np.ascontiguousarray(valid[y0:y1, x0:x1]))
+            return spatial_difference(first, aligned, inside)
 
         return RevealOutput(None, crop=_memo(crop))
 
