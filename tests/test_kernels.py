@@ -89,6 +89,8 @@ def test_kernels_reject_colour_or_float_images_and_malformed_quads(fn):
         fn(np.zeros((10, 10), np.float32), quad)
     with pytest.raises(ImarkerError, match=r"must be \(K, 4, 2\)"):
         fn(np.zeros((10, 10), np.uint8), np.zeros((4, 2)))
+    with pytest.raises(ImarkerError, match="must be finite"):
+        fn(np.zeros((10, 10), np.uint8), np.where(quad > 5, np.nan, quad))
 
 
 def test_quad_sides_and_clockwise_against_hand_computed_quads():

@@ -95,6 +95,8 @@ def _checked(grey: np.ndarray, quads: np.ndarray, name: str) -> np.ndarray:
     q = np.ascontiguousarray(quads, dtype=np.float64)
     if q.ndim != 3 or q.shape[1:] != (4, 2):
         raise ImarkerError(f"{name} must be (K, 4, 2) px, got {q.shape}")
+    if not np.isfinite(q).all():
+        raise ImarkerError(f"{name} must be finite px; drop the quads with NaN or inf corners first")
     return q
 
 
