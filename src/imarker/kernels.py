@@ -51,6 +51,7 @@ class EdgeRules(NamedTuple):
     outlier_medians: float = 3.125  #: a point is an outlier beyond this many median residuals ...
     outlier_floor_px: float = 0.5  #: ... and beyond this many px
 
+
 def edge_lines(
     grey: np.ndarray,
     corners: np.ndarray,
@@ -88,23 +89,31 @@ def edge_lines(
 
 
 def _checked(grey: np.ndarray, quads: np.ndarray, name: str) -> np.ndarray:
-    """(K, 4, 2) float64 quads, after checking that ``grey`` is a (H, W) uint8 image."""
+    """(K, 4, 2) finite float64 quads, after checking that ``grey`` is a (H, W) uint8 image."""
     if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
         raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'dtype', type(grey).__name__)} "
                            f"{getattr(grey, 'shape', '')}; convert with cv2.cvtColor(..., cv2.COLOR_BGR2GRAY)")
+    q = _as_quads(quads, name)
+    if not np.isfinite(q).all():
+        raise ImarkerError(f"{name} must be finite px; drop the quads with NaN or inf corners first")
+    return q
+
+
+def _as_quads(quads: np.ndarray, name: str = "quads") -> np.ndarray:
+    """``quads`` as a C-contiguous (K, 4, 2) float64 array, or an error naming ``name``."""
     q = np.ascontiguousarray(quads, dtype=np.float64)
     if q.ndim != 3 or q.shape[1:] != (4, 2):
         raise ImarkerError(f"{name} must be (K, 4, 2) px, got {q.shape}")
-    if not np.isfinite(q).all():
-        raise ImarkerError(f"{name} must be finite px; drop the quads with NaN or inf corners first")
     return q
 
 
 def _contiguous(grey: np.ndarray, pts: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
     """``grey`` itself when it is C-contiguous, else (a strided view such as the V of HSV) the
     bounding box of ``pts`` plus ``margin`` px copied contiguous; and the box's (x, y) offset."""
-    if grey.flags.c_contiguous or pts.size == 0:
-        return grey if grey.flags.c_contiguous else np.ascontiguousarray(grey), np.zeros(2)
+    if grey.flags.c_contiguous:
+        return grey, np.zeros(2)
+    if pts.size == 0:  # nothing to sample
+        return np.zeros((1, 1), np.uint8), np.zeros(2)
     p = pts.reshape(-1, 2)
     x0, y0 = (max(0, int(math.floor(v - margin))) for v in p.min(axis=0))
     x1, y1 = (int(math.ceil(v + margin)) + 1 for v in p.max(axis=0))
@@ -149,19 +158,13 @@ def inner_spread(grey: np.ndarray, quads: np.ndarray, fraction: float, n: int = 
 
 def quad_sides(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per quad of (K, 4, 2) corners: mean side (px), shortest side (px), and whether it is convex."""
-    q = np.ascontiguousarray(quads, dtype=np.float64)
-    if q.ndim != 3 or q.shape[1:] != (4, 2):
-        raise ImarkerError(f"quads must be (K, 4, 2) px, got {q.shape}")
-    return _jit()._quad_sides(q)
+    return _jit()._quad_sides(_as_quads(quads))
 
 
 def clockwise(quads: np.ndarray) -> np.ndarray:
     """(K, 4, 2) float64: the quads with their corners in image-clockwise order (y down), as OpenCV
     orders markers (a counter-clockwise quad keeps its first corner and runs the other way)."""
-    q = np.ascontiguousarray(quads, dtype=np.float64)
-    if q.ndim != 3 or q.shape[1:] != (4, 2):
-        raise ImarkerError(f"quads must be (K, 4, 2) px, got {q.shape}")
-    return _jit()._clockwise(q)
+    return _jit()._clockwise(_as_quads(quads))
 
 
 @lru_cache(maxsize=1)

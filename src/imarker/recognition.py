@@ -300,7 +300,7 @@ class MarkerDetector:
         """Read the cells of K clockwise quads directly and identify them; (id, corners) or None each.
 
         Each cell is the mean of s x s samples about its centre (through the quad's homography,
-        one ``remap`` for all quads); the cells are split into two classes by a 1-D 2-means; the
+        one compiled pass for all quads, :func:`imarker.kernels.cell_levels`); the cells are split into two classes by a 1-D 2-means; the
         border ring must fall in one class (dark: a normal marker, bright: an inverted one), the
         classes must differ by ``min_contrast``, and the inner bits must be within
         ``max_correction_rate`` of a dictionary code.
@@ -680,7 +680,7 @@ def decode_confidence(grey: np.ndarray, detections: list[Detection], params: Rec
 
     Every cell is read as in the escalation's direct read (the mean of ``retry.samples_per_cell``
     squared samples over ``retry.sample_span`` of the cell, through the quad's homography; one
-    ``remap`` for all markers). The corners are in the marker's own order, so the cells line up
+    compiled pass for all markers). The corners are in the marker's own order, so the cells line up
     with the code of ``id`` at rotation 0, mirrored or not. The black level is the mean of the
     border ring, the white level the mean of the inner cells the code says are white (their order
     gives the polarity, so white-on-black markers score alike), the threshold halfway between:
