@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -121,3 +126,23 @@ def test_edge_rules_come_from_the_recognition_config_and_change_the_fit():
     coarse = edge_lines(grey, start, 8.6, True, None, rules=edge_rules(RecognitionParams(edge_step_px=1.0)))[0][0]
     fine = edge_lines(grey, start, 8.6, True, None)[0][0]
     assert np.abs(coarse - fine).max() > 1e-3  # the sample spacing is used
+
+
+def test_a_sigterm_during_the_first_compile_exits_143_without_a_traceback(tmp_path):
+    # a cold cache (NUMBA_CACHE_DIR): the first call compiles for ~15 s; the CLI's SIGTERM handler
+    # raises SystemExit, which inside LLVM's ctypes callbacks Python ignores, failing the compile
+    # (a clean clone's CI run: exit 1 instead of 143)
+    code = (
+        "import os, signal, sys, threading, numpy as np\n"
+        "def stop(signum, frame): raise SystemExit(128 + signum)\n"
+        "signal.signal(signal.SIGTERM, stop)\n"
+        "threading.Timer(3.0, lambda: os.kill(os.getpid(), signal.SIGTERM)).start()\n"
+        "from imarker.kernels import quad_sides\n"
+        "quad_sides(np.zeros((1, 4, 2)))\n"
+        "import time; time.sleep(30)\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 143, run.stderr
+    assert "Traceback" not in run.stderr and "Exception ignored" not in run.stderr, run.stderr
+    assert list(tmp_path.rglob("*.nbi")), "the compile was cut short"  # it finished (and was cached), then the signal stopped the run

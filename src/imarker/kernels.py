@@ -29,6 +29,8 @@ processes load the cached machine code (~0.5 s).
 from __future__ import annotations
 
 import math
+import signal
+import threading
 from functools import lru_cache
 from types import ModuleType
 from typing import NamedTuple
@@ -169,7 +171,39 @@ def clockwise(quads: np.ndarray) -> np.ndarray:
 
 @lru_cache(maxsize=1)
 def _jit() -> ModuleType:
-    """The compiled loops (:mod:`imarker._compiled`), imported on first use."""
-    from . import _compiled
+    """The compiled loops (:mod:`imarker._compiled`), imported and compiled (or loaded from the
+    cache) on first use, all at once. In the main thread, SIGINT and SIGTERM wait meanwhile: a
+    handler that raises (Ctrl-C, the CLI's SIGTERM) while LLVM runs lands in a ctypes callback,
+    where Python ignores the exception and the compilation then fails with a traceback. A signal
+    that came is raised again, to the handler it was meant for, once the kernels are ready."""
+    pending: list[int] = []
+    saved = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handler = signal.getsignal(sig)
+            if handler is not None:  # None: installed outside Python, cannot be put back
+                saved[sig] = handler
+                signal.signal(sig, lambda signum, _frame: pending.append(signum))
+    try:
+        from . import _compiled
 
+        _warm_up(_compiled)
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+        if pending:
+            signal.raise_signal(pending[0])
     return _compiled
+
+
+def _warm_up(jit: ModuleType) -> None:
+    """Call every kernel once with the argument types the wrappers pass (one compiled signature each)."""
+    grey = np.zeros((8, 8), np.uint8)
+    quads = np.array([[[1.0, 1.0], [6.0, 1.0], [6.0, 6.0], [1.0, 6.0]]])
+    one, yes = np.ones(1), np.ones(1, np.bool_)
+    jit._edge_lines(grey, quads, one, yes, False, yes.copy(), one * 0.5, 0.9, one.copy(), _t(14), 2.5, 0.25, 0.3,
+                    np.array(EdgeRules(), np.float64))
+    jit._cell_levels(grey, quads, 6, 3, 0.5)
+    jit._inner_spread(grey, quads, 0.6, 8)
+    jit._quad_sides(quads)
+    jit._clockwise(quads)
