@@ -322,7 +322,7 @@ class Pipeline:
             binary = cv2.bitwise_and(binary, roi)
         method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
         is_binary = out.binary or method != "none"
-        refine = out.refine if out.refine is not None else (None if out.binary else out.image)
+        refine = out.refine_image
         if refine is not None and refine.shape != binary.shape:
             refine = None
         timings.postprocessing += (time.perf_counter() - t0) * 1000.0
@@ -436,7 +436,7 @@ class Pipeline:
             if level is not None:
                 pp = pp.model_copy(update={"threshold": "binary", "threshold_value": level})
         else:
-            refine = full.refine if full.refine is not None else (None if full.binary else full.image)
+            refine = full.refine_image
             out = RevealOutput(paste(full.image), binary=full.binary, refine=None if refine is None else paste(refine))
             timings.postprocessing += (time.perf_counter() - t0) * 1000.0
             if level is not None:
@@ -470,14 +470,12 @@ class Pipeline:
             atlas = np.zeros((ah, aw) + frame.image.shape[2:], np.uint8)
             for w, (x, y) in zip(wins, pos):
                 atlas[y : y + w.height, x : x + w.width] = frame.image[w.y0 : w.y1, w.x0 : w.x1]
-            if hasattr(self._revealer, "refine_view"):
-                grey = self._revealer.refine_view(atlas)
-                timings.preprocessing += (time.perf_counter() - t0) * 1000.0
-            else:
-                timings.preprocessing += (time.perf_counter() - t0) * 1000.0
+            grey = self._revealer.refine_view(atlas) if hasattr(self._revealer, "refine_view") else None
+            timings.preprocessing += (time.perf_counter() - t0) * 1000.0
+            if grey is None:
                 crop_frame = Frame(atlas, frame.index, frame.timestamp, frame.source, polarization=frame.polarization)
                 out = self._reveal(crop_frame, timings, "crop")
-                grey = out.refine if out.refine is not None else (None if out.binary else out.image)
+                grey = out.refine_image
             if grey is None:
                 return None
             offsets = np.array([[x - w.x0, y - w.y0] for w, (x, y) in zip(wins, pos)], np.float64)
@@ -494,7 +492,7 @@ class Pipeline:
             timings.processing += (time.perf_counter() - t0) * 1000.0
             offsets = np.array([[x - w.x0, y - w.y0] for w, (x, y) in zip(wins, pos)], np.float64)
         else:
-            grey = full.refine if full.refine is not None else (None if full.binary else full.image)
+            grey = full.refine_image
             if grey is None:
                 return None
             offsets = np.zeros((len(wins), 2))

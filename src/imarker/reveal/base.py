@@ -43,6 +43,12 @@ class RevealOutput:
     #: then and ``skipped`` empty
     crop: Callable[..., np.ndarray] | None = None
 
+    @property
+    def refine_image(self) -> np.ndarray | None:
+        """The grey image corners are refined on: ``refine``, else ``image`` when it is grey (a
+        difference image); None for a bare mask."""
+        return self.refine if self.refine is not None else (None if self.binary else self.image)
+
 
 class Revealer(Protocol):
     """A mode's reveal stage, split into the paper's preprocessing and processing stages."""
