@@ -13,7 +13,7 @@ import scenes as S
 from imarker.config import PipelineConfig, with_overrides
 from imarker.dictionaries import get_dictionary
 from imarker.pipeline import Pipeline
-from imarker.recognition import MarkerDetector, decode_confidence
+from imarker.recognition import MarkerDetector, decode_confidence, read_codes
 from imarker.types import Detection, Frame, ImarkerError
 
 DICT = "DICT_APRILTAG_36h11"  # corrects up to 5 bits (ARUCO_ORIGINAL: none at OpenCV's rate)
@@ -102,3 +102,34 @@ def test_decode_confidence_refuses_bad_input_and_passes_empty_lists():
     # a flat patch: no contrast, no bit reads either way, no margin
     (flat,) = decode_confidence(grey, [Detection(1, corners, DICT)])
     assert flat.hamming == _code(1).size and flat.margin == 0.0
+
+
+def test_read_codes_confirms_the_rendered_id_and_counts_the_bits_of_another():
+    img, truth = S.printed_scene(dictionary=DICT, distance=0.45, angle=25, seed=7)
+    grey = _grey(img)
+    other = (truth.id + 1) % 500
+    read = read_codes(grey, np.stack([truth.corners, truth.corners]), DICT, [truth.id, other])
+    assert read.border_errors.tolist() == [0, 0]
+    # the code errors against another id are the Hamming distance of the two codes at rotation 0
+    assert read.code_errors.tolist() == [0, int((_code(truth.id) != _code(other)).sum())]
+    assert read.hamming[0] == 0 and read.margin[0] > 0.7 and read.hamming[1] == read.code_errors[1]
+    # one painted cell: one code error, seen by the identity rule and the confidence alike
+    code = _code(truth.id)
+    white = tuple(int(v) + 1 for v in np.argwhere(code == 1)[0])
+    one = read_codes(_paint_cell(grey, truth.corners, *white, 0), truth.corners[None], DICT, [truth.id])
+    assert (one.code_errors[0], one.hamming[0], one.margin[0]) == (1, 1, 0.0)
+
+
+def test_read_codes_refuses_bad_input_and_reads_no_quads_as_empty():
+    corners = np.float32([[10, 10], [40, 10], [40, 40], [10, 40]])[None]
+    grey = np.zeros((60, 60), np.uint8)
+    empty = read_codes(grey, np.zeros((0, 4, 2)), DICT, [])
+    assert all(len(a) == 0 for a in empty)
+    with pytest.raises(ImarkerError, match="grey must be"):
+        read_codes(grey[..., None].repeat(3, 2), corners, DICT, [1])
+    with pytest.raises(ImarkerError, match=r"quads must be \(K, 4, 2\)"):
+        read_codes(grey, corners[0], DICT, [1])
+    with pytest.raises(ImarkerError, match="one id per quad: 2 ids for 1 quads"):
+        read_codes(grey, corners, DICT, [1, 2])
+    with pytest.raises(ImarkerError, match="marker id 5000 is not in DICT_APRILTAG_36h11"):
+        read_codes(grey, corners, DICT, [5000])

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from imarker.kernels import EdgeRules, cell_levels, clockwise, edge_lines, inner_spread, quad_sides
+from imarker.kernels import EdgeRules, cell_levels, clockwise, code_read, edge_lines, inner_spread, quad_sides
 from imarker.types import ImarkerError
 
 
@@ -146,3 +146,46 @@ def test_a_sigterm_during_the_first_compile_exits_143_without_a_traceback(tmp_pa
     assert run.returncode == 143, run.stderr
     assert "Traceback" not in run.stderr and "Exception ignored" not in run.stderr, run.stderr
     assert list(tmp_path.rglob("*.nbi")), "the compile was cut short"  # it finished (and was cached), then the signal stopped the run
+
+
+def _clean_cells(code: np.ndarray, dark: float = 30.0, bright: float = 220.0) -> np.ndarray:
+    """(n, n) cell levels of a marker: a dark border ring, the code's white cells bright."""
+    return np.where(np.pad(code, 1) > 0, bright, dark)
+
+
+def test_code_read_counts_the_cells_painted_wrong_in_either_polarity():
+    rng = np.random.default_rng(3)
+    code = rng.integers(0, 2, (5, 5)).astype(np.uint8)
+    code[0, 0], code[0, 1] = 1, 0
+    clean = _clean_cells(code)
+    wrong = clean.copy()
+    wrong[1, 1], wrong[1, 2] = 30.0, 220.0  # two inner cells the other way
+    ring = clean.copy()
+    ring[0, 3] = 220.0  # one border cell bright
+    cells = np.stack([clean, wrong, ring, 250.0 - clean])  # the last: white on black
+    out = code_read(cells, np.stack([code] * 4))
+    assert out[:, 0].tolist() == [0, 0, 1, 0]  # border errors
+    assert out[:, 1].tolist() == [0, 2, 0, 0]  # code errors
+    assert out[:, 2].tolist() == [0, 2, 0, 0]  # hamming
+    assert out[0, 3] == pytest.approx(1.0) and out[1, 3] == 0.0 and out[3, 3] == pytest.approx(1.0)
+
+
+def test_code_read_of_a_flat_quad_counts_every_cell_and_has_no_margin():
+    code = np.eye(5, dtype=np.uint8)
+    # contrast under 8 grey levels: no code (every border cell and every cell of the grid count)
+    low = code_read(np.full((1, 7, 7), 120.0) + np.arange(49).reshape(1, 7, 7) * 0.1, code[None])
+    assert low[0, :2].tolist() == [24, 49]
+    # no contrast at all: no cell reads either way (hamming counts every inner cell) and no margin
+    flat = code_read(np.full((1, 7, 7), 120.0), code[None])
+    assert flat[0].tolist() == [24, 49, 25, 0.0]
+
+
+def test_code_read_rejects_mismatched_shapes_and_nan_levels():
+    code = np.zeros((1, 5, 5), np.uint8)
+    with pytest.raises(ImarkerError, match=r"cells must be \(K, n, n\)"):
+        code_read(np.zeros((1, 7, 6)), code)
+    with pytest.raises(ImarkerError, match=r"codes \(K, n-2, n-2\)"):
+        code_read(np.zeros((1, 7, 7)), np.zeros((1, 4, 4), np.uint8))
+    with pytest.raises(ImarkerError, match="must be finite"):
+        code_read(np.full((1, 7, 7), np.nan), code)
+    assert code_read(np.zeros((0, 7, 7)), np.zeros((0, 5, 5), np.uint8)).shape == (0, 4)

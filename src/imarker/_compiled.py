@@ -334,3 +334,51 @@ def _clockwise(quads):
             src = (4 - i) % 4 if ccw else i
             out[k, i, 0], out[k, i, 1] = quads[k, src, 0], quads[k, src, 1]
     return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _code_read(cells, codes):
+    k_n, n = cells.shape[0], cells.shape[1]
+    m = n - 2
+    out = np.empty((k_n, 4))
+    for k in range(k_n):
+        lo, hi = np.inf, -np.inf
+        for i in range(n):
+            for j in range(n):
+                lo, hi = min(lo, cells[k, i, j]), max(hi, cells[k, i, j])
+        mid = 0.5 * (lo + hi)
+        border, ring_sum = 0, 0.0
+        for i in range(n):
+            for j in range(n):
+                if i == 0 or j == 0 or i == n - 1 or j == n - 1:
+                    border += cells[k, i, j] > mid
+                    ring_sum += cells[k, i, j]
+        flip = border > 2 * (n - 1)  # most border cells bright: the other polarity
+        white_sum, n_white, inner_max, wrong = 0.0, 0, -np.inf, 0
+        for i in range(m):
+            for j in range(m):
+                v = cells[k, i + 1, j + 1]
+                inner_max = max(inner_max, v)
+                if codes[k, i, j]:
+                    white_sum += v
+                    n_white += 1
+                bit = (v > mid) != flip  # read white, in the marker's polarity
+                wrong += bit != (codes[k, i, j] != 0)
+        if hi - lo < 8.0:  # flat inside: no code here
+            out[k, 0], out[k, 1] = 4 * (n - 1), n * n
+        else:
+            out[k, 0], out[k, 1] = (4 * (n - 1) - border) if flip else border, wrong
+        black = ring_sum / (4 * (n - 1))
+        white = white_sum / n_white if n_white > 0 else inner_max
+        contrast = white - black  # negative: a white-on-black marker
+        sign = 1.0 if contrast > 0 else (-1.0 if contrast < 0 else 0.0)
+        thr = 0.5 * (white + black)
+        hamming, low = 0, np.inf
+        for i in range(m):
+            for j in range(m):
+                toward = (cells[k, i + 1, j + 1] - thr) * sign * (1.0 if codes[k, i, j] else -1.0)
+                hamming += toward <= 0
+                low = min(low, toward)
+        out[k, 2] = hamming
+        out[k, 3] = min(1.0, max(0.0, low / max(0.5 * abs(contrast), 1e-9))) + 0.0
+    return out

@@ -16,7 +16,8 @@ per side (one round of outlier rejection, against the median residual) and adjac
 intersected.
 
 :func:`cell_levels`: the mean and median grey level of each cell of an n x n marker grid (s x s
-samples per cell through each quad's homography). :func:`inner_spread`: the grey-level spread
+samples per cell through each quad's homography); :func:`code_read`: what those levels say against
+the expected codes (identity errors, hamming, margin). :func:`inner_spread`: the grey-level spread
 inside each quad. :func:`quad_sides` and :func:`clockwise`: the quad geometry every step asks for
 (numpy spent ~0.1 ms per call on these few numbers).
 
@@ -39,7 +40,7 @@ import numpy as np
 
 from .types import ImarkerError
 
-__all__ = ["EdgeRules", "cell_levels", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
+__all__ = ["EdgeRules", "cell_levels", "code_read", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
 
 
 class EdgeRules(NamedTuple):
@@ -149,6 +150,20 @@ def cell_levels(grey: np.ndarray, quads: np.ndarray, n: int, s: int, span: float
     return _jit()._cell_levels(g, q - offset, int(n), int(s), float(span))
 
 
+def code_read(cells: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """What K markers' cell levels (K, n, n) say against the codes they should carry (K, n-2,
+    n-2) (1 = white, rotation 0): a (K, 4) float64 array of border errors, code errors, hamming and
+    margin (the rules: :func:`imarker.recognition.code_errors` and
+    :func:`imarker.recognition.decode_confidence`)."""
+    c = np.ascontiguousarray(cells, np.float64)
+    b = np.ascontiguousarray(codes, np.uint8)
+    if c.ndim != 3 or c.shape[1] != c.shape[2] or c.shape[1] < 3 or b.shape != (c.shape[0], c.shape[1] - 2, c.shape[1] - 2):
+        raise ImarkerError(f"cells must be (K, n, n) with n >= 3 and codes (K, n-2, n-2), got {c.shape} and {b.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ImarkerError("cells must be finite grey levels")
+    return _jit()._code_read(c, b)
+
+
 def inner_spread(grey: np.ndarray, quads: np.ndarray, fraction: float, n: int = 8) -> np.ndarray:
     """(K,) standard deviation of the grey levels of n x n samples over each quad's inner part (the
     quad shrunk about its centre to ``fraction``; bilinear in its four corners). A code has
@@ -204,6 +219,7 @@ def _warm_up(jit: ModuleType) -> None:
     jit._edge_lines(grey, quads, one, yes, False, yes.copy(), one * 0.5, 0.9, one.copy(), _t(14), 2.5, 0.25, 0.3,
                     np.array(EdgeRules(), np.float64))
     jit._cell_levels(grey, quads, 6, 3, 0.5)
+    jit._code_read(np.zeros((1, 6, 6)), np.zeros((1, 4, 4), np.uint8))
     jit._inner_spread(grey, quads, 0.6, 8)
     jit._quad_sides(quads)
     jit._clockwise(quads)

@@ -25,7 +25,7 @@ from .camera import load_intrinsics
 from .config import PipelineConfig
 from .pose import estimate_pose
 from .postprocess import otsu_level, postprocess
-from .recognition import MarkerDetector, decode_confidence, deduplicate, edge_rules, refine_corners_batch
+from .recognition import MarkerDetector, deduplicate, edge_rules, read_codes, refine_corners_batch
 from .reveal import make_revealer
 from .reveal.base import RevealOutput
 from .rig import RigCalibration
@@ -35,7 +35,6 @@ from .streaming import (
     SearchPlan,
     TrackedQuad,
     Window,
-    marker_code_distances,
     marker_window,
     merge_windows,
     pack_tiles,
@@ -505,8 +504,8 @@ class Pipeline:
         the grey refine image (``cv2.cornerSubPix``, or the detector's edge-line fit
         :func:`~imarker.recognition.refine_corners_batch`, per ``stream.track_refine``; one call for
         every track) and the code read there must be the tracked id
-        (:func:`~imarker.streaming.marker_code_distances`,
-        OpenCV's error-correction allowance). Returns the markers confirmed, and the windows of
+        (:func:`~imarker.recognition.read_codes`, OpenCV's error-correction allowance; the same
+        read scores the decode confidence). Returns the markers confirmed, and the windows of
         the others, to be searched by the detector."""
         if not tracks:
             return [], []
@@ -548,19 +547,22 @@ class Pipeline:
         # another feature (the code can still read right): detect the marker again instead
         ok &= np.abs(edged - local).max(axis=(1, 2)) <= _MAX_CORRECTION_CELLS * cell + 1.0
         failed: list[Window] = []
+        hamming, margin = np.full(len(tracks), -1), np.full(len(tracks), -1.0)
         sel = np.flatnonzero(ok)
         if len(sel):
-            dist = marker_code_distances(grey, edged[sel], detector.dictionary, [tracks[k].id for k in sel])
-            ok[sel] = (dist[:, 1] <= allowed) & (dist[:, 0] <= cells - 2)
-        found: list[tuple[int, Detection]] = []  # (track index, detection in grey's px)
+            # one read of the cells: the identity rule (OpenCV's error-correction allowance) and the
+            # same decode confidence a full search reports, where the corners were refined
+            read = read_codes(grey, edged[sel], self._config.marker.dictionary, [tracks[k].id for k in sel], self._config.recognition)
+            ok[sel] = (read.code_errors <= allowed) & (read.border_errors <= cells - 2)
+            hamming[sel], margin[sel] = read.hamming, read.margin
+        name = self._config.marker.dictionary
+        verified = []
         for k, (t, w) in enumerate(zip(tracks, wins)):
             if ok[k]:
-                found.append((k, Detection(t.id, edged[k].astype(np.float32), self._config.marker.dictionary, inverted=t.inverted)))
+                verified.append(Detection(t.id, (edged[k] - offsets[k]).astype(np.float32), name, inverted=t.inverted,
+                                          hamming=int(hamming[k]), margin=float(margin[k])))
             else:
                 failed.append(w)
-        # the same decode confidence as a full search reports, read where the corners were refined
-        scored = decode_confidence(grey, [d for _, d in found], self._config.recognition)
-        verified = [replace(d, corners=(d.corners - offsets[k]).astype(np.float32)) for (k, _), d in zip(found, scored)]
         timings.recognition += (time.perf_counter() - t0) * 1000.0
         return verified, failed
 

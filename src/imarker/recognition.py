@@ -26,19 +26,21 @@ import logging
 import time
 from dataclasses import replace
 from functools import lru_cache
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
-from .kernels import EdgeRules, cell_levels, inner_spread, quad_sides
+from .kernels import EdgeRules, cell_levels, code_read, inner_spread, quad_sides
 from .kernels import clockwise as _clockwise
 from .kernels import edge_lines as _edge_lines
 from .types import Detection, ImarkerError
 
 __all__ = [
     "MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "refine_corners_batch", "decode_confidence", "edge_rules",
+    "CodeRead", "read_codes", "code_errors",
 ]
 
 _log = logging.getLogger("imarker")
@@ -675,15 +677,74 @@ def _code_bits(dictionary: str) -> np.ndarray:
     return np.stack([cv2.aruco.Dictionary.getBitsFromByteList(d.bytesList[i : i + 1], d.markerSize) for i in range(len(d.bytesList))])
 
 
+class CodeRead(NamedTuple):
+    """What one read of each quad's cells says (:func:`read_codes`), (K,) arrays."""
+
+    border_errors: np.ndarray  #: border cells on the code side of the split (identity rule)
+    code_errors: np.ndarray  #: inner bits unlike the expected code at rotation 0 (identity rule)
+    hamming: np.ndarray  #: inner cells on the wrong side of the black/white threshold (confidence)
+    margin: np.ndarray  #: the worst inner cell's distance from that threshold, 0..1 (confidence)
+
+
+def code_errors(cells: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The identity rule of a re-read marker: ``(border_errors, code_errors)`` per quad from its
+    (K, n, n) cell levels and the (K, n-2, n-2) code it should carry (1 = white, rotation 0).
+
+    The cells are split halfway between the darkest and the brightest; the polarity is the one
+    that makes most border cells dark (a revealed mask, a difference image and a V channel show
+    CSR cells bright or dark). ``border_errors`` counts the border cells of the wrong value,
+    ``code_errors`` the inner bits unlike the code (OpenCV's ``getDistanceToId`` at rotation 0).
+    A quad with less than 8 grey levels of contrast holds no code: every border cell and every
+    cell of the grid count (``4 (n - 1)``, ``n * n``)."""
+    r = code_read(cells, codes)
+    return r[:, 0].astype(np.int64), r[:, 1].astype(np.int64)
+
+
+def read_codes(grey: np.ndarray, quads: np.ndarray, dictionary: str, ids, params: RecognitionParams | None = None) -> CodeRead:
+    """One read of every cell of K quads (corners (K, 4, 2) px in each marker's own order) against
+    the codes of ``ids`` in ``dictionary``: the identity rule of :func:`code_errors` and the
+    confidence of :func:`decode_confidence` from the same cell levels (the mean of
+    ``retry.samples_per_cell`` squared samples over ``retry.sample_span`` of each cell, one compiled
+    pass). A tracked marker is confirmed and scored with this one read.
+
+    Raises
+    ------
+    ImarkerError
+        When ``grey`` is not a (H, W) uint8 image, ``quads`` not (K, 4, 2), ``ids`` not one per quad
+        or an id not in ``dictionary``.
+    """
+    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
+        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    q = np.asarray(quads, np.float64)
+    if q.ndim != 3 or q.shape[1:] != (4, 2):
+        raise ImarkerError(f"quads must be (K, 4, 2) corners, got shape {q.shape}")
+    ids = np.asarray(ids, np.int64).reshape(-1)
+    if len(ids) != len(q):
+        raise ImarkerError(f"ids must give one id per quad: {len(ids)} ids for {len(q)} quads")
+    codes = _code_bits(dictionary)
+    if len(ids) and (ids.min() < 0 or ids.max() >= len(codes)):
+        bad = int(ids.max() if ids.max() >= len(codes) else ids.min())
+        raise ImarkerError(f"marker id {bad} is not in {dictionary} (0..{len(codes) - 1})")
+    if len(q) == 0:
+        z = np.zeros(0, np.int64)
+        return CodeRead(z, z.copy(), z.copy(), np.zeros(0))
+    retry = (params or RecognitionParams()).retry
+    k_n, n = len(q), codes.shape[1] + 2
+    cells = cell_levels(grey, q, n, retry.samples_per_cell, retry.sample_span)[0].reshape(k_n, n, n)
+    r = code_read(cells, codes[ids])
+    return CodeRead(r[:, 0].astype(np.int64), r[:, 1].astype(np.int64), r[:, 2].astype(np.int64), r[:, 3])
+
+
 def decode_confidence(grey: np.ndarray, detections: list[Detection], params: RecognitionParams | None = None) -> list[Detection]:
     """The detections with ``hamming`` and ``margin`` measured on ``grey`` at their corners.
 
     Every cell is read as in the escalation's direct read (the mean of ``retry.samples_per_cell``
     squared samples over ``retry.sample_span`` of the cell, through the quad's homography; one
-    compiled pass for all markers). The corners are in the marker's own order, so the cells line up
-    with the code of ``id`` at rotation 0, mirrored or not. The black level is the mean of the
-    border ring, the white level the mean of the inner cells the code says are white (their order
-    gives the polarity, so white-on-black markers score alike), the threshold halfway between:
+    compiled pass for all markers, :func:`read_codes`). The corners are in the marker's own order,
+    so the cells line up with the code of ``id`` at rotation 0, mirrored or not. The black level is
+    the mean of the border ring, the white level the mean of the inner cells the code says are
+    white (their order gives the polarity, so white-on-black markers score alike), the threshold
+    halfway between:
 
     - ``hamming``: inner cells on the other side of the threshold than the code says (AprilTag's
       ``hamming``; OpenCV's own read corrects such errors without reporting them; without
@@ -703,31 +764,13 @@ def decode_confidence(grey: np.ndarray, detections: list[Detection], params: Rec
         raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
     if not detections:
         return []
-    retry = (params or RecognitionParams()).retry
     out = list(detections)
     for name in dict.fromkeys(d.dictionary for d in detections):  # one vectorised pass per dictionary
         idx = [k for k, d in enumerate(detections) if d.dictionary == name]
-        codes = _code_bits(name)
-        ids = np.array([detections[k].id for k in idx])
-        if ids.min() < 0 or ids.max() >= len(codes):
-            bad = int(ids.max() if ids.max() >= len(codes) else ids.min())
-            raise ImarkerError(f"marker id {bad} is not in {name} (0..{len(codes) - 1})")
         quads = [np.asarray(detections[k].corners, np.float32) for k in idx]
         if any(q.shape != (4, 2) for q in quads):
             raise ImarkerError(f"detection corners must be (4, 2), got {[q.shape for q in quads if q.shape != (4, 2)][0]}")
-        m, s = codes.shape[1], retry.samples_per_cell
-        n = m + 2
-        cells = cell_levels(grey, np.stack(quads), n, s, retry.sample_span)[0].reshape(len(idx), n, n)
-        inner, code = cells[:, 1:-1, 1:-1].reshape(len(idx), -1), codes[ids].reshape(len(idx), -1).astype(bool)
-        ring = np.ones((n, n), bool)
-        ring[1:-1, 1:-1] = False
-        black = cells[:, ring].mean(axis=1)
-        n_white = code.sum(axis=1)
-        white = np.where(n_white > 0, (inner * code).sum(axis=1) / np.maximum(n_white, 1), inner.max(axis=1))
-        contrast = white - black  # negative: a white-on-black marker
-        toward = (inner - 0.5 * (white + black)[:, None]) * np.sign(contrast)[:, None] * np.where(code, 1.0, -1.0)
-        hamming = (toward <= 0).sum(axis=1)
-        margin = np.clip(toward.min(axis=1) / np.maximum(0.5 * np.abs(contrast), 1e-9), 0.0, 1.0) + 0.0  # no -0.0
+        read = read_codes(grey, np.stack(quads), name, [detections[k].id for k in idx], params)
         for j, k in enumerate(idx):
-            out[k] = replace(detections[k], hamming=int(hamming[j]), margin=float(margin[j]))
+            out[k] = replace(detections[k], hamming=int(read.hamming[j]), margin=float(read.margin[j]))
     return out

@@ -30,12 +30,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import cv2
 import numpy as np
 
 from .config import StreamParams
+from .kernels import cell_levels
+from .recognition import code_errors
 from .types import Detection, ImarkerError
 
 __all__ = [
@@ -334,15 +335,18 @@ def marker_code_distance(
 ) -> tuple[int, int]:
     """Bit errors between the code read inside ``corners`` and ``marker_id`` in its corner order.
 
-    The quad is sampled on a grid of ``markerSize + 2`` cells (``cell_px`` px each, as a warp to
-    that grid would); each cell's centre half is averaged, the cell means are split halfway
-    between the darkest and brightest (a quad with less than 8 grey levels of contrast holds no
-    code: ``(markerSize + 2)**2``), and the polarity is the one that makes most border cells dark
-    (a revealed mask, a difference image and a V channel show CSR cells bright or dark). The
-    count is the border cells of the wrong value and the Hamming distance of the inner bits to
-    ``marker_id`` at rotation 0 (OpenCV's ``getDistanceToId``), returned as ``(border_errors,
-    code_errors)``. A tracked marker is re-identified this way, with the acceptance of OpenCV's
-    own decoding, instead of being detected again. ``grey`` is (H, W) uint8.
+    The quad is read on a grid of ``markerSize + 2`` cells through its homography: each cell's
+    centre half is averaged over as many samples per axis as a warp of ``cell_px`` px per cell
+    has pixels there (the compiled :func:`~imarker.kernels.cell_levels`). The cell means then
+    follow :func:`~imarker.recognition.code_errors`: split halfway between the darkest and
+    brightest (a quad with less than 8 grey levels of contrast holds no code:
+    ``(markerSize + 2)**2``), the polarity the one that makes most border cells dark (a revealed
+    mask, a difference image and a V channel show CSR cells bright or dark), the count the border
+    cells of the wrong value and the Hamming distance of the inner bits to ``marker_id`` at
+    rotation 0 (OpenCV's ``getDistanceToId``), returned as ``(border_errors, code_errors)``. A
+    tracked marker could be re-identified this way, with the acceptance of OpenCV's own decoding,
+    instead of being detected again (the pipeline reads its cells once for this and the decode
+    confidence: :func:`~imarker.recognition.read_codes`). ``grey`` is (H, W) uint8.
     :func:`marker_code_distances` reads many quads in one call.
 
     Raises ImarkerError for a non-grey image or bad corners.
@@ -355,7 +359,7 @@ def marker_code_distances(
     grey: np.ndarray, corners: np.ndarray, dictionary: cv2.aruco.Dictionary, marker_ids, cell_px: int = 6
 ) -> np.ndarray:
     """:func:`marker_code_distance` of K quads (``corners`` (K, 4, 2) px, ``marker_ids`` (K,)) in
-    one ``remap`` of every quad's sample points; returns (K, 2) int ``(border_errors,
+    one compiled pass over every quad's cells; returns (K, 2) int ``(border_errors,
     code_errors)`` rows. K = 0 gives a (0, 2) array."""
     if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2:
         raise ImarkerError(f"grey must be a (H, W) uint8 array, got {getattr(grey, 'shape', type(grey).__name__)}")
@@ -368,46 +372,14 @@ def marker_code_distances(
     if len(ids) != len(q):
         raise ImarkerError(f"marker_ids must give one id per quad: {len(ids)} ids for {len(q)} quads")
     k_n, n = len(q), int(dictionary.markerSize) + 2
-    out = np.zeros((k_n, 2), np.int64)
     if k_n == 0:
-        return out
-    cell_px = int(cell_px)
-    side = n * cell_px
-    grid = _code_grid(n, cell_px)  # (3, P): the centre half of every cell, warped-grid px
-    dst = np.float32([[0, 0], [side, 0], [side, side], [0, side]])
-    hs = np.stack([cv2.getPerspectiveTransform(dst, c.astype(np.float32)) for c in q])  # grid -> image
-    p = hs @ grid
-    w = np.where(np.abs(p[:, 2]) > 1e-12, p[:, 2], 1e-12)
-    vals = cv2.remap(grey, (p[:, 0] / w).astype(np.float32), (p[:, 1] / w).astype(np.float32), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    cells = vals.astype(np.float64).reshape(k_n, n * n, -1).mean(axis=2).reshape(k_n, n, n)
-    lo, hi = cells.min(axis=(1, 2)), cells.max(axis=(1, 2))
-    bits = (cells > (0.5 * (lo + hi))[:, None, None]).astype(np.uint8)
-    ring = np.ones((n, n), bool)
-    ring[1:-1, 1:-1] = False
-    border = bits[:, ring].sum(axis=1).astype(np.int64)
-    flip = border > 2 * (n - 1)  # most border cells bright: the other polarity
-    bits[flip] = 1 - bits[flip]
-    border = np.where(flip, 4 * (n - 1) - border, border)
-    flat = hi - lo < 8.0  # flat inside: no code here
-    out[:, 0] = np.where(flat, 4 * (n - 1), border)
-    out[:, 1] = n * n
-    inner = np.ascontiguousarray(bits[:, 1:-1, 1:-1])
-    for k in np.flatnonzero(~flat):
-        out[k, 1] = int(dictionary.getDistanceToId(inner[k], ids[k], False))
-    return out
-
-
-@lru_cache(maxsize=8)
-def _code_grid(n: int, cell_px: int) -> np.ndarray:
-    """Homogeneous sample points (3, n*n*m*m), grouped by cell in row-major cell order: the pixel
-    centres of each cell's centre half on an ``n * cell_px`` px square grid."""
-    qq = cell_px // 4
-    inner = np.arange(qq, cell_px - qq)
-    cy, cx, iy, ix = np.meshgrid(np.arange(n), np.arange(n), inner, inner, indexing="ij")
-    xs = (cx * cell_px + ix).ravel().astype(np.float64)
-    ys = (cy * cell_px + iy).ravel().astype(np.float64)
-    return np.stack([xs, ys, np.ones_like(xs)])
+        return np.zeros((0, 2), np.int64)
+    m = int(dictionary.markerSize)
+    codes = np.stack([cv2.aruco.Dictionary.getBitsFromByteList(dictionary.bytesList[i : i + 1], m) for i in ids])
+    # the centre half of each cell, as many samples per axis as a cell_px warp has pixels there
+    cells = cell_levels(grey, q, n, int(cell_px) - 2 * (int(cell_px) // 4), 0.5)[0].reshape(k_n, n, n)
+    border, wrong = code_errors(cells, codes)
+    return np.stack([border, wrong], axis=1)
 
 
 @dataclass
