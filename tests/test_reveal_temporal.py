@@ -188,3 +188,19 @@ def test_temporal_revealer_output_is_temporal_difference_of_the_aligned_referenc
     s = estimate_shift(g[1], g[2])
     ref = cv2.warpAffine(g[1], s.warp, (scenes.W, scenes.H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     np.testing.assert_array_equal(outs[2].image, temporal_difference(ref, g[2]))
+
+
+def test_each_frames_motion_image_is_built_once_and_the_output_is_unchanged(monkeypatch):
+    import imarker.reveal.temporal as T
+
+    frames, _ = scenes.temporal_frames(n=5, shift=(2.6, -1.7))
+    fresh = []
+    for k in range(1, 5):  # each pair on its own revealer: both frames reduced from scratch
+        fresh.append(_run(TemporalRevealer(TemporalParams(align="auto")), frames[k - 1 : k + 1])[1].image)
+    calls = []
+    small = T._small
+    monkeypatch.setattr(T, "_small", lambda g: calls.append(1) or small(g))
+    outs = _run(TemporalRevealer(TemporalParams(align="auto")), frames)
+    assert len(calls) == 5  # the reference's reduced image is kept from when it was the current frame
+    for o, f in zip(outs[1:], fresh):
+        np.testing.assert_array_equal(o.image, f)

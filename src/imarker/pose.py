@@ -59,17 +59,17 @@ def estimate_pose(corners: np.ndarray, size: float, intrinsics: CameraIntrinsics
     )
     if n < 1:
         raise ImarkerError("pose estimation found no solution for these corners")
-    e = np.asarray(errs, dtype=np.float64).reshape(-1).tolist()
-    best = min(range(len(e)), key=e.__getitem__)
-    rv = [np.asarray(r, dtype=np.float64).reshape(3) for r in rvecs]
-    tv = [np.asarray(t, dtype=np.float64).reshape(3) for t in tvecs]
+    e = [float(v) for v in np.ravel(errs)]
+    best = 0 if n < 2 or e[0] <= e[1] else 1  # IPPE gives at most two solutions
+    rv = [r.reshape(3) for r in rvecs]
+    tv = [t.reshape(3) for t in tvecs]
     if mirrored:
         for i in range(len(rv)):
             r, _ = cv2.Rodrigues(rv[i])
             rv[i] = cv2.Rodrigues(r @ _BACK_TO_MARKER)[0].reshape(3)
     e0 = e[best]
     if n > 1:
-        other = min((i for i in range(len(e)) if i != best), key=e.__getitem__)
+        other = 1 - best
         e1 = e[other]
         ambiguity = e0 / e1 if e1 > 1e-9 else 1.0
         alt_r, alt_t = rv[other], tv[other]

@@ -95,7 +95,12 @@ def estimate_shift(previous: np.ndarray, current: np.ndarray, motion: str = "tra
         raise ImarkerError(f"motion must be 'translation' or 'euclidean', got {motion!r}")
     # 20 iterations to a 1e-3 step: the revealer's settings behind the module docstring's
     # 0.05 px median accuracy on textured 1/4-size frames
-    warp, rho = ecc_warp(_small(previous), _small(current), motion, iterations=20, eps=1e-3)
+    return _shift_of_small(_small(previous), _small(current), motion)
+
+
+def _shift_of_small(previous: np.ndarray, current: np.ndarray, motion: str) -> Shift:
+    """:func:`estimate_shift` of two frames already reduced by :func:`_small`."""
+    warp, rho = ecc_warp(previous, current, motion, iterations=20, eps=1e-3)
     if warp is None:
         return Shift(0.0, 0.0, 0.0)
     full = warp.copy()
@@ -119,6 +124,10 @@ class TemporalRevealer:
     def reset(self) -> None:
         self._ref: np.ndarray | None = None
         self._ref_half: np.ndarray | None = None
+        #: the reference's motion-estimation image (``_small``), kept from when it was the current
+        #: frame: each frame's pyramid is built once, not again as the next frame's reference
+        self._ref_small: np.ndarray | None = None
+        self._cur_small: tuple[np.ndarray, np.ndarray] | None = None  #: (frame, its _small)
         self._age = 0  #: frames since the reference was taken
         self._ref_state = Polarization.UNKNOWN
         self._signals: deque[float] = deque(maxlen=self.params.history)
@@ -137,12 +146,18 @@ class TemporalRevealer:
         # ``half``: gray's every second pixel of every second row, when already taken (the
         # windowed judge's sample, kept for the next frame's)
         self._ref, self._ref_state, self._age, self._ref_half = gray, state, 0, half
+        cur = self._cur_small
+        self._ref_small = cur[1] if cur is not None and cur[0] is gray else None
+        self._cur_small = None
 
     def _warp(self, ref: np.ndarray, gray: np.ndarray, info: dict) -> np.ndarray | None:
         """The (2, 3) warp laying the reference over the current frame, or None (no camera
         motion worth compensating, or none measurable)."""
         p = self.params
-        shift = estimate_shift(ref, gray, "euclidean" if p.align == "ecc" else "translation")
+        small = _small(gray)
+        self._cur_small = (gray, small)
+        ref_small = self._ref_small if self._ref_small is not None else _small(ref)
+        shift = _shift_of_small(ref_small, small, "euclidean" if p.align == "ecc" else "translation")
         if not shift.converged:
             info["align"] = "ecc failed; frames used unaligned"
             return None
