@@ -173,6 +173,44 @@ def test_roi_tracker_plans_full_then_windows_then_full_every_n():
     assert RoiTracker(StreamParams()).plan((480, 640), 5).reason == "tracking off"
 
 
+def _edges_of(plan, shape=(480, 640)) -> set[str]:
+    h, w = shape
+    out = set()
+    for s in plan.strips:
+        out |= {"top"} if (s.y0 == 0 and s.width == w and s.height < h) else set()
+        out |= {"bottom"} if (s.y1 == h and s.y0 > 0 and s.width == w) else set()
+        out |= {"left"} if (s.x0 == 0 and s.height == h and s.width < w) else set()
+        out |= {"right"} if (s.x1 == w and s.x0 > 0 and s.height == h) else set()
+    return out
+
+
+@pytest.mark.parametrize("every", [1, 2, 3])
+def test_each_inflow_edge_is_searched_every_border_every_frames_and_two_edges_take_turns(every):
+    tracker = RoiTracker(StreamParams(tracking=True, full_every=50, border_every=every))
+    step = np.array([3.0, 2.0])  # moving right and down: content enters on the left and at the top
+    assert tracker.plan((480, 640), 0).full
+    tracker.update([Detection(7, SQUARE.astype(np.float32), "DICT_ARUCO_ORIGINAL")], 0, full=True)
+    searched: dict[str, list[int]] = {"top": [], "left": []}
+    per_frame = []
+    for i in range(1, 13):
+        plan = tracker.plan((480, 640), i)
+        assert not plan.full
+        edges = _edges_of(plan)
+        if i > 1:  # (at frame 1 no motion is known yet: all four edges are inflow edges)
+            assert edges <= {"top", "left"}  # never the edges the scene leaves through
+        for e in edges & {"top", "left"}:
+            searched[e].append(i)
+        per_frame.append(len(edges))
+        tracker.update([Detection(7, (SQUARE + step * i).astype(np.float32), "DICT_ARUCO_ORIGINAL")], i, full=False)
+    for e, frames in searched.items():
+        gaps = np.diff([0] + frames)  # the full search at frame 0 searched every edge
+        assert gaps.max() <= every, (e, frames)
+    if every == 2:
+        assert per_frame[1:] == [1] * 11  # after the first frame, one edge per frame: the two alternate
+    if every == 1:
+        assert per_frame[1:] == [2] * 11
+
+
 def test_stream_params_validate_their_ranges():
     with pytest.raises(ImarkerError, match="stream.full_every"):
         with_overrides(PipelineConfig(), {"stream.full_every": 0})

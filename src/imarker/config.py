@@ -700,9 +700,13 @@ class StreamParams(_Model):
     still_px: float = Field(0.5, ge=0.0, le=50.0, description="image motion below this (px/frame) counts as no motion for inflow_only")
     border_every: int = Field(
         2, ge=1, le=100,
-        description="frames between border-strip searches while tracking; 1 = every frame. A marker entering is found at most "
-        "border_every - 1 frames after it becomes wholly visible (tests/test_streaming.py holds that bound against the full "
-        "search). Measured (same run per sequence, every 1/2/3: median CPU ms, detection rate, entering latency in frames): "
+        description="frames between searches of each border strip while tracking; 1 = every frame. The side edges' "
+        "searches fall a frame after the top and bottom ones, so a diagonal pan's two inflow strips take turns (one strip "
+        "per frame instead of two every other frame: on the 90-frame masking pan, 3 px/frame, consecutive runs, median CPU "
+        "ms 2.8 -> 2.3, printed 2.3 -> 2.4 within noise, detection rate and corner error unchanged). A marker entering is "
+        "found at most border_every - 1 frames after it becomes wholly visible (tests/test_streaming.py holds that bound "
+        "against the full search). Measured before the stagger (same run per sequence, every 1/2/3: median CPU ms, detection "
+        "rate, entering latency in frames): "
         "simulated 1024x768 masking pan, 90 frames at 3 px/frame, 2 entries: 9.0/8.2/8.0 ms, 1.000/1.000/0.998, "
         "latency 0,0 / 0,0 / 1,0 (full search 0.996); 80 frames at 6 px/frame, 12 markers, 4 entries: masking 15.6/14.0/12.4 ms, "
         "temporal 15.7/13.5/13.0 ms, printed 14.0/13.0/12.2 ms, detection rate 1.000 and latency 0 in each",

@@ -208,6 +208,8 @@ def merge_windows(windows: list[Window] | tuple[Window, ...]) -> list[Window]:
 
 
 _EDGES = ("top", "bottom", "left", "right")
+#: each edge's frame on the border search's grid (RoiTracker._due_edges)
+_PHASE = {"top": 0, "bottom": 0, "left": 1, "right": 1}
 
 
 def border_strips(shape: tuple[int, ...], width_px: float, scale: float = 1.0, edges: tuple[str, ...] = _EDGES) -> list[Window]:
@@ -412,7 +414,7 @@ class RoiTracker:
         self._shape: tuple[int, int] | None = None
         self._last_full: int | None = None
         self._last_index: int | None = None
-        self._last_strips: int | None = None
+        self._edge_last: dict[str, int] = {}  #: frame index each border edge was last searched
         self._fail_streak = 0  #: windowed frames in a row that lost a marker
         self._backoff_until = -1  #: frame index before which full searches run directly
 
@@ -473,16 +475,35 @@ class RoiTracker:
             wins.append(_window(los[k], his[k], hw, margin))  # mirrored, or partly outside: detect it
         wins = merge_windows(wins)
         strips: list[Window] = []
-        since = index - (self._last_strips if self._last_strips is not None else -p.border_every)
-        if p.border_sides > 0 and sides and since >= p.border_every:
-            scale = choose_scale(sides, p.search_side_px, p.min_scale)
-            fastest = max(peak)
+        if p.border_sides > 0 and sides:
             # markers enter where the scene comes in: the trailing edges only while the camera pans
             edges = _inflow(flow[0], flow[1], p.still_px) if p.inflow_only else _EDGES
-            strips = border_strips(hw, p.border_sides * max(sides) + 2.0 * fastest, scale, edges)
-            self._last_strips = index
+            width = p.border_sides * max(sides) + 2.0 * max(peak)
+            due = self._due_edges(edges, index, 2 * math.ceil(width) >= min(hw))
+            if due:
+                strips = border_strips(hw, width, choose_scale(sides, p.search_side_px, p.min_scale), due)
         return SearchPlan(False, tuple(quads), tuple(wins), tuple(strips), reason="tracked windows",
                           flow=(float(flow[0]), float(flow[1])))
+
+    def _due_edges(self, edges: tuple[str, ...], index: int, whole: bool) -> tuple[str, ...]:
+        """The border edges to search at ``index``, each every ``border_every`` frames: on its own
+        grid of frames, the side edges one frame after the top and bottom (a diagonal pan's two
+        inflow edges take turns instead of falling on the same frame), or at once when
+        ``border_every`` frames have passed since it was searched (a frame was skipped) or since
+        the last full search (which searched every edge). ``whole``: the strips cover the whole
+        image (one search for every edge)."""
+        every = self.params.border_every
+        since_full = self._last_full if self._last_full is not None else index - every
+        due = []
+        for e in edges:
+            last = max(self._edge_last.get(e, since_full), since_full)
+            if index - last >= every or (index > last and (index + _PHASE[e]) % every == 0):
+                due.append(e)
+        if whole and due:
+            due = list(edges)
+        for e in due:
+            self._edge_last[e] = index
+        return tuple(due)
 
     def report_lost(self, index: int) -> None:
         """A windowed search at ``index`` lost a marker (a full search followed): while that keeps
