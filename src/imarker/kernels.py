@@ -80,6 +80,9 @@ def edge_lines(
     """
     c = _checked(grey, corners, "corners")
     k_n = len(c)
+    if grey.flags.c_contiguous:  # sampled in place (no offset to apply)
+        return _call(grey, c, cell_px, clockwise, dark_inside, points, search_in, search_out, gamma, peak_px, peak_floor,
+                     peak_cells, rules)
     cells = np.broadcast_to(np.asarray(cell_px, np.float64), (k_n,))
     s_in = np.broadcast_to(np.asarray(search_in, np.float64), (k_n,))
     reach = float(np.max(np.maximum(s_in, search_out) * cells)) if k_n else 0.0
@@ -124,15 +127,28 @@ def _contiguous(grey: np.ndarray, pts: np.ndarray, margin: float) -> tuple[np.nd
     return np.ascontiguousarray(grey[y0 : max(y1, y0 + 1), x0 : max(x1, x0 + 1)]), np.array([x0, y0], np.float64)
 
 
+def _vec(v, k_n: int, dt=np.float64) -> np.ndarray:
+    """``v`` (one value or K values) as a fresh contiguous (K,) array of ``dt``."""
+    if np.ndim(v) == 0:
+        return np.full(k_n, v, dt)
+    return np.array(np.broadcast_to(np.asarray(v, dt), (k_n,)), dt)
+
+
 def _call(g, c, cell_px, clockwise, dark_inside, points, search_in, search_out, gamma, peak_px, peak_floor, peak_cells, rules):
     k_n = len(c)
-    vec = lambda v, dt=np.float64: np.array(np.broadcast_to(np.asarray(v, dt), (k_n,)), dt)  # noqa: E731
     given = dark_inside is not None
-    dark = vec(dark_inside if given else False, np.bool_)
+    dark = _vec(dark_inside if given else False, k_n, np.bool_)
     return _jit()._edge_lines(
-        g, c, vec(cell_px), vec(clockwise, np.bool_), given, dark, vec(search_in), float(search_out), vec(gamma),
-        _t(int(points)), float(peak_px), float(peak_floor), float(peak_cells), np.array(rules, np.float64),
+        g, c, _vec(cell_px, k_n), _vec(clockwise, k_n, np.bool_), given, dark, _vec(search_in, k_n), float(search_out),
+        _vec(gamma, k_n), _t(int(points)), float(peak_px), float(peak_floor), float(peak_cells), _rules(tuple(rules)),
     )
+
+
+@lru_cache(maxsize=8)
+def _rules(rules: tuple) -> np.ndarray:
+    """The fit's rules as the float64 array the kernel reads (built once per set; writable, as
+    the kernel's one compiled signature expects)."""
+    return np.array(rules, np.float64)
 
 
 @lru_cache(maxsize=8)
