@@ -611,3 +611,44 @@ def test_a_marker_entering_is_found_within_border_every_frames_of_the_full_searc
         assert seen_tracked - seen_full <= border_every - 1, f"id {mid}: full search at {seen_full}, tracking at {seen_tracked}"
     assert entered >= 2
     assert sum(r.info["stream"]["search"] == "windows" for r in tracked) >= 12
+
+
+def test_a_tracked_windows_edge_lies_beyond_the_corner_fits_reach():
+    tracker = RoiTracker(StreamParams(tracking=True), cells=7, reach_cells=0.9)
+    big = np.array([[300.0, 200.0], [404.0, 200.0], [404.0, 304.0], [300.0, 304.0]])  # 104 px: 14.9 px cells
+    assert tracker.plan((768, 1024), 0).full
+    tracker.update([Detection(7, big.astype(np.float32), "DICT_ARUCO_ORIGINAL")], 0, full=True)
+    (t,) = tracker.plan((768, 1024), 1).tracks
+    reach = 0.9 * 104.0 / 7 + 2.0  # edge_search_out cells, and the bilinear samples' 2 px
+    w = t.window
+    assert min(300 - w.x0, 200 - w.y0, w.x1 - 1 - 404, w.y1 - 1 - 304) >= reach
+    with pytest.raises(ImarkerError, match="reach_cells must be in"):
+        RoiTracker(StreamParams(tracking=True), reach_cells=-1.0)
+
+
+@pytest.mark.parametrize("mode", ["masking", "printed"])
+def test_still_markers_are_re_identified_not_detected_again(mode, monkeypatch):
+    # a still camera, one 7 cm marker at 0.5 m (104 px, 15 px cells): nothing moves, so its window
+    # gets no motion margin (the case where the window edge, within the edge fit's reach, was taken
+    # for the marker's edge and every frame fell back to a new detection in the window)
+    from imarker.sim import render_sequence
+
+    setup = {"masking": "static", "printed": "printed"}[mode]
+    scene = make_scene(setup, "visible", width=1024, height=768, distance=0.5, size=0.07)
+    frames, truth = [], []
+    for k, r in enumerate(render_sequence(scene, 6, rng=0)):
+        frames.append(Frame(r.image, index=k, timestamp=r.truth.timestamp))
+        truth.append(sorted(m.id for m in r.truth.markers))
+    detected_in_windows = []
+    search = Pipeline._search_mosaic
+
+    def spy(self, frame, full, wins, timings, level, scout=False, known=None):
+        if wins and not scout:
+            detected_in_windows.append(frame.index)
+        return search(self, frame, full, wins, timings, level, scout, known)
+
+    monkeypatch.setattr(Pipeline, "_search_mosaic", spy)
+    results = _run(Pipeline(with_overrides(PipelineConfig(mode=mode), {"stream.tracking": True})), frames)
+    assert [r.info["stream"]["search"] for r in results[1:]] == ["windows"] * 5
+    assert detected_in_windows == []
+    assert [sorted(d.id for d in r.detections) for r in results] == truth

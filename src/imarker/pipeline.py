@@ -212,10 +212,13 @@ class Pipeline:
             self._maps = load_maps(new.map.file) if new.map.file else []
         if old is None or new.tracking != old.tracking:
             self._tracker = PoseTracker(new.tracking) if new.tracking.enabled else None
-        if old is None or new.stream != old.stream or new.marker.dictionary != old.marker.dictionary:
+        if (old is None or new.stream != old.stream or new.marker.dictionary != old.marker.dictionary
+                or new.recognition.edge_search_out != old.recognition.edge_search_out):
             from .dictionaries import get_dictionary
 
-            self._roi_tracker = RoiTracker(new.stream, get_dictionary(new.marker.dictionary).markerSize + 2)
+            # a tracked marker's window holds what its corner fit reads outside it (edge_search_out)
+            self._roi_tracker = RoiTracker(new.stream, get_dictionary(new.marker.dictionary).markerSize + 2,
+                                           new.recognition.edge_search_out)
         if old is None or new.mode != old.mode or new.reveal != old.reveal or new.postprocess != old.postprocess:
             self._tracker_reset_needed = old is not None
         if old is None or new.marker != old.marker or new.recognition != old.recognition:

@@ -402,11 +402,15 @@ class RoiTracker:
     (or :meth:`lost` to learn whether a tracked marker went missing inside the image).
     """
 
-    def __init__(self, params: StreamParams | None = None, cells: int = 7) -> None:
+    def __init__(self, params: StreamParams | None = None, cells: int = 7, reach_cells: float = 0.9) -> None:
         self.params = params or StreamParams()
         if cells < 3:
             raise ImarkerError(f"cells must be >= 3 (code plus border), got {cells}")
+        if not 0 <= reach_cells <= 10:
+            raise ImarkerError(f"reach_cells must be in [0, 10] marker cells (RecognitionParams.edge_search_out), got {reach_cells}")
         self.cells = int(cells)  #: cells across a marker of the dictionary (its window's corner search)
+        #: how far outside a marker its re-identification's edge fit reads, in cells
+        self.reach_cells = float(reach_cells)
         self.reset()
 
     def reset(self) -> None:
@@ -463,8 +467,11 @@ class RoiTracker:
             if inside_by >= p.reidentify_inside_px + p.reidentify_inside_sides * side and not key[1]:
                 # re-identified from its prediction: the window holds the corner search and the
                 # prediction error only (a quiet zone is not needed without a new detection)
+                # (the edge fit reads reach_cells outside the marker, 2 px more for its samples; a
+                # window edge nearer than that is a false step: the mosaic's blank gap beyond it)
                 cell = side / t.cells
-                margin = min(10.0, max(2.0, round(0.5 * cell))) + p.motion_margin * speed + 4.0
+                fit = max(min(10.0, max(2.0, round(0.5 * cell))), self.reach_cells * cell + 2.0)
+                margin = fit + p.motion_margin * speed + 4.0
                 quads.append(TrackedQuad(key[0], pred[k], _window(los[k], his[k], hw, margin), t.inverted, side))
                 continue
             margin = p.window_margin * side + p.motion_margin * speed + 4.0
