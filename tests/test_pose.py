@@ -8,7 +8,7 @@ import pytest
 
 import scenes
 from imarker.config import MarkerParams, RecognitionParams
-from imarker.pose import estimate_pose, estimate_poses, marker_object_points
+from imarker.pose import estimate_pose, estimate_poses, marker_object_points, square_poses
 from imarker.recognition import MarkerDetector
 from imarker.types import CameraIntrinsics, Detection, ImarkerError
 
@@ -129,3 +129,83 @@ def test_pose_uses_the_distortion_model():
     c = scenes.project(0.07, rvec, tvec, k)
     pose = estimate_pose(c, 0.07, k)
     np.testing.assert_allclose(pose.tvec, tvec, atol=1e-5)
+
+
+def _random_views(n: int, seed: int, distortion: np.ndarray):
+    """``n`` random poses of random-size squares in front of scenes.K, their projected corners
+    (0.3 px noise on half of them) and a mirrored flag for every third."""
+    rng = np.random.default_rng(seed)
+    k = CameraIntrinsics(scenes.K.matrix, distortion, scenes.W, scenes.H)
+    out = []
+    while len(out) < n:
+        size = rng.uniform(0.02, 0.3)
+        rvec = rng.normal(0, 1, 3)
+        rvec *= rng.uniform(0.0, 3.1) / np.linalg.norm(rvec)
+        tvec = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(0.3, 3.0)])
+        obj = marker_object_points(size)
+        if ((obj @ cv2.Rodrigues(rvec)[0].T + tvec)[:, 2] < 0.05).any():
+            continue
+        px = cv2.projectPoints(obj, rvec, tvec, k.matrix, k.distortion)[0].reshape(4, 2)
+        px = px + rng.normal(0, 0.3, px.shape) * (len(out) % 2)
+        out.append((size, px, len(out) % 3 == 0, rvec, tvec))
+    return k, out
+
+
+@pytest.mark.parametrize("distortion", [np.zeros(5), np.array([-0.2, 0.05, 0.001, -0.002, 0.01])])
+def test_square_poses_equal_opencvs_ippe_square_on_random_views(distortion):
+    k, views = _random_views(300, 3, distortion)
+    poses = square_poses(np.stack([v[1] for v in views]), [v[0] for v in views], k, [v[2] for v in views])
+    flip = np.diag([-1.0, 1.0, -1.0])
+    compared = 0
+    for (size, px, mirrored, rvec, tvec), pose in zip(views, poses):
+        img = px[[1, 0, 3, 2]] if mirrored else px
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(marker_object_points(size), img.reshape(4, 1, 2), k.matrix, k.distortion,
+                                                    flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        errs = np.ravel(errs)
+        if abs(errs[0] - errs[1]) < 1e-6:
+            continue  # a tie: either order is right
+        compared += 1
+        best, other = int(np.argmin(errs)), int(np.argmax(errs))
+        for mine_r, mine_t, i in ((pose.rvec, pose.tvec, best), (pose.alternative_rvec, pose.alternative_tvec, other)):
+            theirs = cv2.Rodrigues(rvecs[i])[0] @ (flip if mirrored else np.eye(3))
+            np.testing.assert_allclose(cv2.Rodrigues(mine_r)[0], theirs, atol=1e-7)
+            np.testing.assert_allclose(mine_t, tvecs[i].ravel(), atol=1e-8)
+        assert pose.reprojection_error_px == pytest.approx(errs.min(), abs=1e-6)
+        assert pose.ambiguity == pytest.approx(min(1.0, errs.min() / errs.max()), abs=1e-6)
+        exact = cv2.projectPoints(marker_object_points(size), rvec, tvec, k.matrix, k.distortion)[0].reshape(4, 2)
+        if not mirrored and not distortion.any() and np.all(px == exact):
+            # noise-free corners, a pinhole camera: the true pose (with strong distortion at the
+            # image edge OpenCV's iterative undistortion, its and ours, is some 10 um off)
+            np.testing.assert_allclose(pose.tvec, tvec, atol=1e-6)
+    assert compared >= 250
+
+
+def test_the_compiled_rotation_vector_equals_rodrigues_at_zero_pi_and_between():
+    from imarker.kernels import _jit
+
+    rng = np.random.default_rng(0)
+    axes = [np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0])] + list(rng.normal(0, 1, (20, 3)))
+    for axis in axes:
+        axis = axis / np.linalg.norm(axis)
+        for angle in (0.0, 1e-9, 1e-4, 0.7, 2.0, np.pi - 1e-4, np.pi - 1e-8, np.pi):
+            r = cv2.Rodrigues(axis * angle)[0]
+            back = _jit()._rotvec(r)
+            np.testing.assert_allclose(cv2.Rodrigues(back)[0], r, atol=1e-7), (axis, angle)
+            assert np.linalg.norm(back) == pytest.approx(angle, abs=1e-7)
+
+
+def test_square_poses_check_their_input_and_give_nothing_for_no_markers():
+    c = scenes.project(0.07, *scenes.pose_at(0.5))
+    assert square_poses(np.zeros((0, 4, 2)), [], scenes.K) == []
+    with pytest.raises(ImarkerError, match=r"corners must be a finite \(K, 4, 2\) array"):
+        square_poses(c, [0.07], scenes.K)
+    with pytest.raises(ImarkerError, match="sizes must be 2 positive side lengths in metres"):
+        square_poses(np.stack([c, c]), [0.07], scenes.K)
+    with pytest.raises(ImarkerError, match="sizes must be 1 positive side lengths"):
+        square_poses(c[None], [0.0], scenes.K)
+    with pytest.raises(ImarkerError, match="mirrored must give one flag per marker: 2 for 1 markers"):
+        square_poses(c[None], [0.07], scenes.K, [True, False])
+    with pytest.raises(ImarkerError, match="intrinsics must be a CameraIntrinsics"):
+        square_poses(c[None], [0.07], scenes.K.matrix)  # type: ignore[arg-type]
+    with pytest.raises(ImarkerError, match="no solution for the corners of marker 1"):
+        square_poses(np.stack([c, np.zeros((4, 2))]), [0.07, 0.07], scenes.K)

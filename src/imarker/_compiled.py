@@ -382,3 +382,234 @@ def _code_read(cells, codes):
         out[k, 2] = hamming
         out[k, 3] = min(1.0, max(0.0, low / max(0.5 * abs(contrast), 1e-9))) + 0.0
     return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rotvec(r):
+    """The Rodrigues vector of a 3x3 rotation matrix (robust near 0 and pi)."""
+    out = np.empty(3)
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    c = min(1.0, max(-1.0, 0.5 * (tr - 1.0)))
+    sx, sy, sz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+    s = 0.5 * math.sqrt(sx * sx + sy * sy + sz * sz)  # sin(theta)
+    theta = math.atan2(s, c)
+    if s > 1e-5:
+        f = theta / (2.0 * s)
+        out[0], out[1], out[2] = sx * f, sy * f, sz * f
+    elif c > 0:  # theta near 0: the first-order term
+        out[0], out[1], out[2] = 0.5 * sx, 0.5 * sy, 0.5 * sz
+    else:  # theta near pi: the axis from the symmetric part, R = 2 a a^T - I
+        ax = math.sqrt(max(0.0, 0.5 * (r[0, 0] + 1.0)))
+        ay = math.sqrt(max(0.0, 0.5 * (r[1, 1] + 1.0)))
+        az = math.sqrt(max(0.0, 0.5 * (r[2, 2] + 1.0)))
+        # signs relative to the largest component, from the off-diagonal terms
+        if ax >= ay and ax >= az:
+            ay = math.copysign(ay, r[0, 1] + r[1, 0])
+            az = math.copysign(az, r[0, 2] + r[2, 0])
+        elif ay >= az:
+            ax = math.copysign(ax, r[0, 1] + r[1, 0])
+            az = math.copysign(az, r[1, 2] + r[2, 1])
+        else:
+            ax = math.copysign(ax, r[0, 2] + r[2, 0])
+            ay = math.copysign(ay, r[1, 2] + r[2, 1])
+        norm = math.sqrt(ax * ax + ay * ay + az * az)
+        # the sine part fixes the sign of the axis where it is still measurable
+        if sx * ax + sy * ay + sz * az < 0:
+            norm = -norm
+        out[0], out[1], out[2] = ax / norm * theta, ay / norm * theta, az / norm * theta
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve(a, b):
+    """Solve a x = b in place (Gaussian elimination, partial pivoting; ``b`` becomes x); False
+    when ``a`` is singular (a pivot below 1e-12 of the largest entry)."""
+    n = a.shape[0]
+    scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            scale = max(scale, abs(a[i, j]))
+    if not scale > 0:
+        return False
+    for col in range(n):
+        piv = col
+        for r in range(col + 1, n):
+            if abs(a[r, col]) > abs(a[piv, col]):
+                piv = r
+        if not abs(a[piv, col]) > 1e-12 * scale:
+            return False
+        if piv != col:
+            for j in range(n):
+                a[col, j], a[piv, j] = a[piv, j], a[col, j]
+            b[col], b[piv] = b[piv], b[col]
+        for r in range(col + 1, n):
+            f = a[r, col] / a[col, col]
+            for j in range(col, n):
+                a[r, j] -= f * a[col, j]
+            b[r] -= f * b[col]
+    for col in range(n - 1, -1, -1):
+        v = b[col]
+        for j in range(col + 1, n):
+            v -= a[col, j] * b[j]
+        b[col] = v / a[col, col]
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _square_homography(obj, img, out):
+    """The homography (into ``out`` (3, 3), h33 = 1) taking the 4 object points (x, y) to the 4
+    image points; False when they are degenerate."""
+    a = np.zeros((8, 8))
+    b = np.zeros(8)
+    for i in range(4):
+        x, y, u, v = obj[i, 0], obj[i, 1], img[i, 0], img[i, 1]
+        a[2 * i, 0], a[2 * i, 1], a[2 * i, 2] = x, y, 1.0
+        a[2 * i, 6], a[2 * i, 7] = -u * x, -u * y
+        b[2 * i] = u
+        a[2 * i + 1, 3], a[2 * i + 1, 4], a[2 * i + 1, 5] = x, y, 1.0
+        a[2 * i + 1, 6], a[2 * i + 1, 7] = -v * x, -v * y
+        b[2 * i + 1] = v
+    if not _solve(a, b):
+        return False
+    for i in range(8):
+        out[i // 3, i % 3] = b[i]
+    out[2, 2] = 1.0
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ippe_rotations(hm, rs):
+    """IPPE's two rotations (into ``rs`` (2, 3, 3)) from a square's homography ``hm`` (object
+    plane -> normalized image, h33 = 1); False when the homography is degenerate."""
+    p, q = hm[0, 2], hm[1, 2]  # the image of the square's centre
+    j00, j01 = hm[0, 0] - p * hm[2, 0], hm[0, 1] - p * hm[2, 1]  # the Jacobian there
+    j10, j11 = hm[1, 0] - q * hm[2, 0], hm[1, 1] - q * hm[2, 1]
+    # Rv: the rotation taking the centre's viewing ray d to the optical axis (about d x z)
+    nd = math.sqrt(p * p + q * q + 1.0)
+    dx, dy, dz = p / nd, q / nd, 1.0 / nd
+    rv = np.eye(3)
+    s = math.sqrt(dx * dx + dy * dy)  # sin of the angle between d and z; the axis (dy, -dx, 0) / s
+    if s > 1e-12:
+        ux, uy = dy / s, -dx / s
+        c = dz
+        rv[0, 0], rv[0, 1], rv[0, 2] = c + ux * ux * (1 - c), ux * uy * (1 - c), uy * s
+        rv[1, 0], rv[1, 1], rv[1, 2] = ux * uy * (1 - c), c + uy * uy * (1 - c), -ux * s
+        rv[2, 0], rv[2, 1], rv[2, 2] = -uy * s, ux * s, c
+    # J = (1/tz) [[1, 0, -p], [0, 1, -q]] Rv^T S: the first two columns of that product are B
+    b00, b01 = rv[0, 0] - p * rv[0, 2], rv[1, 0] - p * rv[1, 2]
+    b10, b11 = rv[0, 1] - q * rv[0, 2], rv[1, 1] - q * rv[1, 2]
+    det = b00 * b11 - b01 * b10
+    if abs(det) < 1e-15:
+        return False
+    a00, a01 = (b11 * j00 - b01 * j10) / det, (b11 * j01 - b01 * j11) / det
+    a10, a11 = (-b10 * j00 + b00 * j10) / det, (-b10 * j01 + b00 * j11) / det
+    # the largest singular value of A = B^-1 J is 1 / tz; A / gamma is the top of S's two columns
+    m00, m01, m11 = a00 * a00 + a10 * a10, a00 * a01 + a10 * a11, a01 * a01 + a11 * a11
+    gamma = math.sqrt(0.5 * (m00 + m11 + math.sqrt((m00 - m11) ** 2 + 4.0 * m01 * m01)))
+    if not gamma > 1e-15:
+        return False
+    r00, r01, r10, r11 = a00 / gamma, a01 / gamma, a10 / gamma, a11 / gamma
+    c0 = math.sqrt(max(0.0, 1.0 - r00 * r00 - r10 * r10))
+    c1 = math.sqrt(max(0.0, 1.0 - r01 * r01 - r11 * r11))
+    if r00 * r01 + r10 * r11 > 0:  # orthogonal columns: c0 c1 = -(col0 . col1)
+        c1 = -c1
+    for sol in range(2):  # the two completions of the columns: the two poses
+        sg = 1.0 if sol == 0 else -1.0
+        s1x, s1y, s1z = r00, r10, sg * c0
+        s2x, s2y, s2z = r01, r11, sg * c1
+        s3x, s3y, s3z = s1y * s2z - s1z * s2y, s1z * s2x - s1x * s2z, s1x * s2y - s1y * s2x
+        for i in range(3):  # R = Rv^T S
+            rs[sol, i, 0] = rv[0, i] * s1x + rv[1, i] * s1y + rv[2, i] * s1z
+            rs[sol, i, 1] = rv[0, i] * s2x + rv[1, i] * s2y + rv[2, i] * s2z
+            rs[sol, i, 2] = rv[0, i] * s3x + rv[1, i] * s3y + rv[2, i] * s3z
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ippe_translation(r, obj, img, t):
+    """The translation (into ``t`` (3,)) of rotation ``r`` fitting the object points ``obj`` (4, 2)
+    to the normalized image points ``img`` by least squares: u (r3.X + tz) = r1.X + tx, and v;
+    False when the fit is singular."""
+    ata = np.zeros((3, 3))
+    atb = np.zeros(3)
+    for i in range(4):
+        x, y = obj[i, 0], obj[i, 1]
+        xc, yc, zc = r[0, 0] * x + r[0, 1] * y, r[1, 0] * x + r[1, 1] * y, r[2, 0] * x + r[2, 1] * y
+        u, v = img[i, 0], img[i, 1]
+        # rows (1, 0, -u) . t = u zc - xc and (0, 1, -v) . t = v zc - yc
+        ata[0, 0] += 1.0
+        ata[1, 1] += 1.0
+        ata[0, 2] -= u
+        ata[1, 2] -= v
+        ata[2, 2] += u * u + v * v
+        atb[0] += u * zc - xc
+        atb[1] += v * zc - yc
+        atb[2] -= u * (u * zc - xc) + v * (v * zc - yc)
+    ata[2, 0], ata[2, 1] = ata[0, 2], ata[1, 2]
+    if not _solve(ata, atb):
+        return False
+    t[0], t[1], t[2] = atb[0], atb[1], atb[2]
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _reprojection_rms(r, t, obj, pix, kmat):
+    """RMS over the 8 coordinates of the pixel reprojection error of pose (r, t), pinhole
+    ``kmat`` (fx, fy, cx, cy only: OpenCV's projection has no skew)."""
+    tot = 0.0
+    for i in range(4):
+        x, y = obj[i, 0], obj[i, 1]
+        xc = r[0, 0] * x + r[0, 1] * y + t[0]
+        yc = r[1, 0] * x + r[1, 1] * y + t[1]
+        zc = r[2, 0] * x + r[2, 1] * y + t[2]
+        pu = kmat[0, 0] * xc / zc + kmat[0, 2] - pix[i, 0]
+        pv = kmat[1, 1] * yc / zc + kmat[1, 2] - pix[i, 1]
+        tot += pu * pu + pv * pv
+    return math.sqrt(tot / 8.0)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ippe_square(norm, pix, halves, kmat, mirrored):
+    """Both IPPE poses of K squares of half sides ``halves`` (K,) m from their normalized (undistorted)
+    corners ``norm`` (K, 4, 2) and pixel corners ``pix`` (K, 4, 2) in the marker's corner order:
+    rvecs, tvecs (K, 2, 3) and pinhole reprojection RMS errors (K, 2) px (intrinsics ``kmat``,
+    no distortion), best first; ``ok`` (K,) False where the quad is degenerate.
+
+    IPPE (Collins and Bartoli, "Infinitesimal Plane-based Pose Estimation", 2014): the homography
+    of the square's four corners, its Jacobian at the centre, the rotation taking the centre's
+    viewing ray to the optical axis; the largest singular value of the Jacobian so turned is
+    1 / tz, and the two ways of completing its columns to a rotation are the two poses. The
+    translation of each is the least-squares fit on the normalized image."""
+    k_n = norm.shape[0]
+    rvecs, tvecs = np.zeros((k_n, 2, 3)), np.zeros((k_n, 2, 3))
+    errs = np.full((k_n, 2), np.inf)
+    ok = np.zeros(k_n, np.bool_)
+    obj, img, px = np.empty((4, 2)), np.empty((4, 2)), np.empty((4, 2))
+    rs = np.empty((2, 3, 3))
+    ts = np.empty((2, 3))
+    hm = np.empty((3, 3))
+    for k in range(k_n):
+        half = halves[k]
+        obj[0, 0], obj[0, 1], obj[1, 0], obj[1, 1] = -half, half, half, half
+        obj[2, 0], obj[2, 1], obj[3, 0], obj[3, 1] = half, -half, -half, -half
+        for i in range(4):
+            src = (1, 0, 3, 2)[i] if mirrored[k] else i  # a mirrored marker's corners run the other way
+            img[i, 0], img[i, 1] = norm[k, src, 0], norm[k, src, 1]
+            px[i, 0], px[i, 1] = pix[k, src, 0], pix[k, src, 1]
+        if not _square_homography(obj, img, hm) or not _ippe_rotations(hm, rs):
+            continue
+        if not (_ippe_translation(rs[0], obj, img, ts[0]) and _ippe_translation(rs[1], obj, img, ts[1])):
+            continue
+        for sol in range(2):
+            errs[k, sol] = _reprojection_rms(rs[sol], ts[sol], obj, px, kmat)
+        first = 0 if errs[k, 0] <= errs[k, 1] else 1
+        errs[k, 0], errs[k, 1] = errs[k, first], errs[k, 1 - first]
+        for j in range(2):
+            sol = first if j == 0 else 1 - first
+            if mirrored[k]:  # seen from behind: the marker's own z points away from the camera
+                for i in range(3):
+                    rs[sol, i, 0], rs[sol, i, 2] = -rs[sol, i, 0], -rs[sol, i, 2]
+            rvecs[k, j] = _rotvec(rs[sol])
+            tvecs[k, j] = ts[sol]
+        ok[k] = True
+    return rvecs, tvecs, errs, ok

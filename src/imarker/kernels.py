@@ -40,7 +40,7 @@ import numpy as np
 
 from .types import ImarkerError
 
-__all__ = ["EdgeRules", "cell_levels", "code_read", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
+__all__ = ["EdgeRules", "cell_levels", "code_read", "ippe_square", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
 
 
 class EdgeRules(NamedTuple):
@@ -180,6 +180,17 @@ def code_read(cells: np.ndarray, codes: np.ndarray) -> np.ndarray:
     return _jit()._code_read(c, b)
 
 
+def ippe_square(normalized: np.ndarray, pixels: np.ndarray, halves: np.ndarray, kmat: np.ndarray, mirrored: np.ndarray):
+    """Both IPPE poses of K squares (see :func:`imarker.pose.square_poses`, which validates the
+    inputs): ``normalized`` and ``pixels`` (K, 4, 2) corners, ``halves`` (K,) half sides (m),
+    ``kmat`` (3, 3), ``mirrored`` (K,) bool. Returns rvecs and tvecs (K, 2, 3), the pinhole RMS
+    reprojection errors (K, 2) px, best first, and ok (K,)."""
+    return _jit()._ippe_square(
+        np.ascontiguousarray(normalized, np.float64), np.ascontiguousarray(pixels, np.float64),
+        np.ascontiguousarray(halves, np.float64), np.ascontiguousarray(kmat, np.float64), np.ascontiguousarray(mirrored, np.bool_),
+    )
+
+
 def inner_spread(grey: np.ndarray, quads: np.ndarray, fraction: float, n: int = 8) -> np.ndarray:
     """(K,) standard deviation of the grey levels of n x n samples over each quad's inner part (the
     quad shrunk about its centre to ``fraction``; bilinear in its four corners). A code has
@@ -236,6 +247,7 @@ def _warm_up(jit: ModuleType) -> None:
                     np.array(EdgeRules(), np.float64))
     jit._cell_levels(grey, quads, 6, 3, 0.5)
     jit._code_read(np.zeros((1, 6, 6)), np.zeros((1, 4, 4), np.uint8))
+    jit._ippe_square(quads * 0.01, quads, np.ones(1), np.eye(3), np.zeros(1, np.bool_))
     jit._inner_spread(grey, quads, 0.6, 8)
     jit._quad_sides(quads)
     jit._clockwise(quads)

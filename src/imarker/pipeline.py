@@ -23,7 +23,7 @@ import numpy as np
 from .bundle import estimate_bundle_poses, load_maps
 from .camera import load_intrinsics
 from .config import PipelineConfig
-from .pose import estimate_pose
+from .pose import square_poses
 from .postprocess import otsu_level, postprocess
 from .recognition import MarkerDetector, deduplicate, edge_rules, read_codes, refine_corners_batch
 from .reveal import make_revealer
@@ -345,10 +345,10 @@ class Pipeline:
         t0 = time.perf_counter()
         if self.intrinsics is not None:
             marker = self._config.marker
-            detections = [
-                replace(d, pose=estimate_pose(d.corners, marker.size_of(d.id), self.intrinsics, d.mirrored))
-                for d in detections
-            ]
+            if detections:  # every marker of the frame in one compiled pass
+                poses = square_poses(np.stack([d.corners for d in detections]), [marker.size_of(d.id) for d in detections],
+                                     self.intrinsics, [d.mirrored for d in detections])
+                detections = [replace(d, pose=p) for d, p in zip(detections, poses)]
             if self._maps:
                 result.bundles = estimate_bundle_poses(detections, self._maps, self.intrinsics, self._config.map)
             if self._tracker is not None:
