@@ -144,6 +144,7 @@ def _side(corners: np.ndarray) -> float:
 
 
 _NEXT = [1, 2, 3, 0]
+_STILL = [(0.0, 0.0)] * 4  #: a track's velocity before its second sighting, px per frame
 
 
 def quad_inside(corners: np.ndarray, shape: tuple[int, ...], margin: float = 0.0) -> bool:
@@ -393,6 +394,15 @@ class _Track:
     side: float = 0.0  #: mean side, px
     cells: int = 7  #: cells across the marker (code + border)
     earlier: tuple[np.ndarray, int] | None = None  #: the sighting before the last (corners, index)
+    #: ``corners`` and ``velocity`` as plain (x, y) tuples (the planner's arithmetic)
+    pts: list[tuple[float, float]] | None = None
+    vel: list[tuple[float, float]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.pts is None:
+            self.pts = [tuple(q) for q in np.asarray(self.corners, np.float64).tolist()]
+        if self.vel is None:
+            self.vel = [tuple(q) for q in np.asarray(self.velocity, np.float64).tolist()]
 
 
 class RoiTracker:
@@ -449,14 +459,26 @@ class RoiTracker:
         h, w = hw
         keys = list(self._tracks)
         tracks = [self._tracks[k] for k in keys]
-        # every track in one array pass (numpy calls on tiny arrays cost more than their arithmetic)
-        vel = np.stack([t.velocity for t in tracks])  # (K, 4, 2) px per frame
-        dts = [index - t.index for t in tracks]
-        pred = np.stack([t.corners for t in tracks]) + vel * np.array(dts, np.float64)[:, None, None]
-        los, his = pred.min(axis=1).tolist(), pred.max(axis=1).tolist()
-        peak = np.abs(vel).max(axis=(1, 2)).tolist()  # fastest corner of each track, px per frame
+        # plain floats: a few tracks of 8 numbers each, where every numpy call on such tiny arrays
+        # costs more than its arithmetic (measured: plan 84 -> 30 us for two tracks)
+        dts, preds, los, his, peak = [], [], [], [], []
+        fx = fy = 0.0
+        for t in tracks:
+            dt = index - t.index
+            (x0, y0), (x1, y1), (x2, y2), (x3, y3) = t.pts
+            (a0, b0), (a1, b1), (a2, b2), (a3, b3) = t.vel
+            px0, px1, px2, px3 = x0 + a0 * dt, x1 + a1 * dt, x2 + a2 * dt, x3 + a3 * dt
+            py0, py1, py2, py3 = y0 + b0 * dt, y1 + b1 * dt, y2 + b2 * dt, y3 + b3 * dt
+            dts.append(dt)
+            preds.append(((px0, py0), (px1, py1), (px2, py2), (px3, py3)))
+            los.append((min(px0, px1, px2, px3), min(py0, py1, py2, py3)))
+            his.append((max(px0, px1, px2, px3), max(py0, py1, py2, py3)))
+            # the fastest corner of the track, px per frame
+            peak.append(max(abs(a0), abs(a1), abs(a2), abs(a3), abs(b0), abs(b1), abs(b2), abs(b3)))
+            fx += a0 + a1 + a2 + a3
+            fy += b0 + b1 + b2 + b3
         # the markers' mean image motion: where the scene enters, and the temporal windows' alignment
-        flow = vel.mean(axis=(0, 1)).tolist()
+        flow = (fx / (4 * len(tracks)), fy / (4 * len(tracks)))
         wins, quads, sides = [], [], []
         for k, (key, t) in enumerate(zip(keys, tracks)):
             side = t.side
@@ -472,7 +494,7 @@ class RoiTracker:
                 cell = side / t.cells
                 fit = max(min(10.0, max(2.0, round(0.5 * cell))), self.reach_cells * cell + 2.0)
                 margin = fit + p.motion_margin * speed + 4.0
-                quads.append(TrackedQuad(key[0], pred[k], _window(los[k], his[k], hw, margin), t.inverted, side))
+                quads.append(TrackedQuad(key[0], np.array(preds[k]), _window(los[k], his[k], hw, margin), t.inverted, side))
                 continue
             margin = p.window_margin * side + p.motion_margin * speed + 4.0
             if hx + margin < 0 or hy + margin < 0 or lx - margin > w or ly - margin > h:
@@ -531,26 +553,27 @@ class RoiTracker:
         updates the markers it found and keeps the others only while their prediction may still be
         in the image (the caller runs a full search when one went missing inside it)."""
         new: dict[tuple[int, bool], _Track] = {}
-        if detections:
-            # every detection in one array pass (numpy calls on tiny arrays cost more than their arithmetic)
-            cs = np.stack([np.asarray(d.corners, np.float64) for d in detections])  # (K, 4, 2)
-            sides = np.sqrt(((cs[:, _NEXT] - cs) ** 2).sum(axis=2)).mean(axis=1).tolist()
-            olds = [self._tracks.get((d.id, d.mirrored)) for d in detections]
-            moving = [k for k, old in enumerate(olds) if old is not None and index > old.index]
-            vel = np.zeros(cs.shape)
-            if moving:
+        for d in detections:
+            # plain floats per detection (see plan): 8 numbers each
+            key = (d.id, d.mirrored)
+            c = np.array(d.corners, np.float64).reshape(4, 2)
+            pts = [tuple(q) for q in c.tolist()]
+            side = 0.25 * (math.dist(pts[0], pts[1]) + math.dist(pts[1], pts[2]) + math.dist(pts[2], pts[3]) + math.dist(pts[3], pts[0]))
+            old = self._tracks.get(key)
+            earlier = (old.corners, old.index) if old is not None and index > old.index else None
+            vel = _STILL
+            if earlier is not None:
                 # per-corner velocity over the last two steps: translation, in-plane rotation and
                 # scale change alike, and steady where sightings alternate (the temporal mode's
                 # difference shows the marker where the CSR reflected: every other frame moves)
-                bases = [olds[k].earlier if olds[k].earlier is not None else (olds[k].corners, olds[k].index) for k in moving]
-                steps = (cs[moving] - np.stack([b[0] for b in bases])) / np.array([index - b[1] for b in bases], np.float64)[:, None, None]
+                base, base_index = old.earlier if old.earlier is not None else earlier
+                dt = float(index - base_index)
+                b = base.ravel().tolist()
+                step = [((pts[k][0] - b[2 * k]) / dt, (pts[k][1] - b[2 * k + 1]) / dt) for k in range(4)]
                 # a jump larger than half the marker's side per frame is a different marker of the same id
-                same = np.abs(steps).max(axis=(1, 2)) < 0.5 * np.array([sides[k] for k in moving])
-                vel[moving] = np.where(same[:, None, None], steps, 0.0)
-            for k, d in enumerate(detections):
-                old = olds[k]
-                earlier = (old.corners, old.index) if old is not None and index > old.index else None
-                new[(d.id, d.mirrored)] = _Track(cs[k], index, vel[k], bool(d.inverted), sides[k], self.cells, earlier)
+                if max(abs(v) for q in step for v in q) < 0.5 * side:
+                    vel = step
+            new[key] = _Track(c, index, np.array(vel, np.float64), bool(d.inverted), side, self.cells, earlier, pts, vel)
         if not full:
             self._fail_streak = 0
             for key, t in self._tracks.items():
