@@ -116,10 +116,19 @@ class _Mosaic:
         marker cell plus 2 px (the marker and its quiet zone), in every tile it falls in (drawn
         clipped to the tile)."""
         # plain floats: a handful of points, where each numpy call costs more than the arithmetic
+        x0 = min(w.x0 for w in self.wins)
+        y0 = min(w.y0 for w in self.wins)
+        x1 = max(w.x1 for w in self.wins)
+        y1 = max(w.y1 for w in self.wins)
         grown = []
         for c in quads:
             pts = np.asarray(c, np.float64).reshape(4, 2).tolist()
-            cx, cy = sum(p[0] for p in pts) / 4.0, sum(p[1] for p in pts) / 4.0
+            xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+            # far from every tile, even grown (below: a corner moves out by about 1.4 cells + 3 px): skipped
+            reach = 2.0 * (max(xs) - min(xs) + max(ys) - min(ys)) / cells + 4.0
+            if max(xs) + reach < x0 or max(ys) + reach < y0 or min(xs) - reach >= x1 or min(ys) - reach >= y1:
+                continue
+            cx, cy = sum(xs) / 4.0, sum(ys) / 4.0
             side = sum(math.dist(pts[k], pts[k - 1]) for k in range(4)) / 4.0
             f = 1.0 + (2.0 * side / cells + 4.0) / max(side, 1.0)
             grown.append([(cx + (px - cx) * f, cy + (py - cy) * f) for px, py in pts])
