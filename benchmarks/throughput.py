@@ -83,6 +83,69 @@ def profile(mode: str, count: int, render_n: int, top: int = 18) -> str:
     return s.getvalue()
 
 
+#: the steps of a tracked frame timed by --breakdown: (owner, attribute, label)
+_STEPS = (
+    ("pipeline", "_stream_reveal", "stateful reveal (temporal, spatial)"),
+    ("pipeline", "_reidentify", "re-identification of the tracked markers"),
+    ("pipeline", "_track_grey", "- their grey windows"),
+    ("module", "refine_corners_batch", "- their edge fit"),
+    ("module", "read_codes", "- their cell read"),
+    ("pipeline", "_poses", "pose (every marker)"),
+    ("tracker", "plan", "tracker plan"),
+    ("tracker", "update", "tracker update"),
+    ("pipeline", "_full_search", "full searches"),
+)
+
+
+def breakdown(mode: str, frames: int = 90, speed: float = 3.0) -> str:
+    """Where a tracked moving-camera frame's time goes: wall ms per frame of each step (timers
+    around the pipeline's own steps; the border strips and window detections are the
+    ``_search_mosaic`` calls, split by kind)."""
+    import imarker.pipeline as P
+    from imarker.streaming import RoiTracker
+
+    data = render_moving(mode, frames, (speed, speed / 3.0))
+    pipe = data.pipeline(**{"stream.tracking": True})
+    spent: dict[str, float] = {}
+    saved = []
+
+    def timed(owner, name, label):
+        f = getattr(owner, name)
+
+        def run(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                key = label if name != "_search_mosaic" else ("border strips" if k.get("scout") else "detection in windows")
+                spent[key] = spent.get(key, 0.0) + time.perf_counter() - t0
+
+        saved.append((owner, name, f))
+        setattr(owner, name, run)
+
+    owners = {"pipeline": P.Pipeline, "module": P, "tracker": RoiTracker}
+    for owner, name, label in _STEPS:
+        timed(owners[owner], name, label)
+    timed(P.Pipeline, "_search_mosaic", "")
+    try:
+        for rep in range(2):  # the first pass warms up; the second is timed
+            spent.clear()
+            pipe.reset()
+            c0 = time.perf_counter()
+            for k, f in enumerate(data.frames):
+                pipe.process(Frame(f.image, index=rep * frames + k, timestamp=f.timestamp, second=f.second,
+                                   polarization=f.polarization))
+            total = time.perf_counter() - c0
+    finally:
+        for owner, name, f in saved:
+            setattr(owner, name, f)
+    lines = [f"{mode}: tracked, {frames}-frame pan at {speed:g} px/frame, {total / frames * 1000:.2f} ms per frame (mean)",
+             "| step | ms per frame |", "|---|---|"]
+    order = [label for _, _, label in _STEPS] + ["border strips", "detection in windows"]
+    lines += [f"| {k} | {spent[k] / frames * 1000:.3f} |" for k in order if k in spent]
+    return "\n".join(lines)
+
+
 def markdown(rows: list[dict]) -> str:
     head = ("| mode | ours median CPU ms | ours p95 ms | ours fps | target ms | met | naive median ms | naive fps | speed-up | "
             "detected (ours / naive) |\n|" + " --- |" * 10)
@@ -206,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--modes", default=",".join(MODES), help="comma-separated modes")
     p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     p.add_argument("--profile", metavar="MODE", help="print a cProfile summary of our pipeline on MODE instead")
+    p.add_argument("--breakdown", metavar="MODE",
+                   help="print where a tracked moving-camera frame's time goes on MODE (timers around each step) instead")
     p.add_argument("--compare", action="store_true",
                    help="side by side with OpenCV (default and useAruco3Detection) and the naive baseline, "
                         "on still frames and on moving-camera sequences, with detection rate and corner error")
@@ -215,6 +280,9 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(1)
     if args.profile:
         print(profile(args.profile, args.frames, args.render))
+        return 0
+    if args.breakdown:
+        print(breakdown(args.breakdown, args.moving, args.speed))
         return 0
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     if args.compare:
