@@ -209,3 +209,12 @@ def test_square_poses_check_their_input_and_give_nothing_for_no_markers():
         square_poses(c[None], [0.07], scenes.K.matrix)  # type: ignore[arg-type]
     with pytest.raises(ImarkerError, match="no solution for the corners of marker 1"):
         square_poses(np.stack([c, np.zeros((4, 2))]), [0.07, 0.07], scenes.K)
+
+
+def test_a_degenerate_quad_in_a_stream_loses_its_pose_only():
+    from imarker.pose import _solve_squares  # the pipeline's form: None where there is no pose
+
+    c = scenes.project(0.07, *scenes.pose_at(0.5))
+    poses = _solve_squares(np.stack([c, np.zeros((4, 2)), c]), np.full(3, 0.035), scenes.K, np.zeros(3, bool))
+    assert poses[1] is None and poses[0] is not None and poses[2] is not None
+    np.testing.assert_allclose(poses[0].tvec, poses[2].tvec)

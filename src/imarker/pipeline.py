@@ -23,7 +23,7 @@ import numpy as np
 from .bundle import estimate_bundle_poses, load_maps
 from .camera import load_intrinsics
 from .config import PipelineConfig
-from .pose import square_poses
+from .pose import _solve_squares as solve_squares
 from .postprocess import otsu_level, postprocess
 from .recognition import MarkerDetector, deduplicate, edge_rules, read_codes, refine_corners_batch
 from .reveal import make_revealer
@@ -355,8 +355,11 @@ class Pipeline:
         if self.intrinsics is not None:
             marker = self._config.marker
             if detections:  # every marker of the frame in one compiled pass
-                poses = square_poses(np.stack([d.corners for d in detections]), [marker.size_of(d.id) for d in detections],
-                                     self.intrinsics, [d.mirrored for d in detections])
+                poses = solve_squares(np.stack([d.corners for d in detections]).astype(np.float64),
+                                      0.5 * np.array([marker.size_of(d.id) for d in detections]), self.intrinsics,
+                                      np.array([d.mirrored for d in detections], bool))
+                if any(p is None for p in poses):  # a degenerate quad has no pose; the others keep theirs
+                    log.debug("frame %s: no pose for a degenerate quad", result.index)
                 detections = [replace(d, pose=p) for d, p in zip(detections, poses)]
             if self._maps:
                 result.bundles = estimate_bundle_poses(detections, self._maps, self.intrinsics, self._config.map)

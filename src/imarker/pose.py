@@ -95,6 +95,17 @@ def square_poses(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, mirro
     mir = np.zeros(k_n, bool) if mirrored is None else np.asarray(mirrored, bool).reshape(-1)
     if mir.shape != (k_n,):
         raise ImarkerError(f"mirrored must give one flag per marker: {mir.size} for {k_n} markers")
+    poses = _solve_squares(c, half, intrinsics, mir)
+    bad = [k for k, p in enumerate(poses) if p is None]
+    if bad:
+        raise ImarkerError(f"pose estimation found no solution for the corners of marker {bad[0]} (a degenerate quad)")
+    return poses  # type: ignore[return-value]
+
+
+def _solve_squares(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics, mir: np.ndarray) -> list[Pose | None]:
+    """:func:`square_poses` of validated arrays; None where a quad is degenerate (no pose), so a
+    stream keeps the other markers' poses."""
+    k_n = len(c)
     if k_n == 0:
         return []
     from .kernels import ippe_square
@@ -103,10 +114,8 @@ def square_poses(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, mirro
     distorted = dist is not None and np.any(np.asarray(dist) != 0)
     normalized = cv2.undistortPoints(c.reshape(-1, 1, 2), kmat, dist if distorted else None).reshape(k_n, 4, 2)
     rvecs, tvecs, errs, ok = ippe_square(normalized, c, half, kmat, mir)
-    if not ok.all():
-        raise ImarkerError(f"pose estimation found no solution for the corners of marker {int(np.flatnonzero(~ok)[0])} (a degenerate quad)")
     if distorted:  # the reprojection errors through the lens model, as OpenCV measures them
-        for k in range(k_n):
+        for k in np.flatnonzero(ok):
             obj = marker_object_points(2.0 * half[k])
             img = c[k][[1, 0, 3, 2]] if mir[k] else c[k]
             for j in range(2):
@@ -119,8 +128,11 @@ def square_poses(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, mirro
                 rvecs[k] = rvecs[k, ::-1].copy()
                 tvecs[k] = tvecs[k, ::-1].copy()
                 errs[k] = errs[k, ::-1].copy()
-    out = []
+    out: list[Pose | None] = []
     for k in range(k_n):
+        if not ok[k]:
+            out.append(None)
+            continue
         e0, e1 = float(errs[k, 0]), float(errs[k, 1])
         ambiguity = e0 / e1 if e1 > 1e-9 else 1.0
         out.append(Pose(rvecs[k, 0], tvecs[k, 0], e0, float(min(1.0, ambiguity)), rvecs[k, 1], tvecs[k, 1]))
