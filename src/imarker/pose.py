@@ -52,8 +52,7 @@ def estimate_pose(corners: np.ndarray, size: float, intrinsics: CameraIntrinsics
     # one reduction for the finiteness check: a sum is finite only when every corner is
     if c.shape != (4, 2) or not math.isfinite(float(c.sum())):
         raise ImarkerError(f"corners must be a finite (4, 2) array, got shape {c.shape}")
-    if not (isinstance(size, (int, float, np.floating)) and np.isfinite(size) and size > 0):
-        marker_object_points(size)  # the error that names the size
+    marker_object_points(size)  # the size's own check and error
     return square_poses(c[None], [float(size)], intrinsics, [bool(mirrored)])[0]
 
 

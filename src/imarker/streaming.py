@@ -144,7 +144,7 @@ def _side(corners: np.ndarray) -> float:
 
 
 _NEXT = [1, 2, 3, 0]
-_STILL = [(0.0, 0.0)] * 4  #: a track's velocity before its second sighting, px per frame
+_STILL = ((0.0, 0.0),) * 4  #: a track's velocity before its second sighting, px per frame
 
 
 def quad_inside(corners: np.ndarray, shape: tuple[int, ...], margin: float = 0.0) -> bool:
@@ -396,7 +396,7 @@ class _Track:
     earlier: tuple[np.ndarray, int] | None = None  #: the sighting before the last (corners, index)
     #: ``corners`` and ``velocity`` as plain (x, y) tuples (the planner's arithmetic)
     pts: list[tuple[float, float]] | None = None
-    vel: list[tuple[float, float]] | None = None
+    vel: "list[tuple[float, float]] | tuple[tuple[float, float], ...] | None" = None
 
     def __post_init__(self) -> None:
         if self.pts is None:
