@@ -396,7 +396,7 @@ class _Track:
     earlier: tuple[np.ndarray, int] | None = None  #: the sighting before the last (corners, index)
     #: ``corners`` and ``velocity`` as plain (x, y) tuples (the planner's arithmetic)
     pts: list[tuple[float, float]] | None = None
-    vel: "list[tuple[float, float]] | tuple[tuple[float, float], ...] | None" = None
+    vel: list[tuple[float, float]] | tuple[tuple[float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         if self.pts is None:
