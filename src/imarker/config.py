@@ -756,12 +756,14 @@ class StreamParams(_Model):
         "the image is re-identified from its predicted corners; nearer the edge it is detected again in a padded window",
     )
     reidentify_inside_sides: float = Field(
-        0.2, ge=0.0, le=2.0,
+        0.0, ge=0.0, le=2.0,
         description="the part of the re-identification's distance from the image edge that grows with the marker, in "
-        "marker sides. Measured on the 90-frame simulated pans (3 px/frame, interleaved in one run, median CPU ms, "
-        "detection rate, mean corner error, 0.2 against 0): masking 11.4/11.0 ms, 0.991/0.996, 0.081/0.083 px; spatial "
-        "14.2/14.8 ms, 0.996 both, 0.120/0.124 px (its full search: 0.122): 0 re-identifies leaving markers the window "
-        "search misses, but lands worse on spatial differences near the edge",
+        "marker sides. Measured on the simulated 1024x768 pans (fifth session, interleaved in one run, 3 runs each, median "
+        "CPU ms 0.2 -> 0, detection rate and mean corner error equal to 4 decimals in every mode): 90 frames at 3 px/frame "
+        "masking 1.86 -> 1.74, thresholding 0.83 -> 0.79, temporal 3.17 -> 3.11, spatial 3.67 -> 3.56 (0.1203 -> 0.1201 px), "
+        "printed 2.04 -> 1.96; 80 frames at 6 px/frame masking 2.03 -> 1.98, temporal 2.83 -> 2.76, spatial 3.58 -> 3.53. "
+        "(0.2 was chosen when spatial corners landed worse near the edge, 0.124 against 0.120 px, before a tracked window "
+        "held the edge fit's reach)",
     )
     drop_outside_px: float | None = Field(
         2.0, ge=0.0, le=100.0,
