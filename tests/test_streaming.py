@@ -652,3 +652,24 @@ def test_still_markers_are_re_identified_not_detected_again(mode, monkeypatch):
     assert [r.info["stream"]["search"] for r in results[1:]] == ["windows"] * 5
     assert detected_in_windows == []
     assert [sorted(d.id for d in r.detections) for r in results] == truth
+
+
+def test_the_tracked_fit_searches_track_search_out_cells_outside_and_its_window_holds_that(monkeypatch):
+    import imarker.pipeline as P
+
+    frames, truth = _printed_pan(4)
+    seen = []
+    fit = P.refine_corners_batch
+
+    def spy(grey, local, cell, dark, cw, points, s_in, s_out, *a):
+        seen.append(s_out)
+        return fit(grey, local, cell, dark, cw, points, s_in, s_out, *a)
+
+    monkeypatch.setattr(P, "refine_corners_batch", spy)
+    pipe = Pipeline(with_overrides(PipelineConfig(mode="printed"), {"stream.tracking": True, "stream.track_search_out": 0.7}))
+    results = _run(pipe, frames)
+    assert seen and set(seen) == {0.7}
+    assert pipe._roi_tracker.reach_cells == 0.7
+    assert [sorted(d.id for d in r.detections) for r in results] == [[7]] * 4
+    with pytest.raises(ImarkerError, match="stream.track_search_out"):
+        with_overrides(PipelineConfig(), {"stream.track_search_out": 0.1})

@@ -726,6 +726,16 @@ class StreamParams(_Model):
         "0.64/1.28/0.92 px, 7.5/4.6/11.0 ms; on a small 24-frame temporal pan 1.59/1.78/1.59 px; on the real "
         "pupil-rotation photos (10 deg/frame) subpix lands up to 2.1 px from the full search's edge fit",
     )
+    track_search_out: float = Field(
+        0.5, ge=0.2, le=2.0,
+        description="how far outside a tracked marker its edge-line fit searches for the outline, in marker cells (a "
+        "full search's is recognition.edge_search_out, 0.9: a detector's corners may be further off than a prediction, "
+        "whose correction is held under 0.2 cells + 1 px). Measured on the simulated 1024x768 pans (interleaved A/B, 3 "
+        "runs each, median CPU ms 0.9 -> 0.5, detection rate and mean corner error): 90 frames at 3 px/frame masking "
+        "1.66 -> 1.53 (0.0815 -> 0.0816 px), printed 1.59 -> 1.46 (0.0761 -> 0.0762), spatial 3.31 -> 3.24 (0.1201 "
+        "both), temporal 2.54 -> 2.46 (0.4845 both); 80 frames at 6 px/frame masking 1.85 -> 1.75 (0.0951 both), printed "
+        "1.71 -> 1.60 (0.0902 both), temporal 2.75 -> 2.67 (0.7434 -> 0.7424); detection rates equal",
+    )
     window_motion: Literal["tracks", "ecc"] = Field(
         "tracks",
         description="temporal mode between full searches (with window_reveal): the reference frame is laid over "

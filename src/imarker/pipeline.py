@@ -221,13 +221,12 @@ class Pipeline:
             self._maps = load_maps(new.map.file) if new.map.file else []
         if old is None or new.tracking != old.tracking:
             self._tracker = PoseTracker(new.tracking) if new.tracking.enabled else None
-        if (old is None or new.stream != old.stream or new.marker.dictionary != old.marker.dictionary
-                or new.recognition.edge_search_out != old.recognition.edge_search_out):
+        if old is None or new.stream != old.stream or new.marker.dictionary != old.marker.dictionary:
             from .dictionaries import get_dictionary
 
-            # a tracked marker's window holds what its corner fit reads outside it (edge_search_out)
+            # a tracked marker's window holds what its corner fit reads outside it (track_search_out)
             self._roi_tracker = RoiTracker(new.stream, get_dictionary(new.marker.dictionary).markerSize + 2,
-                                           new.recognition.edge_search_out)
+                                           new.stream.track_search_out)
         if old is None or new.mode != old.mode or new.reveal != old.reveal or new.postprocess != old.postprocess:
             self._tracker_reset_needed = old is not None
         if old is None or new.marker != old.marker or new.recognition != old.recognition:
@@ -547,8 +546,10 @@ class Pipeline:
             rp = self._config.recognition
             # camera grey levels are linearised, difference images are not (as the detector does)
             gamma = rp.edge_gamma if self.mode not in (Mode.TEMPORAL, Mode.SPATIAL) else 1.0
-            edged, ok = refine_corners_batch(grey, local, cell, None, True, rp.edge_points, rp.edge_search_in, rp.edge_search_out,
-                                             gamma, rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells, edge_rules(rp))
+            # (a prediction is nearer the outline than a detector's corners: a shorter search outside)
+            edged, ok = refine_corners_batch(grey, local, cell, None, True, rp.edge_points, rp.edge_search_in,
+                                             self._config.stream.track_search_out, gamma, rp.edge_peak_px, rp.edge_peak_floor,
+                                             rp.edge_peak_cells, edge_rules(rp))
             edged = edged.astype(np.float64)
         else:
             edged, ok = local.copy(), np.ones(len(tracks), bool)
