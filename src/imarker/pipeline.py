@@ -23,7 +23,7 @@ import numpy as np
 from .bundle import estimate_bundle_poses, load_maps
 from .camera import load_intrinsics
 from .config import PipelineConfig
-from .pose import _solve_squares as solve_squares
+from .pose import estimate_poses
 from .postprocess import otsu_level, postprocess
 from .recognition import MarkerDetector, deduplicate, edge_rules, read_codes, refine_corners_batch
 from .reveal import make_revealer
@@ -224,9 +224,7 @@ class Pipeline:
         if old is None or new.stream != old.stream or new.marker.dictionary != old.marker.dictionary:
             from .dictionaries import get_dictionary
 
-            # a tracked marker's window holds what its corner fit reads outside it (track_search_out)
-            self._roi_tracker = RoiTracker(new.stream, get_dictionary(new.marker.dictionary).markerSize + 2,
-                                           new.stream.track_search_out)
+            self._roi_tracker = RoiTracker(new.stream, get_dictionary(new.marker.dictionary).markerSize + 2)
         if old is None or new.mode != old.mode or new.reveal != old.reveal or new.postprocess != old.postprocess:
             self._tracker_reset_needed = old is not None
         if old is None or new.marker != old.marker or new.recognition != old.recognition:
@@ -353,13 +351,8 @@ class Pipeline:
         t0 = time.perf_counter()
         if self.intrinsics is not None:
             marker = self._config.marker
-            if detections:  # every marker of the frame in one compiled pass
-                poses = solve_squares(np.stack([d.corners for d in detections]).astype(np.float64),
-                                      0.5 * np.array([marker.size_of(d.id) for d in detections]), self.intrinsics,
-                                      np.array([d.mirrored for d in detections], bool))
-                if any(p is None for p in poses):  # a degenerate quad has no pose; the others keep theirs
-                    log.debug("frame %s: no pose for a degenerate quad", result.index)
-                detections = [replace(d, pose=p) for d, p in zip(detections, poses)]
+            # every marker of the frame in one compiled pass; a degenerate quad keeps no pose
+            detections = estimate_poses(detections, self.intrinsics, marker.sizes, marker.size)
             if self._maps:
                 result.bundles = estimate_bundle_poses(detections, self._maps, self.intrinsics, self._config.map)
             if self._tracker is not None:

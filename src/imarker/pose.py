@@ -82,6 +82,16 @@ def square_poses(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, mirro
     ImarkerError
         On malformed corners or sizes, or when a quad is degenerate (no pose).
     """
+    poses = _solve_squares(*_checked(corners, sizes, intrinsics, mirrored))
+    bad = [k for k, p in enumerate(poses) if p is None]
+    if bad:
+        raise ImarkerError(f"pose estimation found no solution for the corners of marker {bad[0]} (a degenerate quad)")
+    return poses  # type: ignore[return-value]
+
+
+def _checked(corners, sizes, intrinsics, mirrored) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics, np.ndarray]:
+    """:func:`square_poses`' inputs as (K, 4, 2) corners, (K,) half sides, intrinsics and (K,)
+    mirrored flags, or the error that names the one that is wrong."""
     c = np.asarray(corners, dtype=np.float64)
     if c.ndim != 3 or c.shape[1:] != (4, 2) or not math.isfinite(float(c.sum())):
         raise ImarkerError(f"corners must be a finite (K, 4, 2) array, got shape {c.shape}")
@@ -94,16 +104,11 @@ def square_poses(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, mirro
     mir = np.zeros(k_n, bool) if mirrored is None else np.asarray(mirrored, bool).reshape(-1)
     if mir.shape != (k_n,):
         raise ImarkerError(f"mirrored must give one flag per marker: {mir.size} for {k_n} markers")
-    poses = _solve_squares(c, half, intrinsics, mir)
-    bad = [k for k, p in enumerate(poses) if p is None]
-    if bad:
-        raise ImarkerError(f"pose estimation found no solution for the corners of marker {bad[0]} (a degenerate quad)")
-    return poses  # type: ignore[return-value]
+    return c, half, intrinsics, mir
 
 
 def _solve_squares(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics, mir: np.ndarray) -> list[Pose | None]:
-    """:func:`square_poses` of validated arrays; None where a quad is degenerate (no pose), so a
-    stream keeps the other markers' poses."""
+    """:func:`square_poses` of validated arrays; None where a quad is degenerate (no pose)."""
     k_n = len(c)
     if k_n == 0:
         return []
@@ -141,12 +146,15 @@ def _solve_squares(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics
 def estimate_poses(
     detections: list[Detection], intrinsics: CameraIntrinsics, sizes: dict[int, float] | None = None, default_size: float = 0.07
 ) -> list[Detection]:
-    """The detections with their poses filled in (per-id sizes from ``sizes``)."""
+    """The detections with their poses filled in (per-id sizes from ``sizes``), every marker in one
+    compiled pass (:func:`square_poses`). A degenerate quad keeps ``pose`` None; the others get
+    theirs (one bad quad in a stream's frame does not cost the frame its poses)."""
     from dataclasses import replace
 
     sizes = sizes or {}
     if not detections:
         return []
-    poses = square_poses(np.stack([np.asarray(d.corners, np.float64) for d in detections]),
-                         [float(sizes.get(d.id, default_size)) for d in detections], intrinsics, [d.mirrored for d in detections])
+    poses = _solve_squares(*_checked(np.stack([np.asarray(d.corners, np.float64) for d in detections]),
+                                     [float(sizes.get(d.id, default_size)) for d in detections], intrinsics,
+                                     [d.mirrored for d in detections]))
     return [replace(d, pose=p) for d, p in zip(detections, poses)]

@@ -395,14 +395,12 @@ class _Track:
     cells: int = 7  #: cells across the marker (code + border)
     earlier: tuple[np.ndarray, int] | None = None  #: the sighting before the last (corners, index)
     #: ``corners`` and ``velocity`` as plain (x, y) tuples (the planner's arithmetic)
-    pts: list[tuple[float, float]] | None = None
-    vel: list[tuple[float, float]] | tuple[tuple[float, float], ...] | None = None
+    pts: list[tuple[float, float]] = field(init=False)
+    vel: list[tuple[float, float]] = field(init=False)
 
     def __post_init__(self) -> None:
-        if self.pts is None:
-            self.pts = [tuple(q) for q in np.asarray(self.corners, np.float64).tolist()]
-        if self.vel is None:
-            self.vel = [tuple(q) for q in np.asarray(self.velocity, np.float64).tolist()]
+        self.pts = [tuple(q) for q in np.asarray(self.corners, np.float64).tolist()]
+        self.vel = [tuple(q) for q in np.asarray(self.velocity, np.float64).tolist()]
 
 
 class RoiTracker:
@@ -412,15 +410,16 @@ class RoiTracker:
     (or :meth:`lost` to learn whether a tracked marker went missing inside the image).
     """
 
-    def __init__(self, params: StreamParams | None = None, cells: int = 7, reach_cells: float = 0.9) -> None:
+    def __init__(self, params: StreamParams | None = None, cells: int = 7, reach_cells: float | None = None) -> None:
         self.params = params or StreamParams()
         if cells < 3:
             raise ImarkerError(f"cells must be >= 3 (code plus border), got {cells}")
-        if not 0 <= reach_cells <= 10:
-            raise ImarkerError(f"reach_cells must be in [0, 10] marker cells (RecognitionParams.edge_search_out), got {reach_cells}")
+        reach = self.params.track_search_out if reach_cells is None else reach_cells
+        if not 0 <= reach <= 10:
+            raise ImarkerError(f"reach_cells must be in [0, 10] marker cells (default: params.track_search_out), got {reach}")
         self.cells = int(cells)  #: cells across a marker of the dictionary (its window's corner search)
         #: how far outside a marker its re-identification's edge fit reads, in cells
-        self.reach_cells = float(reach_cells)
+        self.reach_cells = float(reach)
         self.reset()
 
     def reset(self) -> None:
@@ -573,7 +572,7 @@ class RoiTracker:
                 # a jump larger than half the marker's side per frame is a different marker of the same id
                 if max(abs(v) for q in step for v in q) < 0.5 * side:
                     vel = step
-            new[key] = _Track(c, index, np.array(vel, np.float64), bool(d.inverted), side, self.cells, earlier, pts, vel)
+            new[key] = _Track(c, index, np.array(vel, np.float64), bool(d.inverted), side, self.cells, earlier)
         if not full:
             self._fail_streak = 0
             for key, t in self._tracks.items():
