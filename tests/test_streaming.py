@@ -186,7 +186,7 @@ def _edges_of(plan, shape=(480, 640)) -> set[str]:
 
 @pytest.mark.parametrize("every", [1, 2, 3])
 def test_each_inflow_edge_is_searched_every_border_every_frames_and_two_edges_take_turns(every):
-    tracker = RoiTracker(StreamParams(tracking=True, full_every=50, border_every=every))
+    tracker = RoiTracker(StreamParams(tracking=True, full_every=50, border_every=every, border_travel=0.0))
     step = np.array([3.0, 2.0])  # moving right and down: content enters on the left and at the top
     assert tracker.plan((480, 640), 0).full
     tracker.update([Detection(7, SQUARE.astype(np.float32), "DICT_ARUCO_ORIGINAL")], 0, full=True)
@@ -209,6 +209,34 @@ def test_each_inflow_edge_is_searched_every_border_every_frames_and_two_edges_ta
         assert per_frame[1:] == [1] * 11  # after the first frame, one edge per frame: the two alternate
     if every == 1:
         assert per_frame[1:] == [2] * 11
+
+
+@pytest.mark.parametrize("travel", [0.0, 0.1, 0.3])
+def test_a_slow_pans_inflow_edge_is_searched_once_the_scene_moved_border_travel_into_it(travel):
+    # a 104 px marker, the scene entering on the left at 3 px/frame and at the top at 1 px/frame
+    side = 104.0
+    big = np.array([[300.0, 200.0], [300.0 + side, 200.0], [300.0 + side, 200.0 + side], [300.0, 200.0 + side]])
+    step = np.array([3.0, 1.0])
+    tracker = RoiTracker(StreamParams(tracking=True, full_every=100, border_every=2, border_travel=travel))
+    assert tracker.plan((768, 1024), 0).full
+    tracker.update([Detection(7, big.astype(np.float32), "DICT_ARUCO_ORIGINAL")], 0, full=True)
+    searched: dict[str, list[int]] = {"top": [], "left": []}
+    widths = set()
+    for i in range(1, 100):
+        plan = tracker.plan((768, 1024), i)
+        for e in _edges_of(plan, (768, 1024)) & {"top", "left"}:
+            searched[e].append(i)
+        widths |= {min(s.width, s.height) for s in plan.strips}
+        tracker.update([Detection(7, (big + step * i).astype(np.float32), "DICT_ARUCO_ORIGINAL")], i, full=False)
+    for e, v in (("left", 3.0), ("top", 1.0)):
+        every = max(2, int(travel * side // v))  # frames between two searches of the edge
+        gaps = np.diff(searched[e][1:])  # (frames 1-2 have no steady motion yet)
+        assert gaps.max() == every, (e, searched[e])
+        assert np.median(gaps) == every
+        # the scene moves at most border_travel of the marker into the edge between two searches
+        assert (every - 1) * v <= max(2 * v, travel * side)
+    # the strip holds a marker that moved in that far: border_sides of it plus the travel
+    assert max(widths) >= 1.2 * side + max(2 * 3.0, travel * side)
 
 
 def test_stream_params_validate_their_ranges():
@@ -593,13 +621,16 @@ def test_blanking_known_markers_in_the_strips_changes_no_detection():
     assert _score(on, truth)[0] >= 0.9 * _score(on, truth)[1]
 
 
-@pytest.mark.parametrize("border_every", [1, 2])
-def test_a_marker_entering_is_found_within_border_every_frames_of_the_full_search(border_every):
-    # the camera pans up and left: markers enter through the top edge, touching it
+@pytest.mark.parametrize("border_every, travel", [(1, 0.0), (2, 0.0), (2, 0.1), (1, 0.3)])
+def test_a_marker_entering_is_found_within_border_every_frames_or_border_travel_of_the_full_search(border_every, travel):
+    # the camera pans up and left: markers enter through the top edge, touching it, at 5 px/frame
     frames, truth, _ = _pan("masking", 24, velocity=(4.0, 5.0), markers=9)
     cfg = PipelineConfig(mode="masking")
     full = _run(Pipeline(cfg), frames)
-    tracked = _run(Pipeline(with_overrides(cfg, {"stream.tracking": True, "stream.border_every": border_every})), frames)
+    tracked = _run(Pipeline(with_overrides(cfg, {"stream.tracking": True, "stream.border_every": border_every,
+                                                 "stream.border_travel": travel})), frames)
+    side = max(float(np.linalg.norm(c[1] - c[0])) for t in truth for c in t.values())
+    every = max(border_every, int(travel * side // 5.0))  # frames between two searches of the top edge
     entered = 0
     for mid in set().union(*truth):
         first = next(i for i, t in enumerate(truth) if mid in t)
@@ -608,7 +639,7 @@ def test_a_marker_entering_is_found_within_border_every_frames_of_the_full_searc
             continue
         entered += 1
         seen_tracked = next((i for i, r in enumerate(tracked) if mid in {d.id for d in r.detections}), len(tracked))
-        assert seen_tracked - seen_full <= border_every - 1, f"id {mid}: full search at {seen_full}, tracking at {seen_tracked}"
+        assert seen_tracked - seen_full <= every - 1, f"id {mid}: full search at {seen_full}, tracking at {seen_tracked}"
     assert entered >= 2
     assert sum(r.info["stream"]["search"] == "windows" for r in tracked) >= 12
 

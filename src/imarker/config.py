@@ -705,12 +705,26 @@ class StreamParams(_Model):
         "searches fall a frame after the top and bottom ones, so a diagonal pan's two inflow strips take turns (one strip "
         "per frame instead of two every other frame: on the 90-frame masking pan, 3 px/frame, consecutive runs, median CPU "
         "ms 2.8 -> 2.3, printed 2.3 -> 2.4 within noise, detection rate and corner error unchanged). A marker entering is "
-        "found at most border_every - 1 frames after it becomes wholly visible (tests/test_streaming.py holds that bound "
+        "found at most border_every - 1 frames after it becomes wholly visible, or border_travel of its side further in where a "
+        "slow pan makes that longer (tests/test_streaming.py holds both bounds "
         "against the full search). Measured before the stagger (same run per sequence, every 1/2/3: median CPU ms, detection "
         "rate, entering latency in frames): "
         "simulated 1024x768 masking pan, 90 frames at 3 px/frame, 2 entries: 9.0/8.2/8.0 ms, 1.000/1.000/0.998, "
         "latency 0,0 / 0,0 / 1,0 (full search 0.996); 80 frames at 6 px/frame, 12 markers, 4 entries: masking 15.6/14.0/12.4 ms, "
         "temporal 15.7/13.5/13.0 ms, printed 14.0/13.0/12.2 ms, detection rate 1.000 and latency 0 in each",
+    )
+    border_travel: float = Field(
+        0.1, ge=0.0, le=1.0,
+        description="how far the scene may move into a border edge between two searches of its strip, in sides of the "
+        "smallest tracked marker (about 0.7 of a 7-cell marker's cells at 0.1): an edge the scene enters at v px/frame "
+        "is searched every max(border_every, travel // v) frames, so the border search costs what the motion brings in, "
+        "and a marker entering is found at most this far in after it is wholly visible; the strip widens to hold it "
+        "(border_sides plus this). 0 = every border_every frames at any speed. Measured on the simulated 1024x768 pans (sixth "
+        "session, interleaved A/B in one run, 3 runs each, median CPU ms 0 -> 0.1, detection rate; corner error equal): 90 "
+        "frames at 3 px/frame (left edge every 3 frames, top every 10) masking 1.68 -> 1.15 (1.000 -> 0.999), printed "
+        "1.59 -> 1.07 (1.000 -> 0.992: two markers found 2 frames later), thresholding 0.89 -> 0.67, temporal 2.86 -> "
+        "2.77, spatial 3.41 -> 2.95 (1.000 -> 0.999); 80 frames at 6 px/frame masking 1.68 -> 1.53, printed 1.97 -> 1.69, "
+        "spatial 3.15 -> 2.93, rates equal. 0.25 lost 1.1 % of the masking pan's detections (one marker found 6 frames later)",
     )
     search_side_px: float = Field(
         40.0, ge=16.0, le=400.0,

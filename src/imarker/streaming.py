@@ -506,26 +506,38 @@ class RoiTracker:
         if p.border_sides > 0 and sides:
             # markers enter where the scene comes in: the trailing edges only while the camera pans
             edges = _inflow(flow[0], flow[1], p.still_px) if p.inflow_only else _EDGES
-            width = p.border_sides * max(sides) + 2.0 * max(peak)
-            due = self._due_edges(edges, index, 2 * math.ceil(width) >= min(hw))
+            # the scene's travel into each edge between two of its searches: at most border_every
+            # frames of motion, or border_travel of the smallest marker where that allows more frames
+            travel = p.border_travel * min(sides)
+            width = p.border_sides * max(sides) + max(p.border_every * max(peak), travel)
+            inflow = {"top": flow[1], "bottom": -flow[1], "left": flow[0], "right": -flow[0]}
+            due = self._due_edges(edges, index, 2 * math.ceil(width) >= min(hw), inflow, travel)
             if due:
                 strips = border_strips(hw, width, choose_scale(sides, p.search_side_px, p.min_scale), due)
         return SearchPlan(False, tuple(quads), tuple(wins), tuple(strips), reason="tracked windows",
                           flow=(float(flow[0]), float(flow[1])))
 
-    def _due_edges(self, edges: tuple[str, ...], index: int, whole: bool) -> tuple[str, ...]:
-        """The border edges to search at ``index``, each every ``border_every`` frames: on its own
-        grid of frames, the side edges one frame after the top and bottom (a diagonal pan's two
-        inflow edges take turns instead of falling on the same frame), or at once when
-        ``border_every`` frames have passed since it was searched (a frame was skipped) or since
-        the last full search (which searched every edge). ``whole``: the strips cover the whole
-        image (one search for every edge)."""
+    def _due_edges(
+        self, edges: tuple[str, ...], index: int, whole: bool, inflow: dict[str, float] | None = None, travel: float = 0.0
+    ) -> tuple[str, ...]:
+        """The border edges to search at ``index``: each every ``border_every`` frames, or every
+        ``travel // inflow[e]`` frames where the scene enters edge ``e`` at ``inflow[e]`` px per
+        frame (above ``still_px``) and that is longer (a slow pan brings in a marker's
+        ``travel`` px over many frames). Each edge is on its own grid of frames, the side edges
+        one frame after the top and bottom (a diagonal pan's two inflow edges take turns instead
+        of falling on the same frame); an edge is searched at once when its interval has passed
+        since it was searched (a frame was skipped) or since the last full search (which searched
+        every edge). ``whole``: the strips cover the whole image (one search for every edge)."""
         every = self.params.border_every
+        still = self.params.still_px
         since_full = self._last_full if self._last_full is not None else index - every
         due = []
         for e in edges:
             last = max(self._edge_last.get(e, since_full), since_full)
-            if index - last >= every or (index > last and (index + _PHASE[e]) % every == 0):
+            k = every
+            if inflow is not None and travel > 0 and inflow[e] > still:
+                k = max(every, int(travel // inflow[e]))
+            if index - last >= k or (index > last and (index + _PHASE[e]) % k == 0):
                 due.append(e)
         if whole and due:
             due = list(edges)
