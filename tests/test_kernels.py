@@ -180,6 +180,18 @@ def test_code_read_of_a_flat_quad_counts_every_cell_and_has_no_margin():
     assert flat[0].tolist() == [24, 49, 25, 0.0]
 
 
+def test_refine_corners_batch_names_a_cell_size_of_the_wrong_shape():
+    from imarker.recognition import refine_corners_batch
+
+    quads = np.array([[[2, 2], [8, 2], [8, 8], [2, 8]]] * 2, float)
+    with pytest.raises(ImarkerError, match=r"cell_px must be one value or one per quad \(2\)"):
+        refine_corners_batch(np.zeros((10, 10), np.uint8), quads, np.ones(3))
+    with pytest.raises(ImarkerError, match="cell_px must be > 0"):
+        refine_corners_batch(np.zeros((10, 10), np.uint8), quads, np.array([1.0, 0.0]))
+    with pytest.raises(ImarkerError, match="must be finite"):
+        refine_corners_batch(np.zeros((10, 10), np.uint8), np.where(quads > 5, np.inf, quads), 1.0)
+
+
 def test_code_read_rejects_mismatched_shapes_and_nan_levels():
     code = np.zeros((1, 5, 5), np.uint8)
     with pytest.raises(ImarkerError, match=r"cells must be \(K, n, n\)"):

@@ -123,6 +123,20 @@ def test_estimate_poses_uses_per_id_sizes():
     assert estimate_poses([], scenes.K) == []
 
 
+def test_estimate_poses_keeps_every_other_field_of_a_detection():
+    import dataclasses
+
+    rvec, tvec = scenes.pose_at(0.5)
+    c = scenes.project(0.07, rvec, tvec).astype(np.float32)
+    d = Detection(3, c, "DICT_4X4_50", mirrored=False, inverted=True, hamming=2, margin=0.4,
+                  tracked_pose=estimate_pose(c, 0.07, scenes.K))
+    (out,) = estimate_poses([d], scenes.K)
+    assert out.pose is not None
+    for f in dataclasses.fields(Detection):
+        if f.name != "pose":
+            assert getattr(out, f.name) is getattr(d, f.name), f.name
+
+
 def test_pose_uses_the_distortion_model():
     k = CameraIntrinsics(scenes.K.matrix, np.array([-0.2, 0.05, 0.0, 0.0, 0.0]), scenes.W, scenes.H)
     rvec, tvec = scenes.pose_at(0.6, 30.0, 0.0, (0.1, 0.05))

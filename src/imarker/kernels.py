@@ -100,7 +100,7 @@ def _checked(grey: np.ndarray, quads: np.ndarray, name: str) -> np.ndarray:
         raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'dtype', type(grey).__name__)} "
                            f"{getattr(grey, 'shape', '')}; convert with cv2.cvtColor(..., cv2.COLOR_BGR2GRAY)")
     q = _as_quads(quads, name)
-    if not np.isfinite(q).all():
+    if not math.isfinite(float(q.sum())):  # (a NaN or inf anywhere makes the sum so: one call)
         raise ImarkerError(f"{name} must be finite px; drop the quads with NaN or inf corners first")
     return q
 
@@ -128,8 +128,15 @@ def _contiguous(grey: np.ndarray, pts: np.ndarray, margin: float) -> tuple[np.nd
 
 
 def _vec(v, k_n: int, dt=np.float64) -> np.ndarray:
-    """``v`` (one value or K values) as a fresh contiguous (K,) array of ``dt``."""
-    if np.ndim(v) == 0:
+    """``v`` (one value or K values) as a writable contiguous (K,) array of ``dt`` (the kernels'
+    one compiled signature): ``v`` itself when it is one already, else a fresh copy."""
+    if isinstance(v, np.ndarray):
+        if v.shape == (k_n,) and v.dtype == dt and v.flags.c_contiguous and v.flags.writeable:
+            return v  # (a few us per call saved: the kernels read these, they never write them)
+        if v.ndim == 0:
+            return np.full(k_n, v.item(), dt)
+        return np.array(np.broadcast_to(v.astype(dt, copy=False), (k_n,)), dt)
+    if isinstance(v, (bool, int, float, np.generic)):
         return np.full(k_n, v, dt)
     return np.array(np.broadcast_to(np.asarray(v, dt), (k_n,)), dt)
 
@@ -162,6 +169,8 @@ def cell_levels(grey: np.ndarray, quads: np.ndarray, n: int, s: int, span: float
     the mean and the median of s x s samples over ``span`` of the cell about its centre, through
     the quad's homography; two (K, n*n) arrays, cells row by row. ``grey`` (H, W) uint8."""
     q = _checked(grey, quads, "quads")
+    if grey.flags.c_contiguous:  # sampled in place
+        return _jit()._cell_levels(grey, q, int(n), int(s), float(span))
     g, offset = _contiguous(grey, q, 2.0)
     return _jit()._cell_levels(g, q - offset, int(n), int(s), float(span))
 
@@ -175,7 +184,7 @@ def code_read(cells: np.ndarray, codes: np.ndarray) -> np.ndarray:
     b = np.ascontiguousarray(codes, np.uint8)
     if c.ndim != 3 or c.shape[1] != c.shape[2] or c.shape[1] < 3 or b.shape != (c.shape[0], c.shape[1] - 2, c.shape[1] - 2):
         raise ImarkerError(f"cells must be (K, n, n) with n >= 3 and codes (K, n-2, n-2), got {c.shape} and {b.shape}")
-    if not np.all(np.isfinite(c)):
+    if not math.isfinite(float(c.sum())):
         raise ImarkerError("cells must be finite grey levels")
     return _jit()._code_read(c, b)
 

@@ -566,10 +566,10 @@ class Pipeline:
             hamming[sel], margin[sel] = read.hamming, read.margin
         name = self._config.marker.dictionary
         verified = []
-        for k, (t, w) in enumerate(zip(tracks, wins)):
-            if ok[k]:
-                verified.append(Detection(t.id, (edged[k] - offsets[k]).astype(np.float32), name, inverted=t.inverted,
-                                          hamming=int(hamming[k]), margin=float(margin[k])))
+        frame_px = (edged - offsets[:, None, :]).astype(np.float32)  # (one conversion for every track)
+        for k, (t, w, good, ham, mar) in enumerate(zip(tracks, wins, ok.tolist(), hamming.tolist(), margin.tolist())):
+            if good:
+                verified.append(Detection(t.id, frame_px[k], name, False, t.inverted, None, None, ham, mar))
             else:
                 failed.append(w)
         timings.recognition += (time.perf_counter() - t0) * 1000.0

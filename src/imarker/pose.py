@@ -99,7 +99,7 @@ def _checked(corners, sizes, intrinsics, mirrored) -> tuple[np.ndarray, np.ndarr
         raise ImarkerError(f"intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}")
     k_n = len(c)
     half = 0.5 * np.asarray(sizes, dtype=np.float64).reshape(-1)
-    if half.shape != (k_n,) or not np.all(np.isfinite(half)) or not np.all(half > 0):
+    if half.shape != (k_n,) or (k_n and not (math.isfinite(float(half.sum())) and float(half.min()) > 0)):
         raise ImarkerError(f"sizes must be {k_n} positive side lengths in metres, got {np.asarray(sizes).reshape(-1).tolist()}")
     mir = np.zeros(k_n, bool) if mirrored is None else np.asarray(mirrored, bool).reshape(-1)
     if mir.shape != (k_n,):
@@ -149,12 +149,12 @@ def estimate_poses(
     """The detections with their poses filled in (per-id sizes from ``sizes``), every marker in one
     compiled pass (:func:`square_poses`). A degenerate quad keeps ``pose`` None; the others get
     theirs (one bad quad in a stream's frame does not cost the frame its poses)."""
-    from dataclasses import replace
-
     sizes = sizes or {}
     if not detections:
         return []
     poses = _solve_squares(*_checked(np.stack([np.asarray(d.corners, np.float64) for d in detections]),
                                      [float(sizes.get(d.id, default_size)) for d in detections], intrinsics,
                                      [d.mirrored for d in detections]))
-    return [replace(d, pose=p) for d, p in zip(detections, poses)]
+    # (each Detection built with its fields in order: dataclasses.replace takes twice as long)
+    return [Detection(d.id, d.corners, d.dictionary, d.mirrored, d.inverted, p, d.tracked_pose, d.hamming, d.margin)
+            for d, p in zip(detections, poses)]

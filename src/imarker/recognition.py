@@ -131,10 +131,12 @@ def refine_corners_batch(
     k_n = len(c)
     if k_n == 0:
         return np.zeros((0, 4, 2), np.float32), np.zeros(0, bool)
-    cell = np.broadcast_to(np.asarray(cell_px, np.float64), (k_n,))
-    if not np.all(cell > 0):
+    cell = np.asarray(cell_px, np.float64)
+    if cell.shape not in ((), (k_n,)):
+        raise ImarkerError(f"cell_px must be one value or one per quad ({k_n}), got shape {cell.shape}")
+    if not cell.min() > 0:
         raise ImarkerError("cell_px must be > 0 px")
-    cw = np.broadcast_to(np.asarray(clockwise, bool), (k_n,))
+    cw = clockwise if isinstance(clockwise, (bool, np.bool_)) else np.broadcast_to(np.asarray(clockwise, bool), (k_n,))
     dark = None if dark_inside is None else np.broadcast_to(np.asarray(dark_inside, bool), (k_n,))
     out, ok, _ = _edge_lines(grey, c, cell, cw, dark, points, search_in, search_out,
                              gamma, peak_px, peak_floor, peak_cells, rules)
@@ -722,9 +724,10 @@ def read_codes(grey: np.ndarray, quads: np.ndarray, dictionary: str, ids, params
     if len(ids) != len(q):
         raise ImarkerError(f"ids must give one id per quad: {len(ids)} ids for {len(q)} quads")
     codes = _code_bits(dictionary)
-    if len(ids) and (ids.min() < 0 or ids.max() >= len(codes)):
-        bad = int(ids.max() if ids.max() >= len(codes) else ids.min())
-        raise ImarkerError(f"marker id {bad} is not in {dictionary} (0..{len(codes) - 1})")
+    listed = ids.tolist()  # (plain ints: a few ids, where each numpy reduction costs more)
+    lo, hi = (min(listed), max(listed)) if listed else (0, 0)
+    if lo < 0 or hi >= len(codes):
+        raise ImarkerError(f"marker id {hi if hi >= len(codes) else lo} is not in {dictionary} (0..{len(codes) - 1})")
     if len(q) == 0:
         z = np.zeros(0, np.int64)
         return CodeRead(z, z.copy(), z.copy(), np.zeros(0))
@@ -732,7 +735,8 @@ def read_codes(grey: np.ndarray, quads: np.ndarray, dictionary: str, ids, params
     k_n, n = len(q), codes.shape[1] + 2
     cells = cell_levels(grey, q, n, retry.samples_per_cell, retry.sample_span)[0].reshape(k_n, n, n)
     r = code_read(cells, codes[ids])
-    return CodeRead(r[:, 0].astype(np.int64), r[:, 1].astype(np.int64), r[:, 2].astype(np.int64), r[:, 3])
+    whole = r[:, :3].astype(np.int64)
+    return CodeRead(whole[:, 0], whole[:, 1], whole[:, 2], r[:, 3])
 
 
 def decode_confidence(grey: np.ndarray, detections: list[Detection], params: RecognitionParams | None = None) -> list[Detection]:
