@@ -653,8 +653,33 @@ def test_a_tracked_windows_edge_lies_beyond_the_corner_fits_reach():
     reach = 0.9 * 104.0 / 7 + 2.0  # edge_search_out cells, and the bilinear samples' 2 px
     w = t.window
     assert min(300 - w.x0, 200 - w.y0, w.x1 - 1 - 404, w.y1 - 1 - 304) >= reach
+    # no more than that is read (rounded to 4 px); the window a failed re-identification is
+    # detected in holds the prediction's error and a quiet zone as well
+    assert max(300 - w.x0, 200 - w.y0, w.x1 - 1 - 404, w.y1 - 1 - 304) <= reach + 4
+    s = t.search_window((768, 1024))
+    assert min(300 - s.x0, 200 - s.y0, s.x1 - 1 - 404, s.y1 - 1 - 304) >= reach + 4
     with pytest.raises(ImarkerError, match="reach_cells must be in"):
         RoiTracker(StreamParams(tracking=True), reach_cells=-1.0)
+
+
+def test_a_marker_off_its_prediction_is_found_in_its_search_window_without_a_full_search():
+    # a printed marker panning 3.7 px/frame jumps 11 px further at frame 6: more than a re-identified
+    # corner may move (0.2 cells + 1 px) and out of the window it is read in; the wider window it is
+    # then detected in holds it (with the read window there, it was lost and a full search ran)
+    frames, truth = [], []
+    for k in range(9):
+        x = -0.05 + 0.004 * k + (0.012 if k >= 6 else 0.0)
+        img, t = printed_scene(marker_id=7, distance=0.5, offset=(x, 0.01), seed=k)
+        frames.append(Frame(img, index=k))
+        truth.append(t.corners)
+    pipe = Pipeline(with_overrides(PipelineConfig(mode="printed"), {"stream.tracking": True, "stream.border_sides": 0}))
+    results = [pipe.process(f) for f in frames]
+    jump = results[6]
+    assert results[5].info["stream"]["search"] == "windows"
+    assert jump.info["stream"]["search"] == "windows", jump.info["stream"]  # not lost: no full search
+    (d,) = jump.detections
+    assert d.id == 7 and float(np.linalg.norm(d.corners - truth[6], axis=1).max()) < 1.0
+    assert jump.info["stream"]["searched_fraction"] > results[5].info["stream"]["searched_fraction"]
 
 
 @pytest.mark.parametrize("mode", ["masking", "printed"])

@@ -519,7 +519,7 @@ class Pipeline:
         wins = [t.window for t in tracks]
         got = self._track_grey(frame, full, wins, timings)
         if got is None:
-            return [], wins
+            return [], [t.search_window(frame.image.shape) for t in tracks]
         grey, offsets = got
         t0 = time.perf_counter()
         grey = np.ascontiguousarray(grey)
@@ -567,11 +567,11 @@ class Pipeline:
         name = self._config.marker.dictionary
         verified = []
         frame_px = (edged - offsets[:, None, :]).astype(np.float32)  # (one conversion for every track)
-        for k, (t, w, good, ham, mar) in enumerate(zip(tracks, wins, ok.tolist(), hamming.tolist(), margin.tolist())):
+        for k, (t, good, ham, mar) in enumerate(zip(tracks, ok.tolist(), hamming.tolist(), margin.tolist())):
             if good:
                 verified.append(Detection(t.id, frame_px[k], name, False, t.inverted, None, None, ham, mar))
             else:
-                failed.append(w)
+                failed.append(t.search_window(frame.image.shape))
         timings.recognition += (time.perf_counter() - t0) * 1000.0
         return verified, failed
 

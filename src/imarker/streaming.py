@@ -58,6 +58,8 @@ __all__ = [
 
 #: window sizes are rounded up to this many px, so the detector's per-shape objects are reused
 _ALIGN = 16
+#: a re-identification's window (read, not searched by the detector) is rounded to this many px
+_READ_ALIGN = 4
 
 
 @dataclass(frozen=True)
@@ -93,9 +95,16 @@ class TrackedQuad:
 
     id: int
     corners: np.ndarray
-    window: Window
+    window: Window  #: where the re-identification reads (the edge fit's reach around the prediction)
     inverted: bool
     side: float  #: mean side at the last sighting, px
+    #: padding (px) of the window a marker that is not re-identified is detected in: the
+    #: prediction's error and the detector's quiet zone must fit (:meth:`search_window`)
+    search_margin: float = 0.0
+
+    def search_window(self, shape: tuple[int, ...]) -> Window:
+        """The window to detect this marker in when its re-identification fails."""
+        return marker_window(self.corners, shape, self.search_margin)
 
 
 @dataclass(frozen=True)
@@ -486,14 +495,16 @@ class RoiTracker:
             (lx, ly), (hx, hy) = los[k], his[k]
             inside_by = min(lx, ly, w - 1 - hx, h - 1 - hy)
             if inside_by >= p.reidentify_inside_px + p.reidentify_inside_sides * side and not key[1]:
-                # re-identified from its prediction: the window holds the corner search and the
-                # prediction error only (a quiet zone is not needed without a new detection)
-                # (the edge fit reads reach_cells outside the marker, 2 px more for its samples; a
-                # window edge nearer than that is a false step: the mosaic's blank gap beyond it)
+                # re-identified from its prediction: the window holds what the edge fit reads, no
+                # more (it reads reach_cells outside the predicted outline, 2 px more for its
+                # samples; a window edge nearer than that is a false step: the mosaic's blank gap
+                # beyond it). A marker further off than the fit reaches is not re-identified (its
+                # correction is held under 0.2 cells + 1 px): it is detected in a window grown by
+                # the prediction's error as well (search_margin)
                 cell = side / t.cells
                 fit = max(min(10.0, max(2.0, round(0.5 * cell))), self.reach_cells * cell + 2.0)
-                margin = fit + p.motion_margin * speed + 4.0
-                quads.append(TrackedQuad(key[0], np.array(preds[k]), _window(los[k], his[k], hw, margin), t.inverted, side))
+                quads.append(TrackedQuad(key[0], np.array(preds[k]), _window(los[k], his[k], hw, fit, _READ_ALIGN),
+                                         t.inverted, side, fit + p.motion_margin * speed + 4.0))
                 continue
             margin = p.window_margin * side + p.motion_margin * speed + 4.0
             if hx + margin < 0 or hy + margin < 0 or lx - margin > w or ly - margin > h:
