@@ -456,6 +456,59 @@ def test_refine_corners_batch_equals_the_one_marker_fit_and_checks_its_input():
         refine_corners_batch(grey, starts, 0.0)
 
 
+def test_reidentify_quads_equals_the_edge_fit_the_shift_check_and_the_cell_read():
+    from imarker.config import RecognitionParams
+    from imarker.recognition import edge_rules, read_codes, refine_corners_batch, reidentify_quads
+
+    rp = RecognitionParams()
+    rng = np.random.default_rng(4)
+    # two 47 px markers side by side, 65 px apart
+    img, t = printed_scene(marker_id=7, distance=0.5, size=0.05, offset=(-0.06, 0.0), seed=3)
+    other, t2 = printed_scene(marker_id=12, distance=0.5, size=0.05, offset=(0.06, 0.0), seed=4)
+    grey = cv2.cvtColor(np.minimum(img, other), cv2.COLOR_BGR2GRAY)
+    truth = np.stack([t.corners, t2.corners]).astype(np.float64)
+    cell = np.linalg.norm(truth[:, 1] - truth[:, 0], axis=1) / 7
+    agree = rejected = 0
+    for noise in (0.0, 0.5, 1.5, 4.0):
+        pred = truth + rng.normal(0.0, noise, truth.shape)
+        got = reidentify_quads(grey, pred, cell, "DICT_ARUCO_ORIGINAL", [7, 12], rp, search_out=0.5)
+        e, ok = refine_corners_batch(grey, pred, cell, None, True, rp.edge_points, rp.edge_search_in, 0.5, rp.edge_gamma,
+                                     rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells, edge_rules(rp))
+        ok &= np.abs(e.astype(np.float64) - pred).max(axis=(1, 2)) <= 0.2 * cell + 1.0
+        np.testing.assert_array_equal(got.ok, ok)
+        np.testing.assert_array_equal(got.corners[ok], e[ok])
+        rejected += int((~ok).sum())
+        if ok.any():
+            r = read_codes(grey, e[ok].astype(np.float64), "DICT_ARUCO_ORIGINAL", np.array([7, 12])[ok], rp)
+            for name in r._fields:
+                np.testing.assert_array_equal(getattr(got.read, name)[ok], getattr(r, name))
+            agree += int(ok.sum())
+        assert (got.read.hamming[~ok] == -1).all()
+    assert agree >= 4 and rejected >= 1  # the exact and near predictions confirmed, a far one refused
+    exact = reidentify_quads(grey, truth, cell, "DICT_ARUCO_ORIGINAL", [7, 12], rp)
+    assert exact.ok.all() and (exact.read.code_errors == 0).all() and (exact.read.border_errors == 0).all()
+    assert reidentify_quads(grey, np.zeros((0, 4, 2)), 1.0, "DICT_ARUCO_ORIGINAL", []).ok.shape == (0,)
+
+
+def test_reidentify_quads_names_bad_input():
+    from imarker.recognition import reidentify_quads
+
+    grey = np.zeros((50, 50), np.uint8)
+    quad = np.array([[[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]]])
+    with pytest.raises(ImarkerError, match=r"grey must be a non-empty \(H, W\) uint8"):
+        reidentify_quads(np.zeros((50, 50, 3), np.uint8), quad, 3.0, "DICT_ARUCO_ORIGINAL", [1])
+    with pytest.raises(ImarkerError, match=r"predicted must be \(K, 4, 2\)"):
+        reidentify_quads(grey, quad[0], 3.0, "DICT_ARUCO_ORIGINAL", [1])
+    with pytest.raises(ImarkerError, match="cell_px must be one positive value"):
+        reidentify_quads(grey, quad, 0.0, "DICT_ARUCO_ORIGINAL", [1])
+    with pytest.raises(ImarkerError, match="one id per quad"):
+        reidentify_quads(grey, quad, 3.0, "DICT_ARUCO_ORIGINAL", [1, 2])
+    with pytest.raises(ImarkerError, match="marker id 5000 is not in"):
+        reidentify_quads(grey, quad, 3.0, "DICT_ARUCO_ORIGINAL", [5000])
+    with pytest.raises(ImarkerError, match="must be finite"):
+        reidentify_quads(grey, quad * np.nan, 3.0, "DICT_ARUCO_ORIGINAL", [1])
+
+
 def test_marker_code_distances_equal_the_single_reads():
     from imarker.streaming import marker_code_distances
 
@@ -715,13 +768,13 @@ def test_the_tracked_fit_searches_track_search_out_cells_outside_and_its_window_
 
     frames, truth = _printed_pan(4)
     seen = []
-    fit = P.refine_corners_batch
+    fit = P.reidentify_quads
 
-    def spy(grey, local, cell, dark, cw, points, s_in, s_out, *a):
+    def spy(grey, local, cell, dictionary, ids, params, s_out, *a):
         seen.append(s_out)
-        return fit(grey, local, cell, dark, cw, points, s_in, s_out, *a)
+        return fit(grey, local, cell, dictionary, ids, params, s_out, *a)
 
-    monkeypatch.setattr(P, "refine_corners_batch", spy)
+    monkeypatch.setattr(P, "reidentify_quads", spy)
     pipe = Pipeline(with_overrides(PipelineConfig(mode="printed"), {"stream.tracking": True, "stream.track_search_out": 0.7}))
     results = _run(pipe, frames)
     assert seen and set(seen) == {0.7}

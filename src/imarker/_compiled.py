@@ -231,12 +231,19 @@ def _edge_lines(
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _cell_levels(grey, quads, n, s, span):
+    return _cell_grid(grey, quads, n, s, span, True)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _cell_grid(grey, quads, n, s, span, with_medians):
+    """Each cell's mean of s x s samples (K, n*n), and their median where ``with_medians``
+    (else a (0, 0) array: the re-identification reads the means only)."""
     k_n = quads.shape[0]
     ident = np.empty(256)
     for v in range(256):
         ident[v] = v
     means = np.empty((k_n, n * n))
-    medians = np.empty((k_n, n * n))
+    medians = np.empty((k_n, n * n)) if with_medians else np.empty((0, 0))
     vals = np.empty(s * s)
     sub = np.empty(s)
     for a in range(s):
@@ -269,7 +276,8 @@ def _cell_levels(grey, quads, n, s, span):
                 for i in range(s * s):
                     tot += vals[i]
                 means[k, r * n + c] = tot / (s * s)
-                medians[k, r * n + c] = _median_inplace(vals)
+                if with_medians:
+                    medians[k, r * n + c] = _median_inplace(vals)
     return means, medians
 
 
@@ -382,6 +390,51 @@ def _code_read(cells, codes):
         out[k, 2] = hamming
         out[k, 3] = min(1.0, max(0.0, low / max(0.5 * abs(contrast), 1e-9))) + 0.0
     return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _reidentify(
+    grey, predicted, cell, search_in, search_out, gamma, tt, peak_px, peak_floor, peak_cells, rules, max_shift, codes, s, span
+):
+    """Tracked markers found again in one pass: the edge-line fit from each ``predicted`` quad
+    (clockwise, polarity measured), kept where no corner moved more than ``max_shift`` px, and
+    the cells read at the fitted corners against each marker's ``codes`` (K, m, m) (the means of
+    s x s samples per cell, :func:`_code_read`'s rules). Returns the fitted corners (K, 4, 2)
+    float32, ok (K,) and the reads (K, 4) (-1 where not ok)."""
+    k_n = predicted.shape[0]
+    yes = np.ones(k_n, np.bool_)
+    fitted, ok, _ = _edge_lines(grey, predicted, cell, yes, False, yes, search_in, search_out, gamma, tt, peak_px,
+                                peak_floor, peak_cells, rules)
+    n_ok = 0
+    for k in range(k_n):
+        if ok[k]:
+            shift = 0.0
+            for i in range(4):
+                for j in range(2):
+                    shift = max(shift, abs(np.float64(fitted[k, i, j]) - predicted[k, i, j]))
+            ok[k] = shift <= max_shift[k]
+            n_ok += ok[k]
+    reads = np.full((k_n, 4), -1.0)
+    if n_ok == 0:
+        return fitted, ok, reads
+    n = codes.shape[1] + 2
+    quads = np.empty((n_ok, 4, 2))
+    sub_codes = np.empty((n_ok, codes.shape[1], codes.shape[2]), np.uint8)
+    at = 0
+    for k in range(k_n):
+        if ok[k]:
+            for i in range(4):
+                quads[at, i, 0], quads[at, i, 1] = fitted[k, i, 0], fitted[k, i, 1]
+            sub_codes[at] = codes[k]
+            at += 1
+    means, _ = _cell_grid(grey, quads, n, s, span, False)
+    got = _code_read(means.reshape(n_ok, n, n), sub_codes)
+    at = 0
+    for k in range(k_n):
+        if ok[k]:
+            reads[k] = got[at]
+            at += 1
+    return fitted, ok, reads
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

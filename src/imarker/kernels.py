@@ -40,7 +40,7 @@ import numpy as np
 
 from .types import ImarkerError
 
-__all__ = ["EdgeRules", "cell_levels", "code_read", "ippe_square", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
+__all__ = ["EdgeRules", "cell_levels", "code_read", "reidentify", "ippe_square", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
 
 
 class EdgeRules(NamedTuple):
@@ -189,6 +189,26 @@ def code_read(cells: np.ndarray, codes: np.ndarray) -> np.ndarray:
     return _jit()._code_read(c, b)
 
 
+def reidentify(
+    grey: np.ndarray, predicted: np.ndarray, cell_px: np.ndarray, max_shift: np.ndarray, codes: np.ndarray,
+    points: int, search_in: float, search_out: float, gamma: float, peak_px: float, peak_floor: float, peak_cells: float,
+    rules: EdgeRules, samples: int, span: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`edge_lines` from K ``predicted`` clockwise quads, the fits that moved no corner more
+    than ``max_shift`` (K,) px kept, and :func:`code_read` of their cells (``samples`` squared
+    per cell over ``span``) against ``codes`` (K, m, m), in one compiled pass. Returns corners
+    (K, 4, 2) float32, ok (K,) bool and the reads (K, 4) (-1 where not ok); the validation is
+    :func:`imarker.recognition.reidentify_quads`'."""
+    q, k_n = _checked(grey, predicted, "predicted"), len(predicted)
+    if not grey.flags.c_contiguous:
+        raise ImarkerError("grey must be C-contiguous here (np.ascontiguousarray)")
+    return _jit()._reidentify(
+        grey, q, _vec(cell_px, k_n), _vec(search_in, k_n), float(search_out), _vec(gamma, k_n), _t(int(points)),
+        float(peak_px), float(peak_floor), float(peak_cells), _rules(tuple(rules)), _vec(max_shift, k_n),
+        np.ascontiguousarray(codes, np.uint8), int(samples), float(span),
+    )
+
+
 def ippe_square(normalized: np.ndarray, pixels: np.ndarray, halves: np.ndarray, kmat: np.ndarray, mirrored: np.ndarray):
     """Both IPPE poses of K squares (see :func:`imarker.pose.square_poses`, which validates the
     inputs): ``normalized`` and ``pixels`` (K, 4, 2) corners, ``halves`` (K,) half sides (m),
@@ -255,6 +275,8 @@ def _warm_up(jit: ModuleType) -> None:
     jit._edge_lines(grey, quads, one, yes, False, yes.copy(), one * 0.5, 0.9, one.copy(), _t(14), 2.5, 0.25, 0.3,
                     np.array(EdgeRules(), np.float64))
     jit._cell_levels(grey, quads, 6, 3, 0.5)
+    jit._reidentify(grey, quads, one, one * 0.5, 0.5, one.copy(), _t(14), 2.5, 0.25, 0.3, np.array(EdgeRules(), np.float64),
+                    one * 2.0, np.zeros((1, 4, 4), np.uint8), 3, 0.5)
     jit._code_read(np.zeros((1, 6, 6)), np.zeros((1, 4, 4), np.uint8))
     jit._ippe_square(quads * 0.01, quads, np.ones(1), np.eye(3), np.zeros(1, np.bool_))
     jit._inner_spread(grey, quads, 0.6, 8)

@@ -25,7 +25,7 @@ from .camera import load_intrinsics
 from .config import PipelineConfig
 from .pose import estimate_poses
 from .postprocess import otsu_level, postprocess
-from .recognition import MarkerDetector, deduplicate, edge_rules, read_codes, refine_corners_batch
+from .recognition import MAX_SHIFT_CELLS, MarkerDetector, deduplicate, read_codes, reidentify_quads
 from .reveal import make_revealer
 from .reveal.base import RevealOutput
 from .rig import RigCalibration
@@ -53,9 +53,6 @@ _GAP = 8
 #: share of the dictionary's correctable bits a re-identified code may differ by (OpenCV's
 #: ``errorCorrectionRate`` default, the acceptance of a fresh detection)
 _CORRECTION_RATE = 0.6
-#: largest correction of a predicted corner (cells, plus 1 px) accepted without a new detection;
-#: a constant-velocity prediction is within ~1 px on simulated pans at 3 px/frame
-_MAX_CORRECTION_CELLS = 0.2
 #: cornerSubPix stopping rule, as the detector's own sub-pixel fallback uses
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
 
@@ -508,12 +505,12 @@ class Pipeline:
         self, frame: Frame, full: RevealOutput | None, tracks: tuple[TrackedQuad, ...], timings: StageTimings
     ) -> tuple[list[Detection], list[Window]]:
         """Tracked markers found again without a detection: the predicted corners are refined on
-        the grey refine image (``cv2.cornerSubPix``, or the detector's edge-line fit
-        :func:`~imarker.recognition.refine_corners_batch`, per ``stream.track_refine``; one call for
-        every track) and the code read there must be the tracked id
-        (:func:`~imarker.recognition.read_codes`, OpenCV's error-correction allowance; the same
-        read scores the decode confidence). Returns the markers confirmed, and the windows of
-        the others, to be searched by the detector."""
+        the grey refine image (the detector's edge-line fit, or ``cv2.cornerSubPix``, per
+        ``stream.track_refine``) and the code read there must be the tracked id (OpenCV's
+        error-correction allowance; the same read scores the decode confidence): for the edge fit
+        one compiled pass over every track (:func:`~imarker.recognition.reidentify_quads`).
+        Returns the markers confirmed, and the windows of the others, to be searched by the
+        detector."""
         if not tracks:
             return [], []
         wins = [t.window for t in tracks]
@@ -534,36 +531,35 @@ class Pipeline:
         # every track's predicted corners in ``grey``'s px (the mosaic's, or the frame's)
         local = np.stack([t.corners for t in tracks]) + offsets[:, None, :]
         cell = np.array([t.side / cells for t in tracks])
+        ids = [t.id for t in tracks]
+        # the prediction is a pixel or two off; a corner that moved further converged on another
+        # feature (the code can still read right): detect the marker again instead
+        max_shift = MAX_SHIFT_CELLS * cell + 1.0
         if method == "edges":
-            # one vectorised edge-line pass over every tracked marker
+            # one compiled pass over every tracked marker: the edge-line fit, the shift check and
+            # one read of the cells (the identity rule, OpenCV's error-correction allowance, and the
+            # same decode confidence a full search reports)
             rp = self._config.recognition
             # camera grey levels are linearised, difference images are not (as the detector does)
             gamma = rp.edge_gamma if self.mode not in (Mode.TEMPORAL, Mode.SPATIAL) else 1.0
             # (a prediction is nearer the outline than a detector's corners: a shorter search outside)
-            edged, ok = refine_corners_batch(grey, local, cell, None, True, rp.edge_points, rp.edge_search_in,
-                                             self._config.stream.track_search_out, gamma, rp.edge_peak_px, rp.edge_peak_floor,
-                                             rp.edge_peak_cells, edge_rules(rp))
+            edged, ok, read = reidentify_quads(grey, local, cell, self._config.marker.dictionary, ids, rp,
+                                               self._config.stream.track_search_out, gamma, max_shift)
             edged = edged.astype(np.float64)
         else:
-            edged, ok = local.copy(), np.ones(len(tracks), bool)
+            edged = local.copy()
             half = np.clip(np.rint(0.5 * cell), 2, 10).astype(int)
             for hv in np.unique(half):  # one cornerSubPix call per search size (usually one)
                 sel = np.flatnonzero(half == hv)
                 q = local[sel].astype(np.float32).reshape(-1, 1, 2)
                 cv2.cornerSubPix(grey, q, (int(hv), int(hv)), (-1, -1), _SUBPIX_CRITERIA)
                 edged[sel] = q.reshape(-1, 4, 2)
-        # the prediction is a pixel or two off; a corner that moved further converged on
-        # another feature (the code can still read right): detect the marker again instead
-        ok &= np.abs(edged - local).max(axis=(1, 2)) <= _MAX_CORRECTION_CELLS * cell + 1.0
+            ok = np.abs(edged - local).max(axis=(1, 2)) <= max_shift
+            read = read_codes(grey, np.where(ok[:, None, None], edged, local), self._config.marker.dictionary, ids,
+                              self._config.recognition)
+        ok &= (read.code_errors <= allowed) & (read.border_errors <= cells - 2)
+        hamming, margin = read.hamming, read.margin
         failed: list[Window] = []
-        hamming, margin = np.full(len(tracks), -1), np.full(len(tracks), -1.0)
-        sel = np.flatnonzero(ok)
-        if len(sel):
-            # one read of the cells: the identity rule (OpenCV's error-correction allowance) and the
-            # same decode confidence a full search reports, where the corners were refined
-            read = read_codes(grey, edged[sel], self._config.marker.dictionary, [tracks[k].id for k in sel], self._config.recognition)
-            ok[sel] = (read.code_errors <= allowed) & (read.border_errors <= cells - 2)
-            hamming[sel], margin[sel] = read.hamming, read.margin
         name = self._config.marker.dictionary
         verified = []
         frame_px = (edged - offsets[:, None, :]).astype(np.float32)  # (one conversion for every track)

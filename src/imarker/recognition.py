@@ -33,17 +33,21 @@ import numpy as np
 
 from .config import MarkerParams, RecognitionParams
 from .dictionaries import get_dictionary, uniform_code_ids
-from .kernels import EdgeRules, cell_levels, code_read, inner_spread, quad_sides
+from .kernels import EdgeRules, cell_levels, code_read, inner_spread, quad_sides, reidentify
 from .kernels import clockwise as _clockwise
 from .kernels import edge_lines as _edge_lines
 from .types import Detection, ImarkerError
 
 __all__ = [
     "MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "refine_corners_batch", "decode_confidence", "edge_rules",
-    "CodeRead", "read_codes", "code_errors",
+    "CodeRead", "read_codes", "code_errors", "Reidentified", "reidentify_quads", "MAX_SHIFT_CELLS",
 ]
 
 _log = logging.getLogger("imarker")
+#: largest move of a re-identified corner from its prediction (cells, plus 1 px) accepted without a
+#: new detection: a constant-velocity prediction is within ~1 px on simulated pans at 3 px/frame;
+#: a corner that moved further converged on another feature (the code can still read right)
+MAX_SHIFT_CELLS = 0.2
 #: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
 _clock = time.perf_counter
 
@@ -737,6 +741,72 @@ def read_codes(grey: np.ndarray, quads: np.ndarray, dictionary: str, ids, params
     r = code_read(cells, codes[ids])
     whole = r[:, :3].astype(np.int64)
     return CodeRead(whole[:, 0], whole[:, 1], whole[:, 2], r[:, 3])
+
+
+class Reidentified(NamedTuple):
+    """Markers found again at their predicted corners (:func:`reidentify_quads`)."""
+
+    corners: np.ndarray  #: (K, 4, 2) float32 edge-line corners (no usable corners where not ok)
+    ok: np.ndarray  #: (K,) bool: an outline found within the allowed shift of the prediction
+    read: CodeRead  #: the cells read there against each marker's code (-1 where not ok)
+
+
+def reidentify_quads(
+    grey: np.ndarray,
+    predicted: np.ndarray,
+    cell_px: np.ndarray | float,
+    dictionary: str,
+    ids,
+    params: RecognitionParams | None = None,
+    search_out: float | None = None,
+    gamma: float | None = None,
+    max_shift_px: np.ndarray | float | None = None,
+) -> Reidentified:
+    """Tracked markers found again without a detection, in one compiled pass
+    (:func:`imarker.kernels.reidentify`): the edge-line fit of :func:`refine_corners_batch` from
+    each predicted quad (clockwise, in the marker's corner order), kept where no corner moved
+    more than ``max_shift_px`` (default: 0.2 cells + 1 px), and :func:`read_codes` at the fitted
+    corners against the code of each of ``ids``. The same numbers as those two calls.
+
+    ``search_out`` (cells outside the outline the fit looks; default ``params.edge_search_out``)
+    and ``gamma`` (default ``params.edge_gamma``; 1 for difference images) as there.
+
+    Raises
+    ------
+    ImarkerError
+        When ``grey`` is not a (H, W) uint8 image, ``predicted`` not (K, 4, 2) finite px,
+        ``cell_px`` not positive, ``ids`` not one per quad or an id not in ``dictionary``.
+    """
+    rp = params or RecognitionParams()
+    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
+        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    q = np.asarray(predicted, np.float64)
+    if q.ndim != 3 or q.shape[1:] != (4, 2):
+        raise ImarkerError(f"predicted must be (K, 4, 2) corners, got shape {q.shape}")
+    k_n = len(q)
+    cell = np.asarray(cell_px, np.float64)
+    if cell.shape not in ((), (k_n,)) or (k_n and not cell.min() > 0):
+        raise ImarkerError(f"cell_px must be one positive value or one per quad ({k_n}), got {cell.tolist()}")
+    ids = np.asarray(ids, np.int64).reshape(-1)
+    if len(ids) != k_n:
+        raise ImarkerError(f"ids must give one id per quad: {len(ids)} ids for {k_n} quads")
+    codes = _code_bits(dictionary)
+    listed = ids.tolist()
+    lo, hi = (min(listed), max(listed)) if listed else (0, 0)
+    if lo < 0 or hi >= len(codes):
+        raise ImarkerError(f"marker id {hi if hi >= len(codes) else lo} is not in {dictionary} (0..{len(codes) - 1})")
+    if k_n == 0:
+        z = np.zeros(0, np.int64)
+        return Reidentified(np.zeros((0, 4, 2), np.float32), np.zeros(0, bool), CodeRead(z, z.copy(), z.copy(), np.zeros(0)))
+    shift = MAX_SHIFT_CELLS * cell + 1.0 if max_shift_px is None else np.asarray(max_shift_px, np.float64)
+    out, ok, r = reidentify(
+        np.ascontiguousarray(grey), q, cell, shift, codes[ids], rp.edge_points, rp.edge_search_in,
+        rp.edge_search_out if search_out is None else search_out, rp.edge_gamma if gamma is None else gamma,
+        rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells, edge_rules(rp), rp.retry.samples_per_cell,
+        rp.retry.sample_span,
+    )
+    whole = r[:, :3].astype(np.int64)
+    return Reidentified(out, ok, CodeRead(whole[:, 0], whole[:, 1], whole[:, 2], r[:, 3]))
 
 
 def decode_confidence(grey: np.ndarray, detections: list[Detection], params: RecognitionParams | None = None) -> list[Detection]:
