@@ -138,3 +138,23 @@ def test_postprocess_blank_image_gives_blank_output():
 def test_postprocess_rejects_colour_input():
     with pytest.raises(ImarkerError, match=r"image must be a \(H, W\) uint8 array"):
         postprocess(np.zeros((8, 8, 3), np.uint8), PostprocessParams())
+
+
+def test_otsu_of_the_sample_histogram_is_otsu_level_and_a_given_level_is_used():
+    from imarker.postprocess import otsu_level, otsu_of_histogram, sample_histogram
+
+    rng = np.random.default_rng(2)
+    sq = _square(100, 50)
+    img = np.where(sq > 0, 200, 40).astype(np.uint8) + rng.integers(0, 20, sq.shape).astype(np.uint8)
+    hist = sample_histogram(img)
+    assert hist.shape == (256,) and hist.sum() == 2500  # every second pixel of every second row
+    assert sample_histogram(img[:40, :40]).sum() == 1600  # a small image whole
+    assert otsu_of_histogram(hist) == otsu_level(img)
+    np.testing.assert_array_equal(threshold_image(img, "otsu"), sq)  # the two clusters split
+    np.testing.assert_array_equal(threshold_image(img, "otsu", level=otsu_level(img)), threshold_image(img, "otsu"))
+    np.testing.assert_array_equal(threshold_image(img, "otsu", level=250), np.zeros_like(img))
+    assert otsu_of_histogram(np.zeros(256)) == 0
+    with pytest.raises(ImarkerError, match="hist must be 256 non-negative counts"):
+        otsu_of_histogram(np.ones(10))
+    with pytest.raises(ImarkerError, match="level must be in 0-255"):
+        threshold_image(img, "otsu", level=300)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import scenes
-from imarker.config import TemporalParams
+from imarker.config import PipelineConfig, TemporalParams, with_overrides
 from imarker.reveal.temporal import TemporalRevealer, difference_signal, estimate_shift, temporal_difference
 from imarker.types import Frame, ImarkerError, Polarization
 
@@ -204,3 +204,38 @@ def test_each_frames_motion_image_is_built_once_and_the_output_is_unchanged(monk
     assert len(calls) == 5  # the reference's reduced image is kept from when it was the current frame
     for o, f in zip(outs[1:], fresh):
         np.testing.assert_array_equal(o.image, f)
+
+
+def test_a_still_cameras_alignment_stops_after_eccs_first_iteration(monkeypatch):
+    import imarker.reveal.temporal as T
+
+    calls = []
+    ecc = T.ecc_warp
+
+    def spy(*a, **k):
+        calls.append(k.get("iterations"))
+        return ecc(*a, **k)
+
+    monkeypatch.setattr(T, "ecc_warp", spy)
+    still, _ = scenes.temporal_frames(n=3)
+    moving, _ = scenes.temporal_frames(n=3, shift=(2.6, -1.7))
+    for frames, expected_calls, aligned in ((still, [1], False), (moving, [1, 19], True)):
+        calls.clear()
+        outs = _run(TemporalRevealer(TemporalParams()), frames)
+        assert calls[-len(expected_calls):] == expected_calls  # the last pair's ECC calls
+        assert ("aligned" in outs[2].info) is aligned
+        # the same difference image as with ECC iterated to convergence every time
+        ref = _run(TemporalRevealer(TemporalParams(still_px=0.0)), frames)
+        np.testing.assert_array_equal(outs[2].image, ref[2].image)
+        d_full = np.array(ref[2].info["shift_px"])
+        assert np.hypot(*(np.array(outs[2].info["shift_px"]) - d_full)) < 0.05
+    with pytest.raises(ImarkerError, match="reveal.temporal.still_px"):
+        with_overrides(PipelineConfig(), {"reveal.temporal.still_px": 0.5})
+
+
+def test_the_temporal_revealer_hands_on_the_otsu_level_of_its_difference():
+    from imarker.postprocess import otsu_level
+
+    frames, _ = scenes.temporal_frames(n=4)
+    for o in _run(TemporalRevealer(TemporalParams()), frames)[1:]:
+        assert o.level == otsu_level(o.image)

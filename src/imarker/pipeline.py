@@ -322,7 +322,7 @@ class Pipeline:
         """Post-processed detector input, whether it is binary, and the refine image."""
         t0 = time.perf_counter()
         pp = pp or self._config.postprocess
-        binary = postprocess(out.image, pp, self._revealer.default_threshold, input_binary=out.binary)
+        binary = postprocess(out.image, pp, self._revealer.default_threshold, input_binary=out.binary, otsu=out.level)
         if roi is not None:
             binary = cv2.bitwise_and(binary, roi)
         method = self._revealer.default_threshold if pp.threshold == "auto" else pp.threshold
@@ -606,7 +606,7 @@ class Pipeline:
             return full, None
         t0 = time.perf_counter()
         if full.crop is None:
-            level = otsu_level(full.image)
+            level = otsu_level(full.image) if full.level is None else full.level
         else:
             # Otsu's level of the tracked markers' windows (the frame's difference image is not
             # computed; the markers' cells and their surround are what is split)

@@ -22,6 +22,8 @@ from .types import ImarkerError
 
 __all__ = [
     "otsu_level",
+    "otsu_of_histogram",
+    "sample_histogram",
     "threshold_image",
     "median_filter",
     "morphology",
@@ -58,9 +60,23 @@ def otsu_level(image: np.ndarray) -> int:
     """Otsu's threshold of a grey image, from the histogram of every second pixel of every second
     row (4x fewer pixels; the level differs from the full-image one by at most a grey level or
     two on natural images, and the threshold is 10x cheaper than OpenCV's THRESH_OTSU)."""
+    return otsu_of_histogram(sample_histogram(image))
+
+
+def sample_histogram(image: np.ndarray) -> np.ndarray:
+    """(256,) float64 histogram of the pixels :func:`otsu_level` reads: every second pixel of
+    every second row (the whole image below 4096 px). A revealer that has it already (the
+    temporal pair's judge) hands the level on instead of a second histogram of the same pixels."""
     image = _check_gray(image)
     sub = np.ascontiguousarray(image[::2, ::2]) if image.size >= 4096 else image
-    hist = cv2.calcHist([sub], [0], None, [256], [0, 256]).ravel().astype(np.float64)
+    return cv2.calcHist([sub], [0], None, [256], [0, 256]).ravel().astype(np.float64)
+
+
+def otsu_of_histogram(hist: np.ndarray) -> int:
+    """Otsu's level of a (256,) grey-level histogram (0 when it is empty)."""
+    hist = np.asarray(hist, np.float64).reshape(-1)
+    if hist.shape != (256,) or not np.all(hist >= 0):
+        raise ImarkerError(f"hist must be 256 non-negative counts, got shape {hist.shape}")
     total = hist.sum()
     if total == 0:
         return 0
@@ -76,12 +92,13 @@ def otsu_level(image: np.ndarray) -> int:
 
 
 def threshold_image(
-    image: np.ndarray, method: str, value: int = 40, block_size: int = 31, c: float = -5.0
+    image: np.ndarray, method: str, value: int = 40, block_size: int = 31, c: float = -5.0, level: int | None = None
 ) -> np.ndarray:
     """Binary (0/255) image: 255 where ``image`` is bright.
 
-    ``method``: ``binary`` (``> value``), ``otsu`` (automatic global level), ``adaptive``
-    (brighter than the ``block_size`` window mean minus ``c``; a negative ``c`` demands a margin).
+    ``method``: ``binary`` (``> value``), ``otsu`` (automatic global level: :func:`otsu_level`, or
+    ``level`` when the caller measured it on ``image`` already), ``adaptive`` (brighter than the
+    ``block_size`` window mean minus ``c``; a negative ``c`` demands a margin).
     """
     image = _check_gray(image)
     if method == "binary":
@@ -89,7 +106,9 @@ def threshold_image(
             raise ImarkerError(f"threshold value must be in 0-255, got {value}")
         return cv2.threshold(image, int(value), 255, cv2.THRESH_BINARY)[1]
     if method == "otsu":
-        return cv2.threshold(image, otsu_level(image), 255, cv2.THRESH_BINARY)[1]
+        if level is not None and not 0 <= level <= 255:
+            raise ImarkerError(f"level must be in 0-255, got {level}")
+        return cv2.threshold(image, otsu_level(image) if level is None else int(level), 255, cv2.THRESH_BINARY)[1]
     if method == "adaptive":
         b = _check_kernel("adaptive_block_size", block_size)
         if b < 3:
@@ -143,16 +162,18 @@ def apply_roi(image: np.ndarray, roi: RoiParams) -> np.ndarray:
 
 
 def postprocess(
-    image: np.ndarray, params: PostprocessParams, default_threshold: str = "none", input_binary: bool = False
+    image: np.ndarray, params: PostprocessParams, default_threshold: str = "none", input_binary: bool = False,
+    otsu: int | None = None,
 ) -> np.ndarray:
     """Chain every configured step; ``threshold='auto'`` uses ``default_threshold`` (the mode's).
 
-    ``input_binary`` says ``image`` is already a 0/255 mask (despeckling applies to masks only).
+    ``input_binary`` says ``image`` is already a 0/255 mask (despeckling applies to masks only);
+    ``otsu``: :func:`otsu_level` of ``image`` when the caller has it (used by an Otsu threshold).
     """
     out = _check_gray(image)
     method = default_threshold if params.threshold == "auto" else params.threshold
     if method != "none":
-        out = threshold_image(out, method, params.threshold_value, params.adaptive_block_size, params.adaptive_c)
+        out = threshold_image(out, method, params.threshold_value, params.adaptive_block_size, params.adaptive_c, otsu)
     if params.invert:
         out = cv2.bitwise_not(out)
     if params.despeckle and (input_binary or method != "none"):

@@ -42,6 +42,9 @@ class RevealOutput:
     #: downscaled border search never computes a full-resolution difference); ``image`` is None
     #: then and ``skipped`` empty
     crop: Callable[..., np.ndarray] | None = None
+    #: Otsu's level of ``image`` (:func:`imarker.postprocess.otsu_level`) when the revealer
+    #: measured it on the way (the temporal pair's judge reads the same histogram); None: not
+    level: int | None = None
 
     @property
     def refine_image(self) -> np.ndarray | None:

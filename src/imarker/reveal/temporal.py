@@ -18,6 +18,7 @@ Differences from the reference implementation, each deliberate:
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -25,6 +26,7 @@ import cv2
 import numpy as np
 
 from ..config import TemporalParams
+from ..postprocess import otsu_of_histogram, sample_histogram
 from ..types import Frame, ImarkerError, Polarization
 from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
 
@@ -52,7 +54,11 @@ def difference_signal(diff: np.ndarray) -> float:
     pattern stand out (large value), an undefined frame or a repeat of the same state does not.
     """
     sub = np.ascontiguousarray(diff[::2, ::2])
-    hist = cv2.calcHist([sub], [0], None, [256], [0, 256]).ravel()
+    return _signal_of(cv2.calcHist([sub], [0], None, [256], [0, 256]).ravel())
+
+
+def _signal_of(hist: np.ndarray) -> float:
+    """:func:`difference_signal` of the histogram of the subsample."""
     cdf = np.cumsum(hist)
     n = cdf[-1]
     if n == 0:
@@ -98,9 +104,22 @@ def estimate_shift(previous: np.ndarray, current: np.ndarray, motion: str = "tra
     return _shift_of_small(_small(previous), _small(current), motion)
 
 
-def _shift_of_small(previous: np.ndarray, current: np.ndarray, motion: str) -> Shift:
-    """:func:`estimate_shift` of two frames already reduced by :func:`_small`."""
-    warp, rho = ecc_warp(previous, current, motion, iterations=20, eps=1e-3)
+def _shift_of_small(previous: np.ndarray, current: np.ndarray, motion: str, still_px: float = 0.0) -> Shift:
+    """:func:`estimate_shift` of two frames already reduced by :func:`_small`. With ``still_px``
+    > 0, ECC's first iteration is taken alone when its step moves less than ``still_px``
+    (full-resolution px; no rotation above 1e-3 rad): a camera that did not move costs one
+    iteration (OpenCV's ECC stops on the change of its correlation, so it needs two or more)."""
+    if still_px > 0:
+        warp, rho = ecc_warp(previous, current, motion, iterations=1, eps=1e-3)
+        if warp is None:
+            return Shift(0.0, 0.0, 0.0)
+        if math.hypot(float(warp[0, 2]), float(warp[1, 2])) * _DOWN < still_px and abs(float(warp[0, 1])) < 1e-3:
+            full = warp.copy()
+            full[:, 2] *= _DOWN
+            return Shift(float(full[0, 2]), float(full[1, 2]), rho, full)
+        warp, rho = ecc_warp(previous, current, motion, warp, iterations=19, eps=1e-3)  # on from that step
+    else:
+        warp, rho = ecc_warp(previous, current, motion, iterations=20, eps=1e-3)
     if warp is None:
         return Shift(0.0, 0.0, 0.0)
     full = warp.copy()
@@ -157,7 +176,7 @@ class TemporalRevealer:
         small = _small(gray)
         self._cur_small = (gray, small)
         ref_small = self._ref_small if self._ref_small is not None else _small(ref)
-        shift = _shift_of_small(ref_small, small, "euclidean" if p.align == "ecc" else "translation")
+        shift = _shift_of_small(ref_small, small, "euclidean" if p.align == "ecc" else "translation", p.still_px)
         if not shift.converged:
             info["align"] = "ecc failed; frames used unaligned"
             return None
@@ -233,11 +252,18 @@ class TemporalRevealer:
         info: dict = {}
         ref = self._ref if self.params.align == "off" else self._align(self._ref, gray, info)
         diff = temporal_difference(ref, gray)
-        skip = self._judge(difference_signal(diff), known, info)
+        level = None
+        if diff.size >= 4096:
+            # the judge and the Otsu threshold read the same subsample: one histogram for both
+            hist = sample_histogram(diff)
+            signal, level = _signal_of(hist), otsu_of_histogram(hist)
+        else:
+            signal = difference_signal(diff)
+        skip = self._judge(signal, known, info)
         if skip is not None:
             return skip
         self._accept(gray, state)
-        return RevealOutput(diff, info=info)
+        return RevealOutput(diff, info=info, level=level)
 
     def process_windowed(self, prepared: tuple[np.ndarray, Polarization], motion: tuple[float, float] | None = None) -> RevealOutput:
         """:meth:`process` without the whole difference image: the output's ``crop(x0, y0, x1, y1)``
