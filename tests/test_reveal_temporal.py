@@ -210,27 +210,57 @@ def test_a_still_cameras_alignment_stops_after_eccs_first_iteration(monkeypatch)
     import imarker.reveal.temporal as T
 
     calls = []
-    ecc = T.ecc_warp
+    ecc, first = T.ecc_warp, T.ecc_first_step
 
-    def spy(*a, **k):
-        calls.append(k.get("iterations"))
+    def spy_ecc(*a, **k):
+        calls.append(("ecc", k.get("iterations")))
         return ecc(*a, **k)
 
-    monkeypatch.setattr(T, "ecc_warp", spy)
+    def spy_first(*a, **k):
+        calls.append(("first step", None))
+        return first(*a, **k)
+
+    monkeypatch.setattr(T, "ecc_warp", spy_ecc)
+    monkeypatch.setattr(T, "ecc_first_step", spy_first)
     still, _ = scenes.temporal_frames(n=3)
     moving, _ = scenes.temporal_frames(n=3, shift=(2.6, -1.7))
-    for frames, expected_calls, aligned in ((still, [1], False), (moving, [1, 19], True)):
+    cases = (
+        ("auto", still, [("first step", None)], False),
+        ("auto", moving, [("first step", None), ("ecc", 20)], True),  # it moved: ECC to convergence
+        ("ecc", still, [("ecc", 1)], False),  # rotation too: OpenCV's own first iteration
+        ("ecc", moving, [("ecc", 1), ("ecc", 19)], True),
+    )
+    for align, frames, expected, aligned in cases:
         calls.clear()
-        outs = _run(TemporalRevealer(TemporalParams()), frames)
-        assert calls[-len(expected_calls):] == expected_calls  # the last pair's ECC calls
+        outs = _run(TemporalRevealer(TemporalParams(align=align)), frames)
+        assert calls[-len(expected):] == expected, (align, calls)  # the last pair's calls
         assert ("aligned" in outs[2].info) is aligned
         # the same difference image as with ECC iterated to convergence every time
-        ref = _run(TemporalRevealer(TemporalParams(still_px=0.0)), frames)
+        ref = _run(TemporalRevealer(TemporalParams(align=align, still_px=0.0)), frames)
         np.testing.assert_array_equal(outs[2].image, ref[2].image)
         d_full = np.array(ref[2].info["shift_px"])
         assert np.hypot(*(np.array(outs[2].info["shift_px"]) - d_full)) < 0.05
     with pytest.raises(ImarkerError, match="reveal.temporal.still_px"):
         with_overrides(PipelineConfig(), {"reveal.temporal.still_px": 0.5})
+
+
+def test_ecc_first_step_is_opencvs_first_iteration():
+    from imarker.reveal.base import ecc_first_step
+    from imarker.reveal.temporal import _small
+
+    bg = np.clip(scenes.textured_background(0), 0, 255).astype(np.uint8)
+    small_ref = _small(bg)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1e-3)
+    for dx, dy in ((0.0, 0.0), (0.4, -0.2), (2.0, 1.0), (-6.0, 3.0)):
+        moved = cv2.warpAffine(bg, np.float32([[1, 0, dx], [0, 1, dy]]), (scenes.W, scenes.H), borderMode=cv2.BORDER_REFLECT)
+        small = _small(moved)
+        rho, w = cv2.findTransformECC(small_ref, small, np.eye(2, 3, dtype=np.float32), cv2.MOTION_TRANSLATION, crit, None, 3)
+        sx, sy, r = ecc_first_step(small_ref, small)
+        assert abs(sx - w[0, 2]) < 1e-3 and abs(sy - w[1, 2]) < 1e-3, (dx, dy, (sx, sy), w[:, 2])
+        assert abs(r - rho) < 1e-4
+    assert ecc_first_step(np.full((48, 64), 7, np.float32), small_ref[:48, :64]) is None  # flat: no step
+    with pytest.raises(ImarkerError, match="same-size grey images"):
+        ecc_first_step(small_ref, small_ref[:10])
 
 
 def test_the_temporal_revealer_hands_on_the_otsu_level_of_its_difference():

@@ -196,13 +196,14 @@ class TemporalParams(_Model):
     still_px: float = Field(
         0.15, ge=0.0, le=0.3,
         description="the camera counts as still when ECC's first iteration moves the frame less than this (px, full "
-        "resolution): the alignment stops there (one iteration, 0.77 against 1.22 ms at 1/4 of 1024x768) instead of "
-        "iterating to convergence; any larger step iterates on. Half the 0.3 px below which no warp is applied: on "
-        "simulated textured frames shifted by known amounts the first step is within 0.03 px of the converged one up "
-        "to 0.5 px (0.1 -> 0.094, 0.3 -> 0.325, 0.5 -> 0.552 px). 0 = always iterate to convergence. Measured (sixth "
-        "session, interleaved in one run): the 24 simulated still temporal frames of benchmarks/throughput.py, median CPU "
-        "ms 0 -> 0.15: 4.67 -> 4.23, detection rate 1.000 and corner error 0.1606 px both; the moving 90-frame pan "
-        "(full searches every 10 frames) unchanged, 0.9924 and 0.4841 px both",
+        "resolution): the alignment stops there instead of iterating to convergence; any larger step iterates on. For "
+        "the translation (align auto) that step is computed without OpenCV's per-iteration warps "
+        "(reveal.base.ecc_first_step, the same step to 1e-3 px): 0.3 against 1.2 ms at 1/4 of 1024x768. Half the 0.3 px "
+        "below which no warp is applied: on simulated textured frames shifted by known amounts the first step is within "
+        "0.03 px of the converged one up to 0.5 px (0.1 -> 0.094, 0.3 -> 0.325, 0.5 -> 0.552 px). 0 = always iterate to "
+        "convergence. Measured (sixth session, interleaved in one run): the 24 simulated still temporal frames of "
+        "benchmarks/throughput.py, median CPU ms 0 -> 0.15: 5.24 -> 4.18, detection rate 1.000 and corner error 0.1606 px "
+        "both; the moving 90-frame pan (full searches every 10 frames) 0.9924 and 0.4841 px both",
     )
     undefined_ratio: float = Field(
         0.6, gt=0, lt=1, description="a pair is undefined when its signal is below this fraction of the typical signal"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
@@ -10,7 +11,7 @@ import numpy as np
 
 from ..types import Frame, ImarkerError
 
-__all__ = ["RevealOutput", "Revealer", "to_gray", "check_image", "ecc_warp"]
+__all__ = ["RevealOutput", "Revealer", "to_gray", "check_image", "ecc_warp", "ecc_first_step"]
 
 _ECC_MOTIONS = {
     "translation": cv2.MOTION_TRANSLATION,
@@ -18,6 +19,8 @@ _ECC_MOTIONS = {
     "affine": cv2.MOTION_AFFINE,
     "homography": cv2.MOTION_HOMOGRAPHY,
 }
+#: ECC's image derivative (OpenCV's ecc.cpp: central differences, filter2D's default border)
+_ECC_DX = np.array([[-0.5, 0.0, 0.5]], np.float32)
 
 
 @dataclass
@@ -132,6 +135,39 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         return image
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def ecc_first_step(template: np.ndarray, image: np.ndarray, gauss_size: int = 3) -> tuple[float, float, float] | None:
+    """OpenCV's first ECC iteration for a translation from the identity, without its per-iteration
+    warps (at the identity the image is its own warp): ``(dx, dy, rho)``, the step taking
+    ``template`` coordinates to ``image`` ones and the correlation before it; None where ECC stops
+    (a flat image, or the step's normaliser not positive: OpenCV raises there). The same numbers as
+    ``cv2.findTransformECC`` with ``MOTION_TRANSLATION`` and one iteration (to ~1e-4 px,
+    tests/test_reveal_temporal.py) in ~0.3 ms instead of ~0.8 at 256x192: both images smoothed
+    with ``gauss_size``, the image's central-difference gradients, and the closed-form step of
+    Evangelidis and Psarakis (2008) on the zero-mean images."""
+    t = cv2.GaussianBlur(np.asarray(template, np.float32), (gauss_size, gauss_size), 0, 0)
+    i = cv2.GaussianBlur(np.asarray(image, np.float32), (gauss_size, gauss_size), 0, 0)
+    if t.shape != i.shape or t.ndim != 2:
+        raise ImarkerError(f"template and image must be same-size grey images, got {t.shape} and {i.shape}")
+    gx = cv2.filter2D(i, -1, _ECC_DX).ravel()
+    gy = cv2.filter2D(i, -1, _ECC_DX.T).ravel()
+    tz = (t - np.float32(t.mean())).ravel()
+    iz = (i - np.float32(i.mean())).ravel()
+    t2, i2, corr = float(tz @ tz), float(iz @ iz), float(tz @ iz)
+    hxx, hxy, hyy = float(gx @ gx), float(gx @ gy), float(gy @ gy)
+    det = hxx * hyy - hxy * hxy
+    if t2 <= 0 or i2 <= 0 or det <= 1e-12 * max(hxx * hyy, 1e-30):
+        return None
+    ipx, ipy, tpx, tpy = float(gx @ iz), float(gy @ iz), float(gx @ tz), float(gy @ tz)
+    # the inverse Hessian applied to the image's projection on the Jacobian
+    hx, hy = (hyy * ipx - hxy * ipy) / det, (hxx * ipy - hxy * ipx) / det
+    lam_d = corr - (tpx * hx + tpy * hy)
+    if lam_d <= 0:
+        return None
+    lam = (i2 - (ipx * hx + ipy * hy)) / lam_d
+    ex, ey = lam * tpx - ipx, lam * tpy - ipy
+    return (hyy * ex - hxy * ey) / det, (hxx * ey - hxy * ex) / det, corr / math.sqrt(i2 * t2)
 
 
 def ecc_warp(

@@ -28,7 +28,7 @@ import numpy as np
 from ..config import TemporalParams
 from ..postprocess import otsu_of_histogram, sample_histogram
 from ..types import Frame, ImarkerError, Polarization
-from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
+from .base import RevealOutput, _memo, check_image, ecc_first_step, ecc_warp, reduced_map, reducer, to_gray
 
 __all__ = ["temporal_difference", "difference_signal", "estimate_shift", "TemporalRevealer"]
 
@@ -109,7 +109,14 @@ def _shift_of_small(previous: np.ndarray, current: np.ndarray, motion: str, stil
     > 0, ECC's first iteration is taken alone when its step moves less than ``still_px``
     (full-resolution px; no rotation above 1e-3 rad): a camera that did not move costs one
     iteration (OpenCV's ECC stops on the change of its correlation, so it needs two or more)."""
-    if still_px > 0:
+    if still_px > 0 and motion == "translation":
+        # the first iteration without OpenCV's per-iteration warps (the same step, 0.3 against 0.8 ms)
+        step = ecc_first_step(previous, current)
+        if step is not None and math.hypot(step[0], step[1]) * _DOWN < still_px:
+            full = np.array([[1.0, 0.0, step[0] * _DOWN], [0.0, 1.0, step[1] * _DOWN]], np.float32)
+            return Shift(float(full[0, 2]), float(full[1, 2]), step[2], full)
+        warp, rho = ecc_warp(previous, current, motion, iterations=20, eps=1e-3)  # it moved: to convergence
+    elif still_px > 0:
         warp, rho = ecc_warp(previous, current, motion, iterations=1, eps=1e-3)
         if warp is None:
             return Shift(0.0, 0.0, 0.0)
