@@ -232,10 +232,16 @@ def test_spatial_revealer_windowed_crop_is_the_whole_difference_there():
     prepared = windowed.preprocess(Frame(first, second=second))
     b = windowed.process_windowed(prepared)
     assert b.image is None and b.crop is not None
-    x0, y0, x1, y1 = 16, 8, scenes.W // 2, scenes.H // 2
-    diff = np.abs(b.crop(x0, y0, x1, y1).astype(int) - a.image[y0:y1, x0:x1])
-    # the window's warp rounds a few samples differently (1/32 px), a grey level the gain can make two
-    assert int(diff.max()) <= 2 and np.count_nonzero(diff) < 0.001 * diff.size
+    covered = []
+    for x0, y0, x1, y1 in ((16, 8, scenes.W // 2, scenes.H // 2), (100, 80, 164, 144), (0, 0, 48, 40),
+                           (scenes.W - 64, scenes.H - 48, scenes.W, scenes.H)):
+        diff = np.abs(b.crop(x0, y0, x1, y1).astype(int) - a.image[y0:y1, x0:x1])
+        # the window's warp rounds a few samples differently (1/32 px), a grey level the gain can make two
+        assert int(diff.max()) <= 2 and np.count_nonzero(diff) < 0.001 * diff.size, (x0, y0, x1, y1)
+        covered.append(bool(windowed._valid[y0:y1, x0:x1].all()))
+        # where the second view does not reach, the difference is 0 as in the whole frame's
+        assert not b.crop(x0, y0, x1, y1)[windowed._valid[y0:y1, x0:x1] == 0].any()
+    assert True in covered and False in covered  # windows differenced with and without the mask
 
 
 def test_view_pair_converts_only_the_regions_asked_and_unpacks_as_the_grey_pair():

@@ -318,6 +318,7 @@ class SpatialRevealer:
     def reset(self) -> None:
         self._h: np.ndarray | None = None if self.rig is None else self.rig.homography
         self._valid: np.ndarray | None = None  #: first-view pixels the registered second view covers
+        self._uncovered: np.ndarray | None = None  #: cv2.integral of the pixels it does not cover
         self._gain = 1.0 if self.rig is None else self.rig.gain_ratio
         self._quality0: float | None = None
         self._count = 0
@@ -363,6 +364,9 @@ class SpatialRevealer:
         self._valid = cv2.warpPerspective(
             np.full(second_shape[:2], 255, np.uint8), h, (ww, hh), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
         )
+        #: the count of uncovered pixels above and left of each pixel (a window that covers none
+        #: is differenced without the mask: two calls per window saved)
+        self._uncovered = cv2.integral((self._valid == 0).view(np.uint8))
 
     def _estimate(self, g1: np.ndarray, g2: np.ndarray, info: dict) -> None:
         est = estimate_homography(g1, g2, self.params.mirrored, self.params.max_features)
@@ -404,7 +408,8 @@ class SpatialRevealer:
         if self._h is None or self._valid is None or self._valid.shape[:2] != views.shape:
             return self.process(views.grey())  # registration first: a whole frame
         p = self.params
-        h, valid = self._h, self._valid
+        h, valid, uncovered = self._h, self._valid, self._uncovered
+        hl = h.tolist()
         inv = np.linalg.inv(h).tolist()
         gain = self._gain if p.gain_normalize else 1.0
         hh, ww = views.shape
@@ -430,14 +435,20 @@ class SpatialRevealer:
             nonlocal small_second
             inside = valid[y0:y1, x0:x1]
             if size is None:
-                first, inside = views.first_grey(x0, y0, x1, y1), np.ascontiguousarray(inside)
+                first = views.first_grey(x0, y0, x1, y1)
+                covered = int(uncovered[y1, x1]) - int(uncovered[y0, x1]) - int(uncovered[y1, x0]) + int(uncovered[y0, x0]) == 0
+                inside = None if covered else np.ascontiguousarray(inside)
                 got = source(x0, y0, x1, y1)
                 if got is None:  # the window sees nothing of the second view
                     aligned = np.zeros(first.shape, np.uint8)
                 else:
                     src, (rx0, ry0) = got
-                    m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ h @ np.array(
-                        [[1.0, 0.0, rx0], [0.0, 1.0, ry0], [0.0, 0.0, 1.0]])  # region px -> window px
+                    # region px -> window px: the translation to the region, h, the translation to the
+                    # window (plain floats, three rows of three)
+                    c = [r[0] * rx0 + r[1] * ry0 + r[2] for r in hl]
+                    m = np.array([[hl[0][0] - x0 * hl[2][0], hl[0][1] - x0 * hl[2][1], c[0] - x0 * c[2]],
+                                  [hl[1][0] - y0 * hl[2][0], hl[1][1] - y0 * hl[2][1], c[1] - y0 * c[2]],
+                                  [hl[2][0], hl[2][1], c[2]]])
                     aligned = cv2.warpPerspective(src, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
             else:
                 # reduced first, then warped and differenced (the border search's scale); the strips
