@@ -19,6 +19,7 @@ Differences from the reference implementation, each deliberate:
 from __future__ import annotations
 
 import math
+import statistics
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -161,7 +162,8 @@ class TemporalRevealer:
     @property
     def typical_signal(self) -> float:
         """Median signal of recent accepted pairs (0 before any)."""
-        return float(np.median(self._signals)) if self._signals else 0.0
+        # (statistics.median: the same value as np.median, 0.6 against 23 us on eight floats)
+        return float(statistics.median(self._signals)) if self._signals else 0.0
 
     def preprocess(self, frame: Frame) -> tuple[np.ndarray, Polarization]:
         gray = to_gray(check_image(frame.image, "frame"))
