@@ -667,17 +667,16 @@ class StreamParams(_Model):
 
     Off by default: a folder of unrelated photos must be searched whole every time. Measured with
     the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
-    and leaving; ``benchmarks/throughput.py --compare``, fifth session, two runs on an idle
-    machine), tracking against the full search per frame: detection rate equal or higher
-    (masking 1.000 vs 0.996, temporal 1.000 vs 0.992, spatial 1.000 vs 0.996, thresholding 0.341
-    both, printed 1.000 both), mean corner error equal or lower (masking 0.082 vs 0.084 px,
+    and leaving; ``benchmarks/throughput.py --compare``, sixth session, two runs), tracking against
+    the full search per frame: detection rate within 1 % (masking 1.000 vs 0.996, temporal 1.000
+    vs 0.992, spatial 1.000 vs 0.996, thresholding 0.341 both, printed 0.992 vs 1.000: two entering
+    markers found two frames later), mean corner error equal or lower (masking 0.082 vs 0.084 px,
     thresholding 0.64 vs 0.92, temporal 0.48 vs 1.76, spatial 0.120 vs 0.122, printed 0.076 vs
-    0.083), median time 1.9x (spatial, temporal) to 3.3x (masking) lower; against OpenCV's default
-    ``detectMarkers`` on the grey frames 1.4x (spatial), 1.9x (masking), 2.4x (printed), 2.7x
-    (temporal), 3.5x (thresholding). On the
-    real-printed photos played as sequences: the same 107/107 (swat-mapping, where tracking keeps
-    failing and backs off) and 15/15 ids (pupil-rotation, 4x faster, corners within 0.30 px of the
-    full search), no false ids.
+    0.083), median time 2.2x (temporal) to 5.9x (masking) lower; against OpenCV's default
+    ``detectMarkers`` on the grey frames 2.3x (spatial), 2.8x (temporal), 3.3x (masking), 4.2x
+    (printed), 5.7x (thresholding). On the real-printed photos played as sequences: the same
+    107/107 (swat-mapping, where tracking keeps failing and backs off) and 15/15 ids
+    (pupil-rotation, 4x faster, corners within 0.30 px of the full search), no false ids.
     """
 
     tracking: bool = Field(
