@@ -292,3 +292,52 @@ def test_difference_images_are_refined_without_linearisation():
     as_difference = linearised.detect(grey, refine_encoded=False)
     np.testing.assert_array_equal(as_difference[0].corners, plain.detect(grey)[0].corners)
     assert np.abs(linearised.detect(grey)[0].corners - as_difference[0].corners).max() > 0.01
+
+
+def _sparse_binary(places, size=(768, 1024), side=70, seed=0):
+    """A black frame with white-on-black and black-on-white codes at ``places`` (x, y, id, inverted)
+    and a few specks: the foreground of a difference image."""
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_ARUCO_ORIGINAL)
+    img = np.zeros(size, np.uint8)
+    for x, y, i, inverted in places:
+        code = cv2.aruco.generateImageMarker(d, i, side)
+        tile = cv2.copyMakeBorder(code, 10, 10, 10, 10, cv2.BORDER_CONSTANT, value=255)
+        tile = 255 - tile if inverted else tile
+        h, w = min(tile.shape[0], size[0] - y), min(tile.shape[1], size[1] - x)
+        img[y : y + h, x : x + w] = tile[:h, :w]
+    rng = np.random.default_rng(seed)
+    near = places[0][:2] if places else (size[1] // 2, size[0] // 2)
+    for _ in range(12):  # specks around the first marker (a difference image's noise after despeckling)
+        sx = int(np.clip(near[0] + rng.integers(0, 120), 0, size[1] - 3))
+        sy = int(np.clip(near[1] + rng.integers(0, 120), 0, size[0] - 3))
+        img[sy : sy + 2, sx : sx + 2] = 255
+    return img
+
+
+@pytest.mark.parametrize("places", [
+    [(400, 300, 7, False)],  # one marker in the middle
+    [(400, 300, 7, True)],  # white on black
+    [(0, 0, 23, False), (934, 678, 99, True)],  # at two corners, one cut by the image edge
+    [(0, 300, 23, False)],  # touching the left edge: its box meets the image's
+    [(950, 700, 99, False)],  # cut by the bottom right corner
+    [(100, 80, 5, True), (300, 110, 6, False), (600, 500, 8, False)],  # apart: one box for all
+    [],  # specks only
+])
+def test_a_binary_input_searched_in_its_foregrounds_box_gives_the_same_detections(places):
+    img = _sparse_binary(places)
+    cropped = MarkerDetector(params=RecognitionParams(binary_crop=True), binary_input=True)
+    whole = MarkerDetector(params=RecognitionParams(binary_crop=False), binary_input=True)
+    a, b = cropped.detect(img), whole.detect(img)
+    assert [(d.id, d.inverted) for d in a] == [(d.id, d.inverted) for d in b]
+    for da, db in zip(a, b):
+        np.testing.assert_array_equal(da.corners, db.corners)
+    expected = {i for x, y, i, inverted in places if x + 90 <= 1024 and y + 90 <= 768 and not inverted}
+    assert {d.id for d in a} >= expected
+    box = cropped._foreground_box(img)
+    if len(places) == 3:
+        assert box is not None and {d.id for d in a} == {5, 6, 8}
+    if places and len(places) == 1:
+        x0, y0, x1, y1 = box
+        assert (x1 - x0) % 64 == 0 and (y1 - y0) % 64 == 0 and (x1 - x0) * (y1 - y0) < 0.1 * img.size
+    full = np.full((768, 1024), 255, np.uint8)
+    assert cropped._foreground_box(full) is None  # a mask that is foreground everywhere: searched whole

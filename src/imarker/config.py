@@ -486,6 +486,17 @@ class RecognitionParams(_Model):
     )
     grey_window_step: int = Field(16, ge=1, le=255, description="window step on grey frames, px (OpenCV's default: 10)")
     binary_window: int = Field(15, ge=3, le=255, description="the one thresholding window on revealed binary masks, px")
+    binary_crop: bool = Field(
+        True,
+        description="on a binary detector input, OpenCV searches only the bounding box of its foreground (grown by "
+        "the thresholding window and 4 px, its size rounded up to 64 px; the whole image when the box covers more "
+        "than half of it): beyond it the thresholded image is uniform and holds no contour, so the detections are the "
+        "same (tests/test_recognition.py compares them). A difference image (temporal, spatial) is foreground only "
+        "where the scene changed. Measured (sixth session, interleaved in one run, median CPU ms off -> on): the 24 "
+        "simulated still frames of benchmarks/throughput.py, temporal 3.85 -> 3.08, spatial 5.12 -> 4.49, masking 4.78 "
+        "-> 4.81 (its mask is foreground outside the board: searched whole); the 90-frame pans unchanged; detection rate "
+        "and corner error the same to 4 decimals in every mode",
+    )
     polygon_accuracy: float = Field(
         0.05, gt=0, le=0.5, description="polygon approximation tolerance, fraction of the contour's perimeter (OpenCV's default 0.03)"
     )

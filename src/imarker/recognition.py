@@ -296,6 +296,24 @@ class MarkerDetector:
         found = [] if ids is None else [(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
         return found, np.asarray(rejected, np.float32).reshape(-1, 4, 2)
 
+    def _foreground_box(self, image: np.ndarray) -> tuple[int, int, int, int] | None:
+        """The part of a binary ``image`` OpenCV's search needs: the bounding box of its nonzero
+        pixels grown by the thresholding window and 4 px (where the adaptive threshold, and
+        OpenCV's border rule, see only background), its size rounded up to 64 px so the per-shape
+        detectors are reused; None when that is more than half the image (searched whole)."""
+        x, y, w, h = cv2.boundingRect(image)
+        hh, ww = image.shape[:2]
+        if w == 0:
+            return 0, 0, min(ww, 64), min(hh, 64)  # nothing to find: the smallest search
+        m = self.params.binary_window + 4
+        bw = min(ww, -(-(w + 2 * m) // 64) * 64)
+        bh = min(hh, -(-(h + 2 * m) // 64) * 64)
+        if bw * bh > 0.5 * ww * hh:
+            return None
+        x0 = min(max(0, x - m - (bw - w - 2 * m) // 2), ww - bw)
+        y0 = min(max(0, y - m - (bh - h - 2 * m) // 2), hh - bh)
+        return x0, y0, x0 + bw, y0 + bh
+
     def _accept(self, dets: list[Detection]) -> list[Detection]:
         dets = [d for d in dets if (not self._ids or d.id in self._ids) and (d.id not in self._uniform or d.id in self._ids)]
         if not dets:
@@ -469,7 +487,17 @@ class MarkerDetector:
             found = [(i, (c + 0.5) * sx - 0.5) for i, c in found]
             rejected = (rejected + 0.5) * sx - 0.5
         else:
-            found, rejected = self._raw(image)
+            box = self._foreground_box(image) if self.binary_input and rp.binary_crop else None
+            if box is None:
+                found, rejected = self._raw(image)
+            else:
+                # OpenCV's search in the foreground's bounding box only (the same contours: beyond it
+                # the thresholded mask is uniform), its quads moved back to the image's px
+                x0, y0, x1, y1 = box
+                found, rejected = self._raw(image[y0:y1, x0:x1])
+                at = np.float32([x0, y0])
+                found = [(i, c + at) for i, c in found]
+                rejected = rejected + at
         if found and self._read_bits < 0:
             # a dense dictionary (a random pattern is a code with probability > max_random_match): a
             # small decode of OpenCV's own read is kept only when an exact direct read agrees (a
