@@ -507,6 +507,8 @@ def test_reidentify_quads_names_bad_input():
         reidentify_quads(grey, quad, 3.0, "DICT_ARUCO_ORIGINAL", [5000])
     with pytest.raises(ImarkerError, match="must be finite"):
         reidentify_quads(grey, quad * np.nan, 3.0, "DICT_ARUCO_ORIGINAL", [1])
+    with pytest.raises(ImarkerError, match="max_shift_px must be one value >= 0"):
+        reidentify_quads(grey, quad, 3.0, "DICT_ARUCO_ORIGINAL", [1], max_shift_px=-1.0)
 
 
 def test_marker_code_distances_equal_the_single_reads():

@@ -17,7 +17,8 @@ intersected.
 
 :func:`cell_levels`: the mean and median grey level of each cell of an n x n marker grid (s x s
 samples per cell through each quad's homography); :func:`code_read`: what those levels say against
-the expected codes (identity errors, hamming, margin). :func:`inner_spread`: the grey-level spread
+the expected codes (identity errors, hamming, margin); :func:`reidentify`: the edge fit, its shift
+check and the code read of tracked markers in one pass. :func:`inner_spread`: the grey-level spread
 inside each quad. :func:`quad_sides` and :func:`clockwise`: the quad geometry every step asks for
 (numpy spent ~0.1 ms per call on these few numbers).
 
@@ -197,8 +198,8 @@ def reidentify(
     """:func:`edge_lines` from K ``predicted`` clockwise quads, the fits that moved no corner more
     than ``max_shift`` (K,) px kept, and :func:`code_read` of their cells (``samples`` squared
     per cell over ``span``) against ``codes`` (K, m, m), in one compiled pass. Returns corners
-    (K, 4, 2) float32, ok (K,) bool and the reads (K, 4) (-1 where not ok); the validation is
-    :func:`imarker.recognition.reidentify_quads`'."""
+    (K, 4, 2) float32, ok (K,) bool and the reads (K, 4) (-1 where not ok). Its inputs are
+    validated by :func:`imarker.recognition.reidentify_quads`; this checks the arrays."""
     q, k_n = _checked(grey, predicted, "predicted"), len(predicted)
     if not grey.flags.c_contiguous:
         raise ImarkerError("grey must be C-contiguous here (np.ascontiguousarray)")

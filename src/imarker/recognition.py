@@ -827,6 +827,8 @@ def reidentify_quads(
         z = np.zeros(0, np.int64)
         return Reidentified(np.zeros((0, 4, 2), np.float32), np.zeros(0, bool), CodeRead(z, z.copy(), z.copy(), np.zeros(0)))
     shift = MAX_SHIFT_CELLS * cell + 1.0 if max_shift_px is None else np.asarray(max_shift_px, np.float64)
+    if shift.shape not in ((), (k_n,)) or not shift.min() >= 0:
+        raise ImarkerError(f"max_shift_px must be one value >= 0 or one per quad ({k_n}), got {shift.tolist()}")
     out, ok, r = reidentify(
         np.ascontiguousarray(grey), q, cell, shift, codes[ids], rp.edge_points, rp.edge_search_in,
         rp.edge_search_out if search_out is None else search_out, rp.edge_gamma if gamma is None else gamma,
