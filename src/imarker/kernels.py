@@ -131,13 +131,9 @@ def _contiguous(grey: np.ndarray, pts: np.ndarray, margin: float) -> tuple[np.nd
 def _vec(v, k_n: int, dt=np.float64) -> np.ndarray:
     """``v`` (one value or K values) as a writable contiguous (K,) array of ``dt`` (the kernels'
     one compiled signature): ``v`` itself when it is one already, else a fresh copy."""
-    if isinstance(v, np.ndarray):
-        if v.shape == (k_n,) and v.dtype == dt and v.flags.c_contiguous and v.flags.writeable:
-            return v  # (a few us per call saved: the kernels read these, they never write them)
-        if v.ndim == 0:
-            return np.full(k_n, v.item(), dt)
-        return np.array(np.broadcast_to(v.astype(dt, copy=False), (k_n,)), dt)
-    if isinstance(v, (bool, int, float, np.generic)):
+    if isinstance(v, np.ndarray) and v.shape == (k_n,) and v.dtype == dt and v.flags.c_contiguous and v.flags.writeable:
+        return v  # (a few us per call saved: the kernels read these, they never write them)
+    if np.ndim(v) == 0:
         return np.full(k_n, v, dt)
     return np.array(np.broadcast_to(np.asarray(v, dt), (k_n,)), dt)
 

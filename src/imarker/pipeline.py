@@ -532,6 +532,7 @@ class Pipeline:
         local = np.stack([t.corners for t in tracks]) + offsets[:, None, :]
         cell = np.array([t.side / cells for t in tracks])
         ids = [t.id for t in tracks]
+        name = self._config.marker.dictionary
         # the prediction is a pixel or two off; a corner that moved further converged on another
         # feature (the code can still read right): detect the marker again instead
         max_shift = MAX_SHIFT_CELLS * cell + 1.0
@@ -543,8 +544,8 @@ class Pipeline:
             # camera grey levels are linearised, difference images are not (as the detector does)
             gamma = rp.edge_gamma if self.mode not in (Mode.TEMPORAL, Mode.SPATIAL) else 1.0
             # (a prediction is nearer the outline than a detector's corners: a shorter search outside)
-            edged, ok, read = reidentify_quads(grey, local, cell, self._config.marker.dictionary, ids, rp,
-                                               self._config.stream.track_search_out, gamma, max_shift)
+            edged, ok, read = reidentify_quads(grey, local, cell, name, ids, rp, self._config.stream.track_search_out, gamma,
+                                               max_shift)
             edged = edged.astype(np.float64)
         else:
             edged = local.copy()
@@ -555,12 +556,10 @@ class Pipeline:
                 cv2.cornerSubPix(grey, q, (int(hv), int(hv)), (-1, -1), _SUBPIX_CRITERIA)
                 edged[sel] = q.reshape(-1, 4, 2)
             ok = np.abs(edged - local).max(axis=(1, 2)) <= max_shift
-            read = read_codes(grey, np.where(ok[:, None, None], edged, local), self._config.marker.dictionary, ids,
-                              self._config.recognition)
+            read = read_codes(grey, np.where(ok[:, None, None], edged, local), name, ids, self._config.recognition)
         ok &= (read.code_errors <= allowed) & (read.border_errors <= cells - 2)
         hamming, margin = read.hamming, read.margin
         failed: list[Window] = []
-        name = self._config.marker.dictionary
         verified = []
         frame_px = (edged - offsets[:, None, :]).astype(np.float32)  # (one conversion for every track)
         for k, (t, good, ham, mar) in enumerate(zip(tracks, ok.tolist(), hamming.tolist(), margin.tolist())):

@@ -747,11 +747,24 @@ def read_codes(grey: np.ndarray, quads: np.ndarray, dictionary: str, ids, params
         When ``grey`` is not a (H, W) uint8 image, ``quads`` not (K, 4, 2), ``ids`` not one per quad
         or an id not in ``dictionary``.
     """
+    q, codes = _read_inputs(grey, quads, "quads", dictionary, ids)
+    if len(q) == 0:
+        return _code_read_of(np.zeros((0, 4)))
+    retry = (params or RecognitionParams()).retry
+    k_n, n = len(q), codes.shape[1] + 2
+    cells = cell_levels(grey, q, n, retry.samples_per_cell, retry.sample_span)[0].reshape(k_n, n, n)
+    return _code_read_of(code_read(cells, codes))
+
+
+def _read_inputs(grey: np.ndarray, quads, name: str, dictionary: str, ids) -> tuple[np.ndarray, np.ndarray]:
+    """The checks :func:`read_codes` and :func:`reidentify_quads` share: ``grey`` a (H, W) uint8
+    image, ``quads`` (K, 4, 2) (called ``name``), one id per quad, each in ``dictionary``.
+    Returns the quads as float64 and each id's code (K, m, m)."""
     if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
         raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
     q = np.asarray(quads, np.float64)
     if q.ndim != 3 or q.shape[1:] != (4, 2):
-        raise ImarkerError(f"quads must be (K, 4, 2) corners, got shape {q.shape}")
+        raise ImarkerError(f"{name} must be (K, 4, 2) corners, got shape {q.shape}")
     ids = np.asarray(ids, np.int64).reshape(-1)
     if len(ids) != len(q):
         raise ImarkerError(f"ids must give one id per quad: {len(ids)} ids for {len(q)} quads")
@@ -760,13 +773,11 @@ def read_codes(grey: np.ndarray, quads: np.ndarray, dictionary: str, ids, params
     lo, hi = (min(listed), max(listed)) if listed else (0, 0)
     if lo < 0 or hi >= len(codes):
         raise ImarkerError(f"marker id {hi if hi >= len(codes) else lo} is not in {dictionary} (0..{len(codes) - 1})")
-    if len(q) == 0:
-        z = np.zeros(0, np.int64)
-        return CodeRead(z, z.copy(), z.copy(), np.zeros(0))
-    retry = (params or RecognitionParams()).retry
-    k_n, n = len(q), codes.shape[1] + 2
-    cells = cell_levels(grey, q, n, retry.samples_per_cell, retry.sample_span)[0].reshape(k_n, n, n)
-    r = code_read(cells, codes[ids])
+    return q, codes[ids]
+
+
+def _code_read_of(r: np.ndarray) -> CodeRead:
+    """:class:`CodeRead` of :func:`imarker.kernels.code_read`'s (K, 4) rows."""
     whole = r[:, :3].astype(np.int64)
     return CodeRead(whole[:, 0], whole[:, 1], whole[:, 2], r[:, 3])
 
@@ -806,37 +817,23 @@ def reidentify_quads(
         ``cell_px`` not positive, ``ids`` not one per quad or an id not in ``dictionary``.
     """
     rp = params or RecognitionParams()
-    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
-        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
-    q = np.asarray(predicted, np.float64)
-    if q.ndim != 3 or q.shape[1:] != (4, 2):
-        raise ImarkerError(f"predicted must be (K, 4, 2) corners, got shape {q.shape}")
+    q, codes = _read_inputs(grey, predicted, "predicted", dictionary, ids)
     k_n = len(q)
     cell = np.asarray(cell_px, np.float64)
     if cell.shape not in ((), (k_n,)) or (k_n and not cell.min() > 0):
         raise ImarkerError(f"cell_px must be one positive value or one per quad ({k_n}), got {cell.tolist()}")
-    ids = np.asarray(ids, np.int64).reshape(-1)
-    if len(ids) != k_n:
-        raise ImarkerError(f"ids must give one id per quad: {len(ids)} ids for {k_n} quads")
-    codes = _code_bits(dictionary)
-    listed = ids.tolist()
-    lo, hi = (min(listed), max(listed)) if listed else (0, 0)
-    if lo < 0 or hi >= len(codes):
-        raise ImarkerError(f"marker id {hi if hi >= len(codes) else lo} is not in {dictionary} (0..{len(codes) - 1})")
     if k_n == 0:
-        z = np.zeros(0, np.int64)
-        return Reidentified(np.zeros((0, 4, 2), np.float32), np.zeros(0, bool), CodeRead(z, z.copy(), z.copy(), np.zeros(0)))
+        return Reidentified(np.zeros((0, 4, 2), np.float32), np.zeros(0, bool), _code_read_of(np.zeros((0, 4))))
     shift = MAX_SHIFT_CELLS * cell + 1.0 if max_shift_px is None else np.asarray(max_shift_px, np.float64)
     if shift.shape not in ((), (k_n,)) or not shift.min() >= 0:
         raise ImarkerError(f"max_shift_px must be one value >= 0 or one per quad ({k_n}), got {shift.tolist()}")
     out, ok, r = reidentify(
-        np.ascontiguousarray(grey), q, cell, shift, codes[ids], rp.edge_points, rp.edge_search_in,
+        np.ascontiguousarray(grey), q, cell, shift, codes, rp.edge_points, rp.edge_search_in,
         rp.edge_search_out if search_out is None else search_out, rp.edge_gamma if gamma is None else gamma,
         rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells, edge_rules(rp), rp.retry.samples_per_cell,
         rp.retry.sample_span,
     )
-    whole = r[:, :3].astype(np.int64)
-    return Reidentified(out, ok, CodeRead(whole[:, 0], whole[:, 1], whole[:, 2], r[:, 3]))
+    return Reidentified(out, ok, _code_read_of(r))
 
 
 def decode_confidence(grey: np.ndarray, detections: list[Detection], params: RecognitionParams | None = None) -> list[Detection]:

@@ -528,9 +528,7 @@ class RoiTracker:
         return SearchPlan(False, tuple(quads), tuple(wins), tuple(strips), reason="tracked windows",
                           flow=(float(flow[0]), float(flow[1])))
 
-    def _due_edges(
-        self, edges: tuple[str, ...], index: int, whole: bool, inflow: dict[str, float] | None = None, travel: float = 0.0
-    ) -> tuple[str, ...]:
+    def _due_edges(self, edges: tuple[str, ...], index: int, whole: bool, inflow: dict[str, float], travel: float) -> tuple[str, ...]:
         """The border edges to search at ``index``: each every ``border_every`` frames, or every
         ``travel // inflow[e]`` frames where the scene enters edge ``e`` at ``inflow[e]`` px per
         frame (above ``still_px``) and that is longer (a slow pan brings in a marker's
@@ -546,7 +544,7 @@ class RoiTracker:
         for e in edges:
             last = max(self._edge_last.get(e, since_full), since_full)
             k = every
-            if inflow is not None and travel > 0 and inflow[e] > still:
+            if travel > 0 and inflow[e] > still:
                 k = max(every, int(travel // inflow[e]))
             if index - last >= k or (index > last and (index + _PHASE[e]) % k == 0):
                 due.append(e)

@@ -110,24 +110,28 @@ def _shift_of_small(previous: np.ndarray, current: np.ndarray, motion: str, stil
     > 0, ECC's first iteration is taken alone when its step moves less than ``still_px``
     (full-resolution px; no rotation above 1e-3 rad): a camera that did not move costs one
     iteration (OpenCV's ECC stops on the change of its correlation, so it needs two or more)."""
-    if still_px > 0 and motion == "translation":
-        # the first iteration without OpenCV's per-iteration warps (the same step, 0.3 against 0.8 ms)
-        step = ecc_first_step(previous, current)
-        if step is not None and math.hypot(step[0], step[1]) * _DOWN < still_px:
-            full = np.array([[1.0, 0.0, step[0] * _DOWN], [0.0, 1.0, step[1] * _DOWN]], np.float32)
-            return Shift(float(full[0, 2]), float(full[1, 2]), step[2], full)
-        warp, rho = ecc_warp(previous, current, motion, iterations=20, eps=1e-3)  # it moved: to convergence
-    elif still_px > 0:
-        warp, rho = ecc_warp(previous, current, motion, iterations=1, eps=1e-3)
-        if warp is None:
-            return Shift(0.0, 0.0, 0.0)
-        if math.hypot(float(warp[0, 2]), float(warp[1, 2])) * _DOWN < still_px and abs(float(warp[0, 1])) < 1e-3:
-            full = warp.copy()
-            full[:, 2] *= _DOWN
-            return Shift(float(full[0, 2]), float(full[1, 2]), rho, full)
-        warp, rho = ecc_warp(previous, current, motion, warp, iterations=19, eps=1e-3)  # on from that step
-    else:
-        warp, rho = ecc_warp(previous, current, motion, iterations=20, eps=1e-3)
+    warp, rho, start = None, 0.0, None
+    if still_px > 0:
+        if motion == "translation":
+            # the first iteration without OpenCV's per-iteration warps (the same step, 0.3 against 0.8 ms)
+            step = ecc_first_step(previous, current)
+            if step is not None:
+                warp, rho = np.array([[1.0, 0.0, step[0]], [0.0, 1.0, step[1]]], np.float32), step[2]
+        else:
+            warp, rho = ecc_warp(previous, current, motion, iterations=1, eps=1e-3)
+            if warp is None:
+                return Shift(0.0, 0.0, 0.0)
+            start = warp
+        if warp is not None and math.hypot(float(warp[0, 2]), float(warp[1, 2])) * _DOWN < still_px \
+                and abs(float(warp[0, 1])) < 1e-3:
+            return _full_shift(warp, rho)
+    # it moved: to convergence (a translation from the identity, a rotation on from its first step)
+    warp, rho = ecc_warp(previous, current, motion, start, iterations=20 if start is None else 19, eps=1e-3)
+    return _full_shift(warp, rho)
+
+
+def _full_shift(warp: np.ndarray | None, rho: float) -> Shift:
+    """The :class:`Shift` of a warp found on :func:`_small` images (None: ECC did not converge)."""
     if warp is None:
         return Shift(0.0, 0.0, 0.0)
     full = warp.copy()
@@ -261,18 +265,15 @@ class TemporalRevealer:
         info: dict = {}
         ref = self._ref if self.params.align == "off" else self._align(self._ref, gray, info)
         diff = temporal_difference(ref, gray)
-        level = None
-        if diff.size >= 4096:
-            # the judge and the Otsu threshold read the same subsample: one histogram for both
-            hist = sample_histogram(diff)
-            signal, level = _signal_of(hist), otsu_of_histogram(hist)
-        else:
-            signal = difference_signal(diff)
+        # the Otsu threshold's sample; the judge reads the same one (every second pixel of every
+        # second row) but for a small image, which the threshold reads whole
+        hist = sample_histogram(diff)
+        signal = _signal_of(hist) if diff.size >= 4096 else difference_signal(diff)
         skip = self._judge(signal, known, info)
         if skip is not None:
             return skip
         self._accept(gray, state)
-        return RevealOutput(diff, info=info, level=level)
+        return RevealOutput(diff, info=info, level=otsu_of_histogram(hist))
 
     def process_windowed(self, prepared: tuple[np.ndarray, Polarization], motion: tuple[float, float] | None = None) -> RevealOutput:
         """:meth:`process` without the whole difference image: the output's ``crop(x0, y0, x1, y1)``
