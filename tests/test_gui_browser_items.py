@@ -21,8 +21,19 @@ def _pause(page):
     page.wait_for_function("window.imarker.stats.lastMeta.paused === true")
 
 
+def _wait_drawn(page, view):
+    """Wait until a view's canvas holds an image (it is sized when its first frame is drawn)."""
+    page.wait_for_function(
+        "(v) => { const c = document.querySelector(`.view.${v} canvas`); return c && c.width > 0 && c.height > 0; }",
+        arg=view, timeout=15000,
+    )
+
+
 def _grey_levels(page, view):
-    """The distinct red-channel values of a view's canvas (computed in the page)."""
+    """The distinct red-channel values of a view's canvas (computed in the page), once the canvas
+    holds an image (a frame is counted when it arrives; its views are drawn when decoded, a moment
+    later: on a fresh install's first frames the canvas could still be 0 px wide)."""
+    _wait_drawn(page, view)
     return page.evaluate(
         """(v) => { const c = document.querySelector(`.view.${v} canvas`);
         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; const seen = new Set();
@@ -33,6 +44,7 @@ def _grey_levels(page, view):
 
 def _dark_fraction(page, view, box, f):
     """Fraction of near-black pixels inside ``box`` (image px, scaled by ``f`` to canvas px)."""
+    _wait_drawn(page, view)
     return page.evaluate(
         """([v, b]) => { const c = document.querySelector(`.view.${v} canvas`);
         const d = c.getContext('2d').getImageData(b[0], b[1], b[2] - b[0], b[3] - b[1]).data; let dark = 0;
