@@ -336,7 +336,9 @@ def test_cli_prints_the_url_first(tmp_path):
         assert conn.getresponse().status == 200
     finally:
         proc.terminate()
-        proc.wait(10)
+        # (on a fresh install the first frame compiles the kernels, 15-25 s, and SIGTERM waits for
+        # that by design: imarker.kernels._jit)
+        proc.wait(60)
 
 
 def test_cli_warns_when_exposed_and_refuses_bad_port(tmp_path):
@@ -352,4 +354,6 @@ def test_cli_warns_when_exposed_and_refuses_bad_port(tmp_path):
         assert "warning" in proc.stderr.readline()
     finally:
         proc.terminate()
-        proc.wait(10)
+        # (on a fresh install the first frame compiles the kernels, 15-25 s, and SIGTERM waits for
+        # that by design: imarker.kernels._jit)
+        proc.wait(60)
