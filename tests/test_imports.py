@@ -7,6 +7,7 @@ Parses every module's imports (no execution) and holds these lines:
   they test);
 - every module of the package has a floor (LAYERS) and imports only from its floor or below;
   the front ends (GUI, ROS node, evaluation, bag writer) never import one another;
+- inside imarker.recognition, a stage imports only earlier stages (RECOGNITION_STAGES);
 - no two modules import each other, directly or round a circle;
 - numba (the compiled kernels) is imported on the first compiled call, not with the package.
 """
@@ -156,6 +157,11 @@ LAYERS = {
 }
 FRONT_ENDS = {m for m, floor in LAYERS.items() if floor == 7}
 
+#: the modules of the imarker.recognition package (floor 3 as a unit) -> their order inside it: a
+#: stage imports only earlier ones. Not LAYERS entries: modules of floor 3 (streaming) import the
+#: package itself, which re-exports the last stage.
+RECOGNITION_STAGES = {"candidates": 0, "corners": 0, "decode": 1, "escalation": 2, "detector": 3}
+
 
 def _unit(mod: str) -> str | None:
     """The LAYERS entry ``mod`` belongs to (None for the package root ``imarker``)."""
@@ -182,6 +188,17 @@ def test_imports_never_run_back_up_a_floor(path):
             continue
         assert LAYERS[other] <= LAYERS[own], f"{_module_name(path)} (floor {LAYERS[own]}) imports {mod} (floor {LAYERS[other]})"
         assert not (own in FRONT_ENDS and other in FRONT_ENDS), f"front end {_module_name(path)} imports front end {mod}"
+
+
+def test_recognition_stages_import_one_way():
+    files = {p.stem: p for p in (PKG / "recognition").glob("*.py") if p.stem != "__init__"}
+    assert set(files) == set(RECOGNITION_STAGES), f"give these stages an order: {sorted(set(files) ^ set(RECOGNITION_STAGES))}"
+    for stage, path in files.items():
+        for mod in _imports(path):
+            parts = mod.split(".")
+            if parts[:2] == ["imarker", "recognition"] and len(parts) > 2 and parts[2] in RECOGNITION_STAGES:
+                other = parts[2]
+                assert other == stage or RECOGNITION_STAGES[other] < RECOGNITION_STAGES[stage], f"recognition.{stage} imports {mod}"
 
 
 def _graph() -> dict[str, set[str]]:

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from imarker.kernels import EdgeRules, cell_levels, clockwise, code_read, edge_lines, inner_spread, quad_sides
+from imarker.kernels import EdgeFit, cell_levels, clockwise, code_read, edge_lines, inner_spread, quad_sides
 from imarker.types import ImarkerError
 
 
@@ -113,17 +113,19 @@ def test_quad_sides_and_clockwise_against_hand_computed_quads():
         clockwise(np.zeros((1, 3, 2)))
 
 
-def test_edge_rules_come_from_the_recognition_config_and_change_the_fit():
-    from imarker.config import RecognitionParams
-    from imarker.recognition import edge_rules
+def test_edge_fit_comes_from_the_recognition_config_and_changes_the_fit():
+    from dataclasses import replace
 
-    assert edge_rules(RecognitionParams()) == EdgeRules()
+    from imarker.config import RecognitionParams
+    from imarker.recognition import edge_fit
+
+    assert edge_fit(RecognitionParams()) == replace(EdgeFit(), gamma=RecognitionParams().edge_gamma)
     truth = np.array([[30.3, 25.6], [90.7, 28.2], [88.1, 91.4], [27.9, 87.8]])
     grey = cv2.GaussianBlur(_antialiased_square(truth), (0, 0), 1.0)
     start = truth[None] + 0.8
-    strict = edge_rules(RecognitionParams(edge_min_step=200.0))  # no step of this blurred edge is that strong: no line
-    assert not edge_lines(grey, start, 8.6, True, None, rules=strict)[1][0]
-    coarse = edge_lines(grey, start, 8.6, True, None, rules=edge_rules(RecognitionParams(edge_step_px=1.0)))[0][0]
+    strict = edge_fit(RecognitionParams(edge_min_step=200.0, edge_gamma=1.0))  # no step of this blurred edge is that strong: no line
+    assert not edge_lines(grey, start, 8.6, True, None, strict)[1][0]
+    coarse = edge_lines(grey, start, 8.6, True, None, edge_fit(RecognitionParams(edge_step_px=1.0, edge_gamma=1.0)))[0][0]
     fine = edge_lines(grey, start, 8.6, True, None)[0][0]
     assert np.abs(coarse - fine).max() > 1e-3  # the sample spacing is used
 

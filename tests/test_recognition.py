@@ -9,11 +9,13 @@ import scenes
 
 from imarker.config import MarkerParams, RecognitionParams
 from imarker.recognition import (
+    Candidates,
     MarkerDetector,
     deduplicate,
     detect_markers,
     refine_corners_by_edges,
 )
+from imarker.recognition.candidates import foreground_box
 from imarker.types import Detection, ImarkerError
 
 
@@ -203,7 +205,7 @@ def test_direct_read_corrects_only_bits_a_random_pattern_would_rarely_match(dict
     from math import comb
 
     from imarker.dictionaries import get_dictionary
-    from imarker.recognition import _direct_read_bits
+    from imarker.recognition.decode import _direct_read_bits
 
     r = RecognitionParams().retry
     d = get_dictionary(dictionary)
@@ -223,7 +225,8 @@ def test_direct_read_corrects_only_bits_a_random_pattern_would_rarely_match(dict
 
 
 def test_all_markers_of_a_frame_are_refined_in_one_pass_exactly_as_one_by_one():
-    from imarker.recognition import _edge_lines, refine_corners_by_edges
+    from imarker.kernels import edge_lines
+    from imarker.recognition import refine_corners_by_edges
 
     grey = np.zeros((scenes.H, scenes.W), np.uint8)
     truths = []
@@ -235,7 +238,7 @@ def test_all_markers_of_a_frame_are_refined_in_one_pass_exactly_as_one_by_one():
         truths.append(t.corners)
     start = np.stack(truths) + np.random.default_rng(0).normal(0, 0.8, (3, 4, 2))
     cells = np.sqrt(((start - start[:, [1, 2, 3, 0]]) ** 2).sum(2)).mean(1) / 7
-    batch, ok, dark = _edge_lines(grey, start, cells, np.ones(3, bool), None)
+    batch, ok, dark = edge_lines(grey, start, cells, np.ones(3, bool), None)
     assert ok.all() and dark.all()
     for k in range(3):
         one = refine_corners_by_edges(grey, start[k], cells[k])
@@ -333,11 +336,46 @@ def test_a_binary_input_searched_in_its_foregrounds_box_gives_the_same_detection
         np.testing.assert_array_equal(da.corners, db.corners)
     expected = {i for x, y, i, inverted in places if x + 90 <= 1024 and y + 90 <= 768 and not inverted}
     assert {d.id for d in a} >= expected
-    box = cropped._foreground_box(img)
+    box = foreground_box(img, RecognitionParams().binary_window)
     if len(places) == 3:
         assert box is not None and {d.id for d in a} == {5, 6, 8}
     if places and len(places) == 1:
         x0, y0, x1, y1 = box
         assert (x1 - x0) % 64 == 0 and (y1 - y0) % 64 == 0 and (x1 - x0) * (y1 - y0) < 0.1 * img.size
     full = np.full((768, 1024), 255, np.uint8)
-    assert cropped._foreground_box(full) is None  # a mask that is foreground everywhere: searched whole
+    assert foreground_box(full, RecognitionParams().binary_window) is None  # a mask that is foreground everywhere: searched whole
+
+
+class _FixedQuads:
+    """A candidate source that finds the given quads and decodes none of them."""
+
+    def __init__(self, quads: np.ndarray) -> None:
+        self.quads = np.asarray(quads, np.float32).reshape(-1, 4, 2)
+
+    def find(self, image: np.ndarray) -> Candidates:
+        return Candidates([], self.quads.copy())
+
+    def look_again(self, image: np.ndarray) -> np.ndarray:
+        return np.zeros((0, 4, 2), np.float32)
+
+
+def test_a_second_candidate_source_plugs_in_beside_opencvs_contour_search():
+    img, truth = scenes.printed_scene(marker_id=7, size=0.05, angle=20.0, roll=10.0)
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    det = MarkerDetector(binary_input=False)
+    alone = det.detect(grey)
+    assert [d.id for d in alone] == [7]
+    # its quad alone, undecoded and 0.6 px off (counter-clockwise from another corner): decoded
+    # by the escalation's direct read, refined onto the outline
+    quad = (truth.corners + 0.6)[[2, 1, 0, 3]]
+    det.sources = (_FixedQuads(quad),)
+    own = det.detect(grey)
+    assert [d.id for d in own] == [7]
+    assert scenes.corner_error(own[0].corners, truth.corners) < 0.5
+    # both sources: the same marker once, where OpenCV's decode put it
+    det.sources = (det.opencv, _FixedQuads(quad))
+    both = det.detect(grey)
+    assert [d.id for d in both] == [7]
+    np.testing.assert_array_equal(both[0].corners, alone[0].corners)
+    det.sources = ()
+    assert det.detect(grey) == []  # no source: nothing found, an empty result

@@ -458,7 +458,9 @@ def test_refine_corners_batch_equals_the_one_marker_fit_and_checks_its_input():
 
 def test_reidentify_quads_equals_the_edge_fit_the_shift_check_and_the_cell_read():
     from imarker.config import RecognitionParams
-    from imarker.recognition import edge_rules, read_codes, refine_corners_batch, reidentify_quads
+    from dataclasses import replace
+
+    from imarker.recognition import edge_fit, read_codes, refine_corners_batch, reidentify_quads
 
     rp = RecognitionParams()
     rng = np.random.default_rng(4)
@@ -472,8 +474,7 @@ def test_reidentify_quads_equals_the_edge_fit_the_shift_check_and_the_cell_read(
     for noise in (0.0, 0.5, 1.5, 4.0):
         pred = truth + rng.normal(0.0, noise, truth.shape)
         got = reidentify_quads(grey, pred, cell, "DICT_ARUCO_ORIGINAL", [7, 12], rp, search_out=0.5)
-        e, ok = refine_corners_batch(grey, pred, cell, None, True, rp.edge_points, rp.edge_search_in, 0.5, rp.edge_gamma,
-                                     rp.edge_peak_px, rp.edge_peak_floor, rp.edge_peak_cells, edge_rules(rp))
+        e, ok = refine_corners_batch(grey, pred, cell, None, True, replace(edge_fit(rp), search_out=0.5))
         ok &= np.abs(e.astype(np.float64) - pred).max(axis=(1, 2)) <= 0.2 * cell + 1.0
         np.testing.assert_array_equal(got.ok, ok)
         np.testing.assert_array_equal(got.corners[ok], e[ok])

@@ -33,27 +33,42 @@ from __future__ import annotations
 import math
 import signal
 import threading
+from dataclasses import dataclass
 from functools import lru_cache
 from types import ModuleType
-from typing import NamedTuple
 
 import numpy as np
 
 from .types import ImarkerError
 
-__all__ = ["EdgeRules", "cell_levels", "code_read", "reidentify", "ippe_square", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
+__all__ = ["EdgeFit", "cell_levels", "code_read", "reidentify", "ippe_square", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
 
 
-class EdgeRules(NamedTuple):
-    """The edge-line fit's sampling and line-fit rules (``RecognitionParams.edge_*`` holds them with
-    their units and the measurements behind the defaults)."""
+@dataclass(frozen=True)
+class EdgeFit:
+    """Every rule of the edge-line fit, one value (``RecognitionParams.edge_*`` holds them with their
+    units and the measurements behind the defaults; :func:`imarker.recognition.edge_fit` builds
+    it from them). The defaults here are the fit's plain form: ``gamma`` 1 (no linearisation).
+    ``search_in`` and ``gamma`` are the defaults of the calls that may give one per quad."""
 
+    points: int = 14  #: points per side
+    search_in: float = 0.5  #: the profile reaches this many cells inside the quad ...
+    search_out: float = 0.9  #: ... and this many outside
+    gamma: float = 1.0  #: steps located on levels linearised as (v / 255) ** gamma
+    peak_px: float = 2.5  #: the step's centroid takes gradient samples within this many px of its peak ...
+    peak_floor: float = 0.25  #: ... above this fraction of it ...
+    peak_cells: float = 0.3  #: ... and within this many cells
     step_px: float = 0.5  #: spacing of the samples along each normal, px
     min_step: float = 2.0  #: a point's step must exceed this many grey levels ...
     weight_fraction: float = 0.3  #: ... and this fraction of its side's strongest step
     min_points: int = 6  #: points a side needs (a refit after outlier rejection: one fewer)
     outlier_medians: float = 3.125  #: a point is an outlier beyond this many median residuals ...
     outlier_floor_px: float = 0.5  #: ... and beyond this many px
+
+    def rules(self) -> np.ndarray:
+        """The line-fit rules (``step_px`` ... ``outlier_floor_px``) as the float64 array the
+        kernels read (built once per value; writable, as their one compiled signature expects)."""
+        return _rules(self)
 
 
 def edge_lines(
@@ -62,35 +77,30 @@ def edge_lines(
     cell_px: np.ndarray,
     clockwise: np.ndarray,
     dark_inside: np.ndarray | None,
-    points: int = 14,
-    search_in: float | np.ndarray = 0.5,
-    search_out: float = 0.9,
-    gamma: float | np.ndarray = 1.0,
-    peak_px: float = 2.5,
-    peak_floor: float = 0.25,
-    peak_cells: float = 0.3,
-    rules: EdgeRules = EdgeRules(),
+    fit: EdgeFit = EdgeFit(),
+    search_in: float | np.ndarray | None = None,
+    gamma: float | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Edge-line corners of K quads: (corners (K, 4, 2) float32, ok (K,) bool, dark_inside (K,) bool).
 
     ``grey`` (H, W) uint8; ``corners`` (K, 4, 2) px in outline order (``clockwise`` (K,) says
-    which way round, so the normals point out); ``cell_px``, ``search_in`` and ``gamma`` per quad
-    or one value; ``dark_inside`` (K,) bool or None (measured per quad). ``ok`` is False where an
+    which way round, so the normals point out); ``cell_px`` per quad or one value; ``dark_inside``
+    (K,) bool or None (measured per quad); ``fit`` the fit's rules, ``search_in`` and ``gamma``
+    per quad or one value where they differ from ``fit``'s. ``ok`` is False where an
     edge was not found (that row holds no usable corners). The parameters are validated by the
     callers (:func:`imarker.recognition.refine_corners_batch`); this checks the arrays.
     """
     c = _checked(grey, corners, "corners")
     k_n = len(c)
+    search_in = fit.search_in if search_in is None else search_in
+    gamma = fit.gamma if gamma is None else gamma
     if grey.flags.c_contiguous:  # sampled in place (no offset to apply)
-        return _call(grey, c, cell_px, clockwise, dark_inside, points, search_in, search_out, gamma, peak_px, peak_floor,
-                     peak_cells, rules)
+        return _call(grey, c, cell_px, clockwise, dark_inside, fit, search_in, gamma)
     cells = np.broadcast_to(np.asarray(cell_px, np.float64), (k_n,))
     s_in = np.broadcast_to(np.asarray(search_in, np.float64), (k_n,))
-    reach = float(np.max(np.maximum(s_in, search_out) * cells)) if k_n else 0.0
+    reach = float(np.max(np.maximum(s_in, fit.search_out) * cells)) if k_n else 0.0
     g, offset = _contiguous(grey, c, reach + 3.0)
-    out, ok, dark = _call(
-        g, c - offset, cells, clockwise, dark_inside, points, s_in, search_out, gamma, peak_px, peak_floor, peak_cells, rules
-    )
+    out, ok, dark = _call(g, c - offset, cells, clockwise, dark_inside, fit, s_in, gamma)
     out += offset.astype(np.float32)
     return out, ok, dark
 
@@ -138,21 +148,21 @@ def _vec(v, k_n: int, dt=np.float64) -> np.ndarray:
     return np.array(np.broadcast_to(np.asarray(v, dt), (k_n,)), dt)
 
 
-def _call(g, c, cell_px, clockwise, dark_inside, points, search_in, search_out, gamma, peak_px, peak_floor, peak_cells, rules):
+def _call(g, c, cell_px, clockwise, dark_inside, fit: EdgeFit, search_in, gamma):
     k_n = len(c)
     given = dark_inside is not None
     dark = _vec(dark_inside if given else False, k_n, np.bool_)
     return _jit()._edge_lines(
-        g, c, _vec(cell_px, k_n), _vec(clockwise, k_n, np.bool_), given, dark, _vec(search_in, k_n), float(search_out),
-        _vec(gamma, k_n), _t(int(points)), float(peak_px), float(peak_floor), float(peak_cells), _rules(tuple(rules)),
+        g, c, _vec(cell_px, k_n), _vec(clockwise, k_n, np.bool_), given, dark, _vec(search_in, k_n), float(fit.search_out),
+        _vec(gamma, k_n), _t(int(fit.points)), float(fit.peak_px), float(fit.peak_floor), float(fit.peak_cells), fit.rules(),
     )
 
 
-@lru_cache(maxsize=8)
-def _rules(rules: tuple) -> np.ndarray:
-    """The fit's rules as the float64 array the kernel reads (built once per set; writable, as
-    the kernel's one compiled signature expects)."""
-    return np.array(rules, np.float64)
+@lru_cache(maxsize=16)
+def _rules(fit: EdgeFit) -> np.ndarray:
+    """:meth:`EdgeFit.rules` (cached per value)."""
+    return np.array([fit.step_px, fit.min_step, fit.weight_fraction, fit.min_points, fit.outlier_medians, fit.outlier_floor_px],
+                    np.float64)
 
 
 @lru_cache(maxsize=8)
@@ -187,11 +197,10 @@ def code_read(cells: np.ndarray, codes: np.ndarray) -> np.ndarray:
 
 
 def reidentify(
-    grey: np.ndarray, predicted: np.ndarray, cell_px: np.ndarray, max_shift: np.ndarray, codes: np.ndarray,
-    points: int, search_in: float, search_out: float, gamma: float, peak_px: float, peak_floor: float, peak_cells: float,
-    rules: EdgeRules, samples: int, span: float,
+    grey: np.ndarray, predicted: np.ndarray, cell_px: np.ndarray, max_shift: np.ndarray, codes: np.ndarray, fit: EdgeFit,
+    samples: int, span: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`edge_lines` from K ``predicted`` clockwise quads, the fits that moved no corner more
+    """:func:`edge_lines` (with ``fit``) from K ``predicted`` clockwise quads, the fits that moved no corner more
     than ``max_shift`` (K,) px kept, and :func:`code_read` of their cells (``samples`` squared
     per cell over ``span``) against ``codes`` (K, m, m), in one compiled pass. Returns corners
     (K, 4, 2) float32, ok (K,) bool and the reads (K, 4) (-1 where not ok). Its inputs are
@@ -200,8 +209,8 @@ def reidentify(
     if not grey.flags.c_contiguous:
         raise ImarkerError("grey must be C-contiguous here (np.ascontiguousarray)")
     return _jit()._reidentify(
-        grey, q, _vec(cell_px, k_n), _vec(search_in, k_n), float(search_out), _vec(gamma, k_n), _t(int(points)),
-        float(peak_px), float(peak_floor), float(peak_cells), _rules(tuple(rules)), _vec(max_shift, k_n),
+        grey, q, _vec(cell_px, k_n), _vec(fit.search_in, k_n), float(fit.search_out), _vec(fit.gamma, k_n), _t(int(fit.points)),
+        float(fit.peak_px), float(fit.peak_floor), float(fit.peak_cells), fit.rules(), _vec(max_shift, k_n),
         np.ascontiguousarray(codes, np.uint8), int(samples), float(span),
     )
 
@@ -270,9 +279,9 @@ def _warm_up(jit: ModuleType) -> None:
     quads = np.array([[[1.0, 1.0], [6.0, 1.0], [6.0, 6.0], [1.0, 6.0]]])
     one, yes = np.ones(1), np.ones(1, np.bool_)
     jit._edge_lines(grey, quads, one, yes, False, yes.copy(), one * 0.5, 0.9, one.copy(), _t(14), 2.5, 0.25, 0.3,
-                    np.array(EdgeRules(), np.float64))
+                    EdgeFit().rules())
     jit._cell_levels(grey, quads, 6, 3, 0.5)
-    jit._reidentify(grey, quads, one, one * 0.5, 0.5, one.copy(), _t(14), 2.5, 0.25, 0.3, np.array(EdgeRules(), np.float64),
+    jit._reidentify(grey, quads, one, one * 0.5, 0.5, one.copy(), _t(14), 2.5, 0.25, 0.3, EdgeFit().rules(),
                     one * 2.0, np.zeros((1, 4, 4), np.uint8), 3, 0.5)
     jit._code_read(np.zeros((1, 6, 6)), np.zeros((1, 4, 4), np.uint8))
     jit._ippe_square(quads * 0.01, quads, np.ones(1), np.eye(3), np.zeros(1, np.bool_))

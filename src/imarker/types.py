@@ -231,7 +231,7 @@ class Detection:
     hamming: int = -1
     #: decision margin 0..1: the code cell nearest the black/white threshold, its distance from it
     #: on the side the code expects over half the black/white contrast (0 when any bit reads wrong;
-    #: :meth:`imarker.recognition.MarkerDetector.decode_confidence`); -1 = not measured
+    #: :func:`imarker.recognition.decode_confidence`); -1 = not measured
     margin: float = -1.0
 
     @property

@@ -1,0 +1,189 @@
+"""Candidate quads: where markers may be, with the decodes the search made on the way.
+
+A candidate source takes the detector's image and returns :class:`Candidates`: the quads it
+decoded (id and corners in the marker's own order) and the quads it found but did not decode
+(their corners in any order; the detector's escalation pass reads the code-like ones). Sources
+are interchangeable behind :class:`CandidateSource`, and the detector takes a tuple of them, so a
+second source joins OpenCV's beside it.
+
+:class:`OpenCVCandidates` is OpenCV's contour search (``ArucoDetector.detectMarkers``: adaptive
+threshold, contours, polygon fit, and OpenCV's own read): one thresholding window on revealed
+binary masks (searched in their foreground's bounding box), a window range on grey frames (on a
+decimated copy when ``decimate`` > 1, AprilTag's ``quad_decimate``), and a coarse look at the
+negative for large low-contrast outlines when nothing decoded.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol
+
+import cv2
+import numpy as np
+
+from ..config import RecognitionParams
+
+__all__ = ["Candidates", "CandidateSource", "OpenCVCandidates", "foreground_box"]
+
+
+class Candidates(NamedTuple):
+    """What a candidate source found in one image, in its px."""
+
+    decoded: list[tuple[int, np.ndarray]]  #: (id, (4, 2) float32 corners in the marker's own order)
+    quads: np.ndarray  #: (K, 4, 2) float32 undecoded quads, corners in any order
+
+
+def no_candidates() -> Candidates:
+    """Nothing found (the empty result)."""
+    return Candidates([], np.zeros((0, 4, 2), np.float32))
+
+
+def merged(found: list[Candidates]) -> Candidates:
+    """One :class:`Candidates` of several sources' (their decodes, then their quads, in order)."""
+    if not found:
+        return no_candidates()
+    if len(found) == 1:
+        return found[0]
+    return Candidates([d for c in found for d in c.decoded], np.concatenate([c.quads for c in found]).astype(np.float32))
+
+
+class CandidateSource(Protocol):
+    """Finds candidate quads in the detector's (H, W) uint8 image."""
+
+    def find(self, image: np.ndarray) -> Candidates:
+        """The quads of one image: decoded ones, and undecoded ones for the escalation pass."""
+        ...
+
+    def look_again(self, image: np.ndarray) -> np.ndarray:
+        """(K, 4, 2) more quads for the escalation pass when :meth:`find` decoded nothing (may be empty)."""
+        ...
+
+
+def foreground_box(image: np.ndarray, window: int) -> tuple[int, int, int, int] | None:
+    """The part of a binary ``image`` OpenCV's search needs: the bounding box of its nonzero
+    pixels grown by the thresholding ``window`` and 4 px (where the adaptive threshold, and
+    OpenCV's border rule, see only background), its size rounded up to 64 px so the per-shape
+    detectors are reused; None when that is more than half the image (searched whole).
+    Returns (x0, y0, x1, y1) px."""
+    x, y, w, h = cv2.boundingRect(image)
+    hh, ww = image.shape[:2]
+    if w == 0:
+        return 0, 0, min(ww, 64), min(hh, 64)  # nothing to find: the smallest search
+    m = window + 4
+    bw = min(ww, -(-(w + 2 * m) // 64) * 64)
+    bh = min(hh, -(-(h + 2 * m) // 64) * 64)
+    if bw * bh > 0.5 * ww * hh:
+        return None
+    x0 = min(max(0, x - m - (bw - w - 2 * m) // 2), ww - bw)
+    y0 = min(max(0, y - m - (bh - h - 2 * m) // 2), hh - bh)
+    return x0, y0, x0 + bw, y0 + bh
+
+
+def _rescaled(found: list[tuple[int, np.ndarray]], quads: np.ndarray, image: np.ndarray, small: np.ndarray) -> Candidates:
+    """Candidates found in ``small`` (a resized ``image``) in ``image``'s px (pixel centres mapped)."""
+    sx = np.float32([image.shape[1] / small.shape[1], image.shape[0] / small.shape[0]])
+    return Candidates([(i, (c + 0.5) * sx - 0.5) for i, c in found], (quads + 0.5) * sx - 0.5)
+
+
+class OpenCVCandidates:
+    """OpenCV's contour search and read (``ArucoDetector``), its detector objects cached per shape.
+
+    Parameters
+    ----------
+    dictionary : cv2.aruco.Dictionary
+        The codes OpenCV's own read decodes.
+    params : RecognitionParams
+        Thresholding windows, polygon rules, smallest side, decimation, the coarse look.
+    binary_input : bool
+        True when images are revealed binary masks (one thresholding window), False for grey frames.
+    """
+
+    def __init__(self, dictionary: cv2.aruco.Dictionary, params: RecognitionParams, binary_input: bool) -> None:
+        self.dictionary = dictionary
+        self.params = params
+        self.binary_input = binary_input
+        self._detectors: dict[tuple, cv2.aruco.ArucoDetector] = {}
+
+    def _params_for(self, shape: tuple[int, int], binary: bool, scale: float = 1.0, window: int = 0) -> cv2.aruco.DetectorParameters:
+        rp = self.params
+        p = cv2.aruco.DetectorParameters()
+        p.detectInvertedMarker = bool(rp.both_polarities)
+        # "subpix" runs after detection on the grey refine image (see corners.refine_detections),
+        # with a window scaled to the marker's cell size; OpenCV's own window is capped too small for that.
+        method = {
+            "subpix": cv2.aruco.CORNER_REFINE_NONE,
+            "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
+            "none": cv2.aruco.CORNER_REFINE_NONE,
+        }[rp.corner_refinement]
+        p.cornerRefinementMethod = method
+        longest = float(max(shape))
+        # candidates a little under the smallest accepted side: refinement may grow them
+        p.minMarkerPerimeterRate = max(0.001, 4.0 * rp.candidate_side_factor * rp.min_side_px * scale / longest)
+        p.maxMarkerPerimeterRate = 4.0
+        p.polygonalApproxAccuracyRate = rp.polygon_accuracy
+        p.minCornerDistanceRate = rp.min_corner_distance
+        p.minDistanceToBorder = 1
+        if window:
+            p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = window
+            p.adaptiveThreshWinSizeStep = 10
+        elif binary:
+            # a revealed mask is already binary: one thresholding window finds its contours
+            p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = rp.binary_window
+            p.adaptiveThreshWinSizeStep = 10
+        else:
+            p.adaptiveThreshWinSizeMin = rp.grey_window_min
+            p.adaptiveThreshWinSizeMax = rp.grey_window_max
+            p.adaptiveThreshWinSizeStep = rp.grey_window_step
+        return p
+
+    def _detector(self, shape: tuple[int, int], binary: bool, scale: float = 1.0, window: int = 0) -> cv2.aruco.ArucoDetector:
+        key = (int(shape[0]), int(shape[1]), binary, scale, window)
+        det = self._detectors.get(key)
+        if det is None:
+            if len(self._detectors) > 32:
+                self._detectors.clear()
+            det = cv2.aruco.ArucoDetector(self.dictionary, self._params_for(shape, binary, scale, window))
+            self._detectors[key] = det
+        return det
+
+    def search(self, image: np.ndarray, binary: bool | None = None, scale: float = 1.0, window: int = 0) -> Candidates:
+        """One ``detectMarkers`` call on ``image`` as it is (``binary``: one thresholding window;
+        default the source's input kind; ``scale``: the image's scale to the frame, for the
+        smallest side; ``window``: one given thresholding window)."""
+        binary = self.binary_input if binary is None else binary
+        corners, ids, rejected = self._detector(image.shape[:2], binary, scale, window).detectMarkers(image)
+        found = [] if ids is None else [(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
+        return Candidates(found, np.asarray(rejected, np.float32).reshape(-1, 4, 2))
+
+    def find(self, image: np.ndarray) -> Candidates:
+        """OpenCV's search of the frame: decimated for grey frames when ``decimate`` > 1, in the
+        foreground's bounding box for binary masks (``binary_crop``), else whole."""
+        rp = self.params
+        dec = rp.decimate
+        if dec > 1.0 and not self.binary_input and min(image.shape) / dec >= 64:
+            # AprilTag's quad_decimate: candidates on a smaller image, corners back at full
+            # resolution (then refined there), undecoded quads read at full resolution
+            small = cv2.resize(image, None, fx=1.0 / dec, fy=1.0 / dec, interpolation=cv2.INTER_AREA)
+            found, rejected = self.search(small, scale=1.0 / dec)
+            return _rescaled(found, rejected, image, small)
+        box = foreground_box(image, rp.binary_window) if self.binary_input and rp.binary_crop else None
+        if box is None:
+            return self.search(image)
+        # OpenCV's search in the foreground's bounding box only (the same contours: beyond it
+        # the thresholded mask is uniform), its quads moved back to the image's px
+        x0, y0, x1, y1 = box
+        found, rejected = self.search(image[y0:y1, x0:x1])
+        at = np.float32([x0, y0])
+        return Candidates([(i, c + at) for i, c in found], rejected + at)
+
+    def look_again(self, image: np.ndarray) -> np.ndarray:
+        """A coarse look at the negative of a grey frame for large low-contrast outlines
+        (``retry.coarse_factor``; none for binary masks or without the escalation pass): its quads,
+        decoded or not (the decodes are read again at full resolution), in the image's px."""
+        rp = self.params
+        cf = rp.retry.coarse_factor
+        if not (cf > 1 and not self.binary_input and rp.upscale == "auto" and min(image.shape) / cf >= 32):
+            return np.zeros((0, 4, 2), np.float32)
+        small = cv2.bitwise_not(cv2.resize(image, None, fx=1.0 / cf, fy=1.0 / cf, interpolation=cv2.INTER_AREA))
+        got, extra = self.search(small, scale=1.0 / cf, window=rp.retry.coarse_window)
+        more = np.concatenate([np.asarray([c for _, c in got], np.float32).reshape(-1, 4, 2), extra])
+        return _rescaled([], more, image, small).quads

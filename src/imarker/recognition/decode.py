@@ -1,0 +1,320 @@
+"""Decoding: the cells of a quad read, their errors corrected, the code identified and scored.
+
+- :class:`CellReader`: the direct read of quads OpenCV did not decode (mean and median cell
+  levels, Otsu's split, the border ring's polarity, the dictionary's own identification, with
+  only as many corrected bits as a random pattern would rarely match), and which ids are wanted
+  (the listed ones; codes without 2-D structure, what blobs decode as, are dropped).
+- :func:`read_codes` and :func:`code_errors`: one read of quads against the codes they should carry
+  (a tracked marker's identity rule), :func:`decode_confidence`: ``hamming`` and ``margin`` per
+  detection from the same read, :func:`reidentify_quads`: the edge fit and that read in one pass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from functools import lru_cache
+from math import comb
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from ..config import MarkerParams, RecognitionParams
+from ..dictionaries import get_dictionary, uniform_code_ids
+from ..kernels import cell_levels, clockwise, code_read, quad_sides, reidentify
+from ..types import Detection, ImarkerError
+from .corners import edge_fit
+
+__all__ = ["CellReader", "CodeRead", "read_codes", "code_errors", "Reidentified", "reidentify_quads", "decode_confidence",
+           "MAX_SHIFT_CELLS"]
+
+#: largest move of a re-identified corner from its prediction (cells, plus 1 px) accepted without a
+#: new detection: a constant-velocity prediction is within ~1 px on simulated pans at 3 px/frame;
+#: a corner that moved further converged on another feature (the code can still read right)
+MAX_SHIFT_CELLS = 0.2
+
+#: (id, corners (4, 2) float32 in the marker's own order): one decoded quad
+Decoded = tuple[int, np.ndarray]
+
+
+def _direct_read_bits(dictionary: cv2.aruco.Dictionary, rate: float, bound: float) -> int:
+    """Bit errors the direct read may correct in ``dictionary``: at most ``rate`` of its correction
+    capacity, and few enough that a random cell pattern reads as some code (any of its 4
+    rotations) with probability <= ``bound``; -1 when even an exact match is likelier (dense
+    dictionaries such as 4X4_1000, ARUCO_ORIGINAL: only OpenCV's own read decodes those)."""
+    bits = dictionary.markerSize**2
+    codes = 4 * dictionary.bytesList.shape[0]
+    allowed = -1
+    for c in range(int(dictionary.maxCorrectionBits * rate) + 1):
+        if codes * sum(comb(bits, e) for e in range(c + 1)) / 2.0**bits > bound:
+            break
+        allowed = c
+    return allowed
+
+
+def _otsu_split(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Otsu's split of each row of ``cells`` (K, N): (threshold, low mean, high mean) per row
+    (sorted, all splits at once through cumulative sums)."""
+    v = np.sort(cells, axis=1)
+    cs = np.cumsum(v, axis=1)
+    m = v.shape[1]
+    i = np.arange(1, m)
+    m_lo_all = cs[:, :-1] / i
+    m_hi_all = (cs[:, -1:] - cs[:, :-1]) / (m - i)
+    j = np.argmax(i * (m - i) * (m_hi_all - m_lo_all) ** 2, axis=1)
+    rows = np.arange(len(cells))
+    return 0.5 * (v[rows, j] + v[rows, j + 1]), m_lo_all[rows, j], m_hi_all[rows, j]
+
+
+class CellReader:
+    """The direct cell read and the identity rules of one dictionary.
+
+    Parameters
+    ----------
+    marker : MarkerParams
+        Dictionary and the ids to report.
+    params : RecognitionParams
+        ``retry`` (samples, contrast, border errors, correction rate), ``both_polarities``,
+        ``reject_uniform``.
+    """
+
+    def __init__(self, marker: MarkerParams, params: RecognitionParams) -> None:
+        self.marker = marker
+        self.params = params
+        self.dictionary = get_dictionary(marker.dictionary)
+        #: cells across a marker, its border included
+        self.cells = self.dictionary.markerSize + 2
+        #: bit errors the direct read corrects (-1: a dense dictionary, left to OpenCV's read)
+        self.read_bits = _direct_read_bits(self.dictionary, params.retry.max_correction_rate, params.retry.max_random_match)
+        self._ids = frozenset(marker.ids)
+        self._uniform = uniform_code_ids(marker.dictionary) if params.reject_uniform else frozenset()
+
+    def wanted(self, marker_id: int) -> bool:
+        """True for an id to report: listed (or no list), and not a code without 2-D structure
+        unless listed."""
+        return (not self._ids or marker_id in self._ids) and (marker_id not in self._uniform or marker_id in self._ids)
+
+    def read(self, grey: np.ndarray, quads: np.ndarray, confirm: bool = False) -> list[Decoded | None]:
+        """Read the cells of K clockwise quads directly and identify them; (id, corners) or None each.
+
+        Each cell is the mean of s x s samples about its centre (through the quad's homography,
+        one compiled pass for all quads, :func:`imarker.kernels.cell_levels`); the cells are split
+        into two classes by a 1-D 2-means; the border ring must fall in one class (dark: a normal
+        marker, bright: an inverted one), the classes must differ by ``min_contrast``, and the
+        inner bits must be within ``max_correction_rate`` of a dictionary code. ``confirm``: an
+        exact read, to confirm a decode found another way.
+        """
+        rp = self.params.retry
+        k_n, n = len(quads), self.cells
+        if k_n == 0:
+            return []
+        cells, medians = cell_levels(grey, quads, n, rp.samples_per_cell, rp.sample_span)  # (K, N*N)
+        if rp.despeckle_kernel:
+            # and the median of each cell's samples: a speck of CSR glitter covers few of them
+            cells = np.concatenate([cells, medians])
+        k_n = len(cells)
+        thr, m_lo, m_hi = _otsu_split(cells)
+        high = (cells > thr[:, None]).reshape(k_n, n, n)
+        ring = np.ones((n, n), bool)
+        ring[1:-1, 1:-1] = False
+        ring_high = high[:, ring].mean(axis=1)
+        inverted = ring_high > 0.5
+        border_err = np.where(inverted, 1.0 - ring_high, ring_high)
+        good = (border_err <= rp.max_border_errors) & (m_hi - m_lo >= rp.min_contrast)
+        if not self.params.both_polarities:
+            good &= ~inverted
+        if self.read_bits < 0 and not confirm:
+            good[:] = False
+        rate = (0.5 if confirm else self.read_bits + 0.5) / max(1, self.dictionary.maxCorrectionBits)
+        bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].astype(np.uint8)
+        out: list[Decoded | None] = [None] * k_n
+        for k in np.flatnonzero(good):
+            found, marker_id, rot = self.dictionary.identify(bits[k], rate)
+            if found:
+                out[k] = (int(marker_id), np.roll(quads[k % len(quads)], rot, axis=0).astype(np.float32))
+        if k_n > len(quads):  # the mean read where it decodes, else the median read
+            out = [a if a is not None else b for a, b in zip(out[: len(quads)], out[len(quads) :])]
+        return out
+
+    def confirmed(self, source: np.ndarray, found: list[Decoded], max_side: float = np.inf) -> list[Decoded]:
+        """``found`` without the decodes up to ``max_side`` px (mean side) that an exact direct read
+        at their corners does not read as the same id: a dense dictionary's guard (a random
+        pattern is one of its codes with probability > ``max_random_match``)."""
+        quad = clockwise(np.stack([c for _, c in found]).astype(np.float64))
+        keep = np.ones(len(found), bool)
+        idx = np.flatnonzero(quad_sides(quad)[0] <= max_side)
+        for k, r in zip(idx, self.read(source, quad[idx], confirm=True) if len(idx) else []):
+            keep[k] = r is not None and r[0] == found[k][0]
+        return [f for f, good in zip(found, keep) if good]
+
+
+@lru_cache(maxsize=8)
+def _code_bits(dictionary: str) -> np.ndarray:
+    """(N, m, m) uint8: every code of ``dictionary`` at rotation 0 (1 = white cell)."""
+    d = get_dictionary(dictionary)
+    return np.stack([cv2.aruco.Dictionary.getBitsFromByteList(d.bytesList[i : i + 1], d.markerSize) for i in range(len(d.bytesList))])
+
+
+class CodeRead(NamedTuple):
+    """What one read of each quad's cells says (:func:`read_codes`), (K,) arrays."""
+
+    border_errors: np.ndarray  #: border cells on the code side of the split (identity rule)
+    code_errors: np.ndarray  #: inner bits unlike the expected code at rotation 0 (identity rule)
+    hamming: np.ndarray  #: inner cells on the wrong side of the black/white threshold (confidence)
+    margin: np.ndarray  #: the worst inner cell's distance from that threshold, 0..1 (confidence)
+
+
+def code_errors(cells: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The identity rule of a re-read marker: ``(border_errors, code_errors)`` per quad from its
+    (K, n, n) cell levels and the (K, n-2, n-2) code it should carry (1 = white, rotation 0).
+
+    The cells are split halfway between the darkest and the brightest; the polarity is the one
+    that makes most border cells dark (a revealed mask, a difference image and a V channel show
+    CSR cells bright or dark). ``border_errors`` counts the border cells of the wrong value,
+    ``code_errors`` the inner bits unlike the code (OpenCV's ``getDistanceToId`` at rotation 0).
+    A quad with less than 8 grey levels of contrast holds no code: every border cell and every
+    cell of the grid count (``4 (n - 1)``, ``n * n``)."""
+    r = code_read(cells, codes)
+    return r[:, 0].astype(np.int64), r[:, 1].astype(np.int64)
+
+
+def read_codes(grey: np.ndarray, quads: np.ndarray, dictionary: str, ids, params: RecognitionParams | None = None) -> CodeRead:
+    """One read of every cell of K quads (corners (K, 4, 2) px in each marker's own order) against
+    the codes of ``ids`` in ``dictionary``: the identity rule of :func:`code_errors` and the
+    confidence of :func:`decode_confidence` from the same cell levels (the mean of
+    ``retry.samples_per_cell`` squared samples over ``retry.sample_span`` of each cell, one compiled
+    pass). A tracked marker is confirmed and scored with this one read.
+
+    Raises
+    ------
+    ImarkerError
+        When ``grey`` is not a (H, W) uint8 image, ``quads`` not (K, 4, 2), ``ids`` not one per quad
+        or an id not in ``dictionary``.
+    """
+    q, codes = _read_inputs(grey, quads, "quads", dictionary, ids)
+    if len(q) == 0:
+        return _code_read_of(np.zeros((0, 4)))
+    retry = (params or RecognitionParams()).retry
+    k_n, n = len(q), codes.shape[1] + 2
+    cells = cell_levels(grey, q, n, retry.samples_per_cell, retry.sample_span)[0].reshape(k_n, n, n)
+    return _code_read_of(code_read(cells, codes))
+
+
+def _read_inputs(grey: np.ndarray, quads, name: str, dictionary: str, ids) -> tuple[np.ndarray, np.ndarray]:
+    """The checks :func:`read_codes` and :func:`reidentify_quads` share: ``grey`` a (H, W) uint8
+    image, ``quads`` (K, 4, 2) (called ``name``), one id per quad, each in ``dictionary``.
+    Returns the quads as float64 and each id's code (K, m, m)."""
+    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
+        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    q = np.asarray(quads, np.float64)
+    if q.ndim != 3 or q.shape[1:] != (4, 2):
+        raise ImarkerError(f"{name} must be (K, 4, 2) corners, got shape {q.shape}")
+    ids = np.asarray(ids, np.int64).reshape(-1)
+    if len(ids) != len(q):
+        raise ImarkerError(f"ids must give one id per quad: {len(ids)} ids for {len(q)} quads")
+    codes = _code_bits(dictionary)
+    listed = ids.tolist()  # (plain ints: a few ids, where each numpy reduction costs more)
+    lo, hi = (min(listed), max(listed)) if listed else (0, 0)
+    if lo < 0 or hi >= len(codes):
+        raise ImarkerError(f"marker id {hi if hi >= len(codes) else lo} is not in {dictionary} (0..{len(codes) - 1})")
+    return q, codes[ids]
+
+
+def _code_read_of(r: np.ndarray) -> CodeRead:
+    """:class:`CodeRead` of :func:`imarker.kernels.code_read`'s (K, 4) rows."""
+    whole = r[:, :3].astype(np.int64)
+    return CodeRead(whole[:, 0], whole[:, 1], whole[:, 2], r[:, 3])
+
+
+class Reidentified(NamedTuple):
+    """Markers found again at their predicted corners (:func:`reidentify_quads`)."""
+
+    corners: np.ndarray  #: (K, 4, 2) float32 edge-line corners (no usable corners where not ok)
+    ok: np.ndarray  #: (K,) bool: an outline found within the allowed shift of the prediction
+    read: CodeRead  #: the cells read there against each marker's code (-1 where not ok)
+
+
+def reidentify_quads(
+    grey: np.ndarray,
+    predicted: np.ndarray,
+    cell_px: np.ndarray | float,
+    dictionary: str,
+    ids,
+    params: RecognitionParams | None = None,
+    search_out: float | None = None,
+    gamma: float | None = None,
+    max_shift_px: np.ndarray | float | None = None,
+) -> Reidentified:
+    """Tracked markers found again without a detection, in one compiled pass
+    (:func:`imarker.kernels.reidentify`): the edge-line fit of
+    :func:`~imarker.recognition.refine_corners_batch` from each predicted quad (clockwise, in the
+    marker's corner order), kept where no corner moved more than ``max_shift_px`` (default: 0.2
+    cells + 1 px), and :func:`read_codes` at the fitted corners against the code of each of ``ids``.
+    The same numbers as those two calls.
+
+    ``search_out`` (cells outside the outline the fit looks; default ``params.edge_search_out``)
+    and ``gamma`` (default ``params.edge_gamma``; 1 for difference images) as there.
+
+    Raises
+    ------
+    ImarkerError
+        When ``grey`` is not a (H, W) uint8 image, ``predicted`` not (K, 4, 2) finite px,
+        ``cell_px`` not positive, ``ids`` not one per quad or an id not in ``dictionary``.
+    """
+    rp = params or RecognitionParams()
+    q, codes = _read_inputs(grey, predicted, "predicted", dictionary, ids)
+    k_n = len(q)
+    cell = np.asarray(cell_px, np.float64)
+    if cell.shape not in ((), (k_n,)) or (k_n and not cell.min() > 0):
+        raise ImarkerError(f"cell_px must be one positive value or one per quad ({k_n}), got {cell.tolist()}")
+    if k_n == 0:
+        return Reidentified(np.zeros((0, 4, 2), np.float32), np.zeros(0, bool), _code_read_of(np.zeros((0, 4))))
+    shift = MAX_SHIFT_CELLS * cell + 1.0 if max_shift_px is None else np.asarray(max_shift_px, np.float64)
+    if shift.shape not in ((), (k_n,)) or not shift.min() >= 0:
+        raise ImarkerError(f"max_shift_px must be one value >= 0 or one per quad ({k_n}), got {shift.tolist()}")
+    fit = edge_fit(rp)
+    if search_out is not None or gamma is not None:
+        fit = replace(fit, search_out=fit.search_out if search_out is None else search_out, gamma=fit.gamma if gamma is None else gamma)
+    out, ok, r = reidentify(np.ascontiguousarray(grey), q, cell, shift, codes, fit, rp.retry.samples_per_cell, rp.retry.sample_span)
+    return Reidentified(out, ok, _code_read_of(r))
+
+
+def decode_confidence(grey: np.ndarray, detections: list[Detection], params: RecognitionParams | None = None) -> list[Detection]:
+    """The detections with ``hamming`` and ``margin`` measured on ``grey`` at their corners.
+
+    Every cell is read as in the escalation's direct read (the mean of ``retry.samples_per_cell``
+    squared samples over ``retry.sample_span`` of the cell, through the quad's homography; one
+    compiled pass for all markers, :func:`read_codes`). The corners are in the marker's own order,
+    so the cells line up with the code of ``id`` at rotation 0, mirrored or not. The black level is
+    the mean of the border ring, the white level the mean of the inner cells the code says are
+    white (their order gives the polarity, so white-on-black markers score alike), the threshold
+    halfway between:
+
+    - ``hamming``: inner cells on the other side of the threshold than the code says (AprilTag's
+      ``hamming``; OpenCV's own read corrects such errors without reporting them; without
+      contrast no cell reads either way and every bit counts);
+    - ``margin``: the smallest distance of an inner cell from the threshold, toward the side the
+      code expects, over half the black/white contrast, clipped to 0..1 (1: every cell at least as
+      far out as the class means; 0: a cell at or past the threshold). AprilTag's
+      ``decision_margin`` is a per-class mean in grey levels; this is the worst cell, normalised.
+
+    Raises
+    ------
+    ImarkerError
+        When ``grey`` is not a (H, W) uint8 image, a detection's corners are not (4, 2), its
+        dictionary is unknown or its id is not in it.
+    """
+    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
+        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    if not detections:
+        return []
+    out = list(detections)
+    for name in dict.fromkeys(d.dictionary for d in detections):  # one vectorised pass per dictionary
+        idx = [k for k, d in enumerate(detections) if d.dictionary == name]
+        quads = [np.asarray(detections[k].corners, np.float32) for k in idx]
+        if any(q.shape != (4, 2) for q in quads):
+            raise ImarkerError(f"detection corners must be (4, 2), got {[q.shape for q in quads if q.shape != (4, 2)][0]}")
+        read = read_codes(grey, np.stack(quads), name, [detections[k].id for k in idx], params)
+        for j, k in enumerate(idx):
+            out[k] = replace(detections[k], hamming=int(read.hamming[j]), margin=float(read.margin[j]))
+    return out

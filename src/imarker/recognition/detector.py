@@ -1,0 +1,262 @@
+"""The marker detector: candidate quads, decoding, escalation and corners, orchestrated.
+
+One pass over an image (:meth:`MarkerDetector.detect`): the candidate sources
+(:mod:`~imarker.recognition.candidates`, OpenCV's contour search and read) give decoded quads
+and undecoded ones; a dense dictionary's small decodes must agree with an exact direct read
+(:mod:`~imarker.recognition.decode`); the code-like undecoded quads and the decodes share one
+edge-line pass (:mod:`~imarker.recognition.corners`), then the undecoded ones get the escalation
+pass (:mod:`~imarker.recognition.escalation`). Mirror images are decoded on the flipped image
+with their corners mapped back; unwanted ids, non-convex or tiny quads are dropped, the same
+marker found twice is reported once, and mirror twins (a code and its mirror image both valid
+ids) once per place; corners are refined and the polarity measured; every detection gets its
+decode confidence.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from ..config import MarkerParams, RecognitionParams
+from ..kernels import edge_lines as _edge_lines
+from ..kernels import quad_sides
+from ..types import Detection, ImarkerError
+from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
+from .corners import borders_are_bright, edge_fit, quads_ok, refine_detections
+from .decode import CellReader, decode_confidence
+from .escalation import Escalation
+
+__all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
+
+_log = logging.getLogger("imarker")
+#: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
+_clock = time.perf_counter
+
+#: one found marker of a pass: (id, corners, (edge corners, ok, dark inside) or None)
+_Item = tuple[int, np.ndarray, tuple | None]
+
+
+def _flip_x(corners: np.ndarray, width: int) -> np.ndarray:
+    c = np.array(corners, dtype=np.float32)
+    c[..., 0] = (width - 1) - c[..., 0]
+    return c
+
+
+def deduplicate(detections: list[Detection]) -> list[Detection]:
+    """Keep one detection per marker: same id with centres closer than half a side."""
+    out: list[Detection] = []
+    for det in detections:
+        dup = next(
+            (i for i, o in enumerate(out) if o.id == det.id and np.linalg.norm(o.center - det.center) < 0.5 * max(o.side_px, 1.0)),
+            None,
+        )
+        if dup is None:
+            out.append(det)
+        elif out[dup].mirrored and not det.mirrored:
+            out[dup] = det
+    return out
+
+
+class MarkerDetector:
+    """Decodes markers of one dictionary; holds the configured stages.
+
+    Parameters
+    ----------
+    marker : MarkerParams
+        Dictionary, ids to report, mirrored decoding.
+    params : RecognitionParams
+        Thresholding windows, escalation pass, corner refinement, rejection rules.
+    binary_input : bool
+        True when images are revealed binary masks (one thresholding window suffices);
+        False for grey camera frames (printed mode), which use ``params.grey_window_*``.
+
+    Attributes
+    ----------
+    last_timings : dict[str, float]
+        Milliseconds spent in the last :meth:`detect` call: ``candidates`` (the candidate search and
+        read), ``escalation`` (the retry pass), ``refinement`` (edge lines and polarity).
+    opencv : OpenCVCandidates
+        OpenCV's contour search (a candidate source, and the escalation's crop search).
+    sources : tuple of CandidateSource
+        The candidate sources of every pass, their results merged in order.
+    """
+
+    def __init__(self, marker: MarkerParams | None = None, params: RecognitionParams | None = None, binary_input: bool = True) -> None:
+        self.marker = marker or MarkerParams()
+        self.params = params or RecognitionParams()
+        if not isinstance(self.marker, MarkerParams):
+            raise ImarkerError(f"marker must be a MarkerParams, got {type(self.marker).__name__}")
+        if not isinstance(self.params, RecognitionParams):
+            raise ImarkerError(f"params must be a RecognitionParams, got {type(self.params).__name__}")
+        self.binary_input = binary_input
+        self.reader = CellReader(self.marker, self.params)
+        self.dictionary = self.reader.dictionary
+        self._cells = self.reader.cells
+        self._fit = edge_fit(self.params)
+        self.opencv = OpenCVCandidates(self.dictionary, self.params, binary_input)
+        self.sources: tuple[CandidateSource, ...] = (self.opencv,)
+        self.escalation = Escalation(self.params, self.reader, self.opencv)
+        self._warned_twins: set[tuple[int, int]] = set()
+        self.last_timings: dict[str, float] = {"candidates": 0.0, "escalation": 0.0, "refinement": 0.0}
+
+    def _accept(self, dets: list[Detection]) -> list[Detection]:
+        dets = [d for d in dets if self.reader.wanted(d.id)]
+        if not dets:
+            return dets
+        ok = quads_ok(np.stack([d.corners for d in dets]), self.params.min_side_px)
+        return [d for d, good in zip(dets, ok) if good]
+
+    def _candidates(self, image: np.ndarray, source: np.ndarray) -> Candidates:
+        """Every source's candidates; a dense dictionary's small decodes kept only where an exact
+        direct read agrees (a 10 px 4X4_1000 "code" on a real roof photo did not)."""
+        found, quads = merged([s.find(image) for s in self.sources])
+        if found and self.reader.read_bits < 0:
+            found = self.reader.confirmed(source, found, self.params.retry.crop_max_side_px)
+        return Candidates(found, quads)
+
+    def _edge_pass(
+        self, source: np.ndarray, found: list[tuple[int, np.ndarray]], quads: np.ndarray, gamma: float
+    ) -> tuple[list[_Item], np.ndarray, np.ndarray]:
+        """One edge-line pass over the decodes (when corners are refined) and the code-like quads
+        together: the items with their edges, and the quads' edge corners and ok."""
+        rp = self.params
+        nf = len(found) if rp.corner_refinement == "subpix" else 0
+        batch = np.concatenate([np.array([c for _, c in found[:nf]], np.float64).reshape(-1, 4, 2), quads])
+        cells = quad_sides(batch)[0] / self._cells
+        # the escalated quads search less far inside: a small undecoded code's inner cells sit close
+        search_in = np.r_[np.full(nf, rp.edge_search_in), np.full(len(quads), rp.retry.edge_search_in)]
+        # the direct read of escalated quads reads at the encoded edges (where the contour search
+        # and OpenCV's read put them; linearised ones lost a 26 px tag of 109 on the corridor
+        # photos); a decode is refined again afterwards, linearised
+        gammas = np.r_[np.full(nf, gamma), np.ones(len(quads))]
+        edged, ok, dark = _edge_lines(source, batch, cells, np.ones(len(batch), bool), None, self._fit, search_in, gammas)
+        ok &= np.abs(edged - batch).max(axis=(1, 2)) <= np.maximum(1.5, rp.edge_max_shift * cells)
+        items: list[_Item] = [(i, c, (edged[k], bool(ok[k]), bool(dark[k])) if k < nf else None) for k, (i, c) in enumerate(found)]
+        return items, edged[nf:], ok[nf:]
+
+    def _detect_once(self, image: np.ndarray, source: np.ndarray, gamma: float = 1.0) -> tuple[list[_Item], tuple[float, float, float]]:
+        """One pass: the candidate search, then one edge-line pass over its markers and the
+        code-like undecoded quads together, then the escalation."""
+        t0 = _clock()
+        found, rejected = self._candidates(image, source)
+        t1 = _clock()
+        if not found:
+            # (OpenCV's coarse look at the negative for large low-contrast outlines)
+            rejected = np.concatenate([rejected, *(s.look_again(image) for s in self.sources)])
+        quads = self.escalation.code_like(source, rejected, found)
+        t1b = _clock()
+        items: list[_Item] = [(i, c, None) for i, c in found]
+        t2 = t1b
+        if (found and self.params.corner_refinement == "subpix") or len(quads):
+            items, edged, ok = self._edge_pass(source, found, quads, gamma)
+            t2 = _clock()
+            if len(quads):
+                items += [(i, c, None) for i, c in self.escalation.run(image, source, quads, edged, ok)]
+        t3 = _clock()
+        # ms: the candidate search; the escalation; the shared edge-line pass (counted as refinement)
+        return items, (1000.0 * (t1 - t0), 1000.0 * (t1b - t1 + t3 - t2), 1000.0 * (t2 - t1b))
+
+    def _resolve_mirror_twins(self, dets: list[Detection]) -> list[Detection]:
+        """One reading per place when a code and its mirror image are both valid ids.
+
+        Some dictionaries (ARUCO_ORIGINAL) contain mirror twins: id 832 is the mirror image of
+        id 7. Where both readings land on the same quad, the unmirrored one is kept and a warning
+        says how to resolve it (list the ids in ``marker.ids``).
+        """
+        out = [d for d in dets if not d.mirrored]
+        for m in (d for d in dets if d.mirrored):
+            twin = next((d for d in out if not d.mirrored and np.linalg.norm(d.center - m.center) < 0.5 * max(d.side_px, 1.0)), None)
+            if twin is None:
+                out.append(m)
+            elif twin.id != m.id and (twin.id, m.id) not in self._warned_twins:
+                self._warned_twins.add((twin.id, m.id))
+                _log.warning(
+                    "%s id %d reads as mirrored id %d too; kept %d. List your ids in marker.ids to resolve mirror twins",
+                    self.marker.dictionary, twin.id, m.id, twin.id,
+                )
+        return out
+
+    def _found(self, image: np.ndarray, grey: np.ndarray, gamma: float) -> tuple[list[Detection], dict[int, tuple], tuple]:
+        """The detections of the image (and of its mirror image when mirrored markers are allowed,
+        their corners mapped back), the edges measured on the way (id(detection) -> edges) and
+        the passes' summed ms."""
+        dictionary = self.marker.dictionary
+        w = image.shape[1]
+        found, ms = self._detect_once(image, grey, gamma)
+        pre: dict[int, tuple] = {}
+        dets = []
+        for i, c, e in found:
+            dets.append(Detection(i, np.ascontiguousarray(c, np.float32), dictionary))
+            if e is not None:
+                pre[id(dets[-1])] = e
+        if self.marker.allow_mirrored:
+            flipped = cv2.flip(image, 1)
+            flipped_grey = flipped if grey is image else cv2.flip(grey, 1)
+            found, ms2 = self._detect_once(flipped, flipped_grey, gamma)
+            ms = tuple(a + b for a, b in zip(ms, ms2))
+            for i, c, e in found:
+                dets.append(Detection(i, _flip_x(c, w), dictionary, mirrored=True))
+                if e is not None:
+                    pre[id(dets[-1])] = (_flip_x(e[0], w), e[1], e[2])
+        return dets, pre, ms
+
+    def detect(self, image: np.ndarray, refine_image: np.ndarray | None = None, refine_encoded: bool = True) -> list[Detection]:
+        """Decode every marker in ``image``.
+
+        Parameters
+        ----------
+        image : (H, W) uint8
+            Revealed binary image (or a grey frame for printed markers).
+        refine_image : (H, W) uint8, optional
+            Grey image in which the marker's edges are soft (the difference image, the V channel):
+            corners are refined there to sub-pixel accuracy, free of the binary mask's threshold
+            bias, and the escalation pass reads cells there. Defaults to ``image``.
+        refine_encoded : bool
+            True when the refine image holds a camera's gamma-encoded grey levels (a frame, its grey
+            or V channel): edges are located on linearised levels (``params.edge_gamma``). False for
+            difference images (temporal, spatial modes), whose levels are not a camera encoding.
+
+        Returns
+        -------
+        list of Detection, without poses; empty when nothing decodes.
+        """
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+            shape = getattr(image, "shape", None)
+            raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
+        if image.size == 0:
+            raise ImarkerError(f"image is empty ({image.shape[0]}x{image.shape[1]}); pass a frame with pixels")
+        grey = image if refine_image is None else refine_image
+        if not isinstance(grey, np.ndarray) or grey.shape != image.shape or grey.dtype != np.uint8 or grey.ndim != 2:
+            raise ImarkerError(
+                f"refine_image must be (H, W) uint8 like image {image.shape}, "
+                f"got {getattr(grey, 'shape', None)} {getattr(grey, 'dtype', None)}"
+            )
+        gamma = self.params.edge_gamma if refine_encoded else 1.0
+        dets, pre, ms = self._found(image, grey, gamma)
+        t0 = _clock()
+        dets = deduplicate(self._accept(dets))
+        if self.marker.allow_mirrored:
+            dets = self._resolve_mirror_twins(dets)
+        if dets and self.params.corner_refinement == "subpix":
+            dets = refine_detections(grey, image, dets, pre, self._fit, self._cells, self.params.edge_max_shift, gamma)
+        elif dets:
+            bright = borders_are_bright(image, np.stack([d.corners for d in dets]), self._cells)
+            dets = [replace(d, inverted=bool(b)) for d, b in zip(dets, bright)]
+        dets = decode_confidence(grey, dets, self.params)
+        self.last_timings = {"candidates": ms[0], "escalation": ms[1], "refinement": ms[2] + (_clock() - t0) * 1000.0}
+        return dets
+
+
+def detect_markers(
+    image: np.ndarray,
+    dictionary: str = "DICT_ARUCO_ORIGINAL",
+    allow_mirrored: bool = False,
+    binary_input: bool = True,
+) -> list[Detection]:
+    """One-shot convenience over :class:`MarkerDetector` (build the class once for streams)."""
+    marker = MarkerParams(dictionary=dictionary, allow_mirrored=allow_mirrored)
+    return MarkerDetector(marker, RecognitionParams(), binary_input=binary_input).detect(image)

@@ -1,0 +1,137 @@
+"""The escalation pass: a bounded second look at quads that were found but did not decode.
+
+Small, blurred, speckled, foreshortened or faint codes often give OpenCV a quad but no read.
+The code-like ones (:meth:`Escalation.code_like`: contrast inside, away from decoded markers, the
+most contrasted first, at most ``retry.max_candidates``) get their cells read directly at
+edge-refined corners (:class:`~imarker.recognition.decode.CellReader`, mean then median cells),
+then small or steep ones are searched again in an upscaled crop (plain, negative, despeckled,
+CLAHE), within ``retry.max_crops`` searches per pass (:class:`~imarker.config.RetryParams`).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..config import RecognitionParams
+from ..kernels import clockwise, inner_spread, quad_sides
+from .candidates import OpenCVCandidates
+from .decode import CellReader, Decoded
+
+__all__ = ["Escalation"]
+
+
+class Escalation:
+    """The escalation pass of one detector.
+
+    Parameters
+    ----------
+    params : RecognitionParams
+        ``retry`` (candidates, crops, CLAHE, despeckling), ``min_side_px``, ``both_polarities``.
+    reader : CellReader
+        The direct read and its dictionary.
+    search : OpenCVCandidates
+        The contour search run on upscaled crops.
+    """
+
+    def __init__(self, params: RecognitionParams, reader: CellReader, search: OpenCVCandidates) -> None:
+        self.params = params
+        self.reader = reader
+        self.search = search
+        self._clahe = cv2.createCLAHE(clipLimit=params.retry.clahe_clip or 1.0, tileGridSize=(2, 2))
+
+    def code_like(self, source: np.ndarray, rejected: np.ndarray, found: list[Decoded]) -> np.ndarray:
+        """Rejected quads worth a second look, clockwise, most inner contrast first, at most
+        ``max_candidates``: (K, 4, 2) float64 (none when ``upscale`` is off)."""
+        rp = self.params.retry
+        if self.params.upscale != "auto" or not len(rejected) or rp.max_candidates == 0:
+            return np.empty((0, 4, 2))
+        rej = clockwise(rejected)
+        sides = quad_sides(rej)[0]
+        keep = sides >= rp.min_side_factor * self.params.min_side_px
+        centres = rej.mean(axis=1)
+        if found:  # not within a side of a decoded marker's centre
+            fq = np.stack([c for _, c in found]).astype(np.float64)
+            side = quad_sides(fq)[0]
+            near = ((centres[:, None, :] - fq.mean(axis=1)[None]) ** 2).sum(axis=2) < side[None] ** 2
+            keep &= ~near.any(axis=1)
+        if not keep.any():
+            return np.empty((0, 4, 2))
+        rej = rej[keep]
+        # A code has contrast inside its quad (its cells); a grid or net cell, a blob or a window
+        # pane is flat inside. Rank by the grey-level spread of 8 x 8 samples over the quad's inner part.
+        spread = inner_spread(source, rej, rp.inner_fraction, 8)
+        order = np.argsort(-spread, kind="stable")
+        order = order[spread[order] >= rp.min_spread][: rp.max_candidates]
+        return rej[order]
+
+    def run(self, image: np.ndarray, source: np.ndarray, quads: np.ndarray, edged: np.ndarray, ok: np.ndarray) -> list[Decoded]:
+        """Decodes of the code-like ``quads`` (K, 4, 2) of ``image`` (the detector's input), read in
+        ``source`` (its grey refine image) at their edge-line corners ``edged`` where ``ok``."""
+        rp = self.params.retry
+        out: list[Decoded] = []
+        # 1. direct read at edge-refined corners (the contour may sit half a cell inside)
+        sides = quad_sides(quads)[0]
+        use = np.where(ok[:, None, None], edged, quads)
+        reads = self.reader.read(source, use)
+        out += [r for r in reads if r is not None]
+        todo = [k for k, r in enumerate(reads) if r is None]
+        # 2. small or steep quads: a contour search in an upscaled crop (plain, negative, CLAHE)
+        budget = rp.max_crops
+        for k in todo:
+            if budget <= 0:
+                break
+            q = quads[k]
+            all_sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
+            short, long_ = float(all_sides.min()), float(all_sides.max())
+            small = sides[k] <= rp.crop_max_side_px
+            steep = short <= rp.crop_max_side_px and long_ >= rp.crop_steep_ratio * short and long_ <= 3 * rp.crop_max_side_px
+            if not (small or steep):
+                continue
+            centre = q.mean(axis=0)
+            if any(np.linalg.norm(c.mean(axis=0) - centre) < np.linalg.norm(c[0] - c[2]) * 0.5 for _, c in out):
+                continue
+            got, budget = self._crop_search(image, source, q, short, budget)
+            if got and self.reader.read_bits < 0:
+                # a dense dictionary (a random pattern is a code with probability > max_random_match):
+                # keep a crop-search decode only when an exact direct read at its corners agrees
+                # (a blob in a mask read as a 4x4 code does not survive this)
+                got = self.reader.confirmed(source, got)
+            out += got
+        return out
+
+    def _crop_search(self, image: np.ndarray, source: np.ndarray, q: np.ndarray, short: float, budget: int) -> tuple[list[Decoded], int]:
+        """OpenCV's search in an upscaled crop about quad ``q`` (plain, negative, despeckled, CLAHE:
+        the first that decodes), each try one of ``budget``; the decodes in ``image``'s px and the
+        budget left."""
+        rp = self.params.retry
+        h, w = image.shape[:2]
+        scale = float(np.clip(rp.crop_target_side_px / max(short, 1.0), rp.crop_min_scale, rp.crop_max_scale))
+        m = short * rp.crop_margin + 4
+        x0, y0 = int(max(0, q[:, 0].min() - m)), int(max(0, q[:, 1].min() - m))
+        x1, y1 = int(min(w, q[:, 0].max() + m + 1)), int(min(h, q[:, 1].max() + m + 1))
+        crop = source[y0:y1, x0:x1]
+        if crop.shape[0] < 8 or crop.shape[1] < 8:
+            return [], budget
+        up = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+        binary = source is image and self.search.binary_input
+        pol = self.params.both_polarities
+        # OpenCV's inverted-marker search misses white-bordered codes on a darker surround (its
+        # contour search follows dark outlines): the negative finds them
+        attempts = [lambda: up] + ([lambda: cv2.bitwise_not(up)] if pol else [])
+        if rp.despeckle_kernel and not binary:
+            attempts.append(lambda: cv2.medianBlur(up, rp.despeckle_kernel))
+            if pol:
+                attempts.append(lambda: cv2.bitwise_not(cv2.medianBlur(up, rp.despeckle_kernel)))
+        if rp.clahe_clip > 0 and not binary:
+            attempts.append(lambda: self._clahe.apply(up))
+        got: list[Decoded] = []
+        for make in attempts:
+            if budget <= 0:
+                break
+            budget -= 1
+            got = self.search.search(make(), binary=binary).decoded
+            if got:
+                break
+        sc = np.array(crop.shape[1::-1], np.float32) / np.array(up.shape[1::-1], np.float32)
+        return [(i, (c + 0.5) * sc - 0.5 + np.float32([x0, y0])) for i, c in got], budget
