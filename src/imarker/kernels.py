@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import signal
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from types import ModuleType
 
@@ -65,10 +65,17 @@ class EdgeFit:
     outlier_medians: float = 3.125  #: a point is an outlier beyond this many median residuals ...
     outlier_floor_px: float = 0.5  #: ... and beyond this many px
 
+    #: the line-fit rules as the kernels read them (built with the value)
+    _rules: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        rules = [self.step_px, self.min_step, self.weight_fraction, self.min_points, self.outlier_medians, self.outlier_floor_px]
+        object.__setattr__(self, "_rules", np.array(rules, np.float64))
+
     def rules(self) -> np.ndarray:
         """The line-fit rules (``step_px`` ... ``outlier_floor_px``) as the float64 array the
         kernels read (built once per value; writable, as their one compiled signature expects)."""
-        return _rules(self)
+        return self._rules
 
 
 def edge_lines(
@@ -156,13 +163,6 @@ def _call(g, c, cell_px, clockwise, dark_inside, fit: EdgeFit, search_in, gamma)
         g, c, _vec(cell_px, k_n), _vec(clockwise, k_n, np.bool_), given, dark, _vec(search_in, k_n), float(fit.search_out),
         _vec(gamma, k_n), _t(int(fit.points)), float(fit.peak_px), float(fit.peak_floor), float(fit.peak_cells), fit.rules(),
     )
-
-
-@lru_cache(maxsize=16)
-def _rules(fit: EdgeFit) -> np.ndarray:
-    """:meth:`EdgeFit.rules` (cached per value)."""
-    return np.array([fit.step_px, fit.min_step, fit.weight_fraction, fit.min_points, fit.outlier_medians, fit.outlier_floor_px],
-                    np.float64)
 
 
 @lru_cache(maxsize=8)

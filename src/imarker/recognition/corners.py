@@ -19,6 +19,9 @@ from ..types import Detection, ImarkerError
 
 __all__ = ["edge_fit", "refine_corners_by_edges", "refine_corners_batch", "refine_detections"]
 
+#: the plain fit (gamma 1), the default of the public refiners
+_PLAIN = EdgeFit()
+
 
 def edge_fit(params: RecognitionParams) -> EdgeFit:
     """The edge-line fit's rules from ``params`` (``edge_points`` ... ``edge_outlier_floor_px``;
@@ -103,7 +106,7 @@ def refine_corners_batch(
         raise ImarkerError("cell_px must be > 0 px")
     cw = clockwise if isinstance(clockwise, (bool, np.bool_)) else np.broadcast_to(np.asarray(clockwise, bool), (k_n,))
     dark = None if dark_inside is None else np.broadcast_to(np.asarray(dark_inside, bool), (k_n,))
-    out, ok, _ = _edge_lines(grey, c, cell, cw, dark, fit or EdgeFit())
+    out, ok, _ = _edge_lines(grey, c, cell, cw, dark, fit or _PLAIN)
     return out, ok
 
 

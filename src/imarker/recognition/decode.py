@@ -21,7 +21,7 @@ import numpy as np
 
 from ..config import MarkerParams, RecognitionParams
 from ..dictionaries import get_dictionary, uniform_code_ids
-from ..kernels import cell_levels, clockwise, code_read, quad_sides, reidentify
+from ..kernels import EdgeFit, cell_levels, clockwise, code_read, quad_sides, reidentify
 from ..types import Detection, ImarkerError
 from .corners import edge_fit
 
@@ -272,11 +272,28 @@ def reidentify_quads(
     shift = MAX_SHIFT_CELLS * cell + 1.0 if max_shift_px is None else np.asarray(max_shift_px, np.float64)
     if shift.shape not in ((), (k_n,)) or not shift.min() >= 0:
         raise ImarkerError(f"max_shift_px must be one value >= 0 or one per quad ({k_n}), got {shift.tolist()}")
-    fit = edge_fit(rp)
-    if search_out is not None or gamma is not None:
-        fit = replace(fit, search_out=fit.search_out if search_out is None else search_out, gamma=fit.gamma if gamma is None else gamma)
+    fit = _tracking_fit(rp, search_out, gamma)
     out, ok, r = reidentify(np.ascontiguousarray(grey), q, cell, shift, codes, fit, rp.retry.samples_per_cell, rp.retry.sample_span)
     return Reidentified(out, ok, _code_read_of(r))
+
+
+#: the last fit :func:`_tracking_fit` built: (params, search_out, gamma, fit)
+_last_fit: tuple = (None, None, None, None)
+
+
+def _tracking_fit(params: RecognitionParams, search_out: float | None, gamma: float | None) -> EdgeFit:
+    """:func:`~imarker.recognition.edge_fit` of ``params`` with the given ``search_out`` and
+    ``gamma`` (None: the configured ones), built once while the tracker asks with the same
+    (frozen) ``params`` object each frame (hashing the model would cost as much as the build)."""
+    global _last_fit
+    last = _last_fit
+    if last[0] is params and last[1] == search_out and last[2] == gamma:
+        return last[3]
+    fit = edge_fit(params)
+    if search_out is not None or gamma is not None:
+        fit = replace(fit, search_out=fit.search_out if search_out is None else search_out, gamma=fit.gamma if gamma is None else gamma)
+    _last_fit = (params, search_out, gamma, fit)
+    return fit
 
 
 def decode_confidence(grey: np.ndarray, detections: list[Detection], params: RecognitionParams | None = None) -> list[Detection]:
