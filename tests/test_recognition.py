@@ -194,8 +194,11 @@ def test_escalation_reads_a_blurred_small_tag_that_opencvs_own_read_rejects():
 
 def test_escalation_is_bounded_by_max_candidates():
     grey, _ = _blurred_small_tag()
-    params = RecognitionParams(retry={"max_candidates": 0, "max_crops": 0})
+    params = RecognitionParams(retry={"max_candidates": 0, "max_crops": 0}, own={"max_quads": 0})
     assert MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), params, binary_input=False).detect(grey) == []
+    # the own search's quads are bounded by own.max_quads: one is enough here
+    params = RecognitionParams(retry={"max_candidates": 0, "max_crops": 0}, own={"max_quads": 1})
+    assert [d.id for d in MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), params, binary_input=False).detect(grey)] != []
 
 
 @pytest.mark.parametrize(
@@ -362,7 +365,7 @@ class _FixedQuads:
 def test_a_second_candidate_source_plugs_in_beside_opencvs_contour_search():
     img, truth = scenes.printed_scene(marker_id=7, size=0.05, angle=20.0, roll=10.0)
     grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    det = MarkerDetector(binary_input=False)
+    det = MarkerDetector(params=RecognitionParams(candidates="opencv"), binary_input=False)
     alone = det.detect(grey)
     assert [d.id for d in alone] == [7]
     # its quad alone, undecoded and 0.6 px off (counter-clockwise from another corner): decoded

@@ -70,9 +70,12 @@ def test_dual_scene_without_the_second_view_decodes_nothing_in_printed_mode():
     # the transmitted view alone (CSR passes, board passes): the marker is camouflaged
     sc = make_scene("dual", "visible", width=640, height=480, markers=1, distance=0.5)
     # with OpenCV's contour search and the escalation of its quads: nothing. (The coarse negative
-    # search finds the faint outline the calibrated renderer leaves: the true id at its place.)
-    results = decoded(sc, "printed", frames=1, **{"recognition.retry.coarse_factor": 0})
+    # search and the own quad search find the faint outline the calibrated renderer leaves: the
+    # true id, never another.)
+    results = decoded(sc, "printed", frames=1, **{"recognition.retry.coarse_factor": 0, "recognition.candidates": "opencv"})
     assert results == [[]], results
+    truth = {m.id for m in sc.markers}
+    assert set(decoded(sc, "printed", frames=1)[0]) <= truth
 
 
 @pytest.mark.parametrize(

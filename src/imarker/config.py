@@ -444,10 +444,35 @@ class RetryParams(_Model):
         return self
 
 
+class OwnQuadParams(_Model):
+    """imarker's own candidate quad search (:mod:`imarker.recognition.quads`; measurements in docs/faint-codes.md)."""
+
+    tile: int = Field(
+        2, ge=1, le=16, description="binarisation tile, px; the min/max window spans 3 x 3 tiles (small: a 1-cell quiet zone stays apart)",
+    )
+    min_contrast: float = Field(8.0, ge=1, le=128, description="grey levels a pixel's window must span to be called dark or bright")
+    median: bool = Field(True, description="a 3 x 3 median first: isolated glitter specks up to 2 x 2 px vanish")
+    decimate: float = Field(1.0, ge=1, le=4, description="search a copy shrunk by this factor; corners are refined at full resolution")
+    max_rms: float = Field(0.06, gt=0, le=0.5, description="a side's rms distance from its line, fraction of the mean side (+0.7 px)")
+    max_quads: int = Field(40, ge=0, le=500, description="own quads read per pass, most inner contrast first; bounds the cost")
+    min_spread: float = Field(
+        4.0, ge=0, le=128, description="grey-level std inside an own quad's inner 60 % for it to be read, grey levels",
+    )
+    edge_search_out: float = Field(
+        0.35, ge=0, le=2, description="an own decode's edge fit reaches this many cells outside its outline (a glowing edge is further out)",
+    )
+
+
 class RecognitionParams(_Model):
     """Marker detection on the binary (or grey) image: OpenCV's contour search, the escalation
     pass for quads that did not decode, edge-line corner refinement, rejection rules."""
 
+    candidates: Literal["auto", "both", "own", "opencv"] = Field(
+        "auto",
+        description="quad sources: auto = imarker's own search (faint, speckled codes) on the grey image where OpenCV's decodes nothing; "
+        "both; own; opencv",
+    )
+    own: OwnQuadParams = OwnQuadParams()
     upscale: Literal["auto", "off"] = Field(
         "auto",
         description="auto = code-like quads that did not decode get the escalation pass (recognition.retry: direct "

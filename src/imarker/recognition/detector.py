@@ -29,6 +29,7 @@ from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
 from .corners import borders_are_bright, edge_fit, quads_ok, refine_detections
 from .decode import CellReader, decode_confidence
 from .escalation import Escalation
+from .quads import OwnQuads
 
 __all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
 
@@ -97,8 +98,11 @@ class MarkerDetector:
         self.dictionary = self.reader.dictionary
         self._cells = self.reader.cells
         self._fit = edge_fit(self.params)
+        self._own_fit = replace(self._fit, search_out=self.params.own.edge_search_out)
         self.opencv = OpenCVCandidates(self.dictionary, self.params, binary_input)
-        self.sources: tuple[CandidateSource, ...] = (self.opencv,)
+        self.sources: tuple[CandidateSource, ...] = () if self.params.candidates == "own" else (self.opencv,)
+        #: the own quad search, run on the grey image (a frame, or the refine image beside a revealed mask)
+        self.own = OwnQuads(self.params.own, self.params.min_side_px) if self.params.candidates != "opencv" else None
         self.escalation = Escalation(self.params, self.reader, self.opencv)
         self._warned_twins: set[tuple[int, int]] = set()
         self.last_timings: dict[str, float] = {"candidates": 0.0, "escalation": 0.0, "refinement": 0.0}
@@ -138,16 +142,42 @@ class MarkerDetector:
         items: list[_Item] = [(i, c, (edged[k], bool(ok[k]), bool(dark[k])) if k < nf else None) for k, (i, c) in enumerate(found)]
         return items, edged[nf:], ok[nf:]
 
-    def _detect_once(self, image: np.ndarray, source: np.ndarray, gamma: float = 1.0) -> tuple[list[_Item], tuple[float, float, float]]:
-        """One pass: the candidate search, then one edge-line pass over its markers and the
-        code-like undecoded quads together, then the escalation."""
+    def _own_edges(self, source: np.ndarray, got: list, from_exact: list[bool], gamma: float) -> list[_Item]:
+        """The escalation's decodes as items; those read on an own quad (on the outline already)
+        get their edge lines now, searched only ``own.edge_search_out`` cells outside (a glowing
+        cut edge just outside would pull the full search)."""
+        idx = [k for k, e in enumerate(from_exact) if e]
+        items: list[_Item] = [(i, c, None) for i, c in got]
+        if not idx or self.params.corner_refinement != "subpix":
+            return items
+        q = np.stack([got[k][1] for k in idx]).astype(np.float64)
+        cells = quad_sides(q)[0] / self._cells
+        # the decode's corners are in the marker's own order: clockwise unless read mirrored (the
+        # flipped pass reads mirror images in the flipped image, where they are clockwise again)
+        edged, ok, dark = _edge_lines(source, q, cells, np.ones(len(q), bool), None, self._own_fit, None, gamma)
+        ok &= np.abs(edged - q).max(axis=(1, 2)) <= np.maximum(1.5, self.params.edge_max_shift * cells)
+        for j, k in enumerate(idx):
+            items[k] = (got[k][0], got[k][1], (edged[j], bool(ok[j]), bool(dark[j])))
+        return items
+
+    def _detect_once(
+        self, image: np.ndarray, source: np.ndarray, gamma: float = 1.0, own: np.ndarray | None = None, opencv: bool = True
+    ) -> tuple[list[_Item], tuple[float, float, float]]:
+        """One pass: the candidate search (the sources' when ``opencv``), then one edge-line pass
+        over its markers and the code-like undecoded quads together (the sources', then the
+        ``own`` search's (K, 4, 2)), then the escalation."""
         t0 = _clock()
-        found, rejected = self._candidates(image, source)
+        found, rejected = self._candidates(image, source) if opencv else ([], np.zeros((0, 4, 2), np.float32))
         t1 = _clock()
-        if not found:
+        if not found and opencv:
             # (OpenCV's coarse look at the negative for large low-contrast outlines)
             rejected = np.concatenate([rejected, *(s.look_again(image) for s in self.sources)])
         quads = self.escalation.code_like(source, rejected, found)
+        exact = np.zeros(len(quads), bool)
+        if own is not None and len(own):
+            mine = self.escalation.code_like(source, own, found, self.params.own.max_quads, self.params.own.min_spread)
+            quads = np.concatenate([quads.reshape(-1, 4, 2), mine])
+            exact = np.r_[exact, np.ones(len(mine), bool)]
         t1b = _clock()
         items: list[_Item] = [(i, c, None) for i, c in found]
         t2 = t1b
@@ -155,7 +185,8 @@ class MarkerDetector:
             items, edged, ok = self._edge_pass(source, found, quads, gamma)
             t2 = _clock()
             if len(quads):
-                items += [(i, c, None) for i, c in self.escalation.run(image, source, quads, edged, ok)]
+                got, from_exact = self.escalation.run(image, source, quads, edged, ok, exact)
+                items += self._own_edges(source, got, from_exact, gamma)
         t3 = _clock()
         # ms: the candidate search; the escalation; the shared edge-line pass (counted as refinement)
         return items, (1000.0 * (t1 - t0), 1000.0 * (t1b - t1 + t3 - t2), 1000.0 * (t2 - t1b))
@@ -183,10 +214,34 @@ class MarkerDetector:
     def _found(self, image: np.ndarray, grey: np.ndarray, gamma: float) -> tuple[list[Detection], dict[int, tuple], tuple]:
         """The detections of the image (and of its mirror image when mirrored markers are allowed,
         their corners mapped back), the edges measured on the way (id(detection) -> edges) and
-        the passes' summed ms."""
+        the passes' summed ms. ``candidates: auto`` runs the own search only where OpenCV's
+        passes decoded nothing; ``both`` always."""
+        mode = self.params.candidates
+        # a revealed mask without its grey image: the own search would see what OpenCV's sees
+        own = self.own if grey is not image or not self.binary_input or mode == "own" else None
+        if own is None or mode == "auto":
+            dets, pre, ms = self._passes(image, grey, gamma, None, bool(self.sources))
+            if own is None or dets:
+                return dets, pre, ms
+            more = self._passes(image, grey, gamma, self._own_search(grey), False)
+            return more[0], more[1], tuple(a + b for a, b in zip(ms, more[2]))
+        return self._passes(image, grey, gamma, self._own_search(grey), bool(self.sources))
+
+    def _own_search(self, grey: np.ndarray) -> tuple[np.ndarray, float]:
+        t0 = _clock()
+        quads = self.own.find(grey)
+        return quads, 1000.0 * (_clock() - t0)
+
+    def _passes(
+        self, image: np.ndarray, grey: np.ndarray, gamma: float, own: tuple[np.ndarray, float] | None, opencv: bool
+    ) -> tuple[list[Detection], dict[int, tuple], tuple]:
+        """The plain pass and, when mirrored markers are allowed, the mirrored one (one own search
+        serves both: a mirror image is the same quads, flipped)."""
         dictionary = self.marker.dictionary
         w = image.shape[1]
-        found, ms = self._detect_once(image, grey, gamma)
+        quads, t_own = (None, 0.0) if own is None else own
+        found, ms = self._detect_once(image, grey, gamma, quads, opencv)
+        ms = (ms[0] + t_own, ms[1], ms[2])
         pre: dict[int, tuple] = {}
         dets = []
         for i, c, e in found:
@@ -196,7 +251,8 @@ class MarkerDetector:
         if self.marker.allow_mirrored:
             flipped = cv2.flip(image, 1)
             flipped_grey = flipped if grey is image else cv2.flip(grey, 1)
-            found, ms2 = self._detect_once(flipped, flipped_grey, gamma)
+            flipped_own = None if quads is None else _flip_x(quads, w).astype(np.float64)
+            found, ms2 = self._detect_once(flipped, flipped_grey, gamma, flipped_own, opencv)
             ms = tuple(a + b for a, b in zip(ms, ms2))
             for i, c, e in found:
                 dets.append(Detection(i, _flip_x(c, w), dictionary, mirrored=True))

@@ -40,11 +40,16 @@ class Escalation:
         self.search = search
         self._clahe = cv2.createCLAHE(clipLimit=params.retry.clahe_clip or 1.0, tileGridSize=(2, 2))
 
-    def code_like(self, source: np.ndarray, rejected: np.ndarray, found: list[Decoded]) -> np.ndarray:
+    def code_like(
+        self, source: np.ndarray, rejected: np.ndarray, found: list[Decoded], limit: int | None = None, min_spread: float | None = None
+    ) -> np.ndarray:
         """Rejected quads worth a second look, clockwise, most inner contrast first, at most
-        ``max_candidates``: (K, 4, 2) float64 (none when ``upscale`` is off)."""
+        ``limit`` (default ``retry.max_candidates``) with a spread of at least ``min_spread``
+        (default ``retry.min_spread``): (K, 4, 2) float64 (none when ``upscale`` is off)."""
         rp = self.params.retry
-        if self.params.upscale != "auto" or not len(rejected) or rp.max_candidates == 0:
+        limit = rp.max_candidates if limit is None else limit
+        min_spread = rp.min_spread if min_spread is None else min_spread
+        if self.params.upscale != "auto" or not len(rejected) or limit == 0:
             return np.empty((0, 4, 2))
         rej = clockwise(rejected)
         sides = quad_sides(rej)[0]
@@ -62,19 +67,29 @@ class Escalation:
         # pane is flat inside. Rank by the grey-level spread of 8 x 8 samples over the quad's inner part.
         spread = inner_spread(source, rej, rp.inner_fraction, 8)
         order = np.argsort(-spread, kind="stable")
-        order = order[spread[order] >= rp.min_spread][: rp.max_candidates]
+        order = order[spread[order] >= min_spread][:limit]
         return rej[order]
 
-    def run(self, image: np.ndarray, source: np.ndarray, quads: np.ndarray, edged: np.ndarray, ok: np.ndarray) -> list[Decoded]:
+    def run(
+        self, image: np.ndarray, source: np.ndarray, quads: np.ndarray, edged: np.ndarray, ok: np.ndarray, exact: np.ndarray | None = None
+    ) -> tuple[list[Decoded], list[bool]]:
         """Decodes of the code-like ``quads`` (K, 4, 2) of ``image`` (the detector's input), read in
-        ``source`` (its grey refine image) at their edge-line corners ``edged`` where ``ok``."""
+        ``source`` (its grey refine image) at their edge-line corners ``edged`` where ``ok``, and
+        whether each came from an ``exact`` quad (K,) bool: the own search's, on the code's outline
+        already, read at their own corners first (a glowing cut edge just outside pulls the edge
+        fit), then at the edge-line corners."""
         rp = self.params.retry
+        exact = np.zeros(len(quads), bool) if exact is None else exact
         out: list[Decoded] = []
         # 1. direct read at edge-refined corners (the contour may sit half a cell inside)
         sides = quad_sides(quads)[0]
-        use = np.where(ok[:, None, None], edged, quads)
+        use = np.where((ok & ~exact)[:, None, None], edged, quads)
         reads = self.reader.read(source, use)
+        again = [k for k, r in enumerate(reads) if r is None and exact[k] and ok[k]]
+        for k, r in zip(again, self.reader.read(source, edged[again]) if again else []):
+            reads[k] = r
         out += [r for r in reads if r is not None]
+        from_exact = [bool(exact[k]) for k, r in enumerate(reads) if r is not None]
         todo = [k for k, r in enumerate(reads) if r is None]
         # 2. small or steep quads: a contour search in an upscaled crop (plain, negative, CLAHE)
         budget = rp.max_crops
@@ -98,7 +113,8 @@ class Escalation:
                 # (a blob in a mask read as a 4x4 code does not survive this)
                 got = self.reader.confirmed(source, got)
             out += got
-        return out
+            from_exact += [False] * len(got)
+        return out, from_exact
 
     def _crop_search(self, image: np.ndarray, source: np.ndarray, q: np.ndarray, short: float, budget: int) -> tuple[list[Decoded], int]:
         """OpenCV's search in an upscaled crop about quad ``q`` (plain, negative, despeckled, CLAHE:

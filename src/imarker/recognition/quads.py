@@ -1,0 +1,191 @@
+"""imarker's own candidate quad search, built for faint and speckled codes.
+
+OpenCV's search (an adaptive threshold with a constant, then contours) needs a clean, closed dark
+outline: at 20-30 grey levels of contrast the constant swallows the code, glitter specks break the
+outline, and of two nested outlines (a glowing cut edge around the code) it keeps the outer one.
+This search follows AprilTag 3's design instead:
+
+1. an optional 3 x 3 median (isolated specks of CSR glitter up to 2 x 2 px vanish; the code's
+   cells, several px wide, stay);
+2. optionally a decimated copy (AprilTag's ``quad_decimate``; corners are mapped back to full
+   resolution, where the edge-line fit refines them);
+3. per tile the min and max grey level, spread over the 3 x 3 neighbouring tiles: a pixel is dark
+   below their midpoint, bright above it, and unknown where the window holds less than
+   ``min_contrast`` grey levels (no constant: a 12-level code is split as well as a 200-level one);
+4. the connected dark and bright components (4-connected), and the boundary points between each
+   dark and each bright component, one cluster per pair and side (dark inside or bright inside).
+   A code's outline is the boundary between its border and its quiet zone only: it stays one
+   cluster when the border merges with inner cells or the quiet zone with the page, a speck on it
+   only notches it, and the two edges of a thin band (a glowing cut edge) are two clusters;
+5. a quad fitted to each cluster ordered by angle (four extreme points, then one line per side
+   with one round of outlier rejection), kept when each side is straight.
+
+One segmentation gives both polarities (a dark-inside cluster is a normal border, a bright-inside
+one an inverted border), and a mirror image is the same quad, read mirrored by the decoder. The
+decoder decides which nested outline holds a code.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from types import ModuleType
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from ..config import OwnQuadParams
+from ..kernels import clockwise, quad_sides
+from ..types import ImarkerError
+
+__all__ = ["QuadCandidates", "OwnQuads", "find_quads", "binarize_tiles"]
+
+
+class QuadCandidates(NamedTuple):
+    """Candidate quads of :func:`find_quads`."""
+
+    corners: np.ndarray  #: (K, 4, 2) float64 px at full resolution, clockwise (OpenCV's order)
+    bright_border: np.ndarray  #: (K,) bool: the outline is a bright region's (an inverted marker's border)
+
+
+@lru_cache(maxsize=1)
+def _compiled() -> ModuleType:
+    from . import _quads_compiled
+
+    return _quads_compiled
+
+
+def binarize_tiles(grey: np.ndarray, tile: int = 4, min_contrast: float = 8.0) -> np.ndarray:
+    """The tile min/max binarisation of :func:`find_quads`: (H, W) uint8 with 0 (dark), 255
+    (bright) and 127 (less than ``min_contrast`` grey levels in the pixel's 3 x 3 tiles)."""
+    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
+        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    if not 1 <= int(tile) <= 64:
+        raise ImarkerError(f"tile must be 1..64 px, got {tile}")
+    win = 3 * int(tile)
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (win, win))
+    lo = cv2.erode(grey, kernel, borderType=cv2.BORDER_REPLICATE)
+    hi = cv2.dilate(grey, kernel, borderType=cv2.BORDER_REPLICATE)
+    flat = cv2.compare(cv2.subtract(hi, lo), float(min_contrast), cv2.CMP_LT)
+    out = cv2.compare(grey, cv2.addWeighted(lo, 0.5, hi, 0.5, 0.0), cv2.CMP_GT)
+    np.copyto(out, np.uint8(127), where=flat.view(bool))
+    return out
+
+
+def _clusters(binary: np.ndarray, min_len: int, max_len: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The boundary points between each dark and each bright component, one cluster per pair and
+    side (dark inside or bright inside: the two edges of a thin band are two clusters), each
+    ordered by angle about its centroid: (points (P, 2) float64, starts (K + 1,) int64,
+    bright_inside (K,) bool)."""
+    _, dark = cv2.connectedComponents((binary == 0).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    _, bright = cv2.connectedComponents((binary == 255).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    cap = max(1024, binary.size // 4)
+    while True:
+        keys = np.empty(cap, np.int64)
+        xy = np.empty((cap, 2), np.float64)
+        step = np.empty((cap, 2), np.int8)
+        m = _compiled().edge_points(binary, dark, bright, keys, xy, step)
+        if m >= 0:
+            break
+        cap *= 2
+    keys, xy, step = keys[:m], xy[:m], step[:m]
+    # first by component pair, then by side: does the dark-to-bright step point away from the
+    # pair's centroid (a dark region inside) or towards it
+    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    n = np.maximum(counts, 1).astype(np.float64)
+    cx = np.bincount(inv, xy[:, 0], len(counts)) / n
+    cy = np.bincount(inv, xy[:, 1], len(counts)) / n
+    outward = (xy[:, 0] - cx[inv]) * step[:, 0] + (xy[:, 1] - cy[inv]) * step[:, 1] > 0
+    sub = 2 * inv.astype(np.int64) + outward
+    _, inv, counts = np.unique(sub, return_inverse=True, return_counts=True)
+    good = (counts >= min_len) & (counts <= max_len)
+    sel = good[inv]
+    xy, inv, outward = xy[sel], inv[sel], outward[sel]
+    k_n = int(good.sum())
+    if k_n == 0:
+        return np.zeros((0, 2)), np.zeros(1, np.int64), np.zeros(0, bool)
+    cl = (np.cumsum(good) - 1)[inv]
+    n = counts[good].astype(np.float64)
+    cx = np.bincount(cl, xy[:, 0], k_n) / n
+    cy = np.bincount(cl, xy[:, 1], k_n) / n
+    order = np.lexsort((np.arctan2(xy[:, 1] - cy[cl], xy[:, 0] - cx[cl]), cl))
+    starts = np.r_[0, np.cumsum(counts[good])].astype(np.int64)
+    bright_inside = np.zeros(k_n, bool)
+    bright_inside[cl] = ~outward
+    return xy[order], starts, bright_inside
+
+
+def find_quads(
+    grey: np.ndarray,
+    min_side_px: float = 8.0,
+    decimate: float = 1.0,
+    tile: int = 4,
+    min_contrast: float = 8.0,
+    median: bool = True,
+    max_rms: float = 0.06,
+) -> QuadCandidates:
+    """Candidate quads in a grey image, both polarities from one segmentation.
+
+    Parameters
+    ----------
+    grey : (H, W) uint8
+    min_side_px : smallest mean side kept, px at full resolution.
+    decimate : search a copy shrunk by this factor (>= 1); corners are returned at full resolution.
+    tile : binarisation tile, px of the searched image.
+    min_contrast : grey levels a neighbourhood must span to be split into dark and bright.
+    median : a 3 x 3 median first (against isolated bright specks).
+    max_rms : a side's rms distance from its fitted line may be this fraction of the mean side (+0.7 px).
+
+    Returns
+    -------
+    QuadCandidates; empty arrays when nothing is quad-like.
+    """
+    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
+        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    if not decimate >= 1.0:
+        raise ImarkerError(f"decimate must be >= 1, got {decimate}")
+    img = cv2.medianBlur(grey, 3) if median else grey
+    if decimate > 1.0:
+        img = cv2.resize(img, None, fx=1.0 / decimate, fy=1.0 / decimate, interpolation=cv2.INTER_AREA)
+    binary = binarize_tiles(img, tile, min_contrast)
+    scale = np.array([grey.shape[1] / img.shape[1], grey.shape[0] / img.shape[0]])
+    min_len = max(8, int(3.2 * min_side_px / scale.max()))
+    max_len = 4 * (img.shape[0] + img.shape[1])
+    pts, starts, is_bright_all = _clusters(binary, min_len, max_len)
+    k_n = len(starts) - 1
+    if k_n == 0:
+        return QuadCandidates(np.zeros((0, 4, 2)), np.zeros(0, bool))
+    out = np.zeros((k_n, 4, 2))
+    ok = _compiled().fit_quads(pts, starts, float(max_rms), 0.7, 0.1, out)
+    quads = out[ok]
+    is_bright = is_bright_all[ok]
+    if len(quads) == 0:
+        return QuadCandidates(np.zeros((0, 4, 2)), np.zeros(0, bool))
+    # boundary points sit between pixel centres; back to full-resolution px
+    quads = (quads + 0.5) * scale - 0.5
+    quads = clockwise(quads)
+    mean_side, shortest, convex = quad_sides(quads)
+    # a little under the smallest side (as OpenCV's candidates): the edge fit may grow them
+    keep = convex & (mean_side >= 0.9 * min_side_px) & (shortest >= 0.3 * mean_side)
+    return QuadCandidates(quads[keep], is_bright[keep])
+
+
+class OwnQuads:
+    """The own search of one detector, with its validated parameters.
+
+    Parameters
+    ----------
+    params : OwnQuadParams
+        Tile, contrast, median, decimation, straightness.
+    min_side_px : float
+        Smallest mean side kept, px.
+    """
+
+    def __init__(self, params: OwnQuadParams, min_side_px: float) -> None:
+        self.params = params
+        self.min_side_px = float(min_side_px)
+
+    def find(self, grey: np.ndarray) -> np.ndarray:
+        """(K, 4, 2) float64 candidate quads of ``grey``, clockwise, both polarities."""
+        p = self.params
+        return find_quads(grey, self.min_side_px, p.decimate, p.tile, p.min_contrast, p.median, p.max_rms).corners

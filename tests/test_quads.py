@@ -1,0 +1,141 @@
+"""imarker's own candidate quad search (imarker.recognition.quads) and its place in the detector.
+
+Every image is made here: a code drawn by OpenCV, squeezed to a stated contrast over a mid-grey,
+with sensor noise, glitter specks, a glowing cut edge, inverted or mirrored; the truth is where it
+was drawn.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from imarker.config import MarkerParams, RecognitionParams
+from imarker.recognition import MarkerDetector
+from imarker.recognition.quads import binarize_tiles, find_quads
+from imarker.types import ImarkerError
+
+DICT = "DICT_APRILTAG_36H11"
+CELLS = 8
+
+
+def _scene(side=96, levels=30, noise=2.0, invert=False, glow=0.0, specks=0.0, seed=0, size=(240, 320), at=(100, 60), marker_id=5):
+    """A faint code on a mid-grey patch (one cell of quiet zone) on a brighter page: (image, truth
+    corners (4, 2) clockwise from the top left)."""
+    rng = np.random.default_rng(seed)
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36H11)
+    code = cv2.aruco.generateImageMarker(d, marker_id, side).astype(np.float64) / 255.0
+    if invert:
+        code = 1.0 - code
+    cell = side / CELLS
+    m = int(round(cell))
+    patch = np.pad(code, m, constant_values=0.0 if invert else 1.0)
+    black = 128 - levels // 2
+    img = np.full(size, 200.0)
+    x, y = at
+    img[y - m : y - m + patch.shape[0], x - m : x - m + patch.shape[1]] = black + levels * patch
+    if glow:
+        g = int(round(0.75 * cell))
+        cv2.rectangle(img, (x - g, y - g), (x + side - 1 + g, y + side - 1 + g), black + levels + glow, 1)
+    if specks:
+        ys, xs = np.nonzero(np.ones((patch.shape[0], patch.shape[1])))
+        pick = rng.random(len(ys)) < specks
+        img[ys[pick] + y - m, xs[pick] + x - m] = black + levels + 60
+    img += rng.normal(0.0, noise, img.shape)
+    truth = np.array([[x, y], [x + side, y], [x + side, y + side], [x, y + side]], np.float64) - 0.5
+    return np.clip(img, 0, 255).astype(np.uint8), truth
+
+
+def _nearest(quads: np.ndarray, truth: np.ndarray) -> float:
+    """Largest corner distance of the quad nearest ``truth`` (any starting corner), px."""
+    if not len(quads):
+        return np.inf
+    return float(min(np.abs(quads - np.roll(truth, r, axis=0)[None]).max(axis=(1, 2)).min() for r in range(4)))
+
+
+def test_finds_a_code_only_12_grey_levels_deep_over_noise_of_2():
+    img, truth = _scene(levels=12, noise=2.0)
+    assert _nearest(find_quads(img).corners, truth) < 1.5
+
+
+def test_an_outline_stays_whole_under_glitter_specks():
+    img, truth = _scene(levels=30, specks=0.02, seed=3)
+    assert _nearest(find_quads(img).corners, truth) < 1.5
+
+
+def test_takes_the_codes_own_outline_not_a_glowing_cut_edge_just_outside():
+    img, truth = _scene(levels=30, glow=25.0)
+    quads = find_quads(img).corners
+    assert _nearest(quads, truth) < 1.5
+    glow = truth + np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * 0.75 * 96 / CELLS
+    assert _nearest(quads, truth) < _nearest(quads, glow)
+
+
+def test_both_polarities_come_from_one_segmentation():
+    plain, truth = _scene(levels=30)
+    inverted, _ = _scene(levels=30, invert=True)
+    for img, bright in ((plain, False), (inverted, True)):
+        found = find_quads(img)
+        k = int(np.argmin([np.abs(q - truth).max() if True else 0 for q in found.corners]))
+        assert _nearest(found.corners[k : k + 1], truth) < 1.5
+        assert bool(found.bright_border[k]) is bright
+
+
+@pytest.mark.parametrize("side", [8, 10, 12])
+def test_finds_tags_down_to_8_px_sides_without_the_median(side):
+    # (the 3 x 3 median against glitter erases cells of 1-1.5 px, codes too small to read anyway)
+    img, truth = _scene(side=side, levels=60, noise=1.0, size=(60, 80), at=(30, 20))
+    found = find_quads(img, min_side_px=8, median=False).corners
+    assert _nearest(found, truth) < 1.0
+
+
+def test_the_detector_decodes_faint_mirrored_inverted_codes_from_its_own_candidates_where_opencvs_search_does_not():
+    img, truth = _scene(levels=14, invert=True, specks=0.01, glow=25.0, seed=2, marker_id=11)
+    img = np.ascontiguousarray(img[:, ::-1])
+    marker = MarkerParams(dictionary=DICT, allow_mirrored=True)
+    opencv = MarkerDetector(marker, RecognitionParams(candidates="opencv"), binary_input=False).detect(img)
+    own = MarkerDetector(marker, RecognitionParams(candidates="own"), binary_input=False).detect(img)
+    assert opencv == []
+    assert [(d.id, d.mirrored, d.inverted) for d in own] == [(11, True, True)]
+    mirrored_truth = truth.copy()
+    mirrored_truth[:, 0] = img.shape[1] - 1 - mirrored_truth[:, 0]
+    assert _nearest(own[0].corners[None].astype(np.float64), mirrored_truth) < 1.0
+    assert own[0].hamming == 0
+
+
+def test_auto_runs_the_own_search_only_where_opencvs_decodes_nothing():
+    crisp, _ = _scene(levels=200, noise=1.0)
+    faint, _ = _scene(levels=20, specks=0.01, glow=25.0, seed=4)
+    det = MarkerDetector(MarkerParams(dictionary=DICT), RecognitionParams(), binary_input=False)
+    assert [d.id for d in det.detect(crisp)] == [5]
+    assert [d.id for d in det.detect(faint)] == [5]
+    off = MarkerDetector(MarkerParams(dictionary=DICT), RecognitionParams(candidates="opencv"), binary_input=False)
+    assert off.detect(faint) == []
+
+
+def test_a_flat_or_noisy_image_gives_no_quads():
+    rng = np.random.default_rng(0)
+    assert len(find_quads(np.full((64, 64), 128, np.uint8)).corners) == 0
+    noise = np.clip(rng.normal(128, 20, (120, 160)), 0, 255).astype(np.uint8)
+    det = MarkerDetector(MarkerParams(dictionary=DICT, allow_mirrored=True), RecognitionParams(candidates="both"), binary_input=False)
+    assert det.detect(noise) == []
+
+
+def test_binarisation_marks_flat_neighbourhoods_unknown():
+    img = np.full((32, 32), 100, np.uint8)
+    img[:, 16:] = 104  # a 4-level step: below min_contrast 8
+    assert set(np.unique(binarize_tiles(img, 2, 8))) == {127}
+    img[:, 16:] = 140
+    b = binarize_tiles(img, 2, 8)
+    assert b[5, 15] == 0 and b[5, 16] == 255 and b[5, 2] == 127
+
+
+@pytest.mark.parametrize(
+    "kwargs,word",
+    [({"grey": np.zeros((4, 4, 3), np.uint8)}, "grey"), ({"grey": np.zeros((8, 8), np.float32)}, "grey"), ({"decimate": 0.5}, "decimate")],
+)
+def test_bad_input_names_the_argument(kwargs, word):
+    args = {"grey": np.zeros((16, 16), np.uint8), **kwargs}
+    with pytest.raises(ImarkerError, match=word):
+        find_quads(**args)
