@@ -316,3 +316,33 @@ def test_draw_bundles_outlines_members_and_draws_axes():
     assert np.array_equal(draw_bundles(img, [], dets, K), np.dstack([img] * 3))
     with pytest.raises(ImarkerError, match="axis_length"):
         draw_bundles(img, bp, dets, K, axis_length=0)
+
+
+def test_bundle_covariance_with_the_corner_noise_predicts_the_spread_of_bundle_poses():
+    """Compared as position and rotation about the camera axes (ROS's layout): a face-on bundle's
+    rotation vector is near pi, where its components wrap."""
+    from imarker.rosmsg.convert import ros_pose_covariance
+
+    truth = _facing(0.7, 25.0)
+    poses, sds = [], []
+    for seed in range(300):
+        bp = estimate_bundle_poses(_detections(PLANE, truth, noise_px=0.3, rng=seed), [PLANE], K, corner_noise_px=0.3)[0]
+        turn = cv2.Rodrigues(bp.pose.rotation_matrix @ truth[:3, :3].T)[0].reshape(3)
+        poses.append(np.r_[bp.pose.tvec, turn])
+        sds.append(np.sqrt(np.diag(np.reshape(ros_pose_covariance(bp.covariance, bp.pose.rvec), (6, 6)))))
+    ratio = np.median(sds, axis=0) / np.std(poses, axis=0)
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
+
+
+def test_a_one_member_bundle_is_no_surer_than_its_marker_under_the_corner_noise():
+    from imarker.pose import estimate_poses
+    from imarker.rosmsg.convert import ros_pose_covariance
+
+    one = MarkerMap("one", (MapMember(3, 0.05, np.zeros(3), np.zeros(3)),))
+    d = _detections(one, _facing(0.7, 30.0), noise_px=0.0, rng=3)  # exact corners: zero residual
+    assert np.all(np.diag(estimate_bundle_poses(d, [one], K)[0].covariance) < 1e-12)
+    bp = estimate_bundle_poses(d, [one], K, corner_noise_px=0.3)[0]
+    pose = estimate_poses(d, K, {3: 0.05}, corner_noise_px=0.3)[0].pose
+    bundle = np.reshape(ros_pose_covariance(bp.covariance, bp.pose.rvec), (6, 6))
+    marker = np.reshape(ros_pose_covariance(pose.covariance, pose.rvec), (6, 6))
+    np.testing.assert_allclose(np.sqrt(np.diag(bundle)), np.sqrt(np.diag(marker)), rtol=0.1)

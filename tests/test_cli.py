@@ -72,7 +72,7 @@ def test_detect_human_summary_and_exit_zero_without_markers(tmp_path, capsys):
     cv2.imwrite(str(blank), np.full((120, 160, 3), 90, np.uint8))
     code, out, _ = _run(["detect", str(blank)], capsys)
     assert code == 0
-    assert "frame 0: no markers" in out
+    assert "frame 0 (blank.png): no markers" in out
 
 
 def test_detect_spatial_pair_of_images(tmp_path, cam, capsys):

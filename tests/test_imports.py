@@ -147,6 +147,7 @@ LAYERS = {
     "imarker.results_io": 4,
     "imarker.calibration": 4,
     "imarker.sources": 5,
+    "imarker.api": 5,
     "imarker.sim": 6,
     "imarker.gui": 7,
     "imarker.ros": 7,

@@ -232,3 +232,59 @@ def test_a_degenerate_quad_in_a_stream_loses_its_pose_only():
     poses = _solve_squares(np.stack([c, np.zeros((4, 2)), c]), np.full(3, 0.035), scenes.K, np.zeros(3, bool))
     assert poses[1] is None and poses[0] is not None and poses[2] is not None
     np.testing.assert_allclose(poses[0].tvec, poses[2].tvec)
+
+
+# ------------------------------------------------------------------------------- covariance
+def _spread(img: np.ndarray, size: float, intr: CameraIntrinsics, sigma: float, n: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """(predicted std, observed std) of (rvec, tvec) over ``n`` draws of corner noise ``sigma``;
+    the draws on the other IPPE branch (a flip, which the covariance does not describe) are left out."""
+    rng = np.random.default_rng(rng)
+    p0 = square_poses(img[None], [size], intr)
+    from imarker.pose import pose_covariances
+
+    cov = pose_covariances(img[None], [size], intr, p0, sigma)[0]
+    poses = square_poses(img[None] + rng.normal(0, sigma, (n, 4, 2)), [size] * n, intr)
+    x = np.array([np.r_[p.rvec, p.tvec] for p in poses])
+    same_branch = np.linalg.norm(x[:, :3] - p0[0].rvec, axis=1) < 0.3
+    assert same_branch.mean() > 0.8
+    return np.sqrt(np.diag(cov)), x[same_branch].std(axis=0)
+
+
+@pytest.mark.parametrize("distance, tilt, sigma", [(0.5, 30.0, 0.3), (1.0, 10.0, 0.3), (0.3, 55.0, 0.5), (2.0, 40.0, 0.2)])
+def test_pose_covariance_predicts_the_spread_of_poses_over_simulated_corner_noise(distance, tilt, sigma):
+    intr = CameraIntrinsics.from_fov(1024, 768, 60.0)
+    rvec = np.array([np.pi + np.radians(tilt), 0.2, 0.1])
+    img = cv2.projectPoints(marker_object_points(0.07), rvec, np.array([0.05, -0.03, distance]), intr.matrix, None)[0].reshape(4, 2)
+    predicted, observed = _spread(img, 0.07, intr, sigma, 1500, rng=int(distance * 10 + tilt))
+    ratio = predicted / observed
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
+
+
+def test_pose_covariance_holds_through_lens_distortion():
+    intr = CameraIntrinsics(scenes.K.matrix, np.array([-0.25, 0.08, 0.001, -0.001, 0.0]), scenes.K.width, scenes.K.height)
+    rvec, tvec = np.array([np.pi + 0.5, -0.3, 0.0]), np.array([0.12, 0.08, 0.6])
+    img = cv2.projectPoints(marker_object_points(0.08), rvec, tvec, intr.matrix, intr.distortion)[0].reshape(4, 2)
+    predicted, observed = _spread(img, 0.08, intr, 0.4, 1500, rng=4)
+    ratio = predicted / observed
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
+
+
+def test_estimate_poses_attaches_covariances_scaled_by_the_corner_noise_and_json_carries_them():
+    rvec, tvec = scenes.pose_at(0.5, 30.0, 0.0, (0.0, 0.0))
+    det = Detection(7, scenes.project(0.1, rvec, tvec).astype(np.float32), "DICT_ARUCO_ORIGINAL")
+    without = estimate_poses([det], scenes.K, {}, 0.1)[0].pose
+    assert without.covariance is None and "covariance" not in without.to_dict()
+    one = estimate_poses([det], scenes.K, {}, 0.1, corner_noise_px=0.1)[0].pose
+    two = estimate_poses([det], scenes.K, {}, 0.1, corner_noise_px=0.2)[0].pose
+    np.testing.assert_allclose(two.covariance, 4 * one.covariance, rtol=1e-9)
+    assert np.all(np.linalg.eigvalsh(one.covariance) > 0)
+    assert np.asarray(one.to_dict()["covariance"]).shape == (6, 6)
+
+
+def test_pose_covariances_reject_a_negative_noise():
+    from imarker.pose import pose_covariances
+
+    c = np.array([[[0, 0], [10, 0], [10, 10], [0, 10]]], np.float64) + 300
+    p = square_poses(c, [0.05], scenes.K)
+    with pytest.raises(ImarkerError, match="sigma_px must be"):
+        pose_covariances(c, [0.05], scenes.K, p, -1.0)

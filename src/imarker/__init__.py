@@ -17,9 +17,11 @@ __all__ = [
     "Pose",
     "StageTimings",
     "__version__",
+    "detect",
 ]
 
 if TYPE_CHECKING:  # pragma: no cover
+    from .api import detect
     from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError, Mode, Polarization, Pose, StageTimings
 
 
@@ -27,6 +29,10 @@ def __getattr__(name: str) -> Any:
     # The public types are imported on first use (PEP 562), so ``import imarker.cli.main``
     # costs no numpy: the CLI imports everything heavy inside main(), where Ctrl-C during
     # start-up is caught instead of printing a KeyboardInterrupt traceback.
+    if name == "detect":
+        from .api import detect
+
+        return detect
     if name in __all__ and name != "__version__":
         from . import types
 

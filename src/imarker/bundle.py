@@ -16,8 +16,10 @@ every visible member's corners:
 3. outlier rejection: after refinement, a member whose RMS error exceeds ``outlier_px`` is
    rejected (the worst first, then refine again) while at least ``min_members`` remain;
 4. covariance: ``sigma^2 (J^T J)^-1`` of the 6 pose parameters (rvec rad, tvec m) with sigma^2
-   the residual variance (``2N - 6`` degrees of freedom; a zero matrix is never returned for
-   fewer than 4 points: the covariance is then infinite);
+   the residual variance (``2N - 6`` degrees of freedom), never below the corner noise of the
+   single-marker covariance (``marker.corner_noise_px``, :func:`imarker.pose.pose_covariances`),
+   so a bundle seen through one member is no surer than that marker alone; a zero matrix is
+   never returned for fewer than 4 points: the covariance is then infinite);
 5. corner offset (``corner_offset``, 2+ members): the pose is refitted with one more unknown, a
    corner offset common to every member (px along each member's image diagonals). Corners that
    sit inside the outline by a common amount make every member look farther alike, a bias no
@@ -412,7 +414,8 @@ def _refine(t0: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.nd
     return _matrix(rvec, tvec), err
 
 
-def _covariance(t: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+def _covariance(t: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics,
+                noise_px: float = 0.0) -> np.ndarray:
     obj = np.concatenate([seen[k][0].corners() for k in np.flatnonzero(use)])
     img = np.concatenate([seen[k][1] for k in np.flatnonzero(use)])
     n = 2 * len(obj)
@@ -422,7 +425,7 @@ def _covariance(t: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np
     pts, jac = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, intr.matrix, intr.distortion)
     j = jac[:, :6]
     res = pts.reshape(-1, 2) - img
-    sigma2 = float(np.sum(res**2) / (n - 6))
+    sigma2 = max(float(np.sum(res**2) / (n - 6)), noise_px**2)  # the corner noise is the floor
     jtj = j.T @ j
     if np.linalg.cond(jtj) > 1e15:
         return np.full((6, 6), np.inf)
@@ -430,7 +433,8 @@ def _covariance(t: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np
 
 
 def _refine_offset(
-    t0: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics, iterations: int
+    t0: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics, iterations: int,
+    noise_px: float = 0.0,
 ) -> tuple[np.ndarray, float, float, np.ndarray] | None:
     """Gauss-Newton over the pose and one corner offset common to every used member (px, along
     each member's image diagonals, + = outward): ``(T, rms error, offset, 6x6 covariance)``, or
@@ -468,25 +472,27 @@ def _refine_offset(
     jtj = j.T @ j
     if n <= 7 or np.linalg.cond(jtj) > 1e12:
         return None
-    cov = cost / (n - 7) * np.linalg.inv(jtj)
+    cov = max(cost / (n - 7), noise_px**2) * np.linalg.inv(jtj)
     return _matrix(x[:3], x[3:6]), math.sqrt(cost / len(img)), float(x[6]), cov[:6, :6]
 
 
 def _final_pose(
-    t: np.ndarray, err: float, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics, params: MapParams
+    t: np.ndarray, err: float, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics, params: MapParams,
+    noise_px: float = 0.0,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """The refined pose, its error and covariance; with ``params.corner_offset`` and 2+ members,
     refit with a common corner offset: corners inside (or outside) the outline by a common amount
     bias every member's depth alike, and the layout's spacing tells depth from member size (one
     member alone cannot separate them)."""
     if params.corner_offset and use.sum() >= 2:
-        fitted = _refine_offset(t, seen, use, intr, params.corner_offset_iterations)
+        fitted = _refine_offset(t, seen, use, intr, params.corner_offset_iterations, noise_px)
         if fitted is not None and abs(fitted[2]) <= params.corner_offset_max_px:
             return fitted[0], fitted[1], fitted[3]
-    return t, err, _covariance(t, seen, use, intr)
+    return t, err, _covariance(t, seen, use, intr, noise_px)
 
 
-def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: CameraIntrinsics, params: MapParams) -> BundlePose | None:
+def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: CameraIntrinsics, params: MapParams,
+              noise_px: float = 0.0) -> BundlePose | None:
     side_px = np.array([float(np.linalg.norm(img - img[[1, 2, 3, 0]], axis=1).mean()) for _, img in seen])
     # 1. seeds: both IPPE solutions of every visible member, as bundle poses, with their support
     seeds: list[tuple[np.ndarray, np.ndarray, float]] = []  # (T_cam_bundle, support, median error)
@@ -548,7 +554,7 @@ def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: C
         arv, atv = _rt(alt_t)
     else:
         ambiguity, arv, atv = 0.0, None, None
-    t_best, err, covariance = _final_pose(t_best, err, seen, use, intr, params)
+    t_best, err, covariance = _final_pose(t_best, err, seen, use, intr, params, noise_px)
     rvec, tvec = _rt(t_best)
     pose = Pose(rvec, tvec, float(err), float(ambiguity), arv, atv)
     ids = [m.id for m, _ in seen]
@@ -563,7 +569,8 @@ def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: C
 
 
 def estimate_bundle_poses(
-    detections: Iterable[Detection], maps: Sequence[MarkerMap], intrinsics: CameraIntrinsics, params: MapParams | None = None
+    detections: Iterable[Detection], maps: Sequence[MarkerMap], intrinsics: CameraIntrinsics, params: MapParams | None = None,
+    corner_noise_px: float = 0.0,
 ) -> list[BundlePose]:
     """One pose per bundle with at least ``params.min_members`` agreeing visible members.
 
@@ -590,7 +597,7 @@ def estimate_bundle_poses(
         seen = [(m, by_id[m.id]) for m in mmap.members if m.id in by_id]
         if len(seen) < params.min_members:
             continue
-        bp = _pose_one(mmap, seen, intrinsics, params)
+        bp = _pose_one(mmap, seen, intrinsics, params, corner_noise_px)
         if bp is not None:
             out.append(bp)
     return out

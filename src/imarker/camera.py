@@ -16,7 +16,7 @@ import yaml
 from .fileio import load_yaml, write_text, yaml_problem
 from .types import CameraIntrinsics, ImarkerError
 
-__all__ = ["load_intrinsics", "save_intrinsics", "intrinsics_from_camera_info"]
+__all__ = ["load_intrinsics", "save_intrinsics", "intrinsics_from_camera_info", "fit_intrinsics"]
 
 
 #: Largest image side a camera file may declare, px (OpenCV's remap limit, SHRT_MAX).
@@ -34,6 +34,38 @@ def _image_side(name: str, value: object) -> int:
     if not (np.isfinite(f) and f == int(f) and 0 <= f <= _MAX_SIDE):
         raise ImarkerError(f"camera {name} must be an integer in 0-{_MAX_SIDE} px, got {value!r}")
     return int(f)
+
+
+def fit_intrinsics(intrinsics: CameraIntrinsics, width: int, height: int) -> tuple[CameraIntrinsics, str]:
+    """The intrinsics valid for a ``width`` x ``height`` image, and a note saying what was done.
+
+    The one calibration-vs-image-size check of the CLI, the library, the GUI and the ROS node.
+    Equal sizes (or a calibration of unknown size, 0x0) give ``(intrinsics, "")``; an image that
+    is an exact integer binning of the calibrated size gives the scaled intrinsics and a note.
+
+    Raises
+    ------
+    ImarkerError
+        For any other size: a pose from a calibration of another resolution would be wrong.
+
+    Example
+    -------
+    >>> k, note = fit_intrinsics(CameraIntrinsics.from_fov(1024, 768, 60.0), 512, 384)
+    >>> note
+    'image 512x384 is a 2x2 binning of the calibrated 1024x768: camera matrix scaled'
+    """
+    if not isinstance(intrinsics, CameraIntrinsics):
+        raise ImarkerError(f"intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}")
+    cw, ch = intrinsics.width, intrinsics.height
+    if cw <= 0 or ch <= 0 or (cw, ch) == (width, height):
+        return intrinsics, ""
+    bx, by = cw // max(width, 1), ch // max(height, 1)
+    if bx >= 1 and by >= 1 and bx * width == cw and by * height == ch:
+        return intrinsics.scaled(width, height), (
+            f"image {width}x{height} is a {bx}x{by} binning of the calibrated {cw}x{ch}: camera matrix scaled")
+    raise ImarkerError(
+        f"image is {width}x{height} but the camera calibration is {cw}x{ch} (not an exact binning); "
+        "poses would be wrong: calibrate at this resolution, or check the camera file or camera_info")
 
 
 def _numbers(name: str, values: object) -> np.ndarray:

@@ -308,6 +308,10 @@ class MarkerParams(_Model):
     ids: list[int] = Field(default_factory=list, description="ids to report; empty = all")
     frames: dict[int, str] = Field(default_factory=dict, description="per-id TF child frame names")
     allow_mirrored: bool = Field(False, description="also decode mirror-image markers (seen from behind glass)")
+    corner_noise_px: float = Field(
+        0.2, ge=0, le=10,
+        description="corner noise (std per image coordinate) behind each pose's covariance and the floor of a bundle's, px; 0 = none",
+    )
 
     @field_validator("dictionary")
     @classmethod

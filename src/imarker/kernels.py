@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import signal
 import threading
+import time
 from dataclasses import dataclass, field
 from functools import lru_cache
 from types import ModuleType
@@ -41,7 +42,8 @@ import numpy as np
 
 from .types import ImarkerError
 
-__all__ = ["EdgeFit", "cell_levels", "code_read", "reidentify", "ippe_square", "clockwise", "edge_lines", "inner_spread", "quad_sides"]
+__all__ = ["EdgeFit", "cell_levels", "code_read", "reidentify", "ippe_square", "clockwise", "edge_lines", "inner_spread", "quad_sides",
+           "prepare"]
 
 
 @dataclass(frozen=True)
@@ -244,6 +246,17 @@ def clockwise(quads: np.ndarray) -> np.ndarray:
     """(K, 4, 2) float64: the quads with their corners in image-clockwise order (y down), as OpenCV
     orders markers (a counter-clockwise quad keeps its first corner and runs the other way)."""
     return _jit()._clockwise(_as_quads(quads))
+
+
+def prepare() -> float:
+    """Compile the kernels (or load them from the cache) now rather than in the first frame;
+    returns the seconds it took (0 when they were ready), for front ends to report apart from the
+    per-frame times."""
+    if _jit.cache_info().currsize:
+        return 0.0
+    t0 = time.perf_counter()
+    _jit()
+    return time.perf_counter() - t0
 
 
 @lru_cache(maxsize=1)

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from .bundle import estimate_bundle_poses, load_maps
-from .camera import load_intrinsics
+from .camera import fit_intrinsics, load_intrinsics
 from .config import PipelineConfig
 from .pose import estimate_poses
 from .postprocess import otsu_level, postprocess
@@ -161,6 +161,11 @@ class _Mosaic:
         return found
 
 
+def _reading_order(d: Detection) -> tuple[int, float, float]:
+    c = d.corners
+    return int(d.id), float(c[:, 0].sum()), float(c[:, 1].sum())
+
+
 class Pipeline:
     """Runs one mode's stages on frames and returns :class:`FrameResult` objects.
 
@@ -193,6 +198,8 @@ class Pipeline:
         self.keep_images = keep_images
         self._rig = rig
         self._warned_no_intrinsics = False
+        self._fitted: CameraIntrinsics | None = None  # self.intrinsics fitted to the frame size
+        self._fit_key: tuple | None = None
         self._roi_cache: tuple | None = None
         self._tracker_reset_needed = False
         self._config = config
@@ -273,6 +280,7 @@ class Pipeline:
         if not isinstance(frame, Frame):
             raise ImarkerError(f"frame must be an imarker.types.Frame, got {type(frame).__name__}")
         timings = StageTimings(acquisition=float(frame.acquisition_ms))
+        self._fit_camera(frame)
         if self._config.stream.tracking:
             return self._process_tracked(frame, timings)
         out = self._reveal(frame, timings)
@@ -291,7 +299,31 @@ class Pipeline:
         if self.keep_images:
             result.revealed = out.image
             result.detector_input = binary
+        if log.isEnabledFor(logging.INFO):  # -v: one line per frame
+            log.info(self._frame_note(frame, out, binary, is_binary, result))
         return result
+
+    def _frame_note(self, frame: Frame, out: RevealOutput, binary: np.ndarray, is_binary: bool, result: FrameResult) -> str:
+        """``-v``'s line for a frame: its source, how it was revealed and thresholded, what was found."""
+        cfg = self._config
+        how = [f"mode {cfg.mode.value}"]
+        if cfg.mode is Mode.MASKING:
+            m = cfg.reveal.masking
+            how.append(f"HSV {m.hsv_lower}-{m.hsv_upper}" if m.hsv_lower else f"colour {m.color} (value ratio {m.value_ratio})")
+        elif cfg.mode is Mode.THRESHOLDING and cfg.reveal.thresholding.range:
+            how.append(f"range {cfg.reveal.thresholding.range}")
+        if out.level is not None:
+            how.append(f"Otsu level {out.level}")
+        pp = cfg.postprocess.threshold
+        how.append(f"threshold {self._revealer.default_threshold if pp == 'auto' else pp}")
+        if is_binary:
+            how.append(f"detector input binary, {np.count_nonzero(binary) / max(binary.size, 1):.1%} foreground")
+        else:
+            how.append("detector input grey (thresholded by the detector's windows)")
+        ids = sorted({d.id for d in result.detections})
+        found = f"{len(result.detections)} marker(s) (ids {', '.join(map(str, ids))})" if ids else \
+            f"no {cfg.marker.dictionary} marker decoded"
+        return f"frame {frame.index} {frame.source or '(array)'}: {', '.join(how)}; {found}"
 
     # -- stages ------------------------------------------------------------------------------
     def _reveal(self, frame: Frame, timings: StageTimings, how: str = "frame", **kw) -> RevealOutput:
@@ -343,15 +375,33 @@ class Pipeline:
         timings.recognition += (time.perf_counter() - t0) * 1000.0
         return dets
 
+    def _fit_camera(self, frame: Frame) -> None:
+        """The intrinsics for this frame's size (:func:`imarker.camera.fit_intrinsics`: an exact
+        binning is scaled, said once; any other size raises before any work is done)."""
+        intr = self.intrinsics
+        if intr is None:
+            self._fitted = None
+            return
+        h, w = frame.image.shape[:2]
+        key = (id(intr), w, h)
+        if self._fit_key != key:
+            self._fitted, note = fit_intrinsics(intr, w, h)
+            self._fit_key = key
+            if note:
+                log.warning(note)
+
     def _poses(self, detections: list[Detection], timings: StageTimings, result: FrameResult) -> list[Detection]:
         """Poses of ``detections``; bundle poses and tracked poses (when configured) go to ``result``."""
         t0 = time.perf_counter()
-        if self.intrinsics is not None:
+        # one order for every front end (CLI lines, GUI table, JSON): by id, then left to right
+        detections = sorted(detections, key=_reading_order)
+        intr = self._fitted
+        if intr is not None:
             marker = self._config.marker
             # every marker of the frame in one compiled pass; a degenerate quad keeps no pose
-            detections = estimate_poses(detections, self.intrinsics, marker.sizes, marker.size)
+            detections = estimate_poses(detections, intr, marker.sizes, marker.size, marker.corner_noise_px)
             if self._maps:
-                result.bundles = estimate_bundle_poses(detections, self._maps, self.intrinsics, self._config.map)
+                result.bundles = estimate_bundle_poses(detections, self._maps, intr, self._config.map, marker.corner_noise_px)
             if self._tracker is not None:
                 detections, result.bundles = self._tracker.track(detections, result.bundles, result.timestamp)
         elif detections and not self._warned_no_intrinsics:

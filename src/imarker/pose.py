@@ -6,18 +6,24 @@ the two reprojection errors as ``ambiguity`` (near 1: the flip is as plausible, 
 or fronto-parallel markers), and the other is kept as the alternative. The poses equal
 ``cv2.solvePnPGeneric(..., flags=cv2.SOLVEPNP_IPPE_SQUARE)``'s to 1e-8; one call per marker and
 its conversions cost ~40 us, the compiled pass ~10 us for a frame's markers.
+
+Each pose can carry its covariance (:func:`pose_covariances`): corner noise of ``sigma`` px per
+coordinate carried through the IPPE solution's Jacobian with respect to the 8 corner coordinates,
+``sigma^2 J J^T`` over (rvec, tvec).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
 
 from .types import CameraIntrinsics, Detection, ImarkerError, Pose
 
-__all__ = ["marker_object_points", "estimate_pose", "estimate_poses", "square_poses"]
+__all__ = ["marker_object_points", "estimate_pose", "estimate_poses", "square_poses", "pose_covariances", "rotation_matrices",
+           "rotation_vector_jacobian"]
 
 _BACK_TO_MARKER = np.diag([-1.0, 1.0, -1.0])
 
@@ -89,6 +95,107 @@ def square_poses(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, mirro
     return poses  # type: ignore[return-value]
 
 
+#: corner step of the IPPE Jacobian's central differences, px (the solution is smooth in the
+#: corners; 1e-3 px keeps truncation and round-off both below 1e-6 of the derivative)
+_JACOBIAN_STEP_PX = 1e-3
+
+
+def pose_covariances(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, poses: list[Pose],
+                     sigma_px: float, mirrored=None) -> np.ndarray:
+    """(K, 6, 6) covariances of K marker poses over (rvec, tvec), rad^2 and m^2.
+
+    The corners are taken as independent with standard deviation ``sigma_px`` per coordinate; the
+    covariance is ``sigma^2 J J^T`` with ``J`` the (6, 8) Jacobian of the reported IPPE solution
+    (the same one :func:`square_poses` returns, lens distortion included) with respect to the
+    corners, by central differences: all markers' 16 perturbed quads in one compiled pass. A first-
+    order prediction: tests/test_pose.py checks it against the spread of poses over simulated
+    corner noise. Markers whose perturbed quads have no solution get infinite covariances.
+
+    Parameters
+    ----------
+    corners : (K, 4, 2) float
+    sizes : (K,) float, metres
+    intrinsics : CameraIntrinsics
+    poses : list of K Pose
+        The poses of these corners (:func:`square_poses`).
+    sigma_px : float
+        Corner noise, px (>= 0).
+    mirrored : (K,) bool or None
+
+    Raises
+    ------
+    ImarkerError
+        On malformed inputs (as :func:`square_poses`) or a negative ``sigma_px``.
+    """
+    c, half, intr, mir = _checked(corners, sizes, intrinsics, mirrored)
+    if not (isinstance(sigma_px, (int, float)) and math.isfinite(sigma_px) and sigma_px >= 0):
+        raise ImarkerError(f"sigma_px must be a finite number of px >= 0, got {sigma_px!r}")
+    if len(poses) != len(c):
+        raise ImarkerError(f"poses must give one pose per marker: {len(poses)} for {len(c)} markers")
+    k_n = len(c)
+    if k_n == 0:
+        return np.zeros((0, 6, 6))
+    h = _JACOBIAN_STEP_PX
+    steps = np.zeros((16, 4, 2))
+    for i in range(8):
+        steps[2 * i].flat[i], steps[2 * i + 1].flat[i] = h, -h
+    moved = (c[:, None] + steps[None]).reshape(-1, 4, 2)  # (K * 16, 4, 2)
+    rvecs, tvecs, ok = _raw_solutions(moved, np.repeat(half, 16), intr, np.repeat(mir, 16))
+    rots = rotation_matrices(rvecs.reshape(-1, 3)).reshape(k_n, 16, 2, 3, 3)
+    out = np.full((k_n, 6, 6), np.inf)
+    for k in range(k_n):
+        rows = slice(16 * k, 16 * k + 16)
+        if not ok[rows].all():
+            continue
+        r0 = rotation_matrices(np.asarray(poses[k].rvec, np.float64).reshape(1, 3))[0]
+        # each perturbed quad's solution on the pose's own branch (the nearer rotation), as the small
+        # turn from the pose (continuous where the rotation vector wraps at pi)
+        turns = rots[k] @ r0.T  # (16, 2, 3, 3)
+        nearest = np.argmax(np.trace(turns, axis1=2, axis2=3), axis=1)
+        m = turns[np.arange(16), nearest]
+        theta = 0.5 * np.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], axis=1)
+        t = tvecs[rows][np.arange(16), nearest]
+        jac_turn = (theta[0::2] - theta[1::2]).T / (2.0 * h)  # (3, 8)
+        jac = np.vstack([np.linalg.solve(rotation_vector_jacobian(poses[k].rvec), jac_turn), (t[0::2] - t[1::2]).T / (2.0 * h)])
+        out[k] = sigma_px**2 * (jac @ jac.T)
+    return out
+
+
+def rotation_matrices(rvecs: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices of (N, 3) Rodrigues vectors (``cv2.Rodrigues`` for many at once)."""
+    r = np.asarray(rvecs, np.float64).reshape(-1, 3)
+    angle = np.linalg.norm(r, axis=1)
+    axis = r / np.where(angle > 1e-12, angle, 1.0)[:, None]
+    skew = np.zeros((len(r), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    skew -= skew.transpose(0, 2, 1)
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    return np.eye(3) + s * skew + (1 - c) * (skew @ skew)
+
+
+def rotation_vector_jacobian(rvec: np.ndarray) -> np.ndarray:
+    """(3, 3) ``J`` with ``R(r + dr) = exp([J dr]x) R(r)`` to first order: how a change of the
+    Rodrigues vector ``r`` turns the rotation about the fixed (parent) axes (SO(3)'s left Jacobian)."""
+    r = np.asarray(rvec, np.float64).reshape(3)
+    angle = float(np.linalg.norm(r))
+    skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    if angle < 1e-8:
+        return np.eye(3) + 0.5 * skew
+    return (np.eye(3) + (1 - math.cos(angle)) / angle**2 * skew
+            + (angle - math.sin(angle)) / angle**3 * (skew @ skew))
+
+
+def _raw_solutions(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics, mir: np.ndarray):
+    """Both IPPE solutions of validated quads (rvecs, tvecs (K, 2, 3), ok (K,)), unordered."""
+    from .kernels import ippe_square
+
+    kmat, dist = intrinsics.matrix, intrinsics.distortion
+    distorted = dist is not None and np.any(np.asarray(dist) != 0)
+    normalized = cv2.undistortPoints(c.reshape(-1, 1, 2), kmat, dist if distorted else None).reshape(len(c), 4, 2)
+    rvecs, tvecs, _, ok = ippe_square(normalized, c, half, kmat, mir)
+    return rvecs, tvecs, ok
+
+
 def _checked(corners, sizes, intrinsics, mirrored) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics, np.ndarray]:
     """:func:`square_poses`' inputs as (K, 4, 2) corners, (K,) half sides, intrinsics and (K,)
     mirrored flags, or the error that names the one that is wrong."""
@@ -144,17 +251,26 @@ def _solve_squares(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics
 
 
 def estimate_poses(
-    detections: list[Detection], intrinsics: CameraIntrinsics, sizes: dict[int, float] | None = None, default_size: float = 0.07
+    detections: list[Detection], intrinsics: CameraIntrinsics, sizes: dict[int, float] | None = None, default_size: float = 0.07,
+    corner_noise_px: float = 0.0,
 ) -> list[Detection]:
     """The detections with their poses filled in (per-id sizes from ``sizes``), every marker in one
     compiled pass (:func:`square_poses`). A degenerate quad keeps ``pose`` None; the others get
-    theirs (one bad quad in a stream's frame does not cost the frame its poses)."""
+    theirs (one bad quad in a stream's frame does not cost the frame its poses). With
+    ``corner_noise_px`` > 0 each pose carries its covariance (:func:`pose_covariances`)."""
     sizes = sizes or {}
     if not detections:
         return []
-    poses = _solve_squares(*_checked(np.stack([np.asarray(d.corners, np.float64) for d in detections]),
-                                     [float(sizes.get(d.id, default_size)) for d in detections], intrinsics,
-                                     [d.mirrored for d in detections]))
+    args = _checked(np.stack([np.asarray(d.corners, np.float64) for d in detections]),
+                    [float(sizes.get(d.id, default_size)) for d in detections], intrinsics,
+                    [d.mirrored for d in detections])
+    poses = _solve_squares(*args)
+    if corner_noise_px > 0:
+        good = [k for k, p in enumerate(poses) if p is not None]
+        c, half, _, mir = args
+        covs = pose_covariances(c[good], 2.0 * half[good], intrinsics, [poses[k] for k in good], corner_noise_px, mir[good])
+        for k, cov in zip(good, covs):
+            poses[k] = replace(poses[k], covariance=cov)
     # (each Detection built with its fields in order: dataclasses.replace takes twice as long)
     return [Detection(d.id, d.corners, d.dictionary, d.mirrored, d.inverted, p, d.tracked_pose, d.hamming, d.margin)
             for d, p in zip(detections, poses)]

@@ -109,8 +109,18 @@ class CameraIntrinsics:
     height: int = 0
 
     def __post_init__(self) -> None:
-        k = np.asarray(self.matrix, dtype=np.float64)
-        d = np.asarray(self.distortion, dtype=np.float64).reshape(-1)
+        try:
+            k = np.asarray(self.matrix, dtype=np.float64)
+            d = np.asarray(self.distortion, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ImarkerError("camera matrix and distortion must be arrays of numbers, got "
+                               f"{type(self.matrix).__name__} and {type(self.distortion).__name__}") from None
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            whole = isinstance(v, (int, np.integer)) or (isinstance(v, (float, np.floating)) and math.isfinite(v) and v == int(v))
+            if isinstance(v, bool) or not whole:
+                raise ImarkerError(f"CameraIntrinsics {name} must be an integer number of px (0 = unknown), got {v!r}")
+            object.__setattr__(self, name, int(v))
         if k.shape != (3, 3):
             raise ImarkerError(f"camera matrix must be 3x3, got shape {k.shape}")
         if not np.all(np.isfinite(k)) or not np.all(np.isfinite(d)):
@@ -188,6 +198,9 @@ class Pose:
     ambiguity: float
     alternative_rvec: np.ndarray | None = None
     alternative_tvec: np.ndarray | None = None
+    #: (6, 6) covariance over (rvec, tvec), rad^2 and m^2 (:func:`imarker.pose.pose_covariances`);
+    #: None = not estimated
+    covariance: np.ndarray | None = None
 
     @property
     def rotation_matrix(self) -> np.ndarray:
@@ -207,6 +220,8 @@ class Pose:
             "tvec": [float(v) for v in np.asarray(self.tvec).reshape(3)],
             "reprojection_error_px": float(self.reprojection_error_px),
             "ambiguity": float(self.ambiguity),
+            **({"covariance": np.asarray(self.covariance, np.float64).tolist()}
+               if self.covariance is not None and np.all(np.isfinite(self.covariance)) else {}),
         }
 
 

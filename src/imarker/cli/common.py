@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from ..config import PipelineConfig, load_config, with_overrides
@@ -115,6 +116,37 @@ def config_from_args(args: argparse.Namespace, base: PipelineConfig | None = Non
     if getattr(args, "allow_mirrored", False):
         over["marker.allow_mirrored"] = True
     return with_overrides(cfg, over) if over else cfg
+
+
+def size_given(args: argparse.Namespace) -> bool:
+    """Whether the run names a marker size: --marker-size, --set marker.size(s)=..., or the
+    --config file's marker.size / marker.sizes."""
+    if getattr(args, "marker_size", None) is not None:
+        return True
+    if any(str(item).split("=")[0].strip() in ("marker.size", "marker.sizes") for item in getattr(args, "set", []) or []):
+        return True
+    if getattr(args, "config", None):
+        from ..fileio import load_yaml
+
+        data = load_yaml(Path(args.config).read_text(encoding="utf-8"))
+        marker = data.get("marker") if isinstance(data, dict) else None
+        return isinstance(marker, dict) and bool({"size", "sizes"} & set(marker))
+    return False
+
+
+def nothing_found_hint(args: argparse.Namespace, cfg: PipelineConfig, frames: int, markers: int) -> str:
+    """A ``note: ...`` line for a run that found nothing with a default left unchanged (masking
+    mode, the ARUCO_ORIGINAL dictionary) on real inputs; "" otherwise."""
+    sources = getattr(args, "sources", None) or []
+    if frames == 0 or markers > 0 or not sources or any(str(x).startswith("sim:") for x in sources):
+        return ""  # the simulator renders the configured markers: no default to blame
+    if cfg.mode is Mode.MASKING and not getattr(args, "mode", None):
+        return ("note: no markers found in masking mode (the default: iMarkers revealed by their colour); for printed "
+                "ArUco/AprilTag markers use --mode printed --dictionary NAME (4x4_50, aruco_original, apriltag_36h11, ...)")
+    if cfg.marker.dictionary == PipelineConfig().marker.dictionary and not getattr(args, "dictionary", None):
+        return (f"note: no {cfg.marker.dictionary} markers found (the default dictionary); name yours with --dictionary NAME "
+                "(4x4_50, 5x5_100, apriltag_36h11, ...)")
+    return ""
 
 
 def open_sources(sources: list[str], mode: Mode, **options: Any) -> Source:

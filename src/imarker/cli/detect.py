@@ -15,7 +15,9 @@ from ..fileio import check_output_dir, check_output_file, write_image
 from ..pipeline import Pipeline
 from ..results_io import FORMATS, CsvWriter, TumWriter
 from ..types import FrameResult, ImarkerError
-from .common import add_pipeline_options, config_from_args, default_sim_uri, open_sources
+from ..api import default_size_warning
+from ..kernels import prepare
+from .common import add_pipeline_options, config_from_args, default_sim_uri, nothing_found_hint, open_sources, size_given
 
 log = logging.getLogger("imarker")
 
@@ -67,6 +69,7 @@ class RunSummary:
         self.markers = 0
         self.ids: set[int] = set()
         self.ms = dict.fromkeys(_STAGES, 0.0)
+        self.compile_s = 0.0  #: the kernels' first-run compile, timed apart (kernels.prepare)
 
     def add(self, result: FrameResult) -> None:
         self.frames += 1
@@ -84,17 +87,26 @@ class RunSummary:
         ids = f" (ids {', '.join(str(i) for i in sorted(self.ids))})" if self.ids else ""
         stages = ", ".join(f"{s} {self.ms[s] / n:.1f}" for s in _STAGES)
         pipeline = sum(self.ms[s] for s in _STAGES[1:]) / n
+        compiled = f"; kernels compiled or loaded in {self.compile_s:.0f} s, apart (not in the ms/frame)" if self.compile_s >= 1.0 else ""
         return (f"summary: {self.frames} frames{skipped}, {self.markers} markers in {self.with_markers} frames{ids}; "
-                f"ms/frame: {stages}, pipeline {pipeline:.1f}")
+                f"ms/frame: {stages}, pipeline {pipeline:.1f}{compiled}")
+
+
+def _frame_name(result) -> str:
+    """``frame 3 (IMG_0003.jpg)``: the index and, for files, the file name."""
+    src = str(result.source or "")
+    name = Path(src).name if src and ":" not in src.split("/")[0] else ""
+    return f"frame {result.index} ({name})" if name else f"frame {result.index}"
 
 
 def _summary(result, intrinsics_known: bool) -> str:
     t = result.timings
     times = f"pipeline {t.total - t.acquisition:.1f} ms, acquisition {t.acquisition:.1f} ms"
+    frame = _frame_name(result)
     if result.skipped:
-        return f"frame {result.index}: skipped ({result.skipped})"
+        return f"{frame}: skipped ({result.skipped})"
     if not result.detections:
-        return f"frame {result.index}: no markers ({times})"
+        return f"{frame}: no markers ({times})"
     parts = []
     for d in result.detections:
         s = f"id {d.id}"
@@ -106,7 +118,7 @@ def _summary(result, intrinsics_known: bool) -> str:
     for b in result.bundles:
         parts.append(f"bundle {b.name} at {b.pose.distance:.3f} m from {len(b.members)} member(s)"
                      + (f", rejected {list(b.rejected)}" if b.rejected else ""))
-    return f"frame {result.index}: {len(result.detections)} marker(s): " + ", ".join(parts) + f" ({times})"
+    return f"{frame}: {len(result.detections)} marker(s): " + ", ".join(parts) + f" ({times})"
 
 
 def _check_outputs(args: argparse.Namespace) -> Path | None:
@@ -127,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
     save_dir = _check_outputs(args)
     with open_sources(args.sources, cfg.mode, **options) as source:
         pipe = Pipeline(cfg, keep_images=save_dir is not None)
+        if pipe.intrinsics is not None and not size_given(args):
+            log.warning(default_size_warning(cfg.marker.size))
         writer = None
         if args.write_bag:
             from ..bagio import BagResultWriter
@@ -135,8 +149,9 @@ def run(args: argparse.Namespace) -> int:
         total = source.length
         if args.max_frames is not None and total is not None:
             total = min(total, args.max_frames)
-        progress = _progress(total)
         summary = RunSummary()
+        summary.compile_s = prepare()  # before the first frame: its times stay per-frame times
+        progress = _progress(total)
         out_stream, tum, table = _open_output(args, fmt)
         try:
             for frame in source:
@@ -164,6 +179,12 @@ def run(args: argparse.Namespace) -> int:
         print("note: the source produced no frames", file=sys.stderr)
     elif summary.frames > 1:
         print(summary.line(), file=sys.stderr)
+    elif summary.compile_s >= 1.0:
+        print(f"note: kernels compiled or loaded in {summary.compile_s:.0f} s (a first run compiles them, later runs load "
+              "the cache); not in the frame's times", file=sys.stderr)
+    hint = nothing_found_hint(args, cfg, summary.frames, summary.markers)
+    if hint:
+        print(hint, file=sys.stderr)
     if source.lost:
         raise ImarkerError(f"{len(source.lost)} input(s) could not be read completely (warnings above); "
                            f"the {summary.frames} good frames were processed")

@@ -97,12 +97,19 @@ def _setup_logging(verbose: bool) -> None:
         def stream(self, _value) -> None:
             pass
 
+    class _LevelFormatter(logging.Formatter):
+        """``warning: ...`` for warnings (and worse), ``info: ...`` for ``-v``'s progress lines."""
+
+        def format(self, record: logging.LogRecord) -> str:
+            prefix = "info" if record.levelno < logging.WARNING else "warning"
+            return f"{prefix}: {record.getMessage()}"
+
     log = logging.getLogger("imarker")
     log.setLevel(logging.INFO if verbose else logging.WARNING)
     if not any(getattr(h, "_imarker_cli", False) for h in log.handlers):
         handler = StderrHandler()
         handler._imarker_cli = True  # type: ignore[attr-defined]
-        handler.setFormatter(logging.Formatter("warning: %(message)s"))
+        handler.setFormatter(_LevelFormatter())
         log.addHandler(handler)
 
 

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from ..camera import intrinsics_from_camera_info, load_intrinsics
+from ..camera import fit_intrinsics, intrinsics_from_camera_info, load_intrinsics
 from ..config import PipelineConfig
 from ..drawing import DEBUG_VIEWS, debug_views
 from ..pairing import TimestampPairer
@@ -127,21 +127,18 @@ def _qos(name: str):
 def image_geometry(calib: CameraIntrinsics | None, width: int, height: int) -> tuple[CameraIntrinsics | None, str]:
     """The intrinsics valid for a ``width`` x ``height`` image, and a note.
 
-    Returns ``(calib, "")`` when the sizes match (or the calibrated size is unknown), the scaled
-    intrinsics and an ``"info: ..."`` note when the image is an exact integer binning of the
-    calibrated size, and ``(None, "error: ...")`` for any other size (no pose may be computed).
+    :func:`imarker.camera.fit_intrinsics` (the check the CLI, library and GUI make) as the node
+    needs it: ``(calib, "")`` when the sizes match (or the calibrated size is unknown), the scaled
+    intrinsics and an ``"info: ..."`` note for an exact integer binning, and ``(None, "error: ...")``
+    for any other size (no pose is published; ids and corners are).
     """
-    if calib is None or calib.width <= 0 or calib.height <= 0 or (calib.width, calib.height) == (width, height):
-        return calib, ""
-    bx, by = calib.width // max(width, 1), calib.height // max(height, 1)
-    if bx >= 1 and by >= 1 and bx * width == calib.width and by * height == calib.height:
-        return calib.scaled(width, height), (
-            f"info: image {width}x{height} is a {bx}x{by} binning of the calibrated {calib.width}x{calib.height}: "
-            "camera matrix scaled")
-    return None, (
-        f"error: image is {width}x{height} but camera_info/calibration is {calib.width}x{calib.height} "
-        "(not an exact binning); no pose is published until they match: check the camera_info topic or "
-        "the driver's resolution")
+    if calib is None:
+        return None, ""
+    try:
+        fitted, note = fit_intrinsics(calib, width, height)
+    except ImarkerError as exc:
+        return None, f"error: {exc}; no pose is published until they match"
+    return fitted, (f"info: {note}" if note else "")
 
 
 class ImarkerNode(Node):

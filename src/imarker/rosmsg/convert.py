@@ -31,6 +31,7 @@ __all__ = [
     "stamp_to_seconds",
     "seconds_to_stamp",
     "rvec_to_quaternion",
+    "ros_pose_covariance",
 ]
 
 # encoding -> (channels, dtype, cv2 conversion to BGR/grey or None)
@@ -199,3 +200,22 @@ def rvec_to_quaternion(rvec: np.ndarray) -> tuple[float, float, float, float]:
     s = math.sin(angle / 2.0)
     q = (float(axis[0] * s), float(axis[1] * s), float(axis[2] * s), math.cos(angle / 2.0))
     return q if q[3] >= 0 else tuple(-v for v in q)  # type: ignore[return-value]
+
+
+def ros_pose_covariance(covariance: np.ndarray | None, rvec: np.ndarray) -> list[float]:
+    """A (6, 6) covariance over OpenCV's (rvec, tvec) as ``geometry_msgs/PoseWithCovariance``'s
+    36 row-major numbers: (x, y, z, then rotation about the parent frame's x, y, z), m^2 and rad^2.
+
+    The rotation rows are the rotation vector's perturbation carried to small rotations of the
+    parent frame (``R(r + dr) = exp([J dr]x) R(r)``, :func:`imarker.pose.rotation_vector_jacobian`); every element
+    is infinite when ``covariance`` is None or not finite (not estimated).
+    """
+    if covariance is None or not np.all(np.isfinite(covariance)):
+        return [math.inf] * 36
+    from ..pose import rotation_vector_jacobian
+
+    jac = rotation_vector_jacobian(rvec)
+    a = np.zeros((6, 6))
+    a[:3, 3:] = np.eye(3)  # position <- tvec
+    a[3:, :3] = jac  # rotation about the parent axes <- rvec
+    return [float(v) for v in (a @ np.asarray(covariance, np.float64) @ a.T).reshape(36)]

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..config import MarkerParams
 from ..types import Detection, FrameResult, ImarkerError, Pose
-from .convert import compress_image, image_fields, rvec_to_quaternion, seconds_to_stamp
+from .convert import compress_image, image_fields, ros_pose_covariance, rvec_to_quaternion, seconds_to_stamp
 
 __all__ = [
     "Make",
@@ -282,9 +282,12 @@ def marker_detection(make: Make, detection: Detection, marker: MarkerParams, wit
     )
 
 
-def _marker_pose(make: Make, pose: Pose) -> Any:
+def _marker_pose(make: Make, pose: Pose, covariance: np.ndarray | None = None) -> Any:
+    """``imarker_msgs/MarkerPose``; ``covariance`` (over rvec, tvec) defaults to the pose's own, and
+    goes out in ``geometry_msgs/PoseWithCovariance``'s layout (:func:`ros_pose_covariance`)."""
+    cov = pose.covariance if covariance is None else covariance
     return make("imarker_msgs/msg/MarkerPose", pose=pose_msg(make, pose), reprojection_error_px=float(pose.reprojection_error_px),
-                ambiguity=float(pose.ambiguity))
+                ambiguity=float(pose.ambiguity), covariance=ros_pose_covariance(cov, pose.rvec))
 
 
 def bundle_detection(make: Make, bundle: Any) -> Any:
@@ -294,7 +297,7 @@ def bundle_detection(make: Make, bundle: Any) -> Any:
     return make(
         "imarker_msgs/msg/BundleDetection", name=str(bundle.name), frame=str(bundle.frame),
         members=[int(i) for i in bundle.members], rejected=[int(i) for i in bundle.rejected],
-        pose=_marker_pose(make, bundle.pose),
+        pose=_marker_pose(make, bundle.pose, bundle.covariance),
         tracked_pose=[_marker_pose(make, bundle.tracked)] if getattr(bundle, "tracked", None) is not None else [],
         covariance=[float(v) for v in cov],
     )
