@@ -26,6 +26,8 @@ imarker:
       roi: []                      # [] none, [x, y, w, h] rect, [cx, cy, r] circle
     image_transport: raw           # raw | compressed (read-only)
     qos_profile: auto              # auto | reliable | sensor_data | default | system_default (read-only)
+    preset: imarker                # imarker | apriltag_ros (read-only; docs/ros.md)
+    image_input: auto              # raw: image_raw (K, D) | rect: image_rect (P) | auto (read-only)
     image_is_rectified: false      # true: use camera_info P and no distortion
     publish_tf: true               # /tf needs tf2_ros (a full ROS 2 install)
     output_frame: ""               # "" = image frame; another frame needs tf2_ros

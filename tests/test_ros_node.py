@@ -595,3 +595,20 @@ def test_detections_message_carries_decode_confidence_and_the_bundle_pose(ros, t
     assert 0 <= b.pose.reprojection_error_px < 1.0 and len(b.tracked_pose) == 0
     cov = np.asarray(b.covariance).reshape(6, 6)
     assert np.all(np.isfinite(cov)) and np.all(np.diag(cov) > 0)
+
+
+# --- first contact (issue 25) ------------------------------------------------------------------------
+def test_unknown_p_parameter_is_refused_like_an_unknown_params_file_key(ros):
+    with pytest.raises(ImarkerError, match=r"unknown parameter 'marker.sise'; did you mean marker.size"):
+        ros.start(cfg_for("masking"), overrides={"marker.sise": 0.05})
+    with pytest.raises(ImarkerError, match=r"unknown parameter 'family'; apriltag_ros' parameter names need -p preset:=apriltag_ros"):
+        ros.start(cfg_for("masking"), overrides={"family": "36h11"})
+
+
+def test_unknown_p_parameter_exits_2_with_one_error_line(capfd, monkeypatch):
+    from imarker.cli.main import main
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(_domain_id()))
+    assert main(["ros", "--ros-args", "-p", "marker.sise:=0.05"]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown parameter 'marker.sise'" in err[0], err

@@ -11,6 +11,8 @@ Topics (``~`` is the node name, ``imarker`` by default):
 subscribed                     type                                when
 =============================  ==================================  ===================================
 ``image_raw``                  sensor_msgs/Image                   single-stream modes, raw transport
+``image_rect``                 sensor_msgs/Image                   instead of ``image_raw``: ``image_input:=rect``
+                                                                   or ``preset:=apriltag_ros`` (P, no distortion)
 ``<image_raw>/compressed``     sensor_msgs/CompressedImage         ``image_transport:=compressed`` (follows
                                                                    the remapped image topic)
 ``camera_info``                sensor_msgs/CameraInfo              single-stream modes
@@ -22,10 +24,12 @@ Published: ``~/detections`` (imarker_msgs/MarkerDetectionArray, every frame, wit
 calibration: per marker id, corners, pose, hamming and decision margin; per bundle its pose),
 ``~/poses`` (PoseArray), ``~/markers`` (MarkerArray), ``~/bundle_<name>/pose`` (one
 PoseStamped per bundle of ``map.file``, image frame, tracked pose with tracking on), ``~/marker_<id>/pose``
-(PoseStamped, for ``marker.ids``), ``~/detections/apriltag`` (apriltag_msgs, when installed),
+(PoseStamped, for ``marker.ids``), ``~/detections/apriltag`` (apriltag_msgs, when installed;
+``detections`` under ``preset:=apriltag_ros``),
 ``~/debug/raw|revealed|detector_input|detections`` (Image, only computed while subscribed), ``/diagnostics``
-and ``/tf`` (when ``tf2_ros`` imports). Service ``~/detect`` (imarker_msgs/DetectMarkers): one
-image in, its detections out. Every output carries the input image's stamp and frame_id.
+and ``/tf`` (through ``tf2_ros``, or as plain ``tf2_msgs/TFMessage`` where only that imports: the
+pip path). Service ``~/detect`` (imarker_msgs/DetectMarkers): one image in, its detections out.
+Every output carries the input image's stamp and frame_id.
 
 Run with ``imarker ros [flags] [--ros-args ...]`` or ``imarker-ros``; requires
 ``pip install 'imarker[ros]'`` and the imarker_msgs package (``docs/ros.md``).
@@ -42,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from ..camera import fit_intrinsics, intrinsics_from_camera_info, load_intrinsics
-from ..config import PipelineConfig
+from ..config import PipelineConfig, with_overrides
 from ..drawing import DEBUG_VIEWS, debug_views
 from ..pairing import TimestampPairer
 from ..pipeline import Pipeline
@@ -52,8 +56,12 @@ from ..rosmsg.params import (
     NodeOptions,
     RosParameter,
     apply_parameters,
+    apriltag_family,
+    apriltag_ros_overrides,
+    apriltag_ros_specs,
     coerce_value,
     parameter_specs,
+    unknown_parameters,
 )
 from ..types import CameraIntrinsics, Frame, FrameResult, ImarkerError
 
@@ -206,6 +214,22 @@ class ImarkerNode(Node):
         for spec in parameter_specs(cfg, opts):
             values[spec.name] = self._declare_one(spec)
         self._cfg, self._opts = apply_parameters(cfg, opts, values)
+        self._tag_params: dict[str, Any] = {}
+        if self._opts.preset == "apriltag_ros":
+            self._declare_apriltag_ros()
+        unknown = unknown_parameters(self._parameter_overrides, set(values) | set(self._tag_params))
+        if unknown:
+            raise ImarkerError(unknown)
+
+    def _declare_apriltag_ros(self) -> None:
+        """apriltag_ros' names (family, size, tag.ids/frames/sizes) over marker.*; printed mode
+        unless a mode was given (apriltag_ros detects printed tags)."""
+        for spec in apriltag_ros_specs(self._cfg):
+            self._tag_params[spec.name] = self._declare_one(spec)
+        over = apriltag_ros_overrides(self._tag_params)
+        if "mode" not in self._parameter_overrides and self._cfg.mode is PipelineConfig().mode:
+            over["mode"] = "printed"
+        self._cfg = with_overrides(self._cfg, over)
 
     def _descriptor(self, spec: RosParameter) -> "ParameterDescriptor":
         desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
@@ -256,8 +280,11 @@ class ImarkerNode(Node):
 
     def _on_set_parameters(self, params: list) -> "SetParametersResult":
         changes = {p.name: p.value for p in params}
+        tags = {k: v for k, v in changes.items() if k in self._tag_params}
         try:
-            cfg, opts = apply_parameters(self._cfg, self._opts, changes)
+            cfg, opts = apply_parameters(self._cfg, self._opts, {k: v for k, v in changes.items() if k not in tags})
+            if tags:
+                cfg = with_overrides(cfg, apriltag_ros_overrides({**self._tag_params, **tags}))
             if cfg.mode.needs_pair != self._cfg.mode.needs_pair:
                 raise ImarkerError(
                     f"mode {cfg.mode.value} needs {'left/right' if cfg.mode.needs_pair else 'single'} image "
@@ -274,6 +301,7 @@ class ImarkerNode(Node):
         if opts.sync != self._opts.sync:
             self._pairer = TimestampPairer(opts.sync.slop_s, opts.sync.queue_size)
         self._calib_file, self._camera_file = calib_file, cfg.camera
+        self._tag_params.update(tags)
         self._geometry.clear()
         self._cfg, self._opts = cfg, opts  # the pipeline picks it up before the next frame
         return SetParametersResult(successful=True)
@@ -297,6 +325,7 @@ class ImarkerNode(Node):
 
     # --- topics -----------------------------------------------------------------------------
     def _make_tf(self) -> None:
+        self._tf_pub = None
         try:
             import tf2_ros
         except ImportError:
@@ -304,6 +333,14 @@ class ImarkerNode(Node):
             if self._opts.output_frame:
                 raise ImarkerError("output_frame needs tf2_ros (a full ROS 2 install; the pip wheels have none); "
                                    "leave it empty to publish in the image frame") from None
+            try:  # the message alone (scripts/build_imarker_msgs.sh builds it for the pip wheels)
+                from tf2_msgs.msg import TFMessage
+            except ImportError:
+                return
+            # tf2_ros' broadcaster QoS (DynamicBroadcasterQoS): reliable, volatile, keep last 100
+            self._tf_pub = self.create_publisher(TFMessage, "/tf", QoSProfile(
+                depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+                history=HistoryPolicy.KEEP_LAST))
             return
         self._tf = tf2_ros.TransformBroadcaster(self)
         self._tf_buffer = tf2_ros.Buffer()
@@ -331,7 +368,11 @@ class ImarkerNode(Node):
             from apriltag_msgs.msg import AprilTagDetection
 
             self._apriltag_fields = AprilTagDetection.get_fields_and_field_types()
-            self._pub_apriltag = self.create_publisher(AprilTagDetectionArray, "~/detections/apriltag", 10)
+            topic = "detections" if self._opts.preset == "apriltag_ros" else "~/detections/apriltag"
+            self._pub_apriltag = self.create_publisher(AprilTagDetectionArray, topic, 10)
+        if self._pub_apriltag is None and self._opts.preset == "apriltag_ros":
+            raise ImarkerError("preset apriltag_ros publishes apriltag_msgs, which is not installed; build it with "
+                               "bash scripts/build_imarker_msgs.sh (pip wheels) or install ros-<distro>-apriltag-msgs")
 
     def _bundle_publisher(self, name: str):
         pub = self._pub_bundle.get(name)
@@ -349,10 +390,23 @@ class ImarkerNode(Node):
             pub = self._pub_id[marker_id] = self.create_publisher(PoseStamped, f"~/marker_{marker_id}/pose", 10)
         return pub
 
-    def image_topic(self, prefix: str = "") -> str:
-        """The subscribed image topic: ``image_raw`` remapped, plus ``/compressed`` as image_transport derives it."""
-        base = self.resolve_topic_name(f"{prefix}image_raw")
+    def image_topic(self, prefix: str = "", name: str = "image_raw") -> str:
+        """A subscribed image topic: ``image_raw`` (or ``image_rect``) remapped, plus ``/compressed``
+        as image_transport derives it."""
+        base = self.resolve_topic_name(f"{prefix}{name}")
         return base + "/compressed" if self._opts.image_transport == "compressed" else base
+
+    @property
+    def _rectified(self) -> bool:
+        """Images are rectified (camera_info P, no distortion): image_rect, or image_is_rectified."""
+        return self._opts.image_is_rectified or (not self._cfg.mode.needs_pair and self._opts.image_topic == "image_rect")
+
+    @property
+    def _frame_pattern(self) -> str:
+        """TF child frame of a marker without marker.frames: ``imarker_{id}``, or apriltag_ros' ``tag36h11:{id}``."""
+        if self._opts.preset == "apriltag_ros":
+            return apriltag_family(self._cfg.marker.dictionary) + ":{id}"
+        return "imarker_{id}"
 
     def _make_subscriptions(self) -> None:
         self._image_subs: list = []
@@ -370,11 +424,13 @@ class ImarkerNode(Node):
         msg_type = CompressedImage if self._opts.image_transport == "compressed" else Image
         prefixes = ("left/", "right/") if self._cfg.mode.needs_pair else ("",)
         self._image_subs, self._info_subs = [], []
+        name = "image_raw" if self._cfg.mode.needs_pair else self._opts.image_topic
         for side, prefix in enumerate(prefixes):
-            image_topic, info_topic = self.image_topic(prefix), f"{prefix}camera_info"
+            image_topic = self.image_topic(prefix, name)
             self._image_subs.append(self.create_subscription(
                 msg_type, image_topic, lambda msg, s=side: self._on_image(msg, s), qos,
                 event_callbacks=self._events(image_topic)))
+            info_topic = f"{prefix}camera_info"
             self._info_subs.append(self.create_subscription(
                 CameraInfo, info_topic, lambda msg, s=side: self._on_camera_info(msg, s), qos,
                 event_callbacks=self._events(info_topic)))
@@ -417,20 +473,21 @@ class ImarkerNode(Node):
     def _on_camera_info(self, msg: Any, side: int) -> None:
         if side != 0:  # the pose lives in the first (left, transmitted) view
             return
-        key = (tuple(msg.k), tuple(msg.d), tuple(msg.p), int(msg.width), int(msg.height), self._opts.image_is_rectified)
+        key = (tuple(msg.k), tuple(msg.d), tuple(msg.p), int(msg.width), int(msg.height), self._rectified)
         if key == self._info_key:
             return
         self._info_key = key
         self._geometry.clear()
-        source = msg.p if self._opts.image_is_rectified else msg.k
+        rectified = self._rectified
+        source = msg.p if rectified else msg.k
         if not np.any(np.asarray(source, dtype=np.float64)):
-            self._warn_once("zero_k", f"{self._info_subs[0].topic_name}: {'P' if self._opts.image_is_rectified else 'K'} "
+            self._warn_once("zero_k", f"{self._info_subs[0].topic_name}: {'P' if rectified else 'K'} "
                             "is all zeros (uncalibrated camera): poses are skipped until a calibrated camera_info arrives")
             self._calib_info = None
             return
         try:
             self._calib_info = intrinsics_from_camera_info(
-                msg.k, msg.d, msg.width, msg.height, p=msg.p, rectified=self._opts.image_is_rectified)
+                msg.k, msg.d, msg.width, msg.height, p=msg.p, rectified=rectified)
         except ImarkerError as exc:
             self._calib_info = None
             self._report(f"{self._info_subs[0].topic_name}: {exc}; poses are skipped")
@@ -499,7 +556,8 @@ class ImarkerNode(Node):
         self._pub_detections.publish(
             m.detection_array(make, hdr, result, marker, self._cfg.mode.value, intrinsics is not None))
         if self._pub_apriltag is not None:
-            self._pub_apriltag.publish(m.apriltag_detection_array(make, hdr, result.detections, self._apriltag_fields))
+            family = apriltag_family(marker.dictionary) if self._opts.preset == "apriltag_ros" else None
+            self._pub_apriltag.publish(m.apriltag_detection_array(make, hdr, result.detections, self._apriltag_fields, family))
         self._publish_poses(hdr, result, marker, topic)
         self._publish_debug(debug, hdr, frame, result, intrinsics)
         if not geometry_error:
@@ -536,13 +594,16 @@ class ImarkerNode(Node):
         for b in result.bundles:  # bundles: in the image frame (TF resolves output_frame)
             self._bundle_publisher(b.name).publish(m.bundle_pose_stamped(make, image_hdr, b))
         if self._opts.publish_tf:
-            if self._tf is not None:
-                tfs = m.transforms(make, hdr, detections, marker) + m.bundle_transforms(make, image_hdr, result.bundles)
-                if tfs:
+            if self._tf is not None or self._tf_pub is not None:
+                tfs = (m.transforms(make, hdr, detections, marker, self._frame_pattern)
+                       + m.bundle_transforms(make, image_hdr, result.bundles))
+                if tfs and self._tf is not None:
                     self._tf.sendTransform(tfs)
+                elif tfs:
+                    self._tf_pub.publish(make("tf2_msgs/msg/TFMessage", transforms=tfs))
             else:
-                self._warn_once("tf", "publish_tf is set but tf2_ros is not importable (the pip wheels have none): "
-                                "/tf is not published; use ~/detections or ~/poses, or a full ROS 2 install")
+                self._warn_once("tf", "publish_tf is set but neither tf2_ros nor tf2_msgs imports: /tf is not published; "
+                                "build tf2_msgs with bash scripts/build_imarker_msgs.sh, or use a full ROS 2 install")
 
     def _to_output_frame(self, detections: list, hdr: Any) -> list:
         """Poses re-expressed in output_frame through tf2 (image frame -> output frame at the stamp)."""
@@ -595,7 +656,7 @@ class ImarkerNode(Node):
             calib = self.intrinsics
             if np.any(np.asarray(info.k, dtype=np.float64)):
                 calib = intrinsics_from_camera_info(info.k, info.d, info.width, info.height, p=info.p,
-                                                    rectified=self._opts.image_is_rectified)
+                                                    rectified=self._rectified)
             intrinsics, note = image_geometry(calib, image.shape[1], image.shape[0])
             frame = Frame(image, index=0, timestamp=stamp_to_seconds(request.image.header.stamp), source="~/detect")
             result = self._run(self._service_pipe, frame, intrinsics, False)

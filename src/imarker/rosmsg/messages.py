@@ -148,9 +148,10 @@ def register_imarker_msgs(typestore: Any) -> None:
     typestore.register(types)
 
 
-def child_frame(marker_id: int, marker: MarkerParams) -> str:
-    """TF child frame of a marker: ``marker.frames[id]`` or ``imarker_<id>``."""
-    return marker.frames.get(int(marker_id), f"imarker_{int(marker_id)}")
+def child_frame(marker_id: int, marker: MarkerParams, pattern: str = "imarker_{id}") -> str:
+    """TF child frame of a marker: ``marker.frames[id]``, else ``pattern`` (``imarker_<id>``; the
+    apriltag_ros preset's ``tag36h11:<id>``)."""
+    return marker.frames.get(int(marker_id), pattern.format(id=int(marker_id)))
 
 
 def header(make: Make, stamp_s: float, frame_id: str) -> Any:
@@ -203,14 +204,16 @@ def marker_array(make: Make, hdr: Any, detections: Sequence[Detection], marker: 
     return make("visualization_msgs/msg/MarkerArray", markers=items)
 
 
-def transforms(make: Make, hdr: Any, detections: Sequence[Detection], marker: MarkerParams) -> list[Any]:
-    """``geometry_msgs/TransformStamped`` per posed marker: parent = image frame, child = marker frame."""
+def transforms(make: Make, hdr: Any, detections: Sequence[Detection], marker: MarkerParams,
+               pattern: str = "imarker_{id}") -> list[Any]:
+    """``geometry_msgs/TransformStamped`` per posed marker: parent = image frame, child = marker frame
+    (:func:`child_frame` with ``pattern``)."""
     out = []
     for d in _posed(detections):
         t = np.asarray(d.pose.tvec, dtype=np.float64).reshape(3)
         qx, qy, qz, qw = rvec_to_quaternion(d.pose.rvec)
         out.append(make(
-            "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=child_frame(d.id, marker),
+            "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=child_frame(d.id, marker, pattern),
             transform=make(
                 "geometry_msgs/msg/Transform",
                 translation=make("geometry_msgs/msg/Vector3", x=float(t[0]), y=float(t[1]), z=float(t[2])),
@@ -324,15 +327,16 @@ def _homography(corners: np.ndarray) -> list[float]:
 
 
 def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detection],
-                             fields: Mapping[str, str] | None = None) -> Any:
+                             fields: Mapping[str, str] | None = None, family: str | None = None) -> Any:
     """apriltag_ros' ``apriltag_msgs/AprilTagDetectionArray``, so its consumers work unchanged.
 
     ``fields`` is ``AprilTagDetection``'s field -> type map (rclpy's ``get_fields_and_field_types()``);
     apriltag_msgs releases differ (``centre``/``corners`` as ``apriltag_msgs/Point`` or as
     ``double[2]``/``double[8]``; ``goodness`` only in some), so only the fields it has are filled.
-    ``family`` is the dictionary name; ``hamming`` and ``decision_margin`` are the detection's
-    ``hamming`` and ``margin`` (:func:`imarker.recognition.decode_confidence`; the margin is 0..1,
-    apriltag's is in grey levels; -1 = not measured); ``goodness`` is 0 (not computed).
+    ``family`` is the dictionary name unless given (the apriltag_ros preset: ``tag36h11``);
+    ``hamming`` and ``decision_margin`` are the detection's ``hamming`` and ``margin``
+    (:func:`imarker.recognition.decode_confidence`; the margin is 0..1, apriltag's is in grey levels;
+    -1 = not measured); ``goodness`` is 0 (not computed).
     """
     fields = dict(fields or {"family": "string", "id": "int32", "hamming": "int32", "goodness": "float",
                              "decision_margin": "float", "centre": "apriltag_msgs/Point",
@@ -349,7 +353,7 @@ def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detectio
     items = []
     for d in detections:
         corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2)
-        values = {"family": str(d.dictionary), "id": int(d.id), "hamming": int(d.hamming), "goodness": 0.0,
+        values = {"family": str(family or d.dictionary), "id": int(d.id), "hamming": int(d.hamming), "goodness": 0.0,
                   "decision_margin": float(d.margin),
                   "centre": points(corners.mean(axis=0), fields.get("centre", "double[2]")),
                   "corners": points(corners, fields.get("corners", "double[8]")), "homography": _homography(corners)}

@@ -16,7 +16,7 @@ optional tuple (``None``)   integer array, ``[]`` = None      ``reveal.masking.h
 ==========================  ===============================  ==================================
 
 The node's own parameters (:class:`NodeOptions`): ``image_transport``, ``qos_profile``,
-``image_is_rectified``, ``publish_tf``, ``output_frame``, ``camera_frame``, ``sync.slop_s``,
+``preset``, ``image_input``, ``image_is_rectified``, ``publish_tf``, ``output_frame``, ``camera_frame``, ``sync.slop_s``,
 ``sync.queue_size``, ``diagnostics_period_s``.
 
 Numeric parameters carry the model's bounds (:attr:`RosParameter.min` / ``max``) for the node's
@@ -42,7 +42,7 @@ import enum
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Mapping
+from typing import Any, Iterable, Literal, Mapping
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -70,10 +70,14 @@ __all__ = [
     "dump_ros_params",
     "coerce_value",
     "READ_ONLY",
+    "apriltag_ros_specs",
+    "apriltag_ros_overrides",
+    "apriltag_family",
+    "unknown_parameters",
 ]
 
 #: parameters fixed at start-up (they choose subscriptions); changing them needs a restart
-READ_ONLY = frozenset({"image_transport", "qos_profile"})
+READ_ONLY = frozenset({"image_transport", "qos_profile", "preset", "image_input"})
 
 
 class SyncOptions(BaseModel):
@@ -101,7 +105,12 @@ class NodeOptions(BaseModel):
             "publisher 20/20 (benchmarks/ros_latency.py)"
         ),
     )
-    image_is_rectified: bool = Field(False, description="images are rectified: use camera_info P, no distortion")
+    preset: Literal["imarker", "apriltag_ros"] = Field(
+        "imarker", description="topic, parameter and frame names of imarker or of apriltag_ros (docs/ros.md); read-only")
+    image_input: Literal["auto", "raw", "rect"] = Field(
+        "auto", description="image_raw with camera_info K, D (raw) or image_rect with P, no distortion (rect); "
+        "auto = rect under preset apriltag_ros, else raw; read-only")
+    image_is_rectified: bool = Field(False, description="image_raw images are rectified: use camera_info P, no distortion")
     publish_tf: bool = Field(True, description="broadcast /tf image frame -> marker frames (needs tf2_ros, i.e. a full ROS 2 install)")
     output_frame: str = Field(
         "", description='parent frame of /tf and the outputs\' poses: "" = the image frame; another frame needs tf2_ros'
@@ -114,6 +123,12 @@ class NodeOptions(BaseModel):
                      "is milliseconds behind; a bag played without --clock and use_sim_time is hours or years off)"),
     )
     sync: SyncOptions = SyncOptions()
+
+    @property
+    def image_topic(self) -> str:
+        """The single-stream image topic: ``image_rect`` (rectified input) or ``image_raw``."""
+        rect = self.image_input == "rect" or (self.image_input == "auto" and self.preset == "apriltag_ros")
+        return "image_rect" if rect else "image_raw"
 
 
 @dataclass(frozen=True)
@@ -302,6 +317,76 @@ def apply_parameters(
         return new_cfg, NodeOptions.model_validate(data)
     except ValidationError as exc:
         raise ImarkerError(_format_validation_error(exc, NodeOptions)) from None
+
+
+def apriltag_family(dictionary: str) -> str:
+    """apriltag_ros' family name of an AprilTag dictionary (``DICT_APRILTAG_36H11`` -> ``tag36h11``);
+    other dictionaries keep their own name."""
+    d = str(dictionary).upper()
+    return "tag" + d[len("DICT_APRILTAG_"):].lower() if d.startswith("DICT_APRILTAG_") else str(dictionary)
+
+
+def apriltag_ros_specs(cfg: PipelineConfig) -> list[RosParameter]:
+    """apriltag_ros' parameters, declared under ``preset: apriltag_ros`` beside imarker's (they set
+    ``marker.dictionary``, ``marker.size``, ``marker.frames`` and ``marker.sizes``)."""
+    family = apriltag_family(cfg.marker.dictionary)
+    return [
+        RosParameter("family", family[3:] if family.startswith("tag") else "36h11", "string",
+                     "apriltag_ros' tag family (16h5, 25h9, 36h10, 36h11; 'tag' prefix optional) -> marker.dictionary",
+                     target="apriltag_ros"),
+        RosParameter("size", float(cfg.marker.size), "double", "apriltag_ros' tag edge length, m -> marker.size",
+                     target="apriltag_ros", min=0.0, max=1000.0),
+        RosParameter("tag.ids", [], "integer_array", "apriltag_ros' ids that tag.frames and tag.sizes name", target="apriltag_ros"),
+        RosParameter("tag.frames", [], "string_array", "apriltag_ros' TF frames of tag.ids (one each, or []) -> marker.frames",
+                     target="apriltag_ros"),
+        RosParameter("tag.sizes", [], "double_array", "apriltag_ros' edge lengths of tag.ids, m (one each, or []) -> marker.sizes",
+                     target="apriltag_ros"),
+    ]
+
+
+def apriltag_ros_overrides(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Configuration overrides (dotted keys, plain values) from apriltag_ros parameter ``values``.
+
+    Raises
+    ------
+    ImarkerError
+        When ``tag.frames`` or ``tag.sizes`` is neither empty nor one per ``tag.ids``.
+    """
+    out: dict[str, Any] = {}
+    if "family" in values:
+        family = str(values["family"]).strip()
+        out["marker.dictionary"] = "DICT_APRILTAG_" + (family[3:] if family.lower().startswith("tag") else family).lower()
+    if "size" in values:
+        out["marker.size"] = values["size"]
+    ids = [int(i) for i in values.get("tag.ids", [])]
+    for name, key in (("tag.frames", "marker.frames"), ("tag.sizes", "marker.sizes")):
+        items = list(values.get(name, []))
+        if items and len(items) != len(ids):
+            raise ImarkerError(f"{name} must give one entry per tag.ids ({len(ids)}) or none, got {len(items)}")
+        if name in values or "tag.ids" in values:
+            out[key] = dict(zip(ids, items))
+    return out
+
+
+#: parameters every rclpy node has (not the node's to refuse)
+_ROS_OWN = ("use_sim_time", "start_type_description_service", "qos_overrides.")
+
+
+def unknown_parameters(names: Iterable[str], known: Iterable[str]) -> str:
+    """"" when every name in ``names`` is known (or rclpy's own), else the error for the first
+    unknown one, naming the nearest known names (``-p marker.sise:=0.05`` -> marker.size)."""
+    import difflib
+
+    known = list(known)
+    for name in names:
+        if name in known or any(name == p or (p.endswith(".") and name.startswith(p)) for p in _ROS_OWN):
+            continue
+        near = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
+        hint = f"; did you mean {' or '.join(near)}?" if near else "; ros2 param list shows the node's parameters"
+        if name in ("family", "size", "tag.ids", "tag.frames", "tag.sizes"):
+            hint = "; apriltag_ros' parameter names need -p preset:=apriltag_ros"
+        return f"unknown parameter '{name}'{hint}"
+    return ""
 
 
 def _flatten_ros(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
