@@ -39,12 +39,60 @@ def test_tum_writer_writes_one_file_per_marker_and_bundle(tmp_path):
     with TumWriter(tmp_path / "tum") as w:
         for k in range(3):
             w.write(_result(k, 0.5 + k / 30.0))
-    names = sorted(p.name for p in (tmp_path / "tum").iterdir())
+    names = sorted(p.name for p in (tmp_path / "tum").iterdir() if not p.name.startswith("camera_in_"))
     assert names == ["bundle_door.txt", "bundle_door_tracked.txt", "marker_7.txt", "marker_7_tracked.txt"]
     traj = read_tum(tmp_path / "tum" / "marker_7.txt")
     np.testing.assert_allclose(traj.times, [0.5, 0.5 + 1 / 30, 0.5 + 2 / 30])
     np.testing.assert_allclose(traj.positions[2], [0.02, 0.0, 0.6])
     assert np.all(np.einsum("ij,ij->i", traj.quaternions[1:], traj.quaternions[:-1]) > 0)  # sign-continuous
+
+
+def test_tum_writer_writes_the_camera_in_each_marker_and_bundle_frame(tmp_path):
+    with TumWriter(tmp_path / "tum") as w:
+        for k in range(3):
+            w.write(_result(k, 0.5 + k / 30.0))
+    names = sorted(p.name for p in (tmp_path / "tum").iterdir() if p.name.startswith("camera_in_"))
+    assert names == ["camera_in_bundle_door.txt", "camera_in_bundle_door_tracked.txt",
+                     "camera_in_marker_7.txt", "camera_in_marker_7_tracked.txt"]
+    cam = read_tum(tmp_path / "tum" / "camera_in_marker_7.txt")
+    for k in range(3):  # the inverse of marker-in-camera, computed here with cv2
+        r = cv2.Rodrigues(np.array([np.pi, 0.0, 0.01 * k]))[0]
+        np.testing.assert_allclose(cam.positions[k], -r.T @ np.array([0.01 * k, 0.0, 0.6]), atol=1e-9)
+        x, y, z, w_ = cam.quaternions[k]
+        r_cam = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w_), 2 * (x * z + y * w_)],
+                          [2 * (x * y + z * w_), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w_)],
+                          [2 * (x * z - y * w_), 2 * (y * z + x * w_), 1 - 2 * (x * x + y * y)]])
+        np.testing.assert_allclose(r_cam, r.T, atol=1e-9)
+    assert "the camera in the marker's frame" in (tmp_path / "tum" / "camera_in_marker_7.txt").read_text().splitlines()[0]
+
+
+def test_camera_in_bundle_trajectory_matches_the_simulated_camera_path(tum_run, tmp_path):
+    """evo_ape (SE(3) alignment) of camera_in_bundle_bundle.txt against the sim's own camera path."""
+    from imarker.evaluation.recorded import Trajectory, write_tum
+    from imarker.sim.scene import camera_path
+
+    out, _ = tum_run
+    truth = camera_path(4, kind="arc", radius=0.6, sweep_deg=20.0)
+    mats = [m for _, m in truth]
+    quats = []
+    for m in mats:  # xyzw from the rotation's axis and angle
+        rv = cv2.Rodrigues(m[:3, :3])[0].reshape(3)
+        a = np.linalg.norm(rv)
+        quats.append(np.r_[rv / a * np.sin(a / 2), np.cos(a / 2)] if a > 1e-12 else np.array([0.0, 0.0, 0.0, 1.0]))
+    write_tum(tmp_path / "truth.txt", Trajectory(np.array([t for t, _ in truth]), np.array([m[:3, 3] for m in mats]),
+                                                 np.array(quats)))
+    cam = read_tum(out / "camera_in_bundle_bundle.txt")
+    assert len(cam) == 4
+    # the camera stays 0.6 m from the bundle, in front of its face (+z), and sweeps along +x
+    np.testing.assert_allclose(np.linalg.norm(cam.positions, axis=1), 0.6, atol=0.01)
+    assert np.all(cam.positions[:, 2] > 0.55) and np.all(np.diff(cam.positions[:, 0]) > 0)
+    r = subprocess.run([str(EVO_APE), "tum", str(tmp_path / "truth.txt"), str(out / "camera_in_bundle_bundle.txt"),
+                        "-a", "--no_warnings"], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "MPLBACKEND": "Agg"})
+    assert r.returncode == 0, r.stdout + r.stderr
+    rmse = float(next(line.split()[-1] for line in r.stdout.splitlines() if line.strip().startswith("rmse")))
+    # within 2 cm: a 13 cm planar bundle seen near head-on at 0.6 m has ~1 deg rotation error (0.6 m lever)
+    assert rmse < 0.02
 
 
 def test_tum_writer_needs_a_folder(tmp_path):

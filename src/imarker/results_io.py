@@ -5,8 +5,10 @@
   (what ``imarker evaluate recorded --results`` scores).
 - **TUM** (:class:`TumWriter`): one file per marker id (``marker_<id>.txt``) and per bundle
   (``bundle_<name>.txt``), ``t tx ty tz qx qy qz qw`` with the pose of the marker (bundle) in the
-  camera frame; with tracking on, ``*_tracked.txt`` beside each. ``evo_traj tum`` and
-  ``evo_ape tum`` read them.
+  camera frame; beside each, the camera's trajectory in that marker's (bundle's, i.e. the map's)
+  frame (``camera_in_marker_<id>.txt``, ``camera_in_bundle_<name>.txt``: what localisation users
+  compare with motion capture); with tracking on, ``*_tracked.txt`` beside each. ``evo_traj tum``
+  and ``evo_ape tum`` read them.
 - **CSV** (:class:`CsvWriter`): one row per marker or bundle per frame.
 """
 
@@ -20,9 +22,10 @@ from typing import IO, Any, Iterator
 
 import numpy as np
 
+from .pose import rotation_matrices
 from .types import Detection, FrameResult, ImarkerError, Pose, StageTimings
 
-__all__ = ["FORMATS", "TumWriter", "CsvWriter", "read_results", "pose_row"]
+__all__ = ["FORMATS", "TumWriter", "CsvWriter", "read_results", "pose_row", "camera_in_target"]
 
 #: values of ``imarker detect --format``
 FORMATS = ("text", "json", "tum", "csv")
@@ -48,6 +51,20 @@ def pose_row(pose: Pose) -> list[float]:
     return [float(v) for v in np.asarray(pose.tvec, dtype=np.float64).reshape(3)] + [float(v) for v in _quat_xyzw(pose.rvec)]
 
 
+def camera_in_target(pose: Pose) -> Pose:
+    """The camera's pose in the marker (bundle) frame: the inverse of ``pose`` (marker in camera).
+
+    Example
+    -------
+    >>> p = camera_in_target(Pose(np.zeros(3), np.array([0.0, 0.0, 2.0]), 0.0, 0.0))
+    >>> p.tvec.tolist()
+    [-0.0, -0.0, -2.0]
+    """
+    rvec = np.asarray(pose.rvec, dtype=np.float64).reshape(3)
+    r = rotation_matrices(rvec)[0]
+    return Pose(-rvec, -(r.T @ np.asarray(pose.tvec, dtype=np.float64).reshape(3)), pose.reprojection_error_px, pose.ambiguity)
+
+
 def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
@@ -64,7 +81,8 @@ def _targets(result: FrameResult) -> Iterator[tuple[str, str, Pose, Pose | None,
 
 
 class TumWriter:
-    """Writes one TUM file per marker id and per bundle into ``directory`` (created).
+    """Writes one TUM file per marker id and per bundle into ``directory`` (created), and beside
+    each the camera's trajectory in that marker's (bundle's) frame (``camera_in_*.txt``).
 
     Files are opened on first use and closed by :meth:`close` (or the ``with`` block). An id seen
     twice in one frame is left out of that frame (which pose is which is unknown).
@@ -86,7 +104,9 @@ class TumWriter:
         f = self._files.get(name)
         if f is None:
             f = open(self.directory / name, "w")
-            f.write("# t tx ty tz qx qy qz qw (pose in the camera frame; imarker detect --format tum)\n")
+            what = (f"the camera in the {name.split('_')[2]}'s frame" if name.startswith("camera_in_")
+                    else "pose in the camera frame")
+            f.write(f"# t tx ty tz qx qy qz qw ({what}; imarker detect --format tum)\n")
             self._files[name] = f
         return f
 
@@ -100,11 +120,14 @@ class TumWriter:
         self._file(name).write(" ".join(f"{v:.9f}" for v in [t, *row[:3], *q]) + "\n")
 
     def write(self, result: FrameResult) -> None:
+        t = float(result.timestamp)
         for kind, key, pose, tracked, _ in _targets(result):
             stem = f"{kind}_{_safe(key)}"
-            self._line(stem + ".txt", float(result.timestamp), pose)
+            self._line(stem + ".txt", t, pose)
+            self._line(f"camera_in_{stem}.txt", t, camera_in_target(pose))
             if tracked is not None:
-                self._line(stem + "_tracked.txt", float(result.timestamp), tracked)
+                self._line(stem + "_tracked.txt", t, tracked)
+                self._line(f"camera_in_{stem}_tracked.txt", t, camera_in_target(tracked))
 
     def close(self) -> None:
         for f in self._files.values():
