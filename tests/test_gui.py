@@ -47,6 +47,15 @@ def test_control_specs_carry_types_bounds_and_choices_from_the_model():
     assert all(s["description"] for s in specs.values() if s["kind"] != "enum" or s["key"] != "postprocess.roi.shape")
 
 
+def test_recognition_knobs_are_split_into_a_few_basic_and_the_advanced_rest():
+    specs = [s for s in control_specs() if s["section"] == "recognition"]
+    basic = {s["key"] for s in specs if s["level"] == "basic"}
+    assert basic == {"recognition.upscale", "recognition.corner_refinement", "recognition.min_side_px",
+                     "recognition.decimate", "recognition.both_polarities", "recognition.reject_uniform"}
+    assert all(s["level"] == "advanced" for s in specs if s["key"].startswith("recognition.edge_"))
+    assert all(s["level"] == "basic" for s in control_specs() if not s["section"].startswith("recognition"))
+
+
 def test_file_valued_keys_are_read_only_paths():
     assert set(path_keys()) == {"camera", "reveal.spatial.rig", "map.file"}
 
@@ -209,6 +218,18 @@ def test_set_refuses_invalid_values_with_the_reason(server):
     status, data = _request(server, "POST", "/api/set", {"changes": {"mode": "spatial"}})
     assert status == 400 and "two views" in data["error"]
     assert server.session.config.mode is Mode.MASKING
+
+
+def test_reset_endpoint_puts_defaults_back_and_state_names_the_sources_camera(server):
+    _request(server, "POST", "/api/set", {"changes": {"postprocess.blur_kernel": 3, "recognition.edge_points": 9}})
+    status, data = _request(server, "POST", "/api/reset", {"section": "recognition"})
+    assert status == 200 and data["flat"]["recognition.edge_points"] == 14 and data["flat"]["postprocess.blur_kernel"] == 3
+    status, data = _request(server, "POST", "/api/reset", {})
+    assert status == 200 and data["flat"]["postprocess.blur_kernel"] == 0 and data["flat"]["mode"] == "masking"
+    status, data = _request(server, "POST", "/api/reset", {"section": "camera"})
+    assert status == 400 and "section must be one of" in data["error"]
+    assert data.get("flat") is None and server.session.config == PipelineConfig()
+    assert _request(server, "GET", "/api/state")[1]["intrinsics"] == f"the source's own ({SIM}, 640x480)"
 
 
 def test_set_applies_a_valid_value(server):

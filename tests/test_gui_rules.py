@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from imarker.config import PipelineConfig, flatten_config
-from imarker.gui.controls import path_keys
+from imarker.config import PipelineConfig, flatten_config, with_overrides
+from imarker.gui.controls import control_specs, path_keys
 from imarker.gui.eyedropper import marker_cells_hint
 from imarker.gui.rules import (
     FileExists,
@@ -18,6 +18,7 @@ from imarker.gui.rules import (
     file_name,
     is_read_only,
     keep_read_only,
+    reset_changes,
 )
 from imarker.types import ImarkerError, Mode
 
@@ -94,3 +95,16 @@ def test_marker_cells_hint_names_the_marker_under_the_region():
     assert marker_cells_hint((480, 640, 3), [130, 130], {}) == ""
     with pytest.raises(ImarkerError, match="outside"):
         marker_cells_hint((480, 640, 3), [9999, 9999], {7: quad})
+
+
+def test_reset_changes_give_the_defaults_back_for_all_or_one_section_and_keep_mode_and_files():
+    section_of = {s["key"]: s["section"] for s in control_specs()}
+    defaults = flatten_config(PipelineConfig())
+    current = flatten_config(with_overrides(PipelineConfig(), {
+        "mode": "printed", "camera": "cam.yaml", "recognition.edge_points": 9, "postprocess.blur_kernel": 3}))
+    keep = {"mode", "camera", "reveal.spatial.rig", "map.file"}
+    assert reset_changes({}, current, defaults, section_of, keep) == {"recognition.edge_points": 14, "postprocess.blur_kernel": 0}
+    assert reset_changes({"section": "recognition"}, current, defaults, section_of, keep) == {"recognition.edge_points": 14}
+    assert reset_changes({"section": "general"}, current, defaults, section_of, keep) == {}  # mode and camera stay
+    with pytest.raises(ImarkerError, match=r"section must be one of .*recognition.*, got 'nope'"):
+        reset_changes({"section": "nope"}, current, defaults, section_of, keep)

@@ -18,10 +18,22 @@ from pydantic import BaseModel
 from ..config import PipelineConfig, RevealParams, schema_fields
 from ..types import Mode
 
-__all__ = ["control_specs", "mode_sections", "path_keys"]
+__all__ = ["control_specs", "mode_sections", "path_keys", "BASIC_RECOGNITION", "control_level"]
 
 #: kinds the page knows how to render
 KINDS = ("enum", "bool", "int", "float", "str", "hsv", "tuple", "json", "path", "group")
+
+#: the recognition knobs a first session needs; the others (windows, contour and edge-refinement
+#: internals) are "advanced": folded away in the page until asked for
+BASIC_RECOGNITION = frozenset({
+    "recognition.upscale", "recognition.corner_refinement", "recognition.min_side_px", "recognition.decimate",
+    "recognition.both_polarities", "recognition.reject_uniform",
+})
+
+
+def control_level(key: str) -> str:
+    """``"advanced"`` for a recognition knob outside :data:`BASIC_RECOGNITION`, else ``"basic"``."""
+    return "advanced" if key.startswith("recognition.") and key not in BASIC_RECOGNITION else "basic"
 
 
 def _bounds(field) -> dict[str, float]:
@@ -54,6 +66,7 @@ def _leaf(key: str, section: str, name: str, field, ann: Any, nullable: bool) ->
         "description": field.description or "",
         "default": _plain(default),
         "nullable": nullable,
+        "level": control_level(key),
     }
     origin = typing.get_origin(ann)
     desc = (field.description or "").lower()
@@ -85,7 +98,8 @@ def control_specs(model: type[BaseModel] = PipelineConfig) -> list[dict[str, Any
 
     Each spec has ``key`` (dotted, as :func:`imarker.config.with_overrides` takes it),
     ``section`` (``general``, ``marker``, ``reveal.masking``, ``postprocess``, ...), ``kind``
-    (one of :data:`KINDS`), ``default``, ``nullable``, ``description`` and, where the model
+    (one of :data:`KINDS`), ``default``, ``nullable``, ``description``, ``level`` (``basic`` or
+    ``advanced``: :func:`control_level`) and, where the model
     declares them, ``min``/``max``/``exclusive_min``/``exclusive_max``, ``choices``, ``odd``.
 
     >>> [s["key"] for s in control_specs()][:2]
@@ -96,7 +110,7 @@ def control_specs(model: type[BaseModel] = PipelineConfig) -> list[dict[str, Any
         if node.kind == "group":  # an optional group (roi): enabled by setting the whole mapping
             out.append({
                 "key": node.key, "section": node.section, "name": node.name, "label": node.name.replace("_", " "),
-                "kind": "group", "nullable": True, "default": None,
+                "kind": "group", "nullable": True, "default": None, "level": control_level(node.key),
                 "description": node.field.description or (node.annotation.__doc__ or "").strip(),
             })
         elif node.kind == "leaf":

@@ -14,6 +14,8 @@ The server (:mod:`imarker.gui.server`) calls these before it touches the worker:
   and the rule that an existing export is replaced by different content only on request.
 - :func:`client_views`, :func:`client_message` -- a websocket client's messages.
 - :func:`pause_request` -- the ``paused`` flag (a JSON boolean; ``"no"`` is refused).
+- :func:`reset_changes` -- the edit that puts the defaults back (all, or one section), keeping
+  the mode and the file keys.
 
 Every refusal is an :class:`~imarker.types.ImarkerError` whose message is shown to the user.
 """
@@ -42,6 +44,7 @@ __all__ = [
     "check_overwrite",
     "FileExists",
     "client_views",
+    "reset_changes",
 ]
 
 
@@ -217,3 +220,30 @@ def client_message(text: str) -> Any:
         return json.loads(text)
     except (ValueError, RecursionError):
         return None
+
+
+def reset_changes(data: Mapping[str, Any], current: Mapping[str, Any], defaults: Mapping[str, Any],
+                  section_of: Mapping[str, str], keep: Iterable[str]) -> dict[str, Any]:
+    """The changes that reset ``current`` to ``defaults`` (both flat), for a reset request
+    ``{}`` (everything) or ``{"section": "recognition"}`` (one page section; ``section_of`` maps
+    each key to its section, as :func:`imarker.gui.controls.control_specs` does).
+
+    The keys in ``keep`` (the mode and the file keys, set on the command line) are never reset.
+
+    Raises
+    ------
+    ImarkerError
+        If ``section`` is given and is no section of ``section_of``.
+    """
+    section = data.get("section")
+    known = sorted(set(section_of.values()))
+    if section is not None and section not in known:
+        raise ImarkerError(f"section must be one of {', '.join(known)}, got {section!r}")
+    keep = list(keep)
+    out: dict[str, Any] = {}
+    for key, value in defaults.items():
+        if is_read_only(key, keep) or current.get(key) == value:
+            continue
+        if section is None or section_of.get(key) == section:
+            out[key] = value
+    return out

@@ -44,6 +44,7 @@ from .rules import (
     file_name,
     keep_read_only,
     pause_request,
+    reset_changes,
 )
 from .worker import VIEWS, LiveSession
 
@@ -202,6 +203,7 @@ class GuiApi:
             web.post("/api/snapshot", r(self.snapshot)),
             web.post("/api/export", r(self.export)),
             web.post("/api/config", r(self.load)),
+            web.post("/api/reset", r(self.reset)),
         ]
 
     async def in_worker(self, fn, *args, **kw):
@@ -221,6 +223,7 @@ class GuiApi:
             "is_pair": session.is_pair,
             "paused": session.paused,
             "out_dir": str(self.out_dir),
+            "intrinsics": session.intrinsics_origin,
             "current": session.current(),
         }
 
@@ -257,6 +260,17 @@ class GuiApi:
             current = self.session.config
             cfg = with_overrides(current, changes)
             check_read_only_kept(flatten_config(cfg), flatten_config(current), self.read_only)
+            return await self._apply(cfg)
+
+    async def reset(self, request: web.Request) -> web.Response:
+        """Defaults back, for everything or one section (``{"section": ...}``); mode and file keys stay."""
+        data = await _body_json(request)
+        async with self.lock:
+            current = self.session.config
+            flat = flatten_config(current)
+            section_of = {spec["key"]: spec["section"] for spec in control_specs()}
+            changes = reset_changes(data, flat, flatten_config(PipelineConfig()), section_of, {"mode", *self.read_only})
+            cfg = with_overrides(current, changes) if changes else current
             return await self._apply(cfg)
 
     async def eyedropper(self, request: web.Request) -> web.Response:

@@ -155,6 +155,17 @@ class LiveSession:
     def is_pair(self) -> bool:
         return bool(self._source.is_pair)
 
+    @property
+    def intrinsics_origin(self) -> str:
+        """Where the poses' camera model comes from: the ``camera`` file, the source's own model
+        (the simulator's, a RealSense's, a bag's camera_info), or ``""`` (no poses)."""
+        k = self._pipe.intrinsics
+        if self._pipe.config.camera:
+            return str(self._pipe.config.camera)
+        if k is None:
+            return ""
+        return f"the source's own ({self._source.name}, {k.width}x{k.height})"
+
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="imarker-gui-worker", daemon=True)
         self._thread.start()

@@ -207,14 +207,26 @@ function buildHsvRange(lowerSpec, upperSpec) {
   return { row, set, err, spec: lowerSpec, hsv: true };
 }
 
+// a section's advanced knobs (ControlSpec.level) fold into a closed "advanced" box of their own
+function advancedBox(section, sections, advanced) {
+  if (!advanced[section]) {
+    const n = schema.controls.filter((s) => s.section === section && s.level === "advanced").length;
+    advanced[section] = el("details", { class: "advanced", "data-advanced": section }, el("summary", {}, `advanced (${n})`));
+    sections[section].append(advanced[section]);
+  }
+  return advanced[section];
+}
+
 function buildControls() {
   const box = $("#controls");
   box.textContent = "";
-  const sections = {};
+  const sections = {}, advanced = {};
   const specs = schema.controls;
   for (const spec of specs) {
     if (!sections[spec.section]) {
-      const d = el("details", { open: true, "data-section": spec.section }, el("summary", {}, spec.section));
+      const reset = el("button", { class: "reset", title: `put the defaults of ${spec.section} back` }, "reset section");
+      reset.addEventListener("click", () => resetDefaults(spec.section));
+      const d = el("details", { open: true, "data-section": spec.section }, el("summary", {}, spec.section), reset);
       sections[spec.section] = d;
       box.append(d);
     }
@@ -230,7 +242,7 @@ function buildControls() {
     const parent = spec.key.split(".").slice(0, -1).join(".");
     const target = controls[parent] && controls[parent].spec.kind === "group" ? controls[parent].sub ??= (() => {
       const s = el("div", { class: "sub" }); controls[parent].row.after(s); return s;
-    })() : sections[spec.section];
+    })() : spec.level === "advanced" ? advancedBox(spec.section, sections, advanced) : sections[spec.section];
     target.append(controls[spec.key].row);
   }
 }
@@ -245,9 +257,11 @@ function syncControls() {
       if (c.sub) c.sub.style.display = on ? "" : "none";
       continue;
     }
+    // no camera file: say where the poses' camera model comes from (a simulator's own), if any
+    if (key === "camera" && !flat[key] && state.intrinsics) { c.set(state.intrinsics); continue; }
     c.set(flat[key]);
   }
-  for (const d of document.querySelectorAll("#controls details")) {
+  for (const d of document.querySelectorAll("#controls details[data-section]")) {
     d.style.display = state.sections.includes(d.dataset.section) ? "" : "none";
   }
   $("#source").textContent = `${state.source}${state.is_pair ? " (pair)" : ""} | out: ${state.out_dir}`;
@@ -273,6 +287,18 @@ async function setParams(changes, errNode) {
   syncControls();
 }
 const setParam = (key, value, errNode) => setParams({ [key]: value }, errNode);
+
+// the model's defaults back (all, or one section); the mode and the file keys stay
+async function resetDefaults(section) {
+  const before = state.flat;
+  try {
+    state = await api("/api/reset", section ? { section } : {});
+    clearErrors();
+    const n = Object.keys(state.flat).filter((k) => JSON.stringify(state.flat[k]) !== JSON.stringify(before[k])).length;
+    message(`reset ${section || "all settings"} to the defaults (${n} value${n === 1 ? "" : "s"} changed)`);
+  } catch (e) { message(e.message, true); }
+  syncControls();
+}
 
 // ---- views --------------------------------------------------------------------------------------
 // labels name what a view holds: the reveal output and the detector input are 0/255 masks or
@@ -400,7 +426,9 @@ function showMeta(m) {
     ["recognition", fmt(t.recognition, 2)], ["total ms", fmt(t.total, 2)], ["encode ms", fmt(m.encode_ms, 2)], ["mode", m.mode],
   ];
   $("#stats").replaceChildren(...cells.map(([k, v]) => el("div", {}, el("span", {}, k + " "), String(v))));
-  const rows = (m.markers || []).map((d) => {
+  // rows by id (then left to right), so a marker keeps its row from frame to frame
+  const markers = [...(m.markers || [])].sort((a, b) => a.id - b.id || a.corners[0][0] - b.corners[0][0]);
+  const rows = markers.map((d) => {
     const p = d.pose;
     const rdeg = p ? p.rvec.map((x) => fmt((x * 180) / Math.PI, 1)).join(", ") : "-";
     return el("tr", {}, el("td", {}, String(d.id) + (d.mirrored ? " (m)" : "")),
@@ -461,6 +489,7 @@ function connect() {
 
 // ---- buttons ------------------------------------------------------------------------------------
 function setupButtons() {
+  $("#reset").addEventListener("click", () => resetDefaults(null));
   $("#pause").addEventListener("click", async () => { state = await api("/api/pause", { paused: !state.paused }); syncControls(); });
   $("#step").addEventListener("click", async () => { state = await api("/api/step", {}); syncControls(); });
   $("#layout").addEventListener("change", () => { layout = $("#layout").value; applyLayout(); });
@@ -505,5 +534,5 @@ async function main() {
   connect();
 }
 
-window.imarker = { stats, rgbToOpenCvHsv, setParams, eyedropper, get state() { return state; } };
+window.imarker = { stats, rgbToOpenCvHsv, setParams, eyedropper, resetDefaults, get state() { return state; } };
 main().catch((e) => message("failed to start: " + e.message, true));
