@@ -465,3 +465,25 @@ def test_launch_file_names_the_node_parameters_and_topics_it_remaps():
     defaults = {ast.literal_eval(c.args[0]): ast.literal_eval(next(k.value for k in c.keywords if k.arg == "default_value"))
                 for c in ast.walk(tree) if isinstance(c, ast.Call) and getattr(c.func, "id", "") == "DeclareLaunchArgument"}
     load_params_file(root / defaults["params_file"])  # the default params file loads
+
+
+def test_apriltag_ros_params_file_loads_under_the_preset_and_is_refused_without_it(tmp_path):
+    from imarker.rosmsg.params import NodeOptions, load_params_file
+
+    f = tmp_path / "tags_36h11.yaml"  # the shape of apriltag_ros' cfg/tags_36h11.yaml
+    f.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
+        "image_transport": "raw", "family": "36h11", "size": 0.173, "max_hamming": 0, "qos_profile": "default",
+        "detector": {"threads": 1, "decimate": 2.0, "blur": 0.0, "refine": True, "sharpening": 0.25, "debug": False},
+        "pose_estimation_method": "pnp", "tag": {"ids": [9, 14], "frames": ["base", "object"], "sizes": [0.162, 0.162]},
+    }}}))
+    cfg, opts = load_params_file(f, base=(PipelineConfig(), NodeOptions(preset="apriltag_ros")))
+    assert cfg.marker.dictionary == "DICT_APRILTAG_36H11" and cfg.marker.size == 0.173
+    assert cfg.marker.frames == {9: "base", 14: "object"} and cfg.marker.sizes == {9: 0.162, 14: 0.162}
+    assert list(cfg.marker.ids) == [9, 14]  # apriltag_ros reports only the tags it names
+    assert cfg.recognition.decimate == 2.0 and opts.qos_profile == "default" and opts.preset == "apriltag_ros"
+    with pytest.raises(ImarkerError, match="unknown parameter '.*'; apriltag_ros' parameter names need -p preset:=apriltag_ros"):
+        load_params_file(f)
+    bad = tmp_path / "z_down.yaml"
+    bad.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"preset": "apriltag_ros", "z_up": False}}}))
+    with pytest.raises(ImarkerError, match="z_up must be true"):
+        load_params_file(bad)

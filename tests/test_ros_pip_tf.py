@@ -72,12 +72,9 @@ def test_probe_node_sees_one_tf_transform_per_posed_marker_with_the_image_frame_
         assert_pose_matches(_tf_pose(t.transform), truth[3 if t.child_frame_id == "dock" else 5])
 
 
-def test_apriltag_ros_preset_reads_image_rect_with_p_and_publishes_its_detections_and_frames(ros):
-    img, truth = two_tag_scene(seed=4)
-    node = ros.start(cfg_for("masking"), NodeOptions(preset="apriltag_ros"),
-                     overrides={"family": "36h11", "size": 0.07, "tag.ids": [5], "tag.frames": ["shelf"]})
-    assert node.config.mode.value == "printed" and node.config.marker.dictionary == DICT.upper()
-    assert [s.topic_name for s in node._image_subs] == ["/image_rect"]
+def _run_preset(ros, overrides, seed=4):
+    img, truth = two_tag_scene(seed=seed)
+    node = ros.start(cfg_for("masking"), NodeOptions(preset="apriltag_ros"), overrides=overrides)
     dets = ros.listen("/detections", AprilTagDetectionArray)
     tf = _listen_tf(ros)
     pub_img, pub_info = ros.publisher("image_rect", Image), ros.publisher("camera_info", CameraInfo)
@@ -87,19 +84,33 @@ def test_apriltag_ros_preset_reads_image_rect_with_p_and_publishes_its_detection
     info.k = [float(v) for v in (S.K.matrix * np.diag([1.2, 1.2, 1.0])).reshape(-1)]
     info.d = [0.3, -0.2, 0.0, 0.0, 0.1]
     pub_info.publish(info)
-    assert ros.spin_until(lambda: ros.node.intrinsics is not None)
-    assert np.allclose(ros.node.intrinsics.matrix, S.K.matrix) and not np.any(ros.node.intrinsics.distortion)
+    assert ros.spin_until(lambda: node.intrinsics is not None)
+    assert np.allclose(node.intrinsics.matrix, S.K.matrix) and not np.any(node.intrinsics.distortion)
     pub_img.publish(image_msg(img, 3.5, frame_id="cam_optical"))
     assert ros.spin_until(lambda: len(dets) >= 1 and len(tf) >= 1), "no detections or /tf"
-    (arr,) = dets
+    return node, truth, dets[0], {t.child_frame_id: t for t in tf[0].transforms}
+
+
+def test_apriltag_ros_preset_reads_image_rect_with_p_and_publishes_detections_and_family_id_frames(ros):
+    node, truth, arr, frames = _run_preset(ros, {"family": "36h11", "size": 0.07})
+    assert node.config.mode.value == "printed" and node.config.marker.dictionary == DICT.upper()
+    assert [s.topic_name for s in node._image_subs] == ["/image_rect"]
     assert arr.header.frame_id == "cam_optical"
     assert sorted((d.family, d.id) for d in arr.detections) == [("tag36h11", 3), ("tag36h11", 5)]
     for d in arr.detections:
         assert np.allclose(np.reshape(d.corners, (4, 2)), truth[d.id].corners, atol=1.5)
-    frames = {t.child_frame_id: t for t in tf[0].transforms}
-    assert sorted(frames) == ["shelf", "tag36h11:3"]
-    assert_pose_matches(_tf_pose(frames["shelf"].transform), truth[5])
-    assert_pose_matches(_tf_pose(frames["tag36h11:3"].transform), truth[3])
+    assert sorted(frames) == ["tag36h11:3", "tag36h11:5"]
+    for i in (3, 5):
+        assert frames[f"tag36h11:{i}"].header.frame_id == "cam_optical"
+        assert_pose_matches(_tf_pose(frames[f"tag36h11:{i}"].transform), truth[i])
+
+
+def test_apriltag_ros_preset_tag_frames_name_and_select_the_tags_as_apriltag_ros_does(ros):
+    node, truth, arr, frames = _run_preset(ros, {"family": "tag36h11", "size": 0.05, "tag.ids": [5], "tag.frames": ["shelf"],
+                                                 "tag.sizes": [0.07], "detector.decimate": 1.0, "max_hamming": 0})
+    assert [(d.family, d.id) for d in arr.detections] == [("tag36h11", 5)]  # tag 3 is not in tag.ids
+    assert sorted(frames) == ["shelf"]
+    assert_pose_matches(_tf_pose(frames["shelf"].transform), truth[5])  # tag.sizes: 0.07 m, not size's 0.05
 
 
 def test_apriltag_ros_preset_refuses_tag_frames_that_do_not_match_tag_ids(ros):

@@ -76,7 +76,9 @@ def run(args: argparse.Namespace) -> int:
     if files and args.config:
         raise ImarkerError("pass either --config or --params-file, not both")
     node_name = remapped or args.node_name
-    base = (PipelineConfig(), NodeOptions())
+    # -p preset:=apriltag_ros reads apriltag_ros' own params files (family, size, tag.*) as well
+    preset = "apriltag_ros" if any(a == "preset:=apriltag_ros" for a in rcl_args) else "imarker"
+    base = (PipelineConfig(), NodeOptions(preset=preset))
     for path in files:
         base = load_params_file(path, node_name, namespace, base=base)
     cfg = config_from_args(args, base=base[0])

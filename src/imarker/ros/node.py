@@ -53,6 +53,7 @@ from ..pipeline import Pipeline
 from ..rosmsg import messages as m
 from ..rosmsg.convert import compressed_to_numpy, image_to_numpy, stamp_to_seconds
 from ..rosmsg.params import (
+    APRILTAG_ROS_NO_EFFECT,
     NodeOptions,
     RosParameter,
     apply_parameters,
@@ -222,14 +223,18 @@ class ImarkerNode(Node):
             raise ImarkerError(unknown)
 
     def _declare_apriltag_ros(self) -> None:
-        """apriltag_ros' names (family, size, tag.ids/frames/sizes) over marker.*; printed mode
-        unless a mode was given (apriltag_ros detects printed tags)."""
+        """apriltag_ros' names (family, size, tag.*, z_up, detector.*) beside imarker's: the given
+        ones set marker.* (and recognition.decimate); printed mode unless a mode was given
+        (apriltag_ros detects printed tags)."""
         for spec in apriltag_ros_specs(self._cfg):
             self._tag_params[spec.name] = self._declare_one(spec)
-        over = apriltag_ros_overrides(self._tag_params)
+        over = apriltag_ros_overrides({k: v for k, v in self._tag_params.items() if k in self._parameter_overrides})
         if "mode" not in self._parameter_overrides and self._cfg.mode is PipelineConfig().mode:
             over["mode"] = "printed"
         self._cfg = with_overrides(self._cfg, over)
+        self.get_logger().info(
+            "preset apriltag_ros: " + ", ".join(name for name, _, _ in APRILTAG_ROS_NO_EFFECT)
+            + " are accepted and have no effect in imarker (docs/ros.md, Coming from apriltag_ros)")
 
     def _descriptor(self, spec: RosParameter) -> "ParameterDescriptor":
         desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
@@ -283,8 +288,8 @@ class ImarkerNode(Node):
         tags = {k: v for k, v in changes.items() if k in self._tag_params}
         try:
             cfg, opts = apply_parameters(self._cfg, self._opts, {k: v for k, v in changes.items() if k not in tags})
-            if tags:
-                cfg = with_overrides(cfg, apriltag_ros_overrides({**self._tag_params, **tags}))
+            if tags:  # the live ones (z_up, detector.*; family, size and tag.* are read-only)
+                cfg = with_overrides(cfg, apriltag_ros_overrides(tags))
             if cfg.mode.needs_pair != self._cfg.mode.needs_pair:
                 raise ImarkerError(
                     f"mode {cfg.mode.value} needs {'left/right' if cfg.mode.needs_pair else 'single'} image "

@@ -73,6 +73,8 @@ __all__ = [
     "apriltag_ros_specs",
     "apriltag_ros_overrides",
     "apriltag_family",
+    "split_apriltag_ros",
+    "APRILTAG_ROS_NO_EFFECT",
     "unknown_parameters",
 ]
 
@@ -301,6 +303,8 @@ def apply_parameters(
         if spec is None:
             group = name.rpartition(".")[0]
             near = [n for n in specs if n.startswith(group + ".")] if group else []
+            if split_apriltag_ros({name: None})[1]:
+                raise ImarkerError(f"unknown parameter '{name}'; apriltag_ros' parameter names need -p preset:=apriltag_ros")
             raise ImarkerError(f"unknown parameter '{name}'" + (f"; parameters in {group}: {', '.join(near)}" if near else ""))
         (cfg_over if spec.target == "config" else node_over)[name] = _decode(spec, value)
     new_cfg = with_overrides(cfg, cfg_over) if cfg_over else cfg
@@ -326,31 +330,51 @@ def apriltag_family(dictionary: str) -> str:
     return "tag" + d[len("DICT_APRILTAG_"):].lower() if d.startswith("DICT_APRILTAG_") else str(dictionary)
 
 
+#: apriltag_ros parameters without an imarker equivalent: accepted under the preset (so its params
+#: files and launch files load), without effect, named in the node's start-up log
+APRILTAG_ROS_NO_EFFECT: tuple[tuple[str, Any, str], ...] = (
+    ("detector.threads", 1, "integer"), ("detector.blur", 0.0, "double"), ("detector.refine", True, "bool"),
+    ("detector.sharpening", 0.25, "double"), ("detector.debug", False, "bool"), ("max_hamming", 0, "integer"),
+    ("profile", False, "bool"), ("pose_estimation_method", "pnp", "string"),
+)
+
+
 def apriltag_ros_specs(cfg: PipelineConfig) -> list[RosParameter]:
-    """apriltag_ros' parameters, declared under ``preset: apriltag_ros`` beside imarker's (they set
-    ``marker.dictionary``, ``marker.size``, ``marker.frames`` and ``marker.sizes``)."""
+    """apriltag_ros' parameters, declared under ``preset: apriltag_ros`` beside imarker's, with
+    the values ``cfg`` implies (``family``, ``size``, ``tag.*`` are read-only, as in apriltag_ros)."""
     family = apriltag_family(cfg.marker.dictionary)
+    m = cfg.marker
+    ids = sorted(set(m.frames) | set(m.sizes))
+    frames = [m.frames[i] for i in ids] if ids and all(i in m.frames for i in ids) else []
+    sizes = [float(m.sizes[i]) for i in ids] if ids and all(i in m.sizes for i in ids) else []
+    a = "apriltag_ros"
     return [
         RosParameter("family", family[3:] if family.startswith("tag") else "36h11", "string",
-                     "apriltag_ros' tag family (16h5, 25h9, 36h10, 36h11; 'tag' prefix optional) -> marker.dictionary",
-                     target="apriltag_ros"),
-        RosParameter("size", float(cfg.marker.size), "double", "apriltag_ros' tag edge length, m -> marker.size",
-                     target="apriltag_ros", min=0.0, max=1000.0),
-        RosParameter("tag.ids", [], "integer_array", "apriltag_ros' ids that tag.frames and tag.sizes name", target="apriltag_ros"),
-        RosParameter("tag.frames", [], "string_array", "apriltag_ros' TF frames of tag.ids (one each, or []) -> marker.frames",
-                     target="apriltag_ros"),
-        RosParameter("tag.sizes", [], "double_array", "apriltag_ros' edge lengths of tag.ids, m (one each, or []) -> marker.sizes",
-                     target="apriltag_ros"),
+                     "tag family (16h5, 25h9, 36h10, 36h11) -> marker.dictionary", True, target=a),
+        RosParameter("size", float(m.size), "double", "tag edge length, m -> marker.size", True, target=a, min=0.0, max=1000.0),
+        RosParameter("tag.ids", ids, "integer_array", "ids named by tag.frames and tag.sizes", True, target=a),
+        RosParameter("tag.frames", frames, "string_array", "TF frames of tag.ids; only these ids are reported -> marker.frames, marker.ids",
+                     True, target=a),
+        RosParameter("tag.sizes", sizes, "double_array", "edge lengths of tag.ids, m -> marker.sizes", True, target=a),
+        RosParameter("z_up", True, "bool", "tag frame z out of the tag face (imarker's frame; false is refused)", target=a),
+        RosParameter("detector.decimate", float(cfg.recognition.decimate), "double", "quad decimation -> recognition.decimate",
+                     target=a, min=1.0, max=4.0),
+        *(RosParameter(name, value, kind, "apriltag_ros only: accepted, no effect in imarker", target=a)
+          for name, value, kind in APRILTAG_ROS_NO_EFFECT),
     ]
 
 
 def apriltag_ros_overrides(values: Mapping[str, Any]) -> dict[str, Any]:
-    """Configuration overrides (dotted keys, plain values) from apriltag_ros parameter ``values``.
+    """Configuration overrides (dotted keys, plain values) from the apriltag_ros parameter
+    ``values`` that were given (names of :func:`apriltag_ros_specs`).
+
+    ``tag.frames`` also sets ``marker.ids``: apriltag_ros reports only the tags it names.
 
     Raises
     ------
     ImarkerError
-        When ``tag.frames`` or ``tag.sizes`` is neither empty nor one per ``tag.ids``.
+        When ``tag.frames`` or ``tag.sizes`` is neither empty nor one per ``tag.ids``, or
+        ``z_up`` is false.
     """
     out: dict[str, Any] = {}
     if "family" in values:
@@ -358,14 +382,26 @@ def apriltag_ros_overrides(values: Mapping[str, Any]) -> dict[str, Any]:
         out["marker.dictionary"] = "DICT_APRILTAG_" + (family[3:] if family.lower().startswith("tag") else family).lower()
     if "size" in values:
         out["marker.size"] = values["size"]
+    if values.get("z_up", True) is not True:
+        raise ImarkerError("z_up must be true: imarker's marker frame is apriltag_ros' z_up frame (z out of the tag face)")
+    if "detector.decimate" in values:
+        out["recognition.decimate"] = float(values["detector.decimate"])
     ids = [int(i) for i in values.get("tag.ids", [])]
     for name, key in (("tag.frames", "marker.frames"), ("tag.sizes", "marker.sizes")):
         items = list(values.get(name, []))
         if items and len(items) != len(ids):
             raise ImarkerError(f"{name} must give one entry per tag.ids ({len(ids)}) or none, got {len(items)}")
-        if name in values or "tag.ids" in values:
+        if items:
             out[key] = dict(zip(ids, items))
+            if name == "tag.frames":
+                out["marker.ids"] = ids
     return out
+
+
+def split_apriltag_ros(values: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``values`` split into (imarker's parameters, apriltag_ros' parameters of the preset)."""
+    names = {s.name for s in apriltag_ros_specs(PipelineConfig())}
+    return ({k: v for k, v in values.items() if k not in names}, {k: v for k, v in values.items() if k in names})
 
 
 #: parameters every rclpy node has (not the node's to refuse)
@@ -383,8 +419,10 @@ def unknown_parameters(names: Iterable[str], known: Iterable[str]) -> str:
             continue
         near = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
         hint = f"; did you mean {' or '.join(near)}?" if near else "; ros2 param list shows the node's parameters"
-        if name in ("family", "size", "tag.ids", "tag.frames", "tag.sizes"):
+        if name in split_apriltag_ros({name: None})[1]:
             hint = "; apriltag_ros' parameter names need -p preset:=apriltag_ros"
+        elif name.startswith("tag_bundles."):
+            hint = "; for apriltag_ros' tag_bundles give the same YAML as map.file (imarker reads tag_bundles)"
         return f"unknown parameter '{name}'{hint}"
     return ""
 
@@ -441,8 +479,12 @@ def parse_ros_params(data: Mapping[str, Any], node_name: str = "imarker", namesp
         merged.update(_flatten_ros(params))
     specs = {sp.name: sp for sp in parameter_specs(cfg, opts)}
     merged = {k: (coerce_value(specs[k], v) if k in specs else v) for k, v in merged.items()}
+    tags: dict[str, Any] = {}
+    if merged.get("preset", opts.preset) == "apriltag_ros":  # apriltag_ros' own params files load as they are
+        merged, tags = split_apriltag_ros(merged)
     try:
-        return apply_parameters(cfg, opts, merged)
+        cfg, opts = apply_parameters(cfg, opts, merged)
+        return (with_overrides(cfg, apriltag_ros_overrides(tags)) if tags else cfg), opts
     except ImarkerError as exc:
         raise ImarkerError(f"{source}: {exc}") from None
 
