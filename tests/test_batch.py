@@ -87,3 +87,23 @@ def test_batch_argument_errors(tmp_path, capsys):
 
 def test_output_names_are_unique_and_safe():
     assert output_names(["a/rec.mp4", "b/rec.mp4", "c/x y/", "sim:setup=dual"]) == ["rec", "rec-2", "x_y", "sim"]
+
+
+def test_batch_lines_say_what_is_counted_and_worker_warnings_carry_the_prefix(tmp_path):
+    import cv2
+    import numpy as np
+
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    from imarker.sources import open_source
+
+    with open_source("sim:setup=printed,markers=2,frames=2,seed=3,width=320,height=240,distance=0.45") as frames:
+        for k, f in enumerate(frames):
+            cv2.imwrite(str(folder / f"{k:03d}.png"), np.asarray(f.image))
+    rc = subprocess.run([sys.executable, "-m", "imarker", "batch", str(folder), "--out", str(tmp_path / "o"),
+                         "--mode", "printed", "--workers", "1"], capture_output=True, text=True, timeout=240)
+    assert rc.returncode == 0, rc.stderr
+    line = next(x for x in rc.stdout.splitlines() if x.startswith("photos:"))
+    assert line == "photos: 2 frames, 4 detections; frames per id: 10: 2, 11: 2", line
+    warnings = [x for x in rc.stderr.splitlines() if "no camera intrinsics" in x]
+    assert warnings and all(x.startswith("warning: photos: no camera intrinsics") for x in warnings), rc.stderr

@@ -38,7 +38,8 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(args.out, "--out")
 
     def report(s) -> None:  # each recording as it finishes
-        status = f"failed: {s.error}" if s.error else f"{s.frames} frames, {s.detections} detections, ids {s.ids or '{}'}"
+        per_id = ", ".join(f"{i}: {n}" for i, n in sorted(s.ids.items(), key=lambda kv: int(kv[0]))) or "none"
+        status = f"failed: {s.error}" if s.error else f"{s.frames} frames, {s.detections} detections; frames per id: {per_id}"
         print(f"{s.name}: {status}", flush=True)
 
     summaries = run_batch(args.inputs, cfg, args.out, engine=args.engine, workers=args.workers, address=args.address,

@@ -25,7 +25,9 @@ import csv
 import hashlib
 import io
 import json
+import logging
 import re
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -53,7 +55,7 @@ class RecordingSummary:
     frames: int = 0
     processed: int = 0  #: frames not skipped
     detections: int = 0
-    ids: dict[str, int] = field(default_factory=dict)  #: id -> frames it was detected in
+    ids: dict[str, int] = field(default_factory=dict)  #: id -> frames it was detected in (not detections)
     sha256: str = ""  #: digest of the JSON Lines output
     median_ms: float = 0.0  #: median total stage time per frame
     error: str = ""
@@ -68,6 +70,30 @@ def _frame_line(result) -> str:
     d = result.to_dict()
     d.pop("timings_ms", None)
     return json.dumps(d, sort_keys=True, separators=(",", ":"))
+
+
+class _WorkerLog(logging.Handler):
+    """A worker process's log lines on stderr with the CLI's prefix and the recording's name
+    (``warning: sim-2: no camera intrinsics ...``); a worker has no CLI to set one up."""
+
+    recording = ""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        prefix = "info" if record.levelno < logging.WARNING else "warning"
+        sys.stderr.write(f"{prefix}: {self.recording}: {record.getMessage()}\n")
+
+
+def _worker_log(name: str) -> None:
+    """Name ``name`` in this process's imarker log lines; installs :class:`_WorkerLog` where the
+    ``imarker`` logger has no handler of its own (a pool or Ray worker)."""
+    log = logging.getLogger("imarker")
+    handler = next((h for h in log.handlers if isinstance(h, _WorkerLog)), None)
+    if handler is None and not log.handlers:
+        handler = _WorkerLog()
+        log.addHandler(handler)
+        log.setLevel(logging.WARNING)
+    if handler is not None:
+        handler.recording = name
 
 
 def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[RecordingSummary, str]:
@@ -85,6 +111,7 @@ def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[Rec
     from ..sources.capture import ThreadedCapture
 
     cv2.setNumThreads(1)
+    _worker_log(name)
     summary = RecordingSummary(input=spec, name=name)
     lines: list[str] = []
     totals: list[float] = []
