@@ -17,6 +17,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 import scenes as S  # noqa: E402
 from apriltag_msgs.msg import AprilTagDetectionArray  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 import test_ros_node  # noqa: E402
@@ -109,6 +110,10 @@ def test_apriltag_ros_preset_tag_frames_name_and_select_the_tags_as_apriltag_ros
     node, truth, arr, frames = _run_preset(ros, {"family": "tag36h11", "size": 0.05, "tag.ids": [5], "tag.frames": ["shelf"],
                                                  "tag.sizes": [0.07], "detector.decimate": 1.0, "max_hamming": 0})
     assert [(d.family, d.id) for d in arr.detections] == [("tag36h11", 5)]  # tag 3 is not in tag.ids
+    assert node.set_parameters([Parameter("detector.decimate", value=2)])[0].successful  # an integer for a double
+    assert node.config.recognition.decimate == 2.0
+    assert not node.set_parameters([Parameter("z_up", value=False)])[0].successful
+    assert not node.set_parameters([Parameter("size", value=0.1)])[0].successful  # read-only, as in apriltag_ros
     assert sorted(frames) == ["shelf"]
     assert_pose_matches(_tf_pose(frames["shelf"].transform), truth[5])  # tag.sizes: 0.07 m, not size's 0.05
 

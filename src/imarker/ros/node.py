@@ -276,6 +276,8 @@ class ImarkerNode(Node):
     def _coerce_parameters(self, params: list) -> list:
         """Pre-set callback: integers set for floating-point parameters become floats."""
         specs = {s.name: s for s in parameter_specs(self._cfg, self._opts)}
+        if self._tag_params:
+            specs.update((s.name, s) for s in apriltag_ros_specs(self._cfg))
         out = []
         for p in params:
             spec = specs.get(p.name)
