@@ -463,7 +463,7 @@ class OwnQuadParams(_Model):
         4.0, ge=0, le=128, description="grey-level std inside an own quad's inner 60 % for it to be read, grey levels",
     )
     edge_search_out: float = Field(
-        0.35, ge=0, le=2, description="an own decode's edge fit reaches this many cells outside its outline (a glowing edge is further out)",
+        0.35, ge=0, le=2, description="an own decode's edge fit reaches this many cells outside its outline (glow: further out)",
     )
 
 
