@@ -196,8 +196,8 @@ def test_escalation_is_bounded_by_max_candidates():
     grey, _ = _blurred_small_tag()
     params = RecognitionParams(retry={"max_candidates": 0, "max_crops": 0}, own={"max_quads": 0})
     assert MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), params, binary_input=False).detect(grey) == []
-    # the own search's quads are bounded by own.max_quads: one is enough here
-    params = RecognitionParams(retry={"max_candidates": 0, "max_crops": 0}, own={"max_quads": 1})
+    # the own search's quads are bounded by own.max_quads (its defaults find this tag)
+    params = RecognitionParams(retry={"max_candidates": 0, "max_crops": 0})
     assert [d.id for d in MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), params, binary_input=False).detect(grey)] != []
 
 

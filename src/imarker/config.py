@@ -462,6 +462,9 @@ class OwnQuadParams(_Model):
     min_spread: float = Field(
         4.0, ge=0, le=128, description="grey-level std inside an own quad's inner 60 % for it to be read, grey levels",
     )
+    inset_cells: float = Field(
+        1.0, ge=0, le=3, description="each own quad is also read this many cells inside (a quiet zone merged with the border); 0 = off",
+    )
     edge_search_out: float = Field(
         0.35, ge=0, le=2, description="an own decode's edge fit reaches this many cells outside its outline (glow: further out)",
     )

@@ -29,7 +29,7 @@ from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
 from .corners import borders_are_bright, edge_fit, quads_ok, refine_detections
 from .decode import CellReader, decode_confidence
 from .escalation import Escalation
-from .quads import OwnQuads
+from .quads import OwnQuads, inset_quads
 
 __all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
 
@@ -230,6 +230,11 @@ class MarkerDetector:
     def _own_search(self, grey: np.ndarray) -> tuple[np.ndarray, float]:
         t0 = _clock()
         quads = self.own.find(grey)
+        margin = self.params.own.inset_cells
+        if margin > 0 and len(quads):
+            # and the code one quiet zone inside each: where the quiet zone merged with the border
+            # (a faint code on a bright page), the outline found is the patch's
+            quads = np.concatenate([quads, inset_quads(quads, self._cells, margin)])
         return quads, 1000.0 * (_clock() - t0)
 
     def _passes(

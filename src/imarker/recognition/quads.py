@@ -38,7 +38,7 @@ from ..config import OwnQuadParams
 from ..kernels import clockwise, quad_sides
 from ..types import ImarkerError
 
-__all__ = ["QuadCandidates", "OwnQuads", "find_quads", "binarize_tiles"]
+__all__ = ["QuadCandidates", "OwnQuads", "find_quads", "binarize_tiles", "inset_quads"]
 
 
 class QuadCandidates(NamedTuple):
@@ -168,6 +168,35 @@ def find_quads(
     # a little under the smallest side (as OpenCV's candidates): the edge fit may grow them
     keep = convex & (mean_side >= 0.9 * min_side_px) & (shortest >= 0.3 * mean_side)
     return QuadCandidates(quads[keep], is_bright[keep])
+
+
+def inset_quads(quads: np.ndarray, cells: int, margin: float) -> np.ndarray:
+    """The quads ``margin`` cells inside each of ``quads`` (K, 4, 2), the outer quad taken as a
+    grid of ``cells + 2 margin`` cells (perspective-correct, through each quad's homography):
+    the code inside a found quiet-zone or laminate outline. (K, 4, 2) float64, same corner order."""
+    q = np.asarray(quads, np.float64).reshape(-1, 4, 2)
+    if not len(q):
+        return q.copy()
+    n = cells + 2.0 * margin
+    u = np.array([0.0, 1.0, 1.0, 0.0])
+    v = np.array([0.0, 0.0, 1.0, 1.0])
+    # the homography unit square -> quad, all quads at once (8 x 8 linear systems)
+    x, y = q[..., 0], q[..., 1]
+    k_n = len(q)
+    a = np.zeros((k_n, 8, 8))
+    a[:, 0::2, 0], a[:, 0::2, 1], a[:, 0::2, 2] = u, v, 1.0
+    a[:, 1::2, 3], a[:, 1::2, 4], a[:, 1::2, 5] = u, v, 1.0
+    a[:, 0::2, 6], a[:, 0::2, 7] = -u * x, -v * x
+    a[:, 1::2, 6], a[:, 1::2, 7] = -u * y, -v * y
+    b = np.stack([x, y], axis=2).reshape(k_n, 8)
+    h = np.linalg.solve(a, b[..., None])[..., 0]
+    t = margin / n
+    iu = np.array([t, 1 - t, 1 - t, t])
+    iv = np.array([t, t, 1 - t, 1 - t])
+    w = h[:, 6:7] * iu + h[:, 7:8] * iv + 1.0
+    ox = (h[:, 0:1] * iu + h[:, 1:2] * iv + h[:, 2:3]) / w
+    oy = (h[:, 3:4] * iu + h[:, 4:5] * iv + h[:, 5:6]) / w
+    return np.stack([ox, oy], axis=2)
 
 
 class OwnQuads:
