@@ -333,3 +333,43 @@ def test_export_and_snapshot_are_atomic_and_checked(server, monkeypatch):
     monkeypatch.setattr(fileio.os, "fsync", os.fsync)
     assert sorted(p.name for p in server.out_dir.iterdir()) == before
     assert yaml.safe_load((server.out_dir / "ok.yaml").read_text())["mode"] == "masking"
+
+
+# ---- hardening issue 26: the empty token, big and duplicated bodies, big id lists, frame names ----------------
+def test_an_empty_token_is_refused_off_loopback():
+    from imarker.gui.server import GuiServer, is_loopback
+    from imarker.gui.worker import LiveSession
+
+    session = LiveSession(lambda mode: open_sources([SIM], mode), PipelineConfig(), max_fps=10)
+    assert is_loopback("::ffff:127.0.0.1") and is_loopback("127.0.0.2") and not is_loopback("::ffff:10.0.0.1")
+    for host in ("0.0.0.0", "::", "10.0.0.1", "::ffff:10.0.0.1"):
+        with pytest.raises(ImarkerError, match="empty token"):
+            GuiServer(session, host=host, port=0, token="")
+    assert GuiServer(session, host="::ffff:127.0.0.1", port=0).token == ""
+
+
+def test_a_body_over_the_limit_gets_413(server):
+    status, _ = _req(server, "POST", "/api/set", b'{"changes": {"x": "' + b"a" * (3 * 2**20) + b'"}}')
+    assert status == 413
+    assert _req(server, "GET", "/api/state")[0] == 200
+
+
+def test_keys_given_twice_are_refused_in_bodies_and_uploads(server):
+    status, data = _req(server, "POST", "/api/set", b'{"changes": {"mode": "masking"}, "changes": {"mode": "printed"}}')
+    assert status == 400 and "twice" in data["error"]
+    status, data = _req(server, "POST", "/api/config", "mode: masking\nmode: printed\n", {"Content-Type": "text/plain"})
+    assert status == 400 and "twice" in data["error"]
+    assert server.session.config.mode.value == "masking"
+
+
+def test_marker_id_lists_and_frame_names_are_bounded(server):
+    status, data = _req(server, "POST", "/api/set", {"changes": {"marker.ids": list(range(100000))}})
+    assert status == 400 and "4096" in data["error"]
+    status, data = _req(server, "POST", "/api/set", {"changes": {"marker.frames": {"3": ""}}})
+    assert status == 400 and "frame" in data["error"]
+    t0 = time.perf_counter()
+    assert _req(server, "POST", "/api/export", {"name": "bounded"})[0] == 200
+    assert time.perf_counter() - t0 < 5.0
+    from imarker.rosmsg.params import load_params_file
+
+    load_params_file(server.out_dir / "bounded.ros.yaml")  # the exported .ros.yaml loads back

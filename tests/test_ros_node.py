@@ -342,7 +342,7 @@ def test_console_script_loads_exported_gui_params_through_ros_args_params_file(r
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=10)
-    assert proc.returncode == 0, out
+    assert proc.returncode == 130, out  # Ctrl-C, as for every other command
     assert "mode printed" in out and "/cam/image" in out
 
 

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
 from typing import TYPE_CHECKING, Any
+
+# OpenCV's own cap on the pixels an image file may claim (read once, when cv2 loads): formats
+# whose header imarker.fileio does not read are refused at 134 MP too (fileio.MAX_IMAGE_PIXELS).
+os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(2**27))
 
 __version__ = "0.1.0"
 

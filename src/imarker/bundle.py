@@ -42,6 +42,8 @@ Example
 from __future__ import annotations
 
 import math
+import re
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -51,6 +53,7 @@ import numpy as np
 import yaml
 
 from .config import MapParams
+from .fileio import load_yaml_file, write_text
 from .pose import estimate_pose, marker_object_points
 from .types import CameraIntrinsics, Detection, ImarkerError, Pose
 
@@ -67,7 +70,34 @@ __all__ = [
     "estimate_bundle_poses",
     "calibrate_map",
     "rotation_angle_deg",
+    "safe_name",
+    "check_bundle_name",
 ]
+
+
+#: longest bundle name (it names TUM files and ROS topics; ~250 characters stopped a TUM run with
+#: ENAMETOOLONG and crashed the node with InvalidTopicNameException)
+MAX_NAME = 100
+#: most members of one bundle
+MAX_MEMBERS = 4096
+_MAX_SIZE_M = 1000.0  #: largest member side, m (as marker.size)
+_MAX_OFFSET_M = 1e4  #: farthest member from its bundle's origin, m
+
+
+def safe_name(name: str) -> str:
+    """``name`` as file names and ROS topics carry it: characters other than letters, digits and
+    ``_`` become ``_`` (``door/1`` -> ``door_1``)."""
+    return re.sub(r"[^A-Za-z0-9_]", "_", str(name))
+
+
+def check_bundle_name(name: Any) -> str:
+    """``name`` if it can name a bundle: a non-empty string of at most :data:`MAX_NAME` characters."""
+    if not isinstance(name, str) or not name.strip():
+        raise ImarkerError(f"bundle name must be a non-empty string, got {name!r}")
+    if len(name) > MAX_NAME:
+        raise ImarkerError(f"bundle name must be at most {MAX_NAME} characters (it names files and ROS topics), "
+                           f"got {len(name)}: {name[:40]!r}...")
+    return name
 
 
 def _vec3(value: Any, name: str) -> np.ndarray:
@@ -141,14 +171,17 @@ class MapMember:
     tvec: np.ndarray  #: (3,) member centre in the bundle frame, m
 
     def __post_init__(self) -> None:
-        if isinstance(self.id, bool) or not isinstance(self.id, (int, np.integer)) or self.id < 0:
-            raise ImarkerError(f"member id must be a non-negative integer, got {self.id!r}")
-        if not (isinstance(self.size, (int, float, np.floating)) and np.isfinite(self.size) and self.size > 0):
-            raise ImarkerError(f"member {self.id}: size must be a positive number of metres, got {self.size!r}")
+        if isinstance(self.id, bool) or not isinstance(self.id, (int, np.integer)) or not 0 <= self.id < 2**31:
+            raise ImarkerError(f"member id must be an integer in 0-{2**31 - 1}, got {str(self.id)[:40]}")
+        if isinstance(self.size, bool) or not (isinstance(self.size, (int, float, np.floating)) and 0 < self.size <= _MAX_SIZE_M):
+            raise ImarkerError(f"member {self.id}: size must be a positive number of metres, at most {_MAX_SIZE_M:g}, got {self.size!r}")
         object.__setattr__(self, "id", int(self.id))
         object.__setattr__(self, "size", float(self.size))
         object.__setattr__(self, "rvec", _vec3(self.rvec, f"member {self.id} rvec"))
         object.__setattr__(self, "tvec", _vec3(self.tvec, f"member {self.id} tvec"))
+        if np.any(np.abs(self.tvec) > _MAX_OFFSET_M):
+            raise ImarkerError(f"member {self.id}: its position must be within {_MAX_OFFSET_M:g} m of the bundle origin, "
+                               f"got {self.tvec.tolist()}")
         t = _matrix(self.rvec, self.tvec)
         object.__setattr__(self, "_t", t)
         object.__setattr__(self, "_corners", marker_object_points(self.size) @ t[:3, :3].T + t[:3, 3])
@@ -177,13 +210,14 @@ class MarkerMap:
     frame: str = ""  #: TF frame of the bundle; "" = the name
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name.strip():
-            raise ImarkerError(f"bundle name must be a non-empty string, got {self.name!r}")
+        check_bundle_name(self.name)
         members = tuple(self.members)
         if not members:
             raise ImarkerError(f"bundle {self.name!r} has no members; list at least one under 'layout'")
-        ids = [m.id for m in members]
-        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if len(members) > MAX_MEMBERS:
+            raise ImarkerError(f"bundle {self.name!r} has {len(members)} members; at most {MAX_MEMBERS}")
+        counts = Counter(m.id for m in members)  # O(n): 100k ids took 110 s with list.count
+        dup = sorted(i for i, n in counts.items() if n > 1)
         if dup:
             raise ImarkerError(f"bundle {self.name!r}: member ids must be unique, repeated: {dup}")
         object.__setattr__(self, "members", members)
@@ -216,13 +250,16 @@ def _member_from_entry(entry: Any, bundle: str, default_size: float | None) -> M
     size = entry.get("size", default_size)
     if size is None:
         raise ImarkerError(f"bundle {bundle!r}: member {entry['id']} has no 'size' (metres)")
+    values = [size, *(entry.get(k, 0.0) for k in ("qw", "qx", "qy", "qz", "x", "y", "z"))]
+    if any(isinstance(v, bool) for v in values):  # YAML true is not 1 m
+        raise ImarkerError(f"bundle {bundle!r}: member {entry['id']}: size and pose must be numbers, not true/false")
     try:
         r = _quat_to_matrix(float(entry.get("qw", 1.0)), float(entry.get("qx", 0.0)),
                             float(entry.get("qy", 0.0)), float(entry.get("qz", 0.0)))
         t = [float(entry.get(k, 0.0)) for k in ("x", "y", "z")]
         size_f = float(size)
-    except (TypeError, ValueError):
-        raise ImarkerError(f"bundle {bundle!r}: member {entry['id']} has a non-numeric pose or size") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ImarkerError(f"bundle {bundle!r}: member {entry['id']} has a non-numeric or out-of-range pose or size") from None
     return MapMember(entry["id"], size_f, cv2.Rodrigues(r)[0].reshape(3), np.array(t))
 
 
@@ -255,10 +292,16 @@ def maps_from_dict(data: Any) -> list[MarkerMap]:
         if not isinstance(layout, list):
             raise ImarkerError(f"bundle {b['name']!r}: 'layout' must be a list of members")
         members = tuple(_member_from_entry(e, str(b["name"]), b.get("size")) for e in layout)
-        out.append(MarkerMap(str(b["name"]), members, str(b.get("frame", "") or "")))
+        out.append(MarkerMap(b["name"], members, str(b.get("frame", "") or "")))
     names = [m.name for m in out]
     if len(set(names)) != len(names):
         raise ImarkerError(f"bundle names must be unique, got {names}")
+    safe: dict[str, str] = {}
+    for name in names:  # door/1 and door_1 would share a trajectory file and a ROS topic
+        other = safe.setdefault(safe_name(name), name)
+        if other != name:
+            raise ImarkerError(f"bundles {other!r} and {name!r} have the same file and topic name "
+                               f"{safe_name(name)!r}; rename one (letters, digits and _ are kept, the rest become _)")
     return out
 
 
@@ -281,12 +324,12 @@ def load_maps(path: str | Path) -> list[MarkerMap]:
     p = Path(path)
     if not p.is_file():
         raise ImarkerError(f"marker-map file {p} not found; write one (docs/maps.md) or use imarker calibrate bundle")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise ImarkerError(f"marker-map file {p} is not valid YAML: {exc}") from None
+    data = load_yaml_file(p, "marker-map file")
     if isinstance(data, Mapping) and "/**" in data:  # a ROS 2 parameter file
-        data = data["/**"].get("ros__parameters", {})
+        section = data["/**"]
+        if not isinstance(section, Mapping) or not isinstance(section.get("ros__parameters", {}), Mapping):
+            raise ImarkerError(f"marker-map file {p}: '/**' must hold ros__parameters with tag_bundles")
+        data = section.get("ros__parameters", {})
     try:
         return maps_from_dict(data)
     except ImarkerError as exc:
@@ -294,8 +337,8 @@ def load_maps(path: str | Path) -> list[MarkerMap]:
 
 
 def save_maps(path: str | Path, maps: Sequence[MarkerMap]) -> None:
-    """Write bundles as YAML that :func:`load_maps` reads back."""
-    Path(path).write_text(yaml.safe_dump({"bundles": [m.to_dict() for m in maps]}, sort_keys=False))
+    """Write bundles as YAML that :func:`load_maps` reads back (atomically: whole or not at all)."""
+    write_text(path, yaml.safe_dump({"bundles": [m.to_dict() for m in maps]}, sort_keys=False))
 
 
 def _member_from_corners(marker_id: int, corners3d: np.ndarray) -> MapMember:

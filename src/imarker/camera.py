@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import yaml
 
-from .fileio import load_yaml, write_text, yaml_problem
+from .fileio import load_yaml_file, write_text
 from .types import CameraIntrinsics, ImarkerError
 
 __all__ = ["load_intrinsics", "save_intrinsics", "intrinsics_from_camera_info", "fit_intrinsics"]
@@ -167,19 +167,17 @@ def load_intrinsics(path: str | Path) -> CameraIntrinsics:
     p = Path(path)
     if not p.is_file():
         raise ImarkerError(f"camera file not found: {p}; create one with imarker calibrate camera")
-    text = p.read_text(encoding="utf-8", errors="replace")
+    try:
+        text = p.read_bytes().decode("utf-8", errors="replace")  # only to tell OpenCV's format from ROS's
+    except OSError as exc:
+        raise ImarkerError(f"camera file {p} cannot be read: {exc.strerror or exc}") from None
     head = text.lstrip()[:64]
     if p.suffix.lower() == ".xml" or head.startswith("%YAML") or head.startswith("<?xml") or "!!opencv-matrix" in text:
         try:
             return _read_opencv(p)
         except (cv2.error, SystemError) as exc:  # a garbled file makes FileStorage raise SystemError
             raise ImarkerError(f"camera file {p} could not be parsed: {exc.msg if hasattr(exc, 'msg') else exc}") from None
-    try:
-        data = load_yaml(text)
-    except yaml.YAMLError as exc:
-        raise ImarkerError(f"camera file {p} is not valid YAML: {yaml_problem(exc)}") from None
-    except ImarkerError as exc:
-        raise ImarkerError(f"camera file {p}: {exc}") from None
+    data = load_yaml_file(p, "camera file")
     if not isinstance(data, dict):
         raise ImarkerError(f"camera file {p} holds no camera calibration")
     if isinstance(data.get("camera_matrix"), dict):

@@ -14,6 +14,7 @@ Example
 
 from __future__ import annotations
 
+import re
 import types
 import typing
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 
-from .fileio import load_yaml, yaml_problem
+from .fileio import load_yaml_file
 from .types import ImarkerError, Mode
 
 __all__ = [
@@ -299,14 +300,20 @@ class PostprocessParams(_Model):
         return v
 
 
+#: most entries of marker.ids, marker.sizes and marker.frames (the largest dictionary,
+#: DICT_APRILTAG_36h10, has 2320 ids); 100k ids made each GUI export block for 8-15 s
+MAX_IDS = 4096
+_FRAME_NAME = re.compile(r"[A-Za-z0-9_./-]{1,200}")
+
+
 class MarkerParams(_Model):
     """Which markers to look for and their physical sizes."""
 
     dictionary: str = Field("DICT_ARUCO_ORIGINAL", description="ArUco/AprilTag dictionary, e.g. 4x4_50, apriltag_36h11")
     size: float = Field(0.07, gt=0, le=1000, description="default marker side length (black border, outer edge), metres")
-    sizes: dict[int, float] = Field(default_factory=dict, description="per-id side lengths, metres")
-    ids: list[int] = Field(default_factory=list, description="ids to report; empty = all")
-    frames: dict[int, str] = Field(default_factory=dict, description="per-id TF child frame names")
+    sizes: dict[int, float] = Field(default_factory=dict, max_length=MAX_IDS, description="per-id side lengths, metres")
+    ids: list[int] = Field(default_factory=list, max_length=MAX_IDS, description="ids to report; empty = all")
+    frames: dict[int, str] = Field(default_factory=dict, max_length=MAX_IDS, description="per-id TF child frame names")
     allow_mirrored: bool = Field(False, description="also decode mirror-image markers (seen from behind glass)")
     corner_noise_px: float = Field(
         0.2, ge=0, le=10,
@@ -336,6 +343,14 @@ class MarkerParams(_Model):
         bad = [i for i in v if not 0 <= i < 2**31]
         if bad:
             raise ValueError(f"marker ids must be in 0-{2**31 - 1}, got {bad[:5]}")
+        return v
+
+    @field_validator("frames")
+    @classmethod
+    def _frames(cls, v: dict[int, str]) -> dict[int, str]:
+        bad = {k: f for k, f in v.items() if not _FRAME_NAME.fullmatch(f)}
+        if bad:
+            raise ValueError(f"TF frame names must be 1-200 characters of letters, digits, _ / . -, got {bad}")
         return v
 
     def size_of(self, marker_id: int) -> float:
@@ -613,14 +628,17 @@ class MapParams(_Model):
     """
 
     file: str | None = Field(None, description="marker-map YAML file (imarker layout or apriltag_ros tag_bundles); None = no bundles")
-    min_members: int = Field(1, ge=1, description="fewest visible members for a bundle pose")
+    min_members: int = Field(1, ge=1, le=1000, description="fewest visible members for a bundle pose")
     seed_inlier_fraction: float = Field(
         0.1, gt=0, le=1,
         description="a member agrees with a seed pose when its RMS reprojection error is below this share of its side, px/px"
     )
-    outlier_px: float = Field(3.0, gt=0, description="after refinement, a member whose RMS reprojection error exceeds this is rejected, px")
+    outlier_px: float = Field(
+        3.0, gt=0, le=1e6, description="after refinement, a member whose RMS reprojection error exceeds this is rejected, px"
+    )
     alternative_min_deg: float = Field(
-        5.0, gt=0, description="a refined seed whose rotation differs by more than this is the bundle's alternative (flip) solution, deg"
+        5.0, gt=0, le=180,
+        description="a refined seed whose rotation differs by more than this is the bundle's alternative (flip) solution, deg",
     )
     corner_offset: bool = Field(
         True,
@@ -631,7 +649,7 @@ class MapParams(_Model):
         "no offset, 0.1 px noise: 0.17 -> 0.14 mm",
     )
     corner_offset_max_px: float = Field(
-        2.0, gt=0, description="a fitted common corner offset larger than this is not believed (the plain pose is kept), px"
+        2.0, gt=0, le=100, description="a fitted common corner offset larger than this is not believed (the plain pose is kept), px"
     )
     corner_offset_iterations: int = Field(10, ge=1, le=100, description="Gauss-Newton iterations of the corner-offset fit")
 
@@ -662,7 +680,7 @@ class TrackingParams(_Model):
         "(when it is nearer it by more than the frontal threshold)",
     )
     corner_noise_px: float = Field(
-        0.2, ge=0,
+        0.2, ge=0, le=100,
         description="random corner error (after removing shift, scale and rotation) the frontal test assumes, px; measured "
         "on 15 rendered sequences: pooled median 0.14, 75th percentile 0.22 (per-sequence medians 0.03-0.20 with the "
         "edge-centroid corners); 0.1 or 0.12 left 0 deg UV / 40 lux at 0.2-2.3 deg (p90 8-9), 0.2 gives 0.1-0.2. "
@@ -671,12 +689,12 @@ class TrackingParams(_Model):
         "their mean is used; 0 = never merge",
     )
     frontal_margin: float = Field(
-        1.3, gt=0,
+        1.3, gt=0, le=100,
         description="the frontal test's threshold in units of 4 sqrt(corner_noise_px / side_px) rad: 1.30 is the 95th "
         "percentile of the separation noise gives a face-on square (Monte Carlo, IPPE_SQUARE), 1.44 the 99th",
     )
     evidence_ratio: float = Field(
-        3.0, ge=0,
+        3.0, ge=0, le=1e6,
         description="within the frontal test, the tilt direction whose running evidence reaches this is used instead of the "
         "pair's mean: |exponentially weighted sum over frames of (better solution's unit tilt direction, "
         "tracking.branch_tilt) x (other's - better's squared reprojection error)| / (same sum of the better's squared "
@@ -685,21 +703,21 @@ class TrackingParams(_Model):
         "inside the frontal test; 0.21 after), 4 printed 5 deg at 1.86 (3: 1.76, raw 1.59)",
     )
     evidence_frames: float = Field(
-        5.0, gt=0,
+        5.0, gt=0, le=1e4,
         description="time constant of the branch evidence, frames (each older frame weighs exp(-1 / evidence_frames) less); "
         "15 kept a marker turning 0.4 deg/frame on its old tilt direction through face-on (2.64 deg there, 5: 0.45)",
     )
     evidence_min_frames: int = Field(
-        5, ge=1,
+        5, ge=1, le=100000,
         description="frames of a track before its branch evidence may pick a tilt direction: 3 left 0 deg UV at 0.43 deg "
         "median (5: 0.31; one seed's evidence was 8.8 after 3 frames)",
     )
     filter: bool = Field(True, description="constant-velocity filter on position and rotation")
     alpha: float = Field(0.5, gt=0, le=1, description="filter gain on the pose innovation (1 = no smoothing)")
     beta: float = Field(0.15, ge=0, le=1, description="filter gain on the velocity innovation (0 = constant position)")
-    jump_m: float = Field(0.05, gt=0, description="an innovation larger than this resets the track, m")
-    jump_deg: float = Field(8.0, gt=0, description="a rotation innovation larger than this resets the track, deg")
-    max_gap_s: float = Field(0.5, gt=0, description="a track not updated for this long restarts, s")
+    jump_m: float = Field(0.05, gt=0, le=1000, description="an innovation larger than this resets the track, m")
+    jump_deg: float = Field(8.0, gt=0, le=180, description="a rotation innovation larger than this resets the track, deg")
+    max_gap_s: float = Field(0.5, gt=0, le=86400, description="a track not updated for this long restarts, s")
 
 
 class StreamParams(_Model):
@@ -996,25 +1014,6 @@ def config_from_dict(data: Mapping[str, Any]) -> PipelineConfig:
         raise ImarkerError(str(exc)) from None
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last silently)."""
-
-    def construct_mapping(self, node, deep=False):
-        seen: set = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            try:
-                duplicate = key in seen
-                seen.add(key)
-            except TypeError:  # an unhashable key: the base class reports it
-                continue
-            if duplicate:
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"key {key!r} is given twice", key_node.start_mark
-                )
-        return super().construct_mapping(node, deep=deep)
-
-
 def load_config(path: str | Path) -> PipelineConfig:
     """Read a YAML configuration file.
 
@@ -1026,12 +1025,7 @@ def load_config(path: str | Path) -> PipelineConfig:
     p = Path(path)
     if not p.is_file():
         raise ImarkerError(f"config file not found: {p}; pass an existing YAML file (imarker config --defaults prints one)")
-    try:
-        data = load_yaml(p.read_text(encoding="utf-8"), _UniqueKeyLoader)
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ImarkerError(f"config file {p} is not valid YAML: {yaml_problem(exc)}") from None
-    except ImarkerError as exc:
-        raise ImarkerError(f"config file {p}: {exc}") from None
+    data = load_yaml_file(p, "config file")
     if data is None:
         data = {}
     try:

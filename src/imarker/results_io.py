@@ -15,17 +15,23 @@
 from __future__ import annotations
 
 import csv
+import hashlib
+import io
 import json
+import logging
 import re
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 
+from .fileio import ResultFile, check_output_dir
 from .pose import rotation_matrices
 from .types import Detection, FrameResult, ImarkerError, Pose, StageTimings
 
-__all__ = ["FORMATS", "TumWriter", "CsvWriter", "read_results", "pose_row", "camera_in_target"]
+__all__ = ["FORMATS", "CSV_HEADER", "TumWriter", "CsvWriter", "read_results", "pose_row", "camera_in_target"]
+
+log = logging.getLogger("imarker")
 
 #: values of ``imarker detect --format``
 FORMATS = ("text", "json", "tum", "csv")
@@ -80,82 +86,145 @@ def _targets(result: FrameResult) -> Iterator[tuple[str, str, Pose, Pose | None,
         yield "bundle", b.name, b.pose, b.tracked, list(b.members)
 
 
-class TumWriter:
-    """Writes one TUM file per marker id and per bundle into ``directory`` (created), and beside
-    each the camera's trajectory in that marker's (bundle's) frame (``camera_in_*.txt``).
+#: longest file stem a TUM file gets from a bundle name; longer names keep a prefix and a digest
+_MAX_STEM = 120
 
-    Files are opened on first use and closed by :meth:`close` (or the ``with`` block). An id seen
-    twice in one frame is left out of that frame (which pose is which is unknown).
+
+def _tum_header(camera_in: str) -> str:
+    what = f"the camera in the {camera_in}'s frame" if camera_in else "pose in the camera frame"
+    return f"# t tx ty tz qx qy qz qw ({what}; imarker detect --format tum)\n"
+
+
+def _stem(kind: str, key: str) -> str:
+    stem = f"{kind}_{_safe(key)}"
+    if len(stem) > _MAX_STEM:
+        stem = stem[: _MAX_STEM - 13] + "-" + hashlib.sha1(key.encode()).hexdigest()[:12]
+    return stem
+
+
+class TumWriter:
+    """Writes one TUM file per marker id and per bundle into ``directory`` (checked, then created).
+
+    Every file goes through :class:`imarker.fileio.ResultFile`: each frame's line is written at
+    once (a killed run leaves whole lines in the temporary file), the files take their final
+    names at :meth:`close` after a clean run, and :meth:`abort` (an exception in the ``with``
+    block) keeps what was written as ``*.partial``, leaving older files untouched. File names are
+    unique per run: a bundle whose file name another target already took (``door/1`` and
+    ``door_1``, ``door_tracked`` and ``door``'s tracked file) gets ``-2``, with a warning. An id
+    seen twice in one frame is left out of that frame (which pose is which is unknown).
     """
 
     def __init__(self, directory: str | Path) -> None:
         self.directory = Path(directory)
         if self.directory.exists() and not self.directory.is_dir():
             raise ImarkerError(f"--out {self.directory} must be a folder for --format tum (one file per marker and bundle)")
-        self.directory.mkdir(parents=True, exist_ok=True)
-        self._files: dict[str, IO[str]] = {}
-        self._last_q: dict[str, np.ndarray] = {}
+        check_output_dir(self.directory, "--out")
+        #: (camera_in, kind, key, tracked) -> its file
+        self._files: dict[tuple[bool, str, str, bool], ResultFile] = {}
+        self._taken: set[str] = set()
+        self._last_q: dict[tuple[bool, str, str, bool], np.ndarray] = {}
+        self.partial: list[Path] = []
 
     @property
     def paths(self) -> list[Path]:
-        return sorted(Path(f.name) for f in self._files.values())
+        return sorted(f.path for f in self._files.values())
 
-    def _file(self, name: str) -> IO[str]:
-        f = self._files.get(name)
+    def _name(self, prefix: str, kind: str, key: str, tracked: bool) -> str:
+        base = prefix + _stem(kind, key) + ("_tracked" if tracked else "")
+        name, n = f"{base}.txt", 1
+        while name in self._taken:
+            n += 1
+            name = f"{base}-{n}.txt"
+        if n > 1:
+            log.warning("%s %r: %s.txt is taken by another %s in this run; writing %s", kind, key, base,
+                        "marker or bundle", name)
+        self._taken.add(name)
+        return name
+
+    def _file(self, target: tuple[bool, str, str, bool]) -> ResultFile:
+        f = self._files.get(target)
         if f is None:
-            f = open(self.directory / name, "w")
-            what = (f"the camera in the {name.split('_')[2]}'s frame" if name.startswith("camera_in_")
-                    else "pose in the camera frame")
-            f.write(f"# t tx ty tz qx qy qz qw ({what}; imarker detect --format tum)\n")
-            self._files[name] = f
+            prefix = "camera_in_" if target[0] else ""
+            f = self._files[target] = ResultFile(self.directory / self._name(prefix, *target[1:]),
+                                                 _tum_header(target[1] if target[0] else ""))
         return f
 
-    def _line(self, name: str, t: float, pose: Pose) -> None:
+    def _line(self, target: tuple[bool, str, str, bool], t: float, pose: Pose) -> None:
         row = pose_row(pose)
         q = np.asarray(row[3:])
-        last = self._last_q.get(name)
+        last = self._last_q.get(target)
         if last is not None and float(q @ last) < 0:  # keep the quaternion sign continuous
             q = -q
-        self._last_q[name] = q
-        self._file(name).write(" ".join(f"{v:.9f}" for v in [t, *row[:3], *q]) + "\n")
+        self._last_q[target] = q
+        self._file(target).write(" ".join(f"{v:.9f}" for v in [t, *row[:3], *q]) + "\n")
 
     def write(self, result: FrameResult) -> None:
         t = float(result.timestamp)
         for kind, key, pose, tracked, _ in _targets(result):
-            stem = f"{kind}_{_safe(key)}"
-            self._line(stem + ".txt", t, pose)
-            self._line(f"camera_in_{stem}.txt", t, camera_in_target(pose))
+            self._line((False, kind, key, False), t, pose)
+            self._line((True, kind, key, False), t, camera_in_target(pose))
             if tracked is not None:
-                self._line(stem + "_tracked.txt", t, tracked)
-                self._line(f"camera_in_{stem}_tracked.txt", t, camera_in_target(tracked))
+                self._line((False, kind, key, True), t, tracked)
+                self._line((True, kind, key, True), t, camera_in_target(tracked))
 
     def close(self) -> None:
+        """Give every file its final name (a clean end of the run)."""
         for f in self._files.values():
-            f.close()
+            f.commit()
+
+    def abort(self) -> list[Path]:
+        """Leave every final name as it was; returns the ``.partial`` files kept."""
+        self.partial = [p for p in (f.abort() for f in self._files.values()) if p is not None]
+        return self.partial
 
     def __enter__(self) -> "TumWriter":
         return self
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
+    def __exit__(self, exc_type: Any, *_exc: Any) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def _csv_text(rows: list[list[Any]]) -> str:
+    buf = io.StringIO(newline="")
+    csv.writer(buf).writerows(rows)
+    return buf.getvalue()
+
+
+#: the first line of a CSV result file
+CSV_HEADER = _csv_text([CSV_COLUMNS])
 
 
 class CsvWriter:
-    """One CSV row per posed marker and bundle per frame (columns: :data:`CSV_COLUMNS`)."""
+    """One CSV row per posed marker and bundle per frame (columns: :data:`CSV_COLUMNS`).
 
-    def __init__(self, stream: IO[str]) -> None:
+    ``stream`` is anything with ``write(str)``: a text file, ``sys.stdout`` or a
+    :class:`imarker.fileio.ResultFile`; each frame's rows reach it in one call.
+    """
+
+    def __init__(self, stream: Any, header: bool = True) -> None:
         self._stream = stream
-        self._w = csv.writer(stream)
-        self._w.writerow(CSV_COLUMNS)
+        if header:  # False when the stream already holds it (a ResultFile made with CSV_HEADER)
+            self._emit([CSV_COLUMNS])
+
+    def _emit(self, rows: list[list[Any]]) -> None:
+        self._stream.write(_csv_text(rows))
+        flush = getattr(self._stream, "flush", None)
+        if flush is not None:
+            flush()
 
     def write(self, result: FrameResult) -> None:
+        rows = []
         for kind, key, pose, tracked, members in _targets(result):
             tr = pose_row(tracked) if tracked is not None else [""] * 7
-            self._w.writerow([int(result.index), f"{float(result.timestamp):.9f}", kind, key,
-                              *(f"{v:.9f}" for v in pose_row(pose)), f"{pose.reprojection_error_px:.4f}",
-                              f"{pose.ambiguity:.4f}", *(v if v == "" else f"{v:.9f}" for v in tr),
-                              " ".join(str(m) for m in members)])
-        self._stream.flush()
+            rows.append([int(result.index), f"{float(result.timestamp):.9f}", kind, key,
+                         *(f"{v:.9f}" for v in pose_row(pose)), f"{pose.reprojection_error_px:.4f}",
+                         f"{pose.ambiguity:.4f}", *(v if v == "" else f"{v:.9f}" for v in tr),
+                         " ".join(str(m) for m in members)])
+        if rows:
+            self._emit(rows)
 
 
 def _pose(d: Any, where: str) -> Pose | None:

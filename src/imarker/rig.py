@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .fileio import load_yaml, write_text, yaml_problem
+from .fileio import load_yaml_file, write_text
 from .types import ImarkerError
 
 __all__ = ["RigCalibration", "load_rig", "save_rig"]
@@ -95,12 +95,7 @@ def load_rig(path: str | Path) -> RigCalibration:
     p = Path(path)
     if not p.is_file():
         raise ImarkerError(f"rig file not found: {p}; create one with imarker calibrate rig FIRST SECOND --out {p.name}")
-    try:
-        data = load_yaml(p.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ImarkerError(f"rig file {p} is not valid YAML: {yaml_problem(exc)}") from None
-    except ImarkerError as exc:
-        raise ImarkerError(f"rig file {p}: {exc}") from None
+    data = load_yaml_file(p, "rig file")
     if not isinstance(data, dict) or "homography" not in data:
         raise ImarkerError(f"rig file {p} has no homography; create one with imarker calibrate rig")
     try:

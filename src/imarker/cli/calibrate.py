@@ -182,12 +182,14 @@ def run_rig(args: argparse.Namespace) -> int:
 
 
 def run_bundle(args: argparse.Namespace) -> int:
-    from ..bundle import calibrate_map, save_maps
+    from ..bundle import calibrate_map, check_bundle_name, save_maps
     from ..pipeline import Pipeline
     from .common import config_from_args, open_sources
 
     cfg = config_from_args(args)
     _positive(args.max_frames, "--max-frames")
+    check_output_file(args.out, "--out")  # before the frames are processed, not after
+    check_bundle_name(args.name)
     ids = None
     if args.ids:
         try:

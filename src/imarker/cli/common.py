@@ -72,13 +72,17 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help="override any config key, e.g. --set postprocess.blur_kernel=5 (repeatable)")
 
 
-def _yaml_value(text: str) -> Any:
+def _yaml_value(text: str, item: str) -> Any:
     import yaml
 
+    from ..fileio import load_yaml
+
     try:
-        return yaml.safe_load(text)
+        return load_yaml(text)
     except yaml.YAMLError:
         return text
+    except ImarkerError as exc:
+        raise ImarkerError(f"--set {item[:60]}: {exc}") from None
 
 
 def config_from_args(args: argparse.Namespace, base: PipelineConfig | None = None) -> PipelineConfig:
@@ -89,7 +93,7 @@ def config_from_args(args: argparse.Namespace, base: PipelineConfig | None = Non
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise ImarkerError(f"--set expects KEY=VALUE, got {item!r}")
-        over[key.strip()] = _yaml_value(value)
+        over[key.strip()] = _yaml_value(value, item)
     if getattr(args, "mode", None):
         over["mode"] = args.mode
     if getattr(args, "dictionary", None):

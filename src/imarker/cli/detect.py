@@ -11,9 +11,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..drawing import DEBUG_VIEWS, debug_views
-from ..fileio import check_output_dir, check_output_file, write_image
+from ..fileio import ResultFile, check_output_dir, check_output_file, write_image
 from ..pipeline import Pipeline
-from ..results_io import FORMATS, CsvWriter, TumWriter
+from ..results_io import CSV_HEADER, FORMATS, CsvWriter, TumWriter
 from ..types import FrameResult, ImarkerError
 from ..api import default_size_warning
 from ..kernels import prepare
@@ -121,11 +121,47 @@ def _summary(result, intrinsics_known: bool) -> str:
     return f"{frame}: {len(result.detections)} marker(s): " + ", ".join(parts) + f" ({times})"
 
 
-def _check_outputs(args: argparse.Namespace) -> Path | None:
+def _check_outputs(args: argparse.Namespace, fmt: str) -> Path | None:
     """Output paths are checked before any frame is read, not after the work is done."""
     if args.write_bag:
         check_output_file(args.write_bag, "--write-bag", overwrite=False)
+    if args.out and fmt in ("json", "csv"):
+        check_output_file(args.out, "--out")
+    elif args.out and fmt == "tum":
+        check_output_dir(args.out, "--out")
     return check_output_dir(args.save_dir, "--save-dir") if args.save_dir else None
+
+
+class _Outputs:
+    """Where a run's results go: stdout, or a result file / TUM folder that takes its final
+    name only when the run ends cleanly (an interrupted or failed run keeps ``*.partial``)."""
+
+    def __init__(self, args: argparse.Namespace, fmt: str) -> None:
+        self.fmt = fmt
+        header = CSV_HEADER if fmt == "csv" else ""  # a file holding only it is not kept as .partial
+        self.file = ResultFile(args.out, header) if args.out and fmt in ("json", "csv") else None
+        self.stream = self.file if self.file is not None else sys.stdout
+        self.tum = TumWriter(args.out) if fmt == "tum" else None
+        self.table = CsvWriter(self.stream, header=self.file is None) if fmt == "csv" else None
+
+    def finish(self, clean: bool) -> None:
+        partial: list[Path] = []
+        if self.tum is not None:
+            if clean:
+                self.tum.close()
+                print(f"wrote {len(self.tum.paths)} TUM file(s) to {self.tum.directory}", file=sys.stderr)
+            else:
+                partial += self.tum.abort()
+        if self.file is not None:
+            if clean:
+                self.file.commit()
+            else:
+                kept = self.file.abort()
+                partial += [kept] if kept is not None else []
+        if partial:
+            shown = ", ".join(str(p) for p in partial[:3]) + (", ..." if len(partial) > 3 else "")
+            print(f"warning: the run did not finish: the previous results are untouched and the whole lines written "
+                  f"so far are in {shown}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -136,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.sources:
         print(f"note: no SOURCE given; using the built-in simulated scene {default_sim_uri(cfg.mode)}", file=sys.stderr)
     options = _source_options(args, cfg)
-    save_dir = _check_outputs(args)
+    save_dir = _check_outputs(args, fmt)
     with open_sources(args.sources, cfg.mode, **options) as source:
         pipe = Pipeline(cfg, keep_images=save_dir is not None)
         if pipe.intrinsics is not None and not size_given(args):
@@ -152,27 +188,27 @@ def run(args: argparse.Namespace) -> int:
         summary = RunSummary()
         summary.compile_s = prepare()  # before the first frame: its times stay per-frame times
         progress = _progress(total)
-        out_stream, tum, table = _open_output(args, fmt)
+        outputs = _Outputs(args, fmt)
+        clean = False
         try:
             for frame in source:
                 if args.max_frames is not None and summary.frames >= args.max_frames:
                     break
                 pipe.adopt_intrinsics(source)
-                result = pipe.process(frame)
+                result = source.process_or_lose(pipe.process, frame)
+                if result is None:
+                    continue
                 summary.add(result)
-                _emit(result, fmt, out_stream, tum, table, per_frame_lines=progress.disable, posed=pipe.intrinsics is not None)
+                _emit(result, outputs, per_frame_lines=progress.disable, posed=pipe.intrinsics is not None)
                 progress.update(1)
                 if save_dir is not None:
                     _save(save_dir, frame, result, pipe)
                 if writer is not None:
                     writer.write(frame, result, cfg)
+            clean = summary.frames > 0 or not source.lost  # a run that lost every frame keeps the old results
         finally:
             progress.close()
-            if tum is not None:
-                tum.close()
-                print(f"wrote {len(tum.paths)} TUM file(s) to {tum.directory}", file=sys.stderr)
-            if out_stream is not sys.stdout:
-                out_stream.close()
+            outputs.finish(clean)
             if writer is not None:
                 writer.close()
     if summary.frames == 0 and not source.lost:
@@ -199,15 +235,16 @@ def _source_options(args: argparse.Namespace, cfg) -> dict:
     return options
 
 
-def _emit(result, fmt: str, out_stream, tum, table, per_frame_lines: bool, posed: bool) -> None:
+def _emit(result, outputs: _Outputs, per_frame_lines: bool, posed: bool) -> None:
     """One frame's output: a JSON line, TUM rows, a table row, or (without a progress bar) a text line."""
-    if fmt == "json":
-        out_stream.write(json.dumps(result.to_dict()) + "\n")
-        out_stream.flush()
-    elif tum is not None:
-        tum.write(result)
-    elif table is not None:
-        table.write(result)
+    if outputs.fmt == "json":
+        outputs.stream.write(json.dumps(result.to_dict()) + "\n")
+        if outputs.file is None:
+            sys.stdout.flush()
+    elif outputs.tum is not None:
+        outputs.tum.write(result)
+    elif outputs.table is not None:
+        outputs.table.write(result)
     elif per_frame_lines:
         print(_summary(result, posed))
 
@@ -231,16 +268,6 @@ def _output_options(args: argparse.Namespace, cfg):
     if args.track:
         overrides["tracking.enabled"] = True
     return (with_overrides(cfg, overrides) if overrides else cfg), fmt
-
-
-def _open_output(args: argparse.Namespace, fmt: str):
-    """(stream for json/csv, TumWriter or None, CsvWriter or None)."""
-    stream = sys.stdout
-    if args.out and fmt in ("json", "csv"):
-        stream = open(args.out, "w", newline="")
-    tum = TumWriter(args.out) if fmt == "tum" else None
-    table = CsvWriter(stream) if fmt == "csv" else None
-    return stream, tum, table
 
 
 def _save(save_dir: Path, frame, result, pipe: Pipeline) -> None:

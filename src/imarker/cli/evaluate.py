@@ -67,7 +67,14 @@ def _no_experiment(args: argparse.Namespace) -> int:
 def run_experiment(args: argparse.Namespace) -> int:
     from ..evaluation.experiments import run_named
     from ..evaluation.report import write_report
+    from ..fileio import check_output_dir
+    from ..types import ImarkerError
 
+    if not 0 <= args.seed < 2**32:
+        raise ImarkerError(f"--seed must be in 0-{2**32 - 1}, got {args.seed}")
+    if args.frames is not None and not 1 <= args.frames <= 100000:
+        raise ImarkerError(f"--frames must be in 1-100000, got {args.frames}")
+    check_output_dir(args.out, "--out")
     results = run_named(args.experiment_name, frames=args.frames, seed=args.seed, quick=args.quick)
     path = write_report(results, Path(args.out))
     print(f"wrote {path}")
@@ -81,6 +88,10 @@ def run_recorded(args: argparse.Namespace) -> int:
     from ..types import ImarkerError
 
     cfg = config_from_args(args)
+    if args.out:  # before the frames are processed, not after
+        from ..fileio import check_output_dir
+
+        check_output_dir(args.out, "--out")
     truth = read_tum(args.truth)
     camera_truth = read_tum(args.camera_truth) if args.camera_truth else None
     t_mb = parse_transform(args.marker_to_body, "--marker-to-body")

@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        from ..gui.server import GuiServer
+        from ..gui.server import GuiServer, is_loopback
         from ..gui.worker import LiveSession
     except ImportError as exc:
         if getattr(exc, "name", "") and exc.name.split(".")[0] == "aiohttp":
@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
 
     def ready(srv: GuiServer) -> None:
         print(srv.url, flush=True)
-        if args.host not in ("127.0.0.1", "localhost", "::1"):
+        if not is_loopback(args.host):
             print(f"warning: the GUI listens on {args.host}: anyone who can reach this address and has the token "
                   "in the URL can view the camera and change the settings; use the default 127.0.0.1 unless you "
                   "need remote access", file=sys.stderr, flush=True)
@@ -71,5 +71,5 @@ def run(args: argparse.Namespace) -> int:
     try:
         server.serve_forever(on_ready=ready)
     except KeyboardInterrupt:
-        return 0
+        return 130  # as every other command stopped with Ctrl-C
     return 0

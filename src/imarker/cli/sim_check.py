@@ -50,7 +50,7 @@ def register(subparsers) -> None:
     p.add_argument("--px-per-cm", type=float, help="image scale on the marker plane, px per cm (with --specks)")
     p.add_argument("--glow", help="X0,Y0,X1,Y1 box across the laminate's cut edge")
     p.add_argument("--glow-axis", type=int, choices=[0, 1], default=None)
-    p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed, 0 to 2**32-1 (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
 
@@ -59,6 +59,10 @@ def run(args) -> int:
     from ..evaluation import realism as R
 
     ref = R.REFERENCES[args.setup]
+    if not 0 <= args.seed < 2**32:  # numpy refuses other seeds with a traceback; 1 means "out of tolerance"
+        raise ImarkerError(f"--seed must be in 0-{2**32 - 1}, got {args.seed}")
+    if args.px_per_cm is not None and not 0 < args.px_per_cm <= 10000:
+        raise ImarkerError(f"--px-per-cm must be in (0, 10000], got {args.px_per_cm}")
     path = Path(args.image)
     try:
         img = read_image(path)  # checks the file before decoding: no OpenCV warning beside the error line

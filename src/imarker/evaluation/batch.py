@@ -26,6 +26,7 @@ import hashlib
 import io
 import json
 import logging
+import os
 import re
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -125,7 +126,11 @@ def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[Rec
             ahead = cfg.stream.prefetch
             src = ThreadedCapture(opened, queue_size=ahead, drop="never") if ahead else opened
             try:
-                for res in pipe.run(src):
+                pipe.adopt_intrinsics(opened)
+                for frame in src:
+                    res = opened.process_or_lose(pipe.process, frame)
+                    if res is None:
+                        continue
                     summary.frames += 1
                     if not res.skipped:
                         summary.processed += 1
@@ -136,6 +141,9 @@ def process_recording(spec: str, config: dict[str, Any], name: str) -> tuple[Rec
                     lines.append(_frame_line(res))
             finally:
                 src.close()  # stops the reader thread (the source closes twice: safe)
+            if opened.lost:  # as detect exits 2 on the same input, the recording is reported failed
+                summary.error = (f"{len(opened.lost)} input frame(s) or file(s) could not be used "
+                                 f"({'; '.join(opened.lost[:3])}); the {summary.frames} good frames are in the file")
     except ImarkerError as exc:
         summary.error = str(exc)
     except Exception as exc:  # noqa: BLE001 - reported in the summary; the batch goes on
@@ -150,6 +158,7 @@ def output_names(inputs: Sequence[str]) -> list[str]:
     """A distinct, file-system-safe output name per input (stem, de-duplicated with -2, -3...)."""
     names: list[str] = []
     seen: dict[str, int] = {}
+    taken: set[str] = set()
     from ..sources import scheme_names
 
     schemes = set(scheme_names())
@@ -158,9 +167,15 @@ def output_names(inputs: Sequence[str]) -> list[str]:
         # a URI (sim:..., uvc:0) is named by its scheme; a path by its stem
         stem = head if head in schemes else (Path(str(spec).rstrip("/\\")).stem or "recording")
         stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem).strip("._") or "recording"
+        stem = stem[:120]
         n = seen.get(stem, 0) + 1
+        name = stem if n == 1 else f"{stem}-{n}"
+        while name in taken:  # x/a, y/a, z/a-2: the second a must not become a-2 as well
+            n += 1
+            name = f"{stem}-{n}"
         seen[stem] = n
-        names.append(stem if n == 1 else f"{stem}-{n}")
+        taken.add(name)
+        names.append(name)
     return names
 
 
@@ -178,7 +193,8 @@ def _run_process(jobs: list[Job], workers: int) -> Iterator[tuple[int, tuple[Rec
     """(job index, result) in completion order."""
     # spawn: a forked child would inherit OpenCV's and Ray's threads mid-state
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_quiet_worker)
+    try:
         futures = {pool.submit(process_recording, *job): k for k, job in enumerate(jobs)}
         for fut in as_completed(futures):
             k = futures[fut]
@@ -186,6 +202,22 @@ def _run_process(jobs: list[Job], workers: int) -> Iterator[tuple[int, tuple[Rec
                 yield k, fut.result()
             except Exception as exc:  # noqa: BLE001 - any failure of one recording is reported, not fatal
                 yield k, _failed(jobs[k], exc)
+    except BaseException:
+        # Ctrl-C or SIGTERM: the finished recordings are written; stop the others now rather
+        # than wait for them (the workers leave quietly on SIGINT, see _quiet_worker)
+        pool.shutdown(wait=False, cancel_futures=True)
+        for child in multiprocessing.active_children():
+            child.terminate()
+        raise
+    pool.shutdown(wait=True)
+
+
+def _quiet_worker() -> None:
+    """Pool worker start-up: a Ctrl-C (sent to the whole process group) ends the worker at once,
+    without the KeyboardInterrupt traceback an idle worker prints; the driver reports the stop."""
+    import signal
+
+    signal.signal(signal.SIGINT, lambda *_: os._exit(130))
 
 
 def _run_ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[tuple[int, tuple[RecordingSummary, str]]]:

@@ -33,7 +33,7 @@ from ..types import ImarkerError, Mode
 from .controls import control_specs, mode_sections, path_keys
 from .files import output_path
 from .hub import Hub
-from ..fileio import load_yaml, write_text, yaml_problem
+from ..fileio import UniqueKeyLoader, load_yaml, write_text, yaml_problem
 from .rules import (
     FileExists,
     check_overwrite,
@@ -48,7 +48,7 @@ from .rules import (
 )
 from .worker import VIEWS, LiveSession
 
-__all__ = ["API", "HUB", "TOKEN_COOKIE", "GuiApi", "GuiServer", "allowed_hosts", "host_guard", "token_guard", "make_app"]
+__all__ = ["API", "HUB", "TOKEN_COOKIE", "GuiApi", "GuiServer", "allowed_hosts", "host_guard", "token_guard", "make_app", "is_loopback"]
 
 log = logging.getLogger("imarker")
 
@@ -57,13 +57,17 @@ _TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".
 _LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
-def _is_loopback(host: str) -> bool:
+def is_loopback(host: str) -> bool:
+    """True when ``host`` is a loopback name or address (``::ffff:127.0.0.1`` included)."""
     if host == "localhost":
         return True
     try:
-        return ipaddress.ip_address(host).is_loopback
+        addr = ipaddress.ip_address(host)
     except ValueError:
         return False
+    mapped = getattr(addr, "ipv4_mapped", None)  # ::ffff:127.0.0.1 is 127.0.0.1
+    return bool(addr.is_loopback or (mapped is not None and mapped.is_loopback))
+
 
 
 def _fmt(host: str, port: int) -> str:
@@ -78,7 +82,7 @@ def allowed_hosts(host: str, port: int) -> set[str]:
     exactly that address.
     """
     names = {host.lower()}
-    if _is_loopback(host) or host in ("0.0.0.0", "::", ""):
+    if is_loopback(host) or host in ("0.0.0.0", "::", ""):
         names.update(_LOOPBACK)
     if host in ("0.0.0.0", "::", ""):
         for name in {socket.gethostname(), socket.getfqdn()}:
@@ -157,6 +161,8 @@ def _refusals(handler):
             return _json_error(400, str(exc))
         except (TimeoutError, asyncio.TimeoutError):
             return _json_error(504, "the GUI worker did not answer within 30 s; try again")
+        except web.HTTPException:  # aiohttp's own answers: 413 for a body over client_max_size
+            raise
         except Exception as exc:  # noqa: BLE001 - a bug in one request must not take the server down
             log.warning("gui: %s failed: %r", request.path, exc)
             return _json_error(500, f"internal error: {type(exc).__name__}: {exc}")
@@ -164,9 +170,18 @@ def _refusals(handler):
     return wrapped
 
 
+def _unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    keys = [k for k, _ in pairs]
+    if len(set(keys)) != len(keys):
+        raise ImarkerError(f"request body gives key {next(k for k in keys if keys.count(k) > 1)!r} twice")
+    return dict(pairs)
+
+
 async def _body_json(request: web.Request) -> dict[str, Any]:
     try:
-        data = json.loads(await request.text())
+        data = json.loads(await request.text(), object_pairs_hook=_unique_pairs)
+    except ImarkerError:  # a key given twice (ImarkerError is a ValueError: keep its message)
+        raise
     except (ValueError, UnicodeDecodeError, RecursionError):  # RecursionError: nesting too deep
         raise ImarkerError("request body must be a JSON object") from None
     if not isinstance(data, dict):
@@ -321,7 +336,7 @@ class GuiApi:
         except UnicodeDecodeError:
             raise ImarkerError("the uploaded config must be UTF-8 YAML text") from None
         try:
-            data = load_yaml(text)
+            data = load_yaml(text, UniqueKeyLoader)
         except yaml.YAMLError as exc:
             raise ImarkerError(f"the uploaded config is not valid YAML: {yaml_problem(exc)}") from None
         from ..rosmsg.params import is_ros_params, parse_ros_params
@@ -383,7 +398,7 @@ class GuiServer:
 
     ``token``: required by every request (see :func:`token_guard`). ``None`` (the default)
     makes a random one when ``host`` is not a loopback address and none on loopback; ``""``
-    turns it off. :attr:`url` includes it.
+    turns it off, on a loopback host only (elsewhere it is refused). :attr:`url` includes it.
     """
 
     def __init__(self, session: LiveSession, host: str = "127.0.0.1", port: int = 8765, out_dir: str | Path = "imarker-gui-out",
@@ -391,7 +406,10 @@ class GuiServer:
         if not 0 <= int(port) <= 65535:
             raise ImarkerError(f"port must be in 0-65535, got {port}")
         if token is None:
-            token = "" if _is_loopback(host) else secrets.token_urlsafe(24)
+            token = "" if is_loopback(host) else secrets.token_urlsafe(24)
+        if token == "" and not is_loopback(host):
+            raise ImarkerError(f"an empty token would serve the API to anyone who can reach {host}; the token can be "
+                               "off only on a loopback host (127.0.0.1, ::1): leave --token out for a random one")
         if token and (len(token) < 8 or not all(c.isalnum() or c in "-_." for c in token)):
             raise ImarkerError("token must be at least 8 characters of letters, digits, - _ .")
         self.token = token

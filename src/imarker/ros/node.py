@@ -193,6 +193,7 @@ class ImarkerNode(Node):
         self._warned: set[str] = set()
         self._logged_errors: set[str] = set()
         self._index = 0
+        self.dropped = 0  #: frames dropped because their message or their processing failed
         self.errors = 0
         self.last_error = ""
         self._period_errors: list[str] = []
@@ -503,14 +504,24 @@ class ImarkerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_image(self, msg: Any, side: int) -> None:
-        received = self._now_s()
-        t0 = time.perf_counter()
+        """An image callback that survives any message: a frame that fails in any way is dropped,
+        counted in /diagnostics (frames_dropped, errors_total) and logged once per distinct error."""
         topic = self._image_subs[side].topic_name
         try:
-            image = compressed_to_numpy(msg) if self._opts.image_transport == "compressed" else image_to_numpy(msg)
+            self._handle_image(msg, side, topic)
         except ImarkerError as exc:
-            self._report(f"{topic}: {exc}")
-            return
+            self._drop(f"{topic}: {exc}")
+        except Exception as exc:  # noqa: BLE001 - one bad message (cv2.error, ...) must not stop the node
+            self._drop(f"{topic}: internal error {type(exc).__name__}: {' '.join(str(exc).split())[:300]}")
+
+    def _drop(self, text: str) -> None:
+        self.dropped += 1
+        self._report(text)
+
+    def _handle_image(self, msg: Any, side: int, topic: str) -> None:
+        received = self._now_s()
+        t0 = time.perf_counter()
+        image = compressed_to_numpy(msg) if self._opts.image_transport == "compressed" else image_to_numpy(msg)
         decode_ms = (time.perf_counter() - t0) * 1000.0
         if not self._cfg.mode.needs_pair:
             self._process(msg.header, image, None, topic, decode_ms, received, t0)
@@ -546,11 +557,7 @@ class ImarkerNode(Node):
         stamp = stamp_to_seconds(in_header.stamp)
         frame = Frame(image, index=self._index, timestamp=stamp, source=topic, acquisition_ms=decode_ms, second=second)
         self._index += 1
-        try:
-            result = self._run(self._pipe, frame, intrinsics, debug["revealed"] or debug["detector_input"])
-        except ImarkerError as exc:
-            self._report(f"{topic}: {exc}")
-            return
+        result = self._run(self._pipe, frame, intrinsics, debug["revealed"] or debug["detector_input"])
         if geometry_error:
             self._report(geometry_error)
         frame_id = in_header.frame_id
@@ -670,6 +677,10 @@ class ImarkerNode(Node):
         except ImarkerError as exc:
             response.success, response.message = False, str(exc)
             return response
+        except Exception as exc:  # noqa: BLE001 - a bad request (cv2.error, ...) is refused, the node goes on
+            self._report(f"~/detect: internal error {type(exc).__name__}: {' '.join(str(exc).split())[:300]}")
+            response.success, response.message = False, f"internal error {type(exc).__name__}: {exc}"
+            return response
         response.detections = m.detection_array(make, hdr, result, self._cfg.marker, self._cfg.mode.value,
                                                  intrinsics is not None)
         response.success = True
@@ -693,6 +704,7 @@ class ImarkerNode(Node):
             "processing_ms": f"{statistics.median(proc):.2f}" if proc else "n/a",
             "detections_per_s": f"{sum(w[2] for w in window) / period:.2f}",
             "frames_total": str(self._index),
+            "frames_dropped": str(self.dropped),
             "errors_total": str(self.errors),
             "errors_in_period": str(len(errors)),
             "last_error": self.last_error,
@@ -758,10 +770,13 @@ def run_node(config: PipelineConfig, options: NodeOptions, ros_args: list[str], 
     require_rclpy()
     require_imarker_msgs()
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     with _stderr_held() as held:  # rcl logs its own line before raising: keep the CLI's one error line
         try:
-            rclpy.init(args=[sys.argv[0], *ros_args])
+            # Python's own handlers: Ctrl-C is a KeyboardInterrupt (exit 130), SIGTERM the CLI's
+            # SystemExit(143), as for every other command (rclpy's handler made both exit 0)
+            rclpy.init(args=[sys.argv[0], *ros_args], signal_handler_options=SignalHandlerOptions.NO)
         except Exception as exc:  # rclpy raises RCLError (not importable by a stable name) for bad arguments
             held.discard = True
             reason = str(exc).splitlines()[0].split(". Error:")[0].split(", at /")[0]
@@ -770,7 +785,9 @@ def run_node(config: PipelineConfig, options: NodeOptions, ros_args: list[str], 
     try:
         node = ImarkerNode(config, options, node_name=node_name)
         rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:
+        return 130
+    except ExternalShutdownException:
         pass
     finally:
         if node is not None:

@@ -20,6 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from ..fileio import MAX_IMAGE_PIXELS, decode_image
 from ..types import ImarkerError
 
 __all__ = [
@@ -88,6 +89,10 @@ def image_to_numpy(msg: Any) -> np.ndarray:
     buf = np.frombuffer(msg.data, dtype=np.uint8) if not isinstance(msg.data, np.ndarray) else msg.data.view(np.uint8)
     if h == 0 or w == 0:
         return np.zeros((h, w, 3) if channels > 1 else (h, w), np.uint8)
+    if h * w > MAX_IMAGE_PIXELS:
+        raise ImarkerError(f"image of {w}x{h} px is larger than the {MAX_IMAGE_PIXELS // 2**20} MP imarker processes")
+    if channels == 2 and w % 2:
+        raise ImarkerError(f"a {msg.encoding} (YUV 4:2:2) image needs an even width, got width={w}")
     if step < row or buf.size < step * (h - 1) + row:
         raise ImarkerError(
             f"image data does not match its header: {buf.size} bytes for height={h}, width={w}, "
@@ -102,7 +107,11 @@ def image_to_numpy(msg: Any) -> np.ndarray:
     if itemsize > 1:
         img = (img.astype(np.uint16) >> 8).astype(np.uint8)
     if conversion is not None:
-        img = cv2.cvtColor(img, conversion)
+        try:
+            img = cv2.cvtColor(img, conversion)
+        except cv2.error as exc:
+            raise ImarkerError(f"a {msg.encoding} image of {w}x{h} px cannot be converted to BGR "
+                               f"({' '.join(str(exc.err).split())})") from None
     return img
 
 
@@ -112,15 +121,14 @@ def compressed_to_numpy(msg: Any) -> np.ndarray:
     Raises
     ------
     ImarkerError
-        For ``compressedDepth`` images or undecodable data.
+        For ``compressedDepth`` images, undecodable data, or a header claiming more than
+        :data:`imarker.fileio.MAX_IMAGE_PIXELS` (checked before decoding).
     """
     fmt = str(getattr(msg, "format", ""))
     if "compresseddepth" in fmt.lower():
         raise ImarkerError(f"compressed image format {fmt!r} is a depth image; subscribe to a colour or grey image")
     buf = np.frombuffer(msg.data, dtype=np.uint8) if not isinstance(msg.data, np.ndarray) else msg.data.view(np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
-    if img is None:
-        raise ImarkerError(f"compressed image ({fmt or 'unknown format'}, {buf.size} bytes) could not be decoded")
+    img = decode_image(buf, f"compressed image ({fmt or 'unknown format'}, {buf.size} bytes)")
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     if img.ndim == 3 and img.shape[2] == 4:

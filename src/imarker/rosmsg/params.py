@@ -55,6 +55,7 @@ from ..config import (
     schema_fields,
     with_overrides,
 )
+from ..fileio import load_yaml_file
 from ..types import ImarkerError
 
 __all__ = [
@@ -78,14 +79,16 @@ __all__ = [
     "unknown_parameters",
 ]
 
-#: parameters fixed at start-up (they choose subscriptions); changing them needs a restart
-READ_ONLY = frozenset({"image_transport", "qos_profile", "preset", "image_input"})
+#: parameters fixed at start-up: the ones that choose subscriptions, and the ones that name files
+#: (as in the GUI: a file path set at run time made the node read any file it can open, echo a
+#: non-map's content into its log and /diagnostics, or stop detecting); changing them needs a restart
+READ_ONLY = frozenset({"image_transport", "qos_profile", "preset", "image_input", "camera", "map.file", "reveal.spatial.rig"})
 
 
 class SyncOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    slop_s: float = Field(0.02, gt=0, description="dual vision: largest stamp difference of a left/right pair, s")
+    slop_s: float = Field(0.02, gt=0, le=10, description="dual vision: largest stamp difference of a left/right pair, s")
     queue_size: int = Field(10, ge=1, le=1000, description="dual vision: images kept per side while waiting for a partner")
 
 
@@ -118,9 +121,11 @@ class NodeOptions(BaseModel):
         "", description='parent frame of /tf and the outputs\' poses: "" = the image frame; another frame needs tf2_ros'
     )
     camera_frame: str = Field("camera", description="frame_id used when an image header has none")
-    diagnostics_period_s: float = Field(1.0, gt=0, description="period of /diagnostics messages, s")
+    diagnostics_period_s: float = Field(
+        1.0, ge=0.05, le=3600, description="period of /diagnostics messages, s (1e-6 kept an idle node at 90-97 % CPU)"
+    )
     stale_stamp_s: float = Field(
-        10.0, gt=0,
+        10.0, gt=0, le=1e10,
         description=("/diagnostics warns when the median image stamp is this far off the node clock, s (a live camera "
                      "is milliseconds behind; a bag played without --clock and use_sim_time is hours or years off)"),
     )
@@ -232,11 +237,14 @@ def _bounds(field: Any, kind: str) -> tuple[Any, Any]:
 def coerce_value(spec: RosParameter, value: Any) -> Any:
     """``value`` in the parameter's ROS type where that loses nothing: integers for a double (or
     double array) become floats; anything else is returned unchanged (and validated later)."""
-    if spec.kind == "double" and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if spec.kind == "double_array" and isinstance(value, (list, tuple)) and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-        return [float(v) for v in value]
+    try:
+        if spec.kind == "double" and isinstance(value, int) and not isinstance(value, bool):
+            return float(value)
+        if spec.kind == "double_array" and isinstance(value, (list, tuple)) and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            return [float(v) for v in value]
+    except OverflowError:  # an integer beyond any double: left as it is, refused by the range check
+        return value
     return value
 
 
@@ -505,12 +513,7 @@ def load_params_file(path: str | Path, node_name: str = "imarker", namespace: st
     p = Path(path)
     if not p.is_file():
         raise ImarkerError(f"params file not found: {p}")
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8")) or {}
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise ImarkerError(f"params file {p} is not valid YAML: {getattr(exc, 'problem', None) or exc}{where}") from None
+    data = load_yaml_file(p, "params file") or {}
     if not is_ros_params(data):
         return load_config(p), (base[1] if base else NodeOptions())
     return parse_ros_params(data, node_name, namespace, f"params file {p}", base)

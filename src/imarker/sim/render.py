@@ -369,7 +369,7 @@ def _bg_lines(bg: Background, out: np.ndarray, rng: np.random.Generator) -> np.n
             cv2.line(lines, (0, y), (w - 1, y), 255, thick, cv2.LINE_AA)
         # a few filled cells: checkered blobs that look like marker borders
         for _ in range(int(rng.integers(8, 20))):
-            cx, cy = int(rng.integers(0, w // period)), int(rng.integers(0, h // period))
+            cx, cy = int(rng.integers(0, max(w // period, 1))), int(rng.integers(0, max(h // period, 1)))
             cv2.rectangle(lines, (cx * period, cy * period), (cx * period + period, cy * period + period), 255, -1)
     else:
         diag = h + w
@@ -406,7 +406,8 @@ def _bg_clutter(bg: Background, out: np.ndarray, rng: np.random.Generator) -> np
         mask = np.zeros((h, w), np.uint8)
         col = _clutter_colour(bg, i, rng)
         x, y = int(rng.integers(-50, w)), int(rng.integers(-50, h))
-        sw, shh = int(rng.integers(30, w // 3)), int(rng.integers(20, h // 3))
+        # small frames (16-92 px, 16 is sim:'s minimum) get the smallest shapes; larger ones draw as before
+        sw, shh = int(rng.integers(30, max(w // 3, 31))), int(rng.integers(20, max(h // 3, 21)))
         kind = rng.integers(0, 3)
         if kind == 0:
             cv2.rectangle(mask, (x, y), (x + sw, y + shh), 255, -1, cv2.LINE_AA)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import time
 from abc import ABC, abstractmethod
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from ..types import CameraIntrinsics, Frame, ImarkerError
 
@@ -46,9 +46,22 @@ class Source(ABC):
         """
         return list(self._lost)
 
-    def _lose(self, what: str) -> None:
+    def lose(self, what: str) -> None:
+        """Record (and log as a warning) an input frame that could not be used; see :attr:`lost`."""
         self._lost.append(what)
         log.warning("%s", what)
+
+    def process_or_lose(self, process: Callable[[Frame], Any], frame: Frame) -> Any:
+        """``process(frame)``; in a source of several frames, a frame it refuses with ImarkerError
+        (too small, wrong type) is recorded in :attr:`lost` and None returned, so the good frames
+        after it are read (a single frame's error propagates)."""
+        try:
+            return process(frame)
+        except ImarkerError as exc:
+            if self.length == 1:
+                raise
+            self.lose(f"skipped frame {frame.index} ({frame.source or self.name}): {exc}")
+            return None
 
     @abstractmethod
     def _frames(self) -> Iterator[Frame]:

@@ -10,6 +10,7 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
+from ..fileio import decode_image
 from ..types import Frame, ImarkerError
 from .base import Source
 
@@ -18,33 +19,6 @@ __all__ = ["IMAGE_EXTENSIONS", "VIDEO_EXTENSIONS", "BAG_EXTENSIONS", "read_image
 IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm", ".pnm", ".jp2", ".exr"}
 VIDEO_EXTENSIONS = {".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".flv", ".ogv", ".mjpeg", ".mjpg"}
 BAG_EXTENSIONS = {".mcap", ".db3", ".bag"}
-
-#: Largest image read_image decodes, pixels (134 MP, a 400 MB BGR frame). Checked from the PNG
-#: or JPEG header before decoding: a 20000x20000 header alone made OpenCV allocate 1.2 GB, a
-#: 60000x60000 one raised a cv2 assertion.
-MAX_IMAGE_PIXELS = 2**27
-
-
-def _header_size(data: np.ndarray) -> tuple[int, int] | None:
-    """(width, height) from a PNG or JPEG header, None for other formats or a short header."""
-    b = data[:65536].tobytes()
-    if b[:8] == b"\x89PNG\r\n\x1a\n" and len(b) >= 24 and b[12:16] == b"IHDR":
-        return int.from_bytes(b[16:20], "big"), int.from_bytes(b[20:24], "big")
-    if b[:2] == b"\xff\xd8":
-        i = 2
-        while i + 9 < len(b):
-            if b[i] != 0xFF:
-                return None
-            marker = b[i + 1]
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                i += 2
-                continue
-            length = int.from_bytes(b[i + 2 : i + 4], "big")
-            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-                return int.from_bytes(b[i + 7 : i + 9], "big"), int.from_bytes(b[i + 5 : i + 7], "big")
-            i += 2 + length
-    return None
-
 
 def read_image(path: str | Path) -> np.ndarray:
     """Read an image file as BGR uint8 (grey files stay (H, W)).
@@ -61,18 +35,7 @@ def read_image(path: str | Path) -> np.ndarray:
         data = np.fromfile(str(p), dtype=np.uint8)
     except OSError as exc:
         raise ImarkerError(f"cannot read image file {p}: {exc.strerror or exc}") from None
-    size = _header_size(data)
-    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
-        raise ImarkerError(
-            f"{p} claims {size[0]}x{size[1]} px, more than the {MAX_IMAGE_PIXELS // 2**20} MP imarker reads; "
-            "downscale it first"
-        )
-    try:
-        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    except (cv2.error, MemoryError) as exc:
-        raise ImarkerError(f"{p} could not be decoded: {getattr(exc, 'err', None) or exc}") from None
-    if img is None or img.size == 0:
-        raise ImarkerError(f"{p} is not a readable image (PNG, JPEG, BMP, TIFF, ...)")
+    img = decode_image(data, str(p))
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     elif img.dtype != np.uint8:
@@ -111,7 +74,7 @@ class ImageListSource(Source):
                 if len(self.paths) == 1:
                     raise
                 # one bad file in a folder must not hide the good ones after it
-                self._lose(f"skipped frame {i}: {exc}")
+                self.lose(f"skipped frame {i}: {exc}")
                 continue
             yield Frame(img, index=i, timestamp=i / self.fps, source=str(p), acquisition_ms=(time.perf_counter() - t0) * 1000.0)
 
@@ -167,7 +130,7 @@ class VideoSource(Source):
                     missing = len(failed) + max(self._count - i, 0)
                     if missing:
                         shown = ", ".join(str(f) for f in failed[:10]) + (", ..." if len(failed) > 10 else "")
-                        self._lose(f"video {self.path}: {missing} of {max(self._count, i)} frames could not be decoded"
+                        self.lose(f"video {self.path}: {missing} of {max(self._count, i)} frames could not be decoded"
                                    + (f" (frames {shown})" if failed else ""))
                     return
                 consecutive = 0
@@ -204,8 +167,11 @@ def open_path(spec: str, options: dict[str, Any]) -> Source:
     if ext in IMAGE_EXTENSIONS:
         return ImageListSource([p])
     # Unknown extension: try as an image, then as a video, before giving up.
-    data = np.fromfile(str(p), dtype=np.uint8)
-    if data.size and cv2.imdecode(data, cv2.IMREAD_UNCHANGED) is not None:
+    try:
+        read_image(p)
+    except ImarkerError:
+        pass
+    else:
         return ImageListSource([p])
     cap = cv2.VideoCapture(str(p))
     ok = cap.isOpened() and cap.read()[0]
