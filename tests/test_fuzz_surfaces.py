@@ -148,8 +148,8 @@ def test_trajectory_names_are_unique_per_run(tmp_path):
             tum.write(FrameResult(t, "s", [], StageTimings(), timestamp=float(t), bundles=bundles))
     _count("result files", 2)
     files = {p.name: p.read_text().splitlines() for p in tmp_path.iterdir()}
-    assert len(files) == 4 and all(len(lines) == 4 for lines in files.values()), files.keys()
-    assert {"bundle_door.txt", "bundle_door_tracked.txt", "bundle_door_tracked-2.txt"} <= set(files)
+    assert len(files) == 8 and all(len(lines) == 4 for lines in files.values()), files.keys()  # with camera_in_*
+    assert {"bundle_door.txt", "bundle_door_tracked.txt", "bundle_door_tracked-2.txt", "camera_in_bundle_door_tracked-2.txt"} <= set(files)
 
 
 def test_sigint_and_sigterm_leave_no_partial_result_file_under_its_final_name(tmp_path):
