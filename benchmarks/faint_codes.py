@@ -165,9 +165,10 @@ def opencv_best(det: cv2.aruco.ArucoDetector) -> DetectFn:
     return fn
 
 
-def make_detectors(names: Iterable[str] | None = None) -> tuple[dict[str, DetectFn], dict[str, str]]:
-    """The benchmark's detectors by name, and the ones missing with why."""
-    from imarker.config import MarkerParams, PipelineConfig
+def make_detectors(names: Iterable[str] | None = None, overrides: Mapping[str, str] | None = None) -> tuple[dict[str, DetectFn], dict[str, str]]:
+    """The benchmark's detectors by name, and the ones missing with why (``overrides``: dotted
+    imarker configuration keys, e.g. ``{"recognition.candidates": "both"}``)."""
+    from imarker.config import MarkerParams, PipelineConfig, with_overrides
     from imarker.pipeline import Pipeline
     from imarker.types import Frame
 
@@ -175,7 +176,8 @@ def make_detectors(names: Iterable[str] | None = None) -> tuple[dict[str, Detect
     dets: dict[str, DetectFn] = {}
     missing: dict[str, str] = {}
     if "imarker" in wanted:
-        pipe = Pipeline(PipelineConfig(mode="printed", marker=MarkerParams(dictionary=DICTIONARY, allow_mirrored=True)))
+        cfg = PipelineConfig(mode="printed", marker=MarkerParams(dictionary=DICTIONARY, allow_mirrored=True))
+        pipe = Pipeline(with_overrides(cfg, dict(overrides or {})))
         dets["imarker"] = lambda g: [(d.id, np.asarray(d.corners)) for d in pipe.process(Frame(g)).detections]
     cv = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36H11), cv2.aruco.DetectorParameters())
     if "opencv" in wanted:
@@ -293,6 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--detectors", help="comma-separated subset of imarker,opencv,opencv-best,apriltag3,napa-vision")
     ap.add_argument("--shared", type=Path, default=SHARED, help="the real-printed folder")
     ap.add_argument("--max-side", type=int, default=1600, help="shrink photos to at most this long side, px")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="imarker configuration override (repeatable)")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
     try:
@@ -311,7 +314,11 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(1)
     logging.getLogger("imarker").setLevel(logging.ERROR)  # "no camera intrinsics": poses are not scored
     names = None if a.detectors is None else [s.strip() for s in a.detectors.split(",") if s.strip()]
-    dets, missing = make_detectors(names)
+    bad = [kv for kv in a.set if "=" not in kv]
+    if bad:
+        print(f"error: --set needs KEY=VALUE, got {bad[0]!r}", file=sys.stderr)
+        return 2
+    dets, missing = make_detectors(names, dict(kv.split("=", 1) for kv in a.set))
     photos = load_photos(a.shared, a.quick, a.max_side)
     located = sum(len(p.tags) for p in photos)
     print(f"{len(photos)} photos, {located} tags located of {located + sum(len(p.unlocated) for p in photos)} truth tags, seed {a.seed}")

@@ -95,3 +95,14 @@ def test_calibrated_scenes_decode_where_the_pipeline_holds(setup, variant, mode,
     sc = make_scene(setup, variant, width=640, height=480, angle=angle, distance=distance, markers=1)
     results = decoded(sc, mode, frames=3)
     assert results and sum(r == [sc.markers[0].id] for r in results) >= len(results) - 1, results
+
+
+def test_uv_thresholding_decodes_12_of_12_frames_of_the_calibrated_sweep():
+    # the calibrated UV scene at the sweep's poses and at 0.3 m, 3 frames each
+    ok = tot = 0
+    for angle, roll, distance in [(0, 0, 0.5), (40, 20, 0.6), (60, -35, 0.5), (0, 0, 0.3)]:
+        sc = make_scene("static", "uv", width=640, height=480, angle=angle, roll=roll, distance=distance, markers=1)
+        results = decoded(sc, "thresholding", frames=3)
+        tot += len(results)
+        ok += sum(r == [sc.markers[0].id] for r in results)
+    assert (ok, tot) == (12, 12)
