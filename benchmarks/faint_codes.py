@@ -165,7 +165,9 @@ def opencv_best(det: cv2.aruco.ArucoDetector) -> DetectFn:
     return fn
 
 
-def make_detectors(names: Iterable[str] | None = None, overrides: Mapping[str, str] | None = None) -> tuple[dict[str, DetectFn], dict[str, str]]:
+def make_detectors(
+    names: Iterable[str] | None = None, overrides: Mapping[str, str] | None = None
+) -> tuple[dict[str, DetectFn], dict[str, str]]:
     """The benchmark's detectors by name, and the ones missing with why (``overrides``: dotted
     imarker configuration keys, e.g. ``{"recognition.candidates": "both"}``)."""
     from imarker.config import MarkerParams, PipelineConfig, with_overrides
