@@ -382,3 +382,17 @@ def test_a_second_candidate_source_plugs_in_beside_opencvs_contour_search():
     np.testing.assert_array_equal(both[0].corners, alone[0].corners)
     det.sources = ()
     assert det.detect(grey) == []  # no source: nothing found, an empty result
+
+
+def test_a_marker_of_another_dictionary_is_not_read_as_a_dense_dictionarys_code():
+    # a simulated 70 px ARUCO_ORIGINAL marker (id 10) that OpenCV's own read takes for 4X4_1000 id
+    # 999: a dense dictionary's decodes need an exact direct read at every size
+    from imarker.sim import make_scene, render_frame
+
+    sc = make_scene("printed", "visible", width=640, height=480, markers=1, background="net")
+    grey = cv2.cvtColor(render_frame(sc, rng=1)[0], cv2.COLOR_BGR2GRAY)
+    det = MarkerDetector(MarkerParams(dictionary="DICT_4X4_1000", allow_mirrored=True), binary_input=False)
+    assert 999 in [i for i, _ in det.opencv.find(grey).decoded]  # OpenCV's search and read alone
+    assert det.detect(grey) == []
+    own = MarkerDetector(MarkerParams(dictionary="DICT_ARUCO_ORIGINAL"), binary_input=False)
+    assert [d.id for d in own.detect(grey)] == [10]

@@ -115,11 +115,12 @@ class MarkerDetector:
         return [d for d, good in zip(dets, ok) if good]
 
     def _candidates(self, image: np.ndarray, source: np.ndarray) -> Candidates:
-        """Every source's candidates; a dense dictionary's small decodes kept only where an exact
-        direct read agrees (a 10 px 4X4_1000 "code" on a real roof photo did not)."""
+        """Every source's candidates; a dense dictionary's decodes kept only where an exact direct
+        read agrees (a 10 px 4X4_1000 "code" on a real roof photo did not, nor did a 70 px
+        ARUCO_ORIGINAL marker OpenCV's read took for 4X4_1000 id 999)."""
         found, quads = merged([s.find(image) for s in self.sources])
         if found and self.reader.read_bits < 0:
-            found = self.reader.confirmed(source, found, self.params.retry.crop_max_side_px)
+            found = self.reader.confirmed(source, found)
         return Candidates(found, quads)
 
     def _edge_pass(
