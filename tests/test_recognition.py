@@ -385,12 +385,14 @@ def test_a_second_candidate_source_plugs_in_beside_opencvs_contour_search():
 
 
 def test_a_marker_of_another_dictionary_is_not_read_as_a_dense_dictionarys_code():
-    # a simulated 70 px ARUCO_ORIGINAL marker (id 10) that OpenCV's own read takes for 4X4_1000 id
-    # 999: a dense dictionary's decodes need an exact direct read at every size
+    # a simulated 70 px ARUCO_ORIGINAL marker (id 10) under sensor noise of 12 grey levels that
+    # OpenCV's own read takes for 4X4_1000 id 999: a dense dictionary's decodes need an exact
+    # direct read at every size
     from imarker.sim import make_scene, render_frame
 
     sc = make_scene("printed", "visible", width=640, height=480, markers=1, background="net")
     grey = cv2.cvtColor(render_frame(sc, rng=1)[0], cv2.COLOR_BGR2GRAY)
+    grey = np.clip(grey + np.random.default_rng(1).normal(0, 12, grey.shape), 0, 255).astype(np.uint8)
     det = MarkerDetector(MarkerParams(dictionary="DICT_4X4_1000", allow_mirrored=True), binary_input=False)
     assert 999 in [i for i, _ in det.opencv.find(grey).decoded]  # OpenCV's search and read alone
     assert det.detect(grey) == []
