@@ -408,7 +408,7 @@ class RetryParams(_Model):
         0.1, ge=0, le=1, description="fraction of border cells a direct read may find on the wrong side of its threshold"
     )
     min_contrast: float = Field(
-        12.0, ge=0, le=255, description="grey-level gap between the two cell classes of a direct read"
+        7.0, ge=0, le=255, description="grey-level gap between the two cell classes of a direct read (docs/faint-codes.md)"
     )
     despeckle_kernel: int = Field(
         5,
@@ -616,6 +616,8 @@ class RecognitionParams(_Model):
 
     @model_validator(mode="after")
     def _windows(self) -> RecognitionParams:
+        if self.candidates == "own" and self.upscale == "off":
+            raise ValueError("candidates 'own' needs upscale 'auto': the own quads are read by the escalation pass")
         if self.grey_window_min > self.grey_window_max:
             raise ValueError(f"grey_window_min ({self.grey_window_min}) must be <= grey_window_max ({self.grey_window_max})")
         return self

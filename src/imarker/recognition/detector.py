@@ -101,8 +101,10 @@ class MarkerDetector:
         self._own_fit = replace(self._fit, search_out=self.params.own.edge_search_out)
         self.opencv = OpenCVCandidates(self.dictionary, self.params, binary_input)
         self.sources: tuple[CandidateSource, ...] = () if self.params.candidates == "own" else (self.opencv,)
-        #: the own quad search, run on the grey image (a frame, or the refine image beside a revealed mask)
-        self.own = OwnQuads(self.params.own, self.params.min_side_px) if self.params.candidates != "opencv" else None
+        #: the own quad search, run on the grey image (a frame, or the refine image beside a revealed
+        #: mask); none without the escalation pass, which reads its quads
+        use_own = self.params.candidates != "opencv" and self.params.upscale == "auto"
+        self.own = OwnQuads(self.params.own, self.params.min_side_px) if use_own else None
         self.escalation = Escalation(self.params, self.reader, self.opencv)
         self._warned_twins: set[tuple[int, int]] = set()
         self.last_timings: dict[str, float] = {"candidates": 0.0, "escalation": 0.0, "refinement": 0.0}
