@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
 import scenes
+from conftest import REAL_DIR
 from imarker.config import COLOR_PRESETS, MaskingParams
-from imarker.reveal.masking import ColorRevealer, hsv_in_range, reveal_color
+from imarker.reveal.masking import ColorRevealer, hsv_in_range, outside_range, relative_lower_bound, reveal_color
 from imarker.types import Frame, ImarkerError
 
 
@@ -118,3 +121,85 @@ def test_color_revealer_rejects_grey_frames():
     rev = ColorRevealer()
     with pytest.raises(ImarkerError, match="frame must be a colour"):
         rev.preprocess(Frame(np.zeros((16, 16), np.uint8)))
+
+
+# -- the compiled range test: bit-identical to OpenCV's conversion and inRange ------------------
+
+def _opencv_outside(image: np.ndarray, lower, upper) -> np.ndarray:
+    return cv2.bitwise_not(hsv_in_range(cv2.cvtColor(image, cv2.COLOR_BGR2HSV), lower, upper))
+
+
+#: presets, red wrap-around, every hue, single values, edges of each channel, the raw hue's 150 seam
+_EDGE_RANGES = [
+    *COLOR_PRESETS.values(),
+    ((0, 0, 0), (179, 255, 255)),
+    ((0, 0, 0), (0, 0, 0)),
+    ((179, 255, 255), (179, 255, 255)),
+    ((10, 100, 0), (9, 255, 255)),
+    ((175, 5, 200), (5, 250, 250)),
+    ((149, 10, 10), (151, 200, 200)),
+    ((150, 1, 1), (150, 254, 254)),
+    ((151, 0, 0), (179, 255, 255)),
+    ((0, 1, 0), (179, 1, 255)),
+    ((30, 255, 0), (30, 255, 255)),
+    ((0, 0, 255), (179, 255, 255)),
+    ((90, 0, 1), (90, 255, 1)),
+]
+
+
+def test_outside_range_equals_opencv_on_every_colour():
+    codes = np.arange(1 << 24, dtype=np.uint32)
+    every = np.stack([(codes >> 16) & 255, (codes >> 8) & 255, codes & 255], -1).astype(np.uint8).reshape(4096, 4096, 3)
+    hsv = cv2.cvtColor(every, cv2.COLOR_BGR2HSV)
+    for lower, upper in _EDGE_RANGES:
+        mask, value = outside_range(every, lower, upper)
+        expected = cv2.bitwise_not(hsv_in_range(hsv, lower, upper))
+        assert np.array_equal(mask, expected), (lower, upper, int(np.count_nonzero(mask != expected)))
+        assert np.array_equal(value, hsv[:, :, 2])
+
+
+def test_outside_range_equals_opencv_on_random_images_and_ranges():
+    rng = np.random.default_rng(24)
+    for _ in range(200):
+        h, w = rng.integers(8, 40, 2)
+        image = rng.integers(0, 256, (h, w, 3), np.uint8)
+        image[rng.random((h, w)) < 0.2] = rng.choice([0, 1, 254, 255], 3)  # edge values, greys
+        s, v = np.sort(rng.integers(0, 256, 2)), np.sort(rng.integers(0, 256, 2))
+        hue = rng.integers(0, 180, 2)  # either order: lower > upper wraps around red
+        lower, upper = (int(hue[0]), int(s[0]), int(v[0])), (int(hue[1]), int(s[1]), int(v[1]))
+        mask, value = outside_range(image, lower, upper)
+        assert np.array_equal(mask, _opencv_outside(image, lower, upper)), (lower, upper)
+        assert np.array_equal(value, image.max(axis=2))
+
+
+def _real_images():
+    printed = Path(REAL_DIR).parent / "real-printed"
+    paths = sorted(REAL_DIR.glob("*.png")) + sorted(printed.rglob("*.JPG")) + sorted(printed.rglob("*.png"))
+    for path in paths:  # the printed photos at a quarter of their side (the same colours, fewer)
+        flags = cv2.IMREAD_COLOR if path.parent == REAL_DIR else cv2.IMREAD_REDUCED_COLOR_4
+        yield path.name, cv2.imread(str(path), flags)
+
+
+@pytest.mark.skipif(not REAL_DIR.is_dir(), reason=f"real captures not found at {REAL_DIR}")
+def test_outside_range_equals_opencv_on_the_real_images():
+    ranges = [*COLOR_PRESETS.values(), ((170, 30, 20), (25, 220, 240)), ((60, 0, 0), (120, 40, 200))]
+    seen = 0
+    for name, image in _real_images():
+        for lower, upper in ranges:
+            mask, _ = outside_range(image, lower, upper)
+            assert np.array_equal(mask, _opencv_outside(image, lower, upper)), (name, lower, upper)
+        seen += 1
+    assert seen >= 5
+
+
+def test_color_revealer_equals_the_hsv_conversion_path():
+    """The revealer's mask, refine image and relative V bound are those of the HSV image's."""
+    image, _ = scenes.masking_scene()
+    params = MaskingParams(value_ratio=0.75)
+    rev = ColorRevealer(params)
+    out = rev.process(rev.preprocess(Frame(image)))
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    lower = relative_lower_bound(hsv, *params.bounds, params.value_ratio)
+    assert lower[2] > params.bounds[0][2]  # the bound was raised
+    assert np.array_equal(out.image, cv2.bitwise_not(hsv_in_range(hsv, lower, params.bounds[1])))
+    assert np.array_equal(out.refine, hsv[:, :, 2])

@@ -42,8 +42,10 @@ import numpy as np
 
 from .types import ImarkerError
 
-__all__ = ["EdgeFit", "cell_levels", "code_read", "reidentify", "ippe_square", "clockwise", "edge_lines", "inner_spread", "quad_sides",
-           "prepare"]
+__all__ = [
+    "EdgeFit", "cell_levels", "code_read", "reidentify", "ippe_square", "clockwise", "edge_lines", "hsv_outside", "inner_spread",
+    "quad_sides", "prepare",
+]
 
 
 @dataclass(frozen=True)
@@ -252,20 +254,54 @@ def prepare() -> float:
     """Compile the kernels (or load them from the cache) now rather than in the first frame;
     returns the seconds it took (0 when they were ready), for front ends to report apart from the
     per-frame times."""
-    if _jit.cache_info().currsize:
+    if _jit.cache_info().currsize and _hsv_jit.cache_info().currsize:
         return 0.0
     t0 = time.perf_counter()
     _jit()
+    _hsv_jit()  # the masking range test (small: a second or two on a fresh install)
     return time.perf_counter() - t0
 
 
 @lru_cache(maxsize=1)
 def _jit() -> ModuleType:
     """The compiled loops (:mod:`imarker._compiled`), imported and compiled (or loaded from the
-    cache) on first use, all at once. In the main thread, SIGINT and SIGTERM wait meanwhile: a
-    handler that raises (Ctrl-C, the CLI's SIGTERM) while LLVM runs lands in a ctypes callback,
-    where Python ignores the exception and the compilation then fails with a traceback. A signal
-    that came is raised again, to the handler it was meant for, once the kernels are ready."""
+    cache) on first use, all at once (:func:`_compile_guarded`)."""
+
+    def load() -> ModuleType:
+        from . import _compiled
+
+        _warm_up(_compiled)
+        return _compiled
+
+    return _compile_guarded(load)
+
+
+@lru_cache(maxsize=1)
+def _hsv_jit() -> ModuleType:
+    """The masking range test (:mod:`imarker._hsv_range`), loaded as :func:`_jit` (apart:
+    the other modes do not compile it)."""
+
+    def load() -> ModuleType:
+        from . import _hsv_range
+
+        _hsv_range.outside(np.zeros((2, 2, 3), np.uint8), (35, 50, 40), (95, 255, 255))
+        return _hsv_range
+
+    return _compile_guarded(load)
+
+
+def hsv_outside(image: np.ndarray, lower: tuple[int, int, int], upper: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`imarker._hsv_range.outside` (validated bounds, C-contiguous BGR image): the
+    mask outside the HSV range and V, bit-identical to OpenCV's conversion and ``inRange``."""
+    return _hsv_jit().outside(image, lower, upper)
+
+
+def _compile_guarded(load):
+    """``load()``, which imports and compiles numba code. In the main thread, SIGINT and SIGTERM
+    wait meanwhile: a handler that raises (Ctrl-C, the CLI's SIGTERM) while LLVM runs lands in a
+    ctypes callback, where Python ignores the exception and the compilation then fails with a
+    traceback. A signal that came is raised again, to the handler it was meant for, once the
+    kernels are ready."""
     pending: list[int] = []
     saved = {}
     if threading.current_thread() is threading.main_thread():
@@ -275,15 +311,12 @@ def _jit() -> ModuleType:
                 saved[sig] = handler
                 signal.signal(sig, lambda signum, _frame: pending.append(signum))
     try:
-        from . import _compiled
-
-        _warm_up(_compiled)
+        return load()
     finally:
         for sig, handler in saved.items():
             signal.signal(sig, handler)
         if pending:
             signal.raise_signal(pending[0])
-    return _compiled
 
 
 def _warm_up(jit: ModuleType) -> None:

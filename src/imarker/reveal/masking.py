@@ -16,10 +16,11 @@ import cv2
 import numpy as np
 
 from ..config import MaskingParams
+from ..kernels import hsv_outside
 from ..types import Frame, ImarkerError
 from .base import RevealOutput, check_image
 
-__all__ = ["hsv_in_range", "relative_lower_bound", "reveal_color", "ColorRevealer"]
+__all__ = ["hsv_in_range", "outside_range", "relative_lower_bound", "reveal_color", "ColorRevealer"]
 
 _REMEASURE = 8  # frames between measurements of the board's value
 
@@ -50,10 +51,7 @@ def hsv_in_range(hsv: np.ndarray, lower, upper) -> np.ndarray:
     -------
     (H, W) uint8, 0 or 255.
     """
-    lo = _check_bound("lower", lower)
-    hi = _check_bound("upper", upper)
-    if lo[1] > hi[1] or lo[2] > hi[2]:
-        raise ImarkerError(f"lower S,V must not exceed upper S,V, got {lo} and {hi}")
+    lo, hi = _bounds(lower, upper)
     if lo[0] <= hi[0]:
         return cv2.inRange(hsv, lo, hi)
     a = cv2.inRange(hsv, lo, (179, hi[1], hi[2]))
@@ -66,19 +64,61 @@ def relative_lower_bound(hsv: np.ndarray, lower, upper, value_ratio: float) -> t
 
     The median is taken on a 1/16 subsample; with no in-range pixel ``lower`` is returned.
     """
-    lo = _check_bound("lower", lower)
-    if not 0 <= value_ratio < 1:
-        raise ImarkerError(f"value_ratio must be in [0, 1), got {value_ratio}")
+    lo = _check_ratio(lower, value_ratio)
     if value_ratio == 0:
         return lo
     sub = np.ascontiguousarray(hsv[::4, ::4])
-    inside = hsv_in_range(sub, lo, upper)
-    hist = cv2.calcHist([sub], [2], inside, [256], [0, 256]).ravel()
+    return _raised(lo, np.ascontiguousarray(sub[:, :, 2]), hsv_in_range(sub, lo, upper), value_ratio)
+
+
+def _check_ratio(lower, value_ratio: float) -> tuple[int, int, int]:
+    lo = _check_bound("lower", lower)
+    if not 0 <= value_ratio < 1:
+        raise ImarkerError(f"value_ratio must be in [0, 1), got {value_ratio}")
+    return lo
+
+
+def _raised(lo: tuple[int, int, int], value: np.ndarray, inside: np.ndarray, value_ratio: float) -> tuple[int, int, int]:
+    """``lo`` with V raised to ``value_ratio`` x the median of ``value`` where ``inside`` (255)."""
+    hist = cv2.calcHist([value], [0], inside, [256], [0, 256]).ravel()
     n = hist.sum()
     if n < 16:
         return lo
     median_v = int(np.searchsorted(np.cumsum(hist), 0.5 * n))
     return lo[0], lo[1], max(lo[2], min(255, int(round(value_ratio * median_v))))
+
+
+def _bounds(lower, upper) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+    lo = _check_bound("lower", lower)
+    hi = _check_bound("upper", upper)
+    if lo[1] > hi[1] or lo[2] > hi[2]:
+        raise ImarkerError(f"lower S,V must not exceed upper S,V, got {lo} and {hi}")
+    return lo, hi
+
+
+def outside_range(image: np.ndarray, lower, upper) -> tuple[np.ndarray, np.ndarray]:
+    """(mask, value) of a BGR frame, both (H, W) uint8: 255 where its HSV colour is outside
+    ``[lower, upper]``, bit for bit the mask of ``cv2.bitwise_not(hsv_in_range(cv2.cvtColor(image,
+    cv2.COLOR_BGR2HSV), lower, upper))``, and V = max(B, G, R). One compiled pass without the HSV
+    image (:func:`imarker.kernels.hsv_outside`, compiled on first use; measurements in docs/performance.md).
+
+    >>> img = np.zeros((8, 8, 3), np.uint8); img[:] = (40, 160, 40)   # green
+    >>> mask, value = outside_range(img, (35, 50, 40), (95, 255, 255))
+    >>> int(mask.max()), int(value[0, 0])
+    (0, 160)
+    """
+    image = np.ascontiguousarray(check_image(image, "image", color=True))
+    lo, hi = _bounds(lower, upper)
+    return hsv_outside(image, lo, hi)
+
+
+def _board_lower_bound(image: np.ndarray, lower, upper, value_ratio: float) -> tuple[int, int, int]:
+    """:func:`relative_lower_bound` of a BGR frame (the same subsample, the same bound)."""
+    lo = _check_ratio(lower, value_ratio)
+    if value_ratio == 0:
+        return lo
+    out, value = hsv_outside(np.ascontiguousarray(image[::4, ::4]), lo, _check_bound("upper", upper))
+    return _raised(lo, value, cv2.bitwise_not(out), value_ratio)
 
 
 def reveal_color(image: np.ndarray, lower, upper, value_ratio: float = 0.0) -> np.ndarray:
@@ -89,9 +129,8 @@ def reveal_color(image: np.ndarray, lower, upper, value_ratio: float = 0.0) -> n
     0
     """
     image = check_image(image, "image", color=True)
-    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
-    lower = relative_lower_bound(hsv, lower, upper, value_ratio)
-    return cv2.bitwise_not(hsv_in_range(hsv, lower, upper))
+    lower = _board_lower_bound(image, lower, upper, value_ratio)
+    return outside_range(image, lower, upper)[0]
 
 
 class ColorRevealer:
@@ -108,30 +147,30 @@ class ColorRevealer:
         self.reset()
 
     def preprocess(self, frame: Frame) -> np.ndarray:
-        image = check_image(frame.image, "frame", color=True)
-        return cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+        return np.ascontiguousarray(check_image(frame.image, "frame", color=True))
 
-    def process(self, hsv: np.ndarray) -> RevealOutput:
+    def process(self, image: np.ndarray) -> RevealOutput:
         # The board's brightness follows exposure, which changes slowly: re-measure every
         # _REMEASURE frames (and whenever the frame size changes).
-        if self._count % _REMEASURE == 0 or self._bound_shape != hsv.shape:
-            self._lower_eff = relative_lower_bound(hsv, self._lower, self._upper, self.params.value_ratio)
-            self._bound_shape = hsv.shape
+        if self._count % _REMEASURE == 0 or self._bound_shape != image.shape:
+            self._lower_eff = _board_lower_bound(image, self._lower, self._upper, self.params.value_ratio)
+            self._bound_shape = image.shape
         self._count += 1
-        lower = self._lower_eff
-        inside = hsv_in_range(hsv, lower, self._upper)
-        # The blocked CSR cells differ from the board mostly in value: refine corners there.
-        # (a strided view: only the pixels around detections are ever copied)
-        return RevealOutput(cv2.bitwise_not(inside), binary=True, refine=hsv[:, :, 2])
+        return self._reveal(image, self._lower_eff)
 
-    def process_crop(self, hsv: np.ndarray) -> RevealOutput:
+    def process_crop(self, image: np.ndarray) -> RevealOutput:
         """:meth:`process` of a crop (or a mosaic of crops) of the frame: the board-value bound
         measured on the last whole frame is used and kept (a crop around the markers holds
         another mix of board and cells than the frame)."""
         if self._bound_shape is None:
-            return self.process(hsv)
-        inside = hsv_in_range(hsv, self._lower_eff, self._upper)
-        return RevealOutput(cv2.bitwise_not(inside), binary=True, refine=hsv[:, :, 2])
+            return self.process(image)
+        return self._reveal(image, self._lower_eff)
+
+    def _reveal(self, image: np.ndarray, lower: tuple[int, int, int]) -> RevealOutput:
+        # The blocked CSR cells differ from the board mostly in value: refine corners there
+        # (V, from the same pass as the mask).
+        mask, value = outside_range(image, lower, self._upper)
+        return RevealOutput(mask, binary=True, refine=value)
 
     def refine_view(self, image: np.ndarray) -> np.ndarray:
         """The grey image corners are refined on (the V channel :meth:`process` returns as
