@@ -179,6 +179,16 @@ def _opencv(dictionary: str, aruco3: bool):
     return run
 
 
+def _one_pass(f) -> None:
+    f.image.max()
+    if f.second is not None:
+        f.second.max()
+
+
+#: the physical floor of a frame: one read of its bytes, and OpenCV's grey conversion of it
+_FLOORS = {"floor_pass": _one_pass, "floor_grey": lambda f: _grey(f).copy() if f.image.ndim == 2 else _grey(f)}
+
+
 def side_by_side(mode: str, data, repeat: int = 1) -> dict:
     """Every contender on every frame in turn (interleaved: machine load hits all alike).
 
@@ -194,7 +204,7 @@ def side_by_side(mode: str, data, repeat: int = 1) -> dict:
     naive = NaiveDetector(mode, data.intrinsics)
     greys = [_grey(f) for f in data.frames]
     names = ["full", "tracked", "opencv", "opencv_aruco3", "naive"]
-    t = {k: [] for k in names}
+    t = {k: [] for k in names + list(_FLOORS)}
     stats = {k: {"hit": 0, "total": 0, "err": [], "fp": 0} for k in names}
     searches = {"full": 0, "windows": 0}
     for rep in range(repeat):
@@ -204,6 +214,10 @@ def side_by_side(mode: str, data, repeat: int = 1) -> dict:
         for n, (f, g) in enumerate(zip(data.frames, greys)):
             truth = data.truth[n] if data.truth else {}
             skipped = False
+            for k, floor in _FLOORS.items():
+                c0 = time.process_time()
+                floor(f)
+                t[k].append((time.process_time() - c0) * 1000.0)
             for k in names:
                 c0 = time.process_time()
                 if k in pipes:
@@ -238,6 +252,10 @@ def side_by_side(mode: str, data, repeat: int = 1) -> dict:
             "detection_rate": st["hit"] / max(1, st["total"]),
             "corner_error_px": float(np.mean(st["err"])) if st["err"] else None, "false_positives": st["fp"],
         }
+    for k in _FLOORS:
+        row[k] = {"median_ms": float(np.median(t[k]))}
+    row["full_over_opencv"] = row["full"]["median_ms"] / row["opencv"]["median_ms"]
+    row["full_over_pass"] = row["full"]["median_ms"] / row["floor_pass"]["median_ms"]
     row["opencv_over_tracked"] = row["opencv"]["median_ms"] / row["tracked"]["median_ms"]
     row["full_over_tracked"] = row["full"]["median_ms"] / row["tracked"]["median_ms"]
     row["naive_over_full"] = row["naive"]["median_ms"] / row["full"]["median_ms"]
@@ -247,7 +265,8 @@ def side_by_side(mode: str, data, repeat: int = 1) -> dict:
 def comparison_markdown(rows: list[dict], title: str) -> str:
     cols = ["full", "tracked", "opencv", "opencv_aruco3", "naive"]
     head = (f"{title}\n\n| mode | " + " | ".join(f"{c} ms (rate, err px)" for c in cols)
-            + " | OpenCV / tracked | full / tracked | naive / full |\n|" + " --- |" * (len(cols) + 4))
+            + " | floor: one pass / grey ms | full / OpenCV | full / one pass | OpenCV / tracked | full / tracked | naive / full |\n|"
+            + " --- |" * (len(cols) + 7))
     lines = [head]
     for r in rows:
         cells = []
@@ -256,7 +275,9 @@ def comparison_markdown(rows: list[dict], title: str) -> str:
             err = "-" if v["corner_error_px"] is None else f"{v['corner_error_px']:.2f}"
             fp = f", {v['false_positives']} FP" if v["false_positives"] else ""
             cells.append(f"{v['median_ms']:.1f} ({v['detection_rate']:.2f}, {err}{fp})")
+        floor = f"{r['floor_pass']['median_ms']:.2f} / {r['floor_grey']['median_ms']:.2f}"
         lines.append(f"| {r['mode']} | " + " | ".join(cells)
+                     + f" | {floor} | {r['full_over_opencv']:.2f}x | {r['full_over_pass']:.0f}x"
                      + f" | {r['opencv_over_tracked']:.2f}x | {r['full_over_tracked']:.2f}x | {r['naive_over_full']:.2f}x |")
     return "\n".join(lines)
 
