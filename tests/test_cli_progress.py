@@ -61,7 +61,8 @@ def test_without_a_terminal_there_is_no_bar_but_one_summary_line(capsys):
     assert len(lines) == 1 and lines[0].startswith("summary: 8 frames (1 skipped)"), err
     assert re.search(r"ms/frame: acquisition [\d.]+, preprocessing [\d.]+, processing [\d.]+, postprocessing [\d.]+, "
                      r"recognition [\d.]+, pipeline [\d.]+"
-                     r"(; kernels compiled or loaded in \d+ s, apart \(not in the ms/frame\))?$", lines[0])
+                     r"(; kernels compiled or loaded in \d+ s, apart \(not in the ms/frame\))?"
+                     r"; stream tracking on \(auto: sim: sequence\)$", lines[0])
 
 
 def test_summary_line_counts_frames_markers_and_mean_stage_times():

@@ -190,6 +190,7 @@ def test_worker_loops_a_finite_source_and_detects(server):
     ids = {m["id"] for m in meta["markers"]}
     assert ids <= {10, 11, 12, 13} and len(ids) >= 3
     assert set(meta["timings_ms"]) >= {"acquisition", "preprocessing", "processing", "postprocessing", "recognition", "total"}
+    assert meta["tracking"] == "stream tracking on (auto: sim: sequence)"  # the sim: source is a sequence
 
 
 def test_worker_encodes_only_watched_views(server):

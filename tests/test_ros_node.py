@@ -507,6 +507,7 @@ def test_diagnostics_level_follows_errors_last_error_clears_and_distinct_errors_
     assert ros.spin_until(lambda: len(diag) > n, 3.0)
     last = _diag_values(diag)[n]  # the first report after a good frame
     assert (last["level"], last["last_error"], last["errors_total"]) == (0, "", "3"), last
+    assert last["stream_tracking"] == "stream tracking on (auto: ROS topic)"  # a topic is a stream
     err = capfd.readouterr().err
     assert err.count("'32FC1' is not supported") == 1 and err.count("'64FC1' is not supported") == 1
 

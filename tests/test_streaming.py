@@ -785,3 +785,56 @@ def test_the_tracked_fit_searches_track_search_out_cells_outside_and_its_window_
     assert [sorted(d.id for d in r.detections) for r in results] == [[7]] * 4
     with pytest.raises(ImarkerError, match="stream.track_search_out"):
         with_overrides(PipelineConfig(), {"stream.track_search_out": 0.1})
+
+
+# -- stream.tracking: auto ------------------------------------------------------------------------
+
+def test_stream_tracking_defaults_to_auto_and_true_false_stay_on_off():
+    assert StreamParams().tracking == "auto" and not StreamParams().tracking_on
+    assert StreamParams(tracking=True).tracking == "on" and StreamParams(tracking=True).tracking_on
+    assert StreamParams(tracking=False).tracking == "off"
+    assert with_overrides(PipelineConfig(), {"stream.tracking": "true"}).stream.tracking == "on"
+    assert with_overrides(PipelineConfig(), {"stream.tracking": "false"}).stream.tracking == "off"
+    with pytest.raises(ImarkerError, match="tracking"):
+        with_overrides(PipelineConfig(), {"stream.tracking": "sometimes"})
+
+
+def test_tracking_auto_is_on_for_sequences_and_off_for_independent_stills(tmp_path):
+    from imarker.config import resolve_tracking
+    from imarker.sources import open_source
+
+    for i in range(2):
+        cv2.imwrite(str(tmp_path / f"photo{i}.png"), np.full((32, 32, 3), 40 * i, np.uint8))
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (32, 32))
+    for i in range(3):
+        writer.write(np.full((32, 32, 3), 30 * i, np.uint8))
+    writer.release()
+    expected = {str(tmp_path): ("off", "image files"), str(tmp_path / "photo0.png"): ("off", "image files"),
+                str(video): ("on", "video file"), "sim:setup=static,frames=2": ("on", "sim: sequence")}
+    for uri, (state, kind) in expected.items():
+        with open_source(uri) as src:
+            cfg, note = resolve_tracking(PipelineConfig(), src.sequence, src.kind)
+            assert cfg.stream.tracking == state and note == f"stream tracking {state} (auto: {kind})", uri
+            # an explicit choice stays, whatever the source
+            for chosen in ("on", "off"):
+                cfg, note = resolve_tracking(with_overrides(PipelineConfig(), {"stream.tracking": chosen}), src.sequence, src.kind)
+                assert cfg.stream.tracking == chosen and note == f"stream tracking {chosen} (set)"
+
+
+def test_a_pipeline_given_auto_without_a_source_searches_whole_frames():
+    frames = [Frame(printed_scene(seed=s)[0], index=s) for s in range(3)]
+    results = _run(Pipeline(PipelineConfig(mode="printed")), frames)
+    assert all("stream" not in r.info for r in results)  # the tracked path reports its search there
+    tracked = _run(Pipeline(PipelineConfig(mode="printed", stream=StreamParams(tracking="on"))), frames)
+    assert all("stream" in r.info for r in tracked)
+
+
+def test_detect_summary_says_which_tracking_is_in_effect(tmp_path, capsys):
+    from imarker.cli.main import main
+
+    for i in range(2):
+        cv2.imwrite(str(tmp_path / f"photo{i}.png"), printed_scene(seed=i)[0])
+    assert main(["detect", str(tmp_path), "--mode", "printed", "--json"]) == 0
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1].endswith("; stream tracking off (auto: image files)"), err

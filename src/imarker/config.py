@@ -30,6 +30,7 @@ from .types import ImarkerError, Mode
 
 __all__ = [
     "COLOR_PRESETS",
+    "resolve_tracking",
     "MaskingParams",
     "ThresholdingParams",
     "TemporalParams",
@@ -723,10 +724,17 @@ class TrackingParams(_Model):
     max_gap_s: float = Field(0.5, gt=0, le=86400, description="a track not updated for this long restarts, s")
 
 
+_TRUE_FALSE = {"true": "on", "yes": "on", "1": "on", "false": "off", "no": "off", "0": "off"}
+
+
 class StreamParams(_Model):
     """Shortcuts for streams (video, cameras, bags): search near the markers of the last frames.
 
-    Off by default: a folder of unrelated photos must be searched whole every time. Measured with
+    ``tracking: auto`` (the default) turns them on where the source is a sequence of one scene (a
+    video, a camera, a bag, a ROS topic, a ``sim:`` sequence) and leaves them off for independent
+    stills (a folder or a list of photos), which must be searched whole every time; the front ends
+    decide (:func:`resolve_tracking`) and say which is in effect; a :class:`imarker.pipeline.Pipeline`
+    given ``auto`` alone, without a source, searches whole frames. Measured with
     the defaults below on simulated 1024x768 pans (90 frames, 3 px/frame, six markers entering
     and leaving; ``benchmarks/throughput.py --compare``, sixth session, two runs), tracking against
     the full search per frame: detection rate within 1 % (masking 1.000 vs 0.996, temporal 1.000
@@ -740,11 +748,26 @@ class StreamParams(_Model):
     (pupil-rotation, 4x faster, corners within 0.30 px of the full search), no false ids.
     """
 
-    tracking: bool = Field(
-        False,
-        description="between full searches, search only padded windows around the predicted corners of the "
-        "markers of the last frames (full resolution) and the image border (downscaled); off = full search every frame",
+    tracking: Literal["auto", "on", "off"] = Field(
+        "auto",
+        description="search windows around the last frames' markers between full searches: on, off, or auto "
+        "(on for video, cameras, bags, ROS topics and sim:, off for photo folders and lists); true/false = on/off",
     )
+
+    @field_validator("tracking", mode="before")
+    @classmethod
+    def _tracking(cls, v: Any) -> Any:
+        if isinstance(v, bool):
+            return "on" if v else "off"
+        if isinstance(v, str) and v.strip().lower() in _TRUE_FALSE:
+            return _TRUE_FALSE[v.strip().lower()]
+        return v
+
+    @property
+    def tracking_on(self) -> bool:
+        """Whether the shortcuts are in effect (``auto`` undecided counts as off)."""
+        return self.tracking == "on"
+
     full_every: int = Field(
         10, ge=1, le=1000,
         description="frames between full-resolution searches while tracking (a lost marker or an empty frame "
@@ -1117,3 +1140,21 @@ def with_overrides(cfg: PipelineConfig, overrides: Mapping[str, Any]) -> Pipelin
             raise ImarkerError(f"unknown config key '{key}'")
         node[parts[-1]] = _plain(value)
     return config_from_dict(data)
+
+
+def resolve_tracking(cfg: PipelineConfig, sequence: bool, source: str = "") -> tuple[PipelineConfig, str]:
+    """``cfg`` with ``stream.tracking: auto`` decided for a source, and a note saying which is in
+    effect and why (for ``-v``, the run summary, the GUI and the ROS diagnostics).
+
+    ``sequence``: the source's frames are consecutive views of one scene (a video, a camera, a
+    bag, a ROS topic, a ``sim:`` sequence), not independent stills; ``source`` names its kind.
+
+    >>> resolve_tracking(PipelineConfig(), True, "video file")[1]
+    'stream tracking on (auto: video file)'
+    """
+    chosen = cfg.stream.tracking
+    if chosen != "auto":
+        return cfg, f"stream tracking {chosen} (set)"
+    state = "on" if sequence else "off"
+    kind = source or ("a sequence" if sequence else "independent stills")
+    return cfg.model_copy(update={"stream": cfg.stream.model_copy(update={"tracking": state})}), f"stream tracking {state} (auto: {kind})"

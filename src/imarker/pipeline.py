@@ -281,7 +281,7 @@ class Pipeline:
             raise ImarkerError(f"frame must be an imarker.types.Frame, got {type(frame).__name__}")
         timings = StageTimings(acquisition=float(frame.acquisition_ms))
         self._fit_camera(frame)
-        if self._config.stream.tracking:
+        if self._config.stream.tracking_on:
             return self._process_tracked(frame, timings)
         out = self._reveal(frame, timings)
         result = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=dict(out.info))

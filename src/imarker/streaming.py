@@ -453,7 +453,7 @@ class RoiTracker:
         """Where to search frame ``index`` of ``shape``."""
         hw = _check_shape(shape)
         p = self.params
-        if not p.tracking:
+        if not p.tracking_on:
             return SearchPlan(True, reason="tracking off")
         if self._shape != hw or (self._last_index is not None and index <= self._last_index):
             self.reset()

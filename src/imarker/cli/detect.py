@@ -10,6 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from ..config import resolve_tracking
 from ..drawing import DEBUG_VIEWS, debug_views
 from ..fileio import ResultFile, check_output_dir, check_output_file, write_image
 from ..pipeline import Pipeline
@@ -62,7 +63,8 @@ def _progress(total: int | None) -> tqdm:
 class RunSummary:
     """Totals over a run for the one-line summary: frames, skipped, markers, ms/frame per stage."""
 
-    def __init__(self) -> None:
+    def __init__(self, tracking: str = "") -> None:
+        self.tracking = tracking  #: the note saying which stream tracking is in effect
         self.frames = 0
         self.skipped = 0
         self.with_markers = 0
@@ -87,9 +89,10 @@ class RunSummary:
         ids = f" (ids {', '.join(str(i) for i in sorted(self.ids))})" if self.ids else ""
         stages = ", ".join(f"{s} {self.ms[s] / n:.1f}" for s in _STAGES)
         pipeline = sum(self.ms[s] for s in _STAGES[1:]) / n
+        tracking = f"; {self.tracking}" if self.tracking else ""
         compiled = f"; kernels compiled or loaded in {self.compile_s:.0f} s, apart (not in the ms/frame)" if self.compile_s >= 1.0 else ""
         return (f"summary: {self.frames} frames{skipped}, {self.markers} markers in {self.with_markers} frames{ids}; "
-                f"ms/frame: {stages}, pipeline {pipeline:.1f}{compiled}")
+                f"ms/frame: {stages}, pipeline {pipeline:.1f}{compiled}{tracking}")
 
 
 def _frame_name(result) -> str:
@@ -174,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
     options = _source_options(args, cfg)
     save_dir = _check_outputs(args, fmt)
     with open_sources(args.sources, cfg.mode, **options) as source:
+        cfg, tracking = resolve_tracking(cfg, source.sequence, source.kind)
+        log.info("%s", tracking)
         pipe = Pipeline(cfg, keep_images=save_dir is not None)
         if pipe.intrinsics is not None and not size_given(args):
             log.warning(default_size_warning(cfg.marker.size))
@@ -185,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
         total = source.length
         if args.max_frames is not None and total is not None:
             total = min(total, args.max_frames)
-        summary = RunSummary()
+        summary = RunSummary(tracking)
         summary.compile_s = prepare()  # before the first frame: its times stay per-frame times
         progress = _progress(total)
         outputs = _Outputs(args, fmt)

@@ -21,7 +21,7 @@ from typing import Any, Callable, Iterator
 import cv2
 import numpy as np
 
-from ..config import PipelineConfig, config_to_dict
+from ..config import PipelineConfig, config_to_dict, resolve_tracking
 from ..drawing import DEBUG_VIEWS, debug_views
 from ..fileio import write_image, write_text
 from ..pipeline import Pipeline
@@ -130,6 +130,7 @@ class LiveSession:
         self._pending: Frame | None = None
         self._source = self._open(config.mode)
         try:
+            config, self._tracking = resolve_tracking(config, self._source.sequence, self._source.kind)
             self._pipe = Pipeline(config, keep_images=True)
             self._begin(self._source)
             # read the first frame now: a source that opens but cannot deliver (an unreadable
@@ -205,20 +206,24 @@ class LiveSession:
         if cfg.mode != old.mode:
             src = self._open(cfg.mode)  # raises on e.g. spatial without a pair: nothing changed yet
             try:
+                cfg, tracking = resolve_tracking(cfg, src.sequence, src.kind)
                 pipe = Pipeline(cfg, keep_images=True)
             except BaseException:
                 src.close()
                 raise
+            self._tracking = tracking
             self._source.close()
             self._pipe = pipe
             self._begin(src)
             self._last = None
         else:
+            cfg, tracking = resolve_tracking(cfg, self._source.sequence, self._source.kind)
             try:
                 self._pipe.update(cfg)
             except BaseException:
                 self._pipe.update(old)
                 raise
+            self._tracking = tracking
         self._error = ""
         if self.paused and self._recent:
             self._reprocess()
@@ -421,6 +426,7 @@ class LiveSession:
             "paused": self.paused,
             "fps": round(self._fps, 2),
             "max_fps": self.max_fps,
+            "tracking": self._tracking,
             "error": self._error,
             "views": sorted(self._views),
         }

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from ..camera import fit_intrinsics, intrinsics_from_camera_info, load_intrinsics
-from ..config import PipelineConfig, with_overrides
+from ..config import PipelineConfig, resolve_tracking, with_overrides
 from ..drawing import DEBUG_VIEWS, debug_views
 from ..pairing import TimestampPairer
 from ..pipeline import Pipeline
@@ -177,8 +177,9 @@ class ImarkerNode(Node):
         super().__init__(node_name, **kwargs)
         try:
             self._declare(config or PipelineConfig(), options or NodeOptions())
-            self._pipe = Pipeline(self._cfg)
-            self._service_pipe = Pipeline(self._cfg)
+            self._resolved_from: PipelineConfig | None = None
+            self._pipe = Pipeline(self._config_for(True))
+            self._service_pipe = Pipeline(self._config_for(False))
             self._make_tf()
         except ImarkerError:
             self.destroy_node()
@@ -206,7 +207,8 @@ class ImarkerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag_timer = self.create_timer(self._opts.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(
-            f"mode {self._cfg.mode.value}, dictionary {self._cfg.marker.dictionary}, marker size {self._cfg.marker.size} m; "
+            f"mode {self._cfg.mode.value}, dictionary {self._cfg.marker.dictionary}, marker size {self._cfg.marker.size} m, "
+            f"{self.tracking}; "
             f"listening on {', '.join(s.topic_name for s in self._image_subs)} (qos_profile {self._opts.qos_profile})"
         )
 
@@ -543,9 +545,19 @@ class ImarkerNode(Node):
         intr, note = self._geometry[key]
         return intr, (f"{topic}: {note[7:]}" if note.startswith("error: ") else "")
 
+    def _config_for(self, topic: bool) -> PipelineConfig:
+        """The configuration of the image topics' pipeline (``stream.tracking: auto`` on: a topic is
+        a stream) or of the detect service's (auto off: one image at a time)."""
+        if self._resolved_from is not self._cfg:
+            self._topic_cfg, self.tracking = resolve_tracking(self._cfg, True, "ROS topic")
+            self._single_cfg, _ = resolve_tracking(self._cfg, False, "detect service")
+            self._resolved_from = self._cfg
+        return self._topic_cfg if topic else self._single_cfg
+
     def _run(self, pipe: Pipeline, frame: Frame, intrinsics: CameraIntrinsics | None, keep: bool) -> FrameResult:
-        if pipe.config is not self._cfg:
-            pipe.update(self._cfg)
+        cfg = self._config_for(pipe is self._pipe)
+        if pipe.config is not cfg:
+            pipe.update(cfg)
         pipe.intrinsics = intrinsics
         pipe.keep_images = keep
         return pipe.process(frame)
@@ -698,6 +710,7 @@ class ImarkerNode(Node):
         proc, self._process_ms = self._process_ms, []
         errors, self._period_errors = self._period_errors, []
         age = statistics.median(w[1] for w in window) if window else None
+        self._config_for(True)  # the note of the parameters in effect
         values = {
             "rate_hz": f"{len(window) / period:.2f}",
             "latency_ms": f"{age:.2f}" if age is not None else "n/a",
@@ -709,6 +722,7 @@ class ImarkerNode(Node):
             "errors_in_period": str(len(errors)),
             "last_error": self.last_error,
             "mode": self._cfg.mode.value,
+            "stream_tracking": self.tracking,
             "intrinsics": "yes" if self.intrinsics is not None else "no (poses skipped)",
             "clock": "sim (/clock)" if self.get_parameter("use_sim_time").value else "system",
         }

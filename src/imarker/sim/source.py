@@ -147,6 +147,8 @@ class SimSource(Source):
     source paces frames at the scene's fps.
     """
 
+    kind = "sim: sequence"
+
     def __init__(self, scene: Scene, frames: int = DEFAULT_FRAMES, seed: int = 0, name: str = "sim:", realtime: bool = False,
                  path: list | None = None):
         super().__init__(name)

@@ -63,6 +63,8 @@ class BagSource(Source):
         lists the bag's image topics).
     """
 
+    kind = "bag"
+
     def __init__(self, path: str | Path, topic: str | None = None, slop_s: float = 0.02) -> None:
         self.path = Path(path)
         super().__init__(str(self.path))

@@ -29,6 +29,12 @@ class Source(ABC):
 
     #: True when each Frame carries ``second`` (a dual-vision pair).
     is_pair: bool = False
+    #: True when the frames are consecutive views of one scene (a video, a camera, a bag, a
+    #: ``sim:`` sequence): ``stream.tracking: auto`` turns tracking on; False for independent
+    #: stills (a folder or a list of photos)
+    sequence: bool = True
+    #: what the source is, in the note that says which tracking is in effect
+    kind: str = "stream"
 
     def __init__(self, name: str) -> None:
         self.name = name

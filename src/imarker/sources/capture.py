@@ -65,6 +65,7 @@ class ThreadedCapture(Source):
         self.queue_size = queue_size
         self.drop = drop
         self.is_pair = source.is_pair
+        self.sequence, self.kind = source.sequence, source.kind
         self.intrinsics = source.intrinsics
         self.live = getattr(source, "live", True)
         self.stats = CaptureStats()

@@ -50,6 +50,9 @@ def read_image(path: str | Path) -> np.ndarray:
 class ImageListSource(Source):
     """Frames from image files in the given order (a folder is sorted by name)."""
 
+    sequence = False  #: independent photos, unless the user says otherwise (stream.tracking)
+    kind = "image files"
+
     def __init__(self, paths: list[str | Path], name: str | None = None, fps: float = 30.0) -> None:
         paths = [Path(p) for p in paths]
         if not paths:
@@ -81,6 +84,8 @@ class ImageListSource(Source):
 
 class VideoSource(Source):
     """Frames from a video file through OpenCV's VideoCapture."""
+
+    kind = "video file"
 
     def __init__(self, path: str | Path) -> None:
         p = Path(path)

@@ -82,6 +82,8 @@ class IdsSettings:
 class IdsSource(Source):
     """Frames from one IDS camera (host-monotonic timestamps; device stamp and frame id in meta)."""
 
+    kind = "camera"
+
     live = True
 
     def __init__(self, settings: IdsSettings, driver: SimpleNamespace | None = None) -> None:

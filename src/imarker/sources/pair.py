@@ -66,6 +66,8 @@ class PairSource(Source):
             raise ImarkerError(f"max_skew_ms must be > 0, got {max_skew_ms}")
         super().__init__(f"{first.name} + {second.name}")
         self.first, self.second = first, second
+        self.sequence = first.sequence and second.sequence
+        self.kind = first.kind if first.kind == second.kind else f"{first.kind} + {second.kind}"
         self.resize_second = resize_second
         self.intrinsics = first.intrinsics
         self.live = bool(getattr(first, "live", False) or getattr(second, "live", False))

@@ -222,6 +222,7 @@ class PolarizedSource(Source):
         self.method = method or type(tagger).__name__
         self.intrinsics = source.intrinsics
         self.is_pair = source.is_pair
+        self.sequence, self.kind = source.sequence, source.kind
         self.live = getattr(source, "live", False)
         self.counts: Counter = Counter()
 

@@ -82,6 +82,8 @@ def intrinsics_from_realsense(intr: Any, rs: Any) -> CameraIntrinsics | None:
 class RealSenseSource(Source):
     """Frames from one RealSense stream; ``rs`` (the pyrealsense2 module) is injectable for tests."""
 
+    kind = "camera"
+
     live = True
 
     def __init__(self, settings: RealSenseSettings, rs: Any = None) -> None:

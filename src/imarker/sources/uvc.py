@@ -178,6 +178,8 @@ class UvcSource(Source):
         back within ``reconnect`` seconds after it stopped delivering frames.
     """
 
+    kind = "camera"
+
     def __init__(self, settings: UvcSettings, device_factory: DeviceFactory = VideoCaptureDevice,
                  reconnect_interval: float = 0.5) -> None:
         super().__init__(f"uvc:{settings.device}")

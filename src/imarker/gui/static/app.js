@@ -424,6 +424,7 @@ function showMeta(m) {
     ["frame", m.frame ?? "-"], ["fps (pipeline)", fmt(m.fps)], ["fps (display)", fmt(stats.fps)], ["latency ms", fmt(latency)],
     ["acquisition", fmt(t.acquisition, 2)], ["preprocessing", fmt(t.preprocessing, 2)], ["processing", fmt(t.processing, 2)], ["postprocessing", fmt(t.postprocessing, 2)],
     ["recognition", fmt(t.recognition, 2)], ["total ms", fmt(t.total, 2)], ["encode ms", fmt(m.encode_ms, 2)], ["mode", m.mode],
+    ["tracking", (m.tracking || "-").replace(/^stream tracking /, "")],
   ];
   $("#stats").replaceChildren(...cells.map(([k, v]) => el("div", {}, el("span", {}, k + " "), String(v))));
   // rows by id (then left to right), so a marker keeps its row from frame to frame
