@@ -130,8 +130,10 @@ class LiveSession:
         self._pending: Frame | None = None
         self._source = self._open(config.mode)
         try:
-            config, self._tracking = resolve_tracking(config, self._source.sequence, self._source.kind)
-            self._pipe = Pipeline(config, keep_images=True)
+            #: the configuration as set (stream.tracking may be auto); the pipeline runs it decided
+            self._config = config
+            resolved, self._tracking = resolve_tracking(config, self._source.sequence, self._source.kind)
+            self._pipe = Pipeline(resolved, keep_images=True)
             self._begin(self._source)
             # read the first frame now: a source that opens but cannot deliver (an unreadable
             # image, a dead camera) is an error at start-up (exit 2), not a server with a dead worker
@@ -146,7 +148,7 @@ class LiveSession:
     # -- public API (any thread) ------------------------------------------------------------
     @property
     def config(self) -> PipelineConfig:
-        return self._pipe.config
+        return self._config
 
     @property
     def source_name(self) -> str:
@@ -206,8 +208,8 @@ class LiveSession:
         if cfg.mode != old.mode:
             src = self._open(cfg.mode)  # raises on e.g. spatial without a pair: nothing changed yet
             try:
-                cfg, tracking = resolve_tracking(cfg, src.sequence, src.kind)
-                pipe = Pipeline(cfg, keep_images=True)
+                resolved, tracking = resolve_tracking(cfg, src.sequence, src.kind)
+                pipe = Pipeline(resolved, keep_images=True)
             except BaseException:
                 src.close()
                 raise
@@ -217,13 +219,14 @@ class LiveSession:
             self._begin(src)
             self._last = None
         else:
-            cfg, tracking = resolve_tracking(cfg, self._source.sequence, self._source.kind)
+            resolved, tracking = resolve_tracking(cfg, self._source.sequence, self._source.kind)
             try:
-                self._pipe.update(cfg)
+                self._pipe.update(resolved)
             except BaseException:
                 self._pipe.update(old)
                 raise
             self._tracking = tracking
+        self._config = cfg
         self._error = ""
         if self.paused and self._recent:
             self._reprocess()
@@ -270,7 +273,7 @@ class LiveSession:
             write_image(path, img)  # atomic; raises ImarkerError naming the path
             written.append(path.name)
         path = output_path(out_dir, name, ".json")
-        doc = {**_result_meta(result), "config": config_to_dict(self._pipe.config)}
+        doc = {**_result_meta(result), "config": config_to_dict(self._config)}
         write_text(path, json.dumps(doc, indent=2))
         written.append(path.name)
         return written
