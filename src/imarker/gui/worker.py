@@ -21,7 +21,7 @@ from typing import Any, Callable, Iterator
 import cv2
 import numpy as np
 
-from ..config import PipelineConfig, config_to_dict
+from ..config import PipelineConfig, config_to_dict, resolve_tracking
 from ..drawing import DEBUG_VIEWS, debug_views
 from ..fileio import write_image, write_text
 from ..pipeline import Pipeline
@@ -130,7 +130,10 @@ class LiveSession:
         self._pending: Frame | None = None
         self._source = self._open(config.mode)
         try:
-            self._pipe = Pipeline(config, keep_images=True)
+            #: the configuration as set (stream.tracking may be auto); the pipeline runs it decided
+            self._config = config
+            resolved, self._tracking = resolve_tracking(config, self._source.sequence, self._source.kind)
+            self._pipe = Pipeline(resolved, keep_images=True)
             self._begin(self._source)
             # read the first frame now: a source that opens but cannot deliver (an unreadable
             # image, a dead camera) is an error at start-up (exit 2), not a server with a dead worker
@@ -145,7 +148,7 @@ class LiveSession:
     # -- public API (any thread) ------------------------------------------------------------
     @property
     def config(self) -> PipelineConfig:
-        return self._pipe.config
+        return self._config
 
     @property
     def source_name(self) -> str:
@@ -205,20 +208,25 @@ class LiveSession:
         if cfg.mode != old.mode:
             src = self._open(cfg.mode)  # raises on e.g. spatial without a pair: nothing changed yet
             try:
-                pipe = Pipeline(cfg, keep_images=True)
+                resolved, tracking = resolve_tracking(cfg, src.sequence, src.kind)
+                pipe = Pipeline(resolved, keep_images=True)
             except BaseException:
                 src.close()
                 raise
+            self._tracking = tracking
             self._source.close()
             self._pipe = pipe
             self._begin(src)
             self._last = None
         else:
+            resolved, tracking = resolve_tracking(cfg, self._source.sequence, self._source.kind)
             try:
-                self._pipe.update(cfg)
+                self._pipe.update(resolved)
             except BaseException:
                 self._pipe.update(old)
                 raise
+            self._tracking = tracking
+        self._config = cfg
         self._error = ""
         if self.paused and self._recent:
             self._reprocess()
@@ -265,7 +273,7 @@ class LiveSession:
             write_image(path, img)  # atomic; raises ImarkerError naming the path
             written.append(path.name)
         path = output_path(out_dir, name, ".json")
-        doc = {**_result_meta(result), "config": config_to_dict(self._pipe.config)}
+        doc = {**_result_meta(result), "config": config_to_dict(self._config)}
         write_text(path, json.dumps(doc, indent=2))
         written.append(path.name)
         return written
@@ -421,6 +429,7 @@ class LiveSession:
             "paused": self.paused,
             "fps": round(self._fps, 2),
             "max_fps": self.max_fps,
+            "tracking": self._tracking,
             "error": self._error,
             "views": sorted(self._views),
         }
