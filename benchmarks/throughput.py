@@ -85,23 +85,24 @@ def profile(mode: str, count: int, render_n: int, top: int = 18) -> str:
 
 #: the steps of a tracked frame timed by --breakdown: (owner, attribute, label)
 _STEPS = (
-    ("pipeline", "_stream_reveal", "stateful reveal (temporal, spatial)"),
-    ("pipeline", "_reidentify", "re-identification of the tracked markers"),
-    ("pipeline", "_track_grey", "- their grey windows"),
+    ("search", "_stream_reveal", "stateful reveal (temporal, spatial)"),
+    ("search", "reidentify", "re-identification of the tracked markers"),
+    ("search", "_track_grey", "- their grey windows"),
     ("module", "reidentify_quads", "- their edge fit and cell read (one compiled pass)"),
-    ("pipeline", "_poses", "pose (every marker)"),
+    ("pipeline", "poses", "pose (every marker)"),
     ("tracker", "plan", "tracker plan"),
     ("tracker", "update", "tracker update"),
-    ("pipeline", "_full_search", "full searches"),
+    ("search", "full_search", "full searches"),
 )
 
 
 def breakdown(mode: str, frames: int = 90, speed: float = 3.0) -> str:
     """Where a tracked moving-camera frame's time goes: wall ms per frame of each step (timers
     around the pipeline's own steps; the border strips and window detections are the
-    ``_search_mosaic`` calls, split by kind)."""
+    ``TrackedSearch.search`` calls, split by kind)."""
     import imarker.pipeline as P
-    from imarker.streaming import RoiTracker
+    import imarker.stream.search as S
+    from imarker.stream import RoiTracker, TrackedSearch
 
     data = render_moving(mode, frames, (speed, speed / 3.0))
     pipe = data.pipeline(**{"stream.tracking": True})
@@ -116,16 +117,16 @@ def breakdown(mode: str, frames: int = 90, speed: float = 3.0) -> str:
             try:
                 return f(*a, **k)
             finally:
-                key = label if name != "_search_mosaic" else ("border strips" if k.get("scout") else "detection in windows")
+                key = label if name != "search" else ("border strips" if k.get("scout") else "detection in windows")
                 spent[key] = spent.get(key, 0.0) + time.perf_counter() - t0
 
         saved.append((owner, name, f))
         setattr(owner, name, run)
 
-    owners = {"pipeline": P.Pipeline, "module": P, "tracker": RoiTracker}
+    owners = {"pipeline": P.Pipeline, "search": TrackedSearch, "module": S, "tracker": RoiTracker}
     for owner, name, label in _STEPS:
         timed(owners[owner], name, label)
-    timed(P.Pipeline, "_search_mosaic", "")
+    timed(TrackedSearch, "search", "")
     try:
         for rep in range(2):  # the first pass warms up; the second is timed
             spent.clear()

@@ -19,10 +19,10 @@ from imarker.bundle import (
     map_from_board,
     maps_from_apriltag_ros,
     maps_from_dict,
-    rotation_angle_deg,
     save_maps,
 )
 from imarker.config import MapParams, PipelineConfig
+from imarker.geometry import rotation_angle_deg
 from imarker.pipeline import Pipeline
 from imarker.pose import estimate_pose
 from imarker.sim import render_frame

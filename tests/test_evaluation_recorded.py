@@ -15,13 +15,12 @@ from imarker.evaluation.recorded import (
     Trajectory,
     associate,
     evaluate_recorded,
-    matrix_to_quaternion,
     parse_transform,
     pose_matrix,
-    quaternion_to_matrix,
     read_tum,
     write_tum,
 )
+from imarker.geometry import matrix_to_quaternion, quaternion_to_matrix
 from imarker.pipeline import Pipeline
 from imarker.config import PipelineConfig
 from imarker.sources import open_source

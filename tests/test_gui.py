@@ -113,7 +113,7 @@ def test_eyedropper_grey_patch_gets_full_hue_range():
 
 
 def test_eyedropper_refuses_grey_frames_and_bad_regions():
-    with pytest.raises(ImarkerError, match="BGR uint8"):
+    with pytest.raises(ImarkerError, match=r"colour \(H, W, 3\) BGR image for the eyedropper"):
         hsv_range_from_pixels(np.zeros((10, 10), np.uint8), (5, 5))
     img = _patch((10, 200, 10))
     with pytest.raises(ImarkerError, match="outside"):

@@ -30,6 +30,7 @@ CORE_LAYERS = {
     "imarker.fileio": 0,
     "imarker.kernels": 1,
     "imarker._compiled": 1,
+    "imarker.geometry": 1,
     "imarker.dictionaries": 1,
     "imarker.config": 1,
     "imarker.camera": 1,
@@ -40,7 +41,7 @@ CORE_LAYERS = {
     "imarker.pose": 2,
     "imarker.bundle": 2,
     "imarker.tracking": 2,
-    "imarker.streaming": 2,
+    "imarker.stream": 2,
     "imarker.pipeline": 3,
 }
 FORBIDDEN_THIRD_PARTY = {"rclpy", "aiohttp", "pyrealsense2", "ids_peak", "ray", "matplotlib", "rosbags", "rerun", "playwright"}
@@ -129,6 +130,7 @@ LAYERS = {
     "imarker.fileio": 0,
     "imarker.kernels": 1,
     "imarker._compiled": 1,
+    "imarker.geometry": 1,
     "imarker.dictionaries": 1,
     "imarker.camera": 1,
     "imarker.rig": 1,
@@ -142,7 +144,7 @@ LAYERS = {
     "imarker.recognition": 3,
     "imarker.bundle": 3,
     "imarker.tracking": 3,
-    "imarker.streaming": 3,
+    "imarker.stream": 3,
     "imarker.pipeline": 4,
     "imarker.results_io": 4,
     "imarker.calibration": 4,

@@ -88,7 +88,7 @@ def test_kernels_give_empty_results_for_no_quads():
 ])
 def test_kernels_reject_colour_or_float_images_and_malformed_quads(fn):
     quad = np.array([[[2, 2], [8, 2], [8, 8], [2, 8]]], float)
-    with pytest.raises(ImarkerError, match="grey must be .*uint8.*cvtColor"):
+    with pytest.raises(ImarkerError, match=r"grey must be a single-channel \(H, W\) grey image.*cvtColor"):
         fn(np.zeros((10, 10, 3), np.uint8), quad)
     with pytest.raises(ImarkerError, match="grey must be"):
         fn(np.zeros((10, 10), np.float32), quad)

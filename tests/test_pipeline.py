@@ -237,6 +237,20 @@ def test_keep_images_returns_revealed_and_detector_input():
     assert set(np.unique(r.detector_input)) <= {0, 255}
 
 
+def test_per_frame_intrinsics_and_keep_images_override_the_pipelines_own_for_that_frame_only():
+    img, truth = S.printed_scene()
+    p = Pipeline(with_overrides(PipelineConfig(), {"mode": "printed"}))  # no intrinsics, no images kept
+    r = p.process(Frame(img), intrinsics=S.K, keep_images=True)
+    assert r.detections[0].pose is not None and r.revealed is not None and r.detector_input is not None
+    r = p.process(Frame(img))
+    assert r.detections[0].pose is None and r.revealed is None and p.intrinsics is None and not p.keep_images
+    posed = _pipe("printed")
+    r = posed.process(Frame(img), intrinsics=None)  # None: no pose for this frame
+    assert r.detections[0].pose is None and posed.intrinsics is S.K
+    with pytest.raises(ImarkerError, match="intrinsics must be CameraIntrinsics or None"):
+        posed.process(Frame(img), intrinsics="camera.yaml")
+
+
 def test_pipeline_rejects_non_frames_and_bad_config():
     with pytest.raises(ImarkerError, match="Frame"):
         _pipe("masking").process(np.zeros((10, 10, 3), np.uint8))

@@ -195,7 +195,7 @@ def test_square_poses_equal_opencvs_ippe_square_on_random_views(distortion):
 
 
 def test_the_compiled_rotation_vector_equals_rodrigues_at_zero_pi_and_between():
-    from imarker.kernels import _jit
+    from imarker.kernels import rotation_vector
 
     rng = np.random.default_rng(0)
     axes = [np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0])] + list(rng.normal(0, 1, (20, 3)))
@@ -203,7 +203,7 @@ def test_the_compiled_rotation_vector_equals_rodrigues_at_zero_pi_and_between():
         axis = axis / np.linalg.norm(axis)
         for angle in (0.0, 1e-9, 1e-4, 0.7, 2.0, np.pi - 1e-4, np.pi - 1e-8, np.pi):
             r = cv2.Rodrigues(axis * angle)[0]
-            back = _jit()._rotvec(r)
+            back = rotation_vector(r)
             np.testing.assert_allclose(cv2.Rodrigues(back)[0], r, atol=1e-7), (axis, angle)
             assert np.linalg.norm(back) == pytest.approx(angle, abs=1e-7)
 
@@ -226,10 +226,10 @@ def test_square_poses_check_their_input_and_give_nothing_for_no_markers():
 
 
 def test_a_degenerate_quad_in_a_stream_loses_its_pose_only():
-    from imarker.pose import _solve_squares  # the pipeline's form: None where there is no pose
-
-    c = scenes.project(0.07, *scenes.pose_at(0.5))
-    poses = _solve_squares(np.stack([c, np.zeros((4, 2)), c]), np.full(3, 0.035), scenes.K, np.zeros(3, bool))
+    # the pipeline's form (estimate_poses): None where there is no pose, the others posed
+    c = scenes.project(0.07, *scenes.pose_at(0.5)).astype(np.float32)
+    dets = [Detection(k, q, "DICT_ARUCO_ORIGINAL") for k, q in enumerate([c, np.zeros((4, 2), np.float32), c])]
+    poses = [d.pose for d in estimate_poses(dets, scenes.K, default_size=0.07)]
     assert poses[1] is None and poses[0] is not None and poses[2] is not None
     np.testing.assert_allclose(poses[0].tvec, poses[2].tvec)
 

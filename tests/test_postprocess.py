@@ -56,7 +56,7 @@ def test_postprocess_functions_require_grey_uint8(bad):
     calls = (lambda: threshold_image(bad, "otsu"), lambda: erode(bad, 3), lambda: gaussian_blur(bad, 3),
              lambda: morphology(bad, "open", 3))
     for call in calls:
-        with pytest.raises(ImarkerError, match=r"image must be a \(H, W\) uint8 array"):
+        with pytest.raises(ImarkerError, match=r"image must be (uint8|a single-channel \(H, W\) grey image|a numpy array)"):
             call()
 
 
@@ -136,7 +136,7 @@ def test_postprocess_blank_image_gives_blank_output():
 
 
 def test_postprocess_rejects_colour_input():
-    with pytest.raises(ImarkerError, match=r"image must be a \(H, W\) uint8 array"):
+    with pytest.raises(ImarkerError, match=r"image must be (uint8|a single-channel \(H, W\) grey image|a numpy array)"):
         postprocess(np.zeros((8, 8, 3), np.uint8), PostprocessParams())
 
 

@@ -198,8 +198,8 @@ def test_each_frames_motion_image_is_built_once_and_the_output_is_unchanged(monk
     for k in range(1, 5):  # each pair on its own revealer: both frames reduced from scratch
         fresh.append(_run(TemporalRevealer(TemporalParams(align="auto")), frames[k - 1 : k + 1])[1].image)
     calls = []
-    small = T._small
-    monkeypatch.setattr(T, "_small", lambda g: calls.append(1) or small(g))
+    small = T.alignment_image
+    monkeypatch.setattr(T, "alignment_image", lambda g: calls.append(1) or small(g))
     outs = _run(TemporalRevealer(TemporalParams(align="auto")), frames)
     assert len(calls) == 5  # the reference's reduced image is kept from when it was the current frame
     for o, f in zip(outs[1:], fresh):
@@ -246,14 +246,14 @@ def test_a_still_cameras_alignment_stops_after_eccs_first_iteration(monkeypatch)
 
 def test_ecc_first_step_is_opencvs_first_iteration():
     from imarker.reveal.base import ecc_first_step
-    from imarker.reveal.temporal import _small
+    from imarker.reveal.temporal import alignment_image
 
     bg = np.clip(scenes.textured_background(0), 0, 255).astype(np.uint8)
-    small_ref = _small(bg)
+    small_ref = alignment_image(bg)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1, 1e-3)
     for dx, dy in ((0.0, 0.0), (0.4, -0.2), (2.0, 1.0), (-6.0, 3.0)):
         moved = cv2.warpAffine(bg, np.float32([[1, 0, dx], [0, 1, dy]]), (scenes.W, scenes.H), borderMode=cv2.BORDER_REFLECT)
-        small = _small(moved)
+        small = alignment_image(moved)
         rho, w = cv2.findTransformECC(small_ref, small, np.eye(2, 3, dtype=np.float32), cv2.MOTION_TRANSLATION, crit, None, 3)
         sx, sy, r = ecc_first_step(small_ref, small)
         assert abs(sx - w[0, 2]) < 1e-3 and abs(sy - w[1, 2]) < 1e-3, (dx, dy, (sx, sy), w[:, 2])

@@ -12,6 +12,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from imarker.cli.ros import split_ros_args
 from imarker.config import PipelineConfig, with_overrides
+from imarker.geometry import rvec_to_quaternion
 from imarker.pairing import TimestampPairer
 from imarker.ros.node import image_geometry
 from imarker.rosmsg import messages as m
@@ -20,7 +21,6 @@ from imarker.rosmsg.convert import (
     compressed_to_numpy,
     image_fields,
     image_to_numpy,
-    rvec_to_quaternion,
     seconds_to_stamp,
     stamp_to_seconds,
 )
@@ -115,11 +115,11 @@ def test_compressed_png_is_lossless_and_depth_is_refused():
 def test_stamps_and_quaternions_against_known_rotations():
     assert seconds_to_stamp(12.25) == (12, 250_000_000)
     assert stamp_to_seconds(SimpleNamespace(sec=3, nanosec=500_000_000)) == pytest.approx(3.5)
-    assert rvec_to_quaternion(np.zeros(3)) == (0.0, 0.0, 0.0, 1.0)
+    assert rvec_to_quaternion(np.zeros(3)).tolist() == [0.0, 0.0, 0.0, 1.0]
     x, y, z, w = rvec_to_quaternion(np.array([0.0, 0.0, np.pi / 2]))
     assert (x, y, z, w) == pytest.approx((0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)))
     q = rvec_to_quaternion(np.array([np.pi, 0, 0]))
-    assert q == pytest.approx((1, 0, 0, 0), abs=1e-9)
+    assert tuple(q) == pytest.approx((1, 0, 0, 0), abs=1e-9)
 
 
 # --- sync ------------------------------------------------------------------------------------
@@ -321,6 +321,34 @@ def test_image_geometry_accepts_equal_and_binned_sizes_and_refuses_others():
     assert image_geometry(None, 10, 10) == (None, "")
     unknown = CameraIntrinsics(calib.matrix, np.zeros(5), 0, 0)
     assert image_geometry(unknown, 300, 200) == (unknown, "")
+
+
+def test_diagnostics_window_rates_levels_and_errors_over_its_period():
+    from imarker.rosmsg.diagnostics import DiagnosticsWindow
+
+    w = DiagnosticsWindow()
+    s = w.summary(5.0, 1.0, 1.0, 0, 0, intrinsics=True, mode="masking")
+    assert (s.level, s.message, s.values["rate_hz"]) == ("warn", "no images received", "0.00")
+    for k in range(4):  # 4 frames in the last second, 2 markers each, stamped 10 ms before receipt
+        w.frame(10.0 + 0.2 * k, 9.99 + 0.2 * k, 2, 3.0 + k, period_s=1.0)
+    s = w.summary(10.7, 1.0, 1.0, 4, 0, intrinsics=True, mode="masking", clock="system")
+    assert s.level == "ok" and s.values["rate_hz"] == "4.00" and s.values["detections_per_s"] == "8.00"
+    assert float(s.values["latency_ms"]) == pytest.approx(10.0)
+    assert s.values["processing_ms"] == "4.50" and s.values["frames_total"] == "4"
+    assert list(s.values) == ["rate_hz", "latency_ms", "processing_ms", "detections_per_s", "frames_total",
+                              "frames_dropped", "errors_total", "errors_in_period", "last_error", "mode", "intrinsics", "clock"]
+    assert w.summary(10.8, 1.0, 1.0, 4, 0, intrinsics=False).message == "no camera intrinsics: poses skipped"
+    assert w.summary(10.9, 1.0, 0.005, 4, 0, intrinsics=True).message.startswith("image stamps are 0.0 s off")
+    w.error("bad image")
+    s = w.summary(10.95, 1.0, 1.0, 5, 0, intrinsics=True)
+    assert (s.level, s.message, s.values["errors_in_period"], s.values["last_error"]) == ("error", "bad image", "1", "bad image")
+    s = w.summary(11.0, 1.0, 1.0, 5, 0, intrinsics=True)  # a new period: the error is counted, not repeated
+    assert (s.level, s.values["errors_total"], s.values["last_error"]) == ("ok", "1", "bad image")
+    w.clear_error()
+    assert w.last_error == "" and w.errors == 1
+    assert w.summary(12.5, 1.0, 1.0, 5, 0, intrinsics=True).message == "no images received"  # the frames aged out
+    with pytest.raises(ImarkerError, match="period_s must be > 0"):
+        w.summary(13.0, 0.0, 1.0, 5, 0, intrinsics=True)
 
 
 def test_detection_array_has_every_marker_and_poses_only_when_calibrated():

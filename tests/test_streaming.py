@@ -1,4 +1,4 @@
-"""Streaming shortcuts: ROI/scale geometry, the tracker, and the pipeline with stream.tracking on."""
+"""imarker.stream: ROI/scale geometry, the tracker, and the pipeline with stream.tracking on."""
 
 from __future__ import annotations
 
@@ -10,16 +10,14 @@ import numpy as np
 import pytest
 
 from imarker.config import PipelineConfig, StreamParams, with_overrides
-from imarker.dictionaries import get_dictionary
 from imarker.pipeline import Pipeline
 from imarker.sim import make_scene
 from imarker.sim.panning import panning_offsets, render_panning
-from imarker.streaming import (
+from imarker.stream import (
     RoiTracker,
     Window,
     border_strips,
     choose_scale,
-    marker_code_distance,
     marker_window,
     merge_windows,
     pack_tiles,
@@ -70,7 +68,7 @@ def test_merge_windows_joins_overlaps_and_keeps_disjoint():
 
 
 def test_inflow_edges_follow_the_image_motion():
-    from imarker.streaming import inflow_edges
+    from imarker.stream import inflow_edges
 
     assert inflow_edges(np.array([3.0, 1.0])) == ("top", "left")
     assert inflow_edges(np.array([-3.0, 0.0])) == ("top", "bottom", "right")
@@ -139,18 +137,21 @@ def _code_frame(marker_id: int, inverted: bool = False) -> tuple[np.ndarray, np.
     return canvas, c
 
 
-def test_marker_code_distance_reads_the_tracked_id_in_either_polarity():
-    d = get_dictionary("DICT_ARUCO_ORIGINAL")
+def test_the_one_code_read_reads_the_tracked_id_in_either_polarity():
+    # tracked markers are confirmed by recognition.read_codes (the one code reader)
+    from imarker.recognition import read_codes
+
     for inverted in (False, True):
         img, c = _code_frame(7, inverted)
-        assert marker_code_distance(img, c, d, 7) == (0, 0)
-        border, code = marker_code_distance(img, c, d, 8)
-        assert code >= 1  # another id differs in its bits
-        assert marker_code_distance(img, np.roll(c, 1, axis=0), d, 7)[1] >= 1  # wrong rotation
+        quads = np.stack([c, c, np.roll(c, 1, axis=0)])
+        read = read_codes(img, quads, "DICT_ARUCO_ORIGINAL", [7, 8, 7])
+        assert (read.border_errors[0], read.code_errors[0]) == (0, 0)
+        assert read.code_errors[1] >= 1  # another id differs in its bits
+        assert read.code_errors[2] >= 1  # wrong rotation
     flat = np.full((200, 200), 128, np.uint8)
-    assert marker_code_distance(flat, c, d, 7)[1] >= 25
+    assert read_codes(flat, c[None], "DICT_ARUCO_ORIGINAL", [7]).code_errors[0] >= 1
     with pytest.raises(ImarkerError, match="grey must be"):
-        marker_code_distance(np.zeros((20, 20, 3), np.uint8), c, d, 7)
+        read_codes(np.zeros((20, 20, 3), np.uint8), c[None], "DICT_ARUCO_ORIGINAL", [7])
 
 
 def test_roi_tracker_plans_full_then_windows_then_full_every_n():
@@ -512,22 +513,6 @@ def test_reidentify_quads_names_bad_input():
         reidentify_quads(grey, quad, 3.0, "DICT_ARUCO_ORIGINAL", [1], max_shift_px=-1.0)
 
 
-def test_marker_code_distances_equal_the_single_reads():
-    from imarker.streaming import marker_code_distances
-
-    d = get_dictionary("DICT_ARUCO_ORIGINAL")
-    img, c = _code_frame(7, False)
-    quads = np.stack([c, np.roll(c, 1, axis=0), c])
-    ids = [7, 7, 8]
-    got = marker_code_distances(img, quads, d, ids)
-    assert got.shape == (3, 2) and tuple(got[0]) == (0, 0)
-    for q, i, row in zip(quads, ids, got):
-        assert marker_code_distance(img, q, d, i) == tuple(row)
-    assert marker_code_distances(img, np.zeros((0, 4, 2)), d, []).shape == (0, 2)
-    with pytest.raises(ImarkerError, match="one id per quad"):
-        marker_code_distances(img, quads, d, [7])
-
-
 @pytest.mark.parametrize("mode", ["temporal", "spatial"])
 def test_windowed_reveal_equals_the_whole_frame_reveal_in_each_window(mode):
     from imarker.reveal import make_revealer
@@ -739,7 +724,7 @@ def test_a_marker_off_its_prediction_is_found_in_its_search_window_without_a_ful
 
 
 @pytest.mark.parametrize("mode", ["masking", "printed"])
-def test_still_markers_are_re_identified_not_detected_again(mode, monkeypatch):
+def test_still_markers_are_re_identified_not_detected_again(mode):
     # a still camera, one 7 cm marker at 0.5 m (104 px, 15 px cells): nothing moves, so its window
     # gets no motion margin (the case where the window edge, within the edge fit's reach, was taken
     # for the marker's edge and every frame fell back to a new detection in the window)
@@ -751,37 +736,37 @@ def test_still_markers_are_re_identified_not_detected_again(mode, monkeypatch):
     for k, r in enumerate(render_sequence(scene, 6, rng=0)):
         frames.append(Frame(r.image, index=k, timestamp=r.truth.timestamp))
         truth.append(sorted(m.id for m in r.truth.markers))
-    detected_in_windows = []
-    search = Pipeline._search_mosaic
+    full_resolution_detections = []
 
-    def spy(self, frame, full, wins, timings, level, scout=False, known=None):
-        if wins and not scout:
-            detected_in_windows.append(frame.index)
-        return search(self, frame, full, wins, timings, level, scout, known)
+    class Spy(Pipeline):  # the detect stage, seen through the pipeline's public seam
+        def detect(self, binary, refine, is_binary, timings, scout=False):
+            if not scout:
+                full_resolution_detections.append(binary.shape)
+            return super().detect(binary, refine, is_binary, timings, scout)
 
-    monkeypatch.setattr(Pipeline, "_search_mosaic", spy)
-    results = _run(Pipeline(with_overrides(PipelineConfig(mode=mode), {"stream.tracking": True})), frames)
+    results = _run(Spy(with_overrides(PipelineConfig(mode=mode), {"stream.tracking": True})), frames)
     assert [r.info["stream"]["search"] for r in results[1:]] == ["windows"] * 5
-    assert detected_in_windows == []
+    # the first frame's full search only: the still markers were never detected again in a window
+    assert full_resolution_detections == [frames[0].image.shape[:2]]
     assert [sorted(d.id for d in r.detections) for r in results] == truth
 
 
 def test_the_tracked_fit_searches_track_search_out_cells_outside_and_its_window_holds_that(monkeypatch):
-    import imarker.pipeline as P
+    import imarker.stream.search as S
 
     frames, truth = _printed_pan(4)
     seen = []
-    fit = P.reidentify_quads
+    fit = S.reidentify_quads
 
     def spy(grey, local, cell, dictionary, ids, params, s_out, *a):
         seen.append(s_out)
         return fit(grey, local, cell, dictionary, ids, params, s_out, *a)
 
-    monkeypatch.setattr(P, "reidentify_quads", spy)
+    monkeypatch.setattr(S, "reidentify_quads", spy)
     pipe = Pipeline(with_overrides(PipelineConfig(mode="printed"), {"stream.tracking": True, "stream.track_search_out": 0.7}))
     results = _run(pipe, frames)
     assert seen and set(seen) == {0.7}
-    assert pipe._roi_tracker.reach_cells == 0.7
+    assert pipe.tracked_search.tracker.reach_cells == 0.7
     assert [sorted(d.id for d in r.detections) for r in results] == [[7]] * 4
     with pytest.raises(ImarkerError, match="stream.track_search_out"):
         with_overrides(PipelineConfig(), {"stream.track_search_out": 0.1})

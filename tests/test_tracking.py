@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from imarker.bundle import rotation_angle_deg
+from imarker.geometry import rotation_angle_deg
 from imarker.config import PipelineConfig, TrackingParams
 from imarker.pipeline import Pipeline
 from imarker.pose import estimate_pose

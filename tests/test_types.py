@@ -141,3 +141,44 @@ def test_frame_result_to_dict_has_skipped_only_when_skipped():
     assert d["frame"] == 2 and d["source"] == "a.png" and d["markers"][0]["id"] == 3 and "skipped" not in d
     skipped = FrameResult(0, "x", [], StageTimings(), skipped="first frame").to_dict()
     assert skipped["skipped"] == "first frame" and skipped["markers"] == []
+
+
+def test_stage_timings_timed_adds_each_blocks_time_to_its_stage_and_names_bad_stages():
+    import time
+
+    from imarker.types import StageTimings
+
+    t = StageTimings(acquisition=1.0)
+    with t.timed("recognition"):
+        time.sleep(0.01)
+    with t.timed("recognition"):
+        pass
+    assert 9.0 <= t.recognition < 1000.0 and t.preprocessing == 0.0 and t.acquisition == 1.0
+    with pytest.raises(ValueError, match="boom"):
+        with t.timed("processing"):
+            raise ValueError("boom")
+    assert t.processing >= 0.0
+    with pytest.raises(ImarkerError, match="stage must be one of acquisition"):
+        t.timed("pose")
+
+
+def test_check_image_is_the_one_image_check_and_names_the_argument_and_the_fix():
+    from imarker.types import check_image
+
+    grey, bgr = np.zeros((10, 12), np.uint8), np.zeros((10, 12, 3), np.uint8)
+    assert check_image(grey) is grey and check_image(bgr, color=True) is bgr
+    assert check_image(grey[:, :, None], "view").shape == (10, 12)  # (H, W, 1) is grey
+    for bad, match in [
+        ([[0]], "frame must be a numpy array"),
+        (grey.astype(np.float32), "frame must be uint8, got float32; convert with cv2.convertScaleAbs"),
+        (np.zeros((4, 4, 2), np.uint8), r"frame must be \(H, W\) or \(H, W, 3\), got shape \(4, 4, 2\)"),
+        (np.zeros((0, 5), np.uint8), r"frame is too small \(5x0 px\); need at least 1x1"),
+    ]:
+        with pytest.raises(ImarkerError, match=match):
+            check_image(bad, "frame")
+    with pytest.raises(ImarkerError, match=r"grey must be a single-channel \(H, W\) grey image.*cvtColor"):
+        check_image(bgr, "grey", color=False)
+    with pytest.raises(ImarkerError, match=r"image must be a colour \(H, W, 3\) BGR image for the demo"):
+        check_image(grey, color=True, why=" for the demo")
+    with pytest.raises(ImarkerError, match="need at least 16x16"):
+        check_image(grey, min_side=16)

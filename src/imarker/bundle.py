@@ -54,6 +54,16 @@ import yaml
 
 from .config import MapParams
 from .fileio import load_yaml_file, write_text
+from .geometry import (
+    from_wxyz,
+    matrix_to_quaternion,
+    matrix_to_rvec,
+    quaternion_to_matrix,
+    rotation_angle_deg,
+    to_wxyz,
+    transform,
+    transform_parts,
+)
 from .pose import estimate_pose, marker_object_points
 from .types import CameraIntrinsics, Detection, ImarkerError, Pose
 
@@ -69,7 +79,6 @@ __all__ = [
     "map_from_board",
     "estimate_bundle_poses",
     "calibrate_map",
-    "rotation_angle_deg",
     "safe_name",
     "check_bundle_name",
 ]
@@ -107,60 +116,6 @@ def _vec3(value: Any, name: str) -> np.ndarray:
     return v
 
 
-def _matrix(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0]
-    t[:3, 3] = tvec
-    return t
-
-
-def _rt(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return cv2.Rodrigues(t[:3, :3])[0].reshape(3), t[:3, 3].copy()
-
-
-def rotation_angle_deg(r_a: np.ndarray, r_b: np.ndarray) -> float:
-    """Angle of the rotation between two (3, 3) rotation matrices, degrees."""
-    c = (np.trace(np.asarray(r_a).T @ np.asarray(r_b)) - 1.0) / 2.0
-    return float(math.degrees(math.acos(max(-1.0, min(1.0, c)))))
-
-
-def _quat_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
-    q = np.array([qw, qx, qy, qz], dtype=np.float64)
-    n = np.linalg.norm(q)
-    if not np.isfinite(n) or n < 1e-9:
-        raise ImarkerError(f"quaternion (qw, qx, qy, qz) must be non-zero and finite, got {tuple(q)}")
-    w, x, y, z = q / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def _matrix_to_quat(r: np.ndarray) -> tuple[float, float, float, float]:
-    """(qw, qx, qy, qz) of a rotation matrix, qw >= 0."""
-    m = np.asarray(r, dtype=np.float64)
-    tr = np.trace(m)
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
-    qa = np.array(q)
-    qa = qa / np.linalg.norm(qa)
-    if qa[0] < 0:
-        qa = -qa
-    return tuple(float(v) for v in qa)  # type: ignore[return-value]
-
-
-# ----------------------------------------------------------------------------------- the layout
 @dataclass(frozen=True)
 class MapMember:
     """One marker of a bundle: id, side length (m) and pose in the bundle frame."""
@@ -182,7 +137,7 @@ class MapMember:
         if np.any(np.abs(self.tvec) > _MAX_OFFSET_M):
             raise ImarkerError(f"member {self.id}: its position must be within {_MAX_OFFSET_M:g} m of the bundle origin, "
                                f"got {self.tvec.tolist()}")
-        t = _matrix(self.rvec, self.tvec)
+        t = transform(self.rvec, self.tvec)
         object.__setattr__(self, "_t", t)
         object.__setattr__(self, "_corners", marker_object_points(self.size) @ t[:3, :3].T + t[:3, 3])
 
@@ -196,7 +151,7 @@ class MapMember:
         return self._corners.copy()  # type: ignore[attr-defined]
 
     def to_dict(self) -> dict[str, Any]:
-        qw, qx, qy, qz = _matrix_to_quat(self.matrix[:3, :3])
+        qw, qx, qy, qz = to_wxyz(matrix_to_quaternion(self.matrix[:3, :3]))
         x, y, z = (float(v) for v in self.tvec)
         return {"id": self.id, "size": self.size, "x": x, "y": y, "z": z, "qw": qw, "qx": qx, "qy": qy, "qz": qz}
 
@@ -254,13 +209,13 @@ def _member_from_entry(entry: Any, bundle: str, default_size: float | None) -> M
     if any(isinstance(v, bool) for v in values):  # YAML true is not 1 m
         raise ImarkerError(f"bundle {bundle!r}: member {entry['id']}: size and pose must be numbers, not true/false")
     try:
-        r = _quat_to_matrix(float(entry.get("qw", 1.0)), float(entry.get("qx", 0.0)),
-                            float(entry.get("qy", 0.0)), float(entry.get("qz", 0.0)))
+        r = quaternion_to_matrix(from_wxyz(float(entry.get("qw", 1.0)), float(entry.get("qx", 0.0)),
+                                           float(entry.get("qy", 0.0)), float(entry.get("qz", 0.0))))
         t = [float(entry.get(k, 0.0)) for k in ("x", "y", "z")]
         size_f = float(size)
     except (TypeError, ValueError, OverflowError):
         raise ImarkerError(f"bundle {bundle!r}: member {entry['id']} has a non-numeric or out-of-range pose or size") from None
-    return MapMember(entry["id"], size_f, cv2.Rodrigues(r)[0].reshape(3), np.array(t))
+    return MapMember(entry["id"], size_f, matrix_to_rvec(r), np.array(t))
 
 
 def maps_from_dict(data: Any) -> list[MarkerMap]:
@@ -350,7 +305,7 @@ def _member_from_corners(marker_id: int, corners3d: np.ndarray) -> MapMember:
     y -= x * (x @ y)
     y /= np.linalg.norm(y)
     r = np.stack([x, y, np.cross(x, y)], axis=1)
-    return MapMember(int(marker_id), size, cv2.Rodrigues(r)[0].reshape(3), c.mean(axis=0))
+    return MapMember(int(marker_id), size, matrix_to_rvec(r), c.mean(axis=0))
 
 
 _BOARD_SPEC = "grid:XxY:MARKER_M:SEPARATION_M:DICT[:FIRST_ID] or charuco:SXxSY:SQUARE_M:MARKER_M:DICT"
@@ -441,7 +396,7 @@ def _member_errors(t_cam_bundle: np.ndarray, seen: list[tuple[MapMember, np.ndar
     obj = np.concatenate([m.corners() for m, _ in seen])
     img = np.concatenate([c for _, c in seen])
     z = (obj @ t_cam_bundle[:3, :3].T + t_cam_bundle[:3, 3])[:, 2].reshape(-1, 4)
-    rvec, tvec = _rt(t_cam_bundle)
+    rvec, tvec = transform_parts(t_cam_bundle)
     sq = np.sum((_project(obj, rvec, tvec, intr) - img) ** 2, axis=1).reshape(-1, 4)
     return np.where(z.min(axis=1) > 0, np.sqrt(sq.mean(axis=1)), np.inf)
 
@@ -449,12 +404,12 @@ def _member_errors(t_cam_bundle: np.ndarray, seen: list[tuple[MapMember, np.ndar
 def _refine(t0: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics) -> tuple[np.ndarray, float]:
     obj = np.concatenate([seen[k][0].corners() for k in np.flatnonzero(use)])
     img = np.concatenate([seen[k][1] for k in np.flatnonzero(use)])
-    rvec, tvec = _rt(t0)
+    rvec, tvec = transform_parts(t0)
     rvec, tvec = cv2.solvePnPRefineLM(obj.reshape(-1, 1, 3), img.reshape(-1, 1, 2), intr.matrix, intr.distortion,
                                       rvec.reshape(3, 1).copy(), tvec.reshape(3, 1).copy())
     rvec, tvec = rvec.reshape(3), tvec.reshape(3)
     err = float(np.sqrt(np.mean(np.sum((_project(obj, rvec, tvec, intr) - img) ** 2, axis=1))))
-    return _matrix(rvec, tvec), err
+    return transform(rvec, tvec), err
 
 
 def _covariance(t: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np.ndarray, intr: CameraIntrinsics,
@@ -464,7 +419,7 @@ def _covariance(t: np.ndarray, seen: list[tuple[MapMember, np.ndarray]], use: np
     n = 2 * len(obj)
     if n <= 6:
         return np.full((6, 6), np.inf)
-    rvec, tvec = _rt(t)
+    rvec, tvec = transform_parts(t)
     pts, jac = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, intr.matrix, intr.distortion)
     j = jac[:, :6]
     res = pts.reshape(-1, 2) - img
@@ -484,7 +439,7 @@ def _refine_offset(
     None when the offset cannot be told from the depth (ill-conditioned)."""
     obj = np.concatenate([seen[k][0].corners() for k in np.flatnonzero(use)])
     img = np.concatenate([seen[k][1] for k in np.flatnonzero(use)])
-    rvec, tvec = _rt(t0)
+    rvec, tvec = transform_parts(t0)
     x = np.concatenate([rvec, tvec, [0.0]])
 
     def model(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -516,7 +471,7 @@ def _refine_offset(
     if n <= 7 or np.linalg.cond(jtj) > 1e12:
         return None
     cov = max(cost / (n - 7), noise_px**2) * np.linalg.inv(jtj)
-    return _matrix(x[:3], x[3:6]), math.sqrt(cost / len(img)), float(x[6]), cov[:6, :6]
+    return transform(x[:3], x[3:6]), math.sqrt(cost / len(img)), float(x[6]), cov[:6, :6]
 
 
 def _final_pose(
@@ -544,7 +499,7 @@ def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: C
         inv_member = np.linalg.inv(m.matrix)
         for rv, tv in ((p.rvec, p.tvec), (p.alternative_rvec, p.alternative_tvec)):
             if rv is not None:
-                t = _matrix(rv, tv) @ inv_member
+                t = transform(rv, tv) @ inv_member
                 e = _member_errors(t, seen, intr)
                 seeds.append((t, e < params.seed_inlier_fraction * side_px, float(np.median(e))))
     best_n = max(int(s.sum()) for _, s, _ in seeds)
@@ -594,11 +549,11 @@ def _pose_one(mmap: MarkerMap, seen: list[tuple[MapMember, np.ndarray]], intr: C
             break
     if alt_t is not None and alt_err is not None:
         ambiguity = min(1.0, err / alt_err) if alt_err > 1e-9 else 1.0
-        arv, atv = _rt(alt_t)
+        arv, atv = transform_parts(alt_t)
     else:
         ambiguity, arv, atv = 0.0, None, None
     t_best, err, covariance = _final_pose(t_best, err, seen, use, intr, params, noise_px)
-    rvec, tvec = _rt(t_best)
+    rvec, tvec = transform_parts(t_best)
     pose = Pose(rvec, tvec, float(err), float(ambiguity), arv, atv)
     ids = [m.id for m, _ in seen]
     return BundlePose(
@@ -689,7 +644,7 @@ def _refine_member(t_bm: np.ndarray, views: list[tuple[np.ndarray, np.ndarray]],
         return (_project(pts_c.reshape(-1, 3), np.zeros(3), np.zeros(3), intr) - imgs).reshape(-1)
 
     def compose(t: np.ndarray, delta: np.ndarray) -> np.ndarray:
-        return t @ _matrix(delta[:3], delta[3:])
+        return t @ transform(delta[:3], delta[3:])
 
     t = t_bm.copy()
     eps = 1e-6
@@ -732,8 +687,8 @@ def _relative_poses(single: list[dict[int, Pose]], i: int, layout: dict[int, np.
         if anchors:
             a = min(anchors, key=lambda a: o[a].ambiguity)
             pa, pi = o[a], o[i]
-            t_cam_a = _matrix(pa.rvec, pa.tvec)
-            t_cam_i = _matrix(pi.rvec, pi.tvec)
+            t_cam_a = transform(pa.rvec, pa.tvec)
+            t_cam_i = transform(pi.rvec, pi.tvec)
             rel.append((max(pa.ambiguity, pi.ambiguity), layout[a] @ np.linalg.inv(t_cam_a) @ t_cam_i))
     return rel
 
@@ -818,7 +773,7 @@ def calibrate_map(
         raise ImarkerError(f"members {missing} are never seen together with the rest of the bundle")
 
     def make_map() -> MarkerMap:
-        members = tuple(MapMember(i, size_of(i), *_rt(layout[i])) for i in sorted(layout))
+        members = tuple(MapMember(i, size_of(i), *transform_parts(layout[i])) for i in sorted(layout))
         return MarkerMap(name, members, frame)
 
     loose = MapParams(outlier_px=1e6, seed_inlier_fraction=1.0)
@@ -830,7 +785,7 @@ def calibrate_map(
             prev = frame_poses[f]
             if prev is None:  # first round: seeded; then refined from the previous round
                 bp = _pose_one(mmap, seen, intrinsics, loose)
-                frame_poses[f] = None if bp is None else _matrix(bp.pose.rvec, bp.pose.tvec)
+                frame_poses[f] = None if bp is None else transform(bp.pose.rvec, bp.pose.tvec)
             else:
                 frame_poses[f] = _refine(prev, seen, np.ones(len(seen), bool), intrinsics)[0]
         for i in layout:

@@ -33,7 +33,7 @@ import numpy as np
 from .dictionaries import get_dictionary
 from .reveal.spatial import align_second_view, estimate_gain_ratio, estimate_homography, registration_quality
 from .rig import RigCalibration
-from .types import CameraIntrinsics, ImarkerError
+from .types import CameraIntrinsics, ImarkerError, check_image
 
 __all__ = [
     "Board",
@@ -136,10 +136,7 @@ class BoardView:
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
-    if image is None or not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3):
-        raise ImarkerError("image must be a (H, W) or (H, W, 3) uint8 array")
-    if image.size == 0:
-        raise ImarkerError(f"image is empty ({image.shape[1]}x{image.shape[0]} px); pass a frame with pixels")
+    image = check_image(image, "image")
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError
+from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError, check_image
 
 __all__ = ["DEBUG_VIEWS", "debug_views", "draw_detections", "draw_bundles", "label_layout", "to_bgr"]
 
@@ -22,15 +22,7 @@ DEBUG_VIEWS = ("raw", "revealed", "detector_input", "detections")
 
 def to_bgr(image: np.ndarray) -> np.ndarray:
     """A BGR copy of a grey or BGR image."""
-    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or not (
-        image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (1, 3))
-    ):
-        shape = getattr(image, "shape", None)
-        raise ImarkerError(f"image must be a (H, W) or (H, W, 3) uint8 array, got {type(image).__name__} {shape}")
-    if image.size == 0:
-        raise ImarkerError(f"image is empty ({image.shape[1]}x{image.shape[0]} px); pass a frame with pixels")
-    if image.ndim == 3 and image.shape[2] == 1:
-        image = image[:, :, 0]
+    image = check_image(image, "image")
     if image.ndim == 2:
         return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     return image.copy()

@@ -40,10 +40,12 @@ from types import ModuleType
 
 import numpy as np
 
-from .types import ImarkerError
+from .types import ImarkerError, check_image
 
-__all__ = ["EdgeFit", "cell_levels", "code_read", "reidentify", "ippe_square", "clockwise", "edge_lines", "inner_spread", "quad_sides",
-           "prepare"]
+__all__ = [
+    "EdgeFit", "cell_levels", "code_read", "reidentify", "ippe_square", "rotation_vector", "clockwise", "edge_lines",
+    "inner_spread", "quad_sides", "prepare",
+]
 
 
 @dataclass(frozen=True)
@@ -116,9 +118,7 @@ def edge_lines(
 
 def _checked(grey: np.ndarray, quads: np.ndarray, name: str) -> np.ndarray:
     """(K, 4, 2) finite float64 quads, after checking that ``grey`` is a (H, W) uint8 image."""
-    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
-        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'dtype', type(grey).__name__)} "
-                           f"{getattr(grey, 'shape', '')}; convert with cv2.cvtColor(..., cv2.COLOR_BGR2GRAY)")
+    check_image(grey, "grey", color=False)
     q = _as_quads(quads, name)
     if not math.isfinite(float(q.sum())):  # (a NaN or inf anywhere makes the sum so: one call)
         raise ImarkerError(f"{name} must be finite px; drop the quads with NaN or inf corners first")
@@ -215,6 +215,15 @@ def reidentify(
         float(fit.peak_px), float(fit.peak_floor), float(fit.peak_cells), fit.rules(), _vec(max_shift, k_n),
         np.ascontiguousarray(codes, np.uint8), int(samples), float(span),
     )
+
+
+def rotation_vector(r: np.ndarray) -> np.ndarray:
+    """(3,) Rodrigues vector of a (3, 3) rotation matrix, compiled (the pose kernel's own
+    conversion; as ``cv2.Rodrigues`` at 0, pi and between)."""
+    m = np.asarray(r, dtype=np.float64)
+    if m.shape != (3, 3):
+        raise ImarkerError(f"r must be a (3, 3) rotation matrix, got shape {m.shape}")
+    return _jit()._rotvec(np.ascontiguousarray(m))
 
 
 def ippe_square(normalized: np.ndarray, pixels: np.ndarray, halves: np.ndarray, kmat: np.ndarray, mirrored: np.ndarray):

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from .config import MAX_KERNEL, PostprocessParams, RoiParams
-from .types import ImarkerError
+from .types import ImarkerError, check_image
 
 __all__ = [
     "otsu_level",
@@ -43,12 +43,7 @@ def _check_kernel(name: str, k: int) -> int:
 
 
 def _check_gray(image: np.ndarray) -> np.ndarray:
-    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
-        shape = getattr(image, "shape", None)
-        raise ImarkerError(f"image must be a (H, W) uint8 array, got {type(image).__name__} {shape}")
-    if image.size == 0:
-        raise ImarkerError(f"image is empty ({image.shape[1]}x{image.shape[0]} px); pass a frame with pixels")
-    return image
+    return check_image(image, "image", color=False)
 
 
 @lru_cache(maxsize=64)

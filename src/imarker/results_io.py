@@ -26,6 +26,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from .fileio import ResultFile, check_output_dir
+from .geometry import rvec_to_quaternion
 from .pose import rotation_matrices
 from .types import Detection, FrameResult, ImarkerError, Pose, StageTimings
 
@@ -43,18 +44,9 @@ CSV_COLUMNS = [
 ]
 
 
-def _quat_xyzw(rvec: np.ndarray) -> np.ndarray:
-    rv = np.asarray(rvec, dtype=np.float64).reshape(3)
-    a = float(np.linalg.norm(rv))
-    if a < 1e-12:
-        return np.array([0.0, 0.0, 0.0, 1.0])
-    q = np.concatenate([rv / a * np.sin(a / 2), [np.cos(a / 2)]])
-    return q if q[3] >= 0 else -q
-
-
 def pose_row(pose: Pose) -> list[float]:
     """``[tx, ty, tz, qx, qy, qz, qw]`` of a pose (metres, unit quaternion with qw >= 0)."""
-    return [float(v) for v in np.asarray(pose.tvec, dtype=np.float64).reshape(3)] + [float(v) for v in _quat_xyzw(pose.rvec)]
+    return [float(v) for v in np.asarray(pose.tvec, dtype=np.float64).reshape(3)] + rvec_to_quaternion(pose.rvec).tolist()
 
 
 def camera_in_target(pose: Pose) -> Pose:

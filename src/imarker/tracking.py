@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from .config import TrackingParams
+from .geometry import matrix_to_rvec, rvec_to_matrix
 from .types import Detection, ImarkerError, Pose
 
 __all__ = [
@@ -42,11 +43,11 @@ __all__ = [
 
 
 def _rot(rvec: np.ndarray) -> np.ndarray:
-    return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3))[0]
+    return rvec_to_matrix(rvec)
 
 
 def _rvec(r: np.ndarray) -> np.ndarray:
-    return cv2.Rodrigues(np.asarray(r, dtype=np.float64))[0].reshape(3)
+    return matrix_to_rvec(r)
 
 
 def _angle_deg(r_a: np.ndarray, r_b: np.ndarray) -> float:

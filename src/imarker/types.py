@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import enum
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -35,9 +36,11 @@ __all__ = [
     "Pose",
     "Detection",
     "StageTimings",
+    "StageClock",
     "STAGES",
     "Frame",
     "FrameResult",
+    "check_image",
 ]
 
 
@@ -46,6 +49,31 @@ class ImarkerError(ValueError):
 
     Front ends print it as a single ``error: ...`` line (exit status 2) without a traceback.
     """
+
+
+def check_image(image: Any, name: str = "image", color: bool | None = None, min_side: int = 1, why: str = "") -> np.ndarray:
+    """The one image check: an 8-bit ``(H, W)`` grey or ``(H, W, 3)`` BGR numpy array.
+
+    ``color=True`` requires 3 channels (``why`` ends that message), False one; ``(H, W, 1)`` is
+    returned as ``(H, W)`` (a view). ``min_side``: the smallest width and height allowed, px.
+    Raises ImarkerError naming ``name`` and the fix.
+    """
+    if not isinstance(image, np.ndarray):
+        raise ImarkerError(f"{name} must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ImarkerError(f"{name} must be uint8, got {image.dtype}; convert with cv2.convertScaleAbs or astype")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+        raise ImarkerError(f"{name} must be (H, W) or (H, W, 3), got shape {image.shape}")
+    if image.shape[0] < min_side or image.shape[1] < min_side:
+        raise ImarkerError(f"{name} is too small ({image.shape[1]}x{image.shape[0]} px); need at least {min_side}x{min_side}")
+    if color is False and image.ndim != 2:
+        raise ImarkerError(f"{name} must be a single-channel (H, W) grey image, got shape {image.shape}; "
+                           "convert with cv2.cvtColor(..., cv2.COLOR_BGR2GRAY)")
+    if color is True and image.ndim != 3:
+        raise ImarkerError(f"{name} must be a colour (H, W, 3) BGR image{why}")
+    return image
 
 
 class Mode(str, enum.Enum):
@@ -292,6 +320,36 @@ class StageTimings:
 
     def to_dict(self) -> dict[str, float]:
         return {s: round(float(getattr(self, s)), 4) for s in STAGES}
+
+    def timed(self, stage: str) -> "StageClock":
+        """A context manager adding the wall time of its block (ms) to ``stage`` (the one way the
+        pipeline stamps its stages)::
+
+            with timings.timed("recognition"):
+                detections = detector.detect(binary)
+
+        Raises ImarkerError for a name not in :data:`STAGES`.
+        """
+        return StageClock(self, stage)
+
+
+class StageClock:
+    """The context manager :meth:`StageTimings.timed` returns (``time.perf_counter``, ms)."""
+
+    __slots__ = ("_timings", "_stage", "_t0")
+
+    def __init__(self, timings: StageTimings, stage: str) -> None:
+        if stage not in STAGES:
+            raise ImarkerError(f"stage must be one of {', '.join(STAGES)}, got {stage!r}")
+        self._timings, self._stage, self._t0 = timings, stage, 0.0
+
+    def __enter__(self) -> "StageClock":
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        t = self._timings
+        setattr(t, self._stage, getattr(t, self._stage) + (time.perf_counter() - self._t0) * 1000.0)
 
 
 @dataclass

@@ -24,9 +24,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
-import cv2
 import numpy as np
 
+from ..geometry import rvec_to_matrix
 from ..types import Detection, ImarkerError
 
 __all__ = [
@@ -117,7 +117,7 @@ def _rotation(r: np.ndarray, name: str) -> np.ndarray:
     if a.shape == (3, 3):
         return a
     if a.size == 3:
-        return cv2.Rodrigues(a.reshape(3))[0]
+        return rvec_to_matrix(a)
     raise ImarkerError(f"{name} must be a Rodrigues vector (3,) or a rotation matrix (3, 3), got shape {a.shape}")
 
 

@@ -32,7 +32,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..types import ImarkerError
+from ..types import ImarkerError, check_image
 
 __all__ = [
     "Box",
@@ -52,12 +52,8 @@ Box = tuple[int, int, int, int]
 
 def as_gray(image: np.ndarray) -> np.ndarray:
     """``(H, W) uint8`` grey view of an 8-bit grey or BGR image; raises ImarkerError otherwise."""
-    img = np.asarray(image)
-    if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (1, 3)):
-        raise ImarkerError(f"image must be (H, W) or (H, W, 3) uint8, got {img.shape} {img.dtype}")
-    if img.ndim == 3:
-        img = img[..., 0] if img.shape[2] == 1 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    return img
+    img = check_image(np.asarray(image), "image")
+    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
 
 
 def _crop(gray: np.ndarray, box: Box, name: str, min_side: int = 4) -> np.ndarray:

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from ..fileio import write_text
+from ..geometry import matrix_to_rvec, quaternion_to_matrix, transform
 from ..pose import marker_object_points
 from ..types import CameraIntrinsics, FrameResult, ImarkerError
 from .metrics import TruthMarker, detection_errors, match_detections, rate_estimate, summarize
@@ -41,8 +42,6 @@ __all__ = [
     "Trajectory",
     "read_tum",
     "write_tum",
-    "quaternion_to_matrix",
-    "matrix_to_quaternion",
     "pose_matrix",
     "parse_transform",
     "associate",
@@ -118,44 +117,9 @@ def write_tum(path: str | Path, traj: Trajectory) -> None:
     write_text(path, "\n".join(lines) + "\n")
 
 
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a quaternion ``(qx, qy, qz, qw)`` (normalised first)."""
-    q = np.asarray(q, dtype=np.float64).reshape(-1)
-    if q.shape != (4,):
-        raise ImarkerError(f"a quaternion has 4 values (qx, qy, qz, qw), got {q.shape[0]}")
-    n = np.linalg.norm(q)
-    if n < 1e-12:
-        raise ImarkerError("a zero quaternion is not a rotation")
-    x, y, z, w = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
-    """Quaternion ``(qx, qy, qz, qw)`` with ``qw >= 0`` of a rotation matrix."""
-    r = np.asarray(r, dtype=np.float64)
-    if r.shape != (3, 3):
-        raise ImarkerError(f"a rotation matrix is (3, 3), got {r.shape}")
-    rvec = cv2.Rodrigues(r)[0].reshape(3)
-    angle = float(np.linalg.norm(rvec))
-    if angle < 1e-12:
-        return np.array([0.0, 0.0, 0.0, 1.0])
-    axis = rvec / angle
-    q = np.concatenate([axis * np.sin(angle / 2), [np.cos(angle / 2)]])
-    return q if q[3] >= 0 else -q
-
-
 def pose_matrix(t: np.ndarray, q: np.ndarray) -> np.ndarray:
     """``(4, 4)`` homogeneous transform from a translation and a quaternion ``(qx, qy, qz, qw)``."""
-    m = np.eye(4)
-    m[:3, :3] = quaternion_to_matrix(q)
-    m[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
-    return m
+    return transform(quaternion_to_matrix(q), t)
 
 
 def parse_transform(text: str | None, name: str = "transform") -> np.ndarray:
@@ -202,7 +166,7 @@ class RecordedEvaluation:
 
 
 def _truth_marker(t_cam_marker: np.ndarray, marker_id: int, size: float, intrinsics: CameraIntrinsics) -> TruthMarker:
-    rvec = cv2.Rodrigues(t_cam_marker[:3, :3])[0].reshape(3)
+    rvec = matrix_to_rvec(t_cam_marker[:3, :3])
     tvec = t_cam_marker[:3, 3].copy()
     pts, _ = cv2.projectPoints(marker_object_points(size), rvec, tvec, intrinsics.matrix, intrinsics.distortion)
     return TruthMarker(marker_id, pts.reshape(4, 2), rvec, tvec, size)

@@ -7,7 +7,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from ..types import ImarkerError
+from ..types import ImarkerError, check_image
 
 __all__ = ["hsv_range_from_pixels", "pixel_box", "marker_cells_hint"]
 
@@ -88,8 +88,7 @@ def hsv_range_from_pixels(
     >>> hsv_range_from_pixels(img, (5, 5))
     ((55, 166, 128), (65, 216, 192))
     """
-    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
-        raise ImarkerError("the eyedropper needs a BGR uint8 (H, W, 3) image; colour ranges do not apply to grey frames")
+    image = check_image(image, "image", color=True, why=" for the eyedropper; colour ranges do not apply to grey frames")
     if min(spread, hue_margin, sat_margin, val_fraction) < 0:
         raise ImarkerError("spread, hue_margin, sat_margin and val_fraction must be >= 0")
     x0, y0, x1, y1 = pixel_box(image.shape, region, radius)

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, ClassVar
 
 import cv2
 import numpy as np
 
 from ..types import Frame, ImarkerError
+from ..types import check_image as _check_image
 
 __all__ = ["RevealOutput", "Revealer", "to_gray", "check_image", "ecc_warp", "ecc_first_step"]
 
@@ -56,14 +57,71 @@ class RevealOutput:
         return self.refine if self.refine is not None else (None if self.binary else self.image)
 
 
-class Revealer(Protocol):
-    """A mode's reveal stage, split into the paper's preprocessing and processing stages."""
+class Revealer:
+    """A mode's reveal stage, split into the paper's preprocessing and processing stages, and what
+    it can do, declared here (a caller asks these attributes; it never compares mode names or
+    probes for methods).
 
-    def preprocess(self, frame: Frame) -> Any: ...
+    Subclasses implement :meth:`preprocess`, :meth:`process` and :meth:`reset`, set the
+    capabilities below where they differ, and override the variants they have; the base
+    variants fall back to the whole-frame reveal.
 
-    def process(self, prepared: Any) -> RevealOutput: ...
+    Capabilities (class attributes)
+    -------------------------------
+    stateless : bool
+        True when the revealer holds no state between frames that a crop would disturb, so crops
+        of a frame (a stream's search mosaic) are revealed directly with :meth:`process_crop`
+        (masking, thresholding, printed); False: the whole frame is revealed (or windowed with
+        :meth:`process_windowed`) and the mosaic is cut from that.
+    difference : bool
+        True when ``RevealOutput.image`` is a grey difference image (temporal, spatial), not a
+        camera's encoded grey levels: corners are refined on it without the edge gamma.
+    default_threshold : str
+        What ``postprocess.threshold="auto"`` means for this mode: ``"none"`` (a mask or a grey
+        frame the detector thresholds itself) or ``"otsu"`` (a difference image).
+    """
 
-    def reset(self) -> None: ...
+    stateless: ClassVar[bool] = False
+    difference: ClassVar[bool] = False
+    default_threshold: ClassVar[str] = "none"
+
+    def preprocess(self, frame: Frame) -> Any:
+        """The paper's preprocessing stage (colour conversion, grey, second-view resize)."""
+        raise NotImplementedError(f"{type(self).__name__} must implement preprocess")
+
+    def process(self, prepared: Any) -> RevealOutput:
+        """The paper's processing stage: the reveal of :meth:`preprocess`'s output."""
+        raise NotImplementedError(f"{type(self).__name__} must implement process")
+
+    def reset(self) -> None:
+        """Forget the state carried between frames (nothing by default)."""
+
+    def preprocess_windowed(self, frame: Frame) -> Any:
+        """:meth:`preprocess` for :meth:`process_windowed` when only a few windows will be read
+        (the spatial revealer converts only those to grey); by default :meth:`preprocess`."""
+        return self.preprocess(frame)
+
+    def process_windowed(self, prepared: Any, motion: tuple[float, float] | None = None) -> RevealOutput:
+        """A reveal whose regions are computed when asked for (``RevealOutput.crop``; temporal and
+        spatial); ``motion`` is the tracked markers' image motion, px per frame. By default the
+        whole frame's :meth:`process` (``crop`` None)."""
+        return self.process(prepared)
+
+    def process_crop(self, prepared: Any) -> RevealOutput:
+        """:meth:`process` of a crop (or a mosaic of crops) of the frame, with the state measured
+        on whole frames used and not updated; by default :meth:`process`."""
+        return self.process(prepared)
+
+    def describe(self) -> str:
+        """How this revealer reveals, for the ``-v`` line of a frame (its bounds or range); ""
+        (the default) when the mode says it all."""
+        return ""
+
+    def refine_view(self, image: np.ndarray) -> np.ndarray | None:
+        """The grey image corners are refined on, of a frame or crop, without the rest of the
+        reveal (the V channel, the grey); None (the default): the revealer has no such view and
+        a crop is revealed instead."""
+        return None
 
 
 def _memo(fn: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
@@ -110,24 +168,9 @@ def reducer(image: np.ndarray) -> Callable[[float, float], np.ndarray]:
 
 
 def check_image(image: np.ndarray, name: str = "image", color: bool | None = None) -> np.ndarray:
-    """Validate an 8-bit image; ``color=True`` requires 3 channels, False requires one."""
-    if not isinstance(image, np.ndarray):
-        raise ImarkerError(f"{name} must be a numpy array, got {type(image).__name__}")
-    if image.dtype != np.uint8:
-        raise ImarkerError(f"{name} must be uint8, got {image.dtype}; convert with cv2.convertScaleAbs or astype")
-    if image.ndim == 3 and image.shape[2] == 1:
-        image = image[:, :, 0]
-    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
-        raise ImarkerError(f"{name} must be (H, W) or (H, W, 3), got shape {image.shape}")
-    if image.shape[0] < 8 or image.shape[1] < 8:
-        raise ImarkerError(f"{name} is too small ({image.shape[1]}x{image.shape[0]} px); need at least 8x8")
-    if color is False and image.ndim != 2:
-        raise ImarkerError(f"{name} must be a single-channel (H, W) grey image, got shape {image.shape}; convert with cv2.cvtColor")
-    if color is True and image.ndim != 3:
-        raise ImarkerError(
-            f"{name} must be a colour (H, W, 3) BGR image for masking; use mode thresholding for grey UV/IR frames"
-        )
-    return image
+    """:func:`imarker.types.check_image` as the revealers use it: at least 8x8 px, and a colour
+    image required for masking (``color=True``)."""
+    return _check_image(image, name, color, min_side=8, why=" for masking; use mode thresholding for grey UV/IR frames")
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

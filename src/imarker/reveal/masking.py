@@ -17,7 +17,7 @@ import numpy as np
 
 from ..config import MaskingParams
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, check_image
+from .base import RevealOutput, Revealer, check_image
 
 __all__ = ["hsv_in_range", "relative_lower_bound", "reveal_color", "ColorRevealer"]
 
@@ -94,11 +94,12 @@ def reveal_color(image: np.ndarray, lower, upper, value_ratio: float = 0.0) -> n
     return cv2.bitwise_not(hsv_in_range(hsv, lower, upper))
 
 
-class ColorRevealer:
+class ColorRevealer(Revealer):
     """Masking revealer holding validated :class:`MaskingParams` (its only state: the board-value
     measurement behind the relative V bound, refreshed every few frames)."""
 
-    default_threshold = "none"
+    #: crops are revealed with the last whole frame's bound (:meth:`process_crop`)
+    stateless = True
 
     def __init__(self, params: MaskingParams | None = None) -> None:
         self.params = params or MaskingParams()
@@ -106,6 +107,10 @@ class ColorRevealer:
         self._lower = _check_bound("hsv_lower", lower)
         self._upper = _check_bound("hsv_upper", upper)
         self.reset()
+
+    def describe(self) -> str:
+        m = self.params
+        return f"HSV {m.hsv_lower}-{m.hsv_upper}" if m.hsv_lower else f"colour {m.color} (value ratio {m.value_ratio})"
 
     def preprocess(self, frame: Frame) -> np.ndarray:
         image = check_image(frame.image, "frame", color=True)

@@ -5,17 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from ..types import Frame
-from .base import RevealOutput, check_image, to_gray
+from .base import RevealOutput, Revealer, check_image, to_gray
 
 __all__ = ["PrintedRevealer"]
 
 
-class PrintedRevealer:
+class PrintedRevealer(Revealer):
     """Pass-through: the detector's own adaptive thresholding handles printed markers."""
 
-    default_threshold = "none"
-    #: the detector should use its default multi-window thresholding on grey input
-    grey_input = True
+    stateless = True
 
     def preprocess(self, frame: Frame) -> np.ndarray:
         return to_gray(check_image(frame.image, "frame"))
@@ -28,5 +26,3 @@ class PrintedRevealer:
         frame is returned as is."""
         return to_gray(check_image(image, "image"))
 
-    def reset(self) -> None:
-        pass

@@ -18,7 +18,7 @@ import numpy as np
 from ..config import SpatialParams
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
+from .base import RevealOutput, Revealer, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
 
 __all__ = [
     "AlignmentEstimate",
@@ -298,7 +298,7 @@ class ViewPair:
         return self._region(1, x0, y0, x1, y1)
 
 
-class SpatialRevealer:
+class SpatialRevealer(Revealer):
     """Stateful dual-vision revealer: caches the registration and the gain ratio across frames.
 
     Per frame: register the raw second view (:func:`align_second_view`), match its gain to the
@@ -306,6 +306,7 @@ class SpatialRevealer:
     ``check_every`` frames the gain is re-measured and the registration re-qualified.
     """
 
+    difference = True
     default_threshold = "otsu"
 
     def __init__(self, params: SpatialParams | None = None, rig: RigCalibration | None = None) -> None:

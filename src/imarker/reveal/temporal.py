@@ -29,9 +29,9 @@ import numpy as np
 from ..config import TemporalParams
 from ..postprocess import otsu_of_histogram, sample_histogram
 from ..types import Frame, ImarkerError, Polarization
-from .base import RevealOutput, _memo, check_image, ecc_first_step, ecc_warp, reduced_map, reducer, to_gray
+from .base import RevealOutput, Revealer, _memo, check_image, ecc_first_step, ecc_warp, reduced_map, reducer, to_gray
 
-__all__ = ["temporal_difference", "difference_signal", "estimate_shift", "TemporalRevealer"]
+__all__ = ["temporal_difference", "difference_signal", "estimate_shift", "alignment_image", "TemporalRevealer"]
 
 _DOWN = 4  # downsampling factor for motion estimation
 
@@ -69,7 +69,8 @@ def _signal_of(hist: np.ndarray) -> float:
     return float(p999 - p50)
 
 
-def _small(gray: np.ndarray) -> np.ndarray:
+def alignment_image(gray: np.ndarray) -> np.ndarray:
+    """The (H/4, W/4) float32 image the frames' shift is measured on (``estimate_shift``, ECC)."""
     # two Gaussian pyramid levels: a proper low-pass, and cheaper than INTER_AREA resizing
     return cv2.pyrDown(cv2.pyrDown(gray)).astype(np.float32)
 
@@ -102,11 +103,11 @@ def estimate_shift(previous: np.ndarray, current: np.ndarray, motion: str = "tra
         raise ImarkerError(f"motion must be 'translation' or 'euclidean', got {motion!r}")
     # 20 iterations to a 1e-3 step: the revealer's settings behind the module docstring's
     # 0.05 px median accuracy on textured 1/4-size frames
-    return _shift_of_small(_small(previous), _small(current), motion)
+    return _shift_of_small(alignment_image(previous), alignment_image(current), motion)
 
 
 def _shift_of_small(previous: np.ndarray, current: np.ndarray, motion: str, still_px: float = 0.0) -> Shift:
-    """:func:`estimate_shift` of two frames already reduced by :func:`_small`. With ``still_px``
+    """:func:`estimate_shift` of two frames already reduced by :func:`alignment_image`. With ``still_px``
     > 0, ECC's first iteration is taken alone when its step moves less than ``still_px``
     (full-resolution px; no rotation above 1e-3 rad): a camera that did not move costs one
     iteration (OpenCV's ECC stops on the change of its correlation, so it needs two or more)."""
@@ -131,7 +132,7 @@ def _shift_of_small(previous: np.ndarray, current: np.ndarray, motion: str, stil
 
 
 def _full_shift(warp: np.ndarray | None, rho: float) -> Shift:
-    """The :class:`Shift` of a warp found on :func:`_small` images (None: ECC did not converge)."""
+    """The :class:`Shift` of a warp found on :func:`alignment_image` images (None: ECC did not converge)."""
     if warp is None:
         return Shift(0.0, 0.0, 0.0)
     full = warp.copy()
@@ -139,13 +140,14 @@ def _full_shift(warp: np.ndarray | None, rho: float) -> Shift:
     return Shift(float(full[0, 2]), float(full[1, 2]), rho, full)
 
 
-class TemporalRevealer:
+class TemporalRevealer(Revealer):
     """Stateful temporal subtraction holding validated :class:`TemporalParams`.
 
     Feed frames in capture order; the first frame (and every skipped frame) yields a
     :class:`RevealOutput` with ``image=None`` and the reason in ``skipped``.
     """
 
+    difference = True
     default_threshold = "otsu"
 
     def __init__(self, params: TemporalParams | None = None) -> None:
@@ -155,10 +157,10 @@ class TemporalRevealer:
     def reset(self) -> None:
         self._ref: np.ndarray | None = None
         self._ref_half: np.ndarray | None = None
-        #: the reference's motion-estimation image (``_small``), kept from when it was the current
+        #: the reference's motion-estimation image (:func:`alignment_image`), kept from when it was the current
         #: frame: each frame's pyramid is built once, not again as the next frame's reference
         self._ref_small: np.ndarray | None = None
-        self._cur_small: tuple[np.ndarray, np.ndarray] | None = None  #: (frame, its _small)
+        self._cur_small: tuple[np.ndarray, np.ndarray] | None = None  #: (frame, its alignment_image)
         self._age = 0  #: frames since the reference was taken
         self._ref_state = Polarization.UNKNOWN
         self._signals: deque[float] = deque(maxlen=self.params.history)
@@ -186,9 +188,9 @@ class TemporalRevealer:
         """The (2, 3) warp laying the reference over the current frame, or None (no camera
         motion worth compensating, or none measurable)."""
         p = self.params
-        small = _small(gray)
+        small = alignment_image(gray)
         self._cur_small = (gray, small)
-        ref_small = self._ref_small if self._ref_small is not None else _small(ref)
+        ref_small = self._ref_small if self._ref_small is not None else alignment_image(ref)
         shift = _shift_of_small(ref_small, small, "euclidean" if p.align == "ecc" else "translation", p.still_px)
         if not shift.converged:
             info["align"] = "ecc failed; frames used unaligned"

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..config import ThresholdingParams
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, check_image
+from .base import RevealOutput, Revealer, check_image
 
 __all__ = ["select_channel", "reveal_range", "auto_threshold", "auto_block_size", "RangeRevealer"]
 
@@ -76,13 +76,16 @@ def auto_threshold(gray: np.ndarray, method: str = "adaptive", block_size: int =
     return cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, b, float(c))
 
 
-class RangeRevealer:
+class RangeRevealer(Revealer):
     """Thresholding revealer holding validated :class:`ThresholdingParams`."""
 
-    default_threshold = "none"
+    stateless = True
 
     def __init__(self, params: ThresholdingParams | None = None) -> None:
         self.params = params or ThresholdingParams()
+
+    def describe(self) -> str:
+        return f"range {self.params.range}" if self.params.range else ""
 
     def preprocess(self, frame: Frame) -> np.ndarray:
         return select_channel(frame.image, self.params.channel)
@@ -106,5 +109,3 @@ class RangeRevealer:
         channel) of a frame or crop, without the reveal; a grey frame is returned as is."""
         return select_channel(image, self.params.channel)
 
-    def reset(self) -> None:
-        pass

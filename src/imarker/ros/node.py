@@ -38,7 +38,6 @@ Run with ``imarker ros [flags] [--ros-args ...]`` or ``imarker-ros``; requires
 from __future__ import annotations
 
 import os
-import statistics
 import sys
 import time
 from typing import Any
@@ -48,9 +47,11 @@ import numpy as np
 from ..camera import fit_intrinsics, intrinsics_from_camera_info, load_intrinsics
 from ..config import PipelineConfig, with_overrides
 from ..drawing import DEBUG_VIEWS, debug_views
+from ..geometry import quaternion_to_matrix, transform, transform_parts
 from ..pairing import TimestampPairer
 from ..pipeline import Pipeline
 from ..rosmsg import messages as m
+from ..rosmsg.diagnostics import DiagnosticsWindow
 from ..rosmsg.convert import compressed_to_numpy, image_to_numpy, stamp_to_seconds
 from ..rosmsg.params import (
     APRILTAG_ROS_NO_EFFECT,
@@ -194,11 +195,7 @@ class ImarkerNode(Node):
         self._logged_errors: set[str] = set()
         self._index = 0
         self.dropped = 0  #: frames dropped because their message or their processing failed
-        self.errors = 0
-        self.last_error = ""
-        self._period_errors: list[str] = []
-        self._window: list[tuple[float, float, int]] = []  # (node-clock receive time, stamp age ms, detections)
-        self._process_ms: list[float] = []
+        self._diagnostics = DiagnosticsWindow()
         self._make_publishers()
         self._make_subscriptions()
         self._srv = self.create_service(_imarker_msgs_srv().DetectMarkers, "~/detect", self._on_detect)
@@ -331,6 +328,16 @@ class ImarkerNode(Node):
         """
         return self._calib_info if self._calib_info is not None else self._calib_file
 
+    @property
+    def errors(self) -> int:
+        """Errors counted since the node started (reported on /diagnostics)."""
+        return self._diagnostics.errors
+
+    @property
+    def last_error(self) -> str:
+        """The last error, cleared by a frame processed without one."""
+        return self._diagnostics.last_error
+
     # --- topics -----------------------------------------------------------------------------
     def _make_tf(self) -> None:
         self._tf_pub = None
@@ -449,9 +456,7 @@ class ImarkerNode(Node):
     # --- errors -----------------------------------------------------------------------------
     def _report(self, text: str) -> None:
         """Count an error for /diagnostics and log it the first time this kind of error occurs."""
-        self.errors += 1
-        self.last_error = text
-        self._period_errors.append(text)
+        self._diagnostics.error(text)
         if text not in self._logged_errors:
             self._logged_errors.add(text)
             self.get_logger().error(text + " (repeats are counted in /diagnostics, not logged)")
@@ -546,9 +551,7 @@ class ImarkerNode(Node):
     def _run(self, pipe: Pipeline, frame: Frame, intrinsics: CameraIntrinsics | None, keep: bool) -> FrameResult:
         if pipe.config is not self._cfg:
             pipe.update(self._cfg)
-        pipe.intrinsics = intrinsics
-        pipe.keep_images = keep
-        return pipe.process(frame)
+        return pipe.process(frame, intrinsics=intrinsics, keep_images=keep)
 
     def _process(self, in_header: Any, image: np.ndarray, second: np.ndarray | None, topic: str,
                  decode_ms: float, received: float, t0: float) -> None:
@@ -575,14 +578,9 @@ class ImarkerNode(Node):
         self._publish_poses(hdr, result, marker, topic)
         self._publish_debug(debug, hdr, frame, result, intrinsics)
         if not geometry_error:
-            self.last_error = ""  # a frame processed without error clears it
-        now = self._now_s()
-        period = self._opts.diagnostics_period_s
-        if self._window and now - self._window[0][0] > 2 * period:  # bounded even if the timer stalls (sim time)
-            self._window = [w for w in self._window if now - w[0] <= period]
-            self._process_ms = self._process_ms[-len(self._window) - 1:]
-        self._window.append((now, (now - stamp) * 1000.0, len(result.detections)))
-        self._process_ms.append((time.perf_counter() - t0) * 1000.0)
+            self._diagnostics.clear_error()  # a frame processed without error clears it
+        self._diagnostics.frame(self._now_s(), stamp, len(result.detections), (time.perf_counter() - t0) * 1000.0,
+                                self._opts.diagnostics_period_s)
 
     def _publish_poses(self, hdr: Any, result: FrameResult, marker: Any, topic: str) -> None:
         """~/poses, ~/markers, ~/marker_<id>/pose and /tf, in output_frame when it is set; bundle
@@ -623,7 +621,6 @@ class ImarkerNode(Node):
         """Poses re-expressed in output_frame through tf2 (image frame -> output frame at the stamp)."""
         from dataclasses import replace
 
-        import cv2
         from rclpy.time import Time
 
         try:
@@ -631,20 +628,15 @@ class ImarkerNode(Node):
         except Exception as exc:  # tf2 raises LookupException, ExtrapolationException, ...
             raise ImarkerError(f"no transform {hdr.frame_id} -> output_frame {self._opts.output_frame} ({exc}); "
                                "poses not published in output_frame") from None
-        q = tf.transform.rotation
-        x, y, z, w = q.x, q.y, q.z, q.w
-        r_tf = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-        t_tf = np.array([tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z])
+        q, t = tf.transform.rotation, tf.transform.translation
+        out_from_image = transform(quaternion_to_matrix((q.x, q.y, q.z, q.w)), (t.x, t.y, t.z))
         out = []
         for d in detections:
             if d.pose is None:
                 out.append(d)
                 continue
-            r = r_tf @ cv2.Rodrigues(np.asarray(d.pose.rvec, np.float64))[0]
-            t = r_tf @ np.asarray(d.pose.tvec, np.float64).reshape(3) + t_tf
-            out.append(replace(d, pose=replace(d.pose, rvec=cv2.Rodrigues(r)[0].reshape(3), tvec=t)))
+            rvec, tvec = transform_parts(out_from_image @ transform(d.pose.rvec, d.pose.tvec))
+            out.append(replace(d, pose=replace(d.pose, rvec=rvec, tvec=tvec)))
         return out
 
     def _publish_debug(self, wanted: dict[str, bool], hdr: Any, frame: Frame, result, intrinsics) -> None:
@@ -691,41 +683,14 @@ class ImarkerNode(Node):
     def _publish_diagnostics(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-        period = self._opts.diagnostics_period_s
-        now = self._now_s()
-        window = [w for w in self._window if 0 <= now - w[0] <= period]
-        self._window = window
-        proc, self._process_ms = self._process_ms, []
-        errors, self._period_errors = self._period_errors, []
-        age = statistics.median(w[1] for w in window) if window else None
-        values = {
-            "rate_hz": f"{len(window) / period:.2f}",
-            "latency_ms": f"{age:.2f}" if age is not None else "n/a",
-            "processing_ms": f"{statistics.median(proc):.2f}" if proc else "n/a",
-            "detections_per_s": f"{sum(w[2] for w in window) / period:.2f}",
-            "frames_total": str(self._index),
-            "frames_dropped": str(self.dropped),
-            "errors_total": str(self.errors),
-            "errors_in_period": str(len(errors)),
-            "last_error": self.last_error,
-            "mode": self._cfg.mode.value,
-            "intrinsics": "yes" if self.intrinsics is not None else "no (poses skipped)",
-            "clock": "sim (/clock)" if self.get_parameter("use_sim_time").value else "system",
-        }
-        level, message = DiagnosticStatus.OK, "ok"
-        if errors:
-            level, message = DiagnosticStatus.ERROR, errors[-1]
-        elif not window:
-            level, message = DiagnosticStatus.WARN, "no images received"
-        elif self.intrinsics is None:
-            level, message = DiagnosticStatus.WARN, "no camera intrinsics: poses skipped"
-        elif age is not None and abs(age) > self._opts.stale_stamp_s * 1000.0:
-            level, message = DiagnosticStatus.WARN, (
-                f"image stamps are {age / 1000.0:.1f} s off the node clock: for bag playback use "
-                "ros2 bag play --clock and -p use_sim_time:=true")
-        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: marker detection", message=message,
+        summary = self._diagnostics.summary(
+            self._now_s(), self._opts.diagnostics_period_s, self._opts.stale_stamp_s, self._index, self.dropped,
+            self.intrinsics is not None, self._cfg.mode.value,
+            "sim (/clock)" if self.get_parameter("use_sim_time").value else "system")
+        level = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}[summary.level]
+        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: marker detection", message=summary.message,
                                   hardware_id=self._opts.camera_frame,
-                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+                                  values=[KeyValue(key=k, value=v) for k, v in summary.values.items()])
         self._pub_diag.publish(DiagnosticArray(header=self._make("std_msgs/msg/Header", stamp=self.get_clock().now().to_msg()),
                                                status=[status]))
 

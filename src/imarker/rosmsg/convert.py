@@ -31,7 +31,6 @@ __all__ = [
     "compress_image",
     "stamp_to_seconds",
     "seconds_to_stamp",
-    "rvec_to_quaternion",
     "ros_pose_covariance",
 ]
 
@@ -196,18 +195,6 @@ def seconds_to_stamp(t: float) -> tuple[int, int]:
     """Seconds -> ``(sec, nanosec)`` with ``0 <= nanosec < 1e9``."""
     ns = int(round(float(t) * 1e9))
     return ns // 1_000_000_000, ns % 1_000_000_000
-
-
-def rvec_to_quaternion(rvec: np.ndarray) -> tuple[float, float, float, float]:
-    """Rodrigues rotation vector -> unit quaternion ``(x, y, z, w)`` (ROS order, w >= 0)."""
-    r = np.asarray(rvec, dtype=np.float64).reshape(3)
-    angle = float(np.linalg.norm(r))
-    if angle < 1e-12:
-        return 0.0, 0.0, 0.0, 1.0
-    axis = r / angle
-    s = math.sin(angle / 2.0)
-    q = (float(axis[0] * s), float(axis[1] * s), float(axis[2] * s), math.cos(angle / 2.0))
-    return q if q[3] >= 0 else tuple(-v for v in q)  # type: ignore[return-value]
 
 
 def ros_pose_covariance(covariance: np.ndarray | None, rvec: np.ndarray) -> list[float]:

@@ -23,7 +23,8 @@ import numpy as np
 
 from ..config import MarkerParams
 from ..types import Detection, FrameResult, ImarkerError, Pose
-from .convert import compress_image, image_fields, ros_pose_covariance, rvec_to_quaternion, seconds_to_stamp
+from ..geometry import rvec_to_quaternion
+from .convert import compress_image, image_fields, ros_pose_covariance, seconds_to_stamp
 
 __all__ = [
     "Make",
@@ -162,7 +163,7 @@ def header(make: Make, stamp_s: float, frame_id: str) -> Any:
 def pose_msg(make: Make, pose: Pose) -> Any:
     """``geometry_msgs/Pose`` of the marker frame in the camera (image) frame."""
     t = np.asarray(pose.tvec, dtype=np.float64).reshape(3)
-    qx, qy, qz, qw = rvec_to_quaternion(pose.rvec)
+    qx, qy, qz, qw = rvec_to_quaternion(pose.rvec).tolist()
     return make(
         "geometry_msgs/msg/Pose",
         position=make("geometry_msgs/msg/Point", x=float(t[0]), y=float(t[1]), z=float(t[2])),
@@ -211,7 +212,7 @@ def transforms(make: Make, hdr: Any, detections: Sequence[Detection], marker: Ma
     out = []
     for d in _posed(detections):
         t = np.asarray(d.pose.tvec, dtype=np.float64).reshape(3)
-        qx, qy, qz, qw = rvec_to_quaternion(d.pose.rvec)
+        qx, qy, qz, qw = rvec_to_quaternion(d.pose.rvec).tolist()
         out.append(make(
             "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=child_frame(d.id, marker, pattern),
             transform=make(
@@ -246,7 +247,7 @@ def bundle_transforms(make: Make, hdr: Any, bundles: Sequence[Any]) -> list[Any]
     for b in bundles:
         pose = _bundle_pose(b)
         t = np.asarray(pose.tvec, dtype=np.float64).reshape(3)
-        qx, qy, qz, qw = rvec_to_quaternion(pose.rvec)
+        qx, qy, qz, qw = rvec_to_quaternion(pose.rvec).tolist()
         out.append(make(
             "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=str(b.frame),
             transform=make(

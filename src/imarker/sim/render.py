@@ -19,6 +19,11 @@ Pipeline for one view of one frame (all in float32, band axis last):
    white balance; gamma; 8-bit quantization; ISP denoise and sharpening; optional Bayer
    demosaicing and JPEG.
 
+The ground truth (:mod:`~imarker.sim.truth`), the background albedo images
+(:mod:`~imarker.sim.backgrounds`) and the camera's 8-bit stages (gamma table, ISP, Bayer;
+:mod:`~imarker.sim.sensor`) live in their own modules; this one holds the geometry, the radiance
+and the photon-to-8-bit exposure of one view.
+
 Real-capture effects (``Scene.effects``, measured values in docs/simulator.md) enter as extra
 marker texture layers (glitter specks, frost modulation, cut-edge glow band, sheen profile) and
 as the thin-lens defocus.
@@ -35,10 +40,14 @@ import cv2
 import numpy as np
 
 from ..dictionaries import get_dictionary
-from ..types import CameraIntrinsics, ImarkerError, Polarization
+from ..geometry import matrix_to_rvec, rvec_to_matrix
+from ..types import CameraIntrinsics, ImarkerError, Polarization, check_image
 from . import optics
 from .optics import Analyzer
-from .scene import Background, BoardSpec, Effects, MarkerSpec, Scene
+from .scene import BoardSpec, Effects, MarkerSpec, Scene
+from .truth import FrameTruth, MarkerTruth, Rendered, marker_corners, object_corners
+from .backgrounds import smooth_noise, background_albedo
+from .sensor import gamma_lut, apply_isp, bayer_roundtrip
 
 __all__ = [
     "MarkerTruth",
@@ -52,116 +61,6 @@ __all__ = [
     "marker_corners",
     "pair_homography",
 ]
-
-_OBJ = None
-
-
-def _object_corners(size: float) -> np.ndarray:
-    h = size / 2.0
-    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-
-
-def marker_corners(rvec, tvec, size: float, intrinsics: CameraIntrinsics) -> np.ndarray:
-    """Image corners ``(4, 2) float64`` of a marker (OpenCV order, distortion applied): exactly
-    ``cv2.projectPoints`` of the IPPE_SQUARE object points."""
-    pts, _ = cv2.projectPoints(
-        _object_corners(size), np.asarray(rvec, float), np.asarray(tvec, float), intrinsics.matrix, intrinsics.distortion
-    )
-    return pts.reshape(4, 2)
-
-
-@dataclass(frozen=True)
-class MarkerTruth:
-    """Ground truth of one marker in one frame (first view)."""
-
-    id: int
-    dictionary: str
-    size: float  #: m
-    corners: np.ndarray  #: (4, 2) float64, OpenCV order, first-view pixels
-    rvec: np.ndarray  #: (3,) marker -> camera, at this frame
-    tvec: np.ndarray  #: (3,) m
-    kind: str  #: imarker | printed
-    csr_cells: str
-    visible_fraction: float  #: share of the marker's area inside the image and not occluded
-    view_angle_deg: float  #: angle between the marker normal and the line of sight
-    corners_second: np.ndarray | None = None  #: dual: corners in the second view
-
-    @property
-    def distance(self) -> float:
-        return float(np.linalg.norm(self.tvec))
-
-    def to_dict(self) -> dict[str, Any]:
-        d = {
-            "id": int(self.id),
-            "dictionary": self.dictionary,
-            "size": float(self.size),
-            "corners": np.asarray(self.corners).round(4).tolist(),
-            "rvec": [float(x) for x in self.rvec],
-            "tvec": [float(x) for x in self.tvec],
-            "kind": self.kind,
-            "csr_cells": self.csr_cells,
-            "visible_fraction": round(float(self.visible_fraction), 4),
-            "view_angle_deg": round(float(self.view_angle_deg), 3),
-        }
-        if self.corners_second is not None:
-            d["corners_second"] = np.asarray(self.corners_second).round(4).tolist()
-        return d
-
-
-@dataclass(frozen=True)
-class FrameTruth:
-    """Ground truth of one rendered frame (or pair)."""
-
-    index: int
-    timestamp: float  #: s, start of the frame period
-    polarization: Polarization  #: dynamic: from the LC state; UNKNOWN otherwise
-    lc_swap: float | None  #: dynamic: mean fraction of handedness swapped by the LC over the exposure
-    exposure_ms: float
-    gain: float
-    markers: tuple[MarkerTruth, ...]
-    homography: np.ndarray | None = None  #: dual: 3x3, x_first ~ H @ x_second
-    second_timestamp: float | None = None  #: dual: capture time of the second view
-    view: str = "sensor"  #: sensor | unpolarized
-    mean_electrons: float = 0.0  #: mean collected signal, e- per pixel (first view)
-
-    def to_dict(self) -> dict[str, Any]:
-        d: dict[str, Any] = {
-            "index": int(self.index),
-            "timestamp": round(float(self.timestamp), 9),
-            "polarization": self.polarization.value,
-            "lc_swap": None if self.lc_swap is None else round(float(self.lc_swap), 5),
-            "exposure_ms": round(float(self.exposure_ms), 5),
-            "gain": round(float(self.gain), 5),
-            "mean_electrons": round(float(self.mean_electrons), 3),
-            "view": self.view,
-            "markers": [m.to_dict() for m in self.markers],
-        }
-        if self.homography is not None:
-            d["homography"] = np.asarray(self.homography).tolist()
-            d["second_timestamp"] = self.second_timestamp
-        return d
-
-
-class Rendered(tuple):
-    """``(image, second, truth)``; ``second`` is None unless the setup is dual."""
-
-    __slots__ = ()
-
-    def __new__(cls, image: np.ndarray, second: np.ndarray | None, truth: FrameTruth):
-        return super().__new__(cls, (image, second, truth))
-
-    @property
-    def image(self) -> np.ndarray:
-        return self[0]
-
-    @property
-    def second(self) -> np.ndarray | None:
-        return self[1]
-
-    @property
-    def truth(self) -> FrameTruth:
-        return self[2]
-
 
 def pair_homography(setup, width: int) -> np.ndarray:
     """The dual rig's homography, ``x_first ~ H @ x_second``: mirror flip then misregistration."""
@@ -240,7 +139,7 @@ def _marker_layers(dictionary: str, marker_id: int, cell_px: int, csr_cells: str
         np.add.at(glit, (ys[keep], xs[keep]), (energy[keep] / texel_mm**2).astype(np.float32))
     frost = np.zeros((total, total), np.float32)
     if ef.frost_contrast > 0:
-        f = _smooth_noise(g, total, total, max(ef.frost_grain_mm / texel_mm, 1.0))
+        f = smooth_noise(g, total, total, max(ef.frost_grain_mm / texel_mm, 1.0))
         frost = (ef.frost_contrast * f / (float(f.std()) + 1e-6) * inside).astype(np.float32)
     edge = np.zeros((total, total), np.float32)
     if ef.edge_glow > 0:
@@ -262,6 +161,25 @@ def _marker_layers(dictionary: str, marker_id: int, cell_px: int, csr_cells: str
         rad = ef.glare_radius_mm / texel_mm
         glare = np.exp(-((xx - c) ** 2 + (yy - c) ** 2) / (2 * rad**2)).astype(np.float32)
     return np.stack(layers + [glit, frost, edge, glare]), margin, side
+
+
+def _distorted_canvas(k: np.ndarray, w: int, h: int, und: np.ndarray | None, pad: int, margin: float, cap: int):
+    """The undistorted canvas both renderers draw on before one remap applies the lens
+    distortion: its offset ``(ox, oy)`` from the image, its size ``(cw, ch)`` and its camera
+    matrix. ``und``: (N, 2) undistorted image points the canvas must hold (None: no
+    distortion), ``pad`` px around the image, ``margin`` px beyond the points, at most ``cap``
+    times the image size."""
+    ox = oy = float(pad)
+    cw, ch = w + 2 * pad, h + 2 * pad
+    if und is not None:
+        ox = float(max(pad, -und[:, 0].min() + margin))
+        oy = float(max(pad, -und[:, 1].min() + margin))
+        cw = min(int(math.ceil(max(w + pad, und[:, 0].max() + margin) + ox)), cap * w)
+        ch = min(int(math.ceil(max(h + pad, und[:, 1].max() + margin) + oy)), cap * h)
+    kc = k.copy()
+    kc[0, 2] += ox
+    kc[1, 2] += oy
+    return ox, oy, cw, ch, kc
 
 
 def _texture_to_plane(margin_px: int, side_px: int, size: float) -> np.ndarray:
@@ -292,149 +210,6 @@ def _bbox(pts: np.ndarray, w: int, h: int, pad: int = 2) -> tuple[int, int, int,
 def _project_h(hm: np.ndarray, pts: np.ndarray) -> np.ndarray:
     p = np.column_stack([pts, np.ones(len(pts))]) @ hm.T
     return p[:, :2] / p[:, 2:3]
-
-
-# ----------------------------------------------------------------------------- backgrounds
-
-
-def _smooth_noise(rng: np.random.Generator, h: int, w: int, scale: float) -> np.ndarray:
-    sh, sw = max(2, int(h / scale) + 2), max(2, int(w / scale) + 2)
-    small = rng.standard_normal((sh, sw)).astype(np.float32)
-    return cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
-
-
-def _fractal(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
-    out = np.zeros((h, w), np.float32)
-    amp = 1.0
-    for scale in (160, 64, 24, 8, 3):
-        out += amp * _smooth_noise(rng, h, w, scale)
-        amp *= 0.55
-    out -= out.mean()
-    return out / (out.std() + 1e-6)
-
-
-def _random_albedo(rng: np.random.Generator) -> np.ndarray:
-    vis = rng.uniform(0.03, 0.8, 3)
-    return np.array([vis[0], vis[1], vis[2], rng.uniform(0.03, 0.3), rng.uniform(0.3, 0.8)], np.float32)
-
-
-def _bg_flat(bg: Background, out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """``board`` (with grain) and ``plain``: the background's own albedo."""
-    h, w = out.shape[:2]
-    out[:] = np.asarray(bg.albedo, np.float32)
-    if bg.kind == "board" and bg.grain > 0:
-        g = 1.0 + bg.grain * (0.6 * rng.standard_normal((h, w)).astype(np.float32) + 0.8 * _smooth_noise(rng, h, w, 6))
-        out *= g[..., None]
-    return out
-
-
-def _bg_pattern(bg: Background, out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Stripes and dots of random colours, with folds."""
-    h, w = out.shape[:2]
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    c1, c2, c3 = _random_albedo(rng), _random_albedo(rng), _random_albedo(rng)
-    ang = rng.uniform(0, math.pi)
-    period = rng.uniform(25, 60)
-    u = xx * math.cos(ang) + yy * math.sin(ang)
-    stripes = 0.5 + 0.5 * np.sin(2 * math.pi * u / period)
-    out[:] = c1 * stripes[..., None] + c2 * (1 - stripes[..., None])
-    pd = rng.uniform(18, 40)
-    dots = ((np.mod(xx, pd) - pd / 2) ** 2 + (np.mod(yy, pd) - pd / 2) ** 2) < (pd * 0.2) ** 2
-    out[dots] = c3
-    out *= (1.0 + 0.15 * _smooth_noise(rng, h, w, 120))[..., None]  # folds / shading
-    return out
-
-
-def _bg_texture(bg: Background, out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Fractal mix of two random colours."""
-    h, w = out.shape[:2]
-    c1, c2 = _random_albedo(rng), _random_albedo(rng)
-    f = np.clip(0.5 + 0.25 * _fractal(rng, h, w), 0, 1)
-    out[:] = c1 * f[..., None] + c2 * (1 - f[..., None])
-    return out
-
-
-def _bg_lines(bg: Background, out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """``grid`` (lines and filled cells that look like marker borders) and ``net`` (diagonals)."""
-    h, w = out.shape[:2]
-    out[:] = np.asarray((0.82, 0.84, 0.85, 0.3, 0.85), np.float32)
-    ink = np.asarray((0.05, 0.05, 0.05, 0.05, 0.08), np.float32)
-    lines = np.zeros((h, w), np.uint8)
-    period = int(rng.integers(16, 34))
-    thick = int(rng.integers(2, 5))
-    if bg.kind == "grid":
-        for x in range(int(rng.integers(0, period)), w, period):
-            cv2.line(lines, (x, 0), (x, h - 1), 255, thick, cv2.LINE_AA)
-        for y in range(int(rng.integers(0, period)), h, period):
-            cv2.line(lines, (0, y), (w - 1, y), 255, thick, cv2.LINE_AA)
-        # a few filled cells: checkered blobs that look like marker borders
-        for _ in range(int(rng.integers(8, 20))):
-            cx, cy = int(rng.integers(0, max(w // period, 1))), int(rng.integers(0, max(h // period, 1)))
-            cv2.rectangle(lines, (cx * period, cy * period), (cx * period + period, cy * period + period), 255, -1)
-    else:
-        diag = h + w
-        for k in range(-diag, diag, period):
-            cv2.line(lines, (k, 0), (k + h, h), 255, thick, cv2.LINE_AA)
-            cv2.line(lines, (k, 0), (k - h, h), 255, thick, cv2.LINE_AA)
-    a = (lines.astype(np.float32) / 255.0)[..., None]
-    out = out * (1 - a) + ink * a
-    out *= (1.0 + 0.05 * _smooth_noise(rng, h, w, 80))[..., None]
-    return out
-
-
-def _clutter_colour(bg: Background, i: int, rng: np.random.Generator) -> np.ndarray:
-    choice = i % 5
-    if choice == 0:
-        return np.asarray(bg.albedo, np.float32)  # objects of the marker's colour
-    if choice == 1:
-        return np.asarray((0.05, 0.05, 0.05, 0.05, 0.2), np.float32)  # dark objects
-    if choice == 2:
-        return np.asarray((0.8, 0.82, 0.82, 0.3, 0.8), np.float32)  # white objects
-    return _random_albedo(rng)
-
-
-def _bg_clutter(bg: Background, out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A tiled floor with rectangles, ellipses and strokes, some of the marker's colour."""
-    h, w = out.shape[:2]
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    out[:] = np.asarray((0.42, 0.45, 0.47, 0.2, 0.5), np.float32)
-    tile = int(rng.integers(60, 110))
-    tiles = ((xx // tile + yy // tile) % 2 == 0)
-    out[tiles] *= 0.9
-    shapes = int(rng.integers(14, 26))
-    for i in range(shapes):
-        mask = np.zeros((h, w), np.uint8)
-        col = _clutter_colour(bg, i, rng)
-        x, y = int(rng.integers(-50, w)), int(rng.integers(-50, h))
-        # small frames (16-92 px, 16 is sim:'s minimum) get the smallest shapes; larger ones draw as before
-        sw, shh = int(rng.integers(30, max(w // 3, 31))), int(rng.integers(20, max(h // 3, 21)))
-        kind = rng.integers(0, 3)
-        if kind == 0:
-            cv2.rectangle(mask, (x, y), (x + sw, y + shh), 255, -1, cv2.LINE_AA)
-        elif kind == 1:
-            cv2.ellipse(mask, (x, y), (sw // 2, shh // 2), float(rng.uniform(0, 180)), 0, 360, 255, -1, cv2.LINE_AA)
-        else:
-            pts = np.array([[x, y], [x + sw, y + int(rng.integers(-40, 40))]], np.int32)
-            cv2.polylines(mask, [pts], False, 255, int(rng.integers(3, 12)), cv2.LINE_AA)
-        a = (mask.astype(np.float32) / 255.0)[..., None]
-        out = out * (1 - a) + col * a
-    out *= (1.0 + 0.2 * _smooth_noise(rng, h, w, 200))[..., None]  # shading
-    return out
-
-
-#: background kind -> painter of its per-band albedo
-_BACKGROUNDS = {
-    "board": _bg_flat, "plain": _bg_flat, "pattern": _bg_pattern, "texture": _bg_texture,
-    "grid": _bg_lines, "net": _bg_lines, "clutter": _bg_clutter,
-}
-
-
-def _background_albedo(bg: Background, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
-    """Per-band albedo image (h, w, 5) float32 of a background kind."""
-    paint = _BACKGROUNDS.get(bg.kind)
-    if paint is None:
-        raise ImarkerError(f"unknown background kind {bg.kind!r}")
-    return np.clip(paint(bg, np.empty((h, w, 5), np.float32), rng), 0, 1)
 
 
 # ----------------------------------------------------------------------------- the renderer
@@ -472,9 +247,9 @@ class _Renderer:
         bgrng = np.random.default_rng([self.seed, 1])
         bpad = int(8 + 10 * mot)
         self.bpad = bpad
-        self.background = _background_albedo(scene.background, self.ch + 2 * bpad, self.cw + 2 * bpad, bgrng)
+        self.background = background_albedo(scene.background, self.ch + 2 * bpad, self.cw + 2 * bpad, bgrng)
         noise = bgrng.standard_normal((self.ch, self.cw)).astype(np.float32)
-        self.grain = (1.0 + _smooth_noise(bgrng, self.ch, self.cw, 5) * 0.6 + 0.5 * noise).astype(np.float32)
+        self.grain = (1.0 + smooth_noise(bgrng, self.ch, self.cw, 5) * 0.6 + 0.5 * noise).astype(np.float32)
         # specular glints: fixed in the image (a lamp reflected by glossy surfaces)
         self.glints = [
             (float(bgrng.uniform(0, self.cw)), float(bgrng.uniform(0, self.ch)), float(bgrng.uniform(6, 30)), float(bgrng.uniform(1.5, 5)))
@@ -495,23 +270,11 @@ class _Renderer:
 
     # -- geometry -------------------------------------------------------------------------
     def _setup_canvas(self) -> None:
-        k = self.intr.matrix
-        p = self.pad
-        ox = oy = float(p)
+        k, p, und = self.intr.matrix, self.pad, None
         if self.intr.distortion.size and np.any(self.intr.distortion != 0):
             grid = np.stack(np.meshgrid(np.arange(-p, self.w + p, 8.0), np.arange(-p, self.h + p, 8.0)), -1).reshape(-1, 1, 2)
             und = cv2.undistortPoints(grid.astype(np.float64), k, self.intr.distortion, P=k).reshape(-1, 2)
-            ox = float(max(p, -und[:, 0].min() + 4))
-            oy = float(max(p, -und[:, 1].min() + 4))
-            cw = int(math.ceil(max(self.w + p, und[:, 0].max() + 4) + ox))
-            ch = int(math.ceil(max(self.h + p, und[:, 1].max() + 4) + oy))
-            self.cw, self.ch = min(cw, 3 * self.w), min(ch, 3 * self.h)
-        else:
-            self.cw, self.ch = self.w + 2 * p, self.h + 2 * p
-        self.ox, self.oy = ox, oy
-        self.kc = k.copy()
-        self.kc[0, 2] += ox
-        self.kc[1, 2] += oy
+        self.ox, self.oy, self.cw, self.ch, self.kc = _distorted_canvas(k, self.w, self.h, und, p, 4, 3)
 
     def rotation_at(self, t_frames: float) -> np.ndarray:
         """Camera jitter rotation at (fractional) frame time: marker_cam = R @ marker_cam0."""
@@ -523,8 +286,7 @@ class _Renderer:
         b = self._jitter(k0 + 1)
         f = t_frames - k0
         v = (1 - f) * a + f * b
-        r, _ = cv2.Rodrigues(v)
-        return r
+        return rvec_to_matrix(v)
 
     def _jitter(self, k: int) -> np.ndarray:
         """Mean-reverting random walk of small rotations (Rodrigues), ~motion_px per frame."""
@@ -656,7 +418,7 @@ class _Renderer:
         p0 = rot @ np.array([0.0, 0.0, dist])
         lam = self._plane_lambert(rays, n, p0)
         for board, _, alpha, _ in boards:
-            r = rot @ cv2.Rodrigues(np.asarray(board.rvec, float))[0]
+            r = rot @ rvec_to_matrix(board.rvec)
             t = rot @ np.asarray(board.tvec, float)
             lb = self._plane_lambert(rays, r[:, 2], t)
             lam = lam * (1 - alpha) + lb * alpha
@@ -685,7 +447,7 @@ class _Renderer:
                                       borderMode=cv2.BORDER_REFLECT)
         boards = []
         for b in sorted(self.scene.boards, key=lambda b: -float(np.linalg.norm(b.tvec))):
-            r = rot @ cv2.Rodrigues(np.asarray(b.rvec, float))[0]
+            r = rot @ rvec_to_matrix(b.rvec)
             t = rot @ np.asarray(b.tvec, float)
             hx, hy = b.width / 2, b.height / 2
             pts3 = np.array([[-hx, hy, 0], [hx, hy, 0], [hx, -hy, 0], [-hx, -hy, 0]])
@@ -715,7 +477,7 @@ class _Renderer:
         kind = m.kind
         d = get_dictionary(m.dictionary)
         n = d.markerSize + 2
-        corners = _object_corners(m.size) @ r.T + t
+        corners = object_corners(m.size) @ r.T + t
         if np.any(corners[:, 2] <= 0.01):
             return None
         proj = corners @ kc.T
@@ -931,14 +693,14 @@ class _Renderer:
         sig *= (np.float32(gain / cam.full_well_e) * self.wb).reshape(1, 1, -1)
         v = sig
         if cam.bayer and self.c == 3:
-            v = _bayer_roundtrip(v)
+            v = bayer_roundtrip(v)
         q = np.clip(v * 4095.0, 0, 4095).astype(np.uint16)
-        img = _gamma_lut(cam.gamma)[q]
+        img = gamma_lut(cam.gamma)[q]
         if self.c == 1:
             img = img[..., 0]
         img = np.ascontiguousarray(img)
         if cam.denoise_sigma_px > 0 or cam.sharpen_amount > 0:
-            img = _isp(img, cam.denoise_sigma_px, cam.sharpen_amount, cam.sharpen_sigma_px)
+            img = apply_isp(img, cam.denoise_sigma_px, cam.sharpen_amount, cam.sharpen_sigma_px)
         if cam.jpeg_quality:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(cam.jpeg_quality)])
             img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
@@ -989,7 +751,7 @@ class _Renderer:
         for m in self.scene.markers:
             r = rot @ m.rotation
             t = rot @ np.asarray(m.tvec, float)
-            rvec = cv2.Rodrigues(r)[0].reshape(3)
+            rvec = matrix_to_rvec(r)
             corners = marker_corners(rvec, t, m.size, self.intr)
             # visible share of the marker area (inside the image, not occluded)
             poly = np.zeros((self.h, self.w), np.uint8)
@@ -1007,7 +769,7 @@ class _Renderer:
                 rot2 = self.rotation_at(tf)
                 r2 = rot2 @ m.rotation
                 t2 = rot2 @ np.asarray(m.tvec, float)
-                c1b = marker_corners(cv2.Rodrigues(r2)[0].reshape(3), t2, m.size, self.intr)
+                c1b = marker_corners(matrix_to_rvec(r2), t2, m.size, self.intr)
                 c2 = _project_h(np.linalg.inv(hom), c1b)
             out.append(
                 MarkerTruth(
@@ -1022,36 +784,6 @@ def sc_albedo(name: str):
     from .scene import ALBEDO
 
     return ALBEDO[name]
-
-
-@lru_cache(maxsize=8)
-def _gamma_lut(gamma: float) -> np.ndarray:
-    x = np.arange(4096, dtype=np.float64) / 4095.0
-    return np.clip(np.round(255.0 * x ** (1.0 / gamma)), 0, 255).astype(np.uint8)
-
-
-def _isp(img: np.ndarray, denoise_sigma: float, amount: float, sharpen_sigma: float) -> np.ndarray:
-    """A camera ISP's spatial stages on the encoded 8-bit image: Gaussian denoise, then unsharp
-    masking (``out = x + amount (x - blur(x))``), re-quantized to 8 bit."""
-    x = img.astype(np.float32)
-    if denoise_sigma > 0.05:
-        x = cv2.GaussianBlur(x, (0, 0), denoise_sigma)
-    if amount > 0:
-        x = x + np.float32(amount) * (x - cv2.GaussianBlur(x, (0, 0), max(sharpen_sigma, 0.3)))
-    return np.clip(np.round(x), 0, 255).astype(np.uint8).reshape(img.shape)
-
-
-def _bayer_roundtrip(v: np.ndarray) -> np.ndarray:
-    h, w, _ = v.shape
-    raw = np.empty((h, w), np.float32)
-    # BGGR-free layout: RGGB (R at (0,0)); channels of v are B, G, R
-    raw[0::2, 0::2] = v[0::2, 0::2, 2]
-    raw[0::2, 1::2] = v[0::2, 1::2, 1]
-    raw[1::2, 0::2] = v[1::2, 0::2, 1]
-    raw[1::2, 1::2] = v[1::2, 1::2, 0]
-    q = np.clip(raw * 65535.0, 0, 65535).astype(np.uint16)
-    bgr = cv2.cvtColor(q, cv2.COLOR_BayerRG2BGR)
-    return bgr.astype(np.float32) / 65535.0
 
 
 # ----------------------------------------------------------------------------- public API
@@ -1153,9 +885,7 @@ def render_planar(
     >>> render_planar(board, (0, 0, 0), (0, 0, 0.6), (0.25, 0.175), cam).shape
     (240, 320)
     """
-    tex = np.asarray(texture)
-    if tex.dtype != np.uint8 or tex.ndim not in (2, 3) or (tex.ndim == 3 and tex.shape[2] != 3):
-        raise ImarkerError(f"texture must be (h, w) or (h, w, 3) uint8, got {tex.shape} {tex.dtype}")
+    tex = check_image(np.asarray(texture), "texture")
     if intrinsics.width <= 0 or intrinsics.height <= 0:
         raise ImarkerError("intrinsics must have width and height set to render an image")
     if not 1 <= supersample <= 4:
@@ -1167,19 +897,12 @@ def render_planar(
     k = intrinsics.matrix
     dist = intrinsics.distortion
     has_d = bool(dist.size and np.any(dist != 0))
-    ox = oy = 0.0
-    cw, chh = w, h
+    und = None
     if has_d:
         xs, ys = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         und = cv2.undistortPoints(np.stack([xs, ys], -1).reshape(-1, 1, 2), k, dist, P=k).reshape(h, w, 2)
-        ox = float(max(0.0, -und[..., 0].min() + 2))
-        oy = float(max(0.0, -und[..., 1].min() + 2))
-        cw = int(min(math.ceil(max(w, und[..., 0].max() + 2) + ox), 4 * w))
-        chh = int(min(math.ceil(max(h, und[..., 1].max() + 2) + oy), 4 * h))
-    kc = k.copy()
-    kc[0, 2] += ox
-    kc[1, 2] += oy
-    r, _ = cv2.Rodrigues(np.asarray(rvec, float))
+    ox, oy, cw, chh, kc = _distorted_canvas(k, w, h, None if und is None else und.reshape(-1, 2), 0, 2, 4)
+    r = rvec_to_matrix(rvec)
     th, tw = tex.shape[:2]
     t_plane = np.array([[pw / tw, 0, (0.5 / tw - 0.5) * pw], [0, -ph / th, (0.5 - 0.5 / th) * ph], [0, 0, 1.0]])
     hm = _plane_homography(kc, r, np.asarray(tvec, float)) @ t_plane

@@ -16,10 +16,10 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-import cv2
 import numpy as np
 
 from ..dictionaries import get_dictionary, resolve_dictionary_name, uniform_code_ids
+from ..geometry import matrix_to_quaternion, matrix_to_rvec, rvec_to_matrix, to_wxyz, transform
 from ..types import CameraIntrinsics, ImarkerError
 from .optics import CSR_PRESETS, GLUE_PRESETS, CsrMaterial, Glue, matched_board_albedo
 
@@ -338,7 +338,7 @@ class MarkerSpec(_Serial):
 
     @property
     def rotation(self) -> np.ndarray:
-        r, _ = cv2.Rodrigues(np.asarray(self.rvec, dtype=np.float64))
+        r = rvec_to_matrix(self.rvec)
         return r
 
 
@@ -568,11 +568,11 @@ def pose_facing(
     r_face = np.stack([x, y, z], axis=1)
     a = math.radians(tilt_axis_deg)
     axis = np.array([math.sin(a), math.cos(a), 0.0])
-    r_tilt, _ = cv2.Rodrigues(axis * math.radians(angle_deg))
-    r_roll, _ = cv2.Rodrigues(np.array([0.0, 0.0, math.radians(roll_deg)]))
+    r_tilt = rvec_to_matrix(axis * math.radians(angle_deg))
+    r_roll = rvec_to_matrix([0.0, 0.0, math.radians(roll_deg)])
     r = r_face @ r_tilt @ r_roll
-    rvec, _ = cv2.Rodrigues(r)
-    return tuple(float(x) for x in rvec.reshape(3)), tuple(float(x) for x in t)  # type: ignore[return-value]
+    rvec = matrix_to_rvec(r)
+    return tuple(float(x) for x in rvec), tuple(float(x) for x in t)  # type: ignore[return-value]
 
 
 def _usable_ids(dictionary: str, first: int, count: int) -> list[int]:
@@ -706,7 +706,7 @@ def make_scene(
     pitch = spacing * size
     ids = _usable_ids(dictionary, id, markers)
     rvec_b, tvec_b = pose_facing(camera, distance, angle, roll)
-    r_b, _ = cv2.Rodrigues(np.asarray(rvec_b))
+    r_b = rvec_to_matrix(rvec_b)
     t_b = np.asarray(tvec_b)
     specs = []
     for i, mid in enumerate(ids):
@@ -776,13 +776,6 @@ _BOX_FACES = (
 _BOX_VIEW = (math.radians(-35.0), math.radians(25.0))
 
 
-def _t4(r: np.ndarray, t: Any) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = r
-    out[:3, 3] = np.asarray(t, dtype=np.float64)
-    return out
-
-
 def _bundle_members(shape: str, count: int, size: float, spacing: float) -> list[np.ndarray]:
     """``T_bundle_member`` (4, 4) per member."""
     _check_choice("bundle shape", shape, BUNDLE_SHAPES)
@@ -795,13 +788,13 @@ def _bundle_members(shape: str, count: int, size: float, spacing: float) -> list
         rows = int(math.ceil(count / cols))
         pitch = spacing * size
         return [
-            _t4(np.eye(3), ((c - (cols - 1) / 2.0) * pitch, ((rows - 1) / 2.0 - r) * pitch, 0.0))
+            transform(np.eye(3), ((c - (cols - 1) / 2.0) * pitch, ((rows - 1) / 2.0 - r) * pitch, 0.0))
             for r, c in (divmod(i, cols) for i in range(count))
         ]
     if not 1 <= count <= len(_BOX_FACES):
         raise ImarkerError(f"a box bundle has 1-{len(_BOX_FACES)} members (one per face), got {count}")
     half = spacing * size / 2.0
-    return [_t4(np.stack(f, axis=1), np.asarray(f[2]) * half) for f in _BOX_FACES[:count]]
+    return [transform(np.stack(f, axis=1), np.asarray(f[2]) * half) for f in _BOX_FACES[:count]]
 
 
 def bundle_layout(
@@ -824,17 +817,10 @@ def bundle_layout(
     ids = _usable_ids(resolve_dictionary_name(dictionary), id, markers)
     layout = []
     for mid, t in zip(ids, _bundle_members(shape, markers, size, spacing)):
-        qw, qx, qy, qz = _quaternion_wxyz(t[:3, :3])
+        qw, qx, qy, qz = to_wxyz(matrix_to_quaternion(t[:3, :3]))
         layout.append({"id": int(mid), "size": float(size), "x": float(t[0, 3]), "y": float(t[1, 3]), "z": float(t[2, 3]),
                        "qw": qw, "qx": qx, "qy": qy, "qz": qz})
     return {"name": name, "frame": name, "layout": layout}
-
-
-def _quaternion_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
-    rv = cv2.Rodrigues(np.asarray(r, dtype=np.float64))[0].reshape(3)
-    a = float(np.linalg.norm(rv))
-    axis = rv / a if a > 1e-12 else np.zeros(3)
-    return (math.cos(a / 2), *(float(v) for v in axis * math.sin(a / 2)))  # type: ignore[return-value]
 
 
 def make_bundle_scene(
@@ -863,16 +849,16 @@ def make_bundle_scene(
         if k in scene_options:
             raise ImarkerError(f"make_bundle_scene takes {k} itself")
     base = make_scene(distance=distance, angle=angle, roll=roll, id=id, dictionary=dictionary, size=size, **scene_options)
-    t_cam_bundle = _t4(np.eye(3), (0, 0, 0))
+    t_cam_bundle = transform(np.eye(3), (0, 0, 0))
     if bundle_pose is None:
         rvec_b, tvec_b = pose_facing(base.camera, distance, angle, roll)
-        t_cam_bundle = _t4(cv2.Rodrigues(np.asarray(rvec_b))[0], tvec_b)
+        t_cam_bundle = transform(rvec_to_matrix(rvec_b), tvec_b)
         if shape == "box":
             yaw, pitch = _BOX_VIEW
-            turn = cv2.Rodrigues(np.array([pitch, 0.0, 0.0]))[0] @ cv2.Rodrigues(np.array([0.0, yaw, 0.0]))[0]
+            turn = rvec_to_matrix([pitch, 0.0, 0.0]) @ rvec_to_matrix([0.0, yaw, 0.0])
             t_cam_bundle[:3, :3] = t_cam_bundle[:3, :3] @ turn
     else:
-        t_cam_bundle = _t4(cv2.Rodrigues(np.asarray(bundle_pose[0], dtype=np.float64))[0], bundle_pose[1])
+        t_cam_bundle = transform(rvec_to_matrix(bundle_pose[0]), bundle_pose[1])
     proto = base.markers[0]
     board = base.boards[0]
     ids = _usable_ids(proto.dictionary, id, markers)
@@ -880,7 +866,7 @@ def make_bundle_scene(
     face = spacing * size
     for mid, t_bm in zip(ids, _bundle_members(shape, markers, size, spacing)):
         t = t_cam_bundle @ t_bm
-        rvec = tuple(float(v) for v in cv2.Rodrigues(t[:3, :3])[0].reshape(3))
+        rvec = tuple(float(v) for v in matrix_to_rvec(t[:3, :3]))
         tvec = tuple(float(v) for v in t[:3, 3])
         specs.append(dataclasses.replace(proto, id=mid, rvec=rvec, tvec=tvec))
         if shape == "box":
@@ -888,14 +874,14 @@ def make_bundle_scene(
     if shape == "plane":
         cols = int(math.ceil(math.sqrt(markers)))
         rows = int(math.ceil(markers / cols))
-        rvec = tuple(float(v) for v in cv2.Rodrigues(t_cam_bundle[:3, :3])[0].reshape(3))
+        rvec = tuple(float(v) for v in matrix_to_rvec(t_cam_bundle[:3, :3]))
         tvec = tuple(float(v) for v in t_cam_bundle[:3, 3])
         boards.append(dataclasses.replace(board, rvec=rvec, tvec=tvec, width=cols * face + 2.4 * size, height=rows * face + 2.4 * size))
     return dataclasses.replace(base, markers=tuple(specs), boards=tuple(boards), name=f"{base.name}-bundle-{shape}")
 
 
 def _scene_matrix(rvec: Any, tvec: Any) -> np.ndarray:
-    return _t4(cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0], tvec)
+    return transform(rvec_to_matrix(rvec), tvec)
 
 
 def bundle_pose_of(scene: Scene, layout: Mapping[str, Any]) -> np.ndarray:
@@ -911,7 +897,7 @@ def bundle_pose_of(scene: Scene, layout: Mapping[str, Any]) -> np.ndarray:
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
     ])
-    t_bm = _t4(r, (first["x"], first["y"], first["z"]))
+    t_bm = transform(r, (first["x"], first["y"], first["z"]))
     return _scene_matrix(m.rvec, m.tvec) @ np.linalg.inv(t_bm)
 
 
@@ -929,7 +915,7 @@ def scene_from_camera(scene: Scene, t_world_cam: np.ndarray) -> Scene:
     def moved(obj: Any) -> Any:
         m = t_cam_world @ _scene_matrix(obj.rvec, obj.tvec)
         return dataclasses.replace(
-            obj, rvec=tuple(float(v) for v in cv2.Rodrigues(m[:3, :3])[0].reshape(3)), tvec=tuple(float(v) for v in m[:3, 3])
+            obj, rvec=tuple(float(v) for v in matrix_to_rvec(m[:3, :3])), tvec=tuple(float(v) for v in m[:3, 3])
         )
 
     return dataclasses.replace(scene, markers=tuple(moved(m) for m in scene.markers), boards=tuple(moved(b) for b in scene.boards))
@@ -970,7 +956,7 @@ def camera_path(
         x = np.cross(np.array([0.0, 1.0, 0.0]), z)
         x /= np.linalg.norm(x)
         y = np.cross(z, x)
-        out.append((k / fps, _t4(np.stack([x, y, z], axis=1), pos)))
+        out.append((k / fps, transform(np.stack([x, y, z], axis=1), pos)))
     return out
 
 
