@@ -251,6 +251,17 @@ def test_per_frame_intrinsics_and_keep_images_override_the_pipelines_own_for_tha
         posed.process(Frame(img), intrinsics="camera.yaml")
 
 
+def test_verbose_line_says_how_each_frame_was_revealed_without_the_pipeline_naming_modes(caplog):
+    img, _ = S.masking_scene()
+    with caplog.at_level("INFO", logger="imarker"):
+        _pipe("masking").process(Frame(img, source="a.png"))
+        _pipe("masking", **{"reveal.masking.hsv_lower": [40, 80, 40], "reveal.masking.hsv_upper": [80, 255, 255]}).process(Frame(img))
+    lines = [m for m in caplog.messages if m.startswith("frame ")]
+    assert lines[0].startswith("frame 0 a.png: mode masking, colour green (value ratio 0.75), threshold none, detector input binary")
+    assert lines[0].endswith("; 1 marker(s) (ids 7)")
+    assert "HSV (40, 80, 40)-(80, 255, 255)" in lines[1]  # the revealer describes itself (Revealer.describe)
+
+
 def test_pipeline_rejects_non_frames_and_bad_config():
     with pytest.raises(ImarkerError, match="Frame"):
         _pipe("masking").process(np.zeros((10, 10, 3), np.uint8))

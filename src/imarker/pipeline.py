@@ -186,12 +186,15 @@ class Pipeline:
         keep = self.keep_images if keep_images is None else bool(keep_images)
         timings = StageTimings(acquisition=float(frame.acquisition_ms))
         camera = self._fit_camera(self.intrinsics if intrinsics is OWN else intrinsics, frame)
+        seen = None
         if self._tracked is not None:
             result = self._tracked.process(frame, timings, keep)
         else:
-            result = self._search(frame, timings, keep)
+            result, seen = self._search(frame, timings, keep)
         if not result.skipped:
             result.detections = self.poses(result.detections, timings, result, camera)
+        if seen is not None and log.isEnabledFor(logging.INFO):  # -v: one line per frame
+            log.info(self._frame_note(frame, *seen, result))
         return result
 
     def _frame_note(self, frame: Frame, out: RevealOutput, binary: np.ndarray, is_binary: bool, result: FrameResult) -> str:
@@ -221,13 +224,14 @@ class Pipeline:
                 log.warning(note)
         return self._fit[1]
 
-    def _search(self, frame: Frame, timings: StageTimings, keep: bool) -> FrameResult:
-        """The whole frame revealed, post-processed and recognised (no poses yet)."""
+    def _search(self, frame: Frame, timings: StageTimings, keep: bool) -> tuple[FrameResult, tuple | None]:
+        """The whole frame revealed, post-processed and recognised (no poses yet), and what the
+        ``-v`` line describes (None for a skipped frame)."""
         out = self.reveal(frame, timings)
         result = FrameResult(frame.index, frame.source, [], timings, timestamp=frame.timestamp, info=dict(out.info))
         if out.image is None:
             result.skipped = out.skipped or "nothing to reveal"
-            return result
+            return result, None
         binary, is_binary, refine = self.binarize(out, timings)
         result.detections = self.detect(binary, refine, is_binary, timings)
         # the recognition stage's parts (candidate search, the bounded escalation pass, corner
@@ -238,9 +242,7 @@ class Pipeline:
         if keep:
             result.revealed = out.image
             result.detector_input = binary
-        if log.isEnabledFor(logging.INFO):  # -v: one line per frame
-            log.info(self._frame_note(frame, out, binary, is_binary, result))
-        return result
+        return result, (out, binary, is_binary)
 
     # -- stages (the seams imarker.stream.search.Stages names) --------------------------------
     def reveal(self, frame: Frame, timings: StageTimings, how: str = "frame",
