@@ -19,7 +19,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..dictionaries import get_dictionary, resolve_dictionary_name, uniform_code_ids
-from ..geometry import matrix_to_quaternion, matrix_to_rvec, rvec_to_matrix, to_wxyz, transform
+from ..geometry import from_wxyz, matrix_to_quaternion, matrix_to_rvec, quaternion_to_matrix, rvec_to_matrix, to_wxyz, transform
 from ..types import CameraIntrinsics, ImarkerError
 from .optics import CSR_PRESETS, GLUE_PRESETS, CsrMaterial, Glue, matched_board_albedo
 
@@ -891,12 +891,7 @@ def bundle_pose_of(scene: Scene, layout: Mapping[str, Any]) -> np.ndarray:
     m = next((m for m in scene.markers if m.id == first["id"]), None)
     if m is None:
         raise ImarkerError(f"the scene has no marker {first['id']} of the layout")
-    w, x, y, z = first["qw"], first["qx"], first["qy"], first["qz"]
-    r = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    r = quaternion_to_matrix(from_wxyz(first["qw"], first["qx"], first["qy"], first["qz"]))
     t_bm = transform(r, (first["x"], first["y"], first["z"]))
     return _scene_matrix(m.rvec, m.tvec) @ np.linalg.inv(t_bm)
 
