@@ -31,6 +31,7 @@ CORE_LAYERS = {
     "imarker.kernels": 1,
     "imarker._compiled": 1,
     "imarker._hsv_range": 1,
+    "imarker.geometry": 1,
     "imarker.dictionaries": 1,
     "imarker.config": 1,
     "imarker.camera": 1,
@@ -41,7 +42,7 @@ CORE_LAYERS = {
     "imarker.pose": 2,
     "imarker.bundle": 2,
     "imarker.tracking": 2,
-    "imarker.streaming": 2,
+    "imarker.stream": 2,
     "imarker.pipeline": 3,
 }
 FORBIDDEN_THIRD_PARTY = {"rclpy", "aiohttp", "pyrealsense2", "ids_peak", "ray", "matplotlib", "rosbags", "rerun", "playwright"}
@@ -131,6 +132,7 @@ LAYERS = {
     "imarker.kernels": 1,
     "imarker._compiled": 1,
     "imarker._hsv_range": 1,
+    "imarker.geometry": 1,
     "imarker.dictionaries": 1,
     "imarker.camera": 1,
     "imarker.rig": 1,
@@ -144,7 +146,7 @@ LAYERS = {
     "imarker.recognition": 3,
     "imarker.bundle": 3,
     "imarker.tracking": 3,
-    "imarker.streaming": 3,
+    "imarker.stream": 3,
     "imarker.pipeline": 4,
     "imarker.results_io": 4,
     "imarker.calibration": 4,

@@ -237,6 +237,31 @@ def test_keep_images_returns_revealed_and_detector_input():
     assert set(np.unique(r.detector_input)) <= {0, 255}
 
 
+def test_per_frame_intrinsics_and_keep_images_override_the_pipelines_own_for_that_frame_only():
+    img, truth = S.printed_scene()
+    p = Pipeline(with_overrides(PipelineConfig(), {"mode": "printed"}))  # no intrinsics, no images kept
+    r = p.process(Frame(img), intrinsics=S.K, keep_images=True)
+    assert r.detections[0].pose is not None and r.revealed is not None and r.detector_input is not None
+    r = p.process(Frame(img))
+    assert r.detections[0].pose is None and r.revealed is None and p.intrinsics is None and not p.keep_images
+    posed = _pipe("printed")
+    r = posed.process(Frame(img), intrinsics=None)  # None: no pose for this frame
+    assert r.detections[0].pose is None and posed.intrinsics is S.K
+    with pytest.raises(ImarkerError, match="intrinsics must be CameraIntrinsics or None"):
+        posed.process(Frame(img), intrinsics="camera.yaml")
+
+
+def test_verbose_line_says_how_each_frame_was_revealed_without_the_pipeline_naming_modes(caplog):
+    img, _ = S.masking_scene()
+    with caplog.at_level("INFO", logger="imarker"):
+        _pipe("masking").process(Frame(img, source="a.png"))
+        _pipe("masking", **{"reveal.masking.hsv_lower": [40, 80, 40], "reveal.masking.hsv_upper": [80, 255, 255]}).process(Frame(img))
+    lines = [m for m in caplog.messages if m.startswith("frame ")]
+    assert lines[0].startswith("frame 0 a.png: mode masking, colour green (value ratio 0.75), threshold none, detector input binary")
+    assert lines[0].endswith("; 1 marker(s) (ids 7)")
+    assert "HSV (40, 80, 40)-(80, 255, 255)" in lines[1]  # the revealer describes itself (Revealer.describe)
+
+
 def test_pipeline_rejects_non_frames_and_bad_config():
     with pytest.raises(ImarkerError, match="Frame"):
         _pipe("masking").process(np.zeros((10, 10, 3), np.uint8))
