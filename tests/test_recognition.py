@@ -208,7 +208,7 @@ def test_direct_read_corrects_only_bits_a_random_pattern_would_rarely_match(dict
     from math import comb
 
     from imarker.dictionaries import get_dictionary
-    from imarker.recognition.decode import _direct_read_bits
+    from imarker.recognition.decode import direct_read_bits
 
     r = RecognitionParams().retry
     d = get_dictionary(dictionary)
@@ -217,7 +217,7 @@ def test_direct_read_corrects_only_bits_a_random_pattern_would_rarely_match(dict
     def chance(c: int) -> float:  # a random n-bit pattern within c bits of some code, any rotation
         return codes * sum(comb(n, e) for e in range(c + 1)) / 2.0**n
 
-    bits = _direct_read_bits(d, r.max_correction_rate, r.max_random_match)
+    bits = direct_read_bits([d], r.max_correction_rate, r.max_random_match)[0]
     capacity = int(d.maxCorrectionBits * r.max_correction_rate)
     if bits < 0:
         assert chance(0) > r.max_random_match  # dense (4x4): left to OpenCV's read

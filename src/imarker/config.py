@@ -309,7 +309,11 @@ _FRAME_NAME = re.compile(r"[A-Za-z0-9_./-]{1,200}")
 class MarkerParams(_Model):
     """Which markers to look for and their physical sizes."""
 
-    dictionary: str = Field("DICT_ARUCO_ORIGINAL", description="ArUco/AprilTag dictionary, e.g. 4x4_50, apriltag_36h11")
+    dictionary: str = Field(
+        "DICT_ARUCO_ORIGINAL",
+        description="ArUco/AprilTag dictionary (4x4_50, apriltag_36h11), a custom dictionary .yml in OpenCV's format, "
+        "or several (a list or comma-separated), searched together",
+    )
     size: float = Field(0.07, gt=0, le=1000, description="default marker side length (black border, outer edge), metres")
     sizes: dict[int, float] = Field(default_factory=dict, max_length=MAX_IDS, description="per-id side lengths, metres")
     ids: list[int] = Field(default_factory=list, max_length=MAX_IDS, description="ids to report; empty = all")
@@ -320,12 +324,14 @@ class MarkerParams(_Model):
         description="corner noise (std per image coordinate) behind each pose's covariance and the floor of a bundle's, px; 0 = none",
     )
 
-    @field_validator("dictionary")
+    @field_validator("dictionary", mode="before")
     @classmethod
-    def _dictionary(cls, v: str) -> str:
-        from .dictionaries import resolve_dictionary_name
+    def _dictionary(cls, v: Any) -> str:
+        # one canonical string (comma-separated when several): a ROS string parameter, a GUI text
+        # field and a CLI flag carry it as they carry one name
+        from .dictionaries import resolve_dictionaries
 
-        return resolve_dictionary_name(v)
+        return ",".join(resolve_dictionaries(v))
 
     @field_validator("sizes")
     @classmethod
@@ -352,6 +358,11 @@ class MarkerParams(_Model):
         if bad:
             raise ValueError(f"TF frame names must be 1-200 characters of letters, digits, _ / . -, got {bad}")
         return v
+
+    @property
+    def dictionaries(self) -> tuple[str, ...]:
+        """The canonical names of the dictionaries searched, in the order given."""
+        return tuple(self.dictionary.split(","))
 
     def size_of(self, marker_id: int) -> float:
         """Side length of ``marker_id`` in metres."""
@@ -905,6 +916,15 @@ class PipelineConfig(_Model):
     @classmethod
     def _mode(cls, v: Any) -> Mode:
         return Mode.parse(v)
+
+    @model_validator(mode="after")
+    def _one_dictionary_tracked(self) -> "PipelineConfig":
+        if self.stream.tracking and len(self.marker.dictionaries) > 1:
+            raise ValueError(
+                f"stream.tracking follows the markers of one dictionary, marker.dictionary names "
+                f"{len(self.marker.dictionaries)}; set stream.tracking false or name one dictionary"
+            )
+        return self
 
 
 def _format_validation_error(exc: ValidationError, model: type[BaseModel]) -> str:

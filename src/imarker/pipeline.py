@@ -228,7 +228,7 @@ class Pipeline:
         if old is None or new.stream != old.stream or new.marker.dictionary != old.marker.dictionary:
             from .dictionaries import get_dictionary
 
-            self._roi_tracker = RoiTracker(new.stream, get_dictionary(new.marker.dictionary).markerSize + 2)
+            self._roi_tracker = RoiTracker(new.stream, get_dictionary(new.marker.dictionaries[0]).markerSize + 2)
         if old is None or new.mode != old.mode or new.reveal != old.reveal or new.postprocess != old.postprocess:
             self._tracker_reset_needed = old is not None
         if old is None or new.marker != old.marker or new.recognition != old.recognition:

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from ..config import RecognitionParams
+from ..types import ImarkerError
 
 __all__ = ["Candidates", "CandidateSource", "OpenCVCandidates", "foreground_box"]
 
@@ -30,6 +31,13 @@ class Candidates(NamedTuple):
 
     decoded: list[tuple[int, np.ndarray]]  #: (id, (4, 2) float32 corners in the marker's own order)
     quads: np.ndarray  #: (K, 4, 2) float32 undecoded quads, corners in any order
+    #: the dictionary of each decode (an index into the detector's ``marker.dictionaries``);
+    #: empty for a source that decodes nothing or searches only the first dictionary
+    which: tuple[int, ...] = ()
+
+    def dictionary_indices(self) -> list[int]:
+        """The dictionary index of each decode (0 for each where ``which`` is empty)."""
+        return list(self.which) if self.which else [0] * len(self.decoded)
 
 
 def no_candidates() -> Candidates:
@@ -43,7 +51,8 @@ def merged(found: list[Candidates]) -> Candidates:
         return no_candidates()
     if len(found) == 1:
         return found[0]
-    return Candidates([d for c in found for d in c.decoded], np.concatenate([c.quads for c in found]).astype(np.float32))
+    return Candidates([d for c in found for d in c.decoded], np.concatenate([c.quads for c in found]).astype(np.float32),
+                      tuple(k for c in found for k in c.dictionary_indices()))
 
 
 class CandidateSource(Protocol):
@@ -78,10 +87,10 @@ def foreground_box(image: np.ndarray, window: int) -> tuple[int, int, int, int] 
     return x0, y0, x0 + bw, y0 + bh
 
 
-def _rescaled(found: list[tuple[int, np.ndarray]], quads: np.ndarray, image: np.ndarray, small: np.ndarray) -> Candidates:
+def _rescaled(found: Candidates, image: np.ndarray, small: np.ndarray) -> Candidates:
     """Candidates found in ``small`` (a resized ``image``) in ``image``'s px (pixel centres mapped)."""
     sx = np.float32([image.shape[1] / small.shape[1], image.shape[0] / small.shape[0]])
-    return Candidates([(i, (c + 0.5) * sx - 0.5) for i, c in found], (quads + 0.5) * sx - 0.5)
+    return Candidates([(i, (c + 0.5) * sx - 0.5) for i, c in found.decoded], (found.quads + 0.5) * sx - 0.5, found.which)
 
 
 class OpenCVCandidates:
@@ -89,16 +98,21 @@ class OpenCVCandidates:
 
     Parameters
     ----------
-    dictionary : cv2.aruco.Dictionary
-        The codes OpenCV's own read decodes.
+    dictionary : cv2.aruco.Dictionary or sequence of them
+        The codes OpenCV's own read decodes; with several, one contour search reads each
+        candidate in each dictionary (``detectMarkersMultiDict``) and every decode says its
+        dictionary's index (``Candidates.which``).
     params : RecognitionParams
         Thresholding windows, polygon rules, smallest side, decimation, the coarse look.
     binary_input : bool
         True when images are revealed binary masks (one thresholding window), False for grey frames.
     """
 
-    def __init__(self, dictionary: cv2.aruco.Dictionary, params: RecognitionParams, binary_input: bool) -> None:
-        self.dictionary = dictionary
+    def __init__(self, dictionary, params: RecognitionParams, binary_input: bool) -> None:
+        self.dictionaries = tuple(dictionary) if isinstance(dictionary, (list, tuple)) else (dictionary,)
+        if not self.dictionaries:
+            raise ImarkerError("OpenCVCandidates needs at least one dictionary")
+        self.dictionary = self.dictionaries[0]
         self.params = params
         self.binary_input = binary_input
         self._detectors: dict[tuple, cv2.aruco.ArucoDetector] = {}
@@ -142,6 +156,8 @@ class OpenCVCandidates:
             if len(self._detectors) > 32:
                 self._detectors.clear()
             det = cv2.aruco.ArucoDetector(self.dictionary, self._params_for(shape, binary, scale, window))
+            if len(self.dictionaries) > 1:
+                det.setDictionaries(list(self.dictionaries))
             self._detectors[key] = det
         return det
 
@@ -150,9 +166,15 @@ class OpenCVCandidates:
         default the source's input kind; ``scale``: the image's scale to the frame, for the
         smallest side; ``window``: one given thresholding window)."""
         binary = self.binary_input if binary is None else binary
-        corners, ids, rejected = self._detector(image.shape[:2], binary, scale, window).detectMarkers(image)
+        det = self._detector(image.shape[:2], binary, scale, window)
+        if len(self.dictionaries) > 1:
+            # one contour search, each candidate read in every dictionary
+            corners, ids, rejected, which = det.detectMarkersMultiDict(image)
+        else:
+            (corners, ids, rejected), which = det.detectMarkers(image), None
         found = [] if ids is None else [(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
-        return Candidates(found, np.asarray(rejected, np.float32).reshape(-1, 4, 2))
+        idx = () if which is None or not found else tuple(int(k) for k in np.asarray(which).ravel())
+        return Candidates(found, np.asarray(rejected, np.float32).reshape(-1, 4, 2), idx)
 
     def find(self, image: np.ndarray) -> Candidates:
         """OpenCV's search of the frame: decimated for grey frames when ``decimate`` > 1, in the
@@ -163,17 +185,16 @@ class OpenCVCandidates:
             # AprilTag's quad_decimate: candidates on a smaller image, corners back at full
             # resolution (then refined there), undecoded quads read at full resolution
             small = cv2.resize(image, None, fx=1.0 / dec, fy=1.0 / dec, interpolation=cv2.INTER_AREA)
-            found, rejected = self.search(small, scale=1.0 / dec)
-            return _rescaled(found, rejected, image, small)
+            return _rescaled(self.search(small, scale=1.0 / dec), image, small)
         box = foreground_box(image, rp.binary_window) if self.binary_input and rp.binary_crop else None
         if box is None:
             return self.search(image)
         # OpenCV's search in the foreground's bounding box only (the same contours: beyond it
         # the thresholded mask is uniform), its quads moved back to the image's px
         x0, y0, x1, y1 = box
-        found, rejected = self.search(image[y0:y1, x0:x1])
+        found = self.search(image[y0:y1, x0:x1])
         at = np.float32([x0, y0])
-        return Candidates([(i, c + at) for i, c in found], rejected + at)
+        return Candidates([(i, c + at) for i, c in found.decoded], found.quads + at, found.which)
 
     def look_again(self, image: np.ndarray) -> np.ndarray:
         """A coarse look at the negative of a grey frame for large low-contrast outlines
@@ -184,6 +205,6 @@ class OpenCVCandidates:
         if not (cf > 1 and not self.binary_input and rp.upscale == "auto" and min(image.shape) / cf >= 32):
             return np.zeros((0, 4, 2), np.float32)
         small = cv2.bitwise_not(cv2.resize(image, None, fx=1.0 / cf, fy=1.0 / cf, interpolation=cv2.INTER_AREA))
-        got, extra = self.search(small, scale=1.0 / cf, window=rp.retry.coarse_window)
-        more = np.concatenate([np.asarray([c for _, c in got], np.float32).reshape(-1, 4, 2), extra])
-        return _rescaled([], more, image, small).quads
+        got = self.search(small, scale=1.0 / cf, window=rp.retry.coarse_window)
+        more = np.concatenate([np.asarray([c for _, c in got.decoded], np.float32).reshape(-1, 4, 2), got.quads])
+        return _rescaled(Candidates([], more), image, small).quads

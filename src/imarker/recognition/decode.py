@@ -25,7 +25,8 @@ from ..kernels import EdgeFit, cell_levels, clockwise, code_read, quad_sides, re
 from ..types import Detection, ImarkerError
 from .corners import edge_fit
 
-__all__ = ["CellReader", "CodeRead", "read_codes", "code_errors", "Reidentified", "reidentify_quads", "decode_confidence",
+__all__ = ["CellReader", "direct_read_bits",
+           "CodeRead", "read_codes", "code_errors", "Reidentified", "reidentify_quads", "decode_confidence",
            "MAX_SHIFT_CELLS"]
 
 #: largest move of a re-identified corner from its prediction (cells, plus 1 px) accepted without a
@@ -37,18 +38,35 @@ MAX_SHIFT_CELLS = 0.2
 Decoded = tuple[int, np.ndarray]
 
 
-def _direct_read_bits(dictionary: cv2.aruco.Dictionary, rate: float, bound: float) -> int:
-    """Bit errors the direct read may correct in ``dictionary``: at most ``rate`` of its correction
-    capacity, and few enough that a random cell pattern reads as some code (any of its 4
-    rotations) with probability <= ``bound``; -1 when even an exact match is likelier (dense
-    dictionaries such as 4X4_1000, ARUCO_ORIGINAL: only OpenCV's own read decodes those)."""
+def _random_match(dictionary: cv2.aruco.Dictionary, corrected: int) -> float:
+    """The chance that a random cell pattern reads as some code of ``dictionary`` (any of its 4
+    rotations) when ``corrected`` bit errors are corrected (0 for ``corrected`` < 0: no read)."""
+    if corrected < 0:
+        return 0.0
     bits = dictionary.markerSize**2
-    codes = 4 * dictionary.bytesList.shape[0]
-    allowed = -1
-    for c in range(int(dictionary.maxCorrectionBits * rate) + 1):
-        if codes * sum(comb(bits, e) for e in range(c + 1)) / 2.0**bits > bound:
-            break
-        allowed = c
+    return 4 * dictionary.bytesList.shape[0] * sum(comb(bits, e) for e in range(corrected + 1)) / 2.0**bits
+
+
+def direct_read_bits(dictionaries: list[cv2.aruco.Dictionary], rate: float, bound: float) -> list[int]:
+    """Bit errors the direct read may correct in each of ``dictionaries`` (read on the same quads):
+    at most ``rate`` of each one's correction capacity, and few enough that the chances of a random
+    cell pattern reading as a code of any of them add up to at most ``bound``; -1 for a dictionary
+    left to OpenCV's read (dense ones such as 4X4_1000, where even an exact match is likelier).
+
+    The budget is spent level by level: exact reads first, then one corrected bit more at a time,
+    within a level the cheapest dictionary first; one dictionary gets what it would alone."""
+    allowed = [-1] * len(dictionaries)
+    caps = [int(d.maxCorrectionBits * rate) for d in dictionaries]
+    spent = 0.0
+    for level in range(max(caps, default=-1) + 1):
+        rises = sorted(
+            (_random_match(d, level) - _random_match(d, level - 1), k) for k, d in enumerate(dictionaries)
+            if level <= caps[k] and allowed[k] == level - 1
+        )
+        for cost, k in rises:
+            if spent + cost <= bound:
+                spent += cost
+                allowed[k] = level
     return allowed
 
 
@@ -78,14 +96,19 @@ class CellReader:
         ``reject_uniform``.
     """
 
-    def __init__(self, marker: MarkerParams, params: RecognitionParams) -> None:
+    def __init__(self, marker: MarkerParams, params: RecognitionParams, read_bits: int | None = None) -> None:
         self.marker = marker
         self.params = params
+        if len(marker.dictionaries) != 1:
+            raise ImarkerError(f"a CellReader reads one dictionary, got {marker.dictionary}; build one per dictionary")
         self.dictionary = get_dictionary(marker.dictionary)
         #: cells across a marker, its border included
         self.cells = self.dictionary.markerSize + 2
-        #: bit errors the direct read corrects (-1: a dense dictionary, left to OpenCV's read)
-        self.read_bits = _direct_read_bits(self.dictionary, params.retry.max_correction_rate, params.retry.max_random_match)
+        #: bit errors the direct read corrects (-1: a dense dictionary, left to OpenCV's read); given
+        #: by the detector when several dictionaries share the random-match bound (:func:`direct_read_bits`)
+        rp = params.retry
+        self.read_bits = direct_read_bits([self.dictionary], rp.max_correction_rate, rp.max_random_match)[0] if read_bits is None \
+            else int(read_bits)
         self._ids = frozenset(marker.ids)
         self._uniform = uniform_code_ids(marker.dictionary) if params.reject_uniform else frozenset()
 

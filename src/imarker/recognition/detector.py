@@ -10,6 +10,13 @@ with their corners mapped back; unwanted ids, non-convex or tiny quads are dropp
 marker found twice is reported once, and mirror twins (a code and its mirror image both valid
 ids) once per place; corners are refined and the polarity measured; every detection gets its
 decode confidence.
+
+Several dictionaries (``marker.dictionary`` a list) share one candidate search: OpenCV's contour
+search reads each candidate in every dictionary (``detectMarkersMultiDict``), the own quad search
+runs once, and each dictionary's lane (:class:`_Lane`: its direct read, escalation and cell
+count) reads the same undecoded quads. The direct reads of all lanes share one random-match
+bound (``retry.max_random_match``, :func:`~imarker.recognition.decode.direct_read_bits`). Where
+two dictionaries read the same place, the reading least likely to be a random match is kept.
 """
 
 from __future__ import annotations
@@ -24,10 +31,11 @@ import numpy as np
 from ..config import MarkerParams, RecognitionParams
 from ..kernels import edge_lines as _edge_lines
 from ..kernels import quad_sides
+from ..dictionaries import dictionary_label
 from ..types import Detection, ImarkerError
 from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
 from .corners import borders_are_bright, edge_fit, quads_ok, refine_detections
-from .decode import CellReader, decode_confidence
+from .decode import CellReader, _random_match, decode_confidence, direct_read_bits
 from .escalation import Escalation
 from .quads import OwnQuads, inset_quads
 
@@ -41,6 +49,19 @@ _clock = time.perf_counter
 _Item = tuple[int, np.ndarray, tuple | None]
 
 
+class _Lane:
+    """One dictionary of a detector: its name, direct read, escalation and cells across a marker."""
+
+    def __init__(self, name: str, reader: CellReader, escalation: Escalation) -> None:
+        self.name = name
+        self.reader = reader
+        self.escalation = escalation
+        self.cells = reader.cells
+        #: the chance that a random pattern is read as one of its codes (OpenCV's read, exact): the
+        #: tie-break where two dictionaries read one place
+        self.random_match = _random_match(reader.dictionary, 0)
+
+
 def _flip_x(corners: np.ndarray, width: int) -> np.ndarray:
     c = np.array(corners, dtype=np.float32)
     c[..., 0] = (width - 1) - c[..., 0]
@@ -48,11 +69,12 @@ def _flip_x(corners: np.ndarray, width: int) -> np.ndarray:
 
 
 def deduplicate(detections: list[Detection]) -> list[Detection]:
-    """Keep one detection per marker: same id with centres closer than half a side."""
+    """Keep one detection per marker: same id and dictionary with centres closer than half a side."""
     out: list[Detection] = []
     for det in detections:
         dup = next(
-            (i for i, o in enumerate(out) if o.id == det.id and np.linalg.norm(o.center - det.center) < 0.5 * max(o.side_px, 1.0)),
+            (i for i, o in enumerate(out) if o.id == det.id and o.dictionary == det.dictionary
+             and np.linalg.norm(o.center - det.center) < 0.5 * max(o.side_px, 1.0)),
             None,
         )
         if dup is None:
@@ -63,12 +85,12 @@ def deduplicate(detections: list[Detection]) -> list[Detection]:
 
 
 class MarkerDetector:
-    """Decodes markers of one dictionary; holds the configured stages.
+    """Decodes markers of one or several dictionaries; holds the configured stages.
 
     Parameters
     ----------
     marker : MarkerParams
-        Dictionary, ids to report, mirrored decoding.
+        Dictionaries, ids to report, mirrored decoding.
     params : RecognitionParams
         Thresholding windows, escalation pass, corner refinement, rejection rules.
     binary_input : bool
@@ -94,21 +116,41 @@ class MarkerDetector:
         if not isinstance(self.params, RecognitionParams):
             raise ImarkerError(f"params must be a RecognitionParams, got {type(self.params).__name__}")
         self.binary_input = binary_input
-        self.reader = CellReader(self.marker, self.params)
+        self.lanes = self._lanes(binary_input)
+        self._lane_of = {lane.name: lane for lane in self.lanes}
+        #: the first dictionary's direct read, cells and OpenCV dictionary
+        self.reader = self.lanes[0].reader
         self.dictionary = self.reader.dictionary
         self._cells = self.reader.cells
         self._fit = edge_fit(self.params)
         self._own_fit = replace(self._fit, search_out=self.params.own.edge_search_out)
-        self.opencv = OpenCVCandidates(self.dictionary, self.params, binary_input)
+        self.opencv = OpenCVCandidates([lane.reader.dictionary for lane in self.lanes], self.params, binary_input)
         self.sources: tuple[CandidateSource, ...] = () if self.params.candidates == "own" else (self.opencv,)
         #: the own quad search, run on the grey image (a frame, or the refine image beside a revealed mask)
         self.own = OwnQuads(self.params.own, self.params.min_side_px) if self.params.candidates != "opencv" else None
-        self.escalation = Escalation(self.params, self.reader, self.opencv)
+        self.escalation = self.lanes[0].escalation
+        self._warned_overlaps: set[tuple[str, str]] = set()
         self._warned_twins: set[tuple[int, int]] = set()
         self.last_timings: dict[str, float] = {"candidates": 0.0, "escalation": 0.0, "refinement": 0.0}
 
+    def _lanes(self, binary_input: bool) -> list[_Lane]:
+        """One lane per dictionary; the direct reads' corrected bits share ``retry.max_random_match``."""
+        names = self.marker.dictionaries
+        markers = [self.marker if len(names) == 1 else self.marker.model_copy(update={"dictionary": n}) for n in names]
+        rp = self.params.retry
+        from ..dictionaries import get_dictionary
+
+        bits = direct_read_bits([get_dictionary(n) for n in names], rp.max_correction_rate, rp.max_random_match)
+        lanes = []
+        for name, marker, b in zip(names, markers, bits):
+            reader = CellReader(marker, self.params, b)
+            # each lane's crop search reads its own dictionary (within retry.max_crops per lane)
+            crops = OpenCVCandidates(reader.dictionary, self.params, binary_input)
+            lanes.append(_Lane(name, reader, Escalation(self.params, reader, crops)))
+        return lanes
+
     def _accept(self, dets: list[Detection]) -> list[Detection]:
-        dets = [d for d in dets if self.reader.wanted(d.id)]
+        dets = [d for d in dets if self._lane_of[d.dictionary].reader.wanted(d.id)]
         if not dets:
             return dets
         ok = quads_ok(np.stack([d.corners for d in dets]), self.params.min_side_px)
@@ -118,20 +160,26 @@ class MarkerDetector:
         """Every source's candidates; a dense dictionary's decodes kept only where an exact direct
         read agrees (a 10 px 4X4_1000 "code" on a real roof photo did not, nor did a 70 px
         ARUCO_ORIGINAL marker OpenCV's read took for 4X4_1000 id 999)."""
-        found, quads = merged([s.find(image) for s in self.sources])
-        if found and self.reader.read_bits < 0:
-            found = self.reader.confirmed(source, found)
-        return Candidates(found, quads)
+        got = merged([s.find(image) for s in self.sources])
+        found, which = got.decoded, got.dictionary_indices()
+        out_found, out_which = [], []
+        for k, lane in enumerate(self.lanes):
+            mine = [f for f, w in zip(found, which) if w == k]
+            if mine and lane.reader.read_bits < 0:
+                mine = lane.reader.confirmed(source, mine)
+            out_found += mine
+            out_which += [k] * len(mine)
+        return Candidates(out_found, got.quads, tuple(out_which))
 
     def _edge_pass(
-        self, source: np.ndarray, found: list[tuple[int, np.ndarray]], quads: np.ndarray, gamma: float
+        self, source: np.ndarray, found: list[tuple[int, np.ndarray]], quads: np.ndarray, gamma: float, n_cells: int
     ) -> tuple[list[_Item], np.ndarray, np.ndarray]:
         """One edge-line pass over the decodes (when corners are refined) and the code-like quads
         together: the items with their edges, and the quads' edge corners and ok."""
         rp = self.params
         nf = len(found) if rp.corner_refinement == "subpix" else 0
         batch = np.concatenate([np.array([c for _, c in found[:nf]], np.float64).reshape(-1, 4, 2), quads])
-        cells = quad_sides(batch)[0] / self._cells
+        cells = quad_sides(batch)[0] / n_cells
         # the escalated quads search less far inside: a small undecoded code's inner cells sit close
         search_in = np.r_[np.full(nf, rp.edge_search_in), np.full(len(quads), rp.retry.edge_search_in)]
         # the direct read of escalated quads reads at the encoded edges (where the contour search
@@ -143,7 +191,7 @@ class MarkerDetector:
         items: list[_Item] = [(i, c, (edged[k], bool(ok[k]), bool(dark[k])) if k < nf else None) for k, (i, c) in enumerate(found)]
         return items, edged[nf:], ok[nf:]
 
-    def _own_edges(self, source: np.ndarray, got: list, from_exact: list[bool], gamma: float) -> list[_Item]:
+    def _own_edges(self, source: np.ndarray, got: list, from_exact: list[bool], gamma: float, n_cells: int) -> list[_Item]:
         """The escalation's decodes as items; those read on an own quad (on the outline already)
         get their edge lines now, searched only ``own.edge_search_out`` cells outside (a glowing
         cut edge just outside would pull the full search)."""
@@ -152,7 +200,7 @@ class MarkerDetector:
         if not idx or self.params.corner_refinement != "subpix":
             return items
         q = np.stack([got[k][1] for k in idx]).astype(np.float64)
-        cells = quad_sides(q)[0] / self._cells
+        cells = quad_sides(q)[0] / n_cells
         # the decode's corners are in the marker's own order: clockwise unless read mirrored (the
         # flipped pass reads mirror images in the flipped image, where they are clockwise again)
         edged, ok, dark = _edge_lines(source, q, cells, np.ones(len(q), bool), None, self._own_fit, None, gamma)
@@ -163,34 +211,45 @@ class MarkerDetector:
 
     def _detect_once(
         self, image: np.ndarray, source: np.ndarray, gamma: float = 1.0, own: np.ndarray | None = None, opencv: bool = True
-    ) -> tuple[list[_Item], tuple[float, float, float]]:
-        """One pass: the candidate search (the sources' when ``opencv``), then one edge-line pass
-        over its markers and the code-like undecoded quads together (the sources', then the
-        ``own`` search's (K, 4, 2)), then the escalation."""
+    ) -> tuple[list[tuple[int, _Item]], tuple[float, float, float]]:
+        """One pass: the candidate search (the sources' when ``opencv``, every dictionary at once),
+        then per dictionary lane one edge-line pass over its markers and the code-like undecoded
+        quads together (the sources', then the ``own`` search's (K, 4, 2)), then its escalation.
+        Returns (lane index, item) pairs and the ms spent."""
         t0 = _clock()
-        found, rejected = self._candidates(image, source) if opencv else ([], np.zeros((0, 4, 2), np.float32))
+        cand = self._candidates(image, source) if opencv else Candidates([], np.zeros((0, 4, 2), np.float32))
+        found_all, rejected, which = cand.decoded, cand.quads, cand.dictionary_indices()
         t1 = _clock()
-        if not found and opencv:
+        if not found_all and opencv:
             # (OpenCV's coarse look at the negative for large low-contrast outlines)
             rejected = np.concatenate([rejected, *(s.look_again(image) for s in self.sources)])
-        quads = self.escalation.code_like(source, rejected, found)
-        exact = np.zeros(len(quads), bool)
-        if own is not None and len(own):
-            mine = self.escalation.code_like(source, own, found, self.params.own.max_quads, self.params.own.min_spread)
-            quads = np.concatenate([quads.reshape(-1, 4, 2), mine])
-            exact = np.r_[exact, np.ones(len(mine), bool)]
-        t1b = _clock()
-        items: list[_Item] = [(i, c, None) for i, c in found]
-        t2 = t1b
-        if (found and self.params.corner_refinement == "subpix") or len(quads):
-            items, edged, ok = self._edge_pass(source, found, quads, gamma)
-            t2 = _clock()
-            if len(quads):
-                got, from_exact = self.escalation.run(image, source, quads, edged, ok, exact)
-                items += self._own_edges(source, got, from_exact, gamma)
-        t3 = _clock()
+        out: list[tuple[int, _Item]] = []
+        esc = ref = 0.0
+        for k, lane in enumerate(self.lanes):
+            ta = _clock()
+            found = [f for f, w in zip(found_all, which) if w == k]
+            # (the quads near any dictionary's decode are left out, as near the lane's own)
+            quads = lane.escalation.code_like(source, rejected, found_all)
+            exact = np.zeros(len(quads), bool)
+            if own is not None and len(own):
+                mine = lane.escalation.code_like(source, own, found_all, self.params.own.max_quads, self.params.own.min_spread)
+                quads = np.concatenate([quads.reshape(-1, 4, 2), mine])
+                exact = np.r_[exact, np.ones(len(mine), bool)]
+            t1b = _clock()
+            items: list[_Item] = [(i, c, None) for i, c in found]
+            t2 = t1b
+            if (found and self.params.corner_refinement == "subpix") or len(quads):
+                items, edged, ok = self._edge_pass(source, found, quads, gamma, lane.cells)
+                t2 = _clock()
+                if len(quads):
+                    got, from_exact = lane.escalation.run(image, source, quads, edged, ok, exact)
+                    items += self._own_edges(source, got, from_exact, gamma, lane.cells)
+            t3 = _clock()
+            esc += t1b - ta + t3 - t2
+            ref += t2 - t1b
+            out += [(k, item) for item in items]
         # ms: the candidate search; the escalation; the shared edge-line pass (counted as refinement)
-        return items, (1000.0 * (t1 - t0), 1000.0 * (t1b - t1 + t3 - t2), 1000.0 * (t2 - t1b))
+        return out, (1000.0 * (t1 - t0), 1000.0 * esc, 1000.0 * ref)
 
     def _resolve_mirror_twins(self, dets: list[Detection]) -> list[Detection]:
         """One reading per place when a code and its mirror image are both valid ids.
@@ -201,16 +260,39 @@ class MarkerDetector:
         """
         out = [d for d in dets if not d.mirrored]
         for m in (d for d in dets if d.mirrored):
-            twin = next((d for d in out if not d.mirrored and np.linalg.norm(d.center - m.center) < 0.5 * max(d.side_px, 1.0)), None)
+            twin = next((d for d in out if not d.mirrored and d.dictionary == m.dictionary
+                         and np.linalg.norm(d.center - m.center) < 0.5 * max(d.side_px, 1.0)), None)
             if twin is None:
                 out.append(m)
             elif twin.id != m.id and (twin.id, m.id) not in self._warned_twins:
                 self._warned_twins.add((twin.id, m.id))
                 _log.warning(
                     "%s id %d reads as mirrored id %d too; kept %d. List your ids in marker.ids to resolve mirror twins",
-                    self.marker.dictionary, twin.id, m.id, twin.id,
+                    dictionary_label(m.dictionary), twin.id, m.id, twin.id,
                 )
         return out
+
+    def _resolve_overlaps(self, dets: list[Detection]) -> list[Detection]:
+        """One reading per place when several dictionaries read it: the one whose dictionary a
+        random pattern matches least often is kept (a 36h11 tag can read as a 4x4 code, the
+        reverse is all but impossible; of two dictionaries sharing codes, the smaller), with one
+        warning per pair of dictionaries."""
+        if len(self.lanes) == 1 or len(dets) < 2:
+            return dets
+        rank = {lane.name: (lane.random_match, k) for k, lane in enumerate(self.lanes)}
+        out: list[Detection] = []
+        for d in sorted(dets, key=lambda d: rank[d.dictionary]):
+            other = next((o for o in out if o.dictionary != d.dictionary
+                          and np.linalg.norm(o.center - d.center) < 0.5 * max(o.side_px, d.side_px, 1.0)), None)
+            if other is None:
+                out.append(d)
+            elif (other.dictionary, d.dictionary) not in self._warned_overlaps:
+                self._warned_overlaps.add((other.dictionary, d.dictionary))
+                _log.warning("%s id %d also reads as %s id %d; kept %s (dictionaries sharing codes report such places once)",
+                             dictionary_label(other.dictionary), other.id, dictionary_label(d.dictionary), d.id,
+                             dictionary_label(other.dictionary))
+        order = {id(d): k for k, d in enumerate(dets)}
+        return sorted(out, key=lambda d: order[id(d)])
 
     def _found(self, image: np.ndarray, grey: np.ndarray, gamma: float) -> tuple[list[Detection], dict[int, tuple], tuple]:
         """The detections of the image (and of its mirror image when mirrored markers are allowed,
@@ -243,15 +325,15 @@ class MarkerDetector:
     ) -> tuple[list[Detection], dict[int, tuple], tuple]:
         """The plain pass and, when mirrored markers are allowed, the mirrored one (one own search
         serves both: a mirror image is the same quads, flipped)."""
-        dictionary = self.marker.dictionary
+        names = [lane.name for lane in self.lanes]
         w = image.shape[1]
         quads, t_own = (None, 0.0) if own is None else own
         found, ms = self._detect_once(image, grey, gamma, quads, opencv)
         ms = (ms[0] + t_own, ms[1], ms[2])
         pre: dict[int, tuple] = {}
         dets = []
-        for i, c, e in found:
-            dets.append(Detection(i, np.ascontiguousarray(c, np.float32), dictionary))
+        for k, (i, c, e) in found:
+            dets.append(Detection(i, np.ascontiguousarray(c, np.float32), names[k]))
             if e is not None:
                 pre[id(dets[-1])] = e
         if self.marker.allow_mirrored:
@@ -260,8 +342,8 @@ class MarkerDetector:
             flipped_own = None if quads is None else _flip_x(quads, w).astype(np.float64)
             found, ms2 = self._detect_once(flipped, flipped_grey, gamma, flipped_own, opencv)
             ms = tuple(a + b for a, b in zip(ms, ms2))
-            for i, c, e in found:
-                dets.append(Detection(i, _flip_x(c, w), dictionary, mirrored=True))
+            for k, (i, c, e) in found:
+                dets.append(Detection(i, _flip_x(c, w), names[k], mirrored=True))
                 if e is not None:
                     pre[id(dets[-1])] = (_flip_x(e[0], w), e[1], e[2])
         return dets, pre, ms
@@ -303,11 +385,19 @@ class MarkerDetector:
         dets = deduplicate(self._accept(dets))
         if self.marker.allow_mirrored:
             dets = self._resolve_mirror_twins(dets)
-        if dets and self.params.corner_refinement == "subpix":
-            dets = refine_detections(grey, image, dets, pre, self._fit, self._cells, self.params.edge_max_shift, gamma)
-        elif dets:
-            bright = borders_are_bright(image, np.stack([d.corners for d in dets]), self._cells)
-            dets = [replace(d, inverted=bool(b)) for d, b in zip(dets, bright)]
+        dets = self._resolve_overlaps(dets)
+        out = list(dets)
+        for lane in self.lanes:  # refined per dictionary: its cells across a marker
+            idx = [k for k, d in enumerate(dets) if d.dictionary == lane.name]
+            mine = [dets[k] for k in idx]
+            if mine and self.params.corner_refinement == "subpix":
+                mine = refine_detections(grey, image, mine, pre, self._fit, lane.cells, self.params.edge_max_shift, gamma)
+            elif mine:
+                bright = borders_are_bright(image, np.stack([d.corners for d in mine]), lane.cells)
+                mine = [replace(d, inverted=bool(b)) for d, b in zip(mine, bright)]
+            for k, d in zip(idx, mine):
+                out[k] = d
+        dets = out
         dets = decode_confidence(grey, dets, self.params)
         self.last_timings = {"candidates": ms[0], "escalation": ms[1], "refinement": ms[2] + (_clock() - t0) * 1000.0}
         return dets
@@ -315,7 +405,7 @@ class MarkerDetector:
 
 def detect_markers(
     image: np.ndarray,
-    dictionary: str = "DICT_ARUCO_ORIGINAL",
+    dictionary: str | list[str] = "DICT_ARUCO_ORIGINAL",
     allow_mirrored: bool = False,
     binary_input: bool = True,
 ) -> list[Detection]:
