@@ -75,13 +75,20 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
-def _targets(result: FrameResult) -> Iterator[tuple[str, str, Pose, Pose | None, list[int]]]:
-    counts: dict[int, int] = {}
+def _targets(result: FrameResult, labelled: bool = False) -> Iterator[tuple[str, str, Pose, Pose | None, list[int]]]:
+    """(kind, key, pose, tracked pose, members) of each posed marker and bundle; a marker's key is
+    its id, ``<dictionary>:<id>`` when ``labelled`` (a run over several dictionaries)."""
+    from .dictionaries import dictionary_label
+
+    def key(d) -> str:
+        return f"{dictionary_label(d.dictionary)}:{d.id}" if labelled else str(d.id)
+
+    counts: dict[str, int] = {}
     for d in result.detections:
-        counts[d.id] = counts.get(d.id, 0) + 1
+        counts[key(d)] = counts.get(key(d), 0) + 1
     for d in result.detections:
-        if d.pose is not None and counts[d.id] == 1:
-            yield "marker", str(d.id), d.pose, d.tracked_pose, []
+        if d.pose is not None and counts[key(d)] == 1:
+            yield "marker", key(d), d.pose, d.tracked_pose, []
     for b in result.bundles:
         yield "bundle", b.name, b.pose, b.tracked, list(b.members)
 
@@ -114,7 +121,8 @@ class TumWriter:
     seen twice in one frame is left out of that frame (which pose is which is unknown).
     """
 
-    def __init__(self, directory: str | Path) -> None:
+    def __init__(self, directory: str | Path, labelled: bool = False) -> None:
+        self.labelled = labelled  #: marker files named by dictionary and id (runs over several dictionaries)
         self.directory = Path(directory)
         if self.directory.exists() and not self.directory.is_dir():
             raise ImarkerError(f"--out {self.directory} must be a folder for --format tum (one file per marker and bundle)")
@@ -160,7 +168,7 @@ class TumWriter:
 
     def write(self, result: FrameResult) -> None:
         t = float(result.timestamp)
-        for kind, key, pose, tracked, _ in _targets(result):
+        for kind, key, pose, tracked, _ in _targets(result, self.labelled):
             self._line((False, kind, key, False), t, pose)
             self._line((True, kind, key, False), t, camera_in_target(pose))
             if tracked is not None:
@@ -204,7 +212,8 @@ class CsvWriter:
     :class:`imarker.fileio.ResultFile`; each frame's rows reach it in one call.
     """
 
-    def __init__(self, stream: Any, header: bool = True) -> None:
+    def __init__(self, stream: Any, header: bool = True, labelled: bool = False) -> None:
+        self.labelled = labelled  #: the id column as ``<dictionary>:<id>`` (runs over several dictionaries)
         self._stream = stream
         if header:  # False when the stream already holds it (a ResultFile made with CSV_HEADER)
             self._emit([CSV_COLUMNS])
@@ -217,7 +226,7 @@ class CsvWriter:
 
     def write(self, result: FrameResult) -> None:
         rows = []
-        for kind, key, pose, tracked, members in _targets(result):
+        for kind, key, pose, tracked, members in _targets(result, self.labelled):
             tr = pose_row(tracked) if tracked is not None else [""] * 7
             rows.append([int(result.index), f"{float(result.timestamp):.9f}", kind, key,
                          *(f"{v:.9f}" for v in pose_row(pose)), f"{pose.reprojection_error_px:.4f}",

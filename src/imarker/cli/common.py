@@ -57,7 +57,9 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
     """The pipeline flags of the CLI contract; each overrides the --config file."""
     p.add_argument("--mode", choices=[m.value for m in Mode], help="reveal mode (default: masking)")
     p.add_argument("--config", metavar="FILE", help="YAML configuration (imarker config --defaults prints one)")
-    p.add_argument("--dictionary", metavar="NAME", help="marker dictionary, e.g. 4x4_50, aruco_original, apriltag_36h11")
+    p.add_argument("--dictionary", metavar="NAME[,NAME...]",
+                   help="marker dictionary, e.g. 4x4_50, aruco_original, apriltag_36h11, a custom dictionary .yml "
+                   "(OpenCV's format), or several, comma-separated, searched together")
     p.add_argument("--marker-size", type=float, metavar="METRES", help="marker side length in metres")
     p.add_argument("--camera", metavar="FILE", help="intrinsics: OpenCV YAML/XML or ROS camera_info YAML")
     p.add_argument("--color", metavar="NAME", help="masking: target colour preset (green, blue, red, ...)")

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from ..dictionaries import dictionary_label
 from ..drawing import DEBUG_VIEWS, debug_views
 from ..fileio import ResultFile, check_output_dir, check_output_file, write_image
 from ..pipeline import Pipeline
@@ -99,7 +100,7 @@ def _frame_name(result) -> str:
     return f"frame {result.index} ({name})" if name else f"frame {result.index}"
 
 
-def _summary(result, intrinsics_known: bool) -> str:
+def _summary(result, intrinsics_known: bool, labelled: bool = False) -> str:
     t = result.timings
     times = f"pipeline {t.total - t.acquisition:.1f} ms, acquisition {t.acquisition:.1f} ms"
     frame = _frame_name(result)
@@ -109,7 +110,7 @@ def _summary(result, intrinsics_known: bool) -> str:
         return f"{frame}: no markers ({times})"
     parts = []
     for d in result.detections:
-        s = f"id {d.id}"
+        s = f"{dictionary_label(d.dictionary)} id {d.id}" if labelled else f"id {d.id}"
         if d.pose is not None:
             s += f" at {d.pose.distance:.3f} m (reproj {d.pose.reprojection_error_px:.2f} px)"
         elif not intrinsics_known:
@@ -136,13 +137,15 @@ class _Outputs:
     """Where a run's results go: stdout, or a result file / TUM folder that takes its final
     name only when the run ends cleanly (an interrupted or failed run keeps ``*.partial``)."""
 
-    def __init__(self, args: argparse.Namespace, fmt: str) -> None:
+    def __init__(self, args: argparse.Namespace, fmt: str, labelled: bool = False) -> None:
         self.fmt = fmt
+        #: markers named by dictionary and id (a run over several dictionaries)
+        self.labelled = labelled
         header = CSV_HEADER if fmt == "csv" else ""  # a file holding only it is not kept as .partial
         self.file = ResultFile(args.out, header) if args.out and fmt in ("json", "csv") else None
         self.stream = self.file if self.file is not None else sys.stdout
-        self.tum = TumWriter(args.out) if fmt == "tum" else None
-        self.table = CsvWriter(self.stream, header=self.file is None) if fmt == "csv" else None
+        self.tum = TumWriter(args.out, labelled) if fmt == "tum" else None
+        self.table = CsvWriter(self.stream, header=self.file is None, labelled=labelled) if fmt == "csv" else None
 
     def finish(self, clean: bool) -> None:
         partial: list[Path] = []
@@ -188,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
         summary = RunSummary()
         summary.compile_s = prepare()  # before the first frame: its times stay per-frame times
         progress = _progress(total)
-        outputs = _Outputs(args, fmt)
+        outputs = _Outputs(args, fmt, len(cfg.marker.dictionaries) > 1)
         clean = False
         try:
             for frame in source:
@@ -246,7 +249,7 @@ def _emit(result, outputs: _Outputs, per_frame_lines: bool, posed: bool) -> None
     elif outputs.table is not None:
         outputs.table.write(result)
     elif per_frame_lines:
-        print(_summary(result, posed))
+        print(_summary(result, posed, outputs.labelled))
 
 
 def _output_options(args: argparse.Namespace, cfg):

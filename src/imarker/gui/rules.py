@@ -35,6 +35,7 @@ __all__ = [
     "check_changes",
     "keep_read_only",
     "check_read_only_kept",
+    "check_dictionary_files",
     "expand_keys",
     "pause_request",
     "client_message",
@@ -124,6 +125,26 @@ def check_read_only_kept(new: Mapping[str, Any], current: Mapping[str, Any], rea
                 f"{key} names a file and is set on the command line (--camera, --rig), not in the GUI "
                 f"(this edit would change it from {current.get(key)!r})"
             )
+
+
+def check_dictionary_files(changes: Mapping[str, Any], current: Iterable[str]) -> None:
+    """Refuse an edit whose ``marker.dictionary`` names a custom dictionary file the current
+    configuration does not: such files are given on the command line (the GUI opens no request
+    paths), checked on the raw value before the configuration is validated (which reads the file)."""
+    from ..dictionaries import is_dictionary_file, split_dictionaries
+
+    value = _lookup(changes, "marker.dictionary") if "marker.dictionary" in expand_keys(changes) else None
+    if value is None:
+        return
+    known = {str(Path(n)) for n in current}
+    try:
+        entries = split_dictionaries(value)
+    except ImarkerError as exc:
+        raise ImarkerError(f"marker.dictionary: {exc}") from None
+    for entry in entries:
+        if is_dictionary_file(entry) and not (Path(entry).is_absolute() and str(Path(entry)) in known):
+            raise ImarkerError(f"marker.dictionary: the custom dictionary file {entry!r} is given on the command line "
+                               "(--dictionary, --config), not in the GUI")
 
 
 def keep_read_only(uploaded: Mapping[str, Any], current: Mapping[str, Any], read_only: Iterable[str]) -> dict[str, Any]:

@@ -39,6 +39,7 @@ from .rules import (
     check_overwrite,
     check_changes,
     check_eyedropper_mode,
+    check_dictionary_files,
     check_read_only_kept,
     eyedropper_request,
     file_name,
@@ -273,6 +274,7 @@ class GuiApi:
         changes = check_changes(await _body_json(request), self.read_only)
         async with self.lock:
             current = self.session.config
+            check_dictionary_files(changes, current.marker.dictionaries)
             cfg = with_overrides(current, changes)
             check_read_only_kept(flatten_config(cfg), flatten_config(current), self.read_only)
             return await self._apply(cfg)
@@ -344,6 +346,7 @@ class GuiApi:
         # the CLI's YAML or a ROS params file (its node options do not apply to the GUI)
         cfg = parse_ros_params(data, source="the uploaded config")[0] if is_ros_params(data) else config_from_dict(data or {})
         async with self.lock:
+            check_dictionary_files({"marker.dictionary": cfg.marker.dictionary}, self.session.config.marker.dictionaries)
             current = flatten_config(self.session.config)
             keep = keep_read_only(flatten_config(cfg), current, self.read_only)
             cfg = with_overrides(cfg, keep) if keep else cfg

@@ -426,12 +426,15 @@ function showMeta(m) {
     ["recognition", fmt(t.recognition, 2)], ["total ms", fmt(t.total, 2)], ["encode ms", fmt(m.encode_ms, 2)], ["mode", m.mode],
   ];
   $("#stats").replaceChildren(...cells.map(([k, v]) => el("div", {}, el("span", {}, k + " "), String(v))));
-  // rows by id (then left to right), so a marker keeps its row from frame to frame
-  const markers = [...(m.markers || [])].sort((a, b) => a.id - b.id || a.corners[0][0] - b.corners[0][0]);
+  // rows by dictionary and id (then left to right), so a marker keeps its row from frame to frame
+  const markers = [...(m.markers || [])].sort((a, b) => (a.dictionary || "").localeCompare(b.dictionary || "") || a.id - b.id
+    || a.corners[0][0] - b.corners[0][0]);
   const rows = markers.map((d) => {
     const p = d.pose;
     const rdeg = p ? p.rvec.map((x) => fmt((x * 180) / Math.PI, 1)).join(", ") : "-";
-    return el("tr", {}, el("td", {}, String(d.id) + (d.mirrored ? " (m)" : "")),
+    // the dictionary as the CLI labels it: DICT_ dropped, a custom file by its name
+    const dict = (d.dictionary || "").replace(/^DICT_/, "").split(/[\\/]/).pop();
+    return el("tr", {}, el("td", {}, String(d.id) + (d.mirrored ? " (m)" : "")), el("td", {}, dict),
       el("td", { class: "corners" }, d.corners.map((c) => `${fmt(c[0], 0)},${fmt(c[1], 0)}`).join(" ")),
       el("td", {}, fmt(d.distance, 3)), el("td", {}, p ? p.tvec.map((x) => fmt(x, 3)).join(", ") : "-"),
       el("td", {}, rdeg), el("td", {}, p ? fmt(p.reprojection_error_px, 2) : "-"), el("td", {}, p ? fmt(p.ambiguity, 2) : "-"));
