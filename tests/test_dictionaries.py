@@ -82,3 +82,88 @@ def test_uniform_code_ids_is_empty_for_well_designed_dictionaries():
 def test_uniform_code_ids_unknown_name():
     with pytest.raises(ImarkerError, match="unknown dictionary"):
         uniform_code_ids("DICT_9X9_1")
+
+
+def _tutorial_style_file(path, dictionary, with_correction_bits=True):
+    """A dictionary YAML as the ArUco tutorial's tutorial_dict.yml is written ("%YAML:1.0", no
+    maxCorrectionBits when asked)."""
+    m = dictionary.markerSize
+    lines = ["%YAML:1.0", f"nmarkers: {len(dictionary.bytesList)}", f"markersize: {m}"]
+    if with_correction_bits:
+        lines.append(f"maxCorrectionBits: {dictionary.maxCorrectionBits}")
+    for i in range(len(dictionary.bytesList)):
+        bits = cv2.aruco.Dictionary.getBitsFromByteList(dictionary.bytesList[i : i + 1], m)
+        lines.append(f'marker_{i}: "{"".join(str(int(b)) for b in bits.ravel())}"')
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_custom_dictionary_file_reads_as_opencv_reads_it(tmp_path):
+    from imarker.dictionaries import write_dictionary_file
+
+    custom = cv2.aruco.extendDictionary(35, 6, randomSeed=7)
+    for path in (_tutorial_style_file(tmp_path / "tutorial_dict.yml", custom, with_correction_bits=False),
+                 write_dictionary_file(tmp_path / "written.yaml", custom)):
+        ours = get_dictionary(str(path))
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        theirs = cv2.aruco.Dictionary()
+        assert theirs.readDictionary(fs.root())
+        np.testing.assert_array_equal(ours.bytesList, theirs.bytesList)
+        np.testing.assert_array_equal(ours.bytesList, custom.bytesList)
+        assert ours.markerSize == theirs.markerSize == 6 and ours.maxCorrectionBits == theirs.maxCorrectionBits
+        assert resolve_dictionary_name(str(path)) == str(path.resolve())
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("nmarkers: [\n", "not YAML"),
+        ("- 1\n- 2\n", "expected a mapping"),
+        ("markersize: 4\nmarker_0: '0000000000000000'\n", "nmarkers must be an integer >= 1"),
+        ("nmarkers: 1\nmarkersize: 4\nmarker_0: '0101'\n", "marker_0 must be a string of 16 bits"),
+        ("nmarkers: 2\nmarkersize: 3\nmarker_0: '010101010'\n", "marker_1 must be a string of 9 bits"),
+        ("nmarkers: 1\nmarkersize: 3\nmaxCorrectionBits: -1\nmarker_0: '010101010'\n", "maxCorrectionBits must be an integer >= 0"),
+    ],
+)
+def test_bad_custom_dictionary_file_is_refused_naming_the_file_and_the_fix(tmp_path, text, match):
+    path = tmp_path / "bad.yml"
+    path.write_text(text)
+    with pytest.raises(ImarkerError, match=f"dictionary file .*bad.yml: {match}"):
+        resolve_dictionary_name(str(path))
+
+
+def test_missing_custom_dictionary_file_is_refused(tmp_path):
+    with pytest.raises(ImarkerError, match="dictionary file .*absent.yml: No such file"):
+        resolve_dictionary_name(str(tmp_path / "absent.yml"))
+
+
+def test_marker_dictionary_takes_a_list_a_comma_separated_string_and_files(tmp_path):
+    from imarker.config import MarkerParams, PipelineConfig
+
+    path = _tutorial_style_file(tmp_path / "tutorial_dict.yml", cv2.aruco.extendDictionary(10, 5, randomSeed=1))
+    a = MarkerParams(dictionary=["4x4_50", "apriltag_36h11", str(path)])
+    b = MarkerParams(dictionary=f"4x4_50, apriltag_36h11,{path}")
+    assert a == b and a.dictionaries == ("DICT_4X4_50", "DICT_APRILTAG_36H11", str(path.resolve()))
+    assert MarkerParams(dictionary="aruco_original").dictionaries == ("DICT_ARUCO_ORIGINAL",)
+    with pytest.raises(ValueError, match="DICT_4X4_50 twice"):
+        MarkerParams(dictionary=["4x4_50", "DICT_4X4_50"])
+    with pytest.raises(ValueError, match="at least one dictionary|non-empty name"):
+        MarkerParams(dictionary=[])
+    with pytest.raises(ValueError, match="stream.tracking follows the markers of one dictionary"):
+        PipelineConfig(marker=a, stream={"tracking": True})
+
+
+def test_direct_reads_of_several_dictionaries_share_one_random_match_bound():
+    from imarker.config import RecognitionParams
+    from imarker.recognition.decode import _random_match, direct_read_bits
+
+    r = RecognitionParams().retry
+    names = ["DICT_ARUCO_ORIGINAL", "DICT_5X5_1000", "DICT_APRILTAG_36H11", "DICT_7X7_50", "DICT_4X4_50"]
+    ds = [get_dictionary(n) for n in names]
+    bits = direct_read_bits(ds, r.max_correction_rate, r.max_random_match)
+    assert sum(_random_match(d, b) for d, b in zip(ds, bits)) <= r.max_random_match
+    alone = [direct_read_bits([d], r.max_correction_rate, r.max_random_match)[0] for d in ds]
+    assert all(b <= a for a, b in zip(alone, bits)) and bits != alone  # each gets at most what it gets alone
+    # ARUCO_ORIGINAL (1.22e-4) and 5X5_1000 (1.19e-4) cannot both read exactly: the cheaper one does
+    assert (bits[0], bits[1]) == (-1, 0) and bits[2] >= 0 and bits[3] >= 0
+    assert direct_read_bits(ds[:1], r.max_correction_rate, r.max_random_match) == alone[:1]

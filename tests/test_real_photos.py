@@ -137,7 +137,10 @@ def _real(name: str) -> np.ndarray:
 
 @pytest.mark.skipif(not REAL_DIR.is_dir(), reason=f"real captures not found at {REAL_DIR}")
 @pytest.mark.parametrize(
-    "dictionary", ["DICT_ARUCO_ORIGINAL", "DICT_4X4_1000", "DICT_6X6_250", "DICT_ARUCO_MIP_36H12", "DICT_APRILTAG_36H11"]
+    "dictionary", ["DICT_ARUCO_ORIGINAL", "DICT_4X4_1000", "DICT_6X6_250", "DICT_ARUCO_MIP_36H12", "DICT_APRILTAG_36H11",
+                   # several dictionaries in one run, sharing one candidate search and one random-match bound
+                   "DICT_4X4_50,DICT_APRILTAG_36H11", "DICT_ARUCO_ORIGINAL,DICT_APRILTAG_36H11",
+                   "DICT_ARUCO_ORIGINAL,DICT_4X4_1000,DICT_6X6_250,DICT_ARUCO_MIP_36H12,DICT_APRILTAG_36H11"]
 )
 def test_no_marker_is_reported_in_marker_free_real_scenes(dictionary):
     """Textured real scenes without these codes: a window view (sky, trees, roofs; the right panel
@@ -168,3 +171,116 @@ def test_real_uv_capture_of_a_mirrored_mip_36h12_code_decodes_through_the_coarse
     assert np.linalg.norm(found[0].center - np.array([200.0, 102.0])) < 6.0 and 85.0 < found[0].side_px < 110.0
     off = Pipeline(with_overrides(cfg, {"recognition.retry.coarse_factor": 0}))
     assert off.process(Frame(img)).detections == []
+
+
+def _paste_marker(img: np.ndarray, dictionary, marker_id: int, centre, side: float, tilt: float, roll: float, shade: float) -> np.ndarray:
+    """Print ``marker_id`` of ``dictionary`` (a one-cell white margin about it) onto the real grey
+    photo ``img`` in place: ``side`` px across, foreshortened by a ``tilt`` (deg) about its vertical
+    axis with perspective (the near edge taller), rolled by ``roll`` deg, its white ``shade`` (0..1)
+    of the paper. Returns the marker's outer corners (4, 2) px, clockwise from its top-left."""
+    cells, cell = dictionary.markerSize + 2, 20
+    s = (cells + 2) * cell
+    sheet = np.full((s, s), 255, np.uint8)
+    sheet[cell:-cell, cell:-cell] = cv2.aruco.generateImageMarker(dictionary, marker_id, cells * cell)
+    h = side / 2
+    sq = np.array([[-h, -h], [h, -h], [h, h], [-h, h]]) * [np.cos(np.radians(tilt)), 1.0]
+    sq[:, 1] *= 1 + 0.2 * np.sign(sq[:, 0]) * np.sin(np.radians(tilt))
+    r = np.radians(roll)
+    dst = (sq @ np.array([[np.cos(r), np.sin(r)], [-np.sin(r), np.cos(r)]]) + centre).astype(np.float32)
+    src = np.float32([[cell, cell], [s - cell, cell], [s - cell, s - cell], [cell, s - cell]])
+    hom = cv2.getPerspectiveTransform(src, dst)
+    size = img.shape[1::-1]
+    paper = cv2.warpPerspective(sheet, hom, size, flags=cv2.INTER_AREA).astype(np.float32) * shade
+    alpha = cv2.warpPerspective(np.full_like(sheet, 255), hom, size).astype(np.float32) / 255.0
+    img[:] = np.clip(img * (1.0 - alpha) + paper * alpha, 0, 255).astype(np.uint8)
+    return dst
+
+
+def _photographed(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The composite as a camera sees it: defocus blur (sigma 0.9 px) and sensor noise (sigma 3)."""
+    out = cv2.GaussianBlur(img, (0, 0), 0.9).astype(np.float32) + rng.normal(0.0, 3.0, img.shape)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def _printed_markers(img, dictionary, ids, rng, spots) -> list[tuple[int, np.ndarray]]:
+    """``ids`` printed at ``spots`` (fractions of the image), random size 45-80 px, tilt up to 50 deg, roll."""
+    h, w = img.shape
+    out = []
+    for marker_id, (fx, fy) in zip(ids, spots):
+        corners = _paste_marker(img, dictionary, marker_id, np.array([fx * w, fy * h]), rng.uniform(45, 80),
+                                rng.uniform(-50, 50), rng.uniform(0, 360), rng.uniform(0.7, 1.0))
+        out.append((int(marker_id), corners))
+    return out
+
+
+def _matches(found, truth, dictionary: str) -> bool:
+    """Every truth marker found once, in ``dictionary``, within 2 px at every corner (up to rotation)."""
+    mine = [d for d in found if d.dictionary == dictionary]
+    if len(mine) != len(truth):
+        return False
+    for marker_id, corners in truth:
+        hit = [d for d in mine if d.id == marker_id and np.abs(d.corners - corners).max() < 2.0]
+        if len(hit) != 1:
+            return False
+    return True
+
+
+#: where the printed markers may go on a corridor photo (the upper wall and the floor)
+_SPOTS = [(0.1, 0.14), (0.37, 0.13), (0.63, 0.13), (0.9, 0.14), (0.12, 0.85), (0.5, 0.86), (0.88, 0.85)]
+
+
+def test_two_dictionary_run_decodes_a_mixed_real_scene_without_false_positives(swat):
+    """Corridor photos with their real 36h11 tags, 4X4_50 markers printed into them (perspective,
+    blur, noise): one run over ``[4x4_50, apriltag_36h11]`` reports every printed marker with its
+    dictionary, the real tags the 36h11-only run finds (all in the set's truth), nothing else."""
+    greys, truth = swat
+    rng = np.random.default_rng(25)
+    d4 = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    # black-on-white prints: one polarity. (With both, OpenCV's inverted search keeps a group's
+    # smallest contour: the white inside of a tilted 4X4_50 id 12 read as an inverted id 17, in
+    # a 4x4-only run as well; a recognition issue of its own, not of the shared search)
+    rp = RecognitionParams(both_polarities=False)
+    both = MarkerDetector(MarkerParams(dictionary=["4x4_50", "apriltag_36h11"]), rp, binary_input=False)
+    tags_only = MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), rp, binary_input=False)
+    names = sorted(greys)[::6]
+    tags = 0
+    for n in names:
+        img = greys[n].copy()
+        # (the spots clear of the photo's own tags: none printed over them)
+        at = [d.center for d in tags_only.detect(img)]
+        h, w = img.shape
+        spots = [s for s in _SPOTS if all(np.hypot(s[0] * w - c[0], s[1] * h - c[1]) > 120 for c in at)]
+        printed = _printed_markers(img, d4, rng.choice(np.arange(1, 50), len(spots), replace=False), rng, spots)
+        photo = _photographed(img, rng)
+        found = both.detect(photo)
+        assert _matches(found, printed, "DICT_4X4_50"), (n, sorted((d.dictionary, d.id) for d in found))
+        real = sorted(d.id for d in found if d.dictionary == "DICT_APRILTAG_36H11")
+        # every tag the 36h11-only run finds (the shared search found one more, 17 on IMG_1428), none out of the truth
+        assert {d.id for d in tags_only.detect(photo)} <= set(real) <= truth[n], n
+        assert {d.dictionary for d in found} <= {"DICT_4X4_50", "DICT_APRILTAG_36H11"}
+        tags += len(real)
+    assert tags >= len(names)  # the real tags are found too, not only the printed markers
+
+
+def test_custom_dictionary_yaml_and_a_predefined_one_decode_a_real_scene_without_false_positives(tmp_path):
+    """The ArUco tutorial's custom-dictionary case (its photo is not in ../shared: the scene is
+    made here): a 35-marker 6x6 dictionary from ``extendDictionary`` written as OpenCV's YAML,
+    its markers and ARUCO_ORIGINAL ones printed into the real rotation-stand photos (whose 36h11
+    tag is in neither dictionary). One run over ``[the file, aruco_original]`` reports each
+    printed marker with its dictionary and nothing else."""
+    from imarker.dictionaries import write_dictionary_file
+
+    custom = cv2.aruco.extendDictionary(35, 6, randomSeed=25)
+    path = write_dictionary_file(tmp_path / "tutorial_dict.yml", custom)
+    det = MarkerDetector(MarkerParams(dictionary=[str(path), "aruco_original"], allow_mirrored=True), binary_input=False)
+    original = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_ARUCO_ORIGINAL)
+    rng = np.random.default_rng(7)
+    spots = [(0.15, 0.15), (0.85, 0.15), (0.15, 0.85), (0.85, 0.85), (0.5, 0.12), (0.5, 0.88)]
+    for angle in (-60, -20, 30, 70):
+        img = cv2.imread(str(PUPIL / f"test_image_rotation_{angle}.png"), cv2.IMREAD_GRAYSCALE)
+        ours = _printed_markers(img, custom, rng.choice(35, 3, replace=False), rng, spots[:3])
+        theirs = _printed_markers(img, original, rng.choice(np.arange(1, 1000), 3, replace=False), rng, spots[3:])
+        found = det.detect(_photographed(img, rng))
+        assert _matches(found, ours, str(path.resolve())), (angle, sorted((d.dictionary, d.id) for d in found))
+        assert _matches(found, theirs, "DICT_ARUCO_ORIGINAL"), (angle, sorted((d.dictionary, d.id) for d in found))
+        assert len(found) == 6, angle
