@@ -411,10 +411,11 @@ class ImarkerNode(Node):
 
     @property
     def _frame_pattern(self) -> str:
-        """TF child frame of a marker without marker.frames: ``imarker_{id}``, or apriltag_ros' ``tag36h11:{id}``."""
+        """TF child frame of a marker without marker.frames: ``imarker_{id}`` (``imarker_<dictionary>_{id}``
+        when several dictionaries are searched), or apriltag_ros' ``tag36h11:{id}`` (the detection's family)."""
         if self._opts.preset == "apriltag_ros":
-            return apriltag_family(self._cfg.marker.dictionary) + ":{id}"
-        return "imarker_{id}"
+            return "{family}:{id}"
+        return "imarker_{dictionary}_{id}" if len(self._cfg.marker.dictionaries) > 1 else "imarker_{id}"
 
     def _make_subscriptions(self) -> None:
         self._image_subs: list = []

@@ -148,10 +148,18 @@ def register_imarker_msgs(typestore: Any) -> None:
     typestore.register(types)
 
 
-def child_frame(marker_id: int, marker: MarkerParams, pattern: str = "imarker_{id}") -> str:
-    """TF child frame of a marker: ``marker.frames[id]``, else ``pattern`` (``imarker_<id>``; the
-    apriltag_ros preset's ``tag36h11:<id>``)."""
-    return marker.frames.get(int(marker_id), pattern.format(id=int(marker_id)))
+def child_frame(marker_id: int, marker: MarkerParams, pattern: str = "imarker_{id}", dictionary: str = "") -> str:
+    """TF child frame of a marker: ``marker.frames[id]``, else ``pattern`` with ``{id}``, ``{family}``
+    (apriltag_ros' family of ``dictionary``: the preset's ``{family}:{id}``, ``tag36h11:<id>``) and
+    ``{dictionary}`` (its short name in lower case, other characters ``_``: ``imarker_{dictionary}_{id}``
+    when several dictionaries are searched, ``imarker_4x4_50_3``)."""
+    import re
+
+    from ..dictionaries import dictionary_label
+    from .params import apriltag_family
+
+    label = re.sub(r"[^a-z0-9_]+", "_", dictionary_label(dictionary).lower()) if dictionary else ""
+    return marker.frames.get(int(marker_id), pattern.format(id=int(marker_id), family=apriltag_family(dictionary), dictionary=label))
 
 
 def header(make: Make, stamp_s: float, frame_id: str) -> Any:
@@ -213,7 +221,7 @@ def transforms(make: Make, hdr: Any, detections: Sequence[Detection], marker: Ma
         t = np.asarray(d.pose.tvec, dtype=np.float64).reshape(3)
         qx, qy, qz, qw = rvec_to_quaternion(d.pose.rvec)
         out.append(make(
-            "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=child_frame(d.id, marker, pattern),
+            "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=child_frame(d.id, marker, pattern, d.dictionary),
             transform=make(
                 "geometry_msgs/msg/Transform",
                 translation=make("geometry_msgs/msg/Vector3", x=float(t[0]), y=float(t[1]), z=float(t[2])),

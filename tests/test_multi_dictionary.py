@@ -1,0 +1,106 @@
+"""Several dictionaries in one run: one candidate search, every id reported with its dictionary in
+each output (library, CLI text/JSON/CSV/TUM, ROS frames, GUI edits)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+
+import cv2
+import numpy as np
+import pytest
+
+from imarker.cli.main import main
+from imarker.config import MarkerParams, RecognitionParams
+from imarker.recognition import MarkerDetector
+from imarker.results_io import CsvWriter, TumWriter
+from imarker.types import Detection, FrameResult, ImarkerError, Pose, StageTimings
+
+
+def _two_dictionary_image() -> np.ndarray:
+    """(480, 640) grey: 4X4_50 id 3 on the left, APRILTAG_36H11 id 5 on the right, 8 px cells, white margins."""
+    img = np.full((480, 640), 150, np.uint8)
+    for (x, y), (name, marker_id) in zip([(80, 150), (380, 150)], [(cv2.aruco.DICT_4X4_50, 3), (cv2.aruco.DICT_APRILTAG_36h11, 5)]):
+        d = cv2.aruco.getPredefinedDictionary(name)
+        side = (d.markerSize + 2) * 20
+        code = cv2.copyMakeBorder(cv2.aruco.generateImageMarker(d, marker_id, side), 20, 20, 20, 20, cv2.BORDER_CONSTANT, value=255)
+        img[y : y + code.shape[0], x : x + code.shape[1]] = code
+    return cv2.GaussianBlur(img, (0, 0), 0.7)
+
+
+def test_one_candidate_search_reads_every_dictionary_and_reports_each_id_with_its_own():
+    img = _two_dictionary_image()
+    det = MarkerDetector(MarkerParams(dictionary=["4x4_50", "apriltag_36h11"]), binary_input=False)
+    got = det.opencv.find(img)  # the one contour search: each decode says its dictionary
+    assert sorted(zip(got.dictionary_indices(), (i for i, _ in got.decoded))) == [(0, 3), (1, 5)]
+    found = det.detect(img)
+    assert sorted((d.dictionary, d.id) for d in found) == [("DICT_4X4_50", 3), ("DICT_APRILTAG_36H11", 5)]
+    alone = [MarkerDetector(MarkerParams(dictionary=n), binary_input=False).detect(img) for n in ("4x4_50", "apriltag_36h11")]
+    for d in found:  # the same corners as the one-dictionary runs
+        twin = next(a for run in alone for a in run if a.id == d.id and a.dictionary == d.dictionary)
+        np.testing.assert_allclose(d.corners, twin.corners, atol=1e-3)
+
+
+def test_a_place_two_dictionaries_read_is_reported_once_in_the_dictionary_least_likely_to_match_by_chance(caplog):
+    """4X4_50 is the start of 4X4_100: a 4X4_50 marker reads in both; reported once, as 4X4_50."""
+    img = _two_dictionary_image()
+    det = MarkerDetector(MarkerParams(dictionary=["4x4_100", "4x4_50"]), RecognitionParams(), binary_input=False)
+    with caplog.at_level(logging.WARNING, logger="imarker"):
+        found = det.detect(img)
+    assert [(d.dictionary, d.id) for d in found] == [("DICT_4X4_50", 3)]
+    assert "4X4_50 id 3 also reads as 4X4_100 id 3; kept 4X4_50" in caplog.text
+
+
+def test_cli_reports_each_id_with_its_dictionary_in_text_and_json(tmp_path, capsys):
+    path = tmp_path / "two.png"
+    cv2.imwrite(str(path), _two_dictionary_image())
+    base = ["detect", str(path), "--mode", "printed", "--dictionary", "4x4_50,apriltag_36h11"]
+    assert main(base) == 0
+    out = capsys.readouterr().out
+    assert "4X4_50 id 3" in out and "APRILTAG_36H11 id 5" in out
+    assert main([*base, "--format", "json"]) == 0
+    markers = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["markers"]
+    assert sorted((m["dictionary"], m["id"]) for m in markers) == [("DICT_4X4_50", 3), ("DICT_APRILTAG_36H11", 5)]
+
+
+def _posed(marker_id: int, dictionary: str, x: float) -> Detection:
+    pose = Pose(np.array([np.pi, 0.0, 0.0]), np.array([x, 0.0, 0.6]), 0.2, 0.1)
+    return Detection(marker_id, np.float32([[0, 0], [10, 0], [10, 10], [0, 10]]) + 40 * x, dictionary, pose=pose)
+
+
+def test_csv_and_tum_keep_one_id_of_two_dictionaries_apart(tmp_path):
+    result = FrameResult(0, "x", [_posed(3, "DICT_4X4_50", 0.1), _posed(3, "DICT_APRILTAG_36H11", 0.2)], StageTimings(), timestamp=1.0)
+    stream = io.StringIO()
+    CsvWriter(stream, labelled=True).write(result)
+    rows = list(csv.DictReader(io.StringIO(stream.getvalue())))
+    assert [r["id"] for r in rows] == ["4X4_50:3", "APRILTAG_36H11:3"]
+    with TumWriter(tmp_path, labelled=True) as tum:
+        tum.write(result)
+    assert {p.name for p in tum.paths} >= {"marker_4X4_50_3.txt", "marker_APRILTAG_36H11_3.txt"}
+    stream = io.StringIO()
+    CsvWriter(stream).write(result)  # one dictionary's keys: an id seen twice is left out, as before
+    assert list(csv.DictReader(io.StringIO(stream.getvalue()))) == []
+
+
+def test_ros_child_frames_name_the_dictionary_when_several_are_searched():
+    from imarker.rosmsg.messages import child_frame
+
+    marker = MarkerParams(dictionary=["4x4_50", "apriltag_36h11"])
+    assert child_frame(3, marker, "imarker_{dictionary}_{id}", "DICT_4X4_50") == "imarker_4x4_50_3"
+    assert child_frame(3, marker, "{family}:{id}", "DICT_APRILTAG_36H11") == "tag36h11:3"
+    assert child_frame(3, marker, "imarker_{id}", "DICT_4X4_50") == "imarker_3"
+
+
+def test_gui_edits_cannot_name_a_custom_dictionary_file(tmp_path):
+    from imarker.gui.rules import check_dictionary_files
+
+    known = str((tmp_path / "mine.yml").resolve())
+    check_dictionary_files({"marker.dictionary": ["4x4_50", known]}, ["DICT_4X4_50", known])  # kept: fine
+    check_dictionary_files({"marker": {"ids": [1]}}, [])
+    for value in ("/etc/other.yml", "4x4_50,x.yaml", ["rel/path.yml"]):
+        with pytest.raises(ImarkerError, match="custom dictionary file .* is given on the command line"):
+            check_dictionary_files({"marker.dictionary": value}, ["DICT_4X4_50", known])
+    with pytest.raises(ImarkerError, match="custom dictionary file"):
+        check_dictionary_files({"marker": {"dictionary": "/tmp/x.yml"}}, [])
