@@ -62,7 +62,7 @@ def _config(config: Any) -> PipelineConfig:
 
 def detect(
     image: np.ndarray,
-    dictionary: str | None = None,
+    dictionary: str | list[str] | None = None,
     camera: CameraIntrinsics | str | Path | None = None,
     marker_size: float | Mapping[int, float] | None = None,
     mode: str | Mode | None = None,
@@ -73,8 +73,9 @@ def detect(
     Parameters
     ----------
     image : (H, W, 3) BGR or (H, W) uint8
-    dictionary : str, optional
-        ``4x4_50``, ``aruco_original``, ``apriltag_36h11``, ... (``marker.dictionary``).
+    dictionary : str or list of str, optional
+        ``4x4_50``, ``aruco_original``, ``apriltag_36h11``, ..., a custom dictionary ``.yml`` (OpenCV's
+        format), or several (a list, or comma-separated) searched together (``marker.dictionary``).
     camera : CameraIntrinsics or path, optional
         Intrinsics, or an OpenCV / ROS camera_info YAML file. Checked against the image size
         (:func:`imarker.camera.fit_intrinsics`: an exact binning is scaled, another size refused).
