@@ -136,21 +136,29 @@ def read_dictionary_file(path: str | Path) -> cv2.aruco.Dictionary:
 
 @lru_cache(maxsize=16)
 def _read_file(path: str, mtime_ns: int, size: int) -> cv2.aruco.Dictionary:
-    from .fileio import load_yaml, yaml_problem
+    import yaml
 
+    from .fileio import MAX_YAML_BYTES, UniqueKeyLoader, load_yaml, yaml_problem
+
+    # (fileio.load_yaml_file's rules: size cap, UTF-8, bounded nesting, no key twice; read here
+    # because OpenCV's FileStorage writes a "%YAML:1.0" (older) or "%YAML 1.2" directive PyYAML refuses)
     hint = "write it with cv2.aruco.Dictionary.writeDictionary (nmarkers, markersize, maxCorrectionBits, marker_0, ...)"
+    if size > MAX_YAML_BYTES:
+        raise ImarkerError(f"dictionary file {path} is {size / 2**20:.1f} MB; imarker reads YAML files of at most "
+                           f"{MAX_YAML_BYTES // 2**20} MB")
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ImarkerError(f"dictionary file {path}: cannot read it ({exc}); {hint}") from None
-    # OpenCV's FileStorage writes a "%YAML:1.0" (older) or "%YAML 1.2" directive PyYAML refuses
+        text = Path(path).read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ImarkerError(f"dictionary file {path}: cannot read it ({exc.strerror or exc}); {hint}") from None
+    except UnicodeDecodeError as exc:
+        raise ImarkerError(f"dictionary file {path} is not UTF-8 text (byte {exc.start}); {hint}") from None
     lines = text.splitlines()
     if lines and lines[0].startswith("%YAML"):
         text = "\n".join(lines[1:])
-    import yaml
-
     try:
-        doc = load_yaml(text)
+        doc = load_yaml(text, UniqueKeyLoader)
+    except ImarkerError as exc:
+        raise ImarkerError(f"dictionary file {path}: {exc}") from None
     except yaml.YAMLError as exc:
         raise ImarkerError(f"dictionary file {path}: not YAML ({yaml_problem(exc)}); {hint}") from None
     if not isinstance(doc, dict):

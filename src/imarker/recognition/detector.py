@@ -317,7 +317,9 @@ class MarkerDetector:
         if margin > 0 and len(quads):
             # and the code one quiet zone inside each: where the quiet zone merged with the border
             # (a faint code on a bright page), the outline found is the patch's
-            quads = np.concatenate([quads, inset_quads(quads, self._cells, margin)])
+            # (one quiet zone of each dictionary's cell size)
+            cells = dict.fromkeys(lane.cells for lane in self.lanes)
+            quads = np.concatenate([quads, *(inset_quads(quads, n, margin) for n in cells)])
         return quads, 1000.0 * (_clock() - t0)
 
     def _passes(
