@@ -104,3 +104,25 @@ def test_gui_edits_cannot_name_a_custom_dictionary_file(tmp_path):
             check_dictionary_files({"marker.dictionary": value}, ["DICT_4X4_50", known])
     with pytest.raises(ImarkerError, match="custom dictionary file"):
         check_dictionary_files({"marker": {"dictionary": "/tmp/x.yml"}}, [])
+
+
+def test_apriltag_ros_preset_names_each_detections_family_when_several_dictionaries_are_searched():
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    from imarker.rosmsg import messages as m
+
+    ts = get_typestore(Stores.ROS2_KILTED)
+    ts.register({
+        **get_types_from_msg("string family\nint32 id\nint32 hamming\nfloat32 goodness\nfloat32 decision_margin\n"
+                             "float64[2] centre\nfloat64[8] corners\nfloat64[9] homography\n", "apriltag_msgs/msg/AprilTagDetection"),
+        **get_types_from_msg("std_msgs/Header header\napriltag_msgs/AprilTagDetection[] detections\n",
+                             "apriltag_msgs/msg/AprilTagDetectionArray"),
+    })
+    make = m.rosbags_factory(ts)
+    fields = {"family": "string", "id": "int32", "hamming": "int32", "goodness": "float", "decision_margin": "float",
+              "centre": "double[2]", "corners": "double[8]", "homography": "double[9]"}
+    dets = [_posed(3, "DICT_APRILTAG_36H11", 0.1), _posed(3, "DICT_APRILTAG_16H5", 0.2)]
+    msg = m.apriltag_detection_array(make, m.header(make, 1.0, "cam"), dets, fields, apriltag_names=True)
+    assert [(d.family, d.id) for d in msg.detections] == [("tag36h11", 3), ("tag16h5", 3)]
+    msg = m.apriltag_detection_array(make, m.header(make, 1.0, "cam"), dets, fields)
+    assert [d.family for d in msg.detections] == ["DICT_APRILTAG_36H11", "DICT_APRILTAG_16H5"]

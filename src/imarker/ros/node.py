@@ -57,7 +57,6 @@ from ..rosmsg.params import (
     NodeOptions,
     RosParameter,
     apply_parameters,
-    apriltag_family,
     apriltag_ros_overrides,
     apriltag_ros_specs,
     coerce_value,
@@ -571,8 +570,8 @@ class ImarkerNode(Node):
         self._pub_detections.publish(
             m.detection_array(make, hdr, result, marker, self._cfg.mode.value, intrinsics is not None))
         if self._pub_apriltag is not None:
-            family = apriltag_family(marker.dictionary) if self._opts.preset == "apriltag_ros" else None
-            self._pub_apriltag.publish(m.apriltag_detection_array(make, hdr, result.detections, self._apriltag_fields, family))
+            self._pub_apriltag.publish(m.apriltag_detection_array(make, hdr, result.detections, self._apriltag_fields,
+                                                                  apriltag_names=self._opts.preset == "apriltag_ros"))
         self._publish_poses(hdr, result, marker, topic)
         self._publish_debug(debug, hdr, frame, result, intrinsics)
         if not geometry_error:

@@ -335,13 +335,16 @@ def _homography(corners: np.ndarray) -> list[float]:
 
 
 def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detection],
-                             fields: Mapping[str, str] | None = None, family: str | None = None) -> Any:
+                             fields: Mapping[str, str] | None = None, family: str | None = None,
+                             apriltag_names: bool = False) -> Any:
     """apriltag_ros' ``apriltag_msgs/AprilTagDetectionArray``, so its consumers work unchanged.
 
     ``fields`` is ``AprilTagDetection``'s field -> type map (rclpy's ``get_fields_and_field_types()``);
     apriltag_msgs releases differ (``centre``/``corners`` as ``apriltag_msgs/Point`` or as
     ``double[2]``/``double[8]``; ``goodness`` only in some), so only the fields it has are filled.
-    ``family`` is the dictionary name unless given (the apriltag_ros preset: ``tag36h11``);
+    ``family`` is each detection's dictionary name unless given, apriltag_ros' name of it with
+    ``apriltag_names`` (the apriltag_ros preset: ``tag36h11``, per detection when several
+    dictionaries are searched);
     ``hamming`` and ``decision_margin`` are the detection's ``hamming`` and ``margin``
     (:func:`imarker.recognition.decode_confidence`; the margin is 0..1, apriltag's is in grey levels;
     -1 = not measured); ``goodness`` is 0 (not computed).
@@ -358,10 +361,13 @@ def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detectio
         pts = [make(cls, x=float(x), y=float(y)) for x, y in np.asarray(xy, np.float64).reshape(-1, 2)]
         return pts if "[" in kind else pts[0]
 
+    from .params import apriltag_family
+
     items = []
     for d in detections:
         corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2)
-        values = {"family": str(family or d.dictionary), "id": int(d.id), "hamming": int(d.hamming), "goodness": 0.0,
+        name = family or (apriltag_family(d.dictionary) if apriltag_names else d.dictionary)
+        values = {"family": str(name), "id": int(d.id), "hamming": int(d.hamming), "goodness": 0.0,
                   "decision_margin": float(d.margin),
                   "centre": points(corners.mean(axis=0), fields.get("centre", "double[2]")),
                   "corners": points(corners, fields.get("corners", "double[8]")), "homography": _homography(corners)}
