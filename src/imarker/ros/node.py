@@ -58,7 +58,6 @@ from ..rosmsg.params import (
     NodeOptions,
     RosParameter,
     apply_parameters,
-    apriltag_family,
     apriltag_ros_overrides,
     apriltag_ros_specs,
     coerce_value,
@@ -420,10 +419,11 @@ class ImarkerNode(Node):
 
     @property
     def _frame_pattern(self) -> str:
-        """TF child frame of a marker without marker.frames: ``imarker_{id}``, or apriltag_ros' ``tag36h11:{id}``."""
+        """TF child frame of a marker without marker.frames: ``imarker_{id}`` (``imarker_<dictionary>_{id}``
+        when several dictionaries are searched), or apriltag_ros' ``tag36h11:{id}`` (the detection's family)."""
         if self._opts.preset == "apriltag_ros":
-            return apriltag_family(self._cfg.marker.dictionary) + ":{id}"
-        return "imarker_{id}"
+            return "{family}:{id}"
+        return "imarker_{dictionary}_{id}" if len(self._cfg.marker.dictionaries) > 1 else "imarker_{id}"
 
     def _make_subscriptions(self) -> None:
         self._image_subs: list = []
@@ -585,8 +585,8 @@ class ImarkerNode(Node):
         self._pub_detections.publish(
             m.detection_array(make, hdr, result, marker, self._cfg.mode.value, intrinsics is not None))
         if self._pub_apriltag is not None:
-            family = apriltag_family(marker.dictionary) if self._opts.preset == "apriltag_ros" else None
-            self._pub_apriltag.publish(m.apriltag_detection_array(make, hdr, result.detections, self._apriltag_fields, family))
+            self._pub_apriltag.publish(m.apriltag_detection_array(make, hdr, result.detections, self._apriltag_fields,
+                                                                  apriltag_names=self._opts.preset == "apriltag_ros"))
         self._publish_poses(hdr, result, marker, topic)
         self._publish_debug(debug, hdr, frame, result, intrinsics)
         if not geometry_error:

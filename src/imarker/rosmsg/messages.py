@@ -149,10 +149,18 @@ def register_imarker_msgs(typestore: Any) -> None:
     typestore.register(types)
 
 
-def child_frame(marker_id: int, marker: MarkerParams, pattern: str = "imarker_{id}") -> str:
-    """TF child frame of a marker: ``marker.frames[id]``, else ``pattern`` (``imarker_<id>``; the
-    apriltag_ros preset's ``tag36h11:<id>``)."""
-    return marker.frames.get(int(marker_id), pattern.format(id=int(marker_id)))
+def child_frame(marker_id: int, marker: MarkerParams, pattern: str = "imarker_{id}", dictionary: str = "") -> str:
+    """TF child frame of a marker: ``marker.frames[id]``, else ``pattern`` with ``{id}``, ``{family}``
+    (apriltag_ros' family of ``dictionary``: the preset's ``{family}:{id}``, ``tag36h11:<id>``) and
+    ``{dictionary}`` (its short name in lower case, other characters ``_``: ``imarker_{dictionary}_{id}``
+    when several dictionaries are searched, ``imarker_4x4_50_3``)."""
+    import re
+
+    from ..dictionaries import dictionary_label
+    from .params import apriltag_family
+
+    label = re.sub(r"[^a-z0-9_]+", "_", dictionary_label(dictionary).lower()) if dictionary else ""
+    return marker.frames.get(int(marker_id), pattern.format(id=int(marker_id), family=apriltag_family(dictionary), dictionary=label))
 
 
 def header(make: Make, stamp_s: float, frame_id: str) -> Any:
@@ -214,7 +222,7 @@ def transforms(make: Make, hdr: Any, detections: Sequence[Detection], marker: Ma
         t = np.asarray(d.pose.tvec, dtype=np.float64).reshape(3)
         qx, qy, qz, qw = rvec_to_quaternion(d.pose.rvec).tolist()
         out.append(make(
-            "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=child_frame(d.id, marker, pattern),
+            "geometry_msgs/msg/TransformStamped", header=hdr, child_frame_id=child_frame(d.id, marker, pattern, d.dictionary),
             transform=make(
                 "geometry_msgs/msg/Transform",
                 translation=make("geometry_msgs/msg/Vector3", x=float(t[0]), y=float(t[1]), z=float(t[2])),
@@ -328,13 +336,16 @@ def _homography(corners: np.ndarray) -> list[float]:
 
 
 def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detection],
-                             fields: Mapping[str, str] | None = None, family: str | None = None) -> Any:
+                             fields: Mapping[str, str] | None = None, family: str | None = None,
+                             apriltag_names: bool = False) -> Any:
     """apriltag_ros' ``apriltag_msgs/AprilTagDetectionArray``, so its consumers work unchanged.
 
     ``fields`` is ``AprilTagDetection``'s field -> type map (rclpy's ``get_fields_and_field_types()``);
     apriltag_msgs releases differ (``centre``/``corners`` as ``apriltag_msgs/Point`` or as
     ``double[2]``/``double[8]``; ``goodness`` only in some), so only the fields it has are filled.
-    ``family`` is the dictionary name unless given (the apriltag_ros preset: ``tag36h11``);
+    ``family`` is each detection's dictionary name unless given, apriltag_ros' name of it with
+    ``apriltag_names`` (the apriltag_ros preset: ``tag36h11``, per detection when several
+    dictionaries are searched);
     ``hamming`` and ``decision_margin`` are the detection's ``hamming`` and ``margin``
     (:func:`imarker.recognition.decode_confidence`; the margin is 0..1, apriltag's is in grey levels;
     -1 = not measured); ``goodness`` is 0 (not computed).
@@ -351,10 +362,13 @@ def apriltag_detection_array(make: Make, hdr: Any, detections: Sequence[Detectio
         pts = [make(cls, x=float(x), y=float(y)) for x, y in np.asarray(xy, np.float64).reshape(-1, 2)]
         return pts if "[" in kind else pts[0]
 
+    from .params import apriltag_family
+
     items = []
     for d in detections:
         corners = np.asarray(d.corners, dtype=np.float64).reshape(4, 2)
-        values = {"family": str(family or d.dictionary), "id": int(d.id), "hamming": int(d.hamming), "goodness": 0.0,
+        name = family or (apriltag_family(d.dictionary) if apriltag_names else d.dictionary)
+        values = {"family": str(name), "id": int(d.id), "hamming": int(d.hamming), "goodness": 0.0,
                   "decision_margin": float(d.margin),
                   "centre": points(corners.mean(axis=0), fields.get("centre", "double[2]")),
                   "corners": points(corners, fields.get("corners", "double[8]")), "homography": _homography(corners)}

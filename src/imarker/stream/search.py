@@ -91,7 +91,7 @@ class TrackedSearch:
     def __init__(self, stages: Stages) -> None:
         self.stages = stages
         config = stages.config
-        dictionary = get_dictionary(config.marker.dictionary)
+        dictionary = get_dictionary(config.marker.dictionaries[0])
         #: cells across a marker of the dictionary (code and border)
         self.cells = int(dictionary.markerSize) + 2
         self._allowed = int(dictionary.maxCorrectionBits * _CORRECTION_RATE)
