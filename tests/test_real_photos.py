@@ -284,3 +284,20 @@ def test_custom_dictionary_yaml_and_a_predefined_one_decode_a_real_scene_without
         assert _matches(found, ours, str(path.resolve())), (angle, sorted((d.dictionary, d.id) for d in found))
         assert _matches(found, theirs, "DICT_ARUCO_ORIGINAL"), (angle, sorted((d.dictionary, d.id) for d in found))
         assert len(found) == 6, angle
+
+
+@pytest.mark.skipif(not REAL_DIR.is_dir(), reason=f"real captures not found at {REAL_DIR}")
+def test_real_uv_torch_capture_decodes_through_the_own_search_and_the_unlit_panel_gives_nothing():
+    """uv-marker-torch.png: a transparent mirror-image ARUCO_MIP_36H12 code (id 177, white border,
+    ~180 px, CSR glitter, a glowing cut edge) on a door frame, lit by a UV torch (right panel) and
+    unlit (left). The own quad search finds its outline; OpenCV's search of that quad's crop,
+    despeckled and negated, at its own scale, decodes it (OpenCV's whole-frame search does not)."""
+    img = cv2.imread(str(REAL_DIR / "uv-marker-torch.png"))
+    cfg = PipelineConfig(mode="thresholding", marker=MarkerParams(dictionary="DICT_ARUCO_MIP_36H12", allow_mirrored=True))
+    cfg = with_overrides(cfg, {"reveal.thresholding.channel": "blue"})
+    lit = Pipeline(cfg).process(Frame(np.ascontiguousarray(img[:, 512:]))).detections
+    assert [(d.id, d.mirrored, d.inverted) for d in lit] == [(177, True, True)]
+    assert np.linalg.norm(lit[0].center - np.array([360.0, 333.0])) < 10.0 and 150.0 < lit[0].side_px < 200.0
+    assert Pipeline(cfg).process(Frame(np.ascontiguousarray(img[:, :502]))).detections == []
+    opencv = Pipeline(with_overrides(cfg, {"recognition.candidates": "opencv"}))
+    assert opencv.process(Frame(np.ascontiguousarray(img[:, 512:]))).detections == []

@@ -489,6 +489,9 @@ class OwnQuadParams(_Model):
     min_spread: float = Field(
         4.0, ge=0, le=128, description="grey-level std inside an own quad's inner 60 % for it to be read, grey levels",
     )
+    max_crops: int = Field(
+        4, ge=0, le=20, description="OpenCV searches in crops of unread own quads per pass (each polarity and despeckle one)",
+    )
     inset_cells: float = Field(
         1.0, ge=0, le=3, description="each own quad is also read this many cells inside (a quiet zone merged with the border); 0 = off",
     )

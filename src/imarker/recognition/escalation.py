@@ -91,22 +91,26 @@ class Escalation:
         out += [r for r in reads if r is not None]
         from_exact = [bool(exact[k]) for k, r in enumerate(reads) if r is not None]
         todo = [k for k, r in enumerate(reads) if r is None]
-        # 2. small or steep quads: a contour search in an upscaled crop (plain, negative, CLAHE)
-        budget = rp.max_crops
+        # 2. small or steep quads: a contour search in an upscaled crop (plain, negative, CLAHE);
+        # own quads of any size, within their own budget (a large faint code OpenCV's whole-frame
+        # search missed is found in its crop: the UV torch capture, despeckled and negated)
+        budgets = {False: rp.max_crops, True: self.params.own.max_crops}
         for k in todo:
-            if budget <= 0:
+            if budgets[False] <= 0 and budgets[True] <= 0:
                 break
             q = quads[k]
             all_sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
             short, long_ = float(all_sides.min()), float(all_sides.max())
             small = sides[k] <= rp.crop_max_side_px
             steep = short <= rp.crop_max_side_px and long_ >= rp.crop_steep_ratio * short and long_ <= 3 * rp.crop_max_side_px
-            if not (small or steep):
+            # small and steep quads share the escalation's budget; large own ones have their own
+            own = bool(exact[k]) and not (small or steep)
+            if not (small or steep or own) or budgets[own] <= 0:
                 continue
             centre = q.mean(axis=0)
             if any(np.linalg.norm(c.mean(axis=0) - centre) < np.linalg.norm(c[0] - c[2]) * 0.5 for _, c in out):
                 continue
-            got, budget = self._crop_search(image, source, q, short, budget)
+            got, budgets[own] = self._crop_search(image, source, q, short, budgets[own], native=own)
             if got and self.reader.read_bits < 0:
                 # a dense dictionary (a random pattern is a code with probability > max_random_match):
                 # keep a crop-search decode only when an exact direct read at its corners agrees
@@ -116,13 +120,18 @@ class Escalation:
             from_exact += [False] * len(got)
         return out, from_exact
 
-    def _crop_search(self, image: np.ndarray, source: np.ndarray, q: np.ndarray, short: float, budget: int) -> tuple[list[Decoded], int]:
+    def _crop_search(
+        self, image: np.ndarray, source: np.ndarray, q: np.ndarray, short: float, budget: int, native: bool = False
+    ) -> tuple[list[Decoded], int]:
         """OpenCV's search in an upscaled crop about quad ``q`` (plain, negative, despeckled, CLAHE:
         the first that decodes), each try one of ``budget``; the decodes in ``image``'s px and the
-        budget left."""
+        budget left. ``native``: a quad already over the target side is searched at its own scale
+        (the UV torch capture's 180 px code decodes there, not at 1.5x nor shrunk)."""
         rp = self.params.retry
         h, w = image.shape[:2]
         scale = float(np.clip(rp.crop_target_side_px / max(short, 1.0), rp.crop_min_scale, rp.crop_max_scale))
+        if native and short >= rp.crop_target_side_px:
+            scale = 1.0
         m = short * rp.crop_margin + 4
         x0, y0 = int(max(0, q[:, 0].min() - m)), int(max(0, q[:, 1].min() - m))
         x1, y1 = int(min(w, q[:, 0].max() + m + 1)), int(min(h, q[:, 1].max() + m + 1))
