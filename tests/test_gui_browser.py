@@ -161,7 +161,9 @@ def _board_box(truth):
 
 
 def _camouflaged_until_eyedropper(gui, page, truth):
-    srv = gui(SIM, with_overrides(PipelineConfig(), {"reveal.masking.color": "red"}))  # wrong colour: nothing decodes
+    # wrong colour: nothing decodes (OpenCV's search of the mask alone; the own quad search would
+    # find the markers in the V channel without the mask)
+    srv = gui(SIM, with_overrides(PipelineConfig(), {"reveal.masking.color": "red", "recognition.candidates": "opencv"}))
     page.goto(srv.url)
     wait_frames(page, 3)
     assert last_meta(page)["markers"] == []

@@ -113,12 +113,14 @@ def test_detection_labels_are_readable_and_apart_at_display_size(gui, page):
 
 
 def test_reveal_mask_view_is_binary_and_grey_views_are_labelled_grey(gui, page):
-    srv = gui()
+    # whole-frame searches: a tracked frame's views hold only what it searched (blank where markers
+    # were re-identified without a reveal)
+    srv = gui(cfg=with_overrides(PipelineConfig(), {"stream.tracking": "off"}))
     page.goto(srv.url)
     wait_frames(page, 2)
     assert _label(page, "revealed") == "reveal mask"
     assert _grey_levels(page, "revealed") == [0, 255]
-    srv2 = gui(UV, with_overrides(PipelineConfig(), {"mode": "thresholding"}))
+    srv2 = gui(UV, with_overrides(PipelineConfig(), {"mode": "thresholding", "stream.tracking": "off"}))
     page.goto(srv2.url)
     wait_frames(page, 2)
     assert _label(page, "revealed") == "revealed (grey)" and _label(page, "detector_input") == "detector input (grey)"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import scenes
-from imarker.config import MarkerParams, ThresholdingParams
+from imarker.config import MarkerParams, RecognitionParams, ThresholdingParams
 from imarker.recognition import MarkerDetector
 from imarker.reveal.thresholding import RangeRevealer, auto_block_size, auto_threshold, reveal_range, select_channel
 from imarker.types import Frame, ImarkerError
@@ -14,7 +14,9 @@ from imarker.types import Frame, ImarkerError
 
 @pytest.fixture(scope="module")
 def detector():
-    return MarkerDetector(MarkerParams())
+    # the reveal under test alone: OpenCV's search of the revealed mask (the own quad search would
+    # find the codes in the grey image whatever the threshold)
+    return MarkerDetector(MarkerParams(), RecognitionParams(candidates="opencv"))
 
 
 def _bgr() -> np.ndarray:
