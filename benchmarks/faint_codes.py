@@ -58,6 +58,7 @@ import cv2
 import numpy as np
 
 from faint_patches import FadeParams, fade_tags
+from real_photos import read_truth
 
 DetectFn = Callable[[np.ndarray], list[tuple[int, np.ndarray]]]
 
@@ -89,20 +90,12 @@ class Photo:
 
 
 # --- photos and where their tags are ----------------------------------------------------------
-def _read_truth(path: Path) -> dict[str, set[int]]:
-    out: dict[str, set[int]] = {}
-    for line in path.read_text().splitlines():
-        parts = line.split()
-        if parts and not parts[0].startswith("#"):
-            out[parts[0]] = {int(p) for p in parts[1:]}
-    return out
-
 
 def _truth_sets(shared: Path, quick: bool) -> list[tuple[Path, set[int]]]:
     swat, pupil = shared / "swat-mapping", shared / "pupil-rotation"
     if not swat.is_dir() or not pupil.is_dir():
         raise SystemExit(f"error: real printed photos not found under {shared} (give --shared)")
-    items = [(swat / n, ids) for n, ids in sorted(_read_truth(swat / "groundtruth.txt").items())]
+    items = [(swat / n, ids) for n, ids in sorted(read_truth(swat / "groundtruth.txt").items())]
     items += [(p, {PUPIL_ID}) for p in sorted(pupil.glob("*.png"))]
     return items[::3] if quick else items
 

@@ -28,6 +28,7 @@ def _load(name: str):
 
 
 fp = _load("faint_patches")
+_load("real_photos")  # faint_codes reads the truth files with its reader
 fc = _load("faint_codes")
 
 CELL = 6  # px per cell
