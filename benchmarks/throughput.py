@@ -105,7 +105,7 @@ def breakdown(mode: str, frames: int = 90, speed: float = 3.0) -> str:
     from imarker.stream import RoiTracker, TrackedSearch
 
     data = render_moving(mode, frames, (speed, speed / 3.0))
-    pipe = data.pipeline(**{"stream.tracking": True})
+    pipe = data.pipeline(**{"stream.tracking": "on"})
     spent: dict[str, float] = {}
     saved = []
 

@@ -142,22 +142,19 @@ def pose_covariances(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, p
     moved = (c[:, None] + steps[None]).reshape(-1, 4, 2)  # (K * 16, 4, 2)
     rvecs, tvecs, ok = _raw_solutions(moved, np.repeat(half, 16), intr, np.repeat(mir, 16))
     rots = rotation_matrices(rvecs.reshape(-1, 3)).reshape(k_n, 16, 2, 3, 3)
-    out = np.full((k_n, 6, 6), np.inf)
-    for k in range(k_n):
-        rows = slice(16 * k, 16 * k + 16)
-        if not ok[rows].all():
-            continue
-        r0 = rotation_matrices(np.asarray(poses[k].rvec, np.float64).reshape(1, 3))[0]
-        # each perturbed quad's solution on the pose's own branch (the nearer rotation), as the small
-        # turn from the pose (continuous where the rotation vector wraps at pi)
-        turns = rots[k] @ r0.T  # (16, 2, 3, 3)
-        nearest = np.argmax(np.trace(turns, axis1=2, axis2=3), axis=1)
-        m = turns[np.arange(16), nearest]
-        theta = 0.5 * np.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], axis=1)
-        t = tvecs[rows][np.arange(16), nearest]
-        jac_turn = (theta[0::2] - theta[1::2]).T / (2.0 * h)  # (3, 8)
-        jac = np.vstack([np.linalg.solve(rotation_vector_jacobian(poses[k].rvec), jac_turn), (t[0::2] - t[1::2]).T / (2.0 * h)])
-        out[k] = sigma_px**2 * (jac @ jac.T)
+    r0 = rotation_matrices(np.stack([np.asarray(p.rvec, np.float64).reshape(3) for p in poses]))  # (K, 3, 3)
+    # each perturbed quad's solution on the pose's own branch (the nearer rotation), as the small
+    # turn from the pose (continuous where the rotation vector wraps at pi); all markers at once
+    turns = rots @ np.swapaxes(r0, 1, 2)[:, None, None]  # (K, 16, 2, 3, 3)
+    nearest = np.argmax(np.trace(turns, axis1=3, axis2=4), axis=2)  # (K, 16)
+    m = np.take_along_axis(turns, nearest[:, :, None, None, None], axis=2)[:, :, 0]  # (K, 16, 3, 3)
+    theta = 0.5 * np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], axis=-1)
+    t = np.take_along_axis(tvecs.reshape(k_n, 16, 2, 3), nearest[:, :, None, None], axis=2)[:, :, 0]  # (K, 16, 3)
+    jac_turn = np.swapaxes(theta[:, 0::2] - theta[:, 1::2], 1, 2) / (2.0 * h)  # (K, 3, 8)
+    left = np.stack([rotation_vector_jacobian(p.rvec) for p in poses])  # (K, 3, 3)
+    jac = np.concatenate([np.linalg.solve(left, jac_turn), np.swapaxes(t[:, 0::2] - t[:, 1::2], 1, 2) / (2.0 * h)], axis=1)
+    out = sigma_px**2 * (jac @ np.swapaxes(jac, 1, 2))
+    out[~ok.reshape(k_n, 16).all(axis=1)] = np.inf
     return out
 
 
