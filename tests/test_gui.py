@@ -251,7 +251,7 @@ def test_foreign_host_and_origin_are_refused(server):
 
 
 def test_path_traversal_is_refused(server):
-    for path in ("/static/..%2F..%2Fconfig.py", "/static/%2e%2e%2fserver.py", "/static/../server.py", "/static/server.py"):
+    for path in ("/static/..%2F..%2Fpipeline.py", "/static/%2e%2e%2fserver.py", "/static/../server.py", "/static/server.py"):
         status, _ = _request(server, "GET", path)
         assert status in (403, 404), path
     status, data = _request(server, "POST", "/api/export", {"name": "../../escaped"})

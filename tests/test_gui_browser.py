@@ -216,7 +216,7 @@ def test_path_traversal_from_the_page_is_refused(gui, page):
         const post = (p, b) => fetch(p, {method: 'POST', headers: {'Content-Type': 'application/json'}, body: JSON.stringify(b)});
         return [(await post('/api/export', {name: '../../../tmp/evil'})).status,
                 (await post('/api/snapshot', {name: '..'})).status,
-                (await fetch('/static/..%2f..%2fconfig.py')).status,
+                (await fetch('/static/..%2f..%2fpipeline.py')).status,
                 (await fetch('/static/%2e%2e/server.py')).status,
                 (await post('/api/export', {name: 'fine'})).status]; }"""
     )

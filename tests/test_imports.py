@@ -8,6 +8,8 @@ Parses every module's imports (no execution) and holds these lines:
 - every module of the package has a floor (LAYERS) and imports only from its floor or below;
   the front ends (GUI, ROS node, evaluation, bag writer) never import one another;
 - inside imarker.recognition, a stage imports only earlier stages (RECOGNITION_STAGES);
+- inside imarker.config, the stage models import only the shared base, and loading imports them
+  (CONFIG_STAGES);
 - no two modules import each other, directly or round a circle;
 - numba (the compiled kernels) is imported on the first compiled call, not with the package.
 """
@@ -168,6 +170,11 @@ FRONT_ENDS = {m for m, floor in LAYERS.items() if floor == 7}
 RECOGNITION_STAGES = {"_quads_compiled": 0, "quads": 1, "candidates": 0, "corners": 0, "decode": 1, "escalation": 2, "detector": 3}
 
 
+#: the modules of the imarker.config package (floor 2 as a unit) -> their order inside it: the stage
+#: models import only the shared base; loading (the whole configuration) imports the stages.
+CONFIG_STAGES = {"base": 0, "reveal": 1, "recognition": 1, "stream": 1, "pose": 1, "loading": 2}
+
+
 def _unit(mod: str) -> str | None:
     """The LAYERS entry ``mod`` belongs to (None for the package root ``imarker``)."""
     parts = mod.split(".")
@@ -204,6 +211,18 @@ def test_recognition_stages_import_one_way():
             if parts[:2] == ["imarker", "recognition"] and len(parts) > 2 and parts[2] in RECOGNITION_STAGES:
                 other = parts[2]
                 assert other == stage or RECOGNITION_STAGES[other] < RECOGNITION_STAGES[stage], f"recognition.{stage} imports {mod}"
+
+
+def test_config_stages_import_one_way():
+    files = {p.stem: p for p in (PKG / "config").glob("*.py") if p.stem != "__init__"}
+    assert set(files) == set(CONFIG_STAGES), f"give these config modules an order: {sorted(set(files) ^ set(CONFIG_STAGES))}"
+    for stage, path in files.items():
+        for mod in _imports(path):
+            parts = mod.split(".")
+            if parts[:2] == ["imarker", "config"]:
+                assert len(parts) > 2 and parts[2] in CONFIG_STAGES, f"config.{stage} imports the package root ({mod})"
+                other = parts[2]
+                assert other == stage or CONFIG_STAGES[other] < CONFIG_STAGES[stage], f"config.{stage} imports {mod}"
 
 
 def _graph() -> dict[str, set[str]]:

@@ -1,0 +1,47 @@
+"""What every configuration model shares: the frozen, strict base model, the size limits and
+the small validators several stages use."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict
+
+__all__ = ["MAX_IMAGE_SIDE", "MAX_KERNEL", "MAX_BLOCK"]
+
+
+#: Largest image side, px, any pixel parameter may refer to: OpenCV's warp and remap functions
+#: (spatial alignment, undistortion) require sides below SHRT_MAX = 32767.
+MAX_IMAGE_SIDE = 32767
+
+#: Largest morphology/median/blur kernel, px. A 101 px Gaussian blur already costs ~0.1 s on a
+#: 1920x1080 frame (255 px: 0.6 s) and any kernel wider than a marker cell erases the marker;
+#: unbounded kernels hung the process or tried to allocate terabytes.
+MAX_KERNEL = 101
+
+#: Largest adaptive-threshold window, odd px (a box filter, so the cost does not grow with it).
+MAX_BLOCK = 1001
+
+
+class _Model(BaseModel):
+    # allow_inf_nan=False: inf and NaN fail every float field with a clear message instead of
+    # passing comparisons (NaN) or bounds (inf) and breaking the stage that uses them.
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+
+
+def _odd_or_zero(name: str, v: int) -> int:
+    if v != 0 and (v < 1 or v % 2 == 0):
+        raise ValueError(f"{name} must be 0 (off) or an odd integer >= 1, got {v}")
+    if v > MAX_KERNEL:
+        raise ValueError(f"{name} must be at most {MAX_KERNEL} px (wider kernels erase markers and take seconds per frame), got {v}")
+    return v
+
+
+def _check_hsv(name: str, v: tuple[int, int, int] | None) -> tuple[int, int, int] | None:
+    if v is None:
+        return v
+    h, s, val = v
+    if not 0 <= h <= 179:
+        raise ValueError(f"{name} hue must be in 0-179 (OpenCV scale: degrees / 2), got {h}")
+    if not (0 <= s <= 255 and 0 <= val <= 255):
+        raise ValueError(f"{name} saturation and value must be in 0-255, got S={s}, V={val}")
+    return v
+

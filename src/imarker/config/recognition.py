@@ -1,0 +1,351 @@
+"""Parameters of marker recognition: which markers, the candidate search, the escalation
+pass and the corner refinement."""
+
+from __future__ import annotations
+
+import re
+from typing import Any, Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from .base import _Model, _odd_or_zero
+
+__all__ = ["MAX_IDS", "MarkerParams", "RetryParams", "OwnQuadParams", "RecognitionParams"]
+
+
+#: most entries of marker.ids, marker.sizes and marker.frames (the largest dictionary,
+#: DICT_APRILTAG_36h10, has 2320 ids); 100k ids made each GUI export block for 8-15 s
+MAX_IDS = 4096
+_FRAME_NAME = re.compile(r"[A-Za-z0-9_./-]{1,200}")
+
+
+class MarkerParams(_Model):
+    """Which markers to look for and their physical sizes."""
+
+    dictionary: str = Field(
+        "DICT_ARUCO_ORIGINAL",
+        description="ArUco/AprilTag dictionary (4x4_50, apriltag_36h11), a custom dictionary .yml in OpenCV's format, "
+        "or several (a list or comma-separated), searched together",
+    )
+    size: float = Field(0.07, gt=0, le=1000, description="default marker side length (black border, outer edge), metres")
+    sizes: dict[int, float] = Field(default_factory=dict, max_length=MAX_IDS, description="per-id side lengths, metres")
+    ids: list[int] = Field(default_factory=list, max_length=MAX_IDS, description="ids to report; empty = all")
+    frames: dict[int, str] = Field(default_factory=dict, max_length=MAX_IDS, description="per-id TF child frame names")
+    allow_mirrored: bool = Field(False, description="also decode mirror-image markers (seen from behind glass)")
+    corner_noise_px: float = Field(
+        0.2, ge=0, le=10,
+        description="corner noise (std per image coordinate) behind each pose's covariance and the floor of a bundle's, px; 0 = none",
+    )
+
+    @field_validator("dictionary", mode="before")
+    @classmethod
+    def _dictionary(cls, v: Any) -> str:
+        # one canonical string (comma-separated when several): a ROS string parameter, a GUI text
+        # field and a CLI flag carry it as they carry one name
+        from ..dictionaries import resolve_dictionaries
+
+        return ",".join(resolve_dictionaries(v))
+
+    @field_validator("sizes")
+    @classmethod
+    def _sizes(cls, v: dict[int, float]) -> dict[int, float]:
+        for k, s in v.items():
+            if not s > 0:
+                raise ValueError(f"marker size for id {k} must be > 0 metres, got {s}")
+            if not s <= 1000:
+                raise ValueError(f"marker size for id {k} must be at most 1000 metres, got {s}")
+        return v
+
+    @field_validator("ids")
+    @classmethod
+    def _ids(cls, v: list[int]) -> list[int]:
+        bad = [i for i in v if not 0 <= i < 2**31]
+        if bad:
+            raise ValueError(f"marker ids must be in 0-{2**31 - 1}, got {bad[:5]}")
+        return v
+
+    @field_validator("frames")
+    @classmethod
+    def _frames(cls, v: dict[int, str]) -> dict[int, str]:
+        bad = {k: f for k, f in v.items() if not _FRAME_NAME.fullmatch(f)}
+        if bad:
+            raise ValueError(f"TF frame names must be 1-200 characters of letters, digits, _ / . -, got {bad}")
+        return v
+
+    @property
+    def dictionaries(self) -> tuple[str, ...]:
+        """The canonical names of the dictionaries searched, in the order given."""
+        return tuple(self.dictionary.split(","))
+
+    def size_of(self, marker_id: int) -> float:
+        """Side length of ``marker_id`` in metres."""
+        return float(self.sizes.get(int(marker_id), self.size))
+
+
+class RetryParams(_Model):
+    """The escalation pass: a bounded second look at candidate quads that did not decode.
+
+    OpenCV rejects a quad when its cells, read once at the contour's corners with one Otsu
+    threshold, miss the dictionary. Code-like quads (grey-level contrast inside) get, in order: a
+    direct read of their cells at edge-refined corners (both polarities; cell means, then cell
+    medians against specks), all quads in one vectorised pass, and, for small or steeply
+    foreshortened quads still undecoded, a contour search in an upscaled crop (plain, negative,
+    despeckled, CLAHE). Every step is bounded: ``max_candidates`` quads and ``max_crops`` crop
+    searches per pass, so the worst case per frame is one direct-read pass (~1 ms) plus
+    ``max_crops`` OpenCV searches of a ~200x200 crop (~1 ms each); the time spent is in
+    ``MarkerDetector.last_timings["escalation"]``.
+    """
+
+    max_candidates: int = Field(
+        12, ge=0, le=200,
+        description="code-like quads escalated per pass, most contrast first; bounds the pass's cost (0 = no escalation)",
+    )
+    min_spread: float = Field(
+        8.0, ge=0, le=128,
+        description="grey-level std inside a quad's inner 60 % for it to count as code-like, grey levels; "
+        "grid and net cells, blobs and window panes are flatter (simulated grid/net scenes: < 5)",
+    )
+    inner_fraction: float = Field(0.6, gt=0, le=1, description="part of the quad (about its centre) whose spread is measured")
+    min_side_factor: float = Field(
+        0.5, gt=0, le=1, description="quads with a mean side under this x recognition.min_side_px are not escalated"
+    )
+    samples_per_cell: int = Field(
+        3, ge=1, le=7, description="samples per cell and axis in the direct read (averaged: 3 -> 9 per cell)"
+    )
+    sample_span: float = Field(
+        0.5, gt=0, le=1, description="part of each cell (about its centre) the samples cover; the rest is blur from the neighbours"
+    )
+    max_correction_rate: float = Field(
+        0.34, ge=0, le=1,
+        description="bit errors a direct read may correct, as a fraction of the dictionary's correction capacity "
+        "(OpenCV's default is 0.6 for its own read); 36h11: 1 bit of 5",
+    )
+    max_random_match: float = Field(
+        2e-4, gt=0, le=1,
+        description="the direct read corrects only as many bits as keep the chance that a random cell pattern reads "
+        "as a code below this; dictionaries where even an exact match is likelier (4x4, 16h5) are left to OpenCV's "
+        "read. 2e-4 admits exact reads of ARUCO_ORIGINAL and 5X5_1000 (1.2e-4, OpenCV's own read takes the same risk "
+        "on every candidate) and decodes a UV marker at 60 deg the crop search misses; 4X4_1000 (6e-2) read 4 false "
+        "codes on 13 marker-free real photos without this rule",
+    )
+    max_border_errors: float = Field(
+        0.1, ge=0, le=1, description="fraction of border cells a direct read may find on the wrong side of its threshold"
+    )
+    min_contrast: float = Field(
+        7.0, ge=0, le=255, description="grey-level gap between the two cell classes of a direct read (docs/faint-codes.md)"
+    )
+    despeckle_kernel: int = Field(
+        5,
+        description="despeckling against CSR glitter and sensor specks, odd px; 0 = off. The direct read also takes "
+        "the median of each cell's samples; the crop search retries on a median-filtered crop with this kernel",
+    )
+    edge_search_in: float = Field(
+        0.5, ge=0, le=2,
+        description="the edge search before a direct read reaches this many cells inside the quad "
+        "(recognition.edge_search_in=0.9 here lost one 36h11 tag of 109 on the real corridor photos)",
+    )
+    max_crops: int = Field(
+        1, ge=0, le=20, description="contour searches in upscaled crops per pass (each ~1 ms; each polarity and CLAHE counts one)"
+    )
+    crop_max_side_px: float = Field(
+        48.0, gt=0, le=1000, description="quads with a mean side up to this many px get the crop search"
+    )
+    crop_steep_ratio: float = Field(
+        2.0, ge=1, le=20, description="quads whose longest side is at least this x the shortest (steep views) get it too"
+    )
+    crop_target_side_px: float = Field(
+        75.0, gt=0, le=1000, description="the crop is upscaled until its quad's short side is about this long, px"
+    )
+    crop_min_scale: float = Field(1.5, ge=1, le=8, description="smallest upscale factor of a crop")
+    crop_max_scale: float = Field(3.0, ge=1, le=8, description="largest upscale factor of a crop")
+    crop_margin: float = Field(0.75, ge=0, le=4, description="crop margin around the quad, in short sides (+4 px)")
+    clahe_clip: float = Field(
+        2.0, ge=0, le=40, description="CLAHE clip limit of the last crop search (faint transparent markers); 0 = skip it"
+    )
+    coarse_factor: float = Field(
+        4.0, ge=0, le=16,
+        description="grey frames in which the full-resolution search decoded nothing: the negative of the frame "
+        "shrunk by this factor is searched once more with coarse_window, and its quads join the escalated ones "
+        "(large low-contrast markers whose outline a 13 px window breaks up, e.g. a UV marker darker than its lit "
+        "surround, marker-detected-3.png: found at 4 x 23 px, not at 13 px); about 1/16 of a search; 0 = off",
+    )
+    coarse_window: int = Field(
+        23, ge=3, le=255, description="the coarse search's one adaptive-threshold window, px of the shrunk frame"
+    )
+
+    @field_validator("despeckle_kernel")
+    @classmethod
+    def _kernel(cls, v: int, info) -> int:
+        return _odd_or_zero(info.field_name, v)
+
+    @model_validator(mode="after")
+    def _scales(self) -> RetryParams:
+        if 0 < self.coarse_factor <= 1:
+            raise ValueError(f"coarse_factor ({self.coarse_factor}) must be 0 (off) or > 1")
+        if self.crop_min_scale > self.crop_max_scale:
+            raise ValueError(f"crop_min_scale ({self.crop_min_scale}) must be <= crop_max_scale ({self.crop_max_scale})")
+        return self
+
+
+class OwnQuadParams(_Model):
+    """imarker's own candidate quad search (:mod:`imarker.recognition.quads`; measurements in docs/faint-codes.md)."""
+
+    tile: int = Field(
+        2, ge=1, le=16, description="binarisation tile, px; the min/max window spans 3 x 3 tiles (small: a 1-cell quiet zone stays apart)",
+    )
+    min_contrast: float = Field(8.0, ge=1, le=128, description="grey levels a pixel's window must span to be called dark or bright")
+    median: bool = Field(True, description="a 3 x 3 median first: isolated glitter specks up to 2 x 2 px vanish")
+    decimate: float = Field(1.0, ge=1, le=4, description="search a copy shrunk by this factor; corners are refined at full resolution")
+    max_rms: float = Field(0.06, gt=0, le=0.5, description="a side's rms distance from its line, fraction of the mean side (+0.7 px)")
+    max_quads: int = Field(40, ge=0, le=500, description="own quads read per pass, most inner contrast first; bounds the cost")
+    min_spread: float = Field(
+        4.0, ge=0, le=128, description="grey-level std inside an own quad's inner 60 % for it to be read, grey levels",
+    )
+    max_crops: int = Field(
+        4, ge=0, le=20, description="OpenCV searches in crops of unread own quads per pass (each polarity and despeckle one)",
+    )
+    inset_cells: float = Field(
+        1.0, ge=0, le=3, description="each own quad is also read this many cells inside (a quiet zone merged with the border); 0 = off",
+    )
+    edge_search_out: float = Field(
+        0.35, ge=0, le=2, description="an own decode's edge fit reaches this many cells outside its outline (glow: further out)",
+    )
+
+
+class RecognitionParams(_Model):
+    """Marker detection on the binary (or grey) image: OpenCV's contour search, the escalation
+    pass for quads that did not decode, edge-line corner refinement, rejection rules."""
+
+    candidates: Literal["auto", "both", "own", "opencv"] = Field(
+        "auto",
+        description="quad sources: auto = imarker's own search (faint, speckled codes) on the grey image where OpenCV's decodes nothing; "
+        "both; own; opencv",
+    )
+    own: OwnQuadParams = OwnQuadParams()
+    upscale: Literal["auto", "off"] = Field(
+        "auto",
+        description="auto = code-like quads that did not decode get the escalation pass (recognition.retry: direct "
+        "read, despeckled read, upscaled-crop search up to retry.crop_max_scale); off = OpenCV's read only",
+    )
+    corner_refinement: Literal["subpix", "contour", "none"] = Field(
+        "subpix", description="subpix = lines fitted to the four outer edges on the grey image (cornerSubPix where that fails)"
+    )
+    min_side_px: float = Field(
+        8.0, gt=0, le=10000,
+        description="smallest marker side to accept, px (AprilTag 3 decodes 36h11 tags of ~8 px; 12 px lost every tag "
+        "of a 320x240 photo of 30 small tags)",
+    )
+    candidate_side_factor: float = Field(
+        0.9, gt=0, le=1,
+        description="OpenCV's contour search keeps quads down to this x min_side_px (~7 px: refinement may grow them)",
+    )
+    decimate: float = Field(
+        1.0, ge=1, le=4,
+        description="grey frames: search candidates on the frame shrunk by this factor (AprilTag's quad_decimate), "
+        "refine corners and read undecoded quads at full resolution; 1 = full-resolution search",
+    )
+    reject_uniform: bool = Field(
+        True, description="reject codes whose inner bits are all equal (blob false positives), unless listed in marker.ids"
+    )
+    both_polarities: bool = Field(True, description="decode black-on-white and white-on-black markers")
+    grey_window_min: int = Field(
+        13, ge=3, le=255,
+        description="smallest adaptive-threshold window on grey frames, px (OpenCV's default: 3). One 13 px window "
+        "(OpenCV's middle one) with the escalation pass: 107/109 tags on 36 real corridor photos and 15/15 on a "
+        "rotation set at 0.99x and 0.90x OpenCV's default time; windows 5+21 (the previous default): 106/109, 15/15 at 1.6x and 1.4x; "
+        "OpenCV's 3/13/23 alone: 102/109, 14/15",
+    )
+    grey_window_max: int = Field(
+        13, ge=3, le=255, description="largest adaptive-threshold window on grey frames, px (OpenCV's default: 23)"
+    )
+    grey_window_step: int = Field(16, ge=1, le=255, description="window step on grey frames, px (OpenCV's default: 10)")
+    binary_window: int = Field(15, ge=3, le=255, description="the one thresholding window on revealed binary masks, px")
+    binary_crop: bool = Field(
+        True,
+        description="on a binary detector input, OpenCV searches only the bounding box of its foreground (grown by "
+        "the thresholding window and 4 px, its size rounded up to 64 px; the whole image when the box covers more "
+        "than half of it): beyond it the thresholded image is uniform and holds no contour, so the detections are the "
+        "same (tests/test_recognition.py compares them). A difference image (temporal, spatial) is foreground only "
+        "where the scene changed. Measured (sixth session, interleaved in one run, median CPU ms off -> on): the 24 "
+        "simulated still frames of benchmarks/throughput.py, temporal 3.85 -> 3.08, spatial 5.12 -> 4.49, masking 4.78 "
+        "-> 4.81 (its mask is foreground outside the board: searched whole); the 90-frame pans unchanged; detection rate "
+        "and corner error the same to 4 decimals in every mode",
+    )
+    polygon_accuracy: float = Field(
+        0.05, gt=0, le=0.5, description="polygon approximation tolerance, fraction of the contour's perimeter (OpenCV's default 0.03)"
+    )
+    min_corner_distance: float = Field(
+        0.05, ge=0, le=0.5, description="smallest corner distance, fraction of the perimeter (OpenCV's default 0.05)"
+    )
+    edge_points: int = Field(14, ge=6, le=64, description="points per side in the edge-line refinement")
+    edge_search_in: float = Field(
+        0.5, ge=0, le=2,
+        description="edge search reaches this many cells inside the quad. 0.9 improved simulator corner p95 in every "
+        "mode (printed 0.56 -> 0.49 px) but moved a fronto-parallel marker's corners 0.04 px and its tilt past 2 deg "
+        "(tests/test_pose.py), so 0.5 stays",
+    )
+    edge_search_out: float = Field(0.9, ge=0, le=2, description="edge search reaches this many cells outside the quad")
+    edge_gamma: float = Field(
+        1.6, ge=0.2, le=5,
+        description="edges are located on grey levels linearised as (v / 255) ** edge_gamma: a blurred step's "
+        "gradient peaks on the dark side of gamma-encoded levels, which put corners inside the outline; 1 = off; not "
+        "applied to the difference images of the temporal and spatial modes. 1.6 is where a code's dark and bright "
+        "cells come out equally wide on the 36 real corridor photos (phone JPEG; 1.0: bright ones 0.09 cell "
+        "wider, 2.2: dark ones 0.08 cell wider); the rectified rotation photos equalise below 1 (blur after "
+        "encoding), the simulator's camera at 2.2 (benchmarks/sim_corners.py)",
+    )
+    edge_peak_px: float = Field(
+        2.5, gt=0, le=5,
+        description="each edge point is the centroid of its step's gradient within this many px of the gradient's "
+        "maximum (the first maximum sat up to 0.5 px inside on sharp steps; 1.5 px truncated blurred ones: printed "
+        "corner p95 0.25 vs 0.10 px)",
+    )
+    edge_peak_floor: float = Field(
+        0.25, ge=0, lt=1, description="the centroid keeps the contiguous gradient samples above this fraction of the maximum"
+    )
+    edge_peak_cells: float = Field(
+        0.3, gt=0, le=2,
+        description="and within this many cells of the maximum: a UV iMarker's sheet margin (0.6 cell) puts a second "
+        "step just outside the code; simulated UV corners at 512x384: median 0.99 px without this limit, 0.54 with it",
+    )
+    edge_max_shift: float = Field(
+        1.2, ge=0, le=5, description="an edge-refined corner may move this many cells (at least 1.5 px); else cornerSubPix"
+    )
+    edge_step_px: float = Field(
+        0.5, ge=0.1, le=2, description="spacing of the edge search's samples along each side's normal, px. 0.25 (twice the "
+        "samples) was mixed on calibrated simulated scenes (median masking 0.112 -> 0.102 px, UV 0.372 -> 0.429; p95 "
+        "printed 0.170 -> 0.182, spatial 0.213 -> 0.225) and lost one tag of 109 on the corridor photos",
+    )
+    edge_min_step: float = Field(
+        2.0, ge=0, le=255, description="a point of the edge line counts only when its step exceeds this many grey levels "
+        "(the gradient over one px); 6 lost a masking frame of 24 and a UV frame of 24 on calibrated simulated scenes"
+    )
+    edge_weight_fraction: float = Field(
+        0.3, ge=0, le=1, description="... and this fraction of its side's strongest step (points on a glare or a shadow drop "
+        "out); 0.2 and 0.45 gave the same simulated corners (every mode within 0.001 px) and the same 107/109 real tags",
+    )
+    edge_min_points: int = Field(
+        6, ge=2, le=64, description="points each side needs for its line (a refit after outlier rejection: one fewer); else "
+        "the corner falls back to cornerSubPix",
+    )
+    edge_outlier_medians: float = Field(
+        3.125, gt=0, le=20,
+        description="a point farther from its side's first line than this many median residuals is dropped and the "
+        "line refitted (2.5 mean residuals of a half-normal spread; 2.0 changed no simulated corner by more than 0.003 "
+        "px). The median, not the mean: one point on a second "
+        "step 5 px out inflated the mean and kept another outlier on a corridor photo (a corner 0.3 px off); "
+        "simulated UV corner p95 0.740 (mean rule) -> 0.684 px with exact bilinear samples, other modes unchanged",
+    )
+    edge_outlier_floor_px: float = Field(
+        0.5, ge=0, le=10, description="... and at least this many px (residuals of sharp straight edges are ~0.05 px)",
+    )
+    retry: RetryParams = RetryParams()
+
+    @model_validator(mode="after")
+    def _windows(self) -> RecognitionParams:
+        if self.candidates == "own" and self.upscale == "off":
+            raise ValueError("candidates 'own' needs upscale 'auto': the own quads are read by the escalation pass")
+        if self.grey_window_min > self.grey_window_max:
+            raise ValueError(f"grey_window_min ({self.grey_window_min}) must be <= grey_window_max ({self.grey_window_max})")
+        return self
+
