@@ -41,13 +41,16 @@ class PipelineConfig(_Model):
 
     mode: Mode = Field(Mode.MASKING, description="reveal mode: masking|thresholding|temporal|spatial|printed")
     camera: str | None = Field(None, description="intrinsics file (OpenCV YAML/XML or ROS camera_info); None = no pose")
-    marker: MarkerParams = MarkerParams()
-    reveal: RevealParams = RevealParams()
-    postprocess: PostprocessParams = PostprocessParams()
-    recognition: RecognitionParams = RecognitionParams()
-    map: MapParams = MapParams()
-    tracking: TrackingParams = TrackingParams()
-    stream: StreamParams = StreamParams()
+    marker: MarkerParams = Field(MarkerParams(), description="which markers to look for and their physical sizes")
+    reveal: RevealParams = Field(RevealParams(), description="the reveal stage, one subsection per mode")
+    postprocess: PostprocessParams = Field(
+        PostprocessParams(), description="enhancement of the reveal output into the binary image handed to the detector")
+    recognition: RecognitionParams = Field(
+        RecognitionParams(), description="marker detection: candidate search, escalation pass, corner refinement, rejection rules")
+    map: MapParams = Field(MapParams(), description="marker maps (bundles): one pose per visible bundle from all its members' corners")
+    tracking: TrackingParams = Field(TrackingParams(), description="pose tracking over time: flip rejection and a constant-velocity filter")
+    stream: StreamParams = Field(
+        StreamParams(), description="shortcuts for streams (video, cameras, bags): search near the markers of the last frames")
 
     @field_validator("mode", mode="before")
     @classmethod

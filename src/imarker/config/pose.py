@@ -33,11 +33,8 @@ class MapParams(_Model):
     )
     corner_offset: bool = Field(
         True,
-        description="with 2+ members, estimate one corner offset common to all members (px along their diagonals) with the "
-        "pose: corners inside the outline make every member look farther alike, which averaging cannot remove. Median "
-        "translation error off -> on: rendered printed bundles on a 40 deg arc (12 frames) plane 2.03 -> 0.90 mm, box "
-        "4.11 -> 0.45 mm (fitted offset -0.15 / -0.22 px); synthetic corners 0.3 px inside: depth error 2.1 -> 0.05-0.15 mm; "
-        "no offset, 0.1 px noise: 0.17 -> 0.14 mm",
+        description="with 2+ members, fit one corner offset common to all members with the pose, removing the depth bias of corners "
+        "inside the outline (docs/tuning.md)",
     )
     corner_offset_max_px: float = Field(
         2.0, gt=0, le=100, description="a fitted common corner offset larger than this is not believed (the plain pose is kept), px"
@@ -72,12 +69,8 @@ class TrackingParams(_Model):
     )
     corner_noise_px: float = Field(
         0.2, ge=0, le=100,
-        description="random corner error (after removing shift, scale and rotation) the frontal test assumes, px; measured "
-        "on 15 rendered sequences: pooled median 0.14, 75th percentile 0.22 (per-sequence medians 0.03-0.20 with the "
-        "edge-centroid corners); 0.1 or 0.12 left 0 deg UV / 40 lux at 0.2-2.3 deg (p90 8-9), 0.2 gives 0.1-0.2. "
-        "An IPPE pair closer than frontal_margin x "
-        "4 sqrt(corner_noise_px / side_px) rad is what noise gives a face-on target (tracking.frontal_separation_deg): "
-        "their mean is used; 0 = never merge",
+        description="random corner error the frontal test assumes, px: an IPPE pair closer than this noise explains is merged to its "
+        "mean; 0 = never merge (docs/tuning.md)",
     )
     frontal_margin: float = Field(
         1.3, gt=0, le=100,
@@ -86,17 +79,13 @@ class TrackingParams(_Model):
     )
     evidence_ratio: float = Field(
         3.0, ge=0, le=1e6,
-        description="within the frontal test, the tilt direction whose running evidence reaches this is used instead of the "
-        "pair's mean: |exponentially weighted sum over frames of (better solution's unit tilt direction, "
-        "tracking.branch_tilt) x (other's - better's squared reprojection error)| / (same sum of the better's squared "
-        "error), a ratio. Measured on rendered static sequences (benchmarks/flip_sequences.py, 3 seeds, after 5 frames): "
-        "0 deg -2.0..1.7, 5 deg 3.3..28. 2 left 0 deg UV at 1.16 deg median (3: 0.31, before counting only frames "
-        "inside the frontal test; 0.21 after), 4 printed 5 deg at 1.86 (3: 1.76, raw 1.59)",
+        description="within the frontal test, a tilt direction whose running branch evidence (a ratio) reaches this replaces the pair's "
+        "mean: lower decides sooner, more often wrongly (docs/tuning.md)",
     )
     evidence_frames: float = Field(
         5.0, gt=0, le=1e4,
-        description="time constant of the branch evidence, frames (each older frame weighs exp(-1 / evidence_frames) less); "
-        "15 kept a marker turning 0.4 deg/frame on its old tilt direction through face-on (2.64 deg there, 5: 0.45)",
+        description="time constant of the branch evidence, frames: longer keeps a turning marker on its old tilt direction through "
+        "face-on (docs/tuning.md)",
     )
     evidence_min_frames: int = Field(
         5, ge=1, le=100000,

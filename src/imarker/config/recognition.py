@@ -122,11 +122,8 @@ class RetryParams(_Model):
     )
     max_random_match: float = Field(
         2e-4, gt=0, le=1,
-        description="the direct read corrects only as many bits as keep the chance that a random cell pattern reads "
-        "as a code below this; dictionaries where even an exact match is likelier (4x4, 16h5) are left to OpenCV's "
-        "read. 2e-4 admits exact reads of ARUCO_ORIGINAL and 5X5_1000 (1.2e-4, OpenCV's own read takes the same risk "
-        "on every candidate) and decodes a UV marker at 60 deg the crop search misses; 4X4_1000 (6e-2) read 4 false "
-        "codes on 13 marker-free real photos without this rule",
+        description="the direct read corrects only as many bits as keep the chance of a random pattern reading as a code below this; "
+        "denser dictionaries (4x4, 16h5) are left to OpenCV (docs/tuning.md)",
     )
     max_border_errors: float = Field(
         0.1, ge=0, le=1, description="fraction of border cells a direct read may find on the wrong side of its threshold"
@@ -136,8 +133,8 @@ class RetryParams(_Model):
     )
     despeckle_kernel: int = Field(
         5,
-        description="despeckling against CSR glitter and sensor specks, odd px; 0 = off. The direct read also takes "
-        "the median of each cell's samples; the crop search retries on a median-filtered crop with this kernel",
+        description="median kernel of the crop search's despeckled retry against CSR glitter and sensor specks, odd px; 0 = off "
+        "(docs/tuning.md)",
     )
     edge_search_in: float = Field(
         0.5, ge=0, le=2,
@@ -164,10 +161,8 @@ class RetryParams(_Model):
     )
     coarse_factor: float = Field(
         4.0, ge=0, le=16,
-        description="grey frames in which the full-resolution search decoded nothing: the negative of the frame "
-        "shrunk by this factor is searched once more with coarse_window, and its quads join the escalated ones "
-        "(large low-contrast markers whose outline a 13 px window breaks up, e.g. a UV marker darker than its lit "
-        "surround, marker-detected-3.png: found at 4 x 23 px, not at 13 px); about 1/16 of a search; 0 = off",
+        description="grey frames with no decode: their negative, shrunk by this factor, is searched once more for large faint markers "
+        "(~1/16 of a search); 0 = off (docs/tuning.md)",
     )
     coarse_window: int = Field(
         23, ge=3, le=255, description="the coarse search's one adaptive-threshold window, px of the shrunk frame"
@@ -221,7 +216,7 @@ class RecognitionParams(_Model):
         description="quad sources: auto = imarker's own search (faint, speckled codes) on the grey image where OpenCV's decodes nothing; "
         "both; own; opencv",
     )
-    own: OwnQuadParams = OwnQuadParams()
+    own: OwnQuadParams = Field(OwnQuadParams(), description="imarker's own candidate quad search (faint, speckled codes)")
     upscale: Literal["auto", "off"] = Field(
         "auto",
         description="auto = code-like quads that did not decode get the escalation pass (recognition.retry: direct "
@@ -250,10 +245,8 @@ class RecognitionParams(_Model):
     both_polarities: bool = Field(True, description="decode black-on-white and white-on-black markers")
     grey_window_min: int = Field(
         13, ge=3, le=255,
-        description="smallest adaptive-threshold window on grey frames, px (OpenCV's default: 3). One 13 px window "
-        "(OpenCV's middle one) with the escalation pass: 107/109 tags on 36 real corridor photos and 15/15 on a "
-        "rotation set at 0.99x and 0.90x OpenCV's default time; windows 5+21 (the previous default): 106/109, 15/15 at 1.6x and 1.4x; "
-        "OpenCV's 3/13/23 alone: 102/109, 14/15",
+        description="smallest adaptive-threshold window on grey frames, px (OpenCV's default 3): more windows find a few more tags at "
+        "more time (docs/tuning.md)",
     )
     grey_window_max: int = Field(
         13, ge=3, le=255, description="largest adaptive-threshold window on grey frames, px (OpenCV's default: 23)"
@@ -262,14 +255,8 @@ class RecognitionParams(_Model):
     binary_window: int = Field(15, ge=3, le=255, description="the one thresholding window on revealed binary masks, px")
     binary_crop: bool = Field(
         True,
-        description="on a binary detector input, OpenCV searches only the bounding box of its foreground (grown by "
-        "the thresholding window and 4 px, its size rounded up to 64 px; the whole image when the box covers more "
-        "than half of it): beyond it the thresholded image is uniform and holds no contour, so the detections are the "
-        "same (tests/test_recognition.py compares them). A difference image (temporal, spatial) is foreground only "
-        "where the scene changed. Measured (sixth session, interleaved in one run, median CPU ms off -> on): the 24 "
-        "simulated still frames of benchmarks/throughput.py, temporal 3.85 -> 3.08, spatial 5.12 -> 4.49, masking 4.78 "
-        "-> 4.81 (its mask is foreground outside the board: searched whole); the 90-frame pans unchanged; detection rate "
-        "and corner error the same to 4 decimals in every mode",
+        description="on a binary detector input, search only the bounding box of its foreground (the same detections in less time); off ="
+        " the whole image (docs/tuning.md)",
     )
     polygon_accuracy: float = Field(
         0.05, gt=0, le=0.5, description="polygon approximation tolerance, fraction of the contour's perimeter (OpenCV's default 0.03)"
@@ -280,49 +267,44 @@ class RecognitionParams(_Model):
     edge_points: int = Field(14, ge=6, le=64, description="points per side in the edge-line refinement")
     edge_search_in: float = Field(
         0.5, ge=0, le=2,
-        description="edge search reaches this many cells inside the quad. 0.9 improved simulator corner p95 in every "
-        "mode (printed 0.56 -> 0.49 px) but moved a fronto-parallel marker's corners 0.04 px and its tilt past 2 deg "
-        "(tests/test_pose.py), so 0.5 stays",
+        description="edge search reaches this many cells inside the quad: further in sharpens simulated corners but moves face-on ones "
+        "(docs/tuning.md)",
     )
     edge_search_out: float = Field(0.9, ge=0, le=2, description="edge search reaches this many cells outside the quad")
     edge_gamma: float = Field(
         1.6, ge=0.2, le=5,
-        description="edges are located on grey levels linearised as (v / 255) ** edge_gamma: a blurred step's "
-        "gradient peaks on the dark side of gamma-encoded levels, which put corners inside the outline; 1 = off; not "
-        "applied to the difference images of the temporal and spatial modes. 1.6 is where a code's dark and bright "
-        "cells come out equally wide on the 36 real corridor photos (phone JPEG; 1.0: bright ones 0.09 cell "
-        "wider, 2.2: dark ones 0.08 cell wider); the rectified rotation photos equalise below 1 (blur after "
-        "encoding), the simulator's camera at 2.2 (benchmarks/sim_corners.py)",
+        description="edges are located on grey levels linearised as (v / 255) ** edge_gamma, so gamma encoding does not pull corners "
+        "inside; 1 = off; difference images are left linear (docs/tuning.md)",
     )
     edge_peak_px: float = Field(
         2.5, gt=0, le=5,
-        description="each edge point is the centroid of its step's gradient within this many px of the gradient's "
-        "maximum (the first maximum sat up to 0.5 px inside on sharp steps; 1.5 px truncated blurred ones: printed "
-        "corner p95 0.25 vs 0.10 px)",
+        description="each edge point is the centroid of its step's gradient within this many px of the maximum: narrower truncates "
+        "blurred steps (docs/tuning.md)",
     )
     edge_peak_floor: float = Field(
         0.25, ge=0, lt=1, description="the centroid keeps the contiguous gradient samples above this fraction of the maximum"
     )
     edge_peak_cells: float = Field(
         0.3, gt=0, le=2,
-        description="and within this many cells of the maximum: a UV iMarker's sheet margin (0.6 cell) puts a second "
-        "step just outside the code; simulated UV corners at 512x384: median 0.99 px without this limit, 0.54 with it",
+        description="the edge centroid also stays within this many cells of the gradient maximum, leaving out a second step just outside "
+        "the code (a UV sheet's margin) (docs/tuning.md)",
     )
     edge_max_shift: float = Field(
         1.2, ge=0, le=5, description="an edge-refined corner may move this many cells (at least 1.5 px); else cornerSubPix"
     )
     edge_step_px: float = Field(
-        0.5, ge=0.1, le=2, description="spacing of the edge search's samples along each side's normal, px. 0.25 (twice the "
-        "samples) was mixed on calibrated simulated scenes (median masking 0.112 -> 0.102 px, UV 0.372 -> 0.429; p95 "
-        "printed 0.170 -> 0.182, spatial 0.213 -> 0.225) and lost one tag of 109 on the corridor photos",
+        0.5, ge=0.1, le=2,
+        description="spacing of the edge search's samples along each side's normal, px: finer costs more samples without better "
+        "corners (docs/tuning.md)",
     )
     edge_min_step: float = Field(
         2.0, ge=0, le=255, description="a point of the edge line counts only when its step exceeds this many grey levels "
         "(the gradient over one px); 6 lost a masking frame of 24 and a UV frame of 24 on calibrated simulated scenes"
     )
     edge_weight_fraction: float = Field(
-        0.3, ge=0, le=1, description="... and this fraction of its side's strongest step (points on a glare or a shadow drop "
-        "out); 0.2 and 0.45 gave the same simulated corners (every mode within 0.001 px) and the same 107/109 real tags",
+        0.3, ge=0, le=1,
+        description="an edge point counts only when its step is at least this fraction of its side's strongest, so points on a "
+        "glare or a shadow drop out (docs/tuning.md)",
     )
     edge_min_points: int = Field(
         6, ge=2, le=64, description="points each side needs for its line (a refit after outlier rejection: one fewer); else "
@@ -330,16 +312,16 @@ class RecognitionParams(_Model):
     )
     edge_outlier_medians: float = Field(
         3.125, gt=0, le=20,
-        description="a point farther from its side's first line than this many median residuals is dropped and the "
-        "line refitted (2.5 mean residuals of a half-normal spread; 2.0 changed no simulated corner by more than 0.003 "
-        "px). The median, not the mean: one point on a second "
-        "step 5 px out inflated the mean and kept another outlier on a corridor photo (a corner 0.3 px off); "
-        "simulated UV corner p95 0.740 (mean rule) -> 0.684 px with exact bilinear samples, other modes unchanged",
+        description="an edge point farther from its side's first line than this many median residuals is dropped and the line refitted: "
+        "lower drops more good points (docs/tuning.md)",
     )
     edge_outlier_floor_px: float = Field(
-        0.5, ge=0, le=10, description="... and at least this many px (residuals of sharp straight edges are ~0.05 px)",
+        0.5, ge=0, le=10,
+            description="the edge refit drops a point only when it is also at least this many px off its line (sharp straight edges leave"
+            " ~0.05 px)",
     )
-    retry: RetryParams = RetryParams()
+    retry: RetryParams = Field(
+        RetryParams(), description="the escalation pass: a bounded second look at code-like quads that did not decode")
 
     @model_validator(mode="after")
     def _windows(self) -> RecognitionParams:

@@ -124,15 +124,8 @@ class TemporalParams(_Model):
     max_shift_px: float = Field(25.0, gt=0, le=MAX_IMAGE_SIDE, description="largest inter-frame motion to compensate, px")
     still_px: float = Field(
         0.15, ge=0.0, le=0.3,
-        description="the camera counts as still when ECC's first iteration moves the frame less than this (px, full "
-        "resolution): the alignment stops there instead of iterating to convergence; any larger step iterates on. For "
-        "the translation (align auto) that step is computed without OpenCV's per-iteration warps "
-        "(reveal.base.ecc_first_step, the same step to 1e-3 px): 0.3 against 1.2 ms at 1/4 of 1024x768. Half the 0.3 px "
-        "below which no warp is applied: on simulated textured frames shifted by known amounts the first step is within "
-        "0.03 px of the converged one up to 0.5 px (0.1 -> 0.094, 0.3 -> 0.325, 0.5 -> 0.552 px). 0 = always iterate to "
-        "convergence. Measured (sixth session, interleaved in one run): the 24 simulated still temporal frames of "
-        "benchmarks/throughput.py, median CPU ms 0 -> 0.15: 5.24 -> 4.18, detection rate 1.000 and corner error 0.1606 px "
-        "both; the moving 90-frame pan (full searches every 10 frames) 0.9924 and 0.4841 px both",
+        description="ECC stops after its first step when that step is below this, px at full resolution (0-0.3): faster alignment of a "
+        "still camera; 0 = always iterate to convergence (docs/tuning.md)",
     )
     undefined_ratio: float = Field(
         0.6, gt=0, lt=1, description="a pair is undefined when its signal is below this fraction of the typical signal"
@@ -165,16 +158,18 @@ class SpatialParams(_Model):
 
 
 class RevealParams(_Model):
-    masking: MaskingParams = MaskingParams()
-    thresholding: ThresholdingParams = ThresholdingParams()
-    temporal: TemporalParams = TemporalParams()
-    spatial: SpatialParams = SpatialParams()
+    masking: MaskingParams = Field(MaskingParams(), description="masking mode: pixels outside the target colour range are revealed")
+    thresholding: ThresholdingParams = Field(
+        ThresholdingParams(), description="thresholding mode (UV/IR): a grey-level range on one channel")
+    temporal: TemporalParams = Field(
+        TemporalParams(), description="temporal mode: the difference of consecutive, oppositely polarized frames")
+    spatial: SpatialParams = Field(SpatialParams(), description="spatial mode: the difference of two views after homography alignment")
 
 
 class RoiParams(_Model):
     """Region of interest in pixels of the first view; outside it the binary image is cleared."""
 
-    shape: Literal["rect", "circle"] = "rect"
+    shape: Literal["rect", "circle"] = Field("rect", description="region shape: rect (x, y, width, height) or circle (x, y, radius)")
     x: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect: left, px; circle: centre x, px")
     y: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect: top, px; circle: centre y, px")
     width: int = Field(0, ge=0, le=MAX_IMAGE_SIDE, description="rect width, px")

@@ -102,13 +102,8 @@ class NodeOptions(BaseModel):
     )
     qos_profile: Literal["auto", "reliable", "sensor_data", "default", "system_default"] = Field(
         "auto",
-        description=(
-            "QoS of the image and camera_info subscriptions; read-only. auto = reliable (keep last 5), switching to "
-            "best effort when a publisher is best effort; reliable = reliable only; sensor_data = best effort, keep "
-            "last 5 (apriltag_ros' and aruco_opencv's choice). Measured on localhost, 1024x768 bgr8 at 10 Hz from "
-            "another process: a best-effort subscription received 6/20 frames, a reliable one from a reliable "
-            "publisher 20/20 (benchmarks/ros_latency.py)"
-        ),
+        description="QoS of the image and camera_info subscriptions, read-only: auto = reliable, best effort when a publisher "
+        "is; sensor_data = best effort, keep last 5 (docs/tuning.md)",
     )
     preset: Literal["imarker", "apriltag_ros"] = Field(
         "imarker", description="topic, parameter and frame names of imarker or of apriltag_ros (docs/ros.md); read-only")
@@ -129,7 +124,7 @@ class NodeOptions(BaseModel):
         description=("/diagnostics warns when the median image stamp is this far off the node clock, s (a live camera "
                      "is milliseconds behind; a bag played without --clock and use_sim_time is hours or years off)"),
     )
-    sync: SyncOptions = SyncOptions()
+    sync: SyncOptions = Field(SyncOptions(), description="dual vision: pairing the left and right images by stamp")
 
     @property
     def image_topic(self) -> str:
