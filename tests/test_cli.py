@@ -123,6 +123,9 @@ def test_detect_max_frames(tmp_path, capsys):
         (["--set", "postprocess.blur_kernel=4"], "blur_kernel must be 0 \\(off\\) or an odd"),
         (["--set", "postprocess.erode_kernel=-3"], "erode_kernel"),
         (["--set", "postprocess.bogus=1"], "unknown config key 'postprocess.bogus'"),
+        (["--set", "recognition.upscale=off"], "^error: recognition.upscale is now recognition.escalate$"),
+        (["--set", "recognition.retry.max_crops=2"], "recognition.retry.max_crops is now recognition.escalation.max_crops$"),
+        (["--set", "recognition.corner_refinement=subpix"], "recognition.corner_refinement 'subpix' is now 'edges'"),
         (["--range", "10"], "LOW,HIGH"),
     ],
 )

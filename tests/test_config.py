@@ -11,6 +11,9 @@ from imarker.config import (
     MaskingParams,
     PipelineConfig,
     PostprocessParams,
+    RecognitionParams,
+    RetryParams,
+    EscalationParams,
     ThresholdingParams,
     config_from_dict,
     config_to_dict,
@@ -232,3 +235,38 @@ def test_model_fields_carry_descriptions():
     assert "properties" in schema
     for name, field in PostprocessParams.model_fields.items():
         assert field.description, name
+
+
+# ---- renamed keys and values ------------------------------------------------------------------
+def test_old_escalation_keys_are_refused_naming_the_new_ones(tmp_path):
+    cfg = PipelineConfig()
+    with pytest.raises(ImarkerError, match="^recognition.upscale is now recognition.escalate$"):
+        with_overrides(cfg, {"recognition.upscale": "off"})
+    with pytest.raises(ImarkerError, match="^recognition.retry.max_crops is now recognition.escalation.max_crops$"):
+        with_overrides(cfg, {"recognition.retry.max_crops": 2})
+    with pytest.raises(ImarkerError, match="^recognition.retry is now recognition.escalation$"):
+        with_overrides(cfg, {"recognition": {"retry": {"max_crops": 2}}})
+    path = tmp_path / "old.yaml"
+    path.write_text("recognition:\n  upscale: 'off'\n")
+    with pytest.raises(ImarkerError, match="recognition.upscale is now recognition.escalate$"):
+        load_config(path)
+    with pytest.raises(ValueError, match="recognition.retry is now recognition.escalation"):
+        RecognitionParams(retry={"max_crops": 2})
+
+
+def test_corner_refinement_subpix_is_refused_naming_edges():
+    with pytest.raises(ImarkerError, match="^recognition.corner_refinement 'subpix' is now 'edges'"):
+        with_overrides(PipelineConfig(), {"recognition.corner_refinement": "subpix"})
+    with pytest.raises(ImarkerError, match="'subpix' is now 'edges'"):
+        config_from_dict({"recognition": {"corner_refinement": "subpix"}})
+    assert PipelineConfig().recognition.corner_refinement == "edges"
+    # subpix names cv2.cornerSubPix wherever it is a value
+    assert with_overrides(PipelineConfig(), {"stream.track_refine": "subpix"}).stream.track_refine == "subpix"
+
+
+def test_new_escalation_keys_are_the_old_defaults_and_the_old_class_name_still_imports():
+    r = PipelineConfig().recognition
+    assert r.escalate == "auto" and RetryParams is EscalationParams and r.escalation == EscalationParams()
+    cfg = with_overrides(PipelineConfig(), {"recognition.escalate": "off", "recognition.escalation.max_crops": 2})
+    assert cfg.recognition.escalate == "off" and cfg.recognition.escalation.max_crops == 2
+

@@ -157,7 +157,7 @@ def test_direct_reads_of_several_dictionaries_share_one_random_match_bound():
     from imarker.config import RecognitionParams
     from imarker.recognition.decode import _random_match, direct_read_bits
 
-    r = RecognitionParams().retry
+    r = RecognitionParams().escalation
     names = ["DICT_ARUCO_ORIGINAL", "DICT_5X5_1000", "DICT_APRILTAG_36H11", "DICT_7X7_50", "DICT_4X4_50"]
     ds = [get_dictionary(n) for n in names]
     bits = direct_read_bits(ds, r.max_correction_rate, r.max_random_match)

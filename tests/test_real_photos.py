@@ -76,11 +76,11 @@ def test_escalation_pass_adds_recall_on_the_corridor_photos_without_false_positi
     greys, truth = swat
     marker = MarkerParams(dictionary="apriltag_36h11")
     full = MarkerDetector(marker, RecognitionParams(), binary_input=False)
-    plain = MarkerDetector(marker, RecognitionParams(upscale="off"), binary_input=False)
-    with_retry, fp, _ = _recall(lambda g: [d.id for d in full.detect(g)], greys, truth)
+    plain = MarkerDetector(marker, RecognitionParams(escalate="off"), binary_input=False)
+    with_escalation, fp, _ = _recall(lambda g: [d.id for d in full.detect(g)], greys, truth)
     without, fp_off, _ = _recall(lambda g: [d.id for d in plain.detect(g)], greys, truth)
     assert fp == 0 and fp_off == 0
-    assert with_retry > without
+    assert with_escalation > without
     assert full.last_timings["escalation"] >= 0.0 and set(full.last_timings) == {"candidates", "escalation", "refinement"}
 
 
@@ -169,7 +169,7 @@ def test_real_uv_capture_of_a_mirrored_mip_36h12_code_decodes_through_the_coarse
     found = Pipeline(cfg).process(Frame(img)).detections
     assert [(d.id, d.mirrored) for d in found] == [(177, True)]
     assert np.linalg.norm(found[0].center - np.array([200.0, 102.0])) < 6.0 and 85.0 < found[0].side_px < 110.0
-    off = Pipeline(with_overrides(cfg, {"recognition.retry.coarse_factor": 0}))
+    off = Pipeline(with_overrides(cfg, {"recognition.escalation.coarse_factor": 0}))
     assert off.process(Frame(img)).detections == []
 
 

@@ -69,7 +69,7 @@ def test_mirrored_marker_decodes_only_with_allow_mirrored_in_true_corner_order(s
     assert scenes.corner_error(dets[0].corners, _flip_corners(truth.corners)) < 1.5
 
 
-def test_small_marker_in_a_noisy_mask_decodes_through_the_upscale_retry():
+def test_small_marker_in_a_noisy_mask_decodes_through_the_escalation_pass():
     img, truth = scenes.printed_scene(marker_id=7, distance=0.82, noise=2.0, seed=3)
     binary = _binary(img)
     rng = np.random.default_rng(3)
@@ -179,7 +179,7 @@ def _blurred_small_tag():
 def test_escalation_reads_a_blurred_small_tag_that_opencvs_own_read_rejects():
     grey, truth = _blurred_small_tag()  # a 32 px 36h11 tag under a 2 px Gaussian blur
     marker = MarkerParams(dictionary="apriltag_36h11")
-    assert MarkerDetector(marker, RecognitionParams(upscale="off"), binary_input=False).detect(grey) == []
+    assert MarkerDetector(marker, RecognitionParams(escalate="off"), binary_input=False).detect(grey) == []
     # the blur here acts on encoded grey levels (as rectification or an ISP's would): edges are
     # located on them as they are
     det = MarkerDetector(marker, RecognitionParams(edge_gamma=1.0), binary_input=False)
@@ -194,10 +194,10 @@ def test_escalation_reads_a_blurred_small_tag_that_opencvs_own_read_rejects():
 
 def test_escalation_is_bounded_by_max_candidates():
     grey, _ = _blurred_small_tag()
-    params = RecognitionParams(retry={"max_candidates": 0, "max_crops": 0}, own={"max_quads": 0})
+    params = RecognitionParams(escalation={"max_candidates": 0, "max_crops": 0}, own={"max_quads": 0})
     assert MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), params, binary_input=False).detect(grey) == []
     # the own search's quads are bounded by own.max_quads (its defaults find this tag)
-    params = RecognitionParams(retry={"max_candidates": 0, "max_crops": 0})
+    params = RecognitionParams(escalation={"max_candidates": 0, "max_crops": 0})
     assert [d.id for d in MarkerDetector(MarkerParams(dictionary="apriltag_36h11"), params, binary_input=False).detect(grey)] != []
 
 
@@ -210,7 +210,7 @@ def test_direct_read_corrects_only_bits_a_random_pattern_would_rarely_match(dict
     from imarker.dictionaries import get_dictionary
     from imarker.recognition.decode import direct_read_bits
 
-    r = RecognitionParams().retry
+    r = RecognitionParams().escalation
     d = get_dictionary(dictionary)
     n, codes = d.markerSize**2, 4 * d.bytesList.shape[0]
 
@@ -260,13 +260,13 @@ def test_recognition_params_reject_inconsistent_ranges_with_the_fix():
     with pytest.raises(ValueError, match="grey_window_min .* must be <= grey_window_max"):
         RecognitionParams(grey_window_min=23, grey_window_max=13)
     with pytest.raises(ValueError, match="crop_min_scale .* must be <= crop_max_scale"):
-        RecognitionParams(retry={"crop_min_scale": 3.0, "crop_max_scale": 2.0})
+        RecognitionParams(escalation={"crop_min_scale": 3.0, "crop_max_scale": 2.0})
     with pytest.raises(ValueError, match="despeckle_kernel must be 0 .* or an odd integer"):
-        RecognitionParams(retry={"despeckle_kernel": 4})
+        RecognitionParams(escalation={"despeckle_kernel": 4})
     with pytest.raises(ValueError, match="max_candidates"):
-        RecognitionParams(retry={"max_candidates": -1})
+        RecognitionParams(escalation={"max_candidates": -1})
     with pytest.raises(ValueError, match=r"coarse_factor \(1.0\) must be 0 \(off\) or > 1"):
-        RecognitionParams(retry={"coarse_factor": 1.0})
+        RecognitionParams(escalation={"coarse_factor": 1.0})
 
 
 def _sim_printed_frame():

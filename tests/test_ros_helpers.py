@@ -33,6 +33,7 @@ from imarker.rosmsg.params import (
     load_params_file,
     parameter_specs,
     parse_ros_params,
+    unknown_parameters,
 )
 from imarker.types import (
     CameraIntrinsics,
@@ -516,3 +517,18 @@ def test_apriltag_ros_params_file_loads_under_the_preset_and_is_refused_without_
     bad.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"preset": "apriltag_ros", "z_up": False}}}))
     with pytest.raises(ImarkerError, match="z_up must be true"):
         load_params_file(bad)
+
+
+def test_old_parameter_names_are_refused_naming_the_new_ones():
+    cfg, opts = PipelineConfig(), NodeOptions()
+    with pytest.raises(ImarkerError, match="^recognition.upscale is now recognition.escalate$"):
+        apply_parameters(cfg, opts, {"recognition.upscale": "off"})
+    with pytest.raises(ImarkerError, match="'subpix' is now 'edges'"):
+        apply_parameters(cfg, opts, {"recognition.corner_refinement": "subpix"})
+    known = [s.name for s in parameter_specs(cfg, opts)]
+    assert unknown_parameters(["recognition.retry.max_crops"], known) == (
+        "recognition.retry.max_crops is now recognition.escalation.max_crops")
+    doc = {"/**": {"ros__parameters": {"recognition": {"retry": {"max_crops": 2}}}}}
+    with pytest.raises(ImarkerError, match="recognition.retry.max_crops is now recognition.escalation.max_crops"):
+        parse_ros_params(doc)
+

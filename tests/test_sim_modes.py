@@ -72,7 +72,7 @@ def test_dual_scene_without_the_second_view_decodes_nothing_in_printed_mode():
     # with OpenCV's contour search and the escalation of its quads: nothing. (The coarse negative
     # search and the own quad search find the faint outline the calibrated renderer leaves: the
     # true id, never another.)
-    results = decoded(sc, "printed", frames=1, **{"recognition.retry.coarse_factor": 0, "recognition.candidates": "opencv"})
+    results = decoded(sc, "printed", frames=1, **{"recognition.escalation.coarse_factor": 0, "recognition.candidates": "opencv"})
     assert results == [[]], results
     truth = {m.id for m in sc.markers}
     assert set(decoded(sc, "printed", frames=1)[0]) <= truth

@@ -131,7 +131,7 @@ class Pipeline:
         if self._scouts is None:
             # the downscaled border search only locates new markers (decoded again at full
             # resolution in their own window): no small-candidate retries, no corner refinement
-            scout = new.recognition.model_copy(update={"upscale": "off", "corner_refinement": "none"})
+            scout = new.recognition.model_copy(update={"escalate": "off", "corner_refinement": "none"})
             self._scouts = {b: MarkerDetector(new.marker, scout, binary_input=b) for b in (True, False)}
         if self._tracked is None or changed("stream") or new.marker.dictionary != old.marker.dictionary:
             self._tracked = TrackedSearch(self)

@@ -19,7 +19,7 @@ behind the defaults are in docs/tuning.md.
 
 from __future__ import annotations
 
-from .base import MAX_BLOCK, MAX_IMAGE_SIDE, MAX_KERNEL
+from .base import MAX_BLOCK, MAX_IMAGE_SIDE, MAX_KERNEL, renamed_key, renamed_value
 from .loading import (
     PipelineConfig,
     SchemaField,
@@ -35,7 +35,7 @@ from .loading import (
     with_overrides,
 )
 from .pose import MapParams, TrackingParams
-from .recognition import MAX_IDS, MarkerParams, OwnQuadParams, RecognitionParams, RetryParams
+from .recognition import MAX_IDS, EscalationParams, MarkerParams, OwnQuadParams, RecognitionParams, RetryParams
 from .reveal import (
     COLOR_PRESETS,
     MaskingParams,
@@ -53,6 +53,8 @@ __all__ = [
     "MAX_KERNEL",
     "MAX_BLOCK",
     "MAX_IDS",
+    "renamed_key",
+    "renamed_value",
     "COLOR_PRESETS",
     "resolve_tracking",
     "MaskingParams",
@@ -64,6 +66,7 @@ __all__ = [
     "PostprocessParams",
     "MarkerParams",
     "RecognitionParams",
+    "EscalationParams",
     "RetryParams",
     "OwnQuadParams",
     "MapParams",

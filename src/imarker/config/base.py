@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict
 
-__all__ = ["MAX_IMAGE_SIDE", "MAX_KERNEL", "MAX_BLOCK"]
+__all__ = ["MAX_IMAGE_SIDE", "MAX_KERNEL", "MAX_BLOCK", "RENAMED_KEYS", "RENAMED_VALUES", "renamed_key", "renamed_value"]
 
 
 #: Largest image side, px, any pixel parameter may refer to: OpenCV's warp and remap functions
@@ -45,3 +45,36 @@ def _check_hsv(name: str, v: tuple[int, int, int] | None) -> tuple[int, int, int
         raise ValueError(f"{name} saturation and value must be in 0-255, got S={s}, V={val}")
     return v
 
+
+
+#: old dotted keys -> their new names (a key below an old section is renamed with it). An old key
+#: is refused with one message naming the new one, never read under its old meaning.
+RENAMED_KEYS = {
+    "recognition.upscale": "recognition.escalate",
+    "recognition.retry": "recognition.escalation",
+}
+
+#: (dotted key, old value) -> the new value
+RENAMED_VALUES = {
+    ("recognition.corner_refinement", "subpix"): "edges",
+}
+
+
+def renamed_key(key: str) -> str | None:
+    """The error message for an old configuration key (``recognition.retry.max_crops``), or None.
+
+    >>> renamed_key("recognition.retry.max_crops")
+    'recognition.retry.max_crops is now recognition.escalation.max_crops'
+    """
+    for old, new in RENAMED_KEYS.items():
+        if key == old or key.startswith(old + "."):
+            return f"{key} is now {new}{key[len(old):]}"
+    return None
+
+
+def renamed_value(key: str, value: object) -> str | None:
+    """The error message for an old value of ``key`` (``corner_refinement: subpix``), or None."""
+    new = RENAMED_VALUES.get((key, value)) if isinstance(value, str) else None
+    if new is None:
+        return None
+    return f"{key} '{value}' is now '{new}' (the edge-line fit; subpix names cv2.cornerSubPix, as in stream.track_refine)"

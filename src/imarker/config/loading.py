@@ -15,7 +15,7 @@ from pydantic.fields import FieldInfo
 
 from ..fileio import load_yaml_file
 from ..types import ImarkerError, Mode
-from .base import _Model
+from .base import _Model, renamed_key, renamed_value
 from .pose import MapParams, TrackingParams
 from .recognition import MarkerParams, RecognitionParams
 from .reveal import PostprocessParams, RevealParams
@@ -159,16 +159,29 @@ def schema_fields(
             yield SchemaField(key, name, "leaf", section or "general", field, ann, nullable, in_group)
 
 
+def _refuse_renamed(data: Mapping[str, Any], prefix: str = "") -> None:
+    """One ImarkerError naming the new key (or value) for the first old one in ``data``."""
+    for key, value in data.items():
+        dotted = f"{prefix}{key}"
+        message = renamed_key(dotted) or renamed_value(dotted, value)
+        if message:
+            raise ImarkerError(message)
+        if isinstance(value, Mapping):
+            _refuse_renamed(value, dotted + ".")
+
+
 def config_from_dict(data: Mapping[str, Any]) -> PipelineConfig:
     """Validate a nested mapping into a :class:`PipelineConfig`.
 
     Raises
     ------
     ImarkerError
-        On an unknown key (the message lists the valid keys) or an invalid value.
+        On an unknown key (the message lists the valid keys), an old key or value (the message
+        names the new one: ``recognition.upscale is now recognition.escalate``) or an invalid value.
     """
     if not isinstance(data, Mapping):
         raise ImarkerError(f"configuration must be a mapping of keys to values, got {type(data).__name__}")
+    _refuse_renamed(data)
     try:
         return PipelineConfig.model_validate(dict(data))
     except ValidationError as exc:
@@ -264,6 +277,9 @@ def with_overrides(cfg: PipelineConfig, overrides: Mapping[str, Any]) -> Pipelin
     """
     data = config_to_dict(cfg)
     for key, value in overrides.items():
+        message = renamed_key(str(key)) or renamed_value(str(key), value)
+        if message:
+            raise ImarkerError(message)
         parts = str(key).split(".")
         node: Any = data
         for i, part in enumerate(parts[:-1]):

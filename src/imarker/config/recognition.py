@@ -8,9 +8,9 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from .base import _Model, _odd_or_zero
+from .base import _Model, _odd_or_zero, renamed_key, renamed_value
 
-__all__ = ["MAX_IDS", "MarkerParams", "RetryParams", "OwnQuadParams", "RecognitionParams"]
+__all__ = ["MAX_IDS", "MarkerParams", "EscalationParams", "RetryParams", "OwnQuadParams", "RecognitionParams"]
 
 
 #: most entries of marker.ids, marker.sizes and marker.frames (the largest dictionary,
@@ -82,7 +82,7 @@ class MarkerParams(_Model):
         return float(self.sizes.get(int(marker_id), self.size))
 
 
-class RetryParams(_Model):
+class EscalationParams(_Model):
     """The escalation pass: a bounded second look at candidate quads that did not decode.
 
     OpenCV rejects a quad when its cells, read once at the contour's corners with one Otsu
@@ -133,7 +133,7 @@ class RetryParams(_Model):
     )
     despeckle_kernel: int = Field(
         5,
-        description="median kernel of the crop search's despeckled retry against CSR glitter and sensor specks, odd px; 0 = off "
+        description="median kernel of the crop search's despeckled pass against CSR glitter and sensor specks, odd px; 0 = off "
         "(docs/tuning.md)",
     )
     edge_search_in: float = Field(
@@ -174,7 +174,7 @@ class RetryParams(_Model):
         return _odd_or_zero(info.field_name, v)
 
     @model_validator(mode="after")
-    def _scales(self) -> RetryParams:
+    def _scales(self) -> EscalationParams:
         if 0 < self.coarse_factor <= 1:
             raise ValueError(f"coarse_factor ({self.coarse_factor}) must be 0 (off) or > 1")
         if self.crop_min_scale > self.crop_max_scale:
@@ -217,13 +217,15 @@ class RecognitionParams(_Model):
         "both; own; opencv",
     )
     own: OwnQuadParams = Field(OwnQuadParams(), description="imarker's own candidate quad search (faint, speckled codes)")
-    upscale: Literal["auto", "off"] = Field(
+    escalate: Literal["auto", "off"] = Field(
         "auto",
-        description="auto = code-like quads that did not decode get the escalation pass (recognition.retry: direct "
-        "read, despeckled read, upscaled-crop search up to retry.crop_max_scale); off = OpenCV's read only",
+        description="auto = code-like quads that did not decode get the escalation pass (recognition.escalation: direct "
+        "read, despeckled read, upscaled-crop search); off = OpenCV's read only, faster, fewer faint codes",
     )
-    corner_refinement: Literal["subpix", "contour", "none"] = Field(
-        "subpix", description="subpix = lines fitted to the four outer edges on the grey image (cornerSubPix where that fails)"
+    corner_refinement: Literal["edges", "contour", "none"] = Field(
+        "edges",
+        description="edges = lines fitted to the four outer edges on the grey image (cornerSubPix where that fails); contour = "
+        "OpenCV's contour refinement",
     )
     min_side_px: float = Field(
         8.0, gt=0, le=10000,
@@ -320,14 +322,27 @@ class RecognitionParams(_Model):
             description="the edge refit drops a point only when it is also at least this many px off its line (sharp straight edges leave"
             " ~0.05 px)",
     )
-    retry: RetryParams = Field(
-        RetryParams(), description="the escalation pass: a bounded second look at code-like quads that did not decode")
+    escalation: EscalationParams = Field(
+        EscalationParams(), description="the escalation pass: a bounded second look at code-like quads that did not decode")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for key, value in data.items():
+                message = renamed_key(f"recognition.{key}") or renamed_value(f"recognition.{key}", value)
+                if message:
+                    raise ValueError(message)
+        return data
 
     @model_validator(mode="after")
     def _windows(self) -> RecognitionParams:
-        if self.candidates == "own" and self.upscale == "off":
-            raise ValueError("candidates 'own' needs upscale 'auto': the own quads are read by the escalation pass")
+        if self.candidates == "own" and self.escalate == "off":
+            raise ValueError("candidates 'own' needs escalate 'auto': the own quads are read by the escalation pass")
         if self.grey_window_min > self.grey_window_max:
             raise ValueError(f"grey_window_min ({self.grey_window_min}) must be <= grey_window_max ({self.grey_window_max})")
         return self
 
+
+#: the escalation pass's parameters under their old name (``recognition.retry`` is now ``recognition.escalation``)
+RetryParams = EscalationParams

@@ -19,7 +19,7 @@ What this adds around OpenCV's detector, and why:
 - Mirror-image markers (seen from behind glass) are decoded on request by detecting on the
   flipped image; the corners are mapped back and keep the marker's own order.
 - Quads that OpenCV found but could not decode (small, blurred, speckled, foreshortened, faint)
-  get a bounded escalation pass (:class:`~imarker.config.RetryParams`): their cells are read
+  get a bounded escalation pass (:class:`~imarker.config.EscalationParams`): their cells are read
   directly at edge-refined corners, then from a despeckled crop, then small or steep ones are
   searched again in an upscaled crop (plain, negative, CLAHE).
 - Corners are refined on the grey image by fitting lines to the four outer edges (with the

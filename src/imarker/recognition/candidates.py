@@ -121,10 +121,10 @@ class OpenCVCandidates:
         rp = self.params
         p = cv2.aruco.DetectorParameters()
         p.detectInvertedMarker = bool(rp.both_polarities)
-        # "subpix" runs after detection on the grey refine image (see corners.refine_detections),
+        # "edges" runs after detection on the grey refine image (see corners.refine_detections),
         # with a window scaled to the marker's cell size; OpenCV's own window is capped too small for that.
         method = {
-            "subpix": cv2.aruco.CORNER_REFINE_NONE,
+            "edges": cv2.aruco.CORNER_REFINE_NONE,
             "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
             "none": cv2.aruco.CORNER_REFINE_NONE,
         }[rp.corner_refinement]
@@ -198,13 +198,13 @@ class OpenCVCandidates:
 
     def look_again(self, image: np.ndarray) -> np.ndarray:
         """A coarse look at the negative of a grey frame for large low-contrast outlines
-        (``retry.coarse_factor``; none for binary masks or without the escalation pass): its quads,
+        (``escalation.coarse_factor``; none for binary masks or without the escalation pass): its quads,
         decoded or not (the decodes are read again at full resolution), in the image's px."""
         rp = self.params
-        cf = rp.retry.coarse_factor
-        if not (cf > 1 and not self.binary_input and rp.upscale == "auto" and min(image.shape) / cf >= 32):
+        cf = rp.escalation.coarse_factor
+        if not (cf > 1 and not self.binary_input and rp.escalate == "auto" and min(image.shape) / cf >= 32):
             return np.zeros((0, 4, 2), np.float32)
         small = cv2.bitwise_not(cv2.resize(image, None, fx=1.0 / cf, fy=1.0 / cf, interpolation=cv2.INTER_AREA))
-        got = self.search(small, scale=1.0 / cf, window=rp.retry.coarse_window)
+        got = self.search(small, scale=1.0 / cf, window=rp.escalation.coarse_window)
         more = np.concatenate([np.asarray([c for _, c in got.decoded], np.float32).reshape(-1, 4, 2), got.quads])
         return _rescaled(Candidates([], more), image, small).quads

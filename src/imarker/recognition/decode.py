@@ -92,7 +92,7 @@ class CellReader:
     marker : MarkerParams
         Dictionary and the ids to report.
     params : RecognitionParams
-        ``retry`` (samples, contrast, border errors, correction rate), ``both_polarities``,
+        ``escalation`` (samples, contrast, border errors, correction rate), ``both_polarities``,
         ``reject_uniform``.
     """
 
@@ -106,7 +106,7 @@ class CellReader:
         self.cells = self.dictionary.markerSize + 2
         #: bit errors the direct read corrects (-1: a dense dictionary, left to OpenCV's read); given
         #: by the detector when several dictionaries share the random-match bound (:func:`direct_read_bits`)
-        rp = params.retry
+        rp = params.escalation
         self.read_bits = direct_read_bits([self.dictionary], rp.max_correction_rate, rp.max_random_match)[0] if read_bits is None \
             else int(read_bits)
         self._ids = frozenset(marker.ids)
@@ -127,7 +127,7 @@ class CellReader:
         inner bits must be within ``max_correction_rate`` of a dictionary code. ``confirm``: an
         exact read, to confirm a decode found another way.
         """
-        rp = self.params.retry
+        rp = self.params.escalation
         k_n, n = len(quads), self.cells
         if k_n == 0:
             return []
@@ -205,7 +205,7 @@ def read_codes(grey: np.ndarray, quads: np.ndarray, dictionary: str, ids, params
     """One read of every cell of K quads (corners (K, 4, 2) px in each marker's own order) against
     the codes of ``ids`` in ``dictionary``: the identity rule of :func:`code_errors` and the
     confidence of :func:`decode_confidence` from the same cell levels (the mean of
-    ``retry.samples_per_cell`` squared samples over ``retry.sample_span`` of each cell, one compiled
+    ``escalation.samples_per_cell`` squared samples over ``escalation.sample_span`` of each cell, one compiled
     pass). A tracked marker is confirmed and scored with this one read.
 
     Raises
@@ -217,9 +217,9 @@ def read_codes(grey: np.ndarray, quads: np.ndarray, dictionary: str, ids, params
     q, codes = _read_inputs(grey, quads, "quads", dictionary, ids)
     if len(q) == 0:
         return _code_read_of(np.zeros((0, 4)))
-    retry = (params or RecognitionParams()).retry
+    esc = (params or RecognitionParams()).escalation
     k_n, n = len(q), codes.shape[1] + 2
-    cells = cell_levels(grey, q, n, retry.samples_per_cell, retry.sample_span)[0].reshape(k_n, n, n)
+    cells = cell_levels(grey, q, n, esc.samples_per_cell, esc.sample_span)[0].reshape(k_n, n, n)
     return _code_read_of(code_read(cells, codes))
 
 
@@ -296,7 +296,8 @@ def reidentify_quads(
     if shift.shape not in ((), (k_n,)) or not shift.min() >= 0:
         raise ImarkerError(f"max_shift_px must be one value >= 0 or one per quad ({k_n}), got {shift.tolist()}")
     fit = _tracking_fit(rp, search_out, gamma)
-    out, ok, r = reidentify(np.ascontiguousarray(grey), q, cell, shift, codes, fit, rp.retry.samples_per_cell, rp.retry.sample_span)
+    esc = rp.escalation
+    out, ok, r = reidentify(np.ascontiguousarray(grey), q, cell, shift, codes, fit, esc.samples_per_cell, esc.sample_span)
     return Reidentified(out, ok, _code_read_of(r))
 
 
@@ -322,8 +323,8 @@ def _tracking_fit(params: RecognitionParams, search_out: float | None, gamma: fl
 def decode_confidence(grey: np.ndarray, detections: list[Detection], params: RecognitionParams | None = None) -> list[Detection]:
     """The detections with ``hamming`` and ``margin`` measured on ``grey`` at their corners.
 
-    Every cell is read as in the escalation's direct read (the mean of ``retry.samples_per_cell``
-    squared samples over ``retry.sample_span`` of the cell, through the quad's homography; one
+    Every cell is read as in the escalation's direct read (the mean of ``escalation.samples_per_cell``
+    squared samples over ``escalation.sample_span`` of the cell, through the quad's homography; one
     compiled pass for all markers, :func:`read_codes`). The corners are in the marker's own order,
     so the cells line up with the code of ``id`` at rotation 0, mirrored or not. The black level is
     the mean of the border ring, the white level the mean of the inner cells the code says are

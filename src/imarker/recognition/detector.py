@@ -15,7 +15,7 @@ Several dictionaries (``marker.dictionary`` a list) share one candidate search: 
 search reads each candidate in every dictionary (``detectMarkersMultiDict``), the own quad search
 runs once, and each dictionary's lane (:class:`_Lane`: its direct read, escalation and cell
 count) reads the same undecoded quads. The direct reads of all lanes share one random-match
-bound (``retry.max_random_match``, :func:`~imarker.recognition.decode.direct_read_bits`). Where
+bound (``escalation.max_random_match``, :func:`~imarker.recognition.decode.direct_read_bits`). Where
 two dictionaries read the same place, the reading least likely to be a random match is kept.
 """
 
@@ -101,7 +101,7 @@ class MarkerDetector:
     ----------
     last_timings : dict[str, float]
         Milliseconds spent in the last :meth:`detect` call: ``candidates`` (the candidate search and
-        read), ``escalation`` (the retry pass), ``refinement`` (edge lines and polarity).
+        read), ``escalation`` (the escalation pass), ``refinement`` (edge lines and polarity).
     opencv : OpenCVCandidates
         OpenCV's contour search (a candidate source, and the escalation's crop search).
     sources : tuple of CandidateSource
@@ -128,7 +128,7 @@ class MarkerDetector:
         self.sources: tuple[CandidateSource, ...] = () if self.params.candidates == "own" else (self.opencv,)
         #: the own quad search, run on the grey image (a frame, or the refine image beside a revealed
         #: mask); none without the escalation pass, which reads its quads
-        use_own = self.params.candidates != "opencv" and self.params.upscale == "auto"
+        use_own = self.params.candidates != "opencv" and self.params.escalate == "auto"
         self.own = OwnQuads(self.params.own, self.params.min_side_px) if use_own else None
         self.escalation = self.lanes[0].escalation
         self._warned_overlaps: set[tuple[str, str]] = set()
@@ -136,17 +136,17 @@ class MarkerDetector:
         self.last_timings: dict[str, float] = {"candidates": 0.0, "escalation": 0.0, "refinement": 0.0}
 
     def _lanes(self, binary_input: bool) -> list[_Lane]:
-        """One lane per dictionary; the direct reads' corrected bits share ``retry.max_random_match``."""
+        """One lane per dictionary; the direct reads' corrected bits share ``escalation.max_random_match``."""
         names = self.marker.dictionaries
         markers = [self.marker if len(names) == 1 else self.marker.model_copy(update={"dictionary": n}) for n in names]
-        rp = self.params.retry
+        rp = self.params.escalation
         from ..dictionaries import get_dictionary
 
         bits = direct_read_bits([get_dictionary(n) for n in names], rp.max_correction_rate, rp.max_random_match)
         lanes = []
         for name, marker, b in zip(names, markers, bits):
             reader = CellReader(marker, self.params, b)
-            # each lane's crop search reads its own dictionary (within retry.max_crops per lane)
+            # each lane's crop search reads its own dictionary (within escalation.max_crops per lane)
             crops = OpenCVCandidates(reader.dictionary, self.params, binary_input)
             lanes.append(_Lane(name, reader, Escalation(self.params, reader, crops)))
         return lanes
@@ -179,11 +179,11 @@ class MarkerDetector:
         """One edge-line pass over the decodes (when corners are refined) and the code-like quads
         together: the items with their edges, and the quads' edge corners and ok."""
         rp = self.params
-        nf = len(found) if rp.corner_refinement == "subpix" else 0
+        nf = len(found) if rp.corner_refinement == "edges" else 0
         batch = np.concatenate([np.array([c for _, c in found[:nf]], np.float64).reshape(-1, 4, 2), quads])
         cells = quad_sides(batch)[0] / n_cells
         # the escalated quads search less far inside: a small undecoded code's inner cells sit close
-        search_in = np.r_[np.full(nf, rp.edge_search_in), np.full(len(quads), rp.retry.edge_search_in)]
+        search_in = np.r_[np.full(nf, rp.edge_search_in), np.full(len(quads), rp.escalation.edge_search_in)]
         # the direct read of escalated quads reads at the encoded edges (where the contour search
         # and OpenCV's read put them; linearised ones lost a 26 px tag of 109 on the corridor
         # photos); a decode is refined again afterwards, linearised
@@ -199,7 +199,7 @@ class MarkerDetector:
         cut edge just outside would pull the full search)."""
         idx = [k for k, e in enumerate(from_exact) if e]
         items: list[_Item] = [(i, c, None) for i, c in got]
-        if not idx or self.params.corner_refinement != "subpix":
+        if not idx or self.params.corner_refinement != "edges":
             return items
         q = np.stack([got[k][1] for k in idx]).astype(np.float64)
         cells = quad_sides(q)[0] / n_cells
@@ -240,7 +240,7 @@ class MarkerDetector:
             t1b = _clock()
             items: list[_Item] = [(i, c, None) for i, c in found]
             t2 = t1b
-            if (found and self.params.corner_refinement == "subpix") or len(quads):
+            if (found and self.params.corner_refinement == "edges") or len(quads):
                 items, edged, ok = self._edge_pass(source, found, quads, gamma, lane.cells)
                 t2 = _clock()
                 if len(quads):
@@ -394,7 +394,7 @@ class MarkerDetector:
         for lane in self.lanes:  # refined per dictionary: its cells across a marker
             idx = [k for k, d in enumerate(dets) if d.dictionary == lane.name]
             mine = [dets[k] for k in idx]
-            if mine and self.params.corner_refinement == "subpix":
+            if mine and self.params.corner_refinement == "edges":
                 mine = refine_detections(grey, image, mine, pre, self._fit, lane.cells, self.params.edge_max_shift, gamma)
             elif mine:
                 bright = borders_are_bright(image, np.stack([d.corners for d in mine]), lane.cells)

@@ -2,10 +2,10 @@
 
 Small, blurred, speckled, foreshortened or faint codes often give OpenCV a quad but no read.
 The code-like ones (:meth:`Escalation.code_like`: contrast inside, away from decoded markers, the
-most contrasted first, at most ``retry.max_candidates``) get their cells read directly at
+most contrasted first, at most ``escalation.max_candidates``) get their cells read directly at
 edge-refined corners (:class:`~imarker.recognition.decode.CellReader`, mean then median cells),
 then small or steep ones are searched again in an upscaled crop (plain, negative, despeckled,
-CLAHE), within ``retry.max_crops`` searches per pass (:class:`~imarker.config.RetryParams`).
+CLAHE), within ``escalation.max_crops`` searches per pass (:class:`~imarker.config.EscalationParams`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ class Escalation:
     Parameters
     ----------
     params : RecognitionParams
-        ``retry`` (candidates, crops, CLAHE, despeckling), ``min_side_px``, ``both_polarities``.
+        ``escalation`` (candidates, crops, CLAHE, despeckling), ``min_side_px``, ``both_polarities``.
     reader : CellReader
         The direct read and its dictionary.
     search : OpenCVCandidates
@@ -38,18 +38,18 @@ class Escalation:
         self.params = params
         self.reader = reader
         self.search = search
-        self._clahe = cv2.createCLAHE(clipLimit=params.retry.clahe_clip or 1.0, tileGridSize=(2, 2))
+        self._clahe = cv2.createCLAHE(clipLimit=params.escalation.clahe_clip or 1.0, tileGridSize=(2, 2))
 
     def code_like(
         self, source: np.ndarray, rejected: np.ndarray, found: list[Decoded], limit: int | None = None, min_spread: float | None = None
     ) -> np.ndarray:
         """Rejected quads worth a second look, clockwise, most inner contrast first, at most
-        ``limit`` (default ``retry.max_candidates``) with a spread of at least ``min_spread``
-        (default ``retry.min_spread``): (K, 4, 2) float64 (none when ``upscale`` is off)."""
-        rp = self.params.retry
+        ``limit`` (default ``escalation.max_candidates``) with a spread of at least ``min_spread``
+        (default ``escalation.min_spread``): (K, 4, 2) float64 (none when ``escalate`` is off)."""
+        rp = self.params.escalation
         limit = rp.max_candidates if limit is None else limit
         min_spread = rp.min_spread if min_spread is None else min_spread
-        if self.params.upscale != "auto" or not len(rejected) or limit == 0:
+        if self.params.escalate != "auto" or not len(rejected) or limit == 0:
             return np.empty((0, 4, 2))
         rej = clockwise(rejected)
         sides = quad_sides(rej)[0]
@@ -78,7 +78,7 @@ class Escalation:
         whether each came from an ``exact`` quad (K,) bool: the own search's, on the code's outline
         already, read at their own corners first (a glowing cut edge just outside pulls the edge
         fit), then at the edge-line corners."""
-        rp = self.params.retry
+        rp = self.params.escalation
         exact = np.zeros(len(quads), bool) if exact is None else exact
         out: list[Decoded] = []
         # 1. direct read at edge-refined corners (the contour may sit half a cell inside)
@@ -127,7 +127,7 @@ class Escalation:
         the first that decodes), each try one of ``budget``; the decodes in ``image``'s px and the
         budget left. ``native``: a quad already over the target side is searched at its own scale
         (the UV torch capture's 180 px code decodes there, not at 1.5x nor shrunk)."""
-        rp = self.params.retry
+        rp = self.params.escalation
         h, w = image.shape[:2]
         scale = float(np.clip(rp.crop_target_side_px / max(short, 1.0), rp.crop_min_scale, rp.crop_max_scale))
         if native and short >= rp.crop_target_side_px:

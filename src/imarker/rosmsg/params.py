@@ -52,6 +52,7 @@ from ..config import (
     _format_validation_error,
     config_to_dict,
     load_config,
+    renamed_key,
     schema_fields,
     with_overrides,
 )
@@ -303,6 +304,8 @@ def apply_parameters(
     node_over: dict[str, Any] = {}
     for name, value in changes.items():
         spec = specs.get(name)
+        if spec is None and renamed_key(name):
+            raise ImarkerError(str(renamed_key(name)))
         if spec is None:
             group = name.rpartition(".")[0]
             near = [n for n in specs if n.startswith(group + ".")] if group else []
@@ -420,6 +423,8 @@ def unknown_parameters(names: Iterable[str], known: Iterable[str]) -> str:
     for name in names:
         if name in known or any(name == p or (p.endswith(".") and name.startswith(p)) for p in _ROS_OWN):
             continue
+        if renamed_key(name):
+            return str(renamed_key(name))
         near = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
         hint = f"; did you mean {' or '.join(near)}?" if near else "; ros2 param list shows the node's parameters"
         if name in split_apriltag_ros({name: None})[1]:
