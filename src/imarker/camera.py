@@ -6,6 +6,8 @@ files that load back to identical intrinsics.
 
 from __future__ import annotations
 
+import logging
+
 from pathlib import Path
 from typing import Literal
 
@@ -16,7 +18,7 @@ import yaml
 from .fileio import load_yaml_file, write_text
 from .types import CameraIntrinsics, ImarkerError
 
-__all__ = ["load_intrinsics", "save_intrinsics", "intrinsics_from_camera_info", "fit_intrinsics"]
+__all__ = ["load_intrinsics", "save_intrinsics", "intrinsics_from_camera_info", "fit_intrinsics", "IntrinsicsFit"]
 
 
 #: Largest image side a camera file may declare, px (OpenCV's remap limit, SHRT_MAX).
@@ -225,3 +227,22 @@ def save_intrinsics(
         }
         return write_text(p, yaml.safe_dump(data, sort_keys=False))
     raise ImarkerError(f"fmt must be 'opencv' or 'ros', got {fmt!r}")
+
+
+class IntrinsicsFit:
+    """:func:`fit_intrinsics` for a stream: the fit of the last intrinsics and image size kept,
+    its note logged once (an exact binning is scaled and said; any other size raises)."""
+
+    def __init__(self) -> None:
+        self._last: tuple | None = None  # ((id of the intrinsics, w, h), the intrinsics fitted)
+
+    def __call__(self, intrinsics: CameraIntrinsics | None, width: int, height: int) -> CameraIntrinsics | None:
+        if intrinsics is None:
+            return None
+        key = (id(intrinsics), width, height)
+        if self._last is None or self._last[0] != key:
+            fitted, note = fit_intrinsics(intrinsics, width, height)
+            self._last = (key, fitted)
+            if note:
+                logging.getLogger("imarker").warning(note)
+        return self._last[1]

@@ -21,37 +21,21 @@ import cv2
 import numpy as np
 
 from .bundle import estimate_bundle_poses, load_maps
-from .camera import fit_intrinsics, load_intrinsics
+from .camera import IntrinsicsFit, load_intrinsics
 from .config import PipelineConfig, PostprocessParams
 from .pose import estimate_poses
 from .postprocess import postprocess
 from .recognition import MarkerDetector
 from .reveal import make_revealer
-from .reveal.base import RevealOutput, Revealer
+from .reveal.base import RevealOutput, Revealer, frame_note
 from .rig import RigCalibration
 from .stream import TrackedSearch
 from .tracking import PoseTracker
-from .types import CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError, Mode, StageTimings
+from .types import OWN, CameraIntrinsics, Detection, Frame, FrameResult, ImarkerError, Mode, StageTimings, OwnValue, reading_order
 
 __all__ = ["Pipeline", "OWN"]
 
 log = logging.getLogger("imarker")
-
-
-class _Own:
-    """The default of :meth:`Pipeline.process`'s per-frame options: the pipeline's own value."""
-
-    def __repr__(self) -> str:
-        return "OWN"
-
-
-#: ``Pipeline.process(frame, intrinsics=OWN)``: the pipeline's own intrinsics (``Pipeline.intrinsics``)
-OWN = _Own()
-
-
-def _reading_order(d: Detection) -> tuple[int, float, float]:
-    c = d.corners
-    return int(d.id), float(c[:, 0].sum()), float(c[:, 1].sum())
 
 
 class Pipeline:
@@ -86,7 +70,7 @@ class Pipeline:
         self.keep_images = keep_images
         self._rig = rig
         self._warned_no_intrinsics = False
-        self._fit: tuple | None = None  # ((id of the intrinsics, w, h), the intrinsics fitted to that size)
+        self._fit = IntrinsicsFit()
         self._tracked: TrackedSearch | None = None
         self._scouts: dict[bool, MarkerDetector] | None = None
         self._config = config
@@ -156,7 +140,7 @@ class Pipeline:
             self._tracked.reset()
 
     def process(
-        self, frame: Frame, intrinsics: CameraIntrinsics | None | _Own = OWN, keep_images: bool | None = None
+        self, frame: Frame, intrinsics: CameraIntrinsics | None | OwnValue = OWN, keep_images: bool | None = None
     ) -> FrameResult:
         """Run every stage on one frame (or pair).
 
@@ -185,7 +169,7 @@ class Pipeline:
             raise ImarkerError(f"intrinsics must be CameraIntrinsics or None, got {type(intrinsics).__name__}")
         keep = self.keep_images if keep_images is None else bool(keep_images)
         timings = StageTimings(acquisition=float(frame.acquisition_ms))
-        camera = self._fit_camera(self.intrinsics if intrinsics is OWN else intrinsics, frame)
+        camera = self._fit(self.intrinsics if intrinsics is OWN else intrinsics, frame.image.shape[1], frame.image.shape[0])
         seen = None
         if self._tracked is not None:
             result = self._tracked.process(frame, timings, keep)
@@ -194,35 +178,8 @@ class Pipeline:
         if not result.skipped:
             result.detections = self.poses(result.detections, timings, result, camera)
         if seen is not None and log.isEnabledFor(logging.INFO):  # -v: one line per frame
-            log.info(self._frame_note(frame, *seen, result))
+            log.info(frame_note(self._config, self._revealer, frame, *seen, result))
         return result
-
-    def _frame_note(self, frame: Frame, out: RevealOutput, binary: np.ndarray, is_binary: bool, result: FrameResult) -> str:
-        """``-v``'s line for a frame: its source, how it was revealed and thresholded, what was found."""
-        cfg, r = self._config, self._revealer
-        how = [f"mode {cfg.mode.value}"] + ([r.describe()] if r.describe() else [])
-        if out.level is not None:
-            how.append(f"Otsu level {out.level}")
-        how.append(f"threshold {r.default_threshold if cfg.postprocess.threshold == 'auto' else cfg.postprocess.threshold}")
-        how.append(f"detector input binary, {np.count_nonzero(binary) / max(binary.size, 1):.1%} foreground" if is_binary
-                   else "detector input grey (thresholded by the detector's windows)")
-        ids = sorted({d.id for d in result.detections})
-        found = f"{len(result.detections)} marker(s) (ids {', '.join(map(str, ids))})" if ids else \
-            f"no {cfg.marker.dictionary} marker decoded"
-        return f"frame {frame.index} {frame.source or '(array)'}: {', '.join(how)}; {found}"
-
-    def _fit_camera(self, intr: CameraIntrinsics | None, frame: Frame) -> CameraIntrinsics | None:
-        """The intrinsics for this frame's size (:func:`imarker.camera.fit_intrinsics`: an exact
-        binning is scaled, said once; any other size raises before any work is done)."""
-        if intr is None:
-            return None
-        key = (id(intr), frame.image.shape[1], frame.image.shape[0])
-        if self._fit is None or self._fit[0] != key:
-            fitted, note = fit_intrinsics(intr, key[1], key[2])
-            self._fit = (key, fitted)
-            if note:
-                log.warning(note)
-        return self._fit[1]
 
     def _search(self, frame: Frame, timings: StageTimings, keep: bool) -> tuple[FrameResult, tuple | None]:
         """The whole frame revealed, post-processed and recognised (no poses yet), and what the
@@ -300,7 +257,7 @@ class Pipeline:
         poses (when configured) go to ``result``; ``detections`` are put in one order for every
         front end (CLI lines, GUI table, JSON): by id, then left to right."""
         with timings.timed("recognition"):
-            detections = sorted(detections, key=_reading_order)
+            detections = sorted(detections, key=reading_order)
             if intrinsics is not None:
                 marker = self._config.marker
                 # every marker of the frame in one compiled pass; a degenerate quad keeps no pose

@@ -41,6 +41,9 @@ __all__ = [
     "Frame",
     "FrameResult",
     "check_image",
+    "reading_order",
+    "OWN",
+    "OwnValue",
 ]
 
 
@@ -434,3 +437,21 @@ class FrameResult:
         if self.skipped:
             out["skipped"] = self.skipped
         return out
+
+
+def reading_order(d: Detection) -> tuple[int, float, float]:
+    """The sort key of a frame's detections in its outputs: by id, then by place."""
+    c = d.corners
+    return int(d.id), float(c[:, 0].sum()), float(c[:, 1].sum())
+
+
+class OwnValue:
+    """The default of :meth:`imarker.pipeline.Pipeline.process`'s per-frame options: the
+    pipeline's own value."""
+
+    def __repr__(self) -> str:
+        return "OWN"
+
+
+#: ``Pipeline.process(frame, intrinsics=OWN)``: the pipeline's own intrinsics (``Pipeline.intrinsics``)
+OWN = OwnValue()

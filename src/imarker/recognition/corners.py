@@ -17,7 +17,7 @@ from ..kernels import EdgeFit, quad_sides
 from ..kernels import edge_lines as _edge_lines
 from ..types import Detection, ImarkerError
 
-__all__ = ["edge_fit", "refine_corners_by_edges", "refine_corners_batch", "refine_detections"]
+__all__ = ["edge_fit", "own_edges", "refine_corners_by_edges", "refine_corners_batch", "refine_detections"]
 
 #: the plain fit (gamma 1), the default of the public refiners
 _PLAIN = EdgeFit()
@@ -199,3 +199,26 @@ def _edges_of(
         e, o, dk = _edge_lines(crop, local[todo], cell[todo], clockwise, None, fit, gamma=gamma)
         edged[todo], ok[todo], dark[todo] = e, o, dk
     return edged, ok, dark
+
+
+def own_edges(
+    source: np.ndarray, got: list[tuple[int, np.ndarray]], from_exact: list[bool], fit: EdgeFit | None, cells: int,
+    max_shift: float, gamma: float = 1.0,
+) -> list[tuple[int, np.ndarray, tuple | None]]:
+    """The escalation's decodes as detector items (id, corners, edges or None); those read on an
+    own quad (``from_exact``: on the outline already) get their edge lines now with ``fit``
+    (searching ``own.edge_search_out`` cells outside: a glowing cut edge just outside would pull
+    the full search; None: no edge fit). ``cells``: the marker's grid with its border."""
+    idx = [k for k, e in enumerate(from_exact) if e]
+    items: list[tuple[int, np.ndarray, tuple | None]] = [(i, c, None) for i, c in got]
+    if not idx or fit is None:
+        return items
+    q = np.stack([got[k][1] for k in idx]).astype(np.float64)
+    cell = quad_sides(q)[0] / cells
+    # the decode's corners are in the marker's own order: clockwise unless read mirrored (the
+    # flipped pass reads mirror images in the flipped image, where they are clockwise again)
+    edged, ok, dark = _edge_lines(source, q, cell, np.ones(len(q), bool), None, fit, None, gamma)
+    ok &= np.abs(edged - q).max(axis=(1, 2)) <= np.maximum(1.5, max_shift * cell)
+    for j, k in enumerate(idx):
+        items[k] = (got[k][0], got[k][1], (edged[j], bool(ok[j]), bool(dark[j])))
+    return items

@@ -34,10 +34,10 @@ from ..kernels import quad_sides
 from ..dictionaries import dictionary_label
 from ..types import Detection, ImarkerError
 from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
-from .corners import borders_are_bright, edge_fit, quads_ok, refine_detections
+from .corners import borders_are_bright, edge_fit, own_edges, quads_ok, refine_detections
 from .decode import CellReader, _random_match, decode_confidence, direct_read_bits
 from .escalation import Escalation
-from .quads import OwnQuads, inset_quads
+from .quads import OwnQuads
 
 __all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
 
@@ -193,24 +193,6 @@ class MarkerDetector:
         items: list[_Item] = [(i, c, (edged[k], bool(ok[k]), bool(dark[k])) if k < nf else None) for k, (i, c) in enumerate(found)]
         return items, edged[nf:], ok[nf:]
 
-    def _own_edges(self, source: np.ndarray, got: list, from_exact: list[bool], gamma: float, n_cells: int) -> list[_Item]:
-        """The escalation's decodes as items; those read on an own quad (on the outline already)
-        get their edge lines now, searched only ``own.edge_search_out`` cells outside (a glowing
-        cut edge just outside would pull the full search)."""
-        idx = [k for k, e in enumerate(from_exact) if e]
-        items: list[_Item] = [(i, c, None) for i, c in got]
-        if not idx or self.params.corner_refinement != "edges":
-            return items
-        q = np.stack([got[k][1] for k in idx]).astype(np.float64)
-        cells = quad_sides(q)[0] / n_cells
-        # the decode's corners are in the marker's own order: clockwise unless read mirrored (the
-        # flipped pass reads mirror images in the flipped image, where they are clockwise again)
-        edged, ok, dark = _edge_lines(source, q, cells, np.ones(len(q), bool), None, self._own_fit, None, gamma)
-        ok &= np.abs(edged - q).max(axis=(1, 2)) <= np.maximum(1.5, self.params.edge_max_shift * cells)
-        for j, k in enumerate(idx):
-            items[k] = (got[k][0], got[k][1], (edged[j], bool(ok[j]), bool(dark[j])))
-        return items
-
     def _detect_once(
         self, image: np.ndarray, source: np.ndarray, gamma: float = 1.0, own: np.ndarray | None = None, opencv: bool = True
     ) -> tuple[list[tuple[int, _Item]], tuple[float, float, float]]:
@@ -245,7 +227,8 @@ class MarkerDetector:
                 t2 = _clock()
                 if len(quads):
                     got, from_exact = lane.escalation.run(image, source, quads, edged, ok, exact)
-                    items += self._own_edges(source, got, from_exact, gamma, lane.cells)
+                    items += own_edges(source, got, from_exact, self._own_fit if self.params.corner_refinement == "edges" else None,
+                                       lane.cells, self.params.edge_max_shift, gamma)
             t3 = _clock()
             esc += t1b - ta + t3 - t2
             ref += t2 - t1b
@@ -314,14 +297,7 @@ class MarkerDetector:
 
     def _own_search(self, grey: np.ndarray) -> tuple[np.ndarray, float]:
         t0 = _clock()
-        quads = self.own.find(grey)
-        margin = self.params.own.inset_cells
-        if margin > 0 and len(quads):
-            # and the code one quiet zone inside each: where the quiet zone merged with the border
-            # (a faint code on a bright page), the outline found is the patch's
-            # (one quiet zone of each dictionary's cell size)
-            cells = dict.fromkeys(lane.cells for lane in self.lanes)
-            quads = np.concatenate([quads, *(inset_quads(quads, n, margin) for n in cells)])
+        quads = self.own.find(grey, tuple(dict.fromkeys(lane.cells for lane in self.lanes)))
         return quads, 1000.0 * (_clock() - t0)
 
     def _passes(

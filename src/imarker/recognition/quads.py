@@ -214,7 +214,13 @@ class OwnQuads:
         self.params = params
         self.min_side_px = float(min_side_px)
 
-    def find(self, grey: np.ndarray) -> np.ndarray:
-        """(K, 4, 2) float64 candidate quads of ``grey``, clockwise, both polarities."""
+    def find(self, grey: np.ndarray, cells: tuple[int, ...] = ()) -> np.ndarray:
+        """(K, 4, 2) float64 candidate quads of ``grey``, clockwise, both polarities; and each one
+        ``inset_cells`` inside for every grid of ``cells`` cells (a marker's, its border included):
+        where a faint quiet zone merged with the border next to a bright page, the outline found
+        is the patch's."""
         p = self.params
-        return find_quads(grey, self.min_side_px, p.decimate, p.tile, p.min_contrast, p.median, p.max_rms).corners
+        quads = find_quads(grey, self.min_side_px, p.decimate, p.tile, p.min_contrast, p.median, p.max_rms).corners
+        if p.inset_cells > 0 and len(quads) and cells:
+            quads = np.concatenate([quads, *(inset_quads(quads, n, p.inset_cells) for n in cells)])
+        return quads

@@ -9,10 +9,10 @@ from typing import Any, Callable, ClassVar
 import cv2
 import numpy as np
 
-from ..types import Frame, ImarkerError
+from ..types import Frame, FrameResult, ImarkerError
 from ..types import check_image as _check_image
 
-__all__ = ["RevealOutput", "Revealer", "to_gray", "check_image", "ecc_warp", "ecc_first_step"]
+__all__ = ["RevealOutput", "Revealer", "to_gray", "check_image", "ecc_warp", "ecc_first_step", "frame_note"]
 
 _ECC_MOTIONS = {
     "translation": cv2.MOTION_TRANSLATION,
@@ -240,3 +240,20 @@ def ecc_warp(
     except cv2.error:
         return None, 0.0
     return out, float(rho)
+
+
+def frame_note(cfg, revealer: Revealer, frame: Frame, out: RevealOutput, binary: np.ndarray, is_binary: bool,
+               result: FrameResult) -> str:
+    """``-v``'s line for a frame (``cfg`` its PipelineConfig): its source, how it was revealed and
+    thresholded, what was found."""
+    r = revealer
+    how = [f"mode {cfg.mode.value}"] + ([r.describe()] if r.describe() else [])
+    if out.level is not None:
+        how.append(f"Otsu level {out.level}")
+    how.append(f"threshold {r.default_threshold if cfg.postprocess.threshold == 'auto' else cfg.postprocess.threshold}")
+    how.append(f"detector input binary, {np.count_nonzero(binary) / max(binary.size, 1):.1%} foreground" if is_binary
+               else "detector input grey (thresholded by the detector's windows)")
+    ids = sorted({d.id for d in result.detections})
+    found = f"{len(result.detections)} marker(s) (ids {', '.join(map(str, ids))})" if ids else \
+        f"no {cfg.marker.dictionary} marker decoded"
+    return f"frame {frame.index} {frame.source or '(array)'}: {', '.join(how)}; {found}"
