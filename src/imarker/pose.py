@@ -95,7 +95,7 @@ def square_poses(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, mirro
     return poses  # type: ignore[return-value]
 
 
-#: corner step of the IPPE Jacobian's central differences, px (the solution is smooth in the
+#: corner step of the IPPE Jacobian's forward differences, px (the solution is smooth in the
 #: corners; 1e-3 px keeps truncation and round-off both below 1e-6 of the derivative)
 _JACOBIAN_STEP_PX = 1e-3
 
@@ -107,7 +107,7 @@ def pose_covariances(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, p
     The corners are taken as independent with standard deviation ``sigma_px`` per coordinate; the
     covariance is ``sigma^2 J J^T`` with ``J`` the (6, 8) Jacobian of the reported IPPE solution
     (the same one :func:`square_poses` returns, lens distortion included) with respect to the
-    corners, by central differences: all markers' 16 perturbed quads in one compiled pass. A first-
+    corners, by forward differences from the unmoved quad's solution: all markers' 9 quads in one compiled pass. A first-
     order prediction: tests/test_pose.py checks it against the spread of poses over simulated
     corner noise. Markers whose perturbed quads have no solution get infinite covariances.
 
@@ -136,25 +136,27 @@ def pose_covariances(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, p
     if k_n == 0:
         return np.zeros((0, 6, 6))
     h = _JACOBIAN_STEP_PX
-    steps = np.zeros((16, 4, 2))
+    # the quads as they are, then each of the 8 coordinates moved by h (forward differences from
+    # the unmoved quad's own solution: 9 solves a marker)
+    steps = np.zeros((9, 4, 2))
     for i in range(8):
-        steps[2 * i].flat[i], steps[2 * i + 1].flat[i] = h, -h
-    moved = (c[:, None] + steps[None]).reshape(-1, 4, 2)  # (K * 16, 4, 2)
-    rvecs, tvecs, ok = _raw_solutions(moved, np.repeat(half, 16), intr, np.repeat(mir, 16))
-    rots = rotation_matrices(rvecs.reshape(-1, 3)).reshape(k_n, 16, 2, 3, 3)
+        steps[1 + i].flat[i] = h
+    moved = (c[:, None] + steps[None]).reshape(-1, 4, 2)  # (K * 9, 4, 2)
+    rvecs, tvecs, ok = _raw_solutions(moved, np.repeat(half, 9), intr, np.repeat(mir, 9))
+    rots = rotation_matrices(rvecs.reshape(-1, 3)).reshape(k_n, 9, 2, 3, 3)
     r0 = rotation_matrices(np.stack([np.asarray(p.rvec, np.float64).reshape(3) for p in poses]))  # (K, 3, 3)
-    # each perturbed quad's solution on the pose's own branch (the nearer rotation), as the small
-    # turn from the pose (continuous where the rotation vector wraps at pi); all markers at once
-    turns = rots @ np.swapaxes(r0, 1, 2)[:, None, None]  # (K, 16, 2, 3, 3)
-    nearest = np.argmax(np.trace(turns, axis1=3, axis2=4), axis=2)  # (K, 16)
-    m = np.take_along_axis(turns, nearest[:, :, None, None, None], axis=2)[:, :, 0]  # (K, 16, 3, 3)
+    # each solution on the pose's own branch (the nearer rotation), as the small turn from the
+    # pose (continuous where the rotation vector wraps at pi); all markers at once
+    turns = rots @ np.swapaxes(r0, 1, 2)[:, None, None]  # (K, 9, 2, 3, 3)
+    nearest = np.argmax(np.trace(turns, axis1=3, axis2=4), axis=2)  # (K, 9)
+    m = np.take_along_axis(turns, nearest[:, :, None, None, None], axis=2)[:, :, 0]  # (K, 9, 3, 3)
     theta = 0.5 * np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], axis=-1)
-    t = np.take_along_axis(tvecs.reshape(k_n, 16, 2, 3), nearest[:, :, None, None], axis=2)[:, :, 0]  # (K, 16, 3)
-    jac_turn = np.swapaxes(theta[:, 0::2] - theta[:, 1::2], 1, 2) / (2.0 * h)  # (K, 3, 8)
+    t = np.take_along_axis(tvecs.reshape(k_n, 9, 2, 3), nearest[:, :, None, None], axis=2)[:, :, 0]  # (K, 9, 3)
+    jac_turn = np.swapaxes(theta[:, 1:] - theta[:, :1], 1, 2) / h  # (K, 3, 8)
     left = np.stack([rotation_vector_jacobian(p.rvec) for p in poses])  # (K, 3, 3)
-    jac = np.concatenate([np.linalg.solve(left, jac_turn), np.swapaxes(t[:, 0::2] - t[:, 1::2], 1, 2) / (2.0 * h)], axis=1)
+    jac = np.concatenate([np.linalg.solve(left, jac_turn), np.swapaxes(t[:, 1:] - t[:, :1], 1, 2) / h], axis=1)
     out = sigma_px**2 * (jac @ np.swapaxes(jac, 1, 2))
-    out[~ok.reshape(k_n, 16).all(axis=1)] = np.inf
+    out[~ok.reshape(k_n, 9).all(axis=1)] = np.inf
     return out
 
 
