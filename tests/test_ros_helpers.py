@@ -14,8 +14,8 @@ from imarker.cli.ros import split_ros_args
 from imarker.config import PipelineConfig, with_overrides
 from imarker.geometry import rvec_to_quaternion
 from imarker.pairing import TimestampPairer
-from imarker.ros.node import image_geometry
 from imarker.rosmsg import messages as m
+from imarker.rosmsg.calibration import NodeCalibration, image_geometry
 from imarker.rosmsg.convert import (
     compress_image,
     compressed_to_numpy,
@@ -322,6 +322,91 @@ def test_image_geometry_accepts_equal_and_binned_sizes_and_refuses_others():
     assert image_geometry(None, 10, 10) == (None, "")
     unknown = CameraIntrinsics(calib.matrix, np.zeros(5), 0, 0)
     assert image_geometry(unknown, 300, 200) == (unknown, "")
+
+
+def test_node_calibration_prefers_calibrated_camera_info_over_the_file_and_fits_each_size_once():
+    file = CameraIntrinsics.from_fov(1024, 768, 60.0)
+    cal = NodeCalibration(file)
+    assert cal.intrinsics is file and cal.info_key is None
+    assert cal.fitted(1024, 768) == (file, "")
+    half, note = cal.fitted(512, 384)
+    assert note.startswith("info: ") and half.fx == pytest.approx(file.fx / 2)
+    assert cal.fitted(512, 384) == (half, "")  # the binning note is said once per size and calibration
+    assert cal.fitted(300, 200)[1].startswith("error: ") and cal.fitted(300, 200)[1].startswith("error: ")
+    k = [800.0, 0, 320, 0, 800, 240, 0, 0, 1]
+    p = [700.0, 0, 300, 0, 0, 700, 250, 0, 0, 0, 1, 0]
+    assert cal.camera_info(k, [0.1, 0, 0, 0, 0], p, 640, 480, rectified=False) == "calibrated"
+    assert cal.intrinsics.fx == 800.0 and cal.intrinsics.distortion[0] == pytest.approx(0.1)
+    assert cal.camera_info(k, [0.1, 0, 0, 0, 0], p, 640, 480, rectified=False) == "unchanged"
+    assert cal.camera_info(k, [0.1, 0, 0, 0, 0], p, 640, 480, rectified=True) == "calibrated"
+    assert cal.intrinsics.fx == 700.0 and not np.any(cal.intrinsics.distortion)
+    assert cal.camera_info([0.0] * 9, [], [0.0] * 12, 640, 480, rectified=False) == "uncalibrated"
+    assert cal.intrinsics is file  # an uncalibrated camera_info falls back to the file's calibration
+    with pytest.raises(ImarkerError):
+        cal.camera_info([800.0, 0, 320, 0, -800, 240, 0, 0, 1], [], [0.0] * 12, 640, 480, rectified=False)
+    assert cal.intrinsics is file
+    cal.set_file(None)
+    assert cal.intrinsics is None and cal.fitted(640, 480) == (None, "")
+
+
+def test_error_log_counts_every_error_and_logs_each_text_and_warning_once():
+    from imarker.rosmsg.diagnostics import DiagnosticsWindow, ErrorLog
+
+    lines: list[tuple[str, str]] = []
+    logger = SimpleNamespace(error=lambda t: lines.append(("error", t)), warning=lambda t: lines.append(("warning", t)))
+    window = DiagnosticsWindow()
+    log = ErrorLog(logger, window)
+    for text in ("bad image", "bad image", "other"):
+        log.error(text)
+    log.warn_once("tf", "no tf")
+    log.warn_once("tf", "no tf, again")
+    assert window.errors == 3 and window.last_error == "other"
+    assert [kind for kind, _ in lines] == ["error", "error", "warning"]
+    assert lines[0][1].startswith("bad image (repeats are counted") and lines[2] == ("warning", "no tf")
+
+
+def test_parameter_changes_refuse_switching_single_and_dual_vision_and_apply_apriltag_names():
+    from imarker.rosmsg.params import apply_parameter_changes, apriltag_ros_specs, images_rectified
+
+    cfg, opts = PipelineConfig(), NodeOptions()
+    new_cfg, new_opts, tags = apply_parameter_changes(cfg, opts, {"marker.size": 0.2, "camera_frame": "cam"})
+    assert new_cfg.marker.size == 0.2 and new_opts.camera_frame == "cam" and tags == {}
+    with pytest.raises(ImarkerError, match="restart the node"):
+        apply_parameter_changes(cfg, opts, {"mode": "spatial"})
+    names = {s.name for s in apriltag_ros_specs(cfg)}
+    assert "z_up" in names
+    _, _, tags = apply_parameter_changes(cfg, opts, {"z_up": True}, names)
+    assert tags == {"z_up": True}
+    assert not images_rectified(cfg, opts) and images_rectified(cfg, NodeOptions(image_is_rectified=True))
+    assert images_rectified(cfg, NodeOptions(image_input="rect"))
+    assert not images_rectified(with_overrides(cfg, {"mode": "spatial"}), NodeOptions(image_input="rect"))
+
+
+def test_marker_frame_pattern_names_the_dictionary_only_when_several_are_searched():
+    assert m.marker_frame_pattern("imarker", ["DICT_4X4_50"]) == "imarker_{id}"
+    assert m.marker_frame_pattern("imarker", ["DICT_4X4_50", "DICT_5X5_50"]) == "imarker_{dictionary}_{id}"
+    assert m.marker_frame_pattern("apriltag_ros", ["DICT_APRILTAG_36H11"]) == "{family}:{id}"
+
+
+def test_reexpress_poses_carries_posed_detections_into_the_parent_frame():
+    from imarker.geometry import rvec_to_quaternion as to_q
+    from imarker.rosmsg.convert import reexpress_poses
+
+    corners = np.zeros((4, 2), np.float32)
+
+    def at(marker_id: int, tvec: list[float]) -> Detection:
+        pose = Pose(rvec=np.zeros(3), tvec=np.array(tvec), reprojection_error_px=0.1, ambiguity=0.0)
+        return Detection(marker_id, corners, "x", pose=pose)
+
+    posed, bare = at(1, [0.0, 0.0, 1.0]), Detection(2, corners, "x")
+    q = to_q(np.array([0.0, 0.0, np.pi / 2]))  # the image frame turned 90 degrees about z, 1 m up x
+    out = reexpress_poses([posed, bare], q, (1.0, 0.0, 0.0))
+    assert out[1] is bare
+    np.testing.assert_allclose(out[0].pose.tvec, [1.0, 0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(out[0].pose.rvec, [0.0, 0.0, np.pi / 2], atol=1e-12)
+    moved = reexpress_poses([posed], q, (0.0, 0.0, 0.0))[0]
+    np.testing.assert_allclose(moved.pose.tvec, [0.0, 0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(reexpress_poses([at(3, [1.0, 0.0, 0.0])], q, (0.0, 0.0, 0.0))[0].pose.tvec, [0.0, 1.0, 0.0], atol=1e-12)
 
 
 def test_diagnostics_window_rates_levels_and_errors_over_its_period():

@@ -279,7 +279,7 @@ def test_empty_frame_id_falls_back_to_camera_frame_and_zero_k_skips_pose(ros):
     zero = info_msg()
     zero.k = [0.0] * 9
     pub_info.publish(zero)
-    ros.spin_until(lambda: node._info_key is not None)
+    ros.spin_until(lambda: node.calibration.info_key is not None)
     pub_img.publish(image_msg(img, 3.0, frame_id=""))
     assert ros.spin_until(lambda: len(poses) == 1)
     assert poses[0].header.frame_id == "fallback_cam"
@@ -295,7 +295,7 @@ def test_debug_images_are_published_only_to_subscribers(ros):
     assert ros.spin_until(lambda: mask and annotated)
     assert (mask[0].encoding, mask[0].height, mask[0].width) == ("mono8", S.H, S.W)
     assert annotated[0].encoding == "bgr8" and annotated[0].header.frame_id == "cam_optical"
-    assert ros.node._pub_debug["raw"].get_subscription_count() == 0
+    assert ros.node.outputs.debug["raw"].get_subscription_count() == 0
 
 
 def test_wrongly_typed_parameter_override_fails_start(ros):
@@ -446,7 +446,7 @@ def test_compressed_transport_follows_the_remapped_image_topic(ros):
                        cli_args=["--ros-args", "-r", "image_raw:=/cam/image_raw", "-r", "camera_info:=/cam/camera_info"])
     ros.node = node
     ros.executor.add_node(node)
-    assert [s.topic_name for s in node._image_subs] == ["/cam/image_raw/compressed"]
+    assert [s.topic_name for s in node.inputs.image_subscriptions] == ["/cam/image_raw/compressed"]
     dets = ros.listen("/imarker/detections", MarkerDetectionArray)
     # a best-effort publisher (sensor_data, as many drivers): qos_profile auto follows it
     pub = ros.tester.create_publisher(CompressedImage, "/cam/image_raw/compressed", qos_profile_sensor_data)
@@ -455,7 +455,7 @@ def test_compressed_transport_follows_the_remapped_image_topic(ros):
     msg = CompressedImage(format=fmt, data=data)
     msg.header.frame_id = "cam"
     assert ros.spin_until(lambda: (pub.publish(msg), len(dets) > 0)[1], 10.0)
-    assert [d.id for d in dets[-1].detections] == [truth.id] and node._best_effort
+    assert [d.id for d in dets[-1].detections] == [truth.id] and node.inputs.best_effort
 
 
 def test_bag_time_latency_uses_the_node_clock(ros):
@@ -478,7 +478,7 @@ def test_bag_time_latency_uses_the_node_clock(ros):
     ros.publisher("camera_info", CameraInfo).publish(info_msg())
     ros.connect()
     pub_img.publish(image_msg(img, 999.95))  # a bag frame stamped 50 ms before the played clock
-    assert ros.spin_until(lambda: node._index == 1)
+    assert ros.spin_until(lambda: node.frames == 1)
     for i in range(1, 12):  # the diagnostics timer runs on the sim clock
         tick(1000.0 + 0.1 * i)
         ros.spin_until(lambda: False, timeout=0.05)

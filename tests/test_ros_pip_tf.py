@@ -95,7 +95,7 @@ def _run_preset(ros, overrides, seed=4):
 def test_apriltag_ros_preset_reads_image_rect_with_p_and_publishes_detections_and_family_id_frames(ros):
     node, truth, arr, frames = _run_preset(ros, {"family": "36h11", "size": 0.07})
     assert node.config.mode.value == "printed" and node.config.marker.dictionary == DICT.upper()
-    assert [s.topic_name for s in node._image_subs] == ["/image_rect"]
+    assert [s.topic_name for s in node.inputs.image_subscriptions] == ["/image_rect"]
     assert arr.header.frame_id == "cam_optical"
     assert sorted((d.family, d.id) for d in arr.detections) == [("tag36h11", 3), ("tag36h11", 5)]
     for d in arr.detections:

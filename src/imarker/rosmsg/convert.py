@@ -15,13 +15,15 @@ Example
 from __future__ import annotations
 
 import math
-from typing import Any
+from dataclasses import replace
+from typing import Any, Sequence
 
 import cv2
 import numpy as np
 
 from ..fileio import MAX_IMAGE_PIXELS, decode_image
-from ..types import ImarkerError
+from ..geometry import quaternion_to_matrix, transform, transform_parts
+from ..types import Detection, ImarkerError
 
 __all__ = [
     "IMAGE_ENCODINGS",
@@ -32,6 +34,7 @@ __all__ = [
     "stamp_to_seconds",
     "seconds_to_stamp",
     "ros_pose_covariance",
+    "reexpress_poses",
 ]
 
 # encoding -> (channels, dtype, cv2 conversion to BGR/grey or None)
@@ -214,3 +217,19 @@ def ros_pose_covariance(covariance: np.ndarray | None, rvec: np.ndarray) -> list
     a[:3, 3:] = np.eye(3)  # position <- tvec
     a[3:, :3] = jac  # rotation about the parent axes <- rvec
     return [float(v) for v in (a @ np.asarray(covariance, np.float64) @ a.T).reshape(36)]
+
+
+def reexpress_poses(detections: Sequence[Detection], rotation_xyzw: Sequence[float],
+                    translation: Sequence[float]) -> list[Detection]:
+    """``detections`` with their poses carried into another frame: ``rotation_xyzw`` (a unit
+    quaternion, x y z w) and ``translation`` (m) place the image frame in that frame, as a
+    ``geometry_msgs/Transform`` from tf2 does. Detections without a pose are kept as they are."""
+    out_from_image = transform(quaternion_to_matrix(tuple(rotation_xyzw)), tuple(translation))
+    out = []
+    for d in detections:
+        if d.pose is None:
+            out.append(d)
+            continue
+        rvec, tvec = transform_parts(out_from_image @ transform(d.pose.rvec, d.pose.tvec))
+        out.append(replace(d, pose=replace(d.pose, rvec=rvec, tvec=tvec)))
+    return out

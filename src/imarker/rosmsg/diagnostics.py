@@ -18,10 +18,11 @@ from __future__ import annotations
 
 import statistics
 from dataclasses import dataclass
+from typing import Any
 
 from ..types import ImarkerError
 
-__all__ = ["DiagnosticsWindow", "DiagnosticsSummary"]
+__all__ = ["DiagnosticsWindow", "DiagnosticsSummary", "ErrorLog"]
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,31 @@ class DiagnosticsWindow:
                 f"image stamps are {age / 1000.0:.1f} s off the node clock: for bag playback use "
                 "ros2 bag play --clock and -p use_sim_time:=true")
         return DiagnosticsSummary(level, message, values)
+
+
+class ErrorLog:
+    """Errors counted in a :class:`DiagnosticsWindow` and logged the first time each text occurs;
+    warnings logged once per key. ``logger`` has ``error(text)`` and ``warning(text)`` (the
+    node's rclpy logger, or a :mod:`logging` logger)."""
+
+    def __init__(self, logger: Any, window: DiagnosticsWindow) -> None:
+        self._logger = logger
+        self._window = window
+        self._logged: set[str] = set()
+        self._warned: set[str] = set()
+
+    def error(self, text: str) -> None:
+        """Count an error for /diagnostics and log it the first time this kind of error occurs."""
+        self._window.error(text)
+        if text not in self._logged:
+            self._logged.add(text)
+            self._logger.error(text + " (repeats are counted in /diagnostics, not logged)")
+
+    def warn_once(self, key: str, text: str) -> None:
+        """Log ``text`` as a warning the first time ``key`` is warned about."""
+        if key not in self._warned:
+            self._warned.add(key)
+            self._logger.warning(text)
 
 
 def _period(period_s: float) -> float:

@@ -31,6 +31,7 @@ __all__ = [
     "rclpy_factory",
     "rosbags_factory",
     "child_frame",
+    "marker_frame_pattern",
     "header",
     "pose_msg",
     "pose_array",
@@ -161,6 +162,15 @@ def child_frame(marker_id: int, marker: MarkerParams, pattern: str = "imarker_{i
 
     label = re.sub(r"[^a-z0-9_]+", "_", dictionary_label(dictionary).lower()) if dictionary else ""
     return marker.frames.get(int(marker_id), pattern.format(id=int(marker_id), family=apriltag_family(dictionary), dictionary=label))
+
+
+def marker_frame_pattern(preset: str, dictionaries: Sequence[str]) -> str:
+    """The :func:`child_frame` pattern of a marker without ``marker.frames``: ``imarker_{id}``
+    (``imarker_{dictionary}_{id}`` when several dictionaries are searched), or apriltag_ros'
+    ``{family}:{id}`` under ``preset`` ``apriltag_ros``."""
+    if preset == "apriltag_ros":
+        return "{family}:{id}"
+    return "imarker_{dictionary}_{id}" if len(dictionaries) > 1 else "imarker_{id}"
 
 
 def header(make: Make, stamp_s: float, frame_id: str) -> Any:

@@ -78,6 +78,8 @@ __all__ = [
     "split_apriltag_ros",
     "APRILTAG_ROS_NO_EFFECT",
     "unknown_parameters",
+    "apply_parameter_changes",
+    "images_rectified",
 ]
 
 #: parameters fixed at start-up: the ones that choose subscriptions, and the ones that name files
@@ -327,6 +329,38 @@ def apply_parameters(
         return new_cfg, NodeOptions.model_validate(data)
     except ValidationError as exc:
         raise ImarkerError(_format_validation_error(exc, NodeOptions)) from None
+
+
+def apply_parameter_changes(
+    cfg: PipelineConfig, options: NodeOptions, changes: Mapping[str, Any], apriltag_names: Iterable[str] = ()
+) -> tuple[PipelineConfig, NodeOptions, dict[str, Any]]:
+    """A running node's parameter change: new (config, options) and the apriltag_ros-named changes.
+
+    ``changes`` may hold apriltag_ros' names (those in ``apriltag_names``, declared under
+    ``preset:=apriltag_ros``); they set their marker.* and recognition.* keys.
+
+    Raises
+    ------
+    ImarkerError
+        As :func:`apply_parameters`, and for a mode change between single and dual vision (the
+        subscriptions differ: it needs a restart).
+    """
+    names = set(apriltag_names)
+    tags = {k: v for k, v in changes.items() if k in names}
+    new_cfg, new_options = apply_parameters(cfg, options, {k: v for k, v in changes.items() if k not in tags})
+    if tags:  # the live ones (z_up, detector.*; family, size and tag.* are read-only)
+        new_cfg = with_overrides(new_cfg, apriltag_ros_overrides(tags))
+    if new_cfg.mode.needs_pair != cfg.mode.needs_pair:
+        raise ImarkerError(
+            f"mode {new_cfg.mode.value} needs {'left/right' if new_cfg.mode.needs_pair else 'single'} image "
+            "subscriptions; restart the node to switch between single and dual vision"
+        )
+    return new_cfg, new_options, tags
+
+
+def images_rectified(cfg: PipelineConfig, options: NodeOptions) -> bool:
+    """The node's images are rectified (camera_info P, no distortion): image_rect, or image_is_rectified."""
+    return options.image_is_rectified or (not cfg.mode.needs_pair and options.image_topic == "image_rect")
 
 
 def apriltag_family(dictionary: str) -> str:
