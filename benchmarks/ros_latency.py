@@ -83,7 +83,8 @@ def run(mode: str, frames: int, ctx) -> tuple[list[float], float, int]:
         if len(got) > n:
             latencies.append((got[-1][0] - t_pub) * 1000.0)
             detected += bool(got[-1][1].poses)
-    proc = statistics.median(float(v) for v in node._process_ms) if node._process_ms else float("nan")
+    proc_ms = node.diagnostics.processing_ms  # the frames since the last /diagnostics period
+    proc = statistics.median(proc_ms) if proc_ms else float("nan")
     ex.shutdown()
     node.destroy_node()
     tester.destroy_node()

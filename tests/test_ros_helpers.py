@@ -417,10 +417,12 @@ def test_diagnostics_window_rates_levels_and_errors_over_its_period():
     assert (s.level, s.message, s.values["rate_hz"]) == ("warn", "no images received", "0.00")
     for k in range(4):  # 4 frames in the last second, 2 markers each, stamped 10 ms before receipt
         w.frame(10.0 + 0.2 * k, 9.99 + 0.2 * k, 2, 3.0 + k, period_s=1.0)
+    assert w.processing_ms == (3.0, 4.0, 5.0, 6.0)
     s = w.summary(10.7, 1.0, 1.0, 4, 0, intrinsics=True, mode="masking", clock="system")
     assert s.level == "ok" and s.values["rate_hz"] == "4.00" and s.values["detections_per_s"] == "8.00"
     assert float(s.values["latency_ms"]) == pytest.approx(10.0)
     assert s.values["processing_ms"] == "4.50" and s.values["frames_total"] == "4"
+    assert w.processing_ms == ()  # a summary begins a new period
     assert list(s.values) == ["rate_hz", "latency_ms", "processing_ms", "detections_per_s", "frames_total",
                               "frames_dropped", "errors_total", "errors_in_period", "last_error", "mode", "stream_tracking", "intrinsics",
                              "clock"]

@@ -204,6 +204,11 @@ class ImarkerNode(Node):
         return self.inputs.dropped
 
     @property
+    def diagnostics(self) -> DiagnosticsWindow:
+        """What /diagnostics reports: recent frames, their processing times, errors."""
+        return self._diagnostics
+
+    @property
     def errors(self) -> int:
         """Errors counted since the node started (reported on /diagnostics)."""
         return self._diagnostics.errors

@@ -54,6 +54,11 @@ class DiagnosticsWindow:
         self.last_error = text
         self._period_errors.append(text)
 
+    @property
+    def processing_ms(self) -> tuple[float, ...]:
+        """Processing times of the frames since the last summary, ms."""
+        return tuple(self._process_ms)
+
     def clear_error(self) -> None:
         """A frame was processed without error: ``last_error`` is cleared."""
         self.last_error = ""
