@@ -124,7 +124,8 @@ def test_page_loads_and_frames_arrive(gui, page):
 
 
 def test_moving_the_threshold_control_changes_the_next_mask(gui, page):
-    srv = gui(UV, with_overrides(PipelineConfig(), {"mode": "thresholding"}))
+    # whole-frame searches: a tracked frame's mask view holds only the windows it searched
+    srv = gui(UV, with_overrides(PipelineConfig(), {"mode": "thresholding", "stream.tracking": "off"}))
     page.goto(srv.url)
     wait_frames(page, 2)
     page.click("#pause")
