@@ -155,13 +155,13 @@ def test_marker_dictionary_takes_a_list_a_comma_separated_string_and_files(tmp_p
 
 def test_direct_reads_of_several_dictionaries_share_one_random_match_bound():
     from imarker.config import RecognitionParams
-    from imarker.recognition.decode import _random_match, direct_read_bits
+    from imarker.recognition.decode import random_match, direct_read_bits
 
     r = RecognitionParams().escalation
     names = ["DICT_ARUCO_ORIGINAL", "DICT_5X5_1000", "DICT_APRILTAG_36H11", "DICT_7X7_50", "DICT_4X4_50"]
     ds = [get_dictionary(n) for n in names]
     bits = direct_read_bits(ds, r.max_correction_rate, r.max_random_match)
-    assert sum(_random_match(d, b) for d, b in zip(ds, bits)) <= r.max_random_match
+    assert sum(random_match(d, b) for d, b in zip(ds, bits)) <= r.max_random_match
     alone = [direct_read_bits([d], r.max_correction_rate, r.max_random_match)[0] for d in ds]
     assert all(b <= a for a, b in zip(alone, bits)) and bits != alone  # each gets at most what it gets alone
     # ARUCO_ORIGINAL (1.22e-4) and 5X5_1000 (1.19e-4) cannot both read exactly: the cheaper one does

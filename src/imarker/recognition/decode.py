@@ -25,7 +25,7 @@ from ..kernels import EdgeFit, cell_levels, clockwise, code_read, quad_sides, re
 from ..types import Detection, ImarkerError
 from .corners import edge_fit
 
-__all__ = ["CellReader", "direct_read_bits",
+__all__ = ["random_match", "CellReader", "direct_read_bits",
            "CodeRead", "read_codes", "code_errors", "Reidentified", "reidentify_quads", "decode_confidence",
            "MAX_SHIFT_CELLS"]
 
@@ -38,7 +38,7 @@ MAX_SHIFT_CELLS = 0.2
 Decoded = tuple[int, np.ndarray]
 
 
-def _random_match(dictionary: cv2.aruco.Dictionary, corrected: int) -> float:
+def random_match(dictionary: cv2.aruco.Dictionary, corrected: int) -> float:
     """The chance that a random cell pattern reads as some code of ``dictionary`` (any of its 4
     rotations) when ``corrected`` bit errors are corrected (0 for ``corrected`` < 0: no read)."""
     if corrected < 0:
@@ -60,7 +60,7 @@ def direct_read_bits(dictionaries: list[cv2.aruco.Dictionary], rate: float, boun
     spent = 0.0
     for level in range(max(caps, default=-1) + 1):
         rises = sorted(
-            (_random_match(d, level) - _random_match(d, level - 1), k) for k, d in enumerate(dictionaries)
+            (random_match(d, level) - random_match(d, level - 1), k) for k, d in enumerate(dictionaries)
             if level <= caps[k] and allowed[k] == level - 1
         )
         for cost, k in rises:

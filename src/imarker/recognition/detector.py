@@ -35,7 +35,7 @@ from ..dictionaries import dictionary_label
 from ..types import Detection, ImarkerError
 from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
 from .corners import borders_are_bright, edge_fit, own_edges, quads_ok, refine_detections
-from .decode import CellReader, _random_match, decode_confidence, direct_read_bits
+from .decode import CellReader, random_match, decode_confidence, direct_read_bits
 from .escalation import Escalation
 from .quads import OwnQuads
 
@@ -59,7 +59,7 @@ class _Lane:
         self.cells = reader.cells
         #: the chance that a random pattern is read as one of its codes (OpenCV's read, exact): the
         #: tie-break where two dictionaries read one place
-        self.random_match = _random_match(reader.dictionary, 0)
+        self.random_match = random_match(reader.dictionary, 0)
 
 
 def _flip_x(corners: np.ndarray, width: int) -> np.ndarray:
