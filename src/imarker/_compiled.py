@@ -666,3 +666,93 @@ def _ippe_square(norm, pix, halves, kmat, mirrored):
             tvecs[k, j] = ts[sol]
         ok[k] = True
     return rvecs, tvecs, errs, ok
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rodrigues(r0: float, r1: float, r2: float, out: np.ndarray) -> None:
+    """The rotation matrix of Rodrigues vector (r0, r1, r2) into ``out`` (3, 3)."""
+    angle = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    if angle < 1e-12:
+        for i in range(3):
+            for j in range(3):
+                out[i, j] = 1.0 if i == j else 0.0
+        return
+    x, y, z = r0 / angle, r1 / angle, r2 / angle
+    c, s = math.cos(angle), math.sin(angle)
+    v = 1.0 - c
+    out[0, 0], out[0, 1], out[0, 2] = c + x * x * v, x * y * v - z * s, x * z * v + y * s
+    out[1, 0], out[1, 1], out[1, 2] = y * x * v + z * s, c + y * y * v, y * z * v - x * s
+    out[2, 0], out[2, 1], out[2, 2] = z * x * v - y * s, z * y * v + x * s, c + z * z * v
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _branch_turn(rv2: np.ndarray, tv2: np.ndarray, r0: np.ndarray, rk: np.ndarray, turn: np.ndarray,
+                 theta: np.ndarray, tsel: np.ndarray, i: int) -> None:
+    """Of one quad's two IPPE solutions (``rv2``, ``tv2`` (2, 3)) the one nearer rotation ``r0``:
+    its small turn from ``r0`` (the axial vector of R r0^T) into ``theta[i]``, its translation
+    into ``tsel[i]`` (``rk``, ``turn``: (3, 3) scratch)."""
+    best, best_tr = 0, -10.0
+    for b in range(2):
+        _rodrigues(rv2[b, 0], rv2[b, 1], rv2[b, 2], rk)
+        tr = 0.0
+        for a in range(3):
+            for c in range(3):
+                tr += rk[a, c] * r0[a, c]  # trace(rk @ r0.T)
+        if tr > best_tr:
+            best, best_tr = b, tr
+    _rodrigues(rv2[best, 0], rv2[best, 1], rv2[best, 2], rk)
+    for a in range(3):
+        for c in range(3):
+            acc = 0.0
+            for e in range(3):
+                acc += rk[a, e] * r0[c, e]
+            turn[a, c] = acc
+    theta[i, 0] = 0.5 * (turn[2, 1] - turn[1, 2])
+    theta[i, 1] = 0.5 * (turn[0, 2] - turn[2, 0])
+    theta[i, 2] = 0.5 * (turn[1, 0] - turn[0, 1])
+    for a in range(3):
+        tsel[i, a] = tv2[best, a]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _left_jacobian(x: float, y: float, z: float) -> np.ndarray:
+    """SO(3)'s left Jacobian at Rodrigues vector (x, y, z): (3, 3)."""
+    angle = math.sqrt(x * x + y * y + z * z)
+    sk = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    if angle < 1e-8:
+        f1, f2 = 0.5, 0.0
+    else:
+        f1 = (1.0 - math.cos(angle)) / angle**2
+        f2 = (angle - math.sin(angle)) / angle**3
+    return np.eye(3) + f1 * sk + f2 * (sk @ sk)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pose_covariances(rvecs: np.ndarray, tvecs: np.ndarray, ok: np.ndarray, pose_rvecs: np.ndarray, h: float, sigma: float) -> np.ndarray:
+    """(K, 6, 6) covariances over (rvec, tvec) from both IPPE solutions (K * 9, 2, 3) of each
+    marker's quad as it is and with each of its 8 coordinates moved by ``h`` px (forward
+    differences): per solution the branch nearer the reported rotation ``pose_rvecs`` (K, 3), its
+    small turn from it mapped to a change of the rotation vector through SO(3)'s left Jacobian;
+    ``sigma`` px of independent corner noise. Markers with a failed solve get inf."""
+    k_n = pose_rvecs.shape[0]
+    out = np.full((k_n, 6, 6), np.inf)
+    r0 = np.empty((3, 3))
+    rk = np.empty((3, 3))
+    turn = np.empty((3, 3))
+    theta = np.empty((9, 3))
+    tsel = np.empty((9, 3))
+    jac = np.empty((6, 8))
+    turns = np.empty((3, 8))
+    for k in range(k_n):
+        if not ok[9 * k : 9 * k + 9].all():
+            continue
+        _rodrigues(pose_rvecs[k, 0], pose_rvecs[k, 1], pose_rvecs[k, 2], r0)
+        for i in range(9):
+            _branch_turn(rvecs[9 * k + i], tvecs[9 * k + i], r0, rk, turn, theta, tsel, i)
+        for j in range(8):
+            for a in range(3):
+                turns[a, j] = (theta[1 + j, a] - theta[0, a]) / h
+                jac[3 + a, j] = (tsel[1 + j, a] - tsel[0, a]) / h
+        jac[:3] = np.linalg.solve(_left_jacobian(pose_rvecs[k, 0], pose_rvecs[k, 1], pose_rvecs[k, 2]), turns)
+        out[k] = sigma * sigma * (jac @ jac.T)
+    return out

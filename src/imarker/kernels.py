@@ -237,6 +237,15 @@ def ippe_square(normalized: np.ndarray, pixels: np.ndarray, halves: np.ndarray, 
     )
 
 
+def pose_covariances(rvecs: np.ndarray, tvecs: np.ndarray, ok: np.ndarray, pose_rvecs: np.ndarray, h: float, sigma: float) -> np.ndarray:
+    """(K, 6, 6) pose covariances from the IPPE solutions of each marker's quad and its 8 moved
+    copies (see :func:`imarker.pose.pose_covariances`, which validates and builds the inputs)."""
+    return _jit()._pose_covariances(
+        np.ascontiguousarray(rvecs, np.float64).reshape(-1, 2, 3), np.ascontiguousarray(tvecs, np.float64).reshape(-1, 2, 3),
+        np.ascontiguousarray(ok, np.bool_), np.ascontiguousarray(pose_rvecs, np.float64).reshape(-1, 3), float(h), float(sigma),
+    )
+
+
 def inner_spread(grey: np.ndarray, quads: np.ndarray, fraction: float, n: int = 8) -> np.ndarray:
     """(K,) standard deviation of the grey levels of n x n samples over each quad's inner part (the
     quad shrunk about its centre to ``fraction``; bilinear in its four corners). A code has

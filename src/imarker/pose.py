@@ -143,20 +143,11 @@ def pose_covariances(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, p
         steps[1 + i].flat[i] = h
     moved = (c[:, None] + steps[None]).reshape(-1, 4, 2)  # (K * 9, 4, 2)
     rvecs, tvecs, ok = _raw_solutions(moved, np.repeat(half, 9), intr, np.repeat(mir, 9))
-    rots = rotation_matrices(rvecs.reshape(-1, 3)).reshape(k_n, 9, 2, 3, 3)
-    r0 = rotation_matrices(np.stack([np.asarray(p.rvec, np.float64).reshape(3) for p in poses]))  # (K, 3, 3)
-    # each solution on the pose's own branch (the nearer rotation), as the small turn from the
-    # pose (continuous where the rotation vector wraps at pi); all markers at once
-    turns = rots @ np.swapaxes(r0, 1, 2)[:, None, None]  # (K, 9, 2, 3, 3)
-    nearest = np.argmax(np.trace(turns, axis1=3, axis2=4), axis=2)  # (K, 9)
-    m = np.take_along_axis(turns, nearest[:, :, None, None, None], axis=2)[:, :, 0]  # (K, 9, 3, 3)
-    theta = 0.5 * np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], axis=-1)
-    t = np.take_along_axis(tvecs.reshape(k_n, 9, 2, 3), nearest[:, :, None, None], axis=2)[:, :, 0]  # (K, 9, 3)
-    jac_turn = np.swapaxes(theta[:, 1:] - theta[:, :1], 1, 2) / h  # (K, 3, 8)
-    left = np.stack([rotation_vector_jacobian(p.rvec) for p in poses])  # (K, 3, 3)
-    jac = np.concatenate([np.linalg.solve(left, jac_turn), np.swapaxes(t[:, 1:] - t[:, :1], 1, 2) / h], axis=1)
-    out = sigma_px**2 * (jac @ np.swapaxes(jac, 1, 2))
-    out[~ok.reshape(k_n, 9).all(axis=1)] = np.inf
+    from .kernels import pose_covariances as _covariances
+
+    pose_rvecs = np.stack([np.asarray(p.rvec, np.float64).reshape(3) for p in poses])
+    # per solution the branch nearer the reported rotation, its turn through SO(3)'s left Jacobian
+    out = _covariances(rvecs, tvecs, ok, pose_rvecs, h, float(sigma_px))
     return out
 
 
