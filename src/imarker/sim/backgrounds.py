@@ -1,4 +1,5 @@
-"""The simulator's backgrounds: flat, pattern, texture, lines and clutter albedo images (5 bands)."""
+"""The simulator's backgrounds: flat, pattern, texture, lines and clutter albedo images (5 bands),
+and the canvas albedo of the background seen through a rotated camera with the boards drawn on it."""
 
 from __future__ import annotations
 
@@ -7,10 +8,12 @@ import math
 import cv2
 import numpy as np
 
+from ..geometry import rvec_to_matrix
 from ..types import ImarkerError
-from .scene import Background
+from .canvas import bbox
+from .scene import Background, BoardSpec
 
-__all__ = ["background_albedo", "smooth_noise"]
+__all__ = ["background_albedo", "smooth_noise", "canvas_albedo"]
 
 
 def smooth_noise(rng: np.random.Generator, h: int, w: int, scale: float) -> np.ndarray:
@@ -151,3 +154,48 @@ def background_albedo(bg: Background, h: int, w: int, rng: np.random.Generator) 
     if paint is None:
         raise ImarkerError(f"unknown background kind {bg.kind!r}")
     return np.clip(paint(bg, np.empty((h, w, 5), np.float32), rng), 0, 1)
+
+
+def canvas_albedo(background: np.ndarray, bpad: int, kc: np.ndarray, rot: np.ndarray, boards: tuple[BoardSpec, ...],
+                  grain: np.ndarray, cw: int, ch: int):
+    """Canvas albedo ``(ch, cw, 5)`` of the background and boards seen by the camera rotated by
+    ``rot``, and ``(board, r, alpha, t)`` per board (far to near; ``alpha`` its (ch, cw) coverage).
+
+    ``background``: the background albedo, ``bpad`` px larger than the canvas on every side;
+    ``kc``: the canvas camera matrix; ``grain``: the (ch, cw) board grain texture."""
+    bp = bpad
+    if np.allclose(rot, np.eye(3)):
+        alb = background[bp : bp + ch, bp : bp + cw].copy()
+    else:
+        # a distant plane under a camera rotation moves by the homography K R K^-1
+        shift = np.array([[1, 0, bp], [0, 1, bp], [0, 0, 1.0]])
+        hm = kc @ rot @ np.linalg.inv(kc)
+        m = np.linalg.inv(hm)
+        m = shift @ m
+        alb = cv2.warpPerspective(background, m, (cw, ch), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                  borderMode=cv2.BORDER_REFLECT)
+    out = []
+    for b in sorted(boards, key=lambda b: -float(np.linalg.norm(b.tvec))):
+        r = rot @ rvec_to_matrix(b.rvec)
+        t = rot @ np.asarray(b.tvec, float)
+        hx, hy = b.width / 2, b.height / 2
+        pts3 = np.array([[-hx, hy, 0], [hx, hy, 0], [hx, -hy, 0], [-hx, -hy, 0]])
+        cam_pts = pts3 @ r.T + t
+        if np.any(cam_pts[:, 2] <= 0.01):
+            raise ImarkerError("a board crosses the camera plane; move it further away")
+        proj = cam_pts @ kc.T
+        px = proj[:, :2] / proj[:, 2:3]
+        mask = np.zeros((ch, cw), np.uint8)
+        cv2.fillConvexPoly(mask, np.round(px * 16).astype(np.int32), 255, cv2.LINE_AA, shift=4)
+        alpha = (mask.astype(np.float32) / 255.0)
+        bb = bbox(px, cw, ch)
+        if bb is not None:
+            x0, y0, x1, y1 = bb
+            col = np.asarray(b.albedo, np.float32)
+            g = 1.0 + np.float32(b.grain) * (grain[y0:y1, x0:x1] - 1.0)
+            a3 = alpha[y0:y1, x0:x1, None]
+            sub = alb[y0:y1, x0:x1]
+            sub *= 1 - a3
+            sub += (col[None, None, :] * g[..., None]) * a3
+        out.append((b, r, alpha, t))
+    return alb, out

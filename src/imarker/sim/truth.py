@@ -5,12 +5,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import math
+from typing import Callable
+
 import cv2
 import numpy as np
 
+from ..geometry import matrix_to_rvec
 from ..types import CameraIntrinsics, Polarization
+from .canvas import project_h
 
-__all__ = ["MarkerTruth", "FrameTruth", "Rendered", "marker_corners", "object_corners"]
+__all__ = ["MarkerTruth", "FrameTruth", "Rendered", "marker_corners", "object_corners", "truth_markers"]
 
 _OBJ = None
 
@@ -120,3 +125,48 @@ class Rendered(tuple):
     @property
     def truth(self) -> FrameTruth:
         return self[2]
+
+
+def truth_markers(scene, intr: CameraIntrinsics, rotation_at: Callable[[float], np.ndarray], index: int,
+                  hom: np.ndarray | None) -> tuple[MarkerTruth, ...]:
+    """Every marker's truth in frame ``index`` of ``scene`` seen through ``intr`` (width, height
+    set): ``rotation_at(t_frames)`` is the camera jitter; ``hom`` the dual rig's homography (None:
+    one view)."""
+    w, h = intr.width, intr.height
+    rot = rotation_at(float(index))
+    out = []
+    occ = None
+    if scene.occluders:
+        occ = np.zeros((h, w), np.uint8)
+        for oc in scene.occluders:
+            cv2.fillPoly(occ, [np.round(np.asarray(oc.points_px) * 16).astype(np.int32)], 1, cv2.LINE_8, shift=4)
+    for m in scene.markers:
+        r = rot @ m.rotation
+        t = rot @ np.asarray(m.tvec, float)
+        rvec = matrix_to_rvec(r)
+        corners = marker_corners(rvec, t, m.size, intr)
+        # visible share of the marker area (inside the image, not occluded)
+        poly = np.zeros((h, w), np.uint8)
+        cv2.fillConvexPoly(poly, np.round(corners * 16).astype(np.int32), 1, cv2.LINE_8, shift=4)
+        area_in = float(poly.sum())
+        d1, d2 = corners[2] - corners[0], corners[3] - corners[1]
+        area = 0.5 * abs(float(d1[0] * d2[1] - d1[1] * d2[0]))
+        vis = area_in if occ is None else float((poly & (1 - occ)).sum())
+        frac = 0.0 if area <= 0 else min(1.0, vis / area)
+        los = -t / np.linalg.norm(t)
+        ang = math.degrees(math.acos(min(1.0, abs(float(np.dot(r[:, 2], los))))))
+        c2 = None
+        if hom is not None:
+            tf = index + scene.setup.sync_offset_frames
+            rot2 = rotation_at(tf)
+            r2 = rot2 @ m.rotation
+            t2 = rot2 @ np.asarray(m.tvec, float)
+            c1b = marker_corners(matrix_to_rvec(r2), t2, m.size, intr)
+            c2 = project_h(np.linalg.inv(hom), c1b)
+        out.append(
+            MarkerTruth(
+                id=m.id, dictionary=m.dictionary, size=m.size, corners=corners, rvec=rvec, tvec=t,
+                kind=m.kind, csr_cells=m.csr_cells, visible_fraction=frac, view_angle_deg=ang, corners_second=c2,
+            )
+        )
+    return tuple(out)
