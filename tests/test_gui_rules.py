@@ -7,18 +7,20 @@ import pytest
 
 from imarker.config import PipelineConfig, flatten_config, with_overrides
 from imarker.gui.controls import control_specs, path_keys
-from imarker.gui.eyedropper import marker_cells_hint
+from imarker.gui.eyedropper import image_for_seq, marker_cells_hint
 from imarker.gui.rules import (
     FileExists,
     check_changes,
     check_overwrite,
     check_eyedropper_mode,
+    check_session_options,
     client_views,
     eyedropper_request,
     file_name,
     is_read_only,
     keep_read_only,
     reset_changes,
+    views_grew,
 )
 from imarker.types import ImarkerError, Mode
 
@@ -108,3 +110,24 @@ def test_reset_changes_give_the_defaults_back_for_all_or_one_section_and_keep_mo
     assert reset_changes({"section": "general"}, current, defaults, section_of, keep) == {}  # mode and camera stay
     with pytest.raises(ImarkerError, match=r"section must be one of .*recognition.*, got 'nope'"):
         reset_changes({"section": "nope"}, current, defaults, section_of, keep)
+
+
+def test_views_grew_when_a_view_is_added_or_shown_wider_only():
+    a, ab = frozenset({"input"}), frozenset({"input", "revealed"})
+    assert views_grew(a, None, ab, None) and views_grew(a, 400, a, 800) and views_grew(a, 400, a, None)
+    assert not views_grew(ab, None, a, None) and not views_grew(a, 800, a, 400) and not views_grew(a, None, a, 400)
+
+
+def test_session_options_refuse_out_of_range_values_naming_them():
+    check_session_options(30.0, 80, 0.0)
+    for args, name in (((0.0, 80, 1.0), "max_fps"), ((30.0, 0, 1.0), "jpeg_quality"), ((30.0, 80, -1.0), "cache_mb")):
+        with pytest.raises(ImarkerError, match=name):
+            check_session_options(*args)
+
+
+def test_eyedropper_image_is_the_requested_frame_or_else_the_latest():
+    images = [(1, np.zeros((2, 2), np.uint8)), (2, np.ones((2, 2), np.uint8))]
+    assert image_for_seq(images, 1) is images[0][1]
+    assert image_for_seq(images, None) is images[1][1] and image_for_seq(images, 99) is images[1][1]
+    with pytest.raises(ImarkerError, match="no frame yet"):
+        image_for_seq([], None)

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..types import ImarkerError, check_image
 
-__all__ = ["hsv_range_from_pixels", "pixel_box", "marker_cells_hint"]
+__all__ = ["hsv_range_from_pixels", "pixel_box", "marker_cells_hint", "image_for_seq"]
 
 HSV = tuple[int, int, int]
 
@@ -132,3 +132,14 @@ def marker_cells_hint(shape: tuple[int, ...], region: Sequence[float], markers: 
                 "background colour around the marker (the CSR cells fall out of the range)"
             )
     return ""
+
+
+def image_for_seq(images, seq: int | None) -> np.ndarray:
+    """The raw image of published frame ``seq`` from ``images`` (``(seq, image)`` pairs, oldest
+    first); the latest when ``seq`` is None or forgotten. Raises ImarkerError when there is none."""
+    for s, img in reversed(images):
+        if seq is None or s == seq:
+            return img
+    if not images:
+        raise ImarkerError("no frame yet: wait for the first frame before using the eyedropper")
+    return images[-1][1]

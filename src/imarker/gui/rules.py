@@ -16,6 +16,8 @@ The server (:mod:`imarker.gui.server`) calls these before it touches the worker:
 - :func:`pause_request` -- the ``paused`` flag (a JSON boolean; ``"no"`` is refused).
 - :func:`reset_changes` -- the edit that puts the defaults back (all, or one section), keeping
   the mode and the file keys.
+- :func:`check_session_options`, :func:`views_grew` -- the live session's options, and when a
+  change of the watched views needs a paused frame published again.
 
 Every refusal is an :class:`~imarker.types.ImarkerError` whose message is shown to the user.
 """
@@ -46,6 +48,8 @@ __all__ = [
     "FileExists",
     "client_views",
     "reset_changes",
+    "check_session_options",
+    "views_grew",
 ]
 
 
@@ -268,3 +272,20 @@ def reset_changes(data: Mapping[str, Any], current: Mapping[str, Any], defaults:
         if section is None or section_of.get(key) == section:
             out[key] = value
     return out
+
+
+def check_session_options(max_fps: float, jpeg_quality: int, cache_mb: float) -> None:
+    """Refuse a live session's options out of range: ``max_fps`` > 0, ``jpeg_quality`` 1-100,
+    ``cache_mb`` >= 0."""
+    if not max_fps > 0:
+        raise ImarkerError(f"max_fps must be > 0, got {max_fps}")
+    if cache_mb < 0:
+        raise ImarkerError(f"cache_mb must be >= 0, got {cache_mb}")
+    if not 1 <= jpeg_quality <= 100:
+        raise ImarkerError(f"jpeg_quality must be in 1-100, got {jpeg_quality}")
+
+
+def views_grew(old: frozenset[str], old_width: int | None, new: frozenset[str], width: int | None) -> bool:
+    """Whether the watched views ``new`` shown ``width`` px wide (None: full size) add a view to
+    ``old`` or show it larger than ``old_width``: then a paused frame must be encoded again."""
+    return not new <= old or (old_width is not None and (width is None or width > old_width))
