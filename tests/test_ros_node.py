@@ -341,7 +341,8 @@ def test_console_script_loads_exported_gui_params_through_ros_args_params_file(r
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=10)
+        # (on a fresh install the node may still be compiling a kernel, 15-25 s, and Ctrl-C waits for it)
+        out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 130, out  # Ctrl-C, as for every other command
     assert "mode printed" in out and "/cam/image" in out
 

@@ -350,3 +350,4 @@ def _warm_up(jit: ModuleType) -> None:
     jit._inner_spread(grey, quads, 0.6, 8)
     jit._quad_sides(quads)
     jit._clockwise(quads)
+    jit._pose_covariances(np.zeros((9, 2, 3)), np.ones((9, 2, 3)), np.ones(9, np.bool_), np.zeros((1, 3)), 1e-3, 0.2)

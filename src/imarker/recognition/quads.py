@@ -55,6 +55,23 @@ def _compiled() -> ModuleType:
     return _quads_compiled
 
 
+def prepare() -> float:
+    """Compile every kernel (:func:`imarker.kernels.prepare`) and the own search's loops (or load
+    them from the cache) now rather than in the first frame; returns the seconds it took."""
+    from time import perf_counter
+
+    from ..kernels import prepare as prepare_kernels
+
+    t0 = perf_counter()
+    prepare_kernels()
+    jit = _compiled()
+    b = np.full((8, 8), 127, np.uint8)
+    lab = np.zeros((8, 8), np.int32)
+    jit.edge_points(b, lab, lab, np.empty(4, np.int64), np.empty((4, 2)), np.empty((4, 2), np.int8))
+    jit.fit_quads(np.zeros((8, 2)), np.array([0, 8], np.int64), 0.06, 0.7, 0.1, np.zeros((1, 4, 2)))
+    return perf_counter() - t0
+
+
 def binarize_tiles(grey: np.ndarray, tile: int = 4, min_contrast: float = 8.0) -> np.ndarray:
     """The tile min/max binarisation of :func:`find_quads`: (H, W) uint8 with 0 (dark), 255
     (bright) and 127 (less than ``min_contrast`` grey levels in the pixel's 3 x 3 tiles)."""
