@@ -202,27 +202,28 @@ def test_imports_never_run_back_up_a_floor(path):
         assert not (own in FRONT_ENDS and other in FRONT_ENDS), f"front end {_module_name(path)} imports front end {mod}"
 
 
-def test_recognition_stages_import_one_way():
-    files = {p.stem: p for p in (PKG / "recognition").glob("*.py") if p.stem != "__init__"}
-    assert set(files) == set(RECOGNITION_STAGES), f"give these stages an order: {sorted(set(files) ^ set(RECOGNITION_STAGES))}"
+def _stages_import_one_way(package: str, stages: dict[str, int], root: bool = False) -> None:
+    """Inside ``imarker.<package>``, a module imports only earlier stages (and the package root
+    only where ``root``: ``from . import _module``)."""
+    files = {p.stem: p for p in (PKG / package).glob("*.py") if p.stem != "__init__"}
+    assert set(files) == set(stages), f"give these {package} modules an order: {sorted(set(files) ^ set(stages))}"
     for stage, path in files.items():
         for mod in _imports(path):
             parts = mod.split(".")
-            if parts[:2] == ["imarker", "recognition"] and len(parts) > 2 and parts[2] in RECOGNITION_STAGES:
+            if parts[:2] == ["imarker", package]:
+                if root and len(parts) == 2:
+                    continue
+                assert len(parts) > 2 and parts[2] in stages, f"{package}.{stage} imports the package root ({mod})"
                 other = parts[2]
-                assert other == stage or RECOGNITION_STAGES[other] < RECOGNITION_STAGES[stage], f"recognition.{stage} imports {mod}"
+                assert other == stage or stages[other] < stages[stage], f"{package}.{stage} imports {mod}"
+
+
+def test_recognition_stages_import_one_way():
+    _stages_import_one_way("recognition", RECOGNITION_STAGES, root=True)
 
 
 def test_config_stages_import_one_way():
-    files = {p.stem: p for p in (PKG / "config").glob("*.py") if p.stem != "__init__"}
-    assert set(files) == set(CONFIG_STAGES), f"give these config modules an order: {sorted(set(files) ^ set(CONFIG_STAGES))}"
-    for stage, path in files.items():
-        for mod in _imports(path):
-            parts = mod.split(".")
-            if parts[:2] == ["imarker", "config"]:
-                assert len(parts) > 2 and parts[2] in CONFIG_STAGES, f"config.{stage} imports the package root ({mod})"
-                other = parts[2]
-                assert other == stage or CONFIG_STAGES[other] < CONFIG_STAGES[stage], f"config.{stage} imports {mod}"
+    _stages_import_one_way("config", CONFIG_STAGES)
 
 
 def _graph() -> dict[str, set[str]]:
