@@ -126,3 +126,43 @@ def test_apriltag_ros_preset_names_each_detections_family_when_several_dictionar
     assert [(d.family, d.id) for d in msg.detections] == [("tag36h11", 3), ("tag16h5", 3)]
     msg = m.apriltag_detection_array(make, m.header(make, 1.0, "cam"), dets, fields)
     assert [d.family for d in msg.detections] == ["DICT_APRILTAG_36H11", "DICT_APRILTAG_16H5"]
+
+
+TUTORIAL = __import__("pathlib").Path(__file__).parent / "fixtures" / "opencv-tutorial"
+
+
+def _opencv_found(grey: np.ndarray, dictionary: cv2.aruco.Dictionary) -> dict[int, np.ndarray]:
+    corners, ids, _ = cv2.aruco.ArucoDetector(dictionary).detectMarkers(grey)
+    return {} if ids is None else {int(i): c.reshape(4, 2).mean(axis=0) for i, c in zip(ids.ravel(), corners)}
+
+
+def test_the_aruco_tutorials_custom_dictionary_file_decodes_its_board_photo_and_a_two_dictionary_run_its_mixed_scene():
+    # OpenCV's tutorial files (tests/fixtures/opencv-tutorial/README.md): tutorial_dict.yml, a
+    # 35-marker 6x6 custom dictionary; gbmarkersaxis.jpg, a 5 x 7 grid board of it (ids 0-34, the
+    # tutorial's output with outlines drawn); singlemarkersoriginal.jpg, six DICT_6X6_250 markers.
+    # The mixed scene is the two photos side by side.
+    yml = str(TUTORIAL / "tutorial_dict.yml")
+    board = cv2.imread(str(TUTORIAL / "gbmarkersaxis.jpg"), cv2.IMREAD_GRAYSCALE)
+    singles = cv2.imread(str(TUTORIAL / "singlemarkersoriginal.jpg"), cv2.IMREAD_GRAYSCALE)
+    fs = cv2.FileStorage(yml, cv2.FILE_STORAGE_READ)
+    custom = cv2.aruco.Dictionary()
+    custom.readDictionary(fs.root())
+    cv_board = _opencv_found(board, custom)
+    cv_singles = _opencv_found(singles, cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250))
+    assert len(cv_board) == 5 and set(cv_singles) == {23, 40, 62, 98, 124, 203}  # OpenCV's own search and read
+    alone = MarkerDetector(MarkerParams(dictionary=yml), binary_input=False).detect(board)
+    assert len(alone) >= 2 * len(cv_board) and {d.id for d in alone} <= set(range(35))
+    for d in alone:  # where OpenCV's read found a marker too, the same id
+        near = [i for i, c in cv_board.items() if np.linalg.norm(c - d.center) < 0.5 * d.side_px]
+        assert near in ([], [d.id]), (d.id, near)
+    # a 5 x 7 board: one id per place, ids in rows, so a row's ids (id // 5) fall left to right
+    rows: dict[int, list[tuple[float, int]]] = {}
+    for d in alone:
+        rows.setdefault(d.id // 5, []).append((float(d.center[0]), d.id))
+    assert all([i for _, i in sorted(r)] == sorted(i for _, i in r) for r in rows.values())
+    mixed = np.hstack([board, singles])
+    found = MarkerDetector(MarkerParams(dictionary=[yml, "DICT_6X6_250"]), binary_input=False).detect(mixed)
+    left = {(d.dictionary, d.id) for d in found if d.center[0] < board.shape[1]}
+    right = {(d.dictionary, d.id) for d in found if d.center[0] >= board.shape[1]}
+    assert {i for _, i in left} == {d.id for d in alone} and all(name.endswith("tutorial_dict.yml") for name, _ in left)
+    assert right == {("DICT_6X6_250", i) for i in cv_singles}  # the singles: 6X6_250 only, every one
