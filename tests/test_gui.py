@@ -50,7 +50,7 @@ def test_control_specs_carry_types_bounds_and_choices_from_the_model():
 def test_recognition_knobs_are_split_into_a_few_basic_and_the_advanced_rest():
     specs = [s for s in control_specs() if s["section"] == "recognition"]
     basic = {s["key"] for s in specs if s["level"] == "basic"}
-    assert basic == {"recognition.escalate", "recognition.corner_refinement", "recognition.min_side_px",
+    assert basic == {"recognition.candidates", "recognition.escalate", "recognition.corner_refinement", "recognition.min_side_px",
                      "recognition.decimate", "recognition.both_polarities", "recognition.reject_uniform"}
     assert all(s["level"] == "advanced" for s in specs if s["key"].startswith("recognition.edge_"))
     assert all(s["level"] == "basic" for s in control_specs() if not s["section"].startswith("recognition"))

@@ -26,8 +26,8 @@ KINDS = ("enum", "bool", "int", "float", "str", "hsv", "tuple", "json", "path", 
 #: the recognition knobs a first session needs; the others (windows, contour and edge-refinement
 #: internals) are "advanced": folded away in the page until asked for
 BASIC_RECOGNITION = frozenset({
-    "recognition.escalate", "recognition.corner_refinement", "recognition.min_side_px", "recognition.decimate",
-    "recognition.both_polarities", "recognition.reject_uniform",
+    "recognition.candidates", "recognition.escalate", "recognition.corner_refinement", "recognition.min_side_px",
+    "recognition.decimate", "recognition.both_polarities", "recognition.reject_uniform",
 })
 
 
