@@ -44,7 +44,7 @@ from .types import ImarkerError, check_image
 
 __all__ = [
     "EdgeFit", "cell_levels", "code_read", "reidentify", "ippe_square", "rotation_vector", "clockwise", "edge_lines",
-    "hsv_outside", "inner_spread", "quad_sides", "prepare",
+    "hsv_outside", "inner_spread", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
 ]
 
 
@@ -246,6 +246,13 @@ def pose_covariances(rvecs: np.ndarray, tvecs: np.ndarray, ok: np.ndarray, pose_
     )
 
 
+def left_jacobian(rvec: np.ndarray) -> np.ndarray:
+    """(3, 3) SO(3)'s left Jacobian at Rodrigues vector ``rvec`` (the one formula, compiled: the
+    covariance kernel uses it too)."""
+    r = np.asarray(rvec, np.float64).reshape(3)
+    return _jit()._left_jacobian(float(r[0]), float(r[1]), float(r[2]))
+
+
 def inner_spread(grey: np.ndarray, quads: np.ndarray, fraction: float, n: int = 8) -> np.ndarray:
     """(K,) standard deviation of the grey levels of n x n samples over each quad's inner part (the
     quad shrunk about its centre to ``fraction``; bilinear in its four corners). A code has
@@ -350,4 +357,5 @@ def _warm_up(jit: ModuleType) -> None:
     jit._inner_spread(grey, quads, 0.6, 8)
     jit._quad_sides(quads)
     jit._clockwise(quads)
+    jit._left_jacobian(0.1, 0.2, 0.3)
     jit._pose_covariances(np.zeros((9, 2, 3)), np.ones((9, 2, 3)), np.ones(9, np.bool_), np.zeros((1, 3)), 1e-3, 0.2)

@@ -143,12 +143,10 @@ def pose_covariances(corners: np.ndarray, sizes, intrinsics: CameraIntrinsics, p
         steps[1 + i].flat[i] = h
     moved = (c[:, None] + steps[None]).reshape(-1, 4, 2)  # (K * 9, 4, 2)
     rvecs, tvecs, ok = _raw_solutions(moved, np.repeat(half, 9), intr, np.repeat(mir, 9))
-    from .kernels import pose_covariances as _covariances
+    from .kernels import pose_covariances as covariances
 
-    pose_rvecs = np.stack([np.asarray(p.rvec, np.float64).reshape(3) for p in poses])
     # per solution the branch nearer the reported rotation, its turn through SO(3)'s left Jacobian
-    out = _covariances(rvecs, tvecs, ok, pose_rvecs, h, float(sigma_px))
-    return out
+    return covariances(rvecs, tvecs, ok, np.stack([np.asarray(p.rvec, np.float64).reshape(3) for p in poses]), h, float(sigma_px))
 
 
 def rotation_matrices(rvecs: np.ndarray) -> np.ndarray:
@@ -166,13 +164,9 @@ def rotation_matrices(rvecs: np.ndarray) -> np.ndarray:
 def rotation_vector_jacobian(rvec: np.ndarray) -> np.ndarray:
     """(3, 3) ``J`` with ``R(r + dr) = exp([J dr]x) R(r)`` to first order: how a change of the
     Rodrigues vector ``r`` turns the rotation about the fixed (parent) axes (SO(3)'s left Jacobian)."""
-    r = np.asarray(rvec, np.float64).reshape(3)
-    angle = float(np.linalg.norm(r))
-    skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
-    if angle < 1e-8:
-        return np.eye(3) + 0.5 * skew
-    return (np.eye(3) + (1 - math.cos(angle)) / angle**2 * skew
-            + (angle - math.sin(angle)) / angle**3 * (skew @ skew))
+    from .kernels import left_jacobian
+
+    return left_jacobian(rvec)
 
 
 def _raw_solutions(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics, mir: np.ndarray):

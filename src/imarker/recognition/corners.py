@@ -17,7 +17,7 @@ from ..kernels import EdgeFit, quad_sides
 from ..kernels import edge_lines as _edge_lines
 from ..types import Detection, ImarkerError
 
-__all__ = ["edge_fit", "own_edges", "refine_corners_by_edges", "refine_corners_batch", "refine_detections"]
+__all__ = ["edge_fit", "own_edges", "stayed_near", "refine_corners_by_edges", "refine_corners_batch", "refine_detections"]
 
 #: the plain fit (gamma 1), the default of the public refiners
 _PLAIN = EdgeFit()
@@ -148,8 +148,7 @@ def refine_detections(
     offset = np.array([x0, y0], np.float32)
     local = (corners - offset).astype(np.float32)
     edged, ok, dark = _edges_of(crop, local, cell, dets, pre, offset, fit, gamma)
-    shift = np.abs(edged - local).max(axis=(1, 2))
-    ok &= shift <= np.maximum(1.5, max_shift * cell)
+    ok &= stayed_near(edged, local, cell, max_shift)
     half = np.clip(np.rint(0.5 * cell), 2, 10).astype(int)
     refined = np.where(ok[:, None, None], edged, local)
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
@@ -201,6 +200,12 @@ def _edges_of(
     return edged, ok, dark
 
 
+def stayed_near(edged: np.ndarray, corners: np.ndarray, cell: np.ndarray, max_shift: float) -> np.ndarray:
+    """(K,) bool: no edge-line corner of ``edged`` (K, 4, 2) moved more than ``max_shift`` cells
+    (``cell`` (K,) px; at least 1.5 px) from ``corners``: the rule every edge fit is kept by."""
+    return np.abs(edged - corners).max(axis=(1, 2)) <= np.maximum(1.5, max_shift * cell)
+
+
 def own_edges(
     source: np.ndarray, got: list[tuple[int, np.ndarray]], from_exact: list[bool], fit: EdgeFit | None, cells: int,
     max_shift: float, gamma: float = 1.0,
@@ -218,7 +223,7 @@ def own_edges(
     # the decode's corners are in the marker's own order: clockwise unless read mirrored (the
     # flipped pass reads mirror images in the flipped image, where they are clockwise again)
     edged, ok, dark = _edge_lines(source, q, cell, np.ones(len(q), bool), None, fit, None, gamma)
-    ok &= np.abs(edged - q).max(axis=(1, 2)) <= np.maximum(1.5, max_shift * cell)
+    ok &= stayed_near(edged, q, cell, max_shift)
     for j, k in enumerate(idx):
         items[k] = (got[k][0], got[k][1], (edged[j], bool(ok[j]), bool(dark[j])))
     return items

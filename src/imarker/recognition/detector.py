@@ -34,12 +34,12 @@ from ..kernels import quad_sides
 from ..dictionaries import dictionary_label
 from ..types import Detection, ImarkerError
 from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
-from .corners import borders_are_bright, edge_fit, own_edges, quads_ok, refine_detections
+from .corners import borders_are_bright, edge_fit, own_edges, quads_ok, refine_detections, stayed_near
 from .decode import CellReader, random_match, decode_confidence, direct_read_bits
 from .escalation import Escalation
-from .quads import OwnQuads
+from .quads import OwnQuads, warm_up
 
-__all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
+__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "prepare"]
 
 _log = logging.getLogger("imarker")
 #: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
@@ -189,7 +189,7 @@ class MarkerDetector:
         # photos); a decode is refined again afterwards, linearised
         gammas = np.r_[np.full(nf, gamma), np.ones(len(quads))]
         edged, ok, dark = _edge_lines(source, batch, cells, np.ones(len(batch), bool), None, self._fit, search_in, gammas)
-        ok &= np.abs(edged - batch).max(axis=(1, 2)) <= np.maximum(1.5, rp.edge_max_shift * cells)
+        ok &= stayed_near(edged, batch, cells, rp.edge_max_shift)
         items: list[_Item] = [(i, c, (edged[k], bool(ok[k]), bool(dark[k])) if k < nf else None) for k, (i, c) in enumerate(found)]
         return items, edged[nf:], ok[nf:]
 
@@ -392,3 +392,15 @@ def detect_markers(
     """One-shot convenience over :class:`MarkerDetector` (build the class once for streams)."""
     marker = MarkerParams(dictionary=dictionary, allow_mirrored=allow_mirrored)
     return MarkerDetector(marker, RecognitionParams(), binary_input=binary_input).detect(image)
+
+
+def prepare() -> float:
+    """Compile every loop recognition and pose run (:func:`imarker.kernels.prepare`, and the own
+    quad search's) or load them from the cache, now rather than in the first frame; returns the
+    seconds it took, for front ends to report apart from the per-frame times."""
+    from ..kernels import prepare as prepare_kernels
+
+    t0 = time.perf_counter()
+    prepare_kernels()
+    warm_up()
+    return time.perf_counter() - t0

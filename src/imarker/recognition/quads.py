@@ -36,7 +36,7 @@ import numpy as np
 
 from ..config import OwnQuadParams
 from ..kernels import clockwise, quad_sides
-from ..types import ImarkerError
+from ..types import ImarkerError, check_image
 
 __all__ = ["QuadCandidates", "OwnQuads", "find_quads", "binarize_tiles", "inset_quads"]
 
@@ -55,28 +55,20 @@ def _compiled() -> ModuleType:
     return _quads_compiled
 
 
-def prepare() -> float:
-    """Compile every kernel (:func:`imarker.kernels.prepare`) and the own search's loops (or load
-    them from the cache) now rather than in the first frame; returns the seconds it took."""
-    from time import perf_counter
-
-    from ..kernels import prepare as prepare_kernels
-
-    t0 = perf_counter()
-    prepare_kernels()
+def warm_up() -> None:
+    """Compile the own search's loops (or load them from the cache) now: one call of each with the
+    argument types :func:`find_quads` passes."""
     jit = _compiled()
     b = np.full((8, 8), 127, np.uint8)
     lab = np.zeros((8, 8), np.int32)
     jit.edge_points(b, lab, lab, np.empty(4, np.int64), np.empty((4, 2)), np.empty((4, 2), np.int8))
     jit.fit_quads(np.zeros((8, 2)), np.array([0, 8], np.int64), 0.06, 0.7, 0.1, np.zeros((1, 4, 2)))
-    return perf_counter() - t0
 
 
 def binarize_tiles(grey: np.ndarray, tile: int = 4, min_contrast: float = 8.0) -> np.ndarray:
     """The tile min/max binarisation of :func:`find_quads`: (H, W) uint8 with 0 (dark), 255
     (bright) and 127 (less than ``min_contrast`` grey levels in the pixel's 3 x 3 tiles)."""
-    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
-        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    grey = check_image(grey, "grey", color=False)
     if not 1 <= int(tile) <= 64:
         raise ImarkerError(f"tile must be 1..64 px, got {tile}")
     win = 3 * int(tile)
@@ -157,8 +149,7 @@ def find_quads(
     -------
     QuadCandidates; empty arrays when nothing is quad-like.
     """
-    if not isinstance(grey, np.ndarray) or grey.dtype != np.uint8 or grey.ndim != 2 or grey.size == 0:
-        raise ImarkerError(f"grey must be a non-empty (H, W) uint8 image, got {getattr(grey, 'shape', type(grey).__name__)}")
+    grey = check_image(grey, "grey", color=False)
     if not decimate >= 1.0:
         raise ImarkerError(f"decimate must be >= 1, got {decimate}")
     img = cv2.medianBlur(grey, 3) if median else grey
