@@ -716,7 +716,8 @@ def _branch_turn(rv2: np.ndarray, tv2: np.ndarray, r0: np.ndarray, rk: np.ndarra
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _left_jacobian(x: float, y: float, z: float) -> np.ndarray:
-    """SO(3)'s left Jacobian at Rodrigues vector (x, y, z): (3, 3)."""
+    """SO(3)'s left Jacobian at Rodrigues vector (x, y, z): (3, 3) (plain loops: numba's matrix
+    product and solver need SciPy's BLAS, which the base install does not have)."""
     angle = math.sqrt(x * x + y * y + z * z)
     sk = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     if angle < 1e-8:
@@ -724,7 +725,31 @@ def _left_jacobian(x: float, y: float, z: float) -> np.ndarray:
     else:
         f1 = (1.0 - math.cos(angle)) / angle**2
         f2 = (angle - math.sin(angle)) / angle**3
-    return np.eye(3) + f1 * sk + f2 * (sk @ sk)
+    out = np.empty((3, 3))
+    for a in range(3):
+        for c in range(3):
+            sk2 = sk[a, 0] * sk[0, c] + sk[a, 1] * sk[1, c] + sk[a, 2] * sk[2, c]
+            out[a, c] = (1.0 if a == c else 0.0) + f1 * sk[a, c] + f2 * sk2
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve3(m: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """``out`` (3, N) = inverse(``m`` (3, 3)) @ ``b`` (3, N), by the adjugate (no BLAS)."""
+    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    c01 = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
+    c02 = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
+    c10 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
+    c11 = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
+    c12 = m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]
+    c20 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    c21 = m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]
+    c22 = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    det = m[0, 0] * c00 + m[0, 1] * c10 + m[0, 2] * c20
+    inv = np.array([[c00, c01, c02], [c10, c11, c12], [c20, c21, c22]]) / det
+    for a in range(3):
+        for j in range(b.shape[1]):
+            out[a, j] = inv[a, 0] * b[0, j] + inv[a, 1] * b[1, j] + inv[a, 2] * b[2, j]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -753,6 +778,11 @@ def _pose_covariances(rvecs: np.ndarray, tvecs: np.ndarray, ok: np.ndarray, pose
             for a in range(3):
                 turns[a, j] = (theta[1 + j, a] - theta[0, a]) / h
                 jac[3 + a, j] = (tsel[1 + j, a] - tsel[0, a]) / h
-        jac[:3] = np.linalg.solve(_left_jacobian(pose_rvecs[k, 0], pose_rvecs[k, 1], pose_rvecs[k, 2]), turns)
-        out[k] = sigma * sigma * (jac @ jac.T)
+        _solve3(_left_jacobian(pose_rvecs[k, 0], pose_rvecs[k, 1], pose_rvecs[k, 2]), turns, jac[:3])
+        for a in range(6):
+            for c in range(6):
+                acc = 0.0
+                for j in range(8):
+                    acc += jac[a, j] * jac[c, j]
+                out[k, a, c] = sigma * sigma * acc
     return out
