@@ -270,3 +270,18 @@ def test_new_escalation_keys_are_the_old_defaults_and_the_old_class_name_still_i
     cfg = with_overrides(PipelineConfig(), {"recognition.escalate": "off", "recognition.escalation.max_crops": 2})
     assert cfg.recognition.escalate == "off" and cfg.recognition.escalation.max_crops == 2
 
+
+
+def test_an_unquoted_yaml_off_reaches_an_on_off_field_as_the_word(tmp_path):
+    # YAML reads off / on / no / yes as booleans: `--set recognition.escalate=off` and
+    # `escalate: off` in a file mean the value "off", wherever a field's values include it
+    from imarker.config import load_config
+
+    cfg = with_overrides(PipelineConfig(), {"recognition.escalate": False, "reveal.temporal.align": False, "stream.tracking": True})
+    assert (cfg.recognition.escalate, cfg.reveal.temporal.align, cfg.stream.tracking) == ("off", "off", "on")
+    path = tmp_path / "c.yaml"
+    path.write_text("recognition:\n  escalate: off\nstream:\n  tracking: off\n")
+    loaded = load_config(path)
+    assert (loaded.recognition.escalate, loaded.stream.tracking) == ("off", "off")
+    with pytest.raises(ImarkerError, match="recognition.escalate"):
+        with_overrides(PipelineConfig(), {"recognition.escalate": True})  # "on" is not one of its values

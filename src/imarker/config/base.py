@@ -3,7 +3,9 @@ the small validators several stages use."""
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+from typing import Any, Literal, get_args, get_origin
+
+from pydantic import BaseModel, ConfigDict, model_validator
 
 __all__ = ["MAX_IMAGE_SIDE", "MAX_KERNEL", "MAX_BLOCK", "RENAMED_KEYS", "RENAMED_VALUES", "renamed_key", "renamed_value"]
 
@@ -25,6 +27,23 @@ class _Model(BaseModel):
     # allow_inf_nan=False: inf and NaN fail every float field with a clear message instead of
     # passing comparisons (NaN) or bounds (inf) and breaking the stage that uses them.
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _yaml_switches(cls, data: Any) -> Any:
+        """YAML reads an unquoted ``off`` / ``on`` (and ``no`` / ``yes``) as a boolean: a field whose
+        values include "off" (and "on") takes the boolean as that word (``--set recognition.escalate=off``)."""
+        if not isinstance(data, dict):
+            return data
+        out = dict(data)
+        for name, value in data.items():
+            field = cls.model_fields.get(name)
+            if not isinstance(value, bool) or field is None or get_origin(field.annotation) is not Literal:
+                continue
+            word = "on" if value else "off"
+            if word in get_args(field.annotation):
+                out[name] = word
+        return out
 
 
 def _odd_or_zero(name: str, v: int) -> int:

@@ -44,8 +44,7 @@ class StreamParams(_Model):
     @field_validator("tracking", mode="before")
     @classmethod
     def _tracking(cls, v: Any) -> Any:
-        if isinstance(v, bool):
-            return "on" if v else "off"
+        # (YAML booleans: _Model._yaml_switches; these are the words of ROS and GUI strings)
         if isinstance(v, str) and v.strip().lower() in _TRUE_FALSE:
             return _TRUE_FALSE[v.strip().lower()]
         return v
