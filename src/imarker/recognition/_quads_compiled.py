@@ -10,52 +10,6 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
-def edge_points(binary: np.ndarray, dark: np.ndarray, bright: np.ndarray, keys: np.ndarray, xy: np.ndarray, step: np.ndarray) -> int:
-    """The boundary points between dark and bright pixels of a ternary ``binary`` (0 / 127 / 255):
-    for each pixel and its right and lower neighbour of the opposite class, the midpoint (x, y)
-    into ``xy`` and the pair's cluster key ``dark_label * n_bright + bright_label`` into ``keys``
-    (``dark``, ``bright`` int32 component labels; ``n_bright`` = bright.max() + 1), and the unit step
-    from its dark to its bright pixel into ``step`` (P, 2) int8. Returns the
-    number of points written, or -1 when ``keys`` is too short (the caller grows it)."""
-    h, w = binary.shape
-    nb = np.int64(0)
-    for y in range(h):
-        for x in range(w):
-            if bright[y, x] > nb:
-                nb = np.int64(bright[y, x])
-    nb += 1
-    cap = len(keys)
-    m = 0
-    for y in range(h):
-        for x in range(w):
-            v = binary[y, x]
-            if v == 127:
-                continue
-            for d in range(2):
-                yy = y + d
-                xx = x + 1 - d
-                if yy >= h or xx >= w:
-                    continue
-                u = binary[yy, xx]
-                if u == 127 or u == v:
-                    continue
-                if m >= cap:
-                    return -1
-                if v == 0:
-                    keys[m] = np.int64(dark[y, x]) * nb + bright[yy, xx]
-                    step[m, 0] = 1 - d
-                    step[m, 1] = d
-                else:
-                    keys[m] = np.int64(dark[yy, xx]) * nb + bright[y, x]
-                    step[m, 0] = d - 1
-                    step[m, 1] = -d
-                xy[m, 0] = x + 0.5 * (1 - d)
-                xy[m, 1] = y + 0.5 * d
-                m += 1
-    return m
-
-
-@njit(cache=True, nogil=True)
 def _line_fit(px: np.ndarray, py: np.ndarray, i0: int, i1: int, n: int, keep: np.ndarray) -> tuple:
     """Total-least-squares line through the kept contour points i0..i1 (cyclic, inclusive of i0,
     exclusive of i1): (cx, cy, nx, ny, rms) with (nx, ny) the unit normal."""
@@ -71,7 +25,9 @@ def _line_fit(px: np.ndarray, py: np.ndarray, i0: int, i1: int, n: int, keep: np
             syy += y * y
             sxy += x * y
             m += 1
-        i = (i + 1) % n
+        i += 1
+        if i == n:
+            i = 0
     if m < 2:
         return 0.0, 0.0, 0.0, 0.0, -1.0
     cx, cy = sx / m, sy / m
@@ -104,7 +60,9 @@ def _farthest(px: np.ndarray, py: np.ndarray, i0: int, i1: int, n: int, ax: floa
             d = math.hypot(px[i] - ax, py[i] - ay)
         if d > best:
             best, bi = d, i
-        i = (i + 1) % n
+        i += 1
+        if i == n:
+            i = 0
     return bi, best
 
 
@@ -127,7 +85,9 @@ def _side_line(px: np.ndarray, py: np.ndarray, a: int, b: int, n: int, keep: np.
     while i != b2:
         res[m] = abs((px[i] - lx) * nx + (py[i] - ly) * ny)
         m += 1
-        i = (i + 1) % n
+        i += 1
+        if i == n:
+            i = 0
     lim = max(2.5 * np.median(res[:m]), 0.75) if m > 0 else 0.75
     i = a2
     m = 0
@@ -135,7 +95,9 @@ def _side_line(px: np.ndarray, py: np.ndarray, a: int, b: int, n: int, keep: np.
         if res[m] > lim:
             keep[i] = False
         m += 1
-        i = (i + 1) % n
+        i += 1
+        if i == n:
+            i = 0
     return _line_fit(px, py, a2, b2, n, keep)
 
 
@@ -216,3 +178,237 @@ def fit_quads(
         if good and _intersections(lines, px, py, idx, mean_side, out[k]):
             ok[k] = True
     return ok
+
+
+@njit(cache=True, nogil=True)
+def _extents(labels: np.ndarray, n: int) -> np.ndarray:
+    """(n,) the larger bounding-box side of each label of ``labels``, px (0 for label 0 and
+    labels without pixels)."""
+    x0 = np.full(n, 1 << 30, np.int64)
+    y0 = np.full(n, 1 << 30, np.int64)
+    x1 = np.full(n, -1, np.int64)
+    y1 = np.full(n, -1, np.int64)
+    h, w = labels.shape
+    for y in range(h):
+        for x in range(w):
+            lab = labels[y, x]
+            if lab == 0:
+                continue
+            if x < x0[lab]:
+                x0[lab] = x
+            if x > x1[lab]:
+                x1[lab] = x
+            if y < y0[lab]:
+                y0[lab] = y
+            if y > y1[lab]:
+                y1[lab] = y
+    ext = np.zeros(n, np.int64)
+    for lab in range(1, n):
+        if x1[lab] >= 0:
+            ext[lab] = max(x1[lab] - x0[lab], y1[lab] - y0[lab]) + 1
+    ext[0] = 0
+    return ext
+
+
+@njit(cache=True, nogil=True)
+def _counting_order(key: np.ndarray, n_keys: int, order_in: np.ndarray) -> np.ndarray:
+    """``order_in`` stably reordered by ``key[order_in]`` (0 <= key < n_keys)."""
+    counts = np.zeros(n_keys + 1, np.int64)
+    for i in order_in:
+        counts[key[i] + 1] += 1
+    for k in range(n_keys):
+        counts[k + 1] += counts[k]
+    out = np.empty(len(order_in), np.int64)
+    for i in order_in:
+        out[counts[key[i]]] = i
+        counts[key[i]] += 1
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _pair_points(binary: np.ndarray, dark: np.ndarray, bright: np.ndarray, ok_d: np.ndarray, ok_b: np.ndarray, min_len: int) -> tuple:
+    """The boundary points between a dark and a bright pixel (right and lower neighbours) whose
+    components are both ``ok`` and both border at least ``min_len`` such points (a smaller
+    component holds no cluster that long): (dark label (P,), bright label (P,), midpoint (P, 2)
+    float64, unit step from the dark to the bright pixel (P, 2) int64)."""
+    h, w = binary.shape
+    n_d = np.zeros(len(ok_d), np.int64)
+    n_b = np.zeros(len(ok_b), np.int64)
+    cap = 2 * h * w
+    pd = np.empty(cap, np.int32)
+    pb = np.empty(cap, np.int32)
+    code = np.empty(cap, np.int64)
+    m = 0
+    for y in range(h):
+        for x in range(w):
+            v = binary[y, x]
+            if v == 127:
+                continue
+            for d in range(2):
+                yy = y + d
+                xx = x + 1 - d
+                if yy >= h or xx >= w:
+                    continue
+                u = binary[yy, xx]
+                if u == 127 or u == v:
+                    continue
+                if v == 0:
+                    ld, lb = dark[y, x], bright[yy, xx]
+                else:
+                    ld, lb = dark[yy, xx], bright[y, x]
+                n_d[ld] += 1
+                n_b[lb] += 1
+                pd[m] = ld
+                pb[m] = lb
+                # pixel index, direction and which side is dark
+                code[m] = ((y * w + x) * 2 + d) * 2 + (v == 0)
+                m += 1
+    keep_d = ok_d & (n_d >= min_len)
+    keep_b = ok_b & (n_b >= min_len)
+    n = 0
+    for i in range(m):
+        if keep_d[pd[i]] and keep_b[pb[i]]:
+            n += 1
+    out_d = np.empty(n, np.int64)
+    out_b = np.empty(n, np.int64)
+    xy = np.empty((n, 2), np.float64)
+    step = np.empty((n, 2), np.int64)
+    k = 0
+    for i in range(m):
+        if not (keep_d[pd[i]] and keep_b[pb[i]]):
+            continue
+        c = code[i]
+        dark_first = c & 1
+        d = (c >> 1) & 1
+        pix = c >> 2
+        y, x = pix // w, pix % w
+        out_d[k] = pd[i]
+        out_b[k] = pb[i]
+        if dark_first:
+            step[k, 0], step[k, 1] = 1 - d, d
+        else:
+            step[k, 0], step[k, 1] = d - 1, -d
+        xy[k, 0] = x + 0.5 * (1 - d)
+        xy[k, 1] = y + 0.5 * d
+        k += 1
+    return out_d, out_b, xy, step
+
+
+@njit(cache=True, nogil=True)
+def _angle_order(ang: np.ndarray, src: np.ndarray, cnt: int, counts: np.ndarray, out: np.ndarray) -> None:
+    """``src[:cnt]`` stably sorted by ``ang[:cnt]`` (radians in [-pi, pi]) into ``out``: a counting
+    sort into ``cnt`` equal buckets, then an insertion sort (about one point a bucket: linear time;
+    the same order as a stable comparison sort). ``counts`` is scratch of >= cnt + 1."""
+    scale = cnt / (2.0 * math.pi + 1e-9)
+    counts[: cnt + 1] = 0
+    for t in range(cnt):
+        counts[min(int((ang[t] + math.pi) * scale), cnt - 1) + 1] += 1
+    for k in range(cnt):
+        counts[k + 1] += counts[k]
+    idx = np.empty(cnt, np.int64)
+    for t in range(cnt):
+        k = min(int((ang[t] + math.pi) * scale), cnt - 1)
+        idx[counts[k]] = t
+        counts[k] += 1
+    # buckets are in order; an insertion sort fixes the order inside them (stable)
+    for t in range(1, cnt):
+        cur = idx[t]
+        a = ang[cur]
+        j = t - 1
+        while j >= 0 and ang[idx[j]] > a:
+            idx[j + 1] = idx[j]
+            j -= 1
+        idx[j + 1] = cur
+    for t in range(cnt):
+        out[t] = src[idx[t]]
+
+
+@njit(cache=True, nogil=True)
+def _sides(pd: np.ndarray, pb: np.ndarray, xy: np.ndarray, step: np.ndarray, order: np.ndarray, min_len: int, max_len: int) -> tuple:
+    """The points of ``order`` (grouped by pair) split by side and ordered by angle: see
+    :func:`boundary_clusters`."""
+    m = len(order)
+    cl_pts = np.empty(m, np.int64)
+    starts = np.empty(2 * m + 1, np.int64)
+    bright_inside = np.empty(2 * m, np.bool_)
+    tmp_out = np.empty(m, np.int64)
+    tmp_in = np.empty(m, np.int64)
+    ang = np.empty(m)
+    bucket = np.empty(m + 1, np.int64)
+    k_n = 0
+    filled = 0
+    starts[0] = 0
+    i = 0
+    while i < m:
+        j = i
+        a, b = pd[order[i]], pb[order[i]]
+        cx = 0.0
+        cy = 0.0
+        while j < m and pd[order[j]] == a and pb[order[j]] == b:
+            cx += xy[order[j], 0]
+            cy += xy[order[j], 1]
+            j += 1
+        cnt = j - i
+        if cnt < min_len:
+            i = j
+            continue
+        cx /= cnt
+        cy /= cnt
+        n_out = 0
+        n_in = 0
+        for t in range(i, j):
+            p = order[t]
+            if (xy[p, 0] - cx) * step[p, 0] + (xy[p, 1] - cy) * step[p, 1] > 0:
+                tmp_out[n_out] = p
+                n_out += 1
+            else:
+                tmp_in[n_in] = p
+                n_in += 1
+        # the bright-inside side (the step points towards the centroid) first
+        for side in range(2):
+            src = tmp_in if side == 0 else tmp_out
+            cnt = n_in if side == 0 else n_out
+            if cnt < min_len or cnt > max_len:
+                continue
+            sx = 0.0
+            sy = 0.0
+            for t in range(cnt):
+                sx += xy[src[t], 0]
+                sy += xy[src[t], 1]
+            sx /= cnt
+            sy /= cnt
+            for t in range(cnt):
+                ang[t] = math.atan2(xy[src[t], 1] - sy, xy[src[t], 0] - sx)
+            _angle_order(ang, src, cnt, bucket, cl_pts[filled : filled + cnt])
+            filled += cnt
+            bright_inside[k_n] = side == 0
+            k_n += 1
+            starts[k_n] = filled
+        i = j
+    pts = np.empty((filled, 2), np.float64)
+    for t in range(filled):
+        pts[t, 0] = xy[cl_pts[t], 0]
+        pts[t, 1] = xy[cl_pts[t], 1]
+    return pts, starts[: k_n + 1].copy(), bright_inside[:k_n].copy()
+
+
+@njit(cache=True, nogil=True)
+def boundary_clusters(
+    binary: np.ndarray, dark: np.ndarray, n_dark: int, bright: np.ndarray, n_bright: int, min_extent: int, min_len: int, max_len: int
+) -> tuple:
+    """The boundary points between each dark and each bright component of a ternary ``binary``
+    (0 / 127 / 255; ``dark``, ``bright`` int32 4-connected labels, 0 = none), one cluster per pair
+    and side: does the dark-to-bright step point away from the pair's centroid (a dark region
+    inside) or towards it. Components whose bounding box is under ``min_extent`` px on both axes
+    hold no cluster of that extent and are skipped; clusters of ``min_len`` .. ``max_len`` points
+    are kept, each ordered by angle about its centroid (ties in scan order).
+
+    Returns (points (P, 2) float64, starts (K + 1,) int64, bright_inside (K,) bool)."""
+    ok_d = _extents(dark, n_dark) >= min_extent
+    ok_b = _extents(bright, n_bright) >= min_extent
+    pd, pb, xy, step = _pair_points(binary, dark, bright, ok_d, ok_b, min_len)
+    # by component pair (a stable two-pass counting sort: bright label, then dark label)
+    order = _counting_order(pb, n_bright, np.arange(len(pd)))
+    order = _counting_order(pd, n_dark, order)
+    # gathered once, so the pair runs are read in sequence
+    return _sides(pd[order], pb[order], xy[order], step[order], np.arange(len(order)), min_len, max_len)

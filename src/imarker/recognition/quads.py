@@ -61,7 +61,7 @@ def warm_up() -> None:
     jit = _compiled()
     b = np.full((8, 8), 127, np.uint8)
     lab = np.zeros((8, 8), np.int32)
-    jit.edge_points(b, lab, lab, np.empty(4, np.int64), np.empty((4, 2)), np.empty((4, 2), np.int8))
+    jit.boundary_clusters(b, lab, 1, lab, 1, 1, 8, 64)
     jit.fit_quads(np.zeros((8, 2)), np.array([0, 8], np.int64), 0.06, 0.7, 0.1, np.zeros((1, 4, 2)))
 
 
@@ -81,47 +81,14 @@ def binarize_tiles(grey: np.ndarray, tile: int = 4, min_contrast: float = 8.0) -
     return out
 
 
-def _clusters(binary: np.ndarray, min_len: int, max_len: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _clusters(binary: np.ndarray, min_len: int, max_len: int, min_extent: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The boundary points between each dark and each bright component, one cluster per pair and
     side (dark inside or bright inside: the two edges of a thin band are two clusters), each
     ordered by angle about its centroid: (points (P, 2) float64, starts (K + 1,) int64,
-    bright_inside (K,) bool)."""
-    _, dark = cv2.connectedComponents((binary == 0).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    _, bright = cv2.connectedComponents((binary == 255).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    cap = max(1024, binary.size // 4)
-    while True:
-        keys = np.empty(cap, np.int64)
-        xy = np.empty((cap, 2), np.float64)
-        step = np.empty((cap, 2), np.int8)
-        m = _compiled().edge_points(binary, dark, bright, keys, xy, step)
-        if m >= 0:
-            break
-        cap *= 2
-    keys, xy, step = keys[:m], xy[:m], step[:m]
-    # first by component pair, then by side: does the dark-to-bright step point away from the
-    # pair's centroid (a dark region inside) or towards it
-    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    n = np.maximum(counts, 1).astype(np.float64)
-    cx = np.bincount(inv, xy[:, 0], len(counts)) / n
-    cy = np.bincount(inv, xy[:, 1], len(counts)) / n
-    outward = (xy[:, 0] - cx[inv]) * step[:, 0] + (xy[:, 1] - cy[inv]) * step[:, 1] > 0
-    sub = 2 * inv.astype(np.int64) + outward
-    _, inv, counts = np.unique(sub, return_inverse=True, return_counts=True)
-    good = (counts >= min_len) & (counts <= max_len)
-    sel = good[inv]
-    xy, inv, outward = xy[sel], inv[sel], outward[sel]
-    k_n = int(good.sum())
-    if k_n == 0:
-        return np.zeros((0, 2)), np.zeros(1, np.int64), np.zeros(0, bool)
-    cl = (np.cumsum(good) - 1)[inv]
-    n = counts[good].astype(np.float64)
-    cx = np.bincount(cl, xy[:, 0], k_n) / n
-    cy = np.bincount(cl, xy[:, 1], k_n) / n
-    order = np.lexsort((np.arctan2(xy[:, 1] - cy[cl], xy[:, 0] - cx[cl]), cl))
-    starts = np.r_[0, np.cumsum(counts[good])].astype(np.int64)
-    bright_inside = np.zeros(k_n, bool)
-    bright_inside[cl] = ~outward
-    return xy[order], starts, bright_inside
+    bright_inside (K,) bool). Components under ``min_extent`` px on both axes are skipped."""
+    n_dark, dark = cv2.connectedComponents((binary == 0).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    n_bright, bright = cv2.connectedComponents((binary == 255).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    return _compiled().boundary_clusters(binary, dark, n_dark, bright, n_bright, min_extent, min_len, max_len)
 
 
 def find_quads(
@@ -159,7 +126,9 @@ def find_quads(
     scale = np.array([grey.shape[1] / img.shape[1], grey.shape[0] / img.shape[0]])
     min_len = max(8, int(3.2 * min_side_px / scale.max()))
     max_len = 4 * (img.shape[0] + img.shape[1])
-    pts, starts, is_bright_all = _clusters(binary, min_len, max_len)
+    # a quad of mean side >= 0.9 min_side_px spans at least that much on one axis
+    min_extent = max(1, int(0.6 * min_side_px / scale.max()))
+    pts, starts, is_bright_all = _clusters(binary, min_len, max_len, min_extent)
     k_n = len(starts) - 1
     if k_n == 0:
         return QuadCandidates(np.zeros((0, 4, 2)), np.zeros(0, bool))
