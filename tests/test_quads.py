@@ -104,14 +104,37 @@ def test_the_detector_decodes_faint_mirrored_inverted_codes_from_its_own_candida
     assert own[0].hamming == 0
 
 
-def test_auto_runs_the_own_search_only_where_opencvs_decodes_nothing():
+def _own_search_calls(det: MarkerDetector) -> list[int]:
+    """Count the detector's own-search runs (a spy around the bound method)."""
+    calls: list[int] = []
+    run = det._own_search
+
+    def spy(grey):
+        calls.append(1)
+        return run(grey)
+
+    det._own_search = spy
+    return calls
+
+
+def test_auto_runs_the_own_search_only_where_opencvs_decodes_nothing_or_only_faint_codes():
     crisp, _ = _scene(levels=200, noise=1.0)
     faint, _ = _scene(levels=20, specks=0.01, glow=25.0, seed=4)
     det = MarkerDetector(MarkerParams(dictionary=DICT), RecognitionParams(), binary_input=False)
-    assert [d.id for d in det.detect(crisp)] == [5]
-    assert [d.id for d in det.detect(faint)] == [5]
+    calls = _own_search_calls(det)
+    assert [d.id for d in det.detect(crisp)] == [5] and calls == []
+    assert [d.id for d in det.detect(faint)] == [5] and calls == [1]
     off = MarkerDetector(MarkerParams(dictionary=DICT), RecognitionParams(candidates="opencv"), binary_input=False)
     assert off.detect(faint) == []
+    # a faint code OpenCV reads (40 levels, clean) beside one it cannot (14 levels, specks, glow):
+    # the faint decode sends the frame to the own search, which finds the other
+    readable, _ = _scene(levels=40, noise=1.0, marker_id=7)
+    hidden, _ = _scene(levels=14, specks=0.01, glow=25.0, seed=2, marker_id=11)
+    pair = np.ascontiguousarray(np.hstack([readable, hidden]))
+    assert [d.id for d in off.detect(pair)] == [7]
+    assert sorted(d.id for d in det.detect(pair)) == [7, 11] and calls == [1, 1]
+    only_empty = RecognitionParams().model_copy(update={"own": RecognitionParams().own.model_copy(update={"faint_spread": 0.0})})
+    assert [d.id for d in MarkerDetector(MarkerParams(dictionary=DICT), only_empty, binary_input=False).detect(pair)] == [7]
 
 
 def test_a_flat_or_noisy_image_gives_no_quads():

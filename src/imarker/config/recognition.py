@@ -205,6 +205,10 @@ class OwnQuadParams(_Model):
     edge_search_out: float = Field(
         0.35, ge=0, le=2, description="an own decode's edge fit reaches this many cells outside its outline (glow: further out)",
     )
+    faint_spread: float = Field(
+        20.0, ge=0, le=128,
+        description="auto: the own search also runs where a decoded marker's inner grey-level std is below this, grey levels; 0 = off",
+    )
 
 
 class RecognitionParams(_Model):
@@ -213,8 +217,8 @@ class RecognitionParams(_Model):
 
     candidates: Literal["auto", "both", "own", "opencv"] = Field(
         "auto",
-        description="quad sources: auto = imarker's own search (faint, speckled codes) on the grey image where OpenCV's decodes nothing; "
-        "both; own; opencv",
+        description="quad sources: auto = imarker's own search (faint, speckled codes) on the grey image where OpenCV's decodes nothing "
+        "or only faint codes (own.faint_spread); both; own; opencv",
     )
     own: OwnQuadParams = Field(OwnQuadParams(), description="imarker's own candidate quad search (faint, speckled codes)")
     escalate: Literal["auto", "off"] = Field(

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..config import MarkerParams, RecognitionParams
 from ..kernels import edge_lines as _edge_lines
-from ..kernels import quad_sides
+from ..kernels import inner_spread, quad_sides
 from ..dictionaries import dictionary_label
 from ..types import Detection, ImarkerError
 from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
@@ -283,17 +283,27 @@ class MarkerDetector:
         """The detections of the image (and of its mirror image when mirrored markers are allowed,
         their corners mapped back), the edges measured on the way (id(detection) -> edges) and
         the passes' summed ms. ``candidates: auto`` runs the own search only where OpenCV's
-        passes decoded nothing; ``both`` always."""
+        passes decoded nothing or only faint codes; ``both`` always."""
         mode = self.params.candidates
         # a revealed mask without its grey image: the own search would see what OpenCV's sees
         own = self.own if grey is not image or not self.binary_input or mode == "own" else None
         if own is None or mode == "auto":
             dets, pre, ms = self._passes(image, grey, gamma, None, bool(self.sources))
-            if own is None or dets:
+            if own is None or (dets and not self._faint(grey, dets)):
                 return dets, pre, ms
             more = self._passes(image, grey, gamma, self._own_search(grey), False)
-            return more[0], more[1], tuple(a + b for a, b in zip(ms, more[2]))
+            # (the own pass's decodes of markers found already are deduplicated by the caller)
+            return dets + more[0], {**pre, **more[1]}, tuple(a + b for a, b in zip(ms, more[2]))
         return self._passes(image, grey, gamma, self._own_search(grey), bool(self.sources))
+
+    def _faint(self, grey: np.ndarray, dets: list[Detection]) -> bool:
+        """Does a decoded marker look faint (grey-level std inside below ``own.faint_spread``)? Where one
+        is, others beside it are likely faint too, and out of OpenCV's reach (``candidates: auto``)."""
+        limit = self.params.own.faint_spread
+        if limit <= 0:
+            return False
+        quads = np.stack([d.corners for d in dets]).astype(np.float64)
+        return bool((inner_spread(grey, quads, self.params.escalation.inner_fraction, 8) < limit).any())
 
     def _own_search(self, grey: np.ndarray) -> tuple[np.ndarray, float]:
         t0 = _clock()
