@@ -50,6 +50,7 @@ class _FakeStages:
         self.config = with_overrides(PipelineConfig(mode="printed"), {"stream.tracking": True})
         self.revealer = _Plain()
         self.calls: list[tuple] = []
+        self.own: list[bool] = []  #: the own-search flag of every detect call
 
     def reveal(self, frame, timings, how="frame", motion=None, lazy=False):
         self.calls.append(("reveal", how))
@@ -58,8 +59,9 @@ class _FakeStages:
     def binarize(self, out, timings, pp=None, roi=None):
         return out.image, False, None
 
-    def detect(self, binary, refine, is_binary, timings, scout=False):
+    def detect(self, binary, refine, is_binary, timings, scout=False, own=True):
         self.calls.append(("detect", scout, binary.shape))
+        self.own.append(own)
         found = []
         for v in np.unique(binary):
             if v < 100:
@@ -82,7 +84,7 @@ def test_tracked_search_runs_reidentify_windows_strips_confirm_and_falls_back():
     a = lambda k: (200 + 3 * k, 200, 100)  # noqa: E731  (marker 1, panning 3 px/frame)
 
     r, calls = _step(search, stages, _frame(0, {1: a(0)}))
-    assert r.info["stream"] == {"search": "full", "reason": "nothing tracked", "searched_fraction": 1.0}
+    assert r.info["stream"] == {"search": "full", "reason": "nothing tracked", "searched_fraction": 1.0, "own_search": True}
     assert ("reveal", "frame") in calls and ("detect", False, SHAPE) in calls
     assert [d.id for d in r.detections] == [1]
 
@@ -131,3 +133,21 @@ def test_tracked_search_keeps_what_it_searched_and_forgets_on_reset():
     assert search.tracker.tracked == 0
     r = search.process(_frame(2, {1: (206, 200, 100)}), StageTimings())
     assert r.info["stream"]["reason"] == "nothing tracked"
+
+
+def test_after_own_every_frames_with_nothing_tracked_the_own_search_runs_every_own_every_th_frame_and_in_every_search_once_tracked():
+    stages = _FakeStages()
+    stages.config = with_overrides(stages.config, {"stream.own_every": 3})
+    search = TrackedSearch(stages)
+    flags = []
+    for k in range(7):  # an empty scene
+        r, _ = _step(search, stages, _frame(k, {}))
+        flags.append(r.info["stream"]["own_search"])
+    assert flags == [True, True, True, True, False, False, True]
+    assert stages.own == flags
+    # a marker appears on a frame without the own search (the fake detector finds it all the same);
+    # once it is tracked, every search (windows, full) includes the own search
+    stages.own = []
+    for k in range(7, 12):
+        _step(search, stages, _frame(k, {1: (200, 200, 100)}))
+    assert stages.own[0] is False and all(stages.own[1:])

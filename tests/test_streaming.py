@@ -330,7 +330,12 @@ def test_tracking_on_a_simulated_masking_pan_with_a_marker_entering():
         hits["tracked"] += len(ids & {d.id for d in tracked[i].detections})
         assert {d.id for d in tracked[i].detections} <= {m.id for m in scene.markers}  # no false positive
     assert total > 20 and hits["full"] >= 0.9 * total
-    assert hits["tracked"] >= hits["full"] - 0.01 * total
+    # the full search's own quad search reads marker 10 on frame 4, 1.8 px inside the image's edge
+    # (no quiet zone on that side); the border strip's contour search needs the closed outline and
+    # finds it one frame later: an entering marker's latency, not a lost one
+    late = [i for i, (f, t) in enumerate(zip(full, tracked)) if {d.id for d in f.detections} - {d.id for d in t.detections}]
+    assert hits["tracked"] >= hits["full"] - 1 and late in ([], [4])
+    assert all({d.id for d in full[i].detections} <= {d.id for d in tracked[i + 1].detections} for i in late)
     assert sum(r.info["stream"]["search"] == "windows" for r in tracked) >= 12
 
 
@@ -739,10 +744,10 @@ def test_still_markers_are_re_identified_not_detected_again(mode):
     full_resolution_detections = []
 
     class Spy(Pipeline):  # the detect stage, seen through the pipeline's public seam
-        def detect(self, binary, refine, is_binary, timings, scout=False):
+        def detect(self, binary, refine, is_binary, timings, scout=False, own=True):
             if not scout:
                 full_resolution_detections.append(binary.shape)
-            return super().detect(binary, refine, is_binary, timings, scout)
+            return super().detect(binary, refine, is_binary, timings, scout, own)
 
     results = _run(Spy(with_overrides(PipelineConfig(mode=mode), {"stream.tracking": True})), frames)
     assert [r.info["stream"]["search"] for r in results[1:]] == ["windows"] * 5

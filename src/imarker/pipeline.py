@@ -239,17 +239,19 @@ class Pipeline:
         return binary, is_binary, refine
 
     def detect(
-        self, binary: np.ndarray, refine: np.ndarray | None, is_binary: bool, timings: StageTimings, scout: bool = False
+        self, binary: np.ndarray, refine: np.ndarray | None, is_binary: bool, timings: StageTimings, scout: bool = False,
+        own: bool = True,
     ) -> list[Detection]:
         """The markers in a post-processed image (``scout``: the streams' downscaled border search,
-        no small-candidate retries and no corner refinement)."""
+        no small-candidate retries and no corner refinement; ``own``: False leaves the own quad
+        search out)."""
         detectors = self._scouts if scout else self._detectors
         if detectors is None:
             raise ImarkerError("scout detection needs stream.tracking on")
         with timings.timed("recognition"):
             # difference images (temporal, spatial) are refined as they are, not as a camera's
             # encoded grey levels
-            return detectors[is_binary].detect(binary, refine, refine_encoded=not self._revealer.difference)
+            return detectors[is_binary].detect(binary, refine, refine_encoded=not self._revealer.difference, own_search=own)
 
     def poses(self, detections: list[Detection], timings: StageTimings, result: FrameResult,
               intrinsics: CameraIntrinsics | None) -> list[Detection]:

@@ -59,6 +59,11 @@ class StreamParams(_Model):
         description="frames between full-resolution searches while tracking (a lost marker or an empty frame "
         "triggers one at once); a new marker away from the border is found within this many frames",
     )
+    own_every: int = Field(
+        4, ge=1, le=100,
+        description="after this many frames with nothing tracked, the own quad search (recognition.candidates) runs on every "
+        "n-th frame only: a new faint marker then waits at most n - 1 frames (docs/tuning.md)",
+    )
     window_margin: float = Field(
         0.3, ge=0.2, le=5.0,
         description="padding around a tracked marker's predicted quad, in marker sides (the quiet zone and "

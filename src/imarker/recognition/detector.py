@@ -279,14 +279,16 @@ class MarkerDetector:
         order = {id(d): k for k, d in enumerate(dets)}
         return sorted(out, key=lambda d: order[id(d)])
 
-    def _found(self, image: np.ndarray, grey: np.ndarray, gamma: float) -> tuple[list[Detection], dict[int, tuple], tuple]:
+    def _found(
+        self, image: np.ndarray, grey: np.ndarray, gamma: float, own_search: bool = True
+    ) -> tuple[list[Detection], dict[int, tuple], tuple]:
         """The detections of the image (and of its mirror image when mirrored markers are allowed,
         their corners mapped back), the edges measured on the way (id(detection) -> edges) and
         the passes' summed ms. ``candidates: auto`` runs the own search only where OpenCV's
         passes decoded nothing or only faint codes; ``both`` always."""
         mode = self.params.candidates
         # a revealed mask without its grey image: the own search would see what OpenCV's sees
-        own = self.own if grey is not image or not self.binary_input or mode == "own" else None
+        own = self.own if own_search and (grey is not image or not self.binary_input or mode == "own") else None
         if own is None or mode == "auto":
             dets, pre, ms = self._passes(image, grey, gamma, None, bool(self.sources))
             if own is None or (dets and not self._faint(grey, dets)):
@@ -338,7 +340,9 @@ class MarkerDetector:
                     pre[id(dets[-1])] = (_flip_x(e[0], w), e[1], e[2])
         return dets, pre, ms
 
-    def detect(self, image: np.ndarray, refine_image: np.ndarray | None = None, refine_encoded: bool = True) -> list[Detection]:
+    def detect(
+        self, image: np.ndarray, refine_image: np.ndarray | None = None, refine_encoded: bool = True, own_search: bool = True
+    ) -> list[Detection]:
         """Decode every marker in ``image``.
 
         Parameters
@@ -353,6 +357,10 @@ class MarkerDetector:
             True when the refine image holds a camera's gamma-encoded grey levels (a frame, its grey
             or V channel): edges are located on linearised levels (``params.edge_gamma``). False for
             difference images (temporal, spatial modes), whose levels are not a camera encoding.
+        own_search : bool
+            False leaves the own quad search out of this call whatever ``params.candidates`` says
+            (``own`` then finds nothing); a stream with nothing tracked runs it every
+            ``stream.own_every`` frames.
 
         Returns
         -------
@@ -370,7 +378,7 @@ class MarkerDetector:
                 f"got {getattr(grey, 'shape', None)} {getattr(grey, 'dtype', None)}"
             )
         gamma = self.params.edge_gamma if refine_encoded else 1.0
-        dets, pre, ms = self._found(image, grey, gamma)
+        dets, pre, ms = self._found(image, grey, gamma, own_search)
         t0 = _clock()
         dets = deduplicate(self._accept(dets))
         if self.marker.allow_mirrored:

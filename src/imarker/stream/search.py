@@ -60,7 +60,7 @@ class Stages(Protocol):
                  roi: np.ndarray | None = None) -> tuple[np.ndarray, bool, np.ndarray | None]: ...
 
     def detect(self, binary: np.ndarray, refine: np.ndarray | None, is_binary: bool, timings: StageTimings,
-               scout: bool = False) -> list[Detection]: ...
+               scout: bool = False, own: bool = True) -> list[Detection]: ...
 
 
 class MosaicSearch:
@@ -128,7 +128,7 @@ class TrackedSearch:
                 plan = SearchPlan(True, reason=reason)
                 self.tracker.report_lost(frame.index)
         if plan.full:
-            dets = self.full_search(frame, full, timings, result, keep_images)
+            dets = self.full_search(frame, full, timings, result, keep_images, own=plan.own)
             searched = shape[0] * shape[1]
             if dets is None:
                 return result
@@ -138,6 +138,7 @@ class TrackedSearch:
             "search": "full" if plan.full else "windows",
             "reason": reason,
             "searched_fraction": round(searched / float(shape[0] * shape[1]), 4),
+            "own_search": bool(plan.full and plan.own),
         }
         return result
 
@@ -204,9 +205,11 @@ class TrackedSearch:
         return full, level
 
     def full_search(
-        self, frame: Frame, full: RevealOutput | None, timings: StageTimings, result: FrameResult, keep_images: bool = False
+        self, frame: Frame, full: RevealOutput | None, timings: StageTimings, result: FrameResult, keep_images: bool = False,
+        own: bool = True,
     ) -> list[Detection] | None:
-        """Every marker in the whole frame at full resolution (None: the reveal skipped the frame)."""
+        """Every marker in the whole frame at full resolution (None: the reveal skipped the frame);
+        ``own``: with the own quad search where ``recognition.candidates`` asks for it."""
         st = self.stages
         out = full if full is not None else st.reveal(frame, timings)
         if out.crop is not None:  # a windowed reveal, needed whole after all (a marker was lost)
@@ -221,7 +224,7 @@ class TrackedSearch:
         result.detector_input_is_binary = is_binary
         if keep_images:
             result.revealed, result.detector_input = out.image, binary
-        return st.detect(binary, refine, is_binary, timings)
+        return st.detect(binary, refine, is_binary, timings, own=own)
 
     def _roi_mask(self, shape: tuple[int, int]) -> np.ndarray | None:
         """The configured post-processing ROI as a full-frame mask (crops are cut from it)."""

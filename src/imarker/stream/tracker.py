@@ -89,6 +89,9 @@ class SearchPlan:
     reason: str = ""
     #: the tracked markers' mean image motion, px per frame (0, 0 when nothing is tracked)
     flow: tuple[float, float] = (0.0, 0.0)
+    #: a full search runs the own quad search too (``recognition.candidates``); after ``stream.own_every``
+    #: frames with nothing tracked, on every ``own_every``-th frame only
+    own: bool = True
 
 
 @dataclass
@@ -132,6 +135,7 @@ class RoiTracker:
         self._tracks: dict[tuple[int, bool], _Track] = {}
         self._shape: tuple[int, int] | None = None
         self._last_full: int | None = None
+        self._empty_since: int | None = None  #: first frame index of the current run with nothing tracked
         self._last_index: int | None = None
         self._edge_last: dict[str, int] = {}  #: frame index each border edge was last searched
         self._fail_streak = 0  #: windowed frames in a row that lost a marker
@@ -156,7 +160,13 @@ class RoiTracker:
             self.reset()
             self._shape = hw
         if not self._tracks:
-            return SearchPlan(True, reason="nothing tracked")
+            # the own quad search on the first own_every frames with nothing tracked, then on every
+            # own_every-th: a stream without markers pays a fraction of it
+            if self._empty_since is None:
+                self._empty_since = index
+            quiet = index - self._empty_since
+            return SearchPlan(True, reason="nothing tracked", own=quiet < p.own_every or quiet % p.own_every == 0)
+        self._empty_since = None
         if self._last_full is None or index - self._last_full >= p.full_every:
             return SearchPlan(True, reason=f"every {p.full_every} frames")
         if index < self._backoff_until:
