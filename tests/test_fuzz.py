@@ -43,6 +43,17 @@ def _alarm(_signum, _frame):
     raise _Timeout()
 
 
+def _caused_by_timeout(exc: BaseException | None) -> bool:
+    """Is ``exc``, or an exception it was raised from or during, the alarm's?"""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, _Timeout):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def run_cli(argv: list[str], bound: float = TIME_BOUND_S) -> tuple[int, str, str]:
     """``main(argv)`` with captured output; fails the test if it runs longer than ``bound`` s."""
     out, err = io.StringIO(), io.StringIO()
@@ -55,7 +66,10 @@ def run_cli(argv: list[str], bound: float = TIME_BOUND_S) -> tuple[int, str, str
                 rc = main([str(a) for a in argv])
             except SystemExit as exc:  # --help, --version
                 rc = int(exc.code or 0)
-    except _Timeout:
+    except Exception as exc:
+        # the alarm may land inside a C extension (numba loading a cached kernel), which wraps it
+        if not _caused_by_timeout(exc):
+            raise
         pytest.fail(f"imarker {' '.join(map(str, argv))} ran longer than {bound} s")
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)

@@ -167,6 +167,23 @@ def _main(argv: list[str] | None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except Exception as exc:
+        # a Ctrl-C that lands inside a C extension (numba loading a cached kernel) comes out
+        # wrapped in a SystemError: still an interrupt
+        if _interrupted(exc):
+            return 130
+        raise
+
+
+def _interrupted(exc: BaseException | None) -> bool:
+    """Was ``exc`` raised from, or while handling, a KeyboardInterrupt?"""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 if __name__ == "__main__":  # pragma: no cover
