@@ -181,36 +181,6 @@ def fit_quads(
 
 
 @njit(cache=True, nogil=True)
-def _extents(labels: np.ndarray, n: int) -> np.ndarray:
-    """(n,) the larger bounding-box side of each label of ``labels``, px (0 for label 0 and
-    labels without pixels)."""
-    x0 = np.full(n, 1 << 30, np.int64)
-    y0 = np.full(n, 1 << 30, np.int64)
-    x1 = np.full(n, -1, np.int64)
-    y1 = np.full(n, -1, np.int64)
-    h, w = labels.shape
-    for y in range(h):
-        for x in range(w):
-            lab = labels[y, x]
-            if lab == 0:
-                continue
-            if x < x0[lab]:
-                x0[lab] = x
-            if x > x1[lab]:
-                x1[lab] = x
-            if y < y0[lab]:
-                y0[lab] = y
-            if y > y1[lab]:
-                y1[lab] = y
-    ext = np.zeros(n, np.int64)
-    for lab in range(1, n):
-        if x1[lab] >= 0:
-            ext[lab] = max(x1[lab] - x0[lab], y1[lab] - y0[lab]) + 1
-    ext[0] = 0
-    return ext
-
-
-@njit(cache=True, nogil=True)
 def _counting_order(key: np.ndarray, n_keys: int, order_in: np.ndarray) -> np.ndarray:
     """``order_in`` stably reordered by ``key[order_in]`` (0 <= key < n_keys)."""
     counts = np.zeros(n_keys + 1, np.int64)
@@ -226,14 +196,14 @@ def _counting_order(key: np.ndarray, n_keys: int, order_in: np.ndarray) -> np.nd
 
 
 @njit(cache=True, nogil=True)
-def _pair_points(binary: np.ndarray, dark: np.ndarray, bright: np.ndarray, ok_d: np.ndarray, ok_b: np.ndarray, min_len: int) -> tuple:
+def _pair_points(binary: np.ndarray, dark: np.ndarray, n_dark: int, bright: np.ndarray, n_bright: int, min_len: int) -> tuple:
     """The boundary points between a dark and a bright pixel (right and lower neighbours) whose
-    components are both ``ok`` and both border at least ``min_len`` such points (a smaller
-    component holds no cluster that long): (dark label (P,), bright label (P,), midpoint (P, 2)
-    float64, unit step from the dark to the bright pixel (P, 2) int64)."""
+    components both border at least ``min_len`` such points (a smaller component holds no
+    cluster that long; on textured frames this leaves out most specks): (dark label (P,), bright
+    label (P,), midpoint (P, 2) float64, unit step from the dark to the bright pixel (P, 2) int64)."""
     h, w = binary.shape
-    n_d = np.zeros(len(ok_d), np.int64)
-    n_b = np.zeros(len(ok_b), np.int64)
+    n_d = np.zeros(n_dark, np.int64)
+    n_b = np.zeros(n_bright, np.int64)
     cap = 2 * h * w
     pd = np.empty(cap, np.int32)
     pb = np.empty(cap, np.int32)
@@ -263,8 +233,8 @@ def _pair_points(binary: np.ndarray, dark: np.ndarray, bright: np.ndarray, ok_d:
                 # pixel index, direction and which side is dark
                 code[m] = ((y * w + x) * 2 + d) * 2 + (v == 0)
                 m += 1
-    keep_d = ok_d & (n_d >= min_len)
-    keep_b = ok_b & (n_b >= min_len)
+    keep_d = n_d >= min_len
+    keep_b = n_b >= min_len
     n = 0
     for i in range(m):
         if keep_d[pd[i]] and keep_b[pb[i]]:
@@ -394,19 +364,16 @@ def _sides(pd: np.ndarray, pb: np.ndarray, xy: np.ndarray, step: np.ndarray, ord
 
 @njit(cache=True, nogil=True)
 def boundary_clusters(
-    binary: np.ndarray, dark: np.ndarray, n_dark: int, bright: np.ndarray, n_bright: int, min_extent: int, min_len: int, max_len: int
+    binary: np.ndarray, dark: np.ndarray, n_dark: int, bright: np.ndarray, n_bright: int, min_len: int, max_len: int
 ) -> tuple:
     """The boundary points between each dark and each bright component of a ternary ``binary``
     (0 / 127 / 255; ``dark``, ``bright`` int32 4-connected labels, 0 = none), one cluster per pair
     and side: does the dark-to-bright step point away from the pair's centroid (a dark region
-    inside) or towards it. Components whose bounding box is under ``min_extent`` px on both axes
-    hold no cluster of that extent and are skipped; clusters of ``min_len`` .. ``max_len`` points
-    are kept, each ordered by angle about its centroid (ties in scan order).
+    inside) or towards it. Clusters of ``min_len`` .. ``max_len`` points are kept, each ordered by
+    angle about its centroid (ties in scan order).
 
     Returns (points (P, 2) float64, starts (K + 1,) int64, bright_inside (K,) bool)."""
-    ok_d = _extents(dark, n_dark) >= min_extent
-    ok_b = _extents(bright, n_bright) >= min_extent
-    pd, pb, xy, step = _pair_points(binary, dark, bright, ok_d, ok_b, min_len)
+    pd, pb, xy, step = _pair_points(binary, dark, n_dark, bright, n_bright, min_len)
     # by component pair (a stable two-pass counting sort: bright label, then dark label)
     order = _counting_order(pb, n_bright, np.arange(len(pd)))
     order = _counting_order(pd, n_dark, order)

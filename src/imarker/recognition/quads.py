@@ -61,7 +61,7 @@ def warm_up() -> None:
     jit = _compiled()
     b = np.full((8, 8), 127, np.uint8)
     lab = np.zeros((8, 8), np.int32)
-    jit.boundary_clusters(b, lab, 1, lab, 1, 1, 8, 64)
+    jit.boundary_clusters(b, lab, 1, lab, 1, 8, 64)
     jit.fit_quads(np.zeros((8, 2)), np.array([0, 8], np.int64), 0.06, 0.7, 0.1, np.zeros((1, 4, 2)))
 
 
@@ -81,14 +81,14 @@ def binarize_tiles(grey: np.ndarray, tile: int = 4, min_contrast: float = 8.0) -
     return out
 
 
-def _clusters(binary: np.ndarray, min_len: int, max_len: int, min_extent: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _clusters(binary: np.ndarray, min_len: int, max_len: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The boundary points between each dark and each bright component, one cluster per pair and
     side (dark inside or bright inside: the two edges of a thin band are two clusters), each
     ordered by angle about its centroid: (points (P, 2) float64, starts (K + 1,) int64,
-    bright_inside (K,) bool). Components under ``min_extent`` px on both axes are skipped."""
+    bright_inside (K,) bool)."""
     n_dark, dark = cv2.connectedComponents((binary == 0).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
     n_bright, bright = cv2.connectedComponents((binary == 255).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    return _compiled().boundary_clusters(binary, dark, n_dark, bright, n_bright, min_extent, min_len, max_len)
+    return _compiled().boundary_clusters(binary, dark, n_dark, bright, n_bright, min_len, max_len)
 
 
 def find_quads(
@@ -126,9 +126,7 @@ def find_quads(
     scale = np.array([grey.shape[1] / img.shape[1], grey.shape[0] / img.shape[0]])
     min_len = max(8, int(3.2 * min_side_px / scale.max()))
     max_len = 4 * (img.shape[0] + img.shape[1])
-    # a quad of mean side >= 0.9 min_side_px spans at least that much on one axis
-    min_extent = max(1, int(0.6 * min_side_px / scale.max()))
-    pts, starts, is_bright_all = _clusters(binary, min_len, max_len, min_extent)
+    pts, starts, is_bright_all = _clusters(binary, min_len, max_len)
     k_n = len(starts) - 1
     if k_n == 0:
         return QuadCandidates(np.zeros((0, 4, 2)), np.zeros(0, bool))
