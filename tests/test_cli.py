@@ -207,3 +207,25 @@ def test_console_script_runs_as_module_without_traceback(tmp_path):
     r = subprocess.run([sys.executable, "-m", "imarker", "detect", str(tmp_path / "nope.png")], capture_output=True, text=True)
     assert r.returncode == 2
     assert r.stderr.startswith("error: ") and "Traceback" not in r.stderr
+
+
+def test_a_ctrl_c_wrapped_by_a_c_extension_still_exits_130(monkeypatch):
+    # numba loading a cached kernel when SIGINT lands turns the KeyboardInterrupt into a SystemError
+    from imarker.cli import detect, main as cli
+
+    def interrupted(_args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise SystemError("<function _numba_unpickle> returned a result with an exception set") from exc
+
+    monkeypatch.setattr(detect, "run", interrupted)
+    assert cli.main(["detect", "sim:frames=1"]) == 130
+    assert not cli.raised_from(SystemError("other"), KeyboardInterrupt)
+
+    def broken(_args):
+        raise SystemError("not an interrupt")
+
+    monkeypatch.setattr(detect, "run", broken)
+    with pytest.raises(SystemError, match="not an interrupt"):
+        cli.main(["detect", "sim:frames=1"])

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 import yaml
 
-from imarker.cli.main import main
+from imarker.cli.main import main, raised_from
 from imarker.config import PipelineConfig, flatten_config
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "real"
@@ -43,17 +43,6 @@ def _alarm(_signum, _frame):
     raise _Timeout()
 
 
-def _caused_by_timeout(exc: BaseException | None) -> bool:
-    """Is ``exc``, or an exception it was raised from or during, the alarm's?"""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, _Timeout):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
-
-
 def run_cli(argv: list[str], bound: float = TIME_BOUND_S) -> tuple[int, str, str]:
     """``main(argv)`` with captured output; fails the test if it runs longer than ``bound`` s."""
     out, err = io.StringIO(), io.StringIO()
@@ -68,7 +57,7 @@ def run_cli(argv: list[str], bound: float = TIME_BOUND_S) -> tuple[int, str, str
                 rc = int(exc.code or 0)
     except Exception as exc:
         # the alarm may land inside a C extension (numba loading a cached kernel), which wraps it
-        if not _caused_by_timeout(exc):
+        if not raised_from(exc, _Timeout):
             raise
         pytest.fail(f"imarker {' '.join(map(str, argv))} ran longer than {bound} s")
     finally:

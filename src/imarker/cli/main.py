@@ -170,16 +170,17 @@ def _main(argv: list[str] | None) -> int:
     except Exception as exc:
         # a Ctrl-C that lands inside a C extension (numba loading a cached kernel) comes out
         # wrapped in a SystemError: still an interrupt
-        if _interrupted(exc):
+        if raised_from(exc, KeyboardInterrupt):
             return 130
         raise
 
 
-def _interrupted(exc: BaseException | None) -> bool:
-    """Was ``exc`` raised from, or while handling, a KeyboardInterrupt?"""
+def raised_from(exc: BaseException | None, kind: type[BaseException]) -> bool:
+    """Is ``exc``, or an exception it was raised from or while handling, a ``kind``? (A signal
+    handler's exception that lands inside a C extension comes out wrapped.)"""
     seen = set()
     while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
+        if isinstance(exc, kind):
             return True
         seen.add(id(exc))
         exc = exc.__cause__ or exc.__context__
