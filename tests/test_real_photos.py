@@ -146,12 +146,16 @@ def test_no_marker_is_reported_in_marker_free_real_scenes(dictionary):
     """Textured real scenes without these codes: a window view (sky, trees, roofs; the right panel
     of uv-marker-on-glass.png, and the left one below the marker: a 10 px 4X4_1000 "code" there was
     reported until small dense-dictionary decodes needed an exact direct read), a cluttered lab (marker-detected-4.png), a corridor
-    (invisible_marker.jpg), a hand against a window (ir-marker-in-hand.jpg)."""
+    (invisible_marker.jpg, without the torch-lit panel's marker: an ARUCO_MIP_36H12 id 177, read at hamming 0 at its hand-found
+    corners, whose white border merges with the brighter cabinet beside it), a hand against a window (ir-marker-in-hand.jpg)."""
+    corridor = _real("invisible_marker.jpg")
     scenes = [
         _real("uv-marker-on-glass.png")[:, 515:],
         _real("uv-marker-on-glass.png")[430:, :510],
         _real("marker-detected-4.png"),
-        _real("invisible_marker.jpg"),
+        corridor[:, :850],
+        corridor[:185, 850:],
+        corridor[255:, 850:],
         _real("ir-marker-in-hand.jpg"),
     ]
     det = MarkerDetector(MarkerParams(dictionary=dictionary, allow_mirrored=True), binary_input=False)
@@ -301,3 +305,18 @@ def test_real_uv_torch_capture_decodes_through_the_own_search_and_the_unlit_pane
     assert Pipeline(cfg).process(Frame(np.ascontiguousarray(img[:, :502]))).detections == []
     opencv = Pipeline(with_overrides(cfg, {"recognition.candidates": "opencv"}))
     assert opencv.process(Frame(np.ascontiguousarray(img[:, 512:]))).detections == []
+
+
+@pytest.mark.skipif(not REAL_DIR.is_dir(), reason=f"real captures not found at {REAL_DIR}")
+def test_the_dual_vision_captures_second_view_decodes_with_the_own_search_where_opencvs_does_not():
+    """marker-detected-2.png, camera 2: a CSR pane, white-bordered, with dark cells, in low light (the
+    paper's dictionary, ARUCO_ORIGINAL; its three cells match id 2 turned a quarter). OpenCV's contour
+    search finds no outline; the own search's does and the cells read id 2 without a corrected bit.
+    (The spatial difference of the two views keeps the cells but cancels the border and the pane, so
+    the dual-vision mode finds no outline there: see docs/faint-codes.md.)"""
+    view = cv2.cvtColor(np.ascontiguousarray(cv2.imread(str(REAL_DIR / "marker-detected-2.png"))[91:400, 346:680]), cv2.COLOR_BGR2GRAY)
+    marker = MarkerParams(dictionary="DICT_ARUCO_ORIGINAL", allow_mirrored=True)
+    assert MarkerDetector(marker, RecognitionParams(candidates="opencv"), binary_input=False).detect(view) == []
+    (d,) = MarkerDetector(marker, binary_input=False).detect(view)
+    assert (d.id, d.inverted, d.mirrored, d.hamming) == (2, True, False, 0)
+    assert np.linalg.norm(d.center - np.array([155.5, 144.5])) < 4.0 and 55.0 < d.side_px < 68.0
