@@ -312,8 +312,9 @@ def test_the_dual_vision_captures_second_view_decodes_with_the_own_search_where_
     """marker-detected-2.png, camera 2: a CSR pane, white-bordered, with dark cells, in low light (the
     paper's dictionary, ARUCO_ORIGINAL; its three cells match id 2 turned a quarter). OpenCV's contour
     search finds no outline; the own search's does and the cells read id 2 without a corrected bit.
-    (The spatial difference of the two views keeps the cells but cancels the border and the pane, so
-    the dual-vision mode finds no outline there: see docs/faint-codes.md.)"""
+    (The spatial difference of the two views keeps the cells but cancels the white border: only a faint,
+    broken double line of misregistration marks the pane's edge, and the dual-vision mode finds no
+    outline there: see docs/faint-codes.md.)"""
     view = cv2.cvtColor(np.ascontiguousarray(cv2.imread(str(REAL_DIR / "marker-detected-2.png"))[91:400, 346:680]), cv2.COLOR_BGR2GRAY)
     marker = MarkerParams(dictionary="DICT_ARUCO_ORIGINAL", allow_mirrored=True)
     assert MarkerDetector(marker, RecognitionParams(candidates="opencv"), binary_input=False).detect(view) == []
