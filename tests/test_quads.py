@@ -205,3 +205,46 @@ def test_clusters_shorter_than_min_len_or_longer_than_max_len_are_left_out():
     assert np.diff(starts).tolist() == [120]
     _, starts, _ = boundary_clusters(binary, *_labels(binary), 8, 100)
     assert np.diff(starts).tolist() == [20]
+
+
+def _merged_side_scene(side=64, seed=0, marker_id=9):
+    """An inverted (white-bordered) code on a dark wall whose right side touches a panel as bright as
+    its border (a white border on a white surface's edge): no quiet zone there, so its border and the
+    panel are one bright region. (image, truth corners)."""
+    rng = np.random.default_rng(seed)
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36H11)
+    code = 255 - cv2.aruco.generateImageMarker(d, marker_id, side)  # white border, inverted cells
+    img = np.full((400, 260), 40.0)  # the panel's edge runs on far beyond the code, up and down
+    x, y = 80, 160
+    img[:, x + side :] = 160.0  # the panel, straight on from the code's right edge
+    img[y : y + side, x : x + side] = 60 + code.astype(np.float64) * (160 - 60) / 255
+    img += rng.normal(0.0, 2.0, img.shape)
+    truth = np.array([[x, y], [x + side, y], [x + side, y + side], [x, y + side]], np.float64) - 0.5
+    return np.clip(img, 0, 255).astype(np.uint8), truth
+
+
+def test_a_code_whose_border_merges_with_a_panel_along_one_side_is_found_as_an_open_side_quad():
+    img, truth = _merged_side_scene()
+    found = find_quads(img, open_sides=True)
+    opened = found.corners[found.open_side]
+    k = int(np.argmin([_nearest(q[None], truth) for q in opened]))
+    assert _nearest(opened[k : k + 1], truth) < 2.0  # (traced along the dark wall around the code)
+    assert not find_quads(img, open_sides=False).open_side.any()
+    (got,) = MarkerDetector(MarkerParams(dictionary=DICT), RecognitionParams(), binary_input=False).detect(img)
+    assert (got.id, got.inverted) == (9, True) and _nearest(got.corners[None].astype(np.float64), truth) < 1.0
+    # (on the real corridor capture only the open-side quad finds such a code: tests/test_real_photos.py)
+
+
+def test_open_side_quads_need_the_outline_to_run_straight_on_beyond_the_fourth_side():
+    from imarker.recognition.quads import open_side_quads
+
+    # an L-shaped bright region: three sides of a square and then a turn away, not a straight edge
+    binary = np.zeros((120, 120), np.uint8)
+    binary[20:60, 20:60] = 255
+    binary[20:100, 58:62] = 255  # a bar down from the square's right edge: straight on (kept)
+    assert len(open_side_quads(binary, 16).corners) >= 1
+    bent = np.zeros((120, 120), np.uint8)
+    bent[20:60, 20:60] = 255
+    bent[56:60, 58:110] = 255  # a bar turning away to the right at the bottom corner
+    found = open_side_quads(bent, 16)
+    assert not any(_nearest(q[None], np.array([[20, 20], [59, 20], [59, 59], [20, 59]], float)) < 3 for q in found.corners)

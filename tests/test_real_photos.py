@@ -321,3 +321,21 @@ def test_the_dual_vision_captures_second_view_decodes_with_the_own_search_where_
     (d,) = MarkerDetector(marker, binary_input=False).detect(view)
     assert (d.id, d.inverted, d.mirrored, d.hamming) == (2, True, False, 0)
     assert np.linalg.norm(d.center - np.array([155.5, 144.5])) < 4.0 and 55.0 < d.side_px < 68.0
+
+
+@pytest.mark.skipif(not REAL_DIR.is_dir(), reason=f"real captures not found at {REAL_DIR}")
+def test_the_ir_lit_corridor_marker_whose_border_merges_with_the_cabinet_decodes_from_an_open_side_quad():
+    """invisible_marker.jpg, UV/IR camera with the torch (top right): an ARUCO_MIP_36H12 code (id 177,
+    white border, ~40 px, cells of 5 px) on a cabinet's edge. Its border is as bright as the lit
+    cabinet beside it along its right side, so no outline of its own closes; three sides and the
+    cabinet's straight edge make the open-side quad it decodes from. Unlit, and in the phone's
+    panels, nothing."""
+    img = cv2.imread(str(REAL_DIR / "invisible_marker.jpg"))
+    cfg = PipelineConfig(mode="thresholding", marker=MarkerParams(dictionary="DICT_ARUCO_MIP_36H12", allow_mirrored=True))
+    lit = Pipeline(cfg).process(Frame(np.ascontiguousarray(img[40:360, 530:1024]))).detections
+    assert [(d.id, d.inverted, d.mirrored) for d in lit] == [(177, True, False)]
+    assert np.linalg.norm(lit[0].center - np.array([354.5, 180.0])) < 3.0 and 35.0 < lit[0].side_px < 45.0
+    for panel in (img[40:360, 0:520], img[360:, 0:520], img[360:, 530:1024]):
+        assert Pipeline(cfg).process(Frame(np.ascontiguousarray(panel))).detections == []
+    closed_only = Pipeline(with_overrides(cfg, {"recognition.own.open_sides": False}))
+    assert closed_only.process(Frame(np.ascontiguousarray(img[40:360, 530:1024]))).detections == []

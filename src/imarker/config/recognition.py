@@ -205,6 +205,14 @@ class OwnQuadParams(_Model):
     edge_search_out: float = Field(
         0.35, ge=0, le=2, description="an own decode's edge fit reaches this many cells outside its outline (glow: further out)",
     )
+    open_sides: bool = Field(
+        True, description="also quads with three sides on a region's outline, the fourth along its straight edge (a merged border side)",
+    )
+    open_side_eps: float = Field(2.5, gt=0, le=10, description="open-side quads: outline simplification tolerance, px (searched image)")
+    open_side_turn: float = Field(
+        15.0, gt=0, le=45, description="open-side quads: largest turn between the fourth side and the outline beyond its ends, degrees",
+    )
+    open_side_max: int = Field(200, ge=1, le=5000, description="open-side quads kept per image and class (dark, bright); bounds the cost")
     faint_spread: float = Field(
         20.0, ge=0, le=128,
         description="auto: the own search also runs where a decoded marker's inner grey-level std is below this, grey levels; "

@@ -379,3 +379,212 @@ def boundary_clusters(
     order = _counting_order(pd, n_dark, order)
     # gathered once, so the pair runs are read in sequence
     return _sides(pd[order], pb[order], xy[order], step[order], np.arange(len(order)), min_len, max_len)
+
+
+# the 8 neighbours, clockwise on screen (y down): E, SE, S, SW, W, NW, N, NE
+_DX = np.array([1, 1, 0, -1, -1, -1, 0, 1])
+_DY = np.array([0, 1, 1, 1, 0, -1, -1, -1])
+
+
+@njit(cache=True, nogil=True)
+def _trace(labels: np.ndarray, lab: int, sx: int, sy: int, out: np.ndarray) -> int:
+    """The outer boundary of component ``lab`` of ``labels`` from its first pixel in raster order
+    (``sx``, ``sy``), clockwise, by Moore-neighbour tracing (the pixels of OpenCV's external
+    contour): (x, y) into ``out`` (cap, 2); returns how many, or -1 when ``out`` is too short."""
+    h, w = labels.shape
+    n = 0
+    x, y = sx, sy
+    start = 5  # W, NW, N and NE of the first pixel in raster order are outside
+    first_dir = -1
+    cap = out.shape[0]
+    while True:
+        if n >= cap:
+            return -1
+        out[n, 0] = x
+        out[n, 1] = y
+        n += 1
+        moved = False
+        for k in range(8):
+            d = (start + k) & 7
+            xx, yy = x + _DX[d], y + _DY[d]
+            if 0 <= xx < w and 0 <= yy < h and labels[yy, xx] == lab:
+                if x == sx and y == sy and n > 1 and d == first_dir:
+                    return n - 1
+                if first_dir < 0:
+                    first_dir = d
+                x, y = xx, yy
+                # the sweep resumes just after the neighbour it came from
+                start = (d + 6) & 7 if d % 2 == 0 else (d + 5) & 7
+                moved = True
+                break
+        if not moved:  # a single pixel
+            return n
+
+
+@njit(cache=True, nogil=True)
+def _simplify(c: np.ndarray, n: int, eps: float, keep: np.ndarray, stack: np.ndarray) -> int:
+    """Douglas-Peucker on the closed contour ``c[:n]`` (int (x, y)): marks the kept vertices in
+    ``keep`` (n,) and returns how many (the two ends: point 0 and the point farthest from it)."""
+    far, best = 0, -1.0
+    for i in range(n):
+        d = (c[i, 0] - c[0, 0]) ** 2 + (c[i, 1] - c[0, 1]) ** 2
+        if d > best:
+            far, best = i, d
+    keep[:n] = False
+    keep[0] = True
+    keep[far] = True
+    top = 0
+    # spans (a, b) with b > a, indices modulo n: 0 -> far and far -> n (= 0)
+    stack[top, 0], stack[top, 1] = 0, far
+    top += 1
+    stack[top, 0], stack[top, 1] = far, n
+    top += 1
+    while top > 0:
+        top -= 1
+        a, b = stack[top, 0], stack[top, 1]
+        if b - a < 2:
+            continue
+        ax, ay = float(c[a, 0]), float(c[a, 1])
+        bx, by = float(c[b % n, 0]), float(c[b % n, 1])
+        dx, dy = bx - ax, by - ay
+        norm = math.hypot(dx, dy)
+        worst, wi = -1.0, a
+        for i in range(a + 1, b):
+            if norm > 1e-9:
+                d = abs((c[i, 0] - ax) * dy - (c[i, 1] - ay) * dx) / norm
+            else:
+                d = math.hypot(c[i, 0] - ax, c[i, 1] - ay)
+            if d > worst:
+                worst, wi = d, i
+        if worst > eps:
+            keep[wi] = True
+            stack[top, 0], stack[top, 1] = a, wi
+            top += 1
+            stack[top, 0], stack[top, 1] = wi, b
+            top += 1
+    m = 0
+    for i in range(n):
+        if keep[i]:
+            m += 1
+    return m
+
+
+@njit(cache=True, nogil=True)
+def _line_dist(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    dx, dy = bx - ax, by - ay
+    norm = math.hypot(dx, dy)
+    return abs((px - ax) * dy - (py - ay) * dx) / max(norm, 1e-9)
+
+
+@njit(cache=True, nogil=True)
+def _convex(q: np.ndarray) -> bool:
+    sign = 0.0
+    for j in range(4):
+        ax, ay = q[(j + 1) % 4, 0] - q[j, 0], q[(j + 1) % 4, 1] - q[j, 1]
+        bx, by = q[(j + 2) % 4, 0] - q[(j + 1) % 4, 0], q[(j + 2) % 4, 1] - q[(j + 1) % 4, 1]
+        z = ax * by - ay * bx
+        if abs(z) < 1e-9:
+            return False
+        if sign == 0.0:
+            sign = z
+        elif z * sign < 0:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _open_quads(poly: np.ndarray, m: int, min_side: float, max_turn_cos: float, out: np.ndarray, k_n: int) -> int:
+    """The open-side quads of the closed polygon ``poly[:m]`` (see :func:`open_side_quads`) into
+    ``out`` from ``k_n`` on (while it has room); returns the new count."""
+    q = np.empty((4, 2))
+    for s in range(m):
+        if k_n >= len(out):
+            break
+        for t in range(4):
+            q[t, 0], q[t, 1] = poly[(s + t) % m, 0], poly[(s + t) % m, 1]
+        longest, shortest = 0.0, 1e18
+        for t in range(4):
+            side = math.hypot(q[(t + 1) % 4, 0] - q[t, 0], q[(t + 1) % 4, 1] - q[t, 1])
+            longest = max(longest, side)
+            shortest = min(shortest, side)
+        if shortest < min_side or shortest < 0.5 * longest:
+            continue
+        cx, cy = q[0, 0] - q[3, 0], q[0, 1] - q[3, 1]
+        cl = math.hypot(cx, cy)
+        px, py = poly[(s - 1) % m, 0], poly[(s - 1) % m, 1]
+        nx, ny = poly[(s + 4) % m, 0], poly[(s + 4) % m, 1]
+        # the side before v0 (p -> v0) and after v3 (v3 -> n) run along the closing side
+        bx, by = q[0, 0] - px, q[0, 1] - py
+        ax, ay = nx - q[3, 0], ny - q[3, 1]
+        cb = abs(bx * cx + by * cy) / max(math.hypot(bx, by) * cl, 1e-9)
+        ca = abs(ax * cx + ay * cy) / max(math.hypot(ax, ay) * cl, 1e-9)
+        if cb < max_turn_cos or ca < max_turn_cos:
+            continue
+        if _line_dist(px, py, q[3, 0], q[3, 1], q[0, 0], q[0, 1]) > 0.25 * cl:
+            continue
+        if _line_dist(nx, ny, q[3, 0], q[3, 1], q[0, 0], q[0, 1]) > 0.25 * cl:
+            continue
+        if _convex(q):
+            out[k_n] = q
+            k_n += 1
+    return k_n
+
+
+@njit(cache=True, nogil=True)
+def open_side_quads(
+    labels: np.ndarray, n_labels: int, min_side: float, eps: float, max_turn_cos: float, max_quads: int
+) -> np.ndarray:
+    """Quads with three sides on one component's outer boundary and the fourth along a straight
+    stretch of it: a code whose border merges, along one side, with a region of its own class
+    (a white border beside a brighter surface, a dark border on a dark object's edge) has no closed
+    outline of its own, but its three other sides and the background's straight edge are there.
+
+    Each component spanning at least ``min_side`` px is traced and simplified (Douglas-Peucker,
+    ``eps`` px); for each run of three polygon sides v0-v1-v2-v3 of at least ``min_side`` px, the
+    closing side v3-v0 is kept when the polygon's sides before v0 and after v3 run along it
+    (|cos| >= ``max_turn_cos``, their far ends within a quarter of its length of its line), the
+    quad is convex and no side is under half the longest. A boundary longer than three times its
+    bounding box's perimeter (a textured network) is not traced to its end. Returns (K, 4, 2)
+    float64 pixel-centre corners, at most ``max_quads``."""
+    h, w = labels.shape
+    fx = np.full(n_labels, -1, np.int64)
+    fy = np.full(n_labels, -1, np.int64)
+    x0 = np.full(n_labels, w, np.int64)
+    x1 = np.full(n_labels, -1, np.int64)
+    y1 = np.full(n_labels, -1, np.int64)
+    for y in range(h):
+        for x in range(w):
+            lab = labels[y, x]
+            if lab == 0:
+                continue
+            if fx[lab] < 0:
+                fx[lab], fy[lab] = x, y
+            if x < x0[lab]:
+                x0[lab] = x
+            if x > x1[lab]:
+                x1[lab] = x
+            y1[lab] = y
+    out = np.empty((max_quads, 4, 2))
+    k_n = 0
+    cap = 2 * (h + w) * 4
+    contour = np.empty((cap, 2), np.int64)
+    keep = np.empty(cap, np.bool_)
+    stack = np.empty((cap, 2), np.int64)
+    poly = np.empty((cap, 2), np.float64)
+    for lab in range(1, n_labels):
+        if fx[lab] < 0 or max(x1[lab] - x0[lab], y1[lab] - fy[lab]) + 1 < min_side:
+            continue
+        limit = min(cap, 6 * (x1[lab] - x0[lab] + y1[lab] - fy[lab] + 2) + 16)
+        n = _trace(labels, lab, fx[lab], fy[lab], contour[:limit])
+        if n < 8:  # too short, or longer than cap (a component winding through the frame)
+            continue
+        m = _simplify(contour, n, eps, keep, stack)
+        if m < 6:
+            continue
+        j = 0
+        for i in range(n):
+            if keep[i]:
+                poly[j, 0], poly[j, 1] = contour[i, 0], contour[i, 1]
+                j += 1
+        k_n = _open_quads(poly, m, min_side, max_turn_cos, out, k_n)
+    return out[:k_n].copy()

@@ -194,11 +194,13 @@ class MarkerDetector:
         return items, edged[nf:], ok[nf:]
 
     def _detect_once(
-        self, image: np.ndarray, source: np.ndarray, gamma: float = 1.0, own: np.ndarray | None = None, opencv: bool = True
+        self, image: np.ndarray, source: np.ndarray, gamma: float = 1.0, own: np.ndarray | None = None, opencv: bool = True,
+        n_open: int = 0,
     ) -> tuple[list[tuple[int, _Item]], tuple[float, float, float]]:
         """One pass: the candidate search (the sources' when ``opencv``, every dictionary at once),
         then per dictionary lane one edge-line pass over its markers and the code-like undecoded
-        quads together (the sources', then the ``own`` search's (K, 4, 2)), then its escalation.
+        quads together (the sources', then the ``own`` search's (K, 4, 2), whose first ``n_open``
+        open-side quads are read within their own budget), then its escalation.
         Returns (lane index, item) pairs and the ms spent."""
         t0 = _clock()
         cand = self._candidates(image, source) if opencv else Candidates([], np.zeros((0, 4, 2), np.float32))
@@ -216,7 +218,11 @@ class MarkerDetector:
             quads = lane.escalation.code_like(source, rejected, found_all)
             exact = np.zeros(len(quads), bool)
             if own is not None and len(own):
-                mine = lane.escalation.code_like(source, own, found_all, self.params.own.max_quads, self.params.own.min_spread)
+                op = self.params.own
+                mine = lane.escalation.code_like(source, own[n_open:], found_all, op.max_quads, op.min_spread)
+                if n_open:  # (within their own budget: few, and outranked on textured frames)
+                    opened = lane.escalation.code_like(source, own[:n_open], found_all, op.open_side_max, op.min_spread)
+                    mine = np.concatenate([opened, mine])
                 quads = np.concatenate([quads.reshape(-1, 4, 2), mine])
                 exact = np.r_[exact, np.ones(len(mine), bool)]
             t1b = _clock()
@@ -307,20 +313,21 @@ class MarkerDetector:
         quads = np.stack([d.corners for d in dets]).astype(np.float64)
         return bool((inner_spread(grey, quads, self.params.escalation.inner_fraction, 8) < limit).any())
 
-    def _own_search(self, grey: np.ndarray) -> tuple[np.ndarray, float]:
+    def _own_search(self, grey: np.ndarray) -> tuple[tuple[np.ndarray, int], float]:
+        """((quads, how many of them, first, are open-side quads), ms)."""
         t0 = _clock()
-        quads = self.own.find(grey, tuple(dict.fromkeys(lane.cells for lane in self.lanes)))
-        return quads, 1000.0 * (_clock() - t0)
+        found = self.own.find_all(grey, tuple(dict.fromkeys(lane.cells for lane in self.lanes)))
+        return found, 1000.0 * (_clock() - t0)
 
     def _passes(
-        self, image: np.ndarray, grey: np.ndarray, gamma: float, own: tuple[np.ndarray, float] | None, opencv: bool
+        self, image: np.ndarray, grey: np.ndarray, gamma: float, own: tuple[tuple[np.ndarray, int], float] | None, opencv: bool
     ) -> tuple[list[Detection], dict[int, tuple], tuple]:
         """The plain pass and, when mirrored markers are allowed, the mirrored one (one own search
         serves both: a mirror image is the same quads, flipped)."""
         names = [lane.name for lane in self.lanes]
         w = image.shape[1]
-        quads, t_own = (None, 0.0) if own is None else own
-        found, ms = self._detect_once(image, grey, gamma, quads, opencv)
+        (quads, n_open), t_own = ((None, 0), 0.0) if own is None else own
+        found, ms = self._detect_once(image, grey, gamma, quads, opencv, n_open)
         ms = (ms[0] + t_own, ms[1], ms[2])
         pre: dict[int, tuple] = {}
         dets = []
@@ -332,7 +339,7 @@ class MarkerDetector:
             flipped = cv2.flip(image, 1)
             flipped_grey = flipped if grey is image else cv2.flip(grey, 1)
             flipped_own = None if quads is None else _flip_x(quads, w).astype(np.float64)
-            found, ms2 = self._detect_once(flipped, flipped_grey, gamma, flipped_own, opencv)
+            found, ms2 = self._detect_once(flipped, flipped_grey, gamma, flipped_own, opencv, n_open)
             ms = tuple(a + b for a, b in zip(ms, ms2))
             for k, (i, c, e) in found:
                 dets.append(Detection(i, _flip_x(c, w), names[k], mirrored=True))

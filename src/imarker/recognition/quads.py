@@ -38,7 +38,8 @@ from ..config import OwnQuadParams
 from ..kernels import clockwise, quad_sides
 from ..types import ImarkerError, check_image
 
-__all__ = ["QuadCandidates", "OwnQuads", "find_quads", "binarize_tiles", "inset_quads"]
+__all__ = ["QuadCandidates", "OwnQuads", "find_quads", "binarize_tiles", "inset_quads", "open_side_quads"]
+
 
 
 class QuadCandidates(NamedTuple):
@@ -46,6 +47,7 @@ class QuadCandidates(NamedTuple):
 
     corners: np.ndarray  #: (K, 4, 2) float64 px at full resolution, clockwise (OpenCV's order)
     bright_border: np.ndarray  #: (K,) bool: the outline is a bright region's (an inverted marker's border)
+    open_side: np.ndarray  #: (K,) bool: three sides on an outline, the fourth along its straight edge
 
 
 @lru_cache(maxsize=1)
@@ -62,6 +64,7 @@ def warm_up() -> None:
     b = np.full((8, 8), 127, np.uint8)
     lab = np.zeros((8, 8), np.int32)
     jit.boundary_clusters(b, lab, 1, lab, 1, 8, 64)
+    jit.open_side_quads(lab, 1, 8.0, 2.5, 0.96, 4)
     jit.fit_quads(np.zeros((8, 2)), np.array([0, 8], np.int64), 0.06, 0.7, 0.1, np.zeros((1, 4, 2)))
 
 
@@ -81,14 +84,41 @@ def binarize_tiles(grey: np.ndarray, tile: int = 4, min_contrast: float = 8.0) -
     return out
 
 
-def _clusters(binary: np.ndarray, min_len: int, max_len: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _labels(binary: np.ndarray) -> tuple[int, np.ndarray, int, np.ndarray]:
+    """The 4-connected dark and bright components of a ternary image: (n_dark, dark, n_bright,
+    bright), int32 labels (0 = none)."""
+    n_dark, dark = cv2.connectedComponents((binary == 0).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    n_bright, bright = cv2.connectedComponents((binary == 255).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    return n_dark, dark, n_bright, bright
+
+
+def _clusters(binary: np.ndarray, min_len: int, max_len: int, labels: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The boundary points between each dark and each bright component, one cluster per pair and
     side (dark inside or bright inside: the two edges of a thin band are two clusters), each
     ordered by angle about its centroid: (points (P, 2) float64, starts (K + 1,) int64,
     bright_inside (K,) bool)."""
-    n_dark, dark = cv2.connectedComponents((binary == 0).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    n_bright, bright = cv2.connectedComponents((binary == 255).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    n_dark, dark, n_bright, bright = _labels(binary) if labels is None else labels
     return _compiled().boundary_clusters(binary, dark, n_dark, bright, n_bright, min_len, max_len)
+
+
+def open_side_quads(
+    binary: np.ndarray, min_side_px: float, eps: float = 2.5, turn_deg: float = 15.0, max_quads: int = 200, labels: tuple | None = None
+) -> QuadCandidates:
+    """Quads of codes whose border merges with their surround along one side (a white border beside
+    a brighter surface, a dark border on a dark object's edge; no closed outline for
+    :func:`find_quads`' clusters): three sides on one component's outer boundary, the fourth along
+    its straight continuation (:func:`._quads_compiled.open_side_quads`: ``eps`` px outline
+    simplification, ``turn_deg`` the largest turn beyond the fourth side's ends, at most
+    ``max_quads`` per class), in px of ``binary``, with the border's class (a bright component's
+    quad has a bright border)."""
+    n_dark, dark, n_bright, bright = _labels(binary) if labels is None else labels
+    jit = _compiled()
+    side = max(8.0, float(min_side_px))
+    cos_turn = float(np.cos(np.radians(turn_deg)))
+    got = [jit.open_side_quads(lab, n, side, float(eps), cos_turn, int(max_quads)) for n, lab in ((n_dark, dark), (n_bright, bright))]
+    n = len(got[0]) + len(got[1])
+    return QuadCandidates(np.concatenate(got).reshape(-1, 4, 2), np.r_[np.zeros(len(got[0]), bool), np.ones(len(got[1]), bool)],
+                          np.ones(n, bool))
 
 
 def find_quads(
@@ -99,6 +129,8 @@ def find_quads(
     min_contrast: float = 8.0,
     median: bool = True,
     max_rms: float = 0.06,
+    open_sides: bool = False,
+    open_side: tuple[float, float, int] = (2.5, 15.0, 200),
 ) -> QuadCandidates:
     """Candidate quads in a grey image, both polarities from one segmentation.
 
@@ -111,6 +143,8 @@ def find_quads(
     min_contrast : grey levels a neighbourhood must span to be split into dark and bright.
     median : a 3 x 3 median first (against isolated bright specks).
     max_rms : a side's rms distance from its fitted line may be this fraction of the mean side (+0.7 px).
+    open_sides : also the quads of codes whose border merges with their surround along one side
+        (:func:`open_side_quads`), with ``open_side`` = (eps px, turn degrees, max quads).
 
     Returns
     -------
@@ -126,23 +160,28 @@ def find_quads(
     scale = np.array([grey.shape[1] / img.shape[1], grey.shape[0] / img.shape[0]])
     min_len = max(8, int(3.2 * min_side_px / scale.max()))
     max_len = 4 * (img.shape[0] + img.shape[1])
-    pts, starts, is_bright_all = _clusters(binary, min_len, max_len)
+    labels = _labels(binary)
+    pts, starts, is_bright_all = _clusters(binary, min_len, max_len, labels)
     k_n = len(starts) - 1
-    if k_n == 0:
-        return QuadCandidates(np.zeros((0, 4, 2)), np.zeros(0, bool))
     out = np.zeros((k_n, 4, 2))
-    ok = _compiled().fit_quads(pts, starts, float(max_rms), 0.7, 0.1, out)
-    quads = out[ok]
-    is_bright = is_bright_all[ok]
-    if len(quads) == 0:
-        return QuadCandidates(np.zeros((0, 4, 2)), np.zeros(0, bool))
+    ok = _compiled().fit_quads(pts, starts, float(max_rms), 0.7, 0.1, out) if k_n else np.zeros(0, bool)
     # boundary points sit between pixel centres; back to full-resolution px
-    quads = (quads + 0.5) * scale - 0.5
+    quads = (out[ok] + 0.5) * scale - 0.5
+    is_bright = is_bright_all[ok]
+    is_open = np.zeros(len(quads), bool)
+    if open_sides:
+        # (corners on boundary pixels' centres)
+        extra = open_side_quads(binary, min_side_px / scale.max(), *open_side, labels=labels)
+        quads = np.concatenate([quads, extra.corners * scale + 0.5 * (scale - 1.0)])
+        is_bright = np.r_[is_bright, extra.bright_border]
+        is_open = np.r_[is_open, extra.open_side]
+    if len(quads) == 0:
+        return QuadCandidates(np.zeros((0, 4, 2)), np.zeros(0, bool), np.zeros(0, bool))
     quads = clockwise(quads)
     mean_side, shortest, convex = quad_sides(quads)
     # a little under the smallest side (as OpenCV's candidates): the edge fit may grow them
     keep = convex & (mean_side >= 0.9 * min_side_px) & (shortest >= 0.3 * mean_side)
-    return QuadCandidates(quads[keep], is_bright[keep])
+    return QuadCandidates(quads[keep], is_bright[keep], is_open[keep])
 
 
 def inset_quads(quads: np.ndarray, cells: int, margin: float) -> np.ndarray:
@@ -190,12 +229,20 @@ class OwnQuads:
         self.min_side_px = float(min_side_px)
 
     def find(self, grey: np.ndarray, cells: tuple[int, ...] = ()) -> np.ndarray:
-        """(K, 4, 2) float64 candidate quads of ``grey``, clockwise, both polarities; and each one
-        ``inset_cells`` inside for every grid of ``cells`` cells (a marker's, its border included):
-        where a faint quiet zone merged with the border next to a bright page, the outline found
-        is the patch's."""
+        """(K, 4, 2) float64 candidate quads of ``grey``, clockwise, both polarities: the open-side
+        quads first (:meth:`find_all` says how many)."""
+        return self.find_all(grey, cells)[0]
+
+    def find_all(self, grey: np.ndarray, cells: tuple[int, ...] = ()) -> tuple[np.ndarray, int]:
+        """The candidate quads of ``grey`` (K, 4, 2) float64, clockwise, both polarities, and how
+        many of them, first, are open-side quads (``open_sides``); then the closed outlines, and
+        each of those ``inset_cells`` inside for every grid of ``cells`` cells (a marker's, its
+        border included): where a faint quiet zone merged with the border next to a bright page,
+        the outline found is the patch's."""
         p = self.params
-        quads = find_quads(grey, self.min_side_px, p.decimate, p.tile, p.min_contrast, p.median, p.max_rms).corners
+        found = find_quads(grey, self.min_side_px, p.decimate, p.tile, p.min_contrast, p.median, p.max_rms, p.open_sides,
+                           (p.open_side_eps, p.open_side_turn, p.open_side_max))
+        opened, quads = found.corners[found.open_side], found.corners[~found.open_side]
         if p.inset_cells > 0 and len(quads) and cells:
             quads = np.concatenate([quads, *(inset_quads(quads, n, p.inset_cells) for n in cells)])
-        return quads
+        return np.concatenate([opened, quads]), len(opened)
