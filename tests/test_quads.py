@@ -109,9 +109,9 @@ def _own_search_calls(det: MarkerDetector) -> list[int]:
     calls: list[int] = []
     run = det._own_search
 
-    def spy(grey):
+    def spy(grey, outlines=()):
         calls.append(1)
-        return run(grey)
+        return run(grey, outlines)
 
     det._own_search = spy
     return calls
@@ -248,3 +248,20 @@ def test_open_side_quads_need_the_outline_to_run_straight_on_beyond_the_fourth_s
     bent[56:60, 58:110] = 255  # a bar turning away to the right at the bottom corner
     found = open_side_quads(bent, 16)
     assert not any(_nearest(q[None], np.array([[20, 20], [59, 20], [59, 59], [20, 59]], float)) < 3 for q in found.corners)
+
+
+def test_the_image_edge_is_never_an_open_side_quads_fourth_side():
+    from imarker.recognition.quads import open_side_quads
+
+    # a bright square on the top edge, joined to a 1 px line along it: the traced outline runs
+    # straight on along the edge beyond the square's top, but the code may continue past the frame
+    binary = np.zeros((120, 160), np.uint8)
+    binary[0:40, 40:80] = 255
+    binary[0, :] = 255
+    assert len(open_side_quads(binary, 16).corners) == 0
+    # the same 20 px inside the frame: the line is a straight edge beside the code, a fourth side
+    inside = np.zeros((120, 160), np.uint8)
+    inside[20:60, 40:80] = 255
+    inside[20, 5:155] = 255
+    square = np.array([[40, 20], [79, 20], [79, 59], [40, 59]], np.float64)
+    assert any(_nearest(q[None], square) <= 1.0 for q in open_side_quads(inside, 16).corners)

@@ -313,8 +313,8 @@ def test_the_dual_vision_captures_second_view_decodes_with_the_own_search_where_
     paper's dictionary, ARUCO_ORIGINAL; its three cells match id 2 turned a quarter). OpenCV's contour
     search finds no outline; the own search's does and the cells read id 2 without a corrected bit.
     (The spatial difference of the two views keeps the cells but cancels the white border: only a faint,
-    broken double line of misregistration marks the pane's edge, and the dual-vision mode finds no
-    outline there: see docs/faint-codes.md.)"""
+    broken double line of misregistration marks the pane's edge; the spatial mode searches the views
+    for the outline, below.)"""
     view = cv2.cvtColor(np.ascontiguousarray(cv2.imread(str(REAL_DIR / "marker-detected-2.png"))[91:400, 346:680]), cv2.COLOR_BGR2GRAY)
     marker = MarkerParams(dictionary="DICT_ARUCO_ORIGINAL", allow_mirrored=True)
     assert MarkerDetector(marker, RecognitionParams(candidates="opencv"), binary_input=False).detect(view) == []
@@ -339,3 +339,19 @@ def test_the_ir_lit_corridor_marker_whose_border_merges_with_the_cabinet_decodes
         assert Pipeline(cfg).process(Frame(np.ascontiguousarray(panel))).detections == []
     closed_only = Pipeline(with_overrides(cfg, {"recognition.own.open_sides": False}))
     assert closed_only.process(Frame(np.ascontiguousarray(img[40:360, 530:1024]))).detections == []
+
+
+@pytest.mark.skipif(not REAL_DIR.is_dir(), reason=f"real captures not found at {REAL_DIR}")
+def test_the_dual_vision_capture_decodes_in_the_spatial_mode_from_the_outline_its_views_show():
+    """marker-detected-2.png as the pair it is (camera 1, camera 2): their aligned difference keeps the
+    three cells and cancels the pane's white border; the own search finds the outline in the views
+    (``recognition.own.views``) and the cells read id 2 in the difference, in either order."""
+    im = cv2.imread(str(REAL_DIR / "marker-detected-2.png"))
+    one = np.ascontiguousarray(im[91:400, 0:336])
+    two = np.ascontiguousarray(cv2.resize(im[91:400, 346:680], (336, 309)))
+    cfg = PipelineConfig(mode="spatial", marker=MarkerParams(dictionary="DICT_ARUCO_ORIGINAL", ids=[2]))
+    for first, second in ((one, two), (two, one)):
+        (d,) = Pipeline(cfg).process(Frame(first, second=second)).detections
+        assert d.id == 2 and np.linalg.norm(d.center - np.array([157.0, 144.0])) < 4.0
+        blind = Pipeline(with_overrides(cfg, {"recognition.own.views": False}))
+        assert blind.process(Frame(first, second=second)).detections == []

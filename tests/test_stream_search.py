@@ -59,7 +59,7 @@ class _FakeStages:
     def binarize(self, out, timings, pp=None, roi=None):
         return out.image, False, None
 
-    def detect(self, binary, refine, is_binary, timings, scout=False, own=True):
+    def detect(self, binary, refine, is_binary, timings, scout=False, own=True, outlines=()):
         self.calls.append(("detect", scout, binary.shape))
         self.own.append(own)
         found = []

@@ -744,10 +744,10 @@ def test_still_markers_are_re_identified_not_detected_again(mode):
     full_resolution_detections = []
 
     class Spy(Pipeline):  # the detect stage, seen through the pipeline's public seam
-        def detect(self, binary, refine, is_binary, timings, scout=False, own=True):
+        def detect(self, binary, refine, is_binary, timings, scout=False, own=True, outlines=()):
             if not scout:
                 full_resolution_detections.append(binary.shape)
-            return super().detect(binary, refine, is_binary, timings, scout, own)
+            return super().detect(binary, refine, is_binary, timings, scout, own, outlines)
 
     results = _run(Spy(with_overrides(PipelineConfig(mode=mode), {"stream.tracking": True})), frames)
     assert [r.info["stream"]["search"] for r in results[1:]] == ["windows"] * 5

@@ -190,7 +190,7 @@ class Pipeline:
             result.skipped = out.skipped or "nothing to reveal"
             return result, None
         binary, is_binary, refine = self.binarize(out, timings)
-        result.detections = self.detect(binary, refine, is_binary, timings)
+        result.detections = self.detect(binary, refine, is_binary, timings, outlines=out.views)
         # the recognition stage's parts (candidate search, the bounded escalation pass, corner
         # refinement), ms: what the escalation's worst-case budget cost on this frame
         result.info["recognition_ms"] = dict(self._detectors[is_binary].last_timings)
@@ -240,18 +240,19 @@ class Pipeline:
 
     def detect(
         self, binary: np.ndarray, refine: np.ndarray | None, is_binary: bool, timings: StageTimings, scout: bool = False,
-        own: bool = True,
+        own: bool = True, outlines: tuple[np.ndarray, ...] = (),
     ) -> list[Detection]:
         """The markers in a post-processed image (``scout``: the streams' downscaled border search,
         no small-candidate retries and no corner refinement; ``own``: False leaves the own quad
-        search out)."""
+        search out; ``outlines``: the reveal's views, searched by the own quad search too)."""
         detectors = self._scouts if scout else self._detectors
         if detectors is None:
             raise ImarkerError("scout detection needs stream.tracking on")
         with timings.timed("recognition"):
             # difference images (temporal, spatial) are refined as they are, not as a camera's
             # encoded grey levels
-            return detectors[is_binary].detect(binary, refine, refine_encoded=not self._revealer.difference, own_search=own)
+            return detectors[is_binary].detect(binary, refine, refine_encoded=not self._revealer.difference, own_search=own,
+                                               outline_images=outlines)
 
     def poses(self, detections: list[Detection], timings: StageTimings, result: FrameResult,
               intrinsics: CameraIntrinsics | None) -> list[Detection]:

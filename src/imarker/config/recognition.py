@@ -213,6 +213,9 @@ class OwnQuadParams(_Model):
         15.0, gt=0, le=45, description="open-side quads: largest turn between the fourth side and the outline beyond its ends, degrees",
     )
     open_side_max: int = Field(200, ge=1, le=5000, description="open-side quads kept per image and class (dark, bright); bounds the cost")
+    views: bool = Field(
+        True, description="also search the reveal's views (dual vision: the outline their difference cancels); cells read in the reveal",
+    )
     faint_spread: float = Field(
         20.0, ge=0, le=128,
         description="auto: the own search also runs where a decoded marker's inner grey-level std is below this, grey levels; "

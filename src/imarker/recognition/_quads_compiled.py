@@ -493,9 +493,10 @@ def _convex(q: np.ndarray) -> bool:
 
 
 @njit(cache=True, nogil=True)
-def _open_quads(poly: np.ndarray, m: int, min_side: float, max_turn_cos: float, out: np.ndarray, k_n: int) -> int:
+def _open_quads(poly: np.ndarray, m: int, min_side: float, max_turn_cos: float, out: np.ndarray, k_n: int, w: int, h: int) -> int:
     """The open-side quads of the closed polygon ``poly[:m]`` (see :func:`open_side_quads`) into
-    ``out`` from ``k_n`` on (while it has room); returns the new count."""
+    ``out`` from ``k_n`` on (while it has room); returns the new count. A fourth side along the
+    image's edge (``w`` x ``h``) is not one: the code may run on beyond the frame."""
     q = np.empty((4, 2))
     for s in range(m):
         if k_n >= len(out):
@@ -510,6 +511,9 @@ def _open_quads(poly: np.ndarray, m: int, min_side: float, max_turn_cos: float, 
         if shortest < min_side or shortest < 0.5 * longest:
             continue
         cx, cy = q[0, 0] - q[3, 0], q[0, 1] - q[3, 1]
+        if (max(q[0, 0], q[3, 0]) <= 1 or min(q[0, 0], q[3, 0]) >= w - 2
+                or max(q[0, 1], q[3, 1]) <= 1 or min(q[0, 1], q[3, 1]) >= h - 2):
+            continue
         cl = math.hypot(cx, cy)
         px, py = poly[(s - 1) % m, 0], poly[(s - 1) % m, 1]
         nx, ny = poly[(s + 4) % m, 0], poly[(s + 4) % m, 1]
@@ -544,7 +548,8 @@ def open_side_quads(
     closing side v3-v0 is kept when the polygon's sides before v0 and after v3 run along it
     (|cos| >= ``max_turn_cos``, their far ends within a quarter of its length of its line), the
     quad is convex and no side is under half the longest. A boundary longer than three times its
-    bounding box's perimeter (a textured network) is not traced to its end. Returns (K, 4, 2)
+    bounding box's perimeter (a textured network) is not traced to its end; a fourth side along the
+    image's edge is none (the code may be cut by the frame). Returns (K, 4, 2)
     float64 pixel-centre corners, at most ``max_quads``."""
     h, w = labels.shape
     fx = np.full(n_labels, -1, np.int64)
@@ -586,5 +591,5 @@ def open_side_quads(
             if keep[i]:
                 poly[j, 0], poly[j, 1] = contour[i, 0], contour[i, 1]
                 j += 1
-        k_n = _open_quads(poly, m, min_side, max_turn_cos, out, k_n)
+        k_n = _open_quads(poly, m, min_side, max_turn_cos, out, k_n, w, h)
     return out[:k_n].copy()

@@ -286,7 +286,7 @@ class MarkerDetector:
         return sorted(out, key=lambda d: order[id(d)])
 
     def _found(
-        self, image: np.ndarray, grey: np.ndarray, gamma: float, own_search: bool = True
+        self, image: np.ndarray, grey: np.ndarray, gamma: float, own_search: bool = True, outlines: tuple[np.ndarray, ...] = ()
     ) -> tuple[list[Detection], dict[int, tuple], tuple]:
         """The detections of the image (and of its mirror image when mirrored markers are allowed,
         their corners mapped back), the edges measured on the way (id(detection) -> edges) and
@@ -299,10 +299,10 @@ class MarkerDetector:
             dets, pre, ms = self._passes(image, grey, gamma, None, bool(self.sources))
             if own is None or (dets and not self._faint(grey, dets)):
                 return dets, pre, ms
-            more = self._passes(image, grey, gamma, self._own_search(grey), False)
+            more = self._passes(image, grey, gamma, self._own_search(grey, outlines), False)
             # (the own pass's decodes of markers found already are deduplicated by the caller)
             return dets + more[0], {**pre, **more[1]}, tuple(a + b for a, b in zip(ms, more[2]))
-        return self._passes(image, grey, gamma, self._own_search(grey), bool(self.sources))
+        return self._passes(image, grey, gamma, self._own_search(grey, outlines), bool(self.sources))
 
     def _faint(self, grey: np.ndarray, dets: list[Detection]) -> bool:
         """Does a decoded marker look faint (grey-level std inside below ``own.faint_spread``)? Where one
@@ -313,11 +313,16 @@ class MarkerDetector:
         quads = np.stack([d.corners for d in dets]).astype(np.float64)
         return bool((inner_spread(grey, quads, self.params.escalation.inner_fraction, 8) < limit).any())
 
-    def _own_search(self, grey: np.ndarray) -> tuple[tuple[np.ndarray, int], float]:
-        """((quads, how many of them, first, are open-side quads), ms)."""
+    def _own_search(self, grey: np.ndarray, outlines: tuple[np.ndarray, ...] = ()) -> tuple[tuple[np.ndarray, int], float]:
+        """((quads of ``grey`` and of each outline image, how many of them, first, are open-side
+        quads), ms)."""
         t0 = _clock()
-        found = self.own.find_all(grey, tuple(dict.fromkeys(lane.cells for lane in self.lanes)))
-        return found, 1000.0 * (_clock() - t0)
+        cells = tuple(dict.fromkeys(lane.cells for lane in self.lanes))
+        found = [self.own.find_all(g, cells) for g in (grey, *(outlines if self.params.own.views else ()))]
+        opened = [q[:n] for q, n in found]
+        closed = [q[n:] for q, n in found]
+        quads = np.concatenate([*opened, *closed]).reshape(-1, 4, 2)
+        return (quads, sum(len(q) for q in opened)), 1000.0 * (_clock() - t0)
 
     def _passes(
         self, image: np.ndarray, grey: np.ndarray, gamma: float, own: tuple[tuple[np.ndarray, int], float] | None, opencv: bool
@@ -348,7 +353,8 @@ class MarkerDetector:
         return dets, pre, ms
 
     def detect(
-        self, image: np.ndarray, refine_image: np.ndarray | None = None, refine_encoded: bool = True, own_search: bool = True
+        self, image: np.ndarray, refine_image: np.ndarray | None = None, refine_encoded: bool = True, own_search: bool = True,
+        outline_images: tuple[np.ndarray, ...] = (),
     ) -> list[Detection]:
         """Decode every marker in ``image``.
 
@@ -368,6 +374,10 @@ class MarkerDetector:
             False leaves the own quad search out of this call whatever ``params.candidates`` says
             (``own`` then finds nothing); a stream with nothing tracked runs it every
             ``stream.own_every`` frames.
+        outline_images : tuple of (H, W) uint8
+            Grey views in the image's pixel grid where outlines show that the reveal cancelled (the
+            dual-vision pair's views): the own quad search searches them as well, the cells are
+            read in ``refine_image``.
 
         Returns
         -------
@@ -384,8 +394,15 @@ class MarkerDetector:
                 f"refine_image must be (H, W) uint8 like image {image.shape}, "
                 f"got {getattr(grey, 'shape', None)} {getattr(grey, 'dtype', None)}"
             )
+        outlines = tuple(outline_images)
+        for k, view in enumerate(outlines):
+            if not isinstance(view, np.ndarray) or view.shape != image.shape or view.dtype != np.uint8:
+                raise ImarkerError(
+                    f"outline_images[{k}] must be (H, W) uint8 like image {image.shape}, "
+                    f"got {getattr(view, 'shape', None)} {getattr(view, 'dtype', None)}"
+                )
         gamma = self.params.edge_gamma if refine_encoded else 1.0
-        dets, pre, ms = self._found(image, grey, gamma, own_search)
+        dets, pre, ms = self._found(image, grey, gamma, own_search, outlines)
         t0 = _clock()
         dets = deduplicate(self._accept(dets))
         if self.marker.allow_mirrored:

@@ -49,6 +49,10 @@ class RevealOutput:
     #: Otsu's level of ``image`` (:func:`imarker.postprocess.otsu_level`) when the revealer
     #: measured it on the way (the temporal pair's judge reads the same histogram); None: not
     level: int | None = None
+    #: grey views in ``image``'s pixel grid where a marker's outline shows although the reveal
+    #: cancels it (the dual-vision pair: a white border is alike in both views, so their difference
+    #: keeps only the cells): the own quad search looks there too, the cells are read in ``image``
+    views: tuple[np.ndarray, ...] = ()
 
     @property
     def refine_image(self) -> np.ndarray | None:

@@ -393,7 +393,8 @@ class SpatialRevealer(Revealer):
                 aligned = align_second_view(g2, self._h, size)
         if p.gain_normalize:
             aligned = apply_gain(aligned, self._gain, p.gain_tolerance)
-        return RevealOutput(spatial_difference(g1, aligned, self._valid), info=info)
+        # (the views: where the outline the difference cancels is seen)
+        return RevealOutput(spatial_difference(g1, aligned, self._valid), info=info, views=(g1, aligned))
 
     def process_windowed(
         self, prepared: "tuple[np.ndarray, np.ndarray] | ViewPair", motion: tuple[float, float] | None = None

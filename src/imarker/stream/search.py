@@ -60,7 +60,7 @@ class Stages(Protocol):
                  roi: np.ndarray | None = None) -> tuple[np.ndarray, bool, np.ndarray | None]: ...
 
     def detect(self, binary: np.ndarray, refine: np.ndarray | None, is_binary: bool, timings: StageTimings,
-               scout: bool = False, own: bool = True) -> list[Detection]: ...
+               scout: bool = False, own: bool = True, outlines: tuple[np.ndarray, ...] = ()) -> list[Detection]: ...
 
 
 class MosaicSearch:
@@ -224,7 +224,7 @@ class TrackedSearch:
         result.detector_input_is_binary = is_binary
         if keep_images:
             result.revealed, result.detector_input = out.image, binary
-        return st.detect(binary, refine, is_binary, timings, own=own)
+        return st.detect(binary, refine, is_binary, timings, own=own, outlines=out.views)
 
     def _roi_mask(self, shape: tuple[int, int]) -> np.ndarray | None:
         """The configured post-processing ROI as a full-frame mask (crops are cut from it)."""
