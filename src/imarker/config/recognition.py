@@ -218,8 +218,8 @@ class OwnQuadParams(_Model):
     )
     faint_spread: float = Field(
         20.0, ge=0, le=128,
-        description="auto: the own search also runs where a decoded marker's inner grey-level std is below this, grey levels; "
-        "0 = off (docs/tuning.md)",
+        description="auto: the own search also runs where a decoded marker's inner grey-level std in the searched image is below "
+        "this, grey levels; 0 = off (docs/tuning.md)",
     )
 
 

@@ -297,21 +297,23 @@ class MarkerDetector:
         own = self.own if own_search and (grey is not image or not self.binary_input or mode == "own") else None
         if own is None or mode == "auto":
             dets, pre, ms = self._passes(image, grey, gamma, None, bool(self.sources))
-            if own is None or (dets and not self._faint(grey, dets)):
+            # (faint where OpenCV searched: a revealed mask holds its codes at full contrast, however
+            # faint they are in the refine image)
+            if own is None or (dets and not self._faint(image, dets)):
                 return dets, pre, ms
             more = self._passes(image, grey, gamma, self._own_search(grey, outlines), False)
             # (the own pass's decodes of markers found already are deduplicated by the caller)
             return dets + more[0], {**pre, **more[1]}, tuple(a + b for a, b in zip(ms, more[2]))
         return self._passes(image, grey, gamma, self._own_search(grey, outlines), bool(self.sources))
 
-    def _faint(self, grey: np.ndarray, dets: list[Detection]) -> bool:
+    def _faint(self, searched: np.ndarray, dets: list[Detection]) -> bool:
         """Does a decoded marker look faint (grey-level std inside below ``own.faint_spread``)? Where one
         is, others beside it are likely faint too, and out of OpenCV's reach (``candidates: auto``)."""
         limit = self.params.own.faint_spread
         if limit <= 0:
             return False
         quads = np.stack([d.corners for d in dets]).astype(np.float64)
-        return bool((inner_spread(grey, quads, self.params.escalation.inner_fraction, 8) < limit).any())
+        return bool((inner_spread(searched, quads, self.params.escalation.inner_fraction, 8) < limit).any())
 
     def _own_search(self, grey: np.ndarray, outlines: tuple[np.ndarray, ...] = ()) -> tuple[tuple[np.ndarray, int], float]:
         """((quads of ``grey`` and of each outline image, how many of them, first, are open-side
