@@ -281,6 +281,30 @@ def test_estimate_poses_attaches_covariances_scaled_by_the_corner_noise_and_json
     assert np.asarray(one.to_dict()["covariance"]).shape == (6, 6)
 
 
+def test_estimate_poses_covariances_are_computed_on_first_read_and_equal_the_batch_ones(monkeypatch):
+    import pickle
+
+    import imarker.pose as pose_module
+
+    dets = []
+    for k, (yaw, x) in enumerate([(30.0, -0.1), (0.0, 0.0), (-20.0, 0.12)]):
+        rvec, tvec = scenes.pose_at(0.6, yaw, 0.0, (x, 0.0))
+        dets.append(Detection(k, scenes.project(0.08, rvec, tvec).astype(np.float32), "DICT_ARUCO_ORIGINAL"))
+    calls = []
+    real = pose_module.pose_covariances
+    monkeypatch.setattr(pose_module, "pose_covariances", lambda *a, **k: calls.append(1) or real(*a, **k))
+    got = estimate_poses(dets, scenes.K, {}, 0.08, corner_noise_px=0.2)
+    assert calls == []  # nothing computed until a consumer reads a covariance
+    covs = [d.pose.covariance for d in got]
+    assert len(calls) == 1  # all the frame's markers in one pass
+    corners = np.stack([d.corners for d in dets]).astype(np.float64)
+    eager = real(corners, [0.08] * 3, scenes.K, [d.pose for d in got], 0.2)
+    for c, e in zip(covs, eager):
+        np.testing.assert_array_equal(c, e)
+    again = pickle.loads(pickle.dumps(estimate_poses(dets, scenes.K, {}, 0.08, corner_noise_px=0.2)[1].pose))
+    np.testing.assert_array_equal(again.covariance, eager[1])
+
+
 def test_pose_covariances_reject_a_negative_noise():
     from imarker.pose import pose_covariances
 

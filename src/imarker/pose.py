@@ -15,7 +15,7 @@ coordinate carried through the IPPE solution's Jacobian with respect to the 8 co
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from functools import partial
 
 import cv2
 import numpy as np
@@ -198,8 +198,10 @@ def _checked(corners, sizes, intrinsics, mirrored) -> tuple[np.ndarray, np.ndarr
     return c, half, intrinsics, mir
 
 
-def _solve_squares(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics, mir: np.ndarray) -> list[Pose | None]:
-    """:func:`square_poses` of validated arrays; None where a quad is degenerate (no pose)."""
+def _solve_squares(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics, mir: np.ndarray,
+                   covariances: _CovarianceBatch | None = None) -> list[Pose | None]:
+    """:func:`square_poses` of validated arrays; None where a quad is degenerate (no pose); with
+    ``covariances`` each pose's covariance is that batch's, computed when first read."""
     k_n = len(c)
     if k_n == 0:
         return []
@@ -230,8 +232,31 @@ def _solve_squares(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics
             continue
         e0, e1 = float(errs[k, 0]), float(errs[k, 1])
         ambiguity = e0 / e1 if e1 > 1e-9 else 1.0
-        out.append(Pose(rvecs[k, 0], tvecs[k, 0], e0, float(min(1.0, ambiguity)), rvecs[k, 1], tvecs[k, 1]))
+        cov = None if covariances is None else partial(covariances.covariance, k)
+        out.append(Pose(rvecs[k, 0], tvecs[k, 0], e0, float(min(1.0, ambiguity)), rvecs[k, 1], tvecs[k, 1], cov))
     return out
+
+
+class _CovarianceBatch:
+    """The pose covariances of one frame's markers, computed together (:func:`pose_covariances`)
+    when the first of them is read: on a tracked stream they are ~40 % of a frame's pose step,
+    and most frames' covariances are never read."""
+
+    def __init__(self, checked: tuple, sigma_px: float) -> None:
+        self._checked = checked  # (K, 4, 2) corners, (K,) half sides, intrinsics, (K,) mirrored
+        self._sigma = sigma_px
+        self.poses: list[Pose | None] = []  # the K poses (None: degenerate), set once solved
+        self._covs: dict[int, np.ndarray] | None = None
+
+    def covariance(self, k: int) -> np.ndarray:
+        """The covariance of marker ``k`` (of the K), all of them computed on the first call."""
+        covs = self._covs
+        if covs is None:
+            c, half, intr, mir = self._checked
+            good = [j for j, p in enumerate(self.poses) if p is not None]
+            got = pose_covariances(c[good], 2.0 * half[good], intr, [self.poses[j] for j in good], self._sigma, mir[good])
+            covs = self._covs = dict(zip(good, got))
+        return covs[k]
 
 
 def estimate_poses(
@@ -241,20 +266,18 @@ def estimate_poses(
     """The detections with their poses filled in (per-id sizes from ``sizes``), every marker in one
     compiled pass (:func:`square_poses`). A degenerate quad keeps ``pose`` None; the others get
     theirs (one bad quad in a stream's frame does not cost the frame its poses). With
-    ``corner_noise_px`` > 0 each pose carries its covariance (:func:`pose_covariances`)."""
+    ``corner_noise_px`` > 0 each pose carries its covariance (:func:`pose_covariances`), computed
+    for all the frame's markers when the first is read (``Pose.covariance``)."""
     sizes = sizes or {}
     if not detections:
         return []
     args = _checked(np.stack([np.asarray(d.corners, np.float64) for d in detections]),
                     [float(sizes.get(d.id, default_size)) for d in detections], intrinsics,
                     [d.mirrored for d in detections])
-    poses = _solve_squares(*args)
-    if corner_noise_px > 0:
-        good = [k for k, p in enumerate(poses) if p is not None]
-        c, half, _, mir = args
-        covs = pose_covariances(c[good], 2.0 * half[good], intrinsics, [poses[k] for k in good], corner_noise_px, mir[good])
-        for k, cov in zip(good, covs):
-            poses[k] = replace(poses[k], covariance=cov)
+    batch = _CovarianceBatch(args, float(corner_noise_px)) if corner_noise_px > 0 else None
+    poses = _solve_squares(*args, batch)
+    if batch is not None:
+        batch.poses = poses
     # (each Detection built with its fields in order: dataclasses.replace takes twice as long)
     return [Detection(d.id, d.corners, d.dictionary, d.mirrored, d.inverted, p, d.tracked_pose, d.hamming, d.margin)
             for d, p in zip(detections, poses)]

@@ -214,6 +214,27 @@ class CameraIntrinsics:
         }
 
 
+class _Deferred:
+    """A dataclass field whose value may be given as a zero-argument callable, called on the
+    field's first read and replaced by what it returns (``Pose.covariance``: a frame's
+    covariances are computed in one pass when a consumer first reads one, not for every frame)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self._slot = "_" + name
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        if obj is None:
+            return None  # the field's default
+        value = obj.__dict__.get(self._slot)
+        if callable(value):
+            value = value()
+            obj.__dict__[self._slot] = value
+        return value
+
+    def __set__(self, obj: Any, value: Any) -> None:
+        obj.__dict__[self._slot] = value
+
+
 @dataclass(frozen=True)
 class Pose:
     """6DoF pose of a marker in the camera frame.
@@ -230,8 +251,9 @@ class Pose:
     alternative_rvec: np.ndarray | None = None
     alternative_tvec: np.ndarray | None = None
     #: (6, 6) covariance over (rvec, tvec), rad^2 and m^2 (:func:`imarker.pose.pose_covariances`);
-    #: None = not estimated
-    covariance: np.ndarray | None = None
+    #: None = not estimated. May be given as a zero-argument callable returning it: it is then
+    #: computed on first read (:func:`imarker.pose.estimate_poses` defers it so)
+    covariance: np.ndarray | None = _Deferred()  # type: ignore[assignment]
 
     @property
     def rotation_matrix(self) -> np.ndarray:
