@@ -203,3 +203,11 @@ def test_color_revealer_equals_the_hsv_conversion_path():
     assert lower[2] > params.bounds[0][2]  # the bound was raised
     assert np.array_equal(out.image, cv2.bitwise_not(hsv_in_range(hsv, lower, params.bounds[1])))
     assert np.array_equal(out.refine, hsv[:, :, 2])
+
+
+def test_color_revealer_refine_view_is_the_hsv_value_of_any_crop():
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (61, 97, 3), np.uint8)
+    rev = ColorRevealer()
+    for view in (img, img[5:40, 7:90], img[:, ::2]):  # contiguous, a crop, a strided view
+        np.testing.assert_array_equal(rev.refine_view(view), cv2.cvtColor(np.ascontiguousarray(view), cv2.COLOR_BGR2HSV)[..., 2])

@@ -94,3 +94,19 @@ def outside(image: np.ndarray, lower: tuple[int, int, int], upper: tuple[int, in
     val = np.empty((h, w), np.uint8)
     _outside(image.reshape(-1), lim, vb, mask.reshape(-1), val.reshape(-1))
     return mask, val
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def _max_channel(flat, val):
+    """``val`` = max(B, G, R) of each pixel of the flat BGR bytes (vectorized by LLVM)."""
+    for k in range(val.size):
+        j = uintp(k)  # unsigned: no negative-index wrap
+        i = j * uintp(3)
+        val[j] = max(flat[i], max(flat[i + uintp(1)], flat[i + uintp(2)]))
+
+
+def value(image: np.ndarray) -> np.ndarray:
+    """V = max(B, G, R) of a C-contiguous (H, W, 3) uint8 BGR image, (H, W) uint8: HSV's value."""
+    val = np.empty(image.shape[:2], np.uint8)
+    _max_channel(image.reshape(-1), val.reshape(-1))
+    return val
