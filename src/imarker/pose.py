@@ -174,7 +174,7 @@ def _raw_solutions(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics
     from .kernels import ippe_square
 
     kmat, dist = intrinsics.matrix, intrinsics.distortion
-    distorted = dist is not None and np.any(np.asarray(dist) != 0)
+    distorted = _distorted(dist)
     normalized = cv2.undistortPoints(c.reshape(-1, 1, 2), kmat, dist if distorted else None).reshape(len(c), 4, 2)
     rvecs, tvecs, _, ok = ippe_square(normalized, c, half, kmat, mir)
     return rvecs, tvecs, ok
@@ -208,7 +208,7 @@ def _solve_squares(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics
     from .kernels import ippe_square
 
     kmat, dist = intrinsics.matrix, intrinsics.distortion
-    distorted = dist is not None and np.any(np.asarray(dist) != 0)
+    distorted = _distorted(dist)
     normalized = cv2.undistortPoints(c.reshape(-1, 1, 2), kmat, dist if distorted else None).reshape(k_n, 4, 2)
     rvecs, tvecs, errs, ok = ippe_square(normalized, c, half, kmat, mir)
     if distorted:  # the reprojection errors through the lens model, as OpenCV measures them
@@ -226,15 +226,20 @@ def _solve_squares(c: np.ndarray, half: np.ndarray, intrinsics: CameraIntrinsics
                 tvecs[k] = tvecs[k, ::-1].copy()
                 errs[k] = errs[k, ::-1].copy()
     out: list[Pose | None] = []
-    for k in range(k_n):
-        if not ok[k]:
+    # (plain floats and bools: numpy scalar conversions cost more than the arithmetic here)
+    for k, (good, (e0, e1)) in enumerate(zip(ok.tolist(), errs.tolist())):
+        if not good:
             out.append(None)
             continue
-        e0, e1 = float(errs[k, 0]), float(errs[k, 1])
         ambiguity = e0 / e1 if e1 > 1e-9 else 1.0
         cov = None if covariances is None else partial(covariances.covariance, k)
-        out.append(Pose(rvecs[k, 0], tvecs[k, 0], e0, float(min(1.0, ambiguity)), rvecs[k, 1], tvecs[k, 1], cov))
+        out.append(Pose(rvecs[k, 0], tvecs[k, 0], e0, min(1.0, ambiguity), rvecs[k, 1], tvecs[k, 1], cov))
     return out
+
+
+def _distorted(dist: np.ndarray | None) -> bool:
+    """Whether the lens model has a nonzero coefficient (a list comparison: a few coefficients)."""
+    return dist is not None and any(v != 0 for v in np.asarray(dist).ravel().tolist())
 
 
 class _CovarianceBatch:

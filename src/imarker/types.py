@@ -463,8 +463,8 @@ class FrameResult:
 
 def reading_order(d: Detection) -> tuple[int, float, float]:
     """The sort key of a frame's detections in its outputs: by id, then by place."""
-    c = d.corners
-    return int(d.id), float(c[:, 0].sum()), float(c[:, 1].sum())
+    x, y = d.corners.sum(axis=0).tolist()  # (one reduction: a frame's outputs sort every detection)
+    return int(d.id), x, y
 
 
 class OwnValue:
