@@ -103,13 +103,16 @@ class _Track:
     side: float = 0.0  #: mean side, px
     cells: int = 7  #: cells across the marker (code + border)
     earlier: tuple[np.ndarray, int] | None = None  #: the sighting before the last (corners, index)
-    #: ``corners`` and ``velocity`` as plain (x, y) tuples (the planner's arithmetic)
-    pts: list[tuple[float, float]] = field(init=False)
-    vel: list[tuple[float, float]] = field(init=False)
+    #: ``corners`` and ``velocity`` as plain (x, y) tuples (the planner's arithmetic); derived
+    #: from them when not given
+    pts: list[tuple[float, float]] | None = None
+    vel: list[tuple[float, float]] | None = None
 
     def __post_init__(self) -> None:
-        self.pts = [tuple(q) for q in np.asarray(self.corners, np.float64).tolist()]
-        self.vel = [tuple(q) for q in np.asarray(self.velocity, np.float64).tolist()]
+        if self.pts is None:
+            self.pts = [tuple(q) for q in np.asarray(self.corners, np.float64).tolist()]
+        if self.vel is None:
+            self.vel = [tuple(q) for q in np.asarray(self.velocity, np.float64).tolist()]
 
 
 class RoiTracker:
@@ -300,7 +303,8 @@ class RoiTracker:
                 # a jump larger than half the marker's side per frame is a different marker of the same id
                 if max(abs(v) for q in step for v in q) < 0.5 * side:
                     vel = step
-            new[key] = _Track(c, index, np.array(vel, np.float64), bool(d.inverted), side, self.cells, earlier)
+            new[key] = _Track(c, index, np.array(vel, np.float64), bool(d.inverted), side, self.cells, earlier, pts,
+                              [tuple(v) for v in vel])
         if not full:
             self._fail_streak = 0
             for key, t in self._tracks.items():
