@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from imarker.kernels import EdgeFit, cell_levels, clockwise, code_read, edge_lines, inner_spread, quad_sides
+from imarker.kernels import EdgeFit, borders_bright, cell_levels, clockwise, code_read, edge_lines, inner_spread, quad_sides
 from imarker.types import ImarkerError
 
 
@@ -203,3 +203,32 @@ def test_code_read_rejects_mismatched_shapes_and_nan_levels():
     with pytest.raises(ImarkerError, match="must be finite"):
         code_read(np.full((1, 7, 7), np.nan), code)
     assert code_read(np.zeros((0, 7, 7)), np.zeros((0, 5, 5), np.uint8)).shape == (0, 4)
+
+
+def _borders_bright_numpy(image, corners, cells):
+    """The vectorised formula the compiled pass replaced: the ring samples, nearest pixel, clamped."""
+    c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
+    centre = c.mean(axis=1, keepdims=True)
+    d = c - centre
+    a = np.concatenate([centre + d * (1.0 - 1.0 / cells), centre + d * (1.0 + 0.5 / cells)], axis=1)
+    nxt = np.array([1, 2, 3, 0, 5, 6, 7, 4])
+    pts = a[:, :, None, :] + (a[:, nxt] - a)[:, :, None, :] * np.array([0.25, 0.5, 0.75])[None, None, :, None]
+    h, w = image.shape
+    xi = np.clip(np.rint(pts[..., 0]).astype(np.intp), 0, w - 1)
+    yi = np.clip(np.rint(pts[..., 1]).astype(np.intp), 0, h - 1)
+    vals = image[yi, xi].reshape(len(c), 2, -1).astype(np.float64)
+    return vals[:, 0].mean(axis=1) > vals[:, 1].mean(axis=1)
+
+
+def test_borders_bright_equals_the_ring_formula_and_reads_a_white_bordered_marker_as_bright():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        img = rng.integers(0, 256, (int(rng.integers(20, 120)), int(rng.integers(20, 120))), np.uint8)
+        q = rng.uniform(-10, 130, (int(rng.integers(1, 6)), 4, 2)).astype(np.float32)
+        cells = int(rng.integers(4, 10))
+        np.testing.assert_array_equal(borders_bright(img, q, cells), _borders_bright_numpy(img, q, cells))
+    img = np.zeros((100, 100), np.uint8)
+    img[30:70, 30:70] = 255  # a white 40 px square (its border ring) on black
+    square = np.array([[[30, 30], [69, 30], [69, 69], [30, 69]]], np.float64)
+    assert borders_bright(img, square, 7).tolist() == [True]
+    assert borders_bright(255 - img, square, 7).tolist() == [False]

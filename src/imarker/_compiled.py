@@ -331,6 +331,33 @@ def _quad_sides(quads):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _borders_bright(image, quads, cells):
+    """Per quad: the mean of 12 samples along the middle of its border ring above the mean of 12
+    half a cell outside (3 per side, nearest pixel, clamped); numpy's arithmetic, in its order."""
+    k_n = quads.shape[0]
+    h, w = image.shape
+    out = np.empty(k_n, np.bool_)
+    f_in, f_out = 1.0 - 1.0 / cells, 1.0 + 0.5 / cells
+    ring = np.empty((8, 2))
+    for k in range(k_n):
+        cx = (((quads[k, 0, 0] + quads[k, 1, 0]) + quads[k, 2, 0]) + quads[k, 3, 0]) / 4.0
+        cy = (((quads[k, 0, 1] + quads[k, 1, 1]) + quads[k, 2, 1]) + quads[k, 3, 1]) / 4.0
+        for i in range(4):
+            dx, dy = quads[k, i, 0] - cx, quads[k, i, 1] - cy
+            ring[i, 0], ring[i, 1] = cx + dx * f_in, cy + dy * f_in
+            ring[4 + i, 0], ring[4 + i, 1] = cx + dx * f_out, cy + dy * f_out
+        sums = np.zeros(2)
+        for j in range(8):
+            nj = (j + 1) % 4 + 4 * (j // 4)
+            for t in (0.25, 0.5, 0.75):
+                x = int(np.rint(ring[j, 0] + (ring[nj, 0] - ring[j, 0]) * t))
+                y = int(np.rint(ring[j, 1] + (ring[nj, 1] - ring[j, 1]) * t))
+                sums[j // 4] += image[min(max(y, 0), h - 1), min(max(x, 0), w - 1)]
+        out[k] = sums[0] / 12.0 > sums[1] / 12.0
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _clockwise(quads):
     k_n = quads.shape[0]
     out = np.empty((k_n, 4, 2))

@@ -43,7 +43,7 @@ import numpy as np
 from .types import ImarkerError, check_image
 
 __all__ = [
-    "EdgeFit", "cell_levels", "code_read", "reidentify", "ippe_square", "rotation_vector", "clockwise", "edge_lines",
+    "EdgeFit", "borders_bright", "cell_levels", "code_read", "reidentify", "ippe_square", "rotation_vector", "clockwise", "edge_lines",
     "hsv_outside", "hsv_value", "inner_spread", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
 ]
 
@@ -267,6 +267,14 @@ def quad_sides(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return _jit()._quad_sides(_as_quads(quads))
 
 
+def borders_bright(image: np.ndarray, quads: np.ndarray, cells: int) -> np.ndarray:
+    """(K,) bool per quad of (K, 4, 2) corners on a (H, W) uint8 ``image``: its border ring
+    (``cells`` across the marker) brighter than the quiet zone half a cell outside
+    (:func:`imarker.recognition.corners.borders_are_bright`, one compiled pass)."""
+    check_image(image, "image", color=False)
+    return _jit()._borders_bright(image, _as_quads(quads), int(cells))
+
+
 def clockwise(quads: np.ndarray) -> np.ndarray:
     """(K, 4, 2) float64: the quads with their corners in image-clockwise order (y down), as OpenCV
     orders markers (a counter-clockwise quad keeps its first corner and runs the other way)."""
@@ -364,5 +372,6 @@ def _warm_up(jit: ModuleType) -> None:
     jit._inner_spread(grey, quads, 0.6, 8)
     jit._quad_sides(quads)
     jit._clockwise(quads)
+    jit._borders_bright(grey, quads, 7)
     jit._left_jacobian(0.1, 0.2, 0.3)
     jit._pose_covariances(np.zeros((9, 2, 3)), np.ones((9, 2, 3)), np.ones(9, np.bool_), np.zeros((1, 3)), 1e-3, 0.2)

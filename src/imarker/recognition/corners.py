@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from ..config import RecognitionParams
-from ..kernels import EdgeFit, quad_sides
+from ..kernels import EdgeFit, borders_bright, quad_sides
 from ..kernels import edge_lines as _edge_lines
 from ..types import Detection, ImarkerError
 
@@ -110,23 +110,11 @@ def refine_corners_batch(
     return out, ok
 
 
-_RING_T = np.array([0.25, 0.5, 0.75])
-_NEXT = np.array([1, 2, 3, 0, 5, 6, 7, 4])
-
-
 def borders_are_bright(image: np.ndarray, corners: np.ndarray, cells: int) -> np.ndarray:
-    """(K,) True where a marker's border cells are brighter than the quiet zone just outside."""
-    c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
-    centre = c.mean(axis=1, keepdims=True)
-    d = c - centre
-    # the middle of the border ring and a ring half a cell outside the marker: 3 samples per side
-    a = np.concatenate([centre + d * (1.0 - 1.0 / cells), centre + d * (1.0 + 0.5 / cells)], axis=1)  # (K, 8, 2)
-    pts = a[:, :, None, :] + (a[:, _NEXT] - a)[:, :, None, :] * _RING_T[None, None, :, None]
-    h, w = image.shape[:2]
-    xi = np.clip(np.rint(pts[..., 0]).astype(np.intp), 0, w - 1)
-    yi = np.clip(np.rint(pts[..., 1]).astype(np.intp), 0, h - 1)
-    vals = image[yi, xi].reshape(len(c), 2, -1).astype(np.float64)
-    return vals[:, 0].mean(axis=1) > vals[:, 1].mean(axis=1)
+    """(K,) True where a marker's border cells are brighter than the quiet zone just outside: the
+    middle of the border ring against a ring half a cell outside, 3 samples per side each
+    (:func:`imarker.kernels.borders_bright`, one compiled pass)."""
+    return borders_bright(image, np.asarray(corners, np.float64).reshape(-1, 4, 2), cells)
 
 
 def refine_detections(
