@@ -97,9 +97,10 @@ _STEPS = (
 
 
 def breakdown(mode: str, frames: int = 90, speed: float = 3.0) -> str:
-    """Where a tracked moving-camera frame's time goes: wall ms per frame of each step (timers
-    around the pipeline's own steps; the border strips and window detections are the
-    ``TrackedSearch.search`` calls, split by kind)."""
+    """Where a tracked moving-camera frame's time goes: per step, the mean ms over all frames and
+    the median over the windowed frames (no full search; the compare's medians are such frames),
+    wall time of timers around the pipeline's own steps (the border strips and window detections
+    are the ``TrackedSearch.search`` calls, split by kind)."""
     import imarker.pipeline as P
     import imarker.stream.search as S
     from imarker.stream import RoiTracker, TrackedSearch
@@ -127,22 +128,36 @@ def breakdown(mode: str, frames: int = 90, speed: float = 3.0) -> str:
     for owner, name, label in _STEPS:
         timed(owners[owner], name, label)
     timed(TrackedSearch, "search", "")
+    rows: list[dict[str, float]] = []
+    windowed: list[dict[str, float]] = []
     try:
         for rep in range(2):  # the first pass warms up; the second is timed
-            spent.clear()
+            rows.clear()
+            windowed.clear()
             pipe.reset()
-            c0 = time.perf_counter()
             for k, f in enumerate(data.frames):
-                pipe.process(Frame(f.image, index=rep * frames + k, timestamp=f.timestamp, second=f.second,
-                                   polarization=f.polarization))
-            total = time.perf_counter() - c0
+                spent.clear()
+                c0 = time.perf_counter()
+                r = pipe.process(Frame(f.image, index=rep * frames + k, timestamp=f.timestamp, second=f.second,
+                                       polarization=f.polarization))
+                spent["total"] = time.perf_counter() - c0
+                rows.append(dict(spent))
+                if r.info.get("stream", {}).get("search") == "windows":
+                    windowed.append(dict(spent))
     finally:
         for owner, name, f in saved:
             setattr(owner, name, f)
-    lines = [f"{mode}: tracked, {frames}-frame pan at {speed:g} px/frame, {total / frames * 1000:.2f} ms per frame (mean)",
-             "| step | ms per frame |", "|---|---|"]
-    order = [label for _, _, label in _STEPS] + ["border strips", "detection in windows"]
-    lines += [f"| {k} | {spent[k] / frames * 1000:.3f} |" for k in order if k in spent]
+    order = ["total"] + [label for _, _, label in _STEPS] + ["border strips", "detection in windows"]
+
+    def mean(key: str) -> float:
+        return sum(r.get(key, 0.0) for r in rows) / len(rows) * 1000
+
+    def median(key: str) -> float:
+        return float(np.median([r.get(key, 0.0) for r in windowed])) * 1000 if windowed else 0.0
+
+    lines = [f"{mode}: tracked, {frames}-frame pan at {speed:g} px/frame, {len(windowed)} windowed frames",
+             "| step | mean ms per frame | median ms, windowed frames |", "|---|---|---|"]
+    lines += [f"| {k} | {mean(k):.3f} | {median(k):.3f} |" for k in order if any(k in r for r in rows)]
     return "\n".join(lines)
 
 
