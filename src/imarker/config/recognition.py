@@ -221,6 +221,14 @@ class OwnQuadParams(_Model):
         description="auto: the own search also runs where a decoded marker's inner grey-level std in the searched image is below "
         "this, grey levels; 0 = off (docs/tuning.md)",
     )
+    align_grow: float = Field(
+        0.5, ge=0, le=2, description="an unread own quad is read exactly with its grid grown and shrunk by up to this many cells; 0 = off",
+    )
+    align_shift: float = Field(
+        0.25, ge=0, le=1, description="and shifted by up to this many cells along each axis (the aligned read); 0 = off",
+    )
+    align_step: float = Field(0.25, ge=0.05, le=1, description="step of the aligned read's grow and shift, cells")
+    align_despeckled: bool = Field(True, description="the aligned read also reads a 3 x 3 median of the image (glitter on 2-5 px cells)")
 
 
 class RecognitionParams(_Model):

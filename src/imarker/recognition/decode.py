@@ -25,7 +25,7 @@ from ..kernels import EdgeFit, cell_levels, clockwise, code_read, quad_sides, re
 from ..types import Detection, ImarkerError
 from .corners import edge_fit
 
-__all__ = ["random_match", "CellReader", "direct_read_bits",
+__all__ = ["random_match", "CellReader", "direct_read_bits", "alignments",
            "CodeRead", "read_codes", "code_errors", "Reidentified", "reidentify_quads", "decode_confidence",
            "MAX_SHIFT_CELLS"]
 
@@ -70,6 +70,75 @@ def direct_read_bits(dictionaries: list[cv2.aruco.Dictionary], rate: float, boun
     return allowed
 
 
+def alignments(reach: float, shift: float, step: float) -> np.ndarray:
+    """The grid alignments an aligned read tries: (J, 3) float64 rows (grow, dx, dy) in cells, the
+    outline grown by ``grow`` cells on every side (negative: shrunk) for ``grow`` in
+    -reach..reach and then shifted by (dx, dy) in -shift..shift, all in steps of ``step``; the
+    unmoved grid (0, 0, 0) first. Empty when ``reach`` and ``shift`` are both 0."""
+    if not step > 0 or reach < 0 or shift < 0:
+        raise ImarkerError(f"step must be > 0 and reach, shift >= 0 cells, got step {step}, reach {reach}, shift {shift}")
+    if reach == 0 and shift == 0:
+        return np.zeros((0, 3))
+    grows = np.arange(-np.floor(reach / step + 1e-9), np.floor(reach / step + 1e-9) + 1) * step
+    moves = np.arange(-np.floor(shift / step + 1e-9), np.floor(shift / step + 1e-9) + 1) * step
+    g, x, y = np.meshgrid(grows, moves, moves, indexing="ij")
+    out = np.stack([g.ravel(), x.ravel(), y.ravel()], axis=1)
+    first = np.flatnonzero((np.abs(out) < 1e-12).all(axis=1))
+    return np.concatenate([out[first], np.delete(out, first, axis=0)])
+
+
+#: samples per cell and axis of the aligned read's warped patch (an alignment step of 1/4 cell is 2 samples)
+_ALIGN_SAMPLES = 8
+
+
+def _aligned_cells(images: list[np.ndarray], quad: np.ndarray, n: int, align: np.ndarray, span: float) -> np.ndarray:
+    """The mean grey level of every cell of an ``n`` x ``n`` grid at each alignment ``align`` (J, 3)
+    of ``quad`` (4, 2) in each of ``images``: (len(images) * J, n * n). The quad and a margin are
+    warped once per image to a patch of ``_ALIGN_SAMPLES`` samples per cell (bilinear), and each
+    cell's central ``span`` is a box mean of it through the patch's integral image (area-weighted:
+    a 2-5 px cell is read from its whole centre, not from 9 points)."""
+    s = _ALIGN_SAMPLES
+    m = int(np.ceil(np.abs(align).max(initial=0.0) * 2 + 0.5))  # margin, cells: a grown, shifted grid stays inside
+    side = (n + 2 * m) * s
+    src = np.float32([[m * s - 0.5, m * s - 0.5], [(n + m) * s - 0.5, m * s - 0.5], [(n + m) * s - 0.5, (n + m) * s - 0.5],
+                      [m * s - 0.5, (n + m) * s - 0.5]])
+    h = cv2.getPerspectiveTransform(src, np.asarray(quad, np.float32))
+    grow, dx, dy = align[:, 0:1], align[:, 1:2], align[:, 2:3]
+    width = (n + 2 * grow) / n  # cells of the moved grid, in cells of the found one
+    idx = np.arange(n)[None] + 0.5
+    half = 0.5 * span * width * s
+    # cell centres in patch samples (sample i covers [i, i + 1)); columns along u, rows along v
+    cu = (m - grow + idx * width + dx) * s
+    cv_ = (m - grow + idx * width + dy) * s
+    u0 = np.clip(np.rint(cu - half), 0, side).astype(np.int64)
+    u1 = np.clip(np.maximum(np.rint(cu + half), u0 + 1), 0, side).astype(np.int64)
+    v0 = np.clip(np.rint(cv_ - half), 0, side).astype(np.int64)
+    v1 = np.clip(np.maximum(np.rint(cv_ + half), v0 + 1), 0, side).astype(np.int64)
+    area = ((v1 - v0)[:, :, None] * (u1 - u0)[:, None, :]).astype(np.float64)  # (J, n rows, n cols)
+    out = []
+    for img in images:
+        patch = cv2.warpPerspective(img, h, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        ii = cv2.integral(patch, sdepth=cv2.CV_64F)
+        tot = (ii[v1[:, :, None], u1[:, None, :]] - ii[v0[:, :, None], u1[:, None, :]]
+               - ii[v1[:, :, None], u0[:, None, :]] + ii[v0[:, :, None], u0[:, None, :]])
+        out.append((tot / area).reshape(len(align), n * n))
+    return np.concatenate(out)
+
+
+def _aligned_quads(quad: np.ndarray, n: int, align: np.ndarray) -> np.ndarray:
+    """The outline corners of each alignment (J, 3) of ``quad``'s n-cell grid: (J, 4, 2) px,
+    through the quad's homography (perspective-correct)."""
+    unit = np.float32([[0, 0], [1, 0], [1, 1], [0, 1]])
+    h = cv2.getPerspectiveTransform(unit, np.asarray(quad, np.float32))
+    grow, dx, dy = align[:, 0:1], align[:, 1:2], align[:, 2:3]
+    u = (np.array([0.0, n, n, 0.0])[None] + np.array([-1.0, 1, 1, -1])[None] * grow + dx) / n
+    v = (np.array([0.0, 0, n, n])[None] + np.array([-1.0, -1, 1, 1])[None] * grow + dy) / n
+    w = h[2, 0] * u + h[2, 1] * v + h[2, 2]
+    x = (h[0, 0] * u + h[0, 1] * v + h[0, 2]) / w
+    y = (h[1, 0] * u + h[1, 1] * v + h[1, 2]) / w
+    return np.stack([x, y], axis=2)
+
+
 def _otsu_split(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Otsu's split of each row of ``cells`` (K, N): (threshold, low mean, high mean) per row
     (sorted, all splits at once through cumulative sums)."""
@@ -111,6 +180,7 @@ class CellReader:
             else int(read_bits)
         self._ids = frozenset(marker.ids)
         self._uniform = uniform_code_ids(marker.dictionary) if params.reject_uniform else frozenset()
+        self._codes: frozenset[int] | None = None  # the aligned read's code lookup, built on first use
 
     def wanted(self, marker_id: int) -> bool:
         """True for an id to report: listed (or no list), and not a code without 2-D structure
@@ -158,6 +228,71 @@ class CellReader:
         if k_n > len(quads):  # the mean read where it decodes, else the median read
             out = [a if a is not None else b for a, b in zip(out[: len(quads)], out[len(quads) :])]
         return out
+
+    def aligned_reads(self, images: list[np.ndarray], align: np.ndarray) -> int:
+        """Reads one quad's aligned read makes over ``images`` at ``align`` (J, 3): the count the
+        random-match bound is applied to (:meth:`read_aligned`): one per alignment and image."""
+        return len(images) * len(align)
+
+    def read_aligned(self, images: list[np.ndarray], quads: np.ndarray, align: np.ndarray) -> list[Decoded | None]:
+        """Exact reads of K clockwise quads at every grid alignment ``align`` (J, 3) (grow, dx, dy
+        cells; :func:`alignments`) in each of ``images`` (the grey image and its despeckled copy):
+        the code read most often without a corrected bit, at the mean of the alignments that read
+        it, as (id, corners there) or None.
+
+        Each read is exact (its polarity set by the border ring), so a quad's reads
+        (:meth:`aligned_reads`) make a random pattern match with at most that many times
+        :func:`random_match` (dictionary, 0); the reads are off (all None) where that exceeds
+        ``escalation.max_random_match`` (ARUCO_ORIGINAL, 4x4 and 5x5 dictionaries) or for a
+        dictionary left to OpenCV's read."""
+        rp = self.params.escalation
+        k_n, n = len(quads), self.cells
+        out: list[Decoded | None] = [None] * k_n
+        if k_n == 0 or not len(align) or self.read_bits < 0:
+            return out
+        if self.aligned_reads(images, align) * random_match(self.dictionary, 0) > rp.max_random_match:
+            return out
+        ring = np.ones((n, n), bool)
+        ring[1:-1, 1:-1] = False
+        codes = self._code_set()
+        weights = 1 << np.arange((n - 2) ** 2, dtype=np.int64)[::-1]
+        for k in range(k_n):
+            cells = _aligned_cells(images, quads[k], n, align, rp.sample_span)
+            thr, m_lo, m_hi = _otsu_split(cells)
+            high = (cells > thr[:, None]).reshape(-1, n, n)
+            ring_high = high[:, ring].mean(axis=1)
+            inverted = ring_high > 0.5
+            border_err = np.where(inverted, 1.0 - ring_high, ring_high)
+            good = (border_err <= rp.max_border_errors) & (m_hi - m_lo >= rp.min_contrast)
+            if not self.params.both_polarities:
+                good &= ~inverted
+            bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].reshape(len(cells), -1).astype(np.int64)
+            words = bits @ weights
+            hits = [j for j in np.flatnonzero(good) if int(words[j]) in codes]
+            if not hits:
+                continue
+            # the code read most often, at the mean of its alignments: the middle of the region
+            # of alignments that read it (the first one found may sit at its rim)
+            word = max(set(int(words[j]) for j in hits), key=lambda w: sum(int(words[j]) == w for j in hits))
+            mine = [j for j in hits if int(words[j]) == word]
+            q = _aligned_quads(quads[k], n, align[np.array(mine) % len(align)].mean(axis=0)[None])[0]
+            found, marker_id, rot = self.dictionary.identify(bits[mine[0]].reshape(n - 2, n - 2).astype(np.uint8), 0.0)
+            if found:
+                out[k] = (int(marker_id), np.roll(q, rot, axis=0).astype(np.float32))
+        return out
+
+    def _code_set(self) -> frozenset[int]:
+        """Every code of the dictionary in its four rotations, as integers of its bits row by row."""
+        if self._codes is None:
+            m = self.dictionary.markerSize
+            weights = 1 << np.arange(m * m, dtype=np.int64)[::-1]
+            words = set()
+            for i in range(len(self.dictionary.bytesList)):
+                b = cv2.aruco.Dictionary.getBitsFromByteList(self.dictionary.bytesList[i : i + 1], m).astype(np.int64)
+                for r in range(4):
+                    words.add(int(np.rot90(b, r).ravel() @ weights))
+            self._codes = frozenset(words)
+        return self._codes
 
     def confirmed(self, source: np.ndarray, found: list[Decoded], max_side: float = np.inf) -> list[Decoded]:
         """``found`` without the decodes up to ``max_side`` px (mean side) that an exact direct read

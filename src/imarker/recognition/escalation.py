@@ -16,7 +16,7 @@ import numpy as np
 from ..config import RecognitionParams
 from ..kernels import clockwise, inner_spread, quad_sides
 from .candidates import OpenCVCandidates
-from .decode import CellReader, Decoded
+from .decode import CellReader, Decoded, alignments
 
 __all__ = ["Escalation"]
 
@@ -39,6 +39,9 @@ class Escalation:
         self.reader = reader
         self.search = search
         self._clahe = cv2.createCLAHE(clipLimit=params.escalation.clahe_clip or 1.0, tileGridSize=(2, 2))
+        own = params.own
+        #: the aligned read's grid alignments of an unread own quad (grow, dx, dy cells)
+        self.alignments = alignments(own.align_grow, own.align_shift, own.align_step)
 
     def code_like(
         self, source: np.ndarray, rejected: np.ndarray, found: list[Decoded], limit: int | None = None, min_spread: float | None = None
@@ -88,6 +91,13 @@ class Escalation:
         again = [k for k, r in enumerate(reads) if r is None and exact[k] and ok[k]]
         for k, r in zip(again, self.reader.read(source, edged[again]) if again else []):
             reads[k] = r
+        # 1b. own quads still unread: exact reads at grid alignments about them (small blurred
+        # codes whose found outline sits a fraction of a cell off; docs/faint-codes.md)
+        again = [k for k, r in enumerate(reads) if r is None and exact[k]]
+        if again and len(self.alignments):
+            images = [source, cv2.medianBlur(source, 3)] if self.params.own.align_despeckled else [source]
+            for k, r in zip(again, self.reader.read_aligned(images, quads[again], self.alignments)):
+                reads[k] = r
         out += [r for r in reads if r is not None]
         from_exact = [bool(exact[k]) for k, r in enumerate(reads) if r is not None]
         todo = [k for k, r in enumerate(reads) if r is None]
