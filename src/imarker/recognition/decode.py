@@ -91,38 +91,42 @@ def alignments(reach: float, shift: float, step: float) -> np.ndarray:
 _ALIGN_SAMPLES = 8
 
 
-def _aligned_cells(images: list[np.ndarray], quad: np.ndarray, n: int, align: np.ndarray, span: float) -> np.ndarray:
+def _aligned_cells(images: list[np.ndarray], quads: np.ndarray, n: int, align: np.ndarray, span: float) -> np.ndarray:
     """The mean grey level of every cell of an ``n`` x ``n`` grid at each alignment ``align`` (J, 3)
-    of ``quad`` (4, 2) in each of ``images``: (len(images) * J, n * n). The quad and a margin are
-    warped once per image to a patch of ``_ALIGN_SAMPLES`` samples per cell (bilinear), and each
-    cell's central ``span`` is a box mean of it through the patch's integral image (area-weighted:
-    a 2-5 px cell is read from its whole centre, not from 9 points)."""
+    of each of K ``quads`` (K, 4, 2) in each of ``images``: (K, len(images) * J, n * n). Each quad
+    and a margin are warped once per image to a patch of ``_ALIGN_SAMPLES`` samples per cell
+    (bilinear), and each cell's central ``span`` is a box mean of it through the patch's integral
+    image (area-weighted: a 2-5 px cell is read from its whole centre, not from 9 points)."""
     s = _ALIGN_SAMPLES
     m = int(np.ceil(np.abs(align).max(initial=0.0) * 2 + 0.5))  # margin, cells: a grown, shifted grid stays inside
     side = (n + 2 * m) * s
     src = np.float32([[m * s - 0.5, m * s - 0.5], [(n + m) * s - 0.5, m * s - 0.5], [(n + m) * s - 0.5, (n + m) * s - 0.5],
                       [m * s - 0.5, (n + m) * s - 0.5]])
-    h = cv2.getPerspectiveTransform(src, np.asarray(quad, np.float32))
     grow, dx, dy = align[:, 0:1], align[:, 1:2], align[:, 2:3]
     width = (n + 2 * grow) / n  # cells of the moved grid, in cells of the found one
     idx = np.arange(n)[None] + 0.5
     half = 0.5 * span * width * s
-    # cell centres in patch samples (sample i covers [i, i + 1)); columns along u, rows along v
+    # cell boxes in patch samples (sample i covers [i, i + 1)), the same for every quad
     cu = (m - grow + idx * width + dx) * s
     cv_ = (m - grow + idx * width + dy) * s
-    u0 = np.clip(np.rint(cu - half), 0, side).astype(np.int64)
-    u1 = np.clip(np.maximum(np.rint(cu + half), u0 + 1), 0, side).astype(np.int64)
-    v0 = np.clip(np.rint(cv_ - half), 0, side).astype(np.int64)
-    v1 = np.clip(np.maximum(np.rint(cv_ + half), v0 + 1), 0, side).astype(np.int64)
-    area = ((v1 - v0)[:, :, None] * (u1 - u0)[:, None, :]).astype(np.float64)  # (J, n rows, n cols)
-    out = []
-    for img in images:
-        patch = cv2.warpPerspective(img, h, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-        ii = cv2.integral(patch, sdepth=cv2.CV_64F)
-        tot = (ii[v1[:, :, None], u1[:, None, :]] - ii[v0[:, :, None], u1[:, None, :]]
-               - ii[v1[:, :, None], u0[:, None, :]] + ii[v0[:, :, None], u0[:, None, :]])
-        out.append((tot / area).reshape(len(align), n * n))
-    return np.concatenate(out)
+    u0 = np.clip(np.rint(cu - half), 0, side - 1).astype(np.int64)
+    u1 = np.clip(np.maximum(np.rint(cu + half), u0 + 1), 1, side).astype(np.int64)
+    v0 = np.clip(np.rint(cv_ - half), 0, side - 1).astype(np.int64)
+    v1 = np.clip(np.maximum(np.rint(cv_ + half), v0 + 1), 1, side).astype(np.int64)
+    area = ((v1 - v0)[:, :, None] * (u1 - u0)[:, None, :]).reshape(len(align), n * n).astype(np.float64)
+    row = side + 1  # the integral image's width
+    corners = [(v1[:, :, None] * row + u1[:, None, :]).ravel(), (v0[:, :, None] * row + u1[:, None, :]).ravel(),
+               (v1[:, :, None] * row + u0[:, None, :]).ravel(), (v0[:, :, None] * row + u0[:, None, :]).ravel()]
+    out = np.empty((len(quads), len(images), len(align), n * n))
+    for k, quad in enumerate(quads):
+        h = cv2.getPerspectiveTransform(src, np.asarray(quad, np.float32))
+        for i, img in enumerate(images):
+            patch = cv2.warpPerspective(img, h, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                        borderMode=cv2.BORDER_REPLICATE)
+            ii = cv2.integral(patch, sdepth=cv2.CV_64F).ravel()
+            tot = ii[corners[0]] - ii[corners[1]] - ii[corners[2]] + ii[corners[3]]
+            out[k, i] = tot.reshape(len(align), n * n) / area
+    return out.reshape(len(quads), len(images) * len(align), n * n)
 
 
 def _aligned_quads(quad: np.ndarray, n: int, align: np.ndarray) -> np.ndarray:
@@ -256,25 +260,25 @@ class CellReader:
         ring[1:-1, 1:-1] = False
         codes = self._code_set()
         weights = 1 << np.arange((n - 2) ** 2, dtype=np.int64)[::-1]
-        for k in range(k_n):
-            cells = _aligned_cells(images, quads[k], n, align, rp.sample_span)
-            thr, m_lo, m_hi = _otsu_split(cells)
-            high = (cells > thr[:, None]).reshape(-1, n, n)
-            ring_high = high[:, ring].mean(axis=1)
-            inverted = ring_high > 0.5
-            border_err = np.where(inverted, 1.0 - ring_high, ring_high)
-            good = (border_err <= rp.max_border_errors) & (m_hi - m_lo >= rp.min_contrast)
-            if not self.params.both_polarities:
-                good &= ~inverted
-            bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].reshape(len(cells), -1).astype(np.int64)
-            words = bits @ weights
-            hits = [j for j in np.flatnonzero(good) if int(words[j]) in codes]
-            if not hits:
-                continue
+        per = len(images) * len(align)
+        cells = _aligned_cells(images, quads, n, align, rp.sample_span).reshape(k_n * per, n * n)
+        thr, m_lo, m_hi = _otsu_split(cells)
+        high = (cells > thr[:, None]).reshape(-1, n, n)
+        ring_high = high[:, ring].mean(axis=1)
+        inverted = ring_high > 0.5
+        border_err = np.where(inverted, 1.0 - ring_high, ring_high)
+        good = (border_err <= rp.max_border_errors) & (m_hi - m_lo >= rp.min_contrast)
+        if not self.params.both_polarities:
+            good &= ~inverted
+        bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].reshape(len(cells), -1).astype(np.int64)
+        words = bits @ weights
+        hits = [j for j in np.flatnonzero(good) if int(words[j]) in codes]
+        for k in sorted(set(j // per for j in hits)):
+            mine = [j for j in hits if j // per == k]
             # the code read most often, at the mean of its alignments: the middle of the region
             # of alignments that read it (the first one found may sit at its rim)
-            word = max(set(int(words[j]) for j in hits), key=lambda w: sum(int(words[j]) == w for j in hits))
-            mine = [j for j in hits if int(words[j]) == word]
+            word = max(set(int(words[j]) for j in mine), key=lambda w: sum(int(words[j]) == w for j in mine))
+            mine = [j for j in mine if int(words[j]) == word]
             q = _aligned_quads(quads[k], n, align[np.array(mine) % len(align)].mean(axis=0)[None])[0]
             found, marker_id, rot = self.dictionary.identify(bits[mine[0]].reshape(n - 2, n - 2).astype(np.uint8), 0.0)
             if found:
