@@ -192,6 +192,13 @@ class OwnQuadParams(_Model):
     median: bool = Field(True, description="a 3 x 3 median first: isolated glitter specks up to 2 x 2 px vanish")
     decimate: float = Field(1.0, ge=1, le=4, description="search a copy shrunk by this factor; corners are refined at full resolution")
     max_rms: float = Field(0.06, gt=0, le=0.5, description="a side's rms distance from its line, fraction of the mean side (+0.7 px)")
+    coarse_decimate: float = Field(
+        2.0, ge=0, le=8,
+        description="a second search on a copy shrunk by this factor finds large codes whose border is wider than the window; 0 = off",
+    )
+    coarse_min_side_px: float = Field(
+        40.0, ge=0, le=10000, description="smallest mean side the second search keeps, px (smaller: the first's)",
+    )
     max_quads: int = Field(40, ge=0, le=500, description="own quads read per pass, most inner contrast first; bounds the cost")
     min_spread: float = Field(
         4.0, ge=0, le=128, description="grey-level std inside an own quad's inner 60 % for it to be read, grey levels",
@@ -202,6 +209,12 @@ class OwnQuadParams(_Model):
     inset_cells: float = Field(
         1.0, ge=0, le=3, description="each own quad is also read this many cells inside (a quiet zone merged with the border); 0 = off",
     )
+    @model_validator(mode="after")
+    def _coarse(self) -> OwnQuadParams:
+        if 0 < self.coarse_decimate <= 1:
+            raise ValueError(f"coarse_decimate ({self.coarse_decimate}) must be 0 (off) or > 1")
+        return self
+
     edge_search_out: float = Field(
         0.35, ge=0, le=2, description="an own decode's edge fit reaches this many cells outside its outline (glow: further out)",
     )

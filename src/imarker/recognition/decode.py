@@ -184,7 +184,7 @@ class CellReader:
             else int(read_bits)
         self._ids = frozenset(marker.ids)
         self._uniform = uniform_code_ids(marker.dictionary) if params.reject_uniform else frozenset()
-        self._codes: frozenset[int] | None = None  # the aligned read's code lookup, built on first use
+        self._words: dict[int, dict[int, int]] = {}  # the aligned read's code lookups by corrected bits, built on first use
 
     def wanted(self, marker_id: int) -> bool:
         """True for an id to report: listed (or no list), and not a code without 2-D structure
@@ -238,27 +238,33 @@ class CellReader:
         random-match bound is applied to (:meth:`read_aligned`): one per alignment and image."""
         return len(images) * len(align)
 
-    def read_aligned(self, images: list[np.ndarray], quads: np.ndarray, align: np.ndarray) -> list[Decoded | None]:
-        """Exact reads of K clockwise quads at every grid alignment ``align`` (J, 3) (grow, dx, dy
-        cells; :func:`alignments`) in each of ``images`` (the grey image and its despeckled copy):
-        the code read most often without a corrected bit, at the mean of the alignments that read
-        it, as (id, corners there) or None.
+    def aligned_bits(self, reads: int) -> int:
+        """Bit errors an aligned read of ``reads`` reads per quad corrects: the most, up to the
+        direct read's own, with which ``reads`` x :func:`random_match` stays within
+        ``escalation.max_random_match``, and at most 1; -1: none (no aligned read)."""
+        bound = self.params.escalation.max_random_match
+        return max((b for b in range(min(self.read_bits, 1) + 1) if reads * random_match(self.dictionary, b) <= bound), default=-1)
 
-        Each read is exact (its polarity set by the border ring), so a quad's reads
-        (:meth:`aligned_reads`) make a random pattern match with at most that many times
-        :func:`random_match` (dictionary, 0); the reads are off (all None) where that exceeds
-        ``escalation.max_random_match`` (ARUCO_ORIGINAL, 4x4 and 5x5 dictionaries) or for a
+    def read_aligned(self, images: list[np.ndarray], quads: np.ndarray, align: np.ndarray) -> list[Decoded | None]:
+        """Reads of K clockwise quads at every grid alignment ``align`` (J, 3) (grow, dx, dy
+        cells; :func:`alignments`) in each of ``images`` (the grey image and its despeckled copy):
+        the code read most often, at the mean of the alignments that read it, as (id, corners
+        there) or None.
+
+        A quad's reads (:meth:`aligned_reads`, each with its polarity set by the border ring)
+        correct :meth:`aligned_bits` bits, so a random pattern matches in any of them with at most
+        ``escalation.max_random_match``: 36h11 at 90 reads corrects 1 bit; the read is off (all
+        None) where not even exact reads fit (ARUCO_ORIGINAL, 4x4 and 5x5 dictionaries) or for a
         dictionary left to OpenCV's read."""
         rp = self.params.escalation
         k_n, n = len(quads), self.cells
         out: list[Decoded | None] = [None] * k_n
-        if k_n == 0 or not len(align) or self.read_bits < 0:
-            return out
-        if self.aligned_reads(images, align) * random_match(self.dictionary, 0) > rp.max_random_match:
+        corrected = self.aligned_bits(self.aligned_reads(images, align))
+        if k_n == 0 or not len(align) or corrected < 0:
             return out
         ring = np.ones((n, n), bool)
         ring[1:-1, 1:-1] = False
-        codes = self._code_set()
+        codes = self._code_words(corrected)
         weights = 1 << np.arange((n - 2) ** 2, dtype=np.int64)[::-1]
         per = len(images) * len(align)
         cells = _aligned_cells(images, quads, n, align, rp.sample_span).reshape(k_n * per, n * n)
@@ -272,31 +278,37 @@ class CellReader:
             good &= ~inverted
         bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].reshape(len(cells), -1).astype(np.int64)
         words = bits @ weights
-        hits = [j for j in np.flatnonzero(good) if int(words[j]) in codes]
-        for k in sorted(set(j // per for j in hits)):
-            mine = [j for j in hits if j // per == k]
-            # the code read most often, at the mean of its alignments: the middle of the region
-            # of alignments that read it (the first one found may sit at its rim)
-            word = max(set(int(words[j]) for j in mine), key=lambda w: sum(int(words[j]) == w for j in mine))
-            mine = [j for j in mine if int(words[j]) == word]
-            q = _aligned_quads(quads[k], n, align[np.array(mine) % len(align)].mean(axis=0)[None])[0]
-            found, marker_id, rot = self.dictionary.identify(bits[mine[0]].reshape(n - 2, n - 2).astype(np.uint8), 0.0)
-            if found:
-                out[k] = (int(marker_id), np.roll(q, rot, axis=0).astype(np.float32))
+        hits = [(j, codes[int(words[j])]) for j in np.flatnonzero(good) if int(words[j]) in codes]
+        rate = (corrected + 0.5) / max(1, self.dictionary.maxCorrectionBits)
+        for k in sorted(set(j // per for j, _ in hits)):
+            mine = [(j, i) for j, i in hits if j // per == k]
+            # the id read most often, at the mean of its alignments: the middle of the region of
+            # alignments that read it (the first one found may sit at its rim)
+            best = max(set(i for _, i in mine), key=lambda c: sum(i == c for _, i in mine))
+            js = [j for j, i in mine if i == best]
+            q = _aligned_quads(quads[k], n, align[np.array(js) % len(align)].mean(axis=0)[None])[0]
+            found, marker_id, rot = self.dictionary.identify(bits[js[0]].reshape(n - 2, n - 2).astype(np.uint8), rate)
+            if found and int(marker_id) == best:
+                out[k] = (best, np.roll(q, rot, axis=0).astype(np.float32))
         return out
 
-    def _code_set(self) -> frozenset[int]:
-        """Every code of the dictionary in its four rotations, as integers of its bits row by row."""
-        if self._codes is None:
+    def _code_words(self, corrected: int) -> dict[int, int]:
+        """Every code of the dictionary in its four rotations, and every pattern ``corrected``
+        (0 or 1) bits from one, as integers of its bits row by row -> the code's id."""
+        if corrected not in self._words:
             m = self.dictionary.markerSize
             weights = 1 << np.arange(m * m, dtype=np.int64)[::-1]
-            words = set()
+            words: dict[int, int] = {}
             for i in range(len(self.dictionary.bytesList)):
                 b = cv2.aruco.Dictionary.getBitsFromByteList(self.dictionary.bytesList[i : i + 1], m).astype(np.int64)
                 for r in range(4):
-                    words.add(int(np.rot90(b, r).ravel() @ weights))
-            self._codes = frozenset(words)
-        return self._codes
+                    w = int(np.rot90(b, r).ravel() @ weights)
+                    words[w] = i
+                    if corrected:
+                        for f in weights.tolist():
+                            words[w ^ f] = i
+            self._words[corrected] = words
+        return self._words[corrected]
 
     def confirmed(self, source: np.ndarray, found: list[Decoded], max_side: float = np.inf) -> list[Decoded]:
         """``found`` without the decodes up to ``max_side`` px (mean side) that an exact direct read

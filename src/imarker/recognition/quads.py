@@ -38,8 +38,7 @@ from ..config import OwnQuadParams
 from ..kernels import clockwise, quad_sides
 from ..types import ImarkerError, check_image
 
-__all__ = ["QuadCandidates", "OwnQuads", "find_quads", "binarize_tiles", "inset_quads", "open_side_quads"]
-
+__all__ = ["QuadCandidates", "OwnQuads", "find_quads", "binarize_tiles", "inset_quads", "open_side_quads", "new_quads"]
 
 
 class QuadCandidates(NamedTuple):
@@ -184,6 +183,22 @@ def find_quads(
     return QuadCandidates(quads[keep], is_bright[keep], is_open[keep])
 
 
+def new_quads(quads: np.ndarray, known: np.ndarray, cells: int = 8) -> np.ndarray:
+    """The clockwise ``quads`` (K, 4, 2) none of whose corners is nearer than half a cell (of a
+    grid of ``cells`` across the quad) to the same corner of a clockwise ``known`` quad (M, 4, 2),
+    in any of its four starting corners: what a second search adds. (K', 4, 2) float64."""
+    q = np.asarray(quads, np.float64).reshape(-1, 4, 2)
+    k = np.asarray(known, np.float64).reshape(-1, 4, 2)
+    if not len(q) or not len(k):
+        return q.copy()
+    tol = 0.5 * quad_sides(q)[0] / cells  # (K,)
+    dup = np.zeros(len(q), bool)
+    for r in range(4):
+        d = np.linalg.norm(q[:, None] - np.roll(k, r, axis=1)[None], axis=3).max(axis=2)  # (K, M)
+        dup |= (d < tol[:, None]).any(axis=1)
+    return q[~dup]
+
+
 def inset_quads(quads: np.ndarray, cells: int, margin: float) -> np.ndarray:
     """The quads ``margin`` cells inside each of ``quads`` (K, 4, 2), the outer quad taken as a
     grid of ``cells + 2 margin`` cells (perspective-correct, through each quad's homography):
@@ -235,7 +250,8 @@ class OwnQuads:
 
     def find_all(self, grey: np.ndarray, cells: tuple[int, ...] = ()) -> tuple[np.ndarray, int]:
         """The candidate quads of ``grey`` (K, 4, 2) float64, clockwise, both polarities, and how
-        many of them, first, are open-side quads (``open_sides``); then the closed outlines, and
+        many of them, first, are open-side quads (``open_sides``); then the closed outlines (with the
+        half-resolution search's that the first did not find, ``coarse_decimate``), and
         each of those ``inset_cells`` inside for every grid of ``cells`` cells (a marker's, its
         border included): where a faint quiet zone merged with the border next to a bright page,
         the outline found is the patch's."""
@@ -243,6 +259,10 @@ class OwnQuads:
         found = find_quads(grey, self.min_side_px, p.decimate, p.tile, p.min_contrast, p.median, p.max_rms, p.open_sides,
                            (p.open_side_eps, p.open_side_turn, p.open_side_max))
         opened, quads = found.corners[found.open_side], found.corners[~found.open_side]
+        if p.coarse_decimate > 0:
+            coarse = find_quads(grey, max(self.min_side_px, p.coarse_min_side_px), p.decimate * p.coarse_decimate, p.tile,
+                                p.min_contrast, p.median, p.max_rms)
+            quads = np.concatenate([quads, new_quads(coarse.corners, quads, max(cells, default=8))])
         if p.inset_cells > 0 and len(quads) and cells:
             quads = np.concatenate([quads, *(inset_quads(quads, n, p.inset_cells) for n in cells)])
         return np.concatenate([opened, quads]), len(opened)
