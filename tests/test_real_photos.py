@@ -173,7 +173,11 @@ def test_real_uv_capture_of_a_mirrored_mip_36h12_code_decodes_through_the_coarse
     found = Pipeline(cfg).process(Frame(img)).detections
     assert [(d.id, d.mirrored) for d in found] == [(177, True)]
     assert np.linalg.norm(found[0].center - np.array([200.0, 102.0])) < 6.0 and 85.0 < found[0].side_px < 110.0
-    off = Pipeline(with_overrides(cfg, {"recognition.escalation.coarse_factor": 0}))
+    # without the coarse negative, the own search's half-resolution quad read at aligned grids finds it too
+    own = Pipeline(with_overrides(cfg, {"recognition.escalation.coarse_factor": 0})).process(Frame(img)).detections
+    assert [(d.id, d.mirrored) for d in own] == [(177, True)] and np.linalg.norm(own[0].center - np.array([200.0, 102.0])) < 6.0
+    off = Pipeline(with_overrides(cfg, {"recognition.escalation.coarse_factor": 0, "recognition.own.align_grow": 0,
+                                        "recognition.own.align_shift": 0}))
     assert off.process(Frame(img)).detections == []
 
 

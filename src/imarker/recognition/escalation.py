@@ -21,6 +21,12 @@ from .decode import CellReader, Decoded, alignments
 __all__ = ["Escalation"]
 
 
+def _near(quad: np.ndarray, decoded: list[np.ndarray]) -> bool:
+    """True when ``quad``'s centre is within half a diagonal of a ``decoded`` quad's centre."""
+    centre = quad.mean(axis=0)
+    return any(np.linalg.norm(c.mean(axis=0) - centre) < np.linalg.norm(c[0] - c[2]) * 0.5 for c in decoded)
+
+
 class Escalation:
     """The escalation pass of one detector.
 
@@ -93,7 +99,9 @@ class Escalation:
             reads[k] = r
         # 1b. own quads still unread: exact reads at grid alignments about them (small blurred
         # codes whose found outline sits a fraction of a cell off; docs/faint-codes.md)
-        again = [k for k, r in enumerate(reads) if r is None and exact[k]]
+        # (not where a direct read decoded: its corners are the better ones)
+        done = [r[1] for r in reads if r is not None]
+        again = [k for k, r in enumerate(reads) if r is None and exact[k] and not _near(quads[k], done)]
         if again and len(self.alignments):
             images = [source, cv2.medianBlur(source, 3)] if self.params.own.align_despeckled else [source]
             for k, r in zip(again, self.reader.read_aligned(images, quads[again], self.alignments)):
@@ -117,8 +125,7 @@ class Escalation:
             own = bool(exact[k]) and not (small or steep)
             if not (small or steep or own) or budgets[own] <= 0:
                 continue
-            centre = q.mean(axis=0)
-            if any(np.linalg.norm(c.mean(axis=0) - centre) < np.linalg.norm(c[0] - c[2]) * 0.5 for _, c in out):
+            if _near(q, [c for _, c in out]):
                 continue
             got, budgets[own] = self._crop_search(image, source, q, short, budgets[own], native=own)
             if got and self.reader.read_bits < 0:
