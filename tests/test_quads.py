@@ -265,3 +265,58 @@ def test_the_image_edge_is_never_an_open_side_quads_fourth_side():
     inside[20, 5:155] = 255
     square = np.array([[40, 20], [79, 20], [79, 59], [40, 59]], np.float64)
     assert any(_nearest(q[None], square) <= 1.0 for q in open_side_quads(inside, 16).corners)
+
+
+def test_new_quads_leaves_out_quads_within_half_a_cell_of_a_known_one_in_any_starting_corner():
+    from imarker.recognition.quads import new_quads
+
+    known = np.array([[[10.0, 10.0], [90.0, 10.0], [90.0, 90.0], [10.0, 90.0]]])  # 80 px: 10 px cells
+    same = np.roll(known[0] + 3.0, 2, axis=0)  # 4.2 px off, starting at another corner
+    apart = known[0] + 4.0  # 5.7 px off: more than half a cell
+    small = known[0] * 0.5 + 20.0
+    got = new_quads(np.stack([same, apart, small]), known, cells=8)
+    assert np.array_equal(got, np.stack([apart, small]))
+    assert new_quads(np.zeros((0, 4, 2)), known).shape == (0, 4, 2)
+    assert np.array_equal(new_quads(known, np.zeros((0, 4, 2))), known)
+
+
+def test_the_half_resolution_search_finds_a_large_code_at_full_resolution_px_and_adds_no_duplicate_of_the_first_search():
+    from imarker.config import OwnQuadParams
+    from imarker.recognition.quads import OwnQuads
+
+    img, truth = _scene(side=128, levels=30, glow=25.0, specks=0.01, size=(260, 320), at=(100, 60))
+    assert _nearest(find_quads(img, tile=2, decimate=2.0).corners, truth) < 1.5
+
+    def near(quads: np.ndarray) -> int:  # quads within half a cell of the truth
+        return int(sum(np.abs(q - np.roll(truth, r, axis=0)).max() < 0.5 * 128 / CELLS for q in quads for r in range(4)))
+
+    fine = OwnQuads(OwnQuadParams(coarse_decimate=0, inset_cells=0), 8.0).find(img, (CELLS,))
+    both = OwnQuads(OwnQuadParams(inset_cells=0), 8.0).find(img, (CELLS,))
+    assert near(fine) >= 1 and near(both) == near(fine)
+
+
+def test_own_quad_params_refuse_a_coarse_decimate_between_0_and_1_with_the_fix():
+    from imarker.config import OwnQuadParams
+
+    with pytest.raises(ValueError, match="coarse_decimate .* must be 0 .off. or > 1"):
+        OwnQuadParams(coarse_decimate=1.0)
+    assert OwnQuadParams(coarse_decimate=0).coarse_decimate == 0
+
+
+@pytest.mark.parametrize("kind", ["grid", "net", "clutter", "texture", "pattern"])
+def test_no_code_is_read_on_faint_or_noisy_simulated_backgrounds_with_every_read_on(kind):
+    """Marker-free backgrounds (the simulator's false-positive sources) as they are and squeezed to
+    30 grey levels as a faint code would be, both candidate sources, mirrored codes allowed."""
+    from imarker.sim.backgrounds import background_albedo
+    from imarker.sim.scene import Background
+
+    dets = [MarkerDetector(MarkerParams(dictionary=d, allow_mirrored=True), RecognitionParams(candidates="both"), binary_input=False)
+            for d in (DICT, "DICT_ARUCO_MIP_36H12", "DICT_6X6_250")]
+    for seed in range(2):
+        rng = np.random.default_rng(seed)
+        base = background_albedo(Background(kind=kind), 240, 320, rng)[..., 1] * 255.0
+        faint = 128 + (base - base.mean()) * 30 / max(1.0, np.percentile(base, 98) - np.percentile(base, 2))
+        for img in (base + rng.normal(0, 12, base.shape), faint + rng.normal(0, 2, base.shape)):
+            grey = np.clip(img, 0, 255).astype(np.uint8)
+            for det in dets:
+                assert det.detect(grey) == [], (kind, seed)
