@@ -235,7 +235,7 @@ class OwnQuadParams(_Model):
         "this, grey levels; 0 = off (docs/tuning.md)",
     )
     align_grow: float = Field(
-        0.5, ge=0, le=2, description="an unread own quad is read exactly with its grid grown and shrunk by up to this many cells; 0 = off",
+        0.25, ge=0, le=2, description="an unread own quad is read with its grid grown and shrunk by up to this many cells; 0 = off",
     )
     align_shift: float = Field(
         0.25, ge=0, le=1, description="and shifted by up to this many cells along each axis (the aligned read); 0 = off",
