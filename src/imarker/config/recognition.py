@@ -209,12 +209,6 @@ class OwnQuadParams(_Model):
     inset_cells: float = Field(
         1.0, ge=0, le=3, description="each own quad is also read this many cells inside (a quiet zone merged with the border); 0 = off",
     )
-    @model_validator(mode="after")
-    def _coarse(self) -> OwnQuadParams:
-        if 0 < self.coarse_decimate <= 1:
-            raise ValueError(f"coarse_decimate ({self.coarse_decimate}) must be 0 (off) or > 1")
-        return self
-
     edge_search_out: float = Field(
         0.35, ge=0, le=2, description="an own decode's edge fit reaches this many cells outside its outline (glow: further out)",
     )
@@ -242,6 +236,12 @@ class OwnQuadParams(_Model):
     )
     align_step: float = Field(0.25, ge=0.05, le=1, description="step of the aligned read's grow and shift, cells")
     align_despeckled: bool = Field(True, description="the aligned read also reads a 3 x 3 median of the image (glitter on 2-5 px cells)")
+
+    @model_validator(mode="after")
+    def _coarse(self) -> OwnQuadParams:
+        if 0 < self.coarse_decimate <= 1:
+            raise ValueError(f"coarse_decimate ({self.coarse_decimate}) must be 0 (off) or > 1")
+        return self
 
 
 class RecognitionParams(_Model):
