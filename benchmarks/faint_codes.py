@@ -54,6 +54,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import apriltag_peer
 import cv2
 import numpy as np
 
@@ -104,11 +105,10 @@ def _locators() -> list[DetectFn]:
     cv = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36H11), cv2.aruco.DetectorParameters())
     out: list[DetectFn] = []
     try:
-        from pupil_apriltags import Detector
+        at = apriltag_peer.detector("tag36h11")
     except ImportError:
         print("pupil-apriltags not installed: tags located by OpenCV alone", file=sys.stderr)
     else:
-        at = Detector(families="tag36h11", nthreads=1, quad_decimate=1.0)
         out.append(lambda g: [(int(r.tag_id), np.asarray(r.corners, np.float32)) for r in at.detect(g)])
     out.append(lambda g: _cv_detect(cv, g))
     return out
@@ -181,11 +181,10 @@ def make_detectors(
         dets["opencv-best"] = opencv_best(cv)
     if "apriltag3" in wanted:
         try:
-            from pupil_apriltags import Detector
+            at = apriltag_peer.detector("tag36h11")
         except ImportError:
             missing["apriltag3"] = "not installed"
         else:
-            at = Detector(families="tag36h11", nthreads=1, quad_decimate=1.0)
             dets["apriltag3"] = lambda g: [(int(r.tag_id), np.asarray(r.corners)) for r in at.detect(g)]
     if "napa-vision" in wanted:
         try:
@@ -325,4 +324,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    apriltag_peer.exit_now(main())  # (no finalisers: pupil-apriltags' may crash)

@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import apriltag_peer
 import cv2
 import numpy as np
 import yaml
@@ -85,11 +86,10 @@ def _detectors(dictionary: str, aruco3: bool, overrides: dict[str, str] | None =
     family = {"DICT_APRILTAG_36H11": "tag36h11", "DICT_APRILTAG_25H9": "tag25h9", "DICT_APRILTAG_16H5": "tag16h5"}.get(dictionary)
     if family is not None:
         try:
-            from pupil_apriltags import Detector
+            at = apriltag_peer.detector(family)
         except ImportError:
             print("pupil-apriltags not installed: no AprilTag 3 column", file=sys.stderr)
         else:
-            at = Detector(families=family, nthreads=1, quad_decimate=1.0)
             out["apriltag3"] = lambda g: [int(r.tag_id) for r in at.detect(g)]
     return out
 
@@ -206,4 +206,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    apriltag_peer.exit_now(main())  # (no finalisers: pupil-apriltags' may crash)

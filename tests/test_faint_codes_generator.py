@@ -27,6 +27,7 @@ def _load(name: str):
     return mod
 
 
+_load("apriltag_peer")  # the benchmarks import it by name
 fp = _load("faint_patches")
 _load("real_photos")  # faint_codes reads the truth files with its reader
 fc = _load("faint_codes")
