@@ -224,7 +224,7 @@ class OwnQuadParams(_Model):
         True, description="also search the reveal's views (dual vision: the outline their difference cancels); cells read in the reveal",
     )
     faint_spread: float = Field(
-        20.0, ge=0, le=128,
+        22.0, ge=0, le=128,
         description="auto: the own search also runs where a decoded marker's inner grey-level std in the searched image is below "
         "this, grey levels; 0 = off (docs/tuning.md)",
     )
