@@ -210,16 +210,7 @@ class CellReader:
             # and the median of each cell's samples: a speck of CSR glitter covers few of them
             cells = np.concatenate([cells, medians])
         k_n = len(cells)
-        thr, m_lo, m_hi = _otsu_split(cells)
-        high = (cells > thr[:, None]).reshape(k_n, n, n)
-        ring = np.ones((n, n), bool)
-        ring[1:-1, 1:-1] = False
-        ring_high = high[:, ring].mean(axis=1)
-        inverted = ring_high > 0.5
-        border_err = np.where(inverted, 1.0 - ring_high, ring_high)
-        good = (border_err <= rp.max_border_errors) & (m_hi - m_lo >= rp.min_contrast)
-        if not self.params.both_polarities:
-            good &= ~inverted
+        high, inverted, good = self._split(cells)
         if self.read_bits < 0 and not confirm:
             good[:] = False
         rate = (0.5 if confirm else self.read_bits + 0.5) / max(1, self.dictionary.maxCorrectionBits)
@@ -232,6 +223,25 @@ class CellReader:
         if k_n > len(quads):  # the mean read where it decodes, else the median read
             out = [a if a is not None else b for a, b in zip(out[: len(quads)], out[len(quads) :])]
         return out
+
+    def _split(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cell levels (R, N*N) split into high and low per read (Otsu), each read's polarity from
+        its border ring, and whether the read may decode (border errors within
+        ``escalation.max_border_errors``, classes ``escalation.min_contrast`` apart, an inverted read
+        only with ``both_polarities``): (high (R, N, N) bool, inverted (R,), good (R,))."""
+        rp = self.params.escalation
+        n = self.cells
+        thr, m_lo, m_hi = _otsu_split(cells)
+        high = (cells > thr[:, None]).reshape(-1, n, n)
+        ring = np.ones((n, n), bool)
+        ring[1:-1, 1:-1] = False
+        ring_high = high[:, ring].mean(axis=1)
+        inverted = ring_high > 0.5
+        border_err = np.where(inverted, 1.0 - ring_high, ring_high)
+        good = (border_err <= rp.max_border_errors) & (m_hi - m_lo >= rp.min_contrast)
+        if not self.params.both_polarities:
+            good &= ~inverted
+        return high, inverted, good
 
     def aligned_reads(self, images: list[np.ndarray], align: np.ndarray) -> int:
         """Reads one quad's aligned read makes over ``images`` at ``align`` (J, 3): the count the
@@ -262,20 +272,11 @@ class CellReader:
         corrected = self.aligned_bits(self.aligned_reads(images, align))
         if k_n == 0 or not len(align) or corrected < 0:
             return out
-        ring = np.ones((n, n), bool)
-        ring[1:-1, 1:-1] = False
         codes = self._code_words(corrected)
         weights = 1 << np.arange((n - 2) ** 2, dtype=np.int64)[::-1]
         per = len(images) * len(align)
         cells = _aligned_cells(images, quads, n, align, rp.sample_span).reshape(k_n * per, n * n)
-        thr, m_lo, m_hi = _otsu_split(cells)
-        high = (cells > thr[:, None]).reshape(-1, n, n)
-        ring_high = high[:, ring].mean(axis=1)
-        inverted = ring_high > 0.5
-        border_err = np.where(inverted, 1.0 - ring_high, ring_high)
-        good = (border_err <= rp.max_border_errors) & (m_hi - m_lo >= rp.min_contrast)
-        if not self.params.both_polarities:
-            good &= ~inverted
+        high, inverted, good = self._split(cells)
         bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].reshape(len(cells), -1).astype(np.int64)
         words = bits @ weights
         hits = [(j, codes[int(words[j])]) for j in np.flatnonzero(good) if int(words[j]) in codes]
