@@ -113,12 +113,14 @@ class Escalation:
         # own quads of any size, within their own budget (a large faint code OpenCV's whole-frame
         # search missed is found in its crop: the UV torch capture, despeckled and negated)
         budgets = {False: rp.max_crops, True: self.params.own.max_crops}
+        # every quad's shortest and longest side at once (a call per quad cost ~30 us on textured frames)
+        side_len = np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2) if len(todo) else np.zeros((0, 4))
+        shortest, longest = side_len.min(axis=1, initial=np.inf), side_len.max(axis=1, initial=0.0)
         for k in todo:
             if budgets[False] <= 0 and budgets[True] <= 0:
                 break
             q = quads[k]
-            all_sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
-            short, long_ = float(all_sides.min()), float(all_sides.max())
+            short, long_ = float(shortest[k]), float(longest[k])
             small = sides[k] <= rp.crop_max_side_px
             steep = short <= rp.crop_max_side_px and long_ >= rp.crop_steep_ratio * short and long_ <= 3 * rp.crop_max_side_px
             # small and steep quads share the escalation's budget; large own ones have their own
