@@ -26,7 +26,8 @@ export PATH="$VENV/bin:$PATH"
 build_package() {
   local name=$1 src=$2 check=$3
   local hash stamp build
-  hash=$(cd "$src" && find . -type f | LC_ALL=C sort | xargs sha256sum | sha256sum | cut -d' ' -f1)
+  # (the package's files and the shared ros/cmake its CMakeLists includes)
+  hash=$( (cd "$src" && find . -type f | LC_ALL=C sort | xargs sha256sum; cd "$OLDPWD" && find ros/cmake -type f | LC_ALL=C sort | xargs sha256sum) | sha256sum | cut -d' ' -f1)
   stamp="$VENV/share/$name/imarker_source.sha256"
   if [ -z "${FORCE:-}" ] && [ "$(cat "$stamp" 2>/dev/null)" = "$hash" ] && "$PY" -c "$check" 2>/dev/null; then
     echo "$name in $VENV is up to date (FORCE=1 rebuilds)"

@@ -13,7 +13,7 @@ import pytest
 
 from imarker.config import MarkerParams, RecognitionParams
 from imarker.recognition import MarkerDetector
-from imarker.recognition.quads import binarize_tiles, find_quads
+from imarker.recognition.quads import _clusters, binarize_tiles, find_quads
 from imarker.types import ImarkerError
 
 DICT = "DICT_APRILTAG_36H11"
@@ -164,18 +164,10 @@ def test_bad_input_names_the_argument(kwargs, word):
         find_quads(**args)
 
 
-def _labels(binary):
-    n_d, dark = cv2.connectedComponents((binary == 0).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    n_b, bright = cv2.connectedComponents((binary == 255).view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    return dark, n_d, bright, n_b
-
-
 def test_a_dark_square_on_a_bright_page_is_one_dark_inside_cluster_of_its_whole_outline_in_angle_order():
-    from imarker.recognition._quads_compiled import boundary_clusters
-
     binary = np.full((60, 80), 255, np.uint8)
     binary[10:40, 20:50] = 0  # 30 x 30 px: 4 x 30 boundary steps
-    pts, starts, bright_inside = boundary_clusters(binary, *_labels(binary), 8, 10_000)
+    pts, starts, bright_inside = _clusters(binary, 8, 10_000)
     assert starts.tolist() == [0, 120] and bright_inside.tolist() == [False]
     assert pts[:, 0].min() == 19.5 and pts[:, 0].max() == 49.5 and pts[:, 1].min() == 9.5 and pts[:, 1].max() == 39.5
     ang = np.arctan2(pts[:, 1] - pts[:, 1].mean(), pts[:, 0] - pts[:, 0].mean())
@@ -183,27 +175,23 @@ def test_a_dark_square_on_a_bright_page_is_one_dark_inside_cluster_of_its_whole_
 
 
 def test_the_two_edges_of_a_thin_bright_band_are_two_clusters_one_per_side():
-    from imarker.recognition._quads_compiled import boundary_clusters
-
     binary = np.zeros((80, 80), np.uint8)
     binary[10:70, 10:70] = 255
     binary[12:68, 12:68] = 0  # a 2 px bright frame between the dark page and a dark code
-    _, starts, bright_inside = boundary_clusters(binary, *_labels(binary), 8, 10_000)
+    _, starts, bright_inside = _clusters(binary, 8, 10_000)
     # outer page | frame: the bright frame is inside; frame | code: the dark code is inside
     assert len(starts) == 3 and sorted(bright_inside.tolist()) == [False, True]
 
 
 def test_clusters_shorter_than_min_len_or_longer_than_max_len_are_left_out():
-    from imarker.recognition._quads_compiled import boundary_clusters
-
     binary = np.full((60, 80), 255, np.uint8)
     binary[10:40, 20:50] = 0
     binary[45:50, 60:65] = 0  # a 5 x 5 px blob: 20 boundary points, 5 px extent
-    _, starts, _ = boundary_clusters(binary, *_labels(binary), 8, 10_000)
+    _, starts, _ = _clusters(binary, 8, 10_000)
     assert np.diff(starts).tolist() == [120, 20]
-    _, starts, _ = boundary_clusters(binary, *_labels(binary), 21, 10_000)
+    _, starts, _ = _clusters(binary, 21, 10_000)
     assert np.diff(starts).tolist() == [120]
-    _, starts, _ = boundary_clusters(binary, *_labels(binary), 8, 100)
+    _, starts, _ = _clusters(binary, 8, 100)
     assert np.diff(starts).tolist() == [20]
 
 

@@ -8,6 +8,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .._compiled import _quad_sides
+
 
 @njit(cache=True, nogil=True)
 def _line_fit(px: np.ndarray, py: np.ndarray, i0: int, i1: int, n: int, keep: np.ndarray) -> tuple:
@@ -477,27 +479,12 @@ def _line_dist(px: float, py: float, ax: float, ay: float, bx: float, by: float)
 
 
 @njit(cache=True, nogil=True)
-def _convex(q: np.ndarray) -> bool:
-    sign = 0.0
-    for j in range(4):
-        ax, ay = q[(j + 1) % 4, 0] - q[j, 0], q[(j + 1) % 4, 1] - q[j, 1]
-        bx, by = q[(j + 2) % 4, 0] - q[(j + 1) % 4, 0], q[(j + 2) % 4, 1] - q[(j + 1) % 4, 1]
-        z = ax * by - ay * bx
-        if abs(z) < 1e-9:
-            return False
-        if sign == 0.0:
-            sign = z
-        elif z * sign < 0:
-            return False
-    return True
-
-
-@njit(cache=True, nogil=True)
 def _open_quads(poly: np.ndarray, m: int, min_side: float, max_turn_cos: float, out: np.ndarray, k_n: int, w: int, h: int) -> int:
     """The open-side quads of the closed polygon ``poly[:m]`` (see :func:`open_side_quads`) into
     ``out`` from ``k_n`` on (while it has room); returns the new count. A fourth side along the
     image's edge (``w`` x ``h``) is not one: the code may run on beyond the frame."""
-    q = np.empty((4, 2))
+    one = np.empty((1, 4, 2))  # (the shared convexity test takes a batch)
+    q = one[0]
     for s in range(m):
         if k_n >= len(out):
             break
@@ -528,7 +515,7 @@ def _open_quads(poly: np.ndarray, m: int, min_side: float, max_turn_cos: float, 
             continue
         if _line_dist(nx, ny, q[3, 0], q[3, 1], q[0, 0], q[0, 1]) > 0.25 * cl:
             continue
-        if _convex(q):
+        if _quad_sides(one)[2][0]:
             out[k_n] = q
             k_n += 1
     return k_n

@@ -32,7 +32,7 @@ from ..config import MarkerParams, RecognitionParams
 from ..kernels import edge_lines as _edge_lines
 from ..kernels import inner_spread, quad_sides
 from ..dictionaries import dictionary_label
-from ..types import Detection, ImarkerError
+from ..types import Detection, ImarkerError, check_image
 from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
 from .corners import borders_are_bright, edge_fit, own_edges, quads_ok, refine_detections, stayed_near
 from .decode import CellReader, random_match, decode_confidence, direct_read_bits
@@ -396,13 +396,10 @@ class MarkerDetector:
                 f"refine_image must be (H, W) uint8 like image {image.shape}, "
                 f"got {getattr(grey, 'shape', None)} {getattr(grey, 'dtype', None)}"
             )
-        outlines = tuple(outline_images)
+        outlines = tuple(check_image(v, f"outline_images[{k}]", color=False) for k, v in enumerate(outline_images))
         for k, view in enumerate(outlines):
-            if not isinstance(view, np.ndarray) or view.shape != image.shape or view.dtype != np.uint8:
-                raise ImarkerError(
-                    f"outline_images[{k}] must be (H, W) uint8 like image {image.shape}, "
-                    f"got {getattr(view, 'shape', None)} {getattr(view, 'dtype', None)}"
-                )
+            if view.shape != image.shape:
+                raise ImarkerError(f"outline_images[{k}] must be the size of image {image.shape}, got {view.shape}")
         gamma = self.params.edge_gamma if refine_encoded else 1.0
         dets, pre, ms = self._found(image, grey, gamma, own_search, outlines)
         t0 = _clock()
