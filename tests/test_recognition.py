@@ -331,8 +331,9 @@ def _sparse_binary(places, size=(768, 1024), side=70, seed=0):
 ])
 def test_a_binary_input_searched_in_its_foregrounds_box_gives_the_same_detections(places):
     img = _sparse_binary(places)
-    cropped = MarkerDetector(params=RecognitionParams(binary_crop=True), binary_input=True)
-    whole = MarkerDetector(params=RecognitionParams(binary_crop=False), binary_input=True)
+    # (OpenCV's search of masks: the contour source searches the whole mask anyway)
+    cropped = MarkerDetector(params=RecognitionParams(mask_candidates="opencv", binary_crop=True), binary_input=True)
+    whole = MarkerDetector(params=RecognitionParams(mask_candidates="opencv", binary_crop=False), binary_input=True)
     a, b = cropped.detect(img), whole.detect(img)
     assert [(d.id, d.inverted) for d in a] == [(d.id, d.inverted) for d in b]
     for da, db in zip(a, b):

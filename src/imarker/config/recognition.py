@@ -292,10 +292,15 @@ class RecognitionParams(_Model):
     )
     grey_window_step: int = Field(16, ge=1, le=255, description="window step on grey frames, px (OpenCV's default: 10)")
     binary_window: int = Field(15, ge=3, le=255, description="the one thresholding window on revealed binary masks, px")
+    mask_candidates: Literal["contours", "opencv"] = Field(
+        "contours",
+        description="quad source of revealed binary masks: contours = their outlines traced directly and read by the direct read; "
+        "opencv = OpenCV's detectMarkers on the mask (docs/tuning.md)",
+    )
     binary_crop: bool = Field(
         True,
-        description="on a binary detector input, search only the bounding box of its foreground (the same detections in less time); off ="
-        " the whole image (docs/tuning.md)",
+        description="with mask_candidates opencv, search only the bounding box of a binary input's foreground (the same detections "
+        "in less time); off = the whole image (docs/tuning.md)",
     )
     polygon_accuracy: float = Field(
         0.05, gt=0, le=0.5, description="polygon approximation tolerance, fraction of the contour's perimeter (OpenCV's default 0.03)"

@@ -1,8 +1,9 @@
 """Marker recognition on the revealed binary (or grey) image, split by stage as OpenCV's detector is.
 
 - :mod:`~imarker.recognition.candidates`: where markers may be. OpenCV's contour search and read
-  (``ArucoDetector``) behind one seam, :class:`CandidateSource`, so other quad detectors plug in
-  beside it.
+  (``ArucoDetector``) and, for revealed binary masks, their borders traced directly
+  (:class:`MaskContours`), behind one seam, :class:`CandidateSource`, so other quad detectors plug
+  in beside them.
 - :mod:`~imarker.recognition.decode`: the cells read, errors corrected, the code identified and
   scored (``hamming``, ``margin``); the re-read of tracked markers.
 - :mod:`~imarker.recognition.corners`: corners from lines fitted to the four outer edges (all
@@ -34,7 +35,7 @@ What this adds around OpenCV's detector, and why:
 from __future__ import annotations
 
 from ..kernels import EdgeFit
-from .candidates import Candidates, CandidateSource, OpenCVCandidates
+from .candidates import Candidates, CandidateSource, MaskContours, OpenCVCandidates
 from .corners import edge_fit, refine_corners_batch, refine_corners_by_edges
 from .decode import MAX_SHIFT_CELLS, CodeRead, Reidentified, code_errors, decode_confidence, read_codes, reidentify_quads
 from .detector import MarkerDetector, deduplicate, detect_markers
@@ -42,5 +43,5 @@ from .detector import MarkerDetector, deduplicate, detect_markers
 __all__ = [
     "MarkerDetector", "detect_markers", "deduplicate", "refine_corners_by_edges", "refine_corners_batch", "decode_confidence", "edge_fit",
     "EdgeFit", "CodeRead", "read_codes", "code_errors", "Reidentified", "reidentify_quads", "MAX_SHIFT_CELLS", "Candidates",
-    "CandidateSource", "OpenCVCandidates",
+    "CandidateSource", "MaskContours", "OpenCVCandidates",
 ]

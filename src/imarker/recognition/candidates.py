@@ -11,19 +11,28 @@ threshold, contours, polygon fit, and OpenCV's own read): one thresholding windo
 binary masks (searched in their foreground's bounding box), a window range on grey frames (on a
 decimated copy when ``decimate`` > 1, AprilTag's ``quad_decimate``), and a coarse look at the
 negative for large low-contrast outlines when nothing decoded.
+
+:class:`MaskContours` is the same contour search on a revealed binary mask without OpenCV's
+adaptive threshold, which a mask does not need (its dark regions' outlines and their holes are
+the quads of both polarities, :func:`mask_quads`); the quads are read by the detector's direct
+reads, in the mask. On the simulated masks of every binary mode it finds the same markers at the
+same corners as OpenCV's search in about half its time (docs/performance.md).
 """
 
 from __future__ import annotations
 
+import math
+from functools import lru_cache
 from typing import NamedTuple, Protocol
 
 import cv2
 import numpy as np
 
 from ..config import RecognitionParams
-from ..types import ImarkerError
+from ..kernels import clockwise
+from ..types import ImarkerError, check_image
 
-__all__ = ["Candidates", "CandidateSource", "OpenCVCandidates", "foreground_box"]
+__all__ = ["Candidates", "CandidateSource", "MaskContours", "OpenCVCandidates", "foreground_box", "mask_quads"]
 
 
 class Candidates(NamedTuple):
@@ -208,3 +217,86 @@ class OpenCVCandidates:
         got = self.search(small, scale=1.0 / cf, window=rp.escalation.coarse_window)
         more = np.concatenate([np.asarray([c for _, c in got.decoded], np.float32).reshape(-1, 4, 2), got.quads])
         return _rescaled(Candidates([], more), image, small).quads
+
+
+@lru_cache(maxsize=1)
+def _contours():
+    """The compiled border following (numba), imported on first use."""
+    from . import _contours_compiled
+
+    return _contours_compiled
+
+
+def mask_quads(mask: np.ndarray, params: RecognitionParams) -> np.ndarray:
+    """The convex four-sided outlines of a binary ``mask``'s dark regions and of their holes
+    (bright regions inside a dark one; the borders ``cv2.findContours`` gives the mask's negative,
+    traced by :func:`~imarker.recognition._contours_compiled.dark_borders`), OpenCV's candidate
+    rules applied (``detectMarkers``'
+    ``_findMarkerContours``: a contour of ``4 x candidate_side_factor x min_side_px`` to ``4 x``
+    the longest image side points, its polygon at ``polygon_accuracy`` x its length four convex
+    corners, ``min_corner_distance`` x its length apart, none on the image's outermost pixel):
+    (K, 4, 2) float32 px, corners in any order. Dark is 0, bright any other level."""
+    mask = np.ascontiguousarray(check_image(mask, "mask", color=False))
+    hh, ww = mask.shape
+    longest = float(max(hh, ww))
+    least = max(0.001 * longest, 4.0 * params.candidate_side_factor * params.min_side_px)
+    # (every border traced in one compiled pass, only those of a candidate's length handed over:
+    # a speckled mask has thousands of specks' borders, docs/performance.md)
+    points, starts = _contours().dark_borders(mask, int(math.ceil(least)), int(4.0 * longest))
+    out = []
+    for a, b in zip(starts[:-1].tolist(), starts[1:].tolist()):
+        c = points[a:b]
+        n = b - a
+        poly = cv2.approxPolyDP(c, n * params.polygon_accuracy, True)
+        if len(poly) != 4 or not cv2.isContourConvex(poly):
+            continue
+        q = poly.reshape(4, 2)
+        if int(((q - np.roll(q, -1, axis=0)) ** 2).sum(axis=1).min()) < (n * params.min_corner_distance) ** 2:
+            continue
+        if q.min() < 1 or q[:, 0].max() > ww - 2 or q[:, 1].max() > hh - 2:
+            continue
+        out.append(q)
+    return np.array(out, np.float32).reshape(-1, 4, 2)
+
+
+class MaskContours:
+    """The contour search of revealed binary masks (:func:`mask_quads`), each quad read by the
+    detector's direct reads in the mask, one dictionary after another.
+
+    Parameters
+    ----------
+    readers : sequence of CellReader
+        One per dictionary, in the detector's order (a decode's ``which`` is its index). A dense
+        dictionary's (``read_bits`` < 0) quads are read exactly, without corrected bits.
+    params : RecognitionParams
+        The polygon rules and the smallest side.
+    """
+
+    def __init__(self, readers, params: RecognitionParams) -> None:
+        self.readers = tuple(readers)
+        if not self.readers:
+            raise ImarkerError("MaskContours needs at least one CellReader")
+        self.params = params
+
+    def find(self, image: np.ndarray) -> Candidates:
+        """The quads of a binary ``image``: decoded ones (marker order), and the rest."""
+        quads = mask_quads(image, self.params)
+        if not len(quads):
+            return Candidates([], quads)
+        quads = clockwise(quads)
+        left = np.ones(len(quads), bool)
+        found: list[tuple[int, np.ndarray]] = []
+        which: list[int] = []
+        # (every quad in every dictionary, as detectMarkersMultiDict: where two read it, the
+        # detector keeps the reading least likely to be a random match)
+        for k, reader in enumerate(self.readers):
+            for j, got in enumerate(reader.read(image, quads, confirm=reader.read_bits < 0)):
+                if got is not None:
+                    found.append(got)
+                    which.append(k)
+                    left[j] = False
+        return Candidates(found, quads[left].astype(np.float32), tuple(which))
+
+    def look_again(self, image: np.ndarray) -> np.ndarray:
+        """None: a mask's outlines are all found at full resolution."""
+        return np.zeros((0, 4, 2), np.float32)

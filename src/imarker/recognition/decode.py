@@ -213,15 +213,25 @@ class CellReader:
         high, inverted, good = self._split(cells)
         if self.read_bits < 0 and not confirm:
             good[:] = False
-        rate = (0.5 if confirm else self.read_bits + 0.5) / max(1, self.dictionary.maxCorrectionBits)
+        corrected = 0 if confirm else self.read_bits
+        rate = (corrected + 0.5) / max(1, self.dictionary.maxCorrectionBits)
         bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].astype(np.uint8)
-        out: list[Decoded | None] = [None] * k_n
+        # each read's bits as one integer: an exact read is a table look-up (OpenCV's identify
+        # compares with every code, ~17 us a call for ARUCO_ORIGINAL), the rest go to identify
+        words = bits.reshape(k_n, -1).astype(np.int64) @ (1 << np.arange((n - 2) ** 2, dtype=np.int64)[::-1])
+        exact = _exact_words(self.marker.dictionary)
+        k_q = len(quads)
+        out: list[Decoded | None] = [None] * k_q
+        # the mean read where it decodes, else the median read (the second K rows)
         for k in np.flatnonzero(good):
-            found, marker_id, rot = self.dictionary.identify(bits[k], rate)
-            if found:
-                out[k] = (int(marker_id), np.roll(quads[k % len(quads)], rot, axis=0).astype(np.float32))
-        if k_n > len(quads):  # the mean read where it decodes, else the median read
-            out = [a if a is not None else b for a, b in zip(out[: len(quads)], out[len(quads) :])]
+            if out[k % k_q] is not None:
+                continue
+            hit = exact.get(int(words[k]))
+            if hit is None and corrected > 0:
+                found, marker_id, rot = self.dictionary.identify(bits[k], rate)
+                hit = (int(marker_id), int(rot)) if found else None
+            if hit is not None:
+                out[k % k_q] = (hit[0], np.roll(quads[k % k_q], hit[1], axis=0).astype(np.float32))
         return out
 
     def _split(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -321,6 +331,21 @@ class CellReader:
         for k, r in zip(idx, self.read(source, quad[idx], confirm=True) if len(idx) else []):
             keep[k] = r is not None and r[0] == found[k][0]
         return [f for f, good in zip(found, keep) if good]
+
+
+@lru_cache(maxsize=16)
+def _exact_words(dictionary: str) -> dict[int, tuple[int, int]]:
+    """Every code of ``dictionary`` in its four rotations, as the integer of its bits row by row
+    -> (id, rotation), the rotation OpenCV's ``identify`` reports (``np.rot90(code, r)`` reads as
+    rotation r); where two readings share a pattern, the lowest id's, as ``identify`` finds it."""
+    d = get_dictionary(dictionary)
+    m = d.markerSize
+    weights = 1 << np.arange(m * m, dtype=np.int64)[::-1]
+    words: dict[int, tuple[int, int]] = {}
+    for i, code in enumerate(_code_bits(dictionary).astype(np.int64)):
+        for r in range(4):
+            words.setdefault(int(np.rot90(code, r).ravel() @ weights), (i, r))
+    return words
 
 
 @lru_cache(maxsize=8)

@@ -33,7 +33,7 @@ from ..kernels import edge_lines as _edge_lines
 from ..kernels import inner_spread, quad_sides
 from ..dictionaries import dictionary_label
 from ..types import Detection, ImarkerError, check_image
-from .candidates import CandidateSource, Candidates, OpenCVCandidates, merged
+from .candidates import CandidateSource, Candidates, MaskContours, OpenCVCandidates, merged
 from .corners import borders_are_bright, edge_fit, own_edges, quads_ok, refine_detections, stayed_near
 from .decode import CellReader, random_match, decode_confidence, direct_read_bits
 from .escalation import Escalation
@@ -125,7 +125,9 @@ class MarkerDetector:
         self._fit = edge_fit(self.params)
         self._own_fit = replace(self._fit, search_out=self.params.own.edge_search_out)
         self.opencv = OpenCVCandidates([lane.reader.dictionary for lane in self.lanes], self.params, binary_input)
-        self.sources: tuple[CandidateSource, ...] = () if self.params.candidates == "own" else (self.opencv,)
+        masks = MaskContours([lane.reader for lane in self.lanes], self.params)
+        main = masks if binary_input and self.params.mask_candidates == "contours" else self.opencv
+        self.sources: tuple[CandidateSource, ...] = () if self.params.candidates == "own" else (main,)
         #: the own quad search, run on the grey image (a frame, or the refine image beside a revealed
         #: mask); none without the escalation pass, which reads its quads
         use_own = self.params.candidates != "opencv" and self.params.escalate == "auto"

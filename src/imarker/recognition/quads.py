@@ -57,14 +57,18 @@ def _compiled() -> ModuleType:
 
 
 def warm_up() -> None:
-    """Compile the own search's loops (or load them from the cache) now: one call of each with the
-    argument types :func:`find_quads` passes."""
+    """Compile the own search's loops and the mask candidates' border following (or load them from
+    the cache) now: one call of each with the argument types :func:`find_quads` and
+    :func:`~imarker.recognition.candidates.mask_quads` pass."""
     jit = _compiled()
     b = np.full((8, 8), 127, np.uint8)
     lab = np.zeros((8, 8), np.int32)
     jit.boundary_clusters(b, lab, 1, lab, 1, 8, 64)
     jit.open_side_quads(lab, 1, 8.0, 2.5, 0.96, 4)
     jit.fit_quads(np.zeros((8, 2)), np.array([0, 8], np.int64), 0.06, 0.7, 0.1, np.zeros((1, 4, 2)))
+    from ._contours_compiled import dark_borders  # (the mask candidates' border following)
+
+    dark_borders(b, 4, 64)
 
 
 def binarize_tiles(grey: np.ndarray, tile: int = 4, min_contrast: float = 8.0) -> np.ndarray:
