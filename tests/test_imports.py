@@ -167,8 +167,8 @@ FRONT_ENDS = {m for m, floor in LAYERS.items() if floor == 7}
 #: the modules of the imarker.recognition package (floor 3 as a unit) -> their order inside it: a
 #: stage imports only earlier ones. Not LAYERS entries: modules of floor 3 (streaming) import the
 #: package itself, which re-exports the last stage.
-RECOGNITION_STAGES = {"_quads_compiled": 0, "_contours_compiled": 0, "quads": 1, "candidates": 1, "corners": 0, "decode": 1, "escalation": 2,
-                      "detector": 3}
+RECOGNITION_STAGES = {"_quads_compiled": 0, "_contours_compiled": 0, "quads": 1, "candidates": 1, "corners": 0, "decode": 1,
+                      "escalation": 2, "detector": 3}
 
 
 #: the modules of the imarker.config package (floor 2 as a unit) -> their order inside it: the stage

@@ -251,9 +251,12 @@ def mask_quads(mask: np.ndarray, params: RecognitionParams) -> np.ndarray:
         if len(poly) != 4 or not cv2.isContourConvex(poly):
             continue
         q = poly.reshape(4, 2)
-        if int(((q - np.roll(q, -1, axis=0)) ** 2).sum(axis=1).min()) < (n * params.min_corner_distance) ** 2:
+        (x0, y0), (x1, y1), (x2, y2), (x3, y3) = q.tolist()  # (plain ints: four points)
+        closest = min((x0 - x1) ** 2 + (y0 - y1) ** 2, (x1 - x2) ** 2 + (y1 - y2) ** 2, (x2 - x3) ** 2 + (y2 - y3) ** 2,
+                      (x3 - x0) ** 2 + (y3 - y0) ** 2)
+        if closest < (n * params.min_corner_distance) ** 2:
             continue
-        if q.min() < 1 or q[:, 0].max() > ww - 2 or q[:, 1].max() > hh - 2:
+        if min(x0, x1, x2, x3, y0, y1, y2, y3) < 1 or max(x0, x1, x2, x3) > ww - 2 or max(y0, y1, y2, y3) > hh - 2:
             continue
         out.append(q)
     return np.array(out, np.float32).reshape(-1, 4, 2)

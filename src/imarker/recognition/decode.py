@@ -230,8 +230,8 @@ class CellReader:
             if hit is None and corrected > 0:
                 found, marker_id, rot = self.dictionary.identify(bits[k], rate)
                 hit = (int(marker_id), int(rot)) if found else None
-            if hit is not None:
-                out[k % k_q] = (hit[0], np.roll(quads[k % k_q], hit[1], axis=0).astype(np.float32))
+            if hit is not None:  # (np.roll by the rotation, as an index: np.roll costs ~10 us a call)
+                out[k % k_q] = (hit[0], quads[k % k_q][_ROLLED[hit[1]]].astype(np.float32))
         return out
 
     def _split(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -331,6 +331,10 @@ class CellReader:
         for k, r in zip(idx, self.read(source, quad[idx], confirm=True) if len(idx) else []):
             keep[k] = r is not None and r[0] == found[k][0]
         return [f for f, good in zip(found, keep) if good]
+
+
+#: np.roll(corners, r, axis=0) as an index, per rotation r
+_ROLLED = tuple((np.arange(4) - r) % 4 for r in range(4))
 
 
 @lru_cache(maxsize=16)
