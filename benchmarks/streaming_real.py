@@ -4,7 +4,8 @@
 between frames, tags enter and leave) and ``pupil-rotation`` (15 photos of one tag rotating
 10 degrees per frame). Per set: true ids found (swat: from groundtruth.txt; pupil: the one tag),
 false ids, the largest corner difference from the full search on markers both found, and the
-median CPU ms per frame, with ``stream.tracking`` off and on, in the same run.
+median CPU ms per frame, with ``stream.tracking`` off and on, and OpenCV's default
+``detectMarkers`` on the same frames, in the same run.
 
     python benchmarks/streaming_real.py [--json out.json]
 """
@@ -21,6 +22,7 @@ import cv2
 import numpy as np
 
 from imarker.config import PipelineConfig, with_overrides
+from imarker.dictionaries import get_dictionary
 from imarker.pipeline import Pipeline
 from imarker.types import Frame
 
@@ -42,12 +44,19 @@ def measure(name: str, files: list[Path], truth: list) -> dict:
     cfg = PipelineConfig(mode="printed", marker={"dictionary": "DICT_APRILTAG_36H11"})
     pipes = {"full": Pipeline(cfg), "tracked": Pipeline(with_overrides(cfg, {"stream.tracking": True}))}
     res = {k: [] for k in pipes}
-    ms = {k: [] for k in pipes}
+    ms = {k: [] for k in (*pipes, "opencv")}
+    # OpenCV's default detectMarkers on the same frames, taking turns with the pipelines
+    cv = cv2.aruco.ArucoDetector(get_dictionary("DICT_APRILTAG_36H11"), cv2.aruco.DetectorParameters())
+    cv_found = []
     for f in frames:
         for k, p in pipes.items():
             c0 = time.process_time()
             res[k].append(p.process(f))
             ms[k].append((time.process_time() - c0) * 1000.0)
+        c0 = time.process_time()
+        ids = cv.detectMarkers(f.image)[1]
+        ms["opencv"].append((time.process_time() - c0) * 1000.0)
+        cv_found.append(set() if ids is None else {int(i) for i in ids.ravel()})
     row = {"set": name, "frames": len(frames)}
     for k in pipes:
         hits = fps = 0
@@ -59,6 +68,8 @@ def measure(name: str, files: list[Path], truth: list) -> dict:
                 hits += len(ids & t)
                 fps += len(ids - t)
         row[k] = {"found": hits, "false": fps, "median_ms": float(np.median(ms[k]))}
+    row["opencv"] = {"found": sum(min(1, len(i)) if t is None else len(i & t) for i, t in zip(cv_found, truth)),
+                     "median_ms": float(np.median(ms["opencv"]))}
     diffs = []
     for a, b in zip(res["full"], res["tracked"]):
         for d in a.detections:
@@ -79,13 +90,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cv2.setNumThreads(1)
     rows = [measure(n, f, t) for n, (f, t) in _sets().items()]
-    print("| set | frames | full: found / false / ms | tracked: found / false / ms | windowed frames | max corner diff px |")
-    print("|---|---|---|---|---|---|")
+    print("| set | frames | full: found / false / ms | tracked: found / false / ms | OpenCV: found / ms | OpenCV / tracked "
+          "| windowed frames | max corner diff px |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        f, t = r["full"], r["tracked"]
+        f, t, o = r["full"], r["tracked"], r["opencv"]
         diff = "-" if r["max_corner_diff_px"] is None else f"{r['max_corner_diff_px']:.2f}"
         print(f"| {r['set']} | {r['frames']} | {f['found']} / {f['false']} / {f['median_ms']:.1f} | "
-              f"{t['found']} / {t['false']} / {t['median_ms']:.1f} | {r['windowed_frames']} | {diff} |")
+              f"{t['found']} / {t['false']} / {t['median_ms']:.1f} | {o['found']} / {o['median_ms']:.1f} | "
+              f"{o['median_ms'] / t['median_ms']:.2f}x | {r['windowed_frames']} | {diff} |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0
