@@ -46,12 +46,13 @@ class ModeFrames:
         return Pipeline(cfg, intrinsics=self.intrinsics, rig=self.rig)
 
 
-def render_mode(mode: str, n: int = 24, width: int = 1024, height: int = 768, seed: int = 0) -> ModeFrames:
-    """``n`` (even, so a cycled temporal stream keeps alternating) rendered frames of ``mode``."""
+def render_mode(mode: str, n: int = 24, width: int = 1024, height: int = 768, seed: int = 0, background: str = "clutter") -> ModeFrames:
+    """``n`` (even, so a cycled temporal stream keeps alternating) rendered frames of ``mode``, on
+    one of the simulator's ``background`` kinds (:data:`imarker.sim.scene.BACKGROUNDS`)."""
     if n % 2:
         n += 1
     setup, variant = MODES[mode]
-    scene = make_scene(setup, variant, width=width, height=height, distance=0.5, size=0.07)
+    scene = make_scene(setup, variant, width=width, height=height, distance=0.5, size=0.07, background=background)
     frames, ids, truth = [], set(), []
     for k, r in enumerate(render_sequence(scene, n, rng=seed)):
         frames.append(Frame(r.image, index=k, timestamp=r.truth.timestamp, second=r.second, polarization=r.truth.polarization))

@@ -312,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
                         "on still frames and on moving-camera sequences, with detection rate and corner error")
     p.add_argument("--moving", type=int, default=120, metavar="N", help="frames per moving-camera sequence (--compare)")
     p.add_argument("--speed", type=float, default=3.0, help="image motion of the moving sequences, px/frame (--compare)")
+    p.add_argument("--background", default="clutter",
+                   help="the still frames' simulated background: board, pattern, texture, grid, net, clutter or plain (--compare)")
     args = p.parse_args(argv)
     cv2.setNumThreads(1)
     if args.profile:
@@ -322,8 +324,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     if args.compare:
-        still = [side_by_side(m, render_mode(m, args.render), repeat=max(1, args.frames // args.render)) for m in modes]
-        print(comparison_markdown(still, f"Still frames (static camera, {args.render} frames cycled; tracking on a still scene)"))
+        still = [side_by_side(m, render_mode(m, args.render, background=args.background), repeat=max(1, args.frames // args.render))
+                 for m in modes]
+        print(comparison_markdown(still, f"Still frames (static camera, {args.render} frames cycled, {args.background} background; "
+                                         "tracking on a still scene)"))
         moving = [side_by_side(m, render_moving(m, args.moving, (args.speed, args.speed / 3.0))) for m in modes]
         print()
         print(comparison_markdown(moving, f"Moving camera ({args.moving} frames, {args.speed:g} px/frame, markers entering and leaving)"))

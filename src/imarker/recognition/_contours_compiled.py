@@ -87,13 +87,25 @@ def _next_start(f: np.ndarray, words: np.ndarray, k: int, end: int) -> tuple:
     """The first pixel from ``k`` (before ``end``) of the framed image ``f`` (and its 8-byte
     ``words``) where a border starts, raster order: (pixel, 1 for an outer border or 2 for a
     hole's), or (-1, 0). A border starts only at a foreground pixel beside a background one, so
-    a word of background is passed over, and of a word without a background byte only the first
-    byte's left and the last byte's right neighbours are looked at."""
+    a word of background is passed over, of a word without a background byte only the first
+    byte's left and the last byte's right neighbours are looked at, and of a run of unmarked
+    foreground words only the run's ends."""
     lo, hi = np.uint64(0x0101010101010101), np.uint64(0x8080808080808080)
     while k < end:
         if k & 7 == 0:
             word = words[k >> 3]
             if word == 0:
+                k += 8
+                continue
+            if word == lo:  # unmarked foreground: a run of such words has borders at its ends only
+                if f[k - 1] == 0:
+                    return k, 1
+                q = k >> 3
+                while words[q + 1] == lo:  # (a row ends in background bytes)
+                    q += 1
+                k = q * 8
+                if f[k + 8] == 0:
+                    return k + 7, 2
                 k += 8
                 continue
             if ((word - lo) & ~word & hi) == 0:  # no background byte
