@@ -205,7 +205,7 @@ def _one_pass(f) -> None:
 _FLOORS = {"floor_pass": _one_pass, "floor_grey": lambda f: _grey(f).copy() if f.image.ndim == 2 else _grey(f)}
 
 
-def side_by_side(mode: str, data, repeat: int = 1) -> dict:
+def side_by_side(mode: str, data, repeat: int = 1, overrides: dict | None = None) -> dict:
     """Every contender on every frame in turn (interleaved: machine load hits all alike).
 
     Contenders: our pipeline with a full search per frame (``full``), with the streaming shortcuts
@@ -215,7 +215,8 @@ def side_by_side(mode: str, data, repeat: int = 1) -> dict:
     wholly inside the frame found with their id, on frames ours did not skip), the mean corner
     error of those (px) and false positives (ids not in the frame).
     """
-    pipes = {"full": data.pipeline(), "tracked": data.pipeline(**{"stream.tracking": True})}
+    overrides = overrides or {}
+    pipes = {"full": data.pipeline(**overrides), "tracked": data.pipeline(**{**overrides, "stream.tracking": True})}
     cv_def, cv_a3 = _opencv("DICT_ARUCO_ORIGINAL", False), _opencv("DICT_ARUCO_ORIGINAL", True)
     naive = NaiveDetector(mode, data.intrinsics)
     greys = [_grey(f) for f in data.frames]
@@ -314,7 +315,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speed", type=float, default=3.0, help="image motion of the moving sequences, px/frame (--compare)")
     p.add_argument("--background", default="clutter",
                    help="the still frames' simulated background: board, pattern, texture, grid, net, clutter or plain (--compare)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="configuration override of our pipelines (repeatable; --compare), e.g. recognition.mask_candidates=opencv")
     args = p.parse_args(argv)
+    overrides = dict(kv.split("=", 1) for kv in args.set)
     cv2.setNumThreads(1)
     if args.profile:
         print(profile(args.profile, args.frames, args.render))
@@ -324,11 +328,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     if args.compare:
-        still = [side_by_side(m, render_mode(m, args.render, background=args.background), repeat=max(1, args.frames // args.render))
-                 for m in modes]
+        still = [side_by_side(m, render_mode(m, args.render, background=args.background), repeat=max(1, args.frames // args.render),
+                              overrides=overrides) for m in modes]
         print(comparison_markdown(still, f"Still frames (static camera, {args.render} frames cycled, {args.background} background; "
                                          "tracking on a still scene)"))
-        moving = [side_by_side(m, render_moving(m, args.moving, (args.speed, args.speed / 3.0))) for m in modes]
+        moving = [side_by_side(m, render_moving(m, args.moving, (args.speed, args.speed / 3.0)), overrides=overrides) for m in modes]
         print()
         print(comparison_markdown(moving, f"Moving camera ({args.moving} frames, {args.speed:g} px/frame, markers entering and leaving)"))
         if args.json:
