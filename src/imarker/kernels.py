@@ -45,6 +45,7 @@ from .types import ImarkerError, check_image
 __all__ = [
     "EdgeFit", "borders_bright", "cell_levels", "code_read", "reidentify", "ippe_square", "rotation_vector", "clockwise", "edge_lines",
     "hsv_outside", "hsv_value", "inner_spread", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
+    "WARP_POSITION_TOLERANCE", "warp_segment", "warp_difference",
 ]
 
 
@@ -285,11 +286,12 @@ def prepare() -> float:
     """Compile the kernels (or load them from the cache) now rather than in the first frame;
     returns the seconds it took (0 when they were ready), for front ends to report apart from the
     per-frame times."""
-    if _jit.cache_info().currsize and _hsv_jit.cache_info().currsize:
+    if _jit.cache_info().currsize and _hsv_jit.cache_info().currsize and _warp_jit.cache_info().currsize:
         return 0.0
     t0 = time.perf_counter()
     _jit()
     _hsv_jit()  # the masking range test (small: a second or two on a fresh install)
+    _warp_jit()  # the dual-vision difference
     return time.perf_counter() - t0
 
 
@@ -332,6 +334,81 @@ def hsv_value(image: np.ndarray) -> np.ndarray:
     """:func:`imarker._hsv_range.value` (C-contiguous BGR image): V = max(B, G, R), the V of
     OpenCV's HSV conversion, in one pass (~8x faster than ``cv2.split`` and two ``cv2.max``)."""
     return _hsv_jit().value(image)
+
+
+@lru_cache(maxsize=1)
+def _warp_jit() -> ModuleType:
+    """The dual-vision difference (:mod:`imarker._spatial_diff`), loaded as :func:`_jit`."""
+
+    def load() -> ModuleType:
+        from . import _spatial_diff
+
+        g = np.zeros((4, 4), np.uint8)
+        m = np.array([[-1.0, 0.0, 3.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        _spatial_diff._difference(g, g, m, 1.0, g, 16, 4, 0, 0, 0, 0, 4, 4, g.copy(), g.copy())
+        return _spatial_diff
+
+    return _compile_guarded(load)
+
+
+#: the largest error of :func:`warp_difference`'s sample positions, px: OpenCV's fixed-point
+#: warps (before 4.11) quantised positions to 1/32 px, up to 1/64 px off
+WARP_POSITION_TOLERANCE = 1.0 / 64
+
+
+def warp_segment(m: np.ndarray, width: int, height: int, tolerance: float = WARP_POSITION_TOLERANCE) -> int:
+    """The segment length (px) :func:`warp_difference` needs for the sample positions of
+    ``m`` (first-view px -> second-view px, (3, 3)) over a ``width`` x ``height`` first view to
+    stay within ``tolerance`` px; 0 when the kernel does not serve ``m``: the horizon crosses the
+    view, sample positions step along a source row by less than 0.5 or more than 1.5 px per pixel
+    or across rows by 0.5 px or more (a rig turned by ~27 degrees or more, or scaled by half or
+    twice), or the segment would be shorter than 16 px (strong perspective)."""
+    m = np.asarray(m, np.float64)
+    xs = np.array([0.0, width - 1.0, 0.0, width - 1.0])
+    ys = np.array([0.0, 0.0, height - 1.0, height - 1.0])
+    w = m[2, 0] * xs + m[2, 1] * ys + m[2, 2]
+    if not (np.all(w > 0) or np.all(w < 0)) or not np.all(np.isfinite(m)):
+        return 0
+    # along a row y: s(x) = (a + b x) / (c + d x), s' = (b c - a d) / W^2, s'' = -2 d s' / W
+    c = m[2, 1] * ys + m[2, 2]
+    d = m[2, 0]
+    slopes, bend = [], 0.0
+    for r in (0, 1):
+        num = m[r, 0] * c - (m[r, 1] * ys + m[r, 2]) * d
+        slopes.append(num / w**2)
+        bend = max(bend, 2.0 * abs(d) * float(np.max(np.abs(num))) / float(np.min(np.abs(w))) ** 3)
+    sx, sy = slopes
+    if not (np.all(sx > 0) or np.all(sx < 0)) or np.any(np.abs(np.abs(sx) - 1.0) >= 0.5) or np.any(np.abs(sy) >= 0.5):
+        return 0
+    # (W and b c - a d are linear in x and y: their extremes are at the corners)
+    seg = width if bend == 0 else int(math.sqrt(8.0 * tolerance / bend))
+    seg = min(seg, width)
+    return seg if seg >= 16 or seg == width else 0
+
+
+def warp_difference(
+    first: np.ndarray, second: np.ndarray, m: np.ndarray, gain: float, valid: np.ndarray, seg: int, width: int,
+    origin: tuple[int, int] = (0, 0), source_origin: tuple[int, int] = (0, 0), source_size: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(aligned, difference), (H, W) uint8 each, of the first view's region ``first`` at ``origin``
+    (x, y) of a frame ``width`` px wide: the second view's grey sampled bilinearly at ``m``
+    (first-view px -> second-view px) with the border's 0 and scaled by ``gain`` (saturating),
+    and ``|first - aligned|`` where ``valid`` (the region's coverage mask, 0/255) is set, 0 elsewhere.
+    ``second`` is the second view's grey, or its region at ``source_origin`` of a view
+    ``source_size`` (w, h) (default: ``second`` is the whole view) holding every pixel the region
+    samples; ``seg`` from :func:`warp_segment` of the whole frame (a region's values are the whole
+    frame's there). Arrays are made C-contiguous here (a region is copied); shapes are checked by
+    the caller (:class:`imarker.reveal.spatial.SpatialRevealer`)."""
+    f = np.ascontiguousarray(first)
+    src = np.ascontiguousarray(second)
+    v = np.ascontiguousarray(valid)
+    sw, sh = (src.shape[1], src.shape[0]) if source_size is None else source_size
+    aligned = np.empty(f.shape, np.uint8)
+    diff = np.empty(f.shape, np.uint8)
+    _warp_jit()._difference(f, src, np.ascontiguousarray(m, np.float64), float(gain), v, int(seg), int(width),
+                            int(origin[0]), int(origin[1]), int(source_origin[0]), int(source_origin[1]), int(sw), int(sh),
+                            aligned, diff)
+    return aligned, diff
 
 
 def _compile_guarded(load):

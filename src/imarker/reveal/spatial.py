@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from ..config import SpatialParams
+from ..kernels import warp_difference, warp_segment
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
 from .base import RevealOutput, Revealer, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
@@ -320,6 +321,8 @@ class SpatialRevealer(Revealer):
         self._h: np.ndarray | None = None if self.rig is None else self.rig.homography
         self._valid: np.ndarray | None = None  #: first-view pixels the registered second view covers
         self._uncovered: np.ndarray | None = None  #: cv2.integral of the pixels it does not cover
+        self._inv: np.ndarray | None = None
+        self._seg = 0
         self._gain = 1.0 if self.rig is None else self.rig.gain_ratio
         self._quality0: float | None = None
         self._count = 0
@@ -358,8 +361,6 @@ class SpatialRevealer(Revealer):
         return ViewPair(*self._views(frame))
 
     def _set_homography(self, h: np.ndarray, shape: tuple[int, int], second_shape: tuple[int, int]) -> None:
-        # warpPerspective with the matrix beats remap with precomputed maps here (measured at
-        # 1024x768, single thread: 1.3 ms against 2.6 ms for CV_16SC2 maps, 1.6 ms for float maps)
         self._h = h
         hh, ww = shape
         self._valid = cv2.warpPerspective(
@@ -368,6 +369,28 @@ class SpatialRevealer(Revealer):
         #: the count of uncovered pixels above and left of each pixel (a window that covers none
         #: is differenced without the mask: two calls per window saved)
         self._uncovered = cv2.integral((self._valid == 0).view(np.uint8))
+        #: first-view px -> second-view px, and the segment length of the fused difference
+        #: (:func:`imarker.kernels.warp_difference`; 0: the homography is beyond it, OpenCV's warp
+        #: serves it)
+        inv = np.linalg.inv(h)
+        self._inv = inv / inv[2, 2]
+        self._seg = warp_segment(self._inv, ww, hh)
+
+    def _difference(self, g1: np.ndarray, g2: np.ndarray, gain: float) -> tuple[np.ndarray, np.ndarray]:
+        """(the registered second view scaled by ``gain``, its difference with ``g1``): one fused
+        pass (:func:`imarker.kernels.warp_difference`, ~2x faster than the OpenCV calls), or
+        :func:`align_second_view`, :func:`apply_gain` and :func:`spatial_difference` where the
+        homography is beyond the fused pass."""
+        if self._seg:
+            return warp_difference(g1, g2, self._inv, gain, self._valid, self._seg, g1.shape[1])
+        aligned = align_second_view(g2, self._h, (g1.shape[1], g1.shape[0]))
+        if gain != 1.0:
+            aligned = apply_gain(aligned, gain)
+        return aligned, spatial_difference(g1, aligned, self._valid)
+
+    def _applied_gain(self) -> float:
+        p = self.params
+        return self._gain if p.gain_normalize and abs(self._gain - 1.0) > p.gain_tolerance else 1.0
 
     def _estimate(self, g1: np.ndarray, g2: np.ndarray, info: dict) -> None:
         est = estimate_homography(g1, g2, self.params.mirrored, self.params.max_features)
@@ -385,16 +408,17 @@ class SpatialRevealer(Revealer):
         elif self._valid is None or self._valid.shape[:2] != g1.shape:
             self._set_homography(self._h, g1.shape, g2.shape)
         assert self._h is not None and self._valid is not None
-        size = (g1.shape[1], g1.shape[0])
-        aligned = align_second_view(g2, self._h, size)
         self._count += 1
+        gain = self._applied_gain()
         if self._count == 1 or self._count % p.check_every == 0:
-            if self._check(g1, g2, aligned, info):
-                aligned = align_second_view(g2, self._h, size)
-        if p.gain_normalize:
-            aligned = apply_gain(aligned, self._gain, p.gain_tolerance)
+            # the gain and the registration are judged on the registered view as it is
+            aligned, diff = self._difference(g1, g2, 1.0)
+            if self._check(g1, g2, aligned, info) or self._applied_gain() != 1.0:
+                aligned, diff = self._difference(g1, g2, self._applied_gain())
+        else:
+            aligned, diff = self._difference(g1, g2, gain)
         # (the views: where the outline the difference cancels is seen)
-        return RevealOutput(spatial_difference(g1, aligned, self._valid), info=info, views=(g1, aligned))
+        return RevealOutput(diff, info=info, views=(g1, aligned))
 
     def process_windowed(
         self, prepared: "tuple[np.ndarray, np.ndarray] | ViewPair", motion: tuple[float, float] | None = None
@@ -414,6 +438,7 @@ class SpatialRevealer(Revealer):
         hl = h.tolist()
         inv = np.linalg.inv(h).tolist()
         gain = self._gain if p.gain_normalize else 1.0
+        inv_m, seg, applied = self._inv, self._seg, self._applied_gain()
         hh, ww = views.shape
         small_second = None
 
@@ -443,6 +468,9 @@ class SpatialRevealer(Revealer):
                 got = source(x0, y0, x1, y1)
                 if got is None:  # the window sees nothing of the second view
                     aligned = np.zeros(first.shape, np.uint8)
+                elif seg:  # the fused pass on the window: the whole frame's values there
+                    src, origin = got
+                    return warp_difference(first, src, inv_m, applied, valid[y0:y1, x0:x1], seg, ww, (x0, y0), origin, (ww, hh))[1]
                 else:
                     src, (rx0, ry0) = got
                     # region px -> window px: the translation to the region, h, the translation to the
