@@ -74,10 +74,11 @@ def _run(r0, r1, arow, c, x, n, step, ax0, ay0, ex, ey, k0, g):
     zero, top = _F(0.0), _F(255.0)
     cu, xu = uintp(c), uintp(x)
     one = uintp(1)
+    tk = _F(k0)  # (k0 + j < 2**24: the float sum is exact)
     if step < 0:
         for j in range(n):
             ju = uintp(j)
-            t = _F(np.int32(k0 + j))
+            t = tk + _F(np.int32(j))
             i = cu - ju  # unsigned: no negative-index wrap, which would keep LLVM from vectorizing
             p00, p01 = _F(r0[i]), _F(r0[i + one])
             p10, p11 = _F(r1[i]), _F(r1[i + one])
@@ -89,7 +90,7 @@ def _run(r0, r1, arow, c, x, n, step, ax0, ay0, ex, ey, k0, g):
     else:
         for j in range(n):
             ju = uintp(j)
-            t = _F(np.int32(k0 + j))
+            t = tk + _F(np.int32(j))
             i = cu + ju
             p00, p01 = _F(r0[i]), _F(r0[i + one])
             p10, p11 = _F(r1[i]), _F(r1[i + one])
@@ -107,14 +108,17 @@ def _point(m, x, y):
 
 
 @njit(cache=True, nogil=True, boundscheck=False, fastmath=_MATH)
-def _difference(first, src, m, gain, valid, seg, width, x0, y0, rx0, ry0, sw, sh, aligned, diff):
+def _difference(first, src, m, gain, valid, seg, width, x0, y0, rx0, ry0, sw, sh, aligned, diff, hist, hstep):
     """``aligned`` and ``diff`` (the first view's region ``first`` at (x0, y0) of a frame ``width``
     px wide): ``src`` is the second view's grey region at (rx0, ry0) of a view ``sw`` x ``sh``,
-    ``m`` maps first-view px to second-view px, ``valid`` the coverage mask's region."""
+    ``m`` maps first-view px to second-view px, ``valid`` the coverage mask's region. With
+    ``hstep`` 1 or 2, ``hist`` (4 * 256,) counts the difference's levels on every ``hstep``-th pixel
+    of every ``hstep``-th row (four histograms taking turns: no chain of increments of one bin)."""
     h, w = first.shape
     rh, rw = src.shape
     g = _F(gain)
     zero, top = _F(0.0), _F(255.0)
+    one, three, bins = uintp(1), uintp(3), uintp(256)
     for yy in range(h):
         y = y0 + yy
         arow = aligned[yy]
@@ -175,3 +179,7 @@ def _difference(first, src, m, gain, valid, seg, width, x0, y0, rx0, ry0, sw, sh
         for x in range(w):
             fa, aa = frow[x], arow[x]
             drow[x] = (max(fa, aa) - min(fa, aa)) & vrow[x]
+        if hstep and yy % hstep == 0:
+            for x in range(0, w, hstep):
+                xu = uintp(x)
+                hist[((xu >> one) & three) * bins + uintp(drow[xu])] += 1

@@ -345,7 +345,7 @@ def _warp_jit() -> ModuleType:
 
         g = np.zeros((4, 4), np.uint8)
         m = np.array([[-1.0, 0.0, 3.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-        _spatial_diff._difference(g, g, m, 1.0, g, 16, 4, 0, 0, 0, 0, 4, 4, g.copy(), g.copy())
+        _spatial_diff._difference(g, g, m, 1.0, g, 16, 4, 0, 0, 0, 0, 4, 4, g.copy(), g.copy(), np.zeros(1024, np.int64), 2)
         return _spatial_diff
 
     return _compile_guarded(load)
@@ -389,11 +389,14 @@ def warp_segment(m: np.ndarray, width: int, height: int, tolerance: float = WARP
 def warp_difference(
     first: np.ndarray, second: np.ndarray, m: np.ndarray, gain: float, valid: np.ndarray, seg: int, width: int,
     origin: tuple[int, int] = (0, 0), source_origin: tuple[int, int] = (0, 0), source_size: tuple[int, int] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(aligned, difference), (H, W) uint8 each, of the first view's region ``first`` at ``origin``
-    (x, y) of a frame ``width`` px wide: the second view's grey sampled bilinearly at ``m``
-    (first-view px -> second-view px) with the border's 0 and scaled by ``gain`` (saturating),
-    and ``|first - aligned|`` where ``valid`` (the region's coverage mask, 0/255) is set, 0 elsewhere.
+    histogram: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(aligned, difference, histogram) of the first view's region ``first`` at ``origin`` (x, y)
+    of a frame ``width`` px wide: ``aligned`` (H, W) uint8, the second view's grey sampled
+    bilinearly at ``m`` (first-view px -> second-view px) with the border's 0 and scaled by
+    ``gain`` (saturating); ``difference`` (H, W) uint8, ``|first - aligned|`` where ``valid`` (the
+    region's coverage mask, 0/255) is set, 0 elsewhere; with ``histogram``, the (256,) float64
+    histogram of the difference that :func:`imarker.postprocess.sample_histogram` takes, else None.
     ``second`` is the second view's grey, or its region at ``source_origin`` of a view
     ``source_size`` (w, h) (default: ``second`` is the whole view) holding every pixel the region
     samples; ``seg`` from :func:`warp_segment` of the whole frame (a region's values are the whole
@@ -405,10 +408,12 @@ def warp_difference(
     sw, sh = (src.shape[1], src.shape[0]) if source_size is None else source_size
     aligned = np.empty(f.shape, np.uint8)
     diff = np.empty(f.shape, np.uint8)
+    counts = np.zeros(1024, np.int64)
+    hstep = (2 if f.size >= 4096 else 1) if histogram else 0  # (as sample_histogram subsamples)
     _warp_jit()._difference(f, src, np.ascontiguousarray(m, np.float64), float(gain), v, int(seg), int(width),
                             int(origin[0]), int(origin[1]), int(source_origin[0]), int(source_origin[1]), int(sw), int(sh),
-                            aligned, diff)
-    return aligned, diff
+                            aligned, diff, counts, hstep)
+    return aligned, diff, (counts.reshape(4, 256).sum(axis=0).astype(np.float64) if histogram else None)
 
 
 def _compile_guarded(load):

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..config import SpatialParams
 from ..kernels import warp_difference, warp_segment
+from ..postprocess import otsu_of_histogram
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
 from .base import RevealOutput, Revealer, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
@@ -376,17 +377,18 @@ class SpatialRevealer(Revealer):
         self._inv = inv / inv[2, 2]
         self._seg = warp_segment(self._inv, ww, hh)
 
-    def _difference(self, g1: np.ndarray, g2: np.ndarray, gain: float) -> tuple[np.ndarray, np.ndarray]:
-        """(the registered second view scaled by ``gain``, its difference with ``g1``): one fused
-        pass (:func:`imarker.kernels.warp_difference`, ~2x faster than the OpenCV calls), or
-        :func:`align_second_view`, :func:`apply_gain` and :func:`spatial_difference` where the
-        homography is beyond the fused pass."""
+    def _difference(self, g1: np.ndarray, g2: np.ndarray, gain: float) -> tuple[np.ndarray, np.ndarray, int | None]:
+        """(the registered second view scaled by ``gain``, its difference with ``g1``, the
+        difference's Otsu level or None): one fused pass (:func:`imarker.kernels.warp_difference`,
+        which takes the level's histogram on the way), or :func:`align_second_view`,
+        :func:`apply_gain` and :func:`spatial_difference` where the homography is beyond it."""
         if self._seg:
-            return warp_difference(g1, g2, self._inv, gain, self._valid, self._seg, g1.shape[1])
+            aligned, diff, hist = warp_difference(g1, g2, self._inv, gain, self._valid, self._seg, g1.shape[1], histogram=True)
+            return aligned, diff, otsu_of_histogram(hist)
         aligned = align_second_view(g2, self._h, (g1.shape[1], g1.shape[0]))
         if gain != 1.0:
             aligned = apply_gain(aligned, gain)
-        return aligned, spatial_difference(g1, aligned, self._valid)
+        return aligned, spatial_difference(g1, aligned, self._valid), None
 
     def _applied_gain(self) -> float:
         p = self.params
@@ -412,13 +414,13 @@ class SpatialRevealer(Revealer):
         gain = self._applied_gain()
         if self._count == 1 or self._count % p.check_every == 0:
             # the gain and the registration are judged on the registered view as it is
-            aligned, diff = self._difference(g1, g2, 1.0)
+            aligned, diff, level = self._difference(g1, g2, 1.0)
             if self._check(g1, g2, aligned, info) or self._applied_gain() != 1.0:
-                aligned, diff = self._difference(g1, g2, self._applied_gain())
+                aligned, diff, level = self._difference(g1, g2, self._applied_gain())
         else:
-            aligned, diff = self._difference(g1, g2, gain)
+            aligned, diff, level = self._difference(g1, g2, gain)
         # (the views: where the outline the difference cancels is seen)
-        return RevealOutput(diff, info=info, views=(g1, aligned))
+        return RevealOutput(diff, info=info, level=level, views=(g1, aligned))
 
     def process_windowed(
         self, prepared: "tuple[np.ndarray, np.ndarray] | ViewPair", motion: tuple[float, float] | None = None
