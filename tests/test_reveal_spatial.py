@@ -18,6 +18,7 @@ from imarker.reveal.spatial import (
     registration_quality,
     spatial_difference,
 )
+from imarker import kernels
 from imarker.reveal.base import ecc_warp
 from imarker.rig import RigCalibration
 from imarker.types import Frame, ImarkerError
@@ -235,9 +236,8 @@ def test_spatial_revealer_windowed_crop_is_the_whole_difference_there():
     covered = []
     for x0, y0, x1, y1 in ((16, 8, scenes.W // 2, scenes.H // 2), (100, 80, 164, 144), (0, 0, 48, 40),
                            (scenes.W - 64, scenes.H - 48, scenes.W, scenes.H)):
-        diff = np.abs(b.crop(x0, y0, x1, y1).astype(int) - a.image[y0:y1, x0:x1])
-        # the window's warp rounds a few samples differently (1/32 px), a grey level the gain can make two
-        assert int(diff.max()) <= 2 and np.count_nonzero(diff) < 0.001 * diff.size, (x0, y0, x1, y1)
+        # the fused pass samples each pixel as the whole frame's does, wherever its window starts
+        np.testing.assert_array_equal(b.crop(x0, y0, x1, y1), a.image[y0:y1, x0:x1], err_msg=str((x0, y0, x1, y1)))
         covered.append(bool(windowed._valid[y0:y1, x0:x1].all()))
         # where the second view does not reach, the difference is 0 as in the whole frame's
         assert not b.crop(x0, y0, x1, y1)[windowed._valid[y0:y1, x0:x1] == 0].any()
@@ -259,3 +259,111 @@ def test_view_pair_converts_only_the_regions_asked_and_unpacks_as_the_grey_pair(
     np.testing.assert_array_equal(b, g2)
     with pytest.raises(ImarkerError, match="views differ in size"):
         ViewPair(first, second[:100])
+
+
+# -- the fused difference (imarker.kernels.warp_difference) against OpenCV's calls -----------------
+def _opencv_path(first, second, h, gain):
+    """What SpatialRevealer did with OpenCV: warp, gain, absdiff and the coverage mask."""
+    size = (first.shape[1], first.shape[0])
+    valid = cv2.warpPerspective(np.full(second.shape, 255, np.uint8), h, size, flags=cv2.INTER_NEAREST)
+    aligned = align_second_view(second, h, size)
+    if gain != 1.0:
+        aligned = apply_gain(aligned, gain)
+    return aligned, spatial_difference(first, aligned, valid), valid
+
+
+def _fused(first, second, h, gain, valid):
+    inv = np.linalg.inv(h)
+    inv /= inv[2, 2]
+    seg = kernels.warp_segment(inv, first.shape[1], first.shape[0])
+    assert seg > 0
+    return kernels.warp_difference(first, second, inv, gain, valid, seg, first.shape[1], histogram=True)
+
+
+def _levels_apart(a, b) -> tuple[int, float]:
+    d = np.abs(a.astype(int) - b)
+    return int(d.max()), float(np.count_nonzero(d)) / d.size
+
+
+def _random_rig(rng, w: int, h: int) -> np.ndarray:
+    """A dual rig's homography: rotation within 10 degrees, scale 0.9-1.1, a shift, perspective
+    terms, mirrored half of the time."""
+    a, s = rng.uniform(-0.17, 0.17), rng.uniform(0.9, 1.1)
+    p = rng.uniform(-0.01, 0.01, 2) / max(w, h)  # (the benchmark rig: 0.002)
+    m = np.array([[s * np.cos(a), -s * np.sin(a), rng.uniform(-8, 8)], [s * np.sin(a), s * np.cos(a), rng.uniform(-8, 8)],
+                  [p[0], p[1], 1.0]])
+    return m @ mirror_matrix(w) if rng.random() < 0.5 else m
+
+
+def test_fused_difference_is_opencvs_within_three_levels_on_random_images_and_rigs():
+    # sample positions within WARP_POSITION_TOLERANCE (1/64 px) of OpenCV's: at most
+    # 255 * sqrt(2) / 64 levels on a pixel-noise image in theory, three measured (one of them the
+    # gain's rounding); a few per cent of a smooth image's pixels differ at all
+    rng = np.random.default_rng(3)
+    for k in range(24):
+        w, h = (int(v) for v in rng.integers(24, 160, 2))
+        second = rng.integers(0, 256, (h, w), dtype=np.uint8)
+        smooth = k % 2 == 0
+        if smooth:
+            second = cv2.normalize(cv2.GaussianBlur(second, (0, 0), 2.0), None, 0, 255, cv2.NORM_MINMAX)
+        first = rng.integers(0, 256, (h, w), dtype=np.uint8)
+        rig, gain = _random_rig(rng, w, h), float(rng.choice([1.0, 1.2, 0.85]))
+        aligned0, diff0, valid = _opencv_path(first, second, rig, gain)
+        aligned, diff, _ = _fused(first, second, rig, gain, valid)
+        for name, got, want in (("aligned", aligned, aligned0), ("difference", diff, diff0)):
+            most, share = _levels_apart(got, want)
+            assert most <= 3, (k, name, most)
+            if smooth:
+                assert share < 0.05, (k, name, share)
+        assert not diff[valid == 0].any()
+
+
+def test_fused_difference_is_opencvs_within_two_levels_on_the_benchmark_rig():
+    from imarker.sim import make_scene, pair_homography, render_sequence
+
+    scene = make_scene("dual", "visible", width=1024, height=768, distance=0.5, size=0.07)
+    r = next(iter(render_sequence(scene, 1, rng=0)))
+    first, second = _gray(r.image), _gray(r.second)
+    rig = pair_homography(scene.setup, 1024)
+    aligned0, diff0, valid = _opencv_path(first, second, rig, 1.03)
+    aligned, diff, _ = _fused(first, second, rig, 1.03, valid)
+    for got, want in ((aligned, aligned0), (diff, diff0)):
+        most, share = _levels_apart(got, want)
+        assert most <= 2 and share < 0.01, (most, share)  # measured 2 levels, 0.46 %
+
+
+def test_fused_difference_histogram_is_the_one_postprocessing_samples():
+    from imarker.postprocess import otsu_level, sample_histogram
+
+    first, second, _, h_true = scenes.dual_pair()
+    g1, g2 = _gray(first), _gray(second)
+    _, _, valid = _opencv_path(g1, g2, h_true, 1.0)
+    _, diff, hist = _fused(g1, g2, h_true, 1.15, valid)
+    np.testing.assert_array_equal(hist, sample_histogram(diff))
+    small = _fused(g1[:40, :60], g2, h_true, 1.15, valid[:40, :60])  # below 4096 px: every pixel
+    np.testing.assert_array_equal(small[2], sample_histogram(small[1]))
+    rev = SpatialRevealer(rig=RigCalibration(h_true, (scenes.W, scenes.H), (scenes.W, scenes.H), mirrored=True))
+    out = _process(rev, first, second)
+    assert out.level == otsu_level(out.image)
+
+
+def test_warp_segment_declines_homographies_beyond_the_fused_pass():
+    w, h = 320, 240
+    assert kernels.warp_segment(np.eye(3), w, h) == w  # no perspective: one segment a row
+    turned = cv2.getRotationMatrix2D((160, 120), 40, 1.0)
+    assert kernels.warp_segment(np.vstack([turned, [0, 0, 1]]), w, h) == 0  # rows cross source rows
+    assert kernels.warp_segment(np.diag([2.0, 2.0, 1.0]), w, h) == 0  # two source px a pixel
+    assert kernels.warp_segment(np.array([[1.0, 0, 0], [0, 1, 0], [-1 / 200, 0, 1]]), w, h) == 0  # horizon in view
+    seg = kernels.warp_segment(np.array([[1.0, 0, 0], [0, 1, 0], [1e-4, 0, 1]]), w, h)
+    assert 16 <= seg < w  # perspective: segments short enough for the tolerance
+
+
+def test_spatial_revealer_uses_opencvs_warp_for_a_rig_beyond_the_fused_pass():
+    first, second, _, _ = scenes.dual_pair()
+    rig = np.vstack([cv2.getRotationMatrix2D((scenes.W / 2, scenes.H / 2), 35, 1.0), [0, 0, 1]])
+    rev = SpatialRevealer(SpatialParams(gain_normalize=False), rig=RigCalibration(rig, (scenes.W, scenes.H), (scenes.W, scenes.H)))
+    g1, g2 = rev.preprocess(Frame(first, second=second))
+    out = rev.process((g1, g2))
+    _, expected, _ = _opencv_path(g1, g2, rig, 1.0)
+    np.testing.assert_array_equal(out.image, expected)
+    assert out.level is None
