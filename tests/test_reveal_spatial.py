@@ -318,6 +318,20 @@ def test_fused_difference_is_opencvs_within_three_levels_on_random_images_and_ri
         assert not diff[valid == 0].any()
 
 
+def test_fused_difference_with_exact_sample_positions_is_opencvs_bit_for_bit():
+    # an integer shift puts every sample on a pixel: what remains is the arithmetic (bilinear
+    # weights, rounding, the gain's saturation, the mask, the border's 0)
+    rng = np.random.default_rng(5)
+    second = rng.integers(0, 256, (61, 83), dtype=np.uint8)
+    first = rng.integers(0, 256, (61, 83), dtype=np.uint8)
+    for rig in (np.eye(3), np.array([[1.0, 0, 3], [0, 1, -2], [0, 0, 1]]), mirror_matrix(83)):
+        for gain in (1.0, 1.37, 0.8):
+            aligned0, diff0, valid = _opencv_path(first, second, rig, gain)
+            aligned, diff, _ = _fused(first, second, rig, gain, valid)
+            np.testing.assert_array_equal(aligned, aligned0)
+            np.testing.assert_array_equal(diff, diff0)
+
+
 def test_fused_difference_is_opencvs_within_two_levels_on_the_benchmark_rig():
     from imarker.sim import make_scene, pair_homography, render_sequence
 
@@ -343,8 +357,9 @@ def test_fused_difference_histogram_is_the_one_postprocessing_samples():
     small = _fused(g1[:40, :60], g2, h_true, 1.15, valid[:40, :60])  # below 4096 px: every pixel
     np.testing.assert_array_equal(small[2], sample_histogram(small[1]))
     rev = SpatialRevealer(rig=RigCalibration(h_true, (scenes.W, scenes.H), (scenes.W, scenes.H), mirrored=True))
+    _process(rev, first, second)  # (a check frame: the gain measured, then applied by OpenCV's call)
     out = _process(rev, first, second)
-    assert out.level == otsu_level(out.image)
+    assert out.level is not None and out.level == otsu_level(out.image)
 
 
 def test_warp_segment_declines_homographies_beyond_the_fused_pass():

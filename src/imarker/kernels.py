@@ -369,7 +369,8 @@ def warp_segment(m: np.ndarray, width: int, height: int, tolerance: float = WARP
     w = m[2, 0] * xs + m[2, 1] * ys + m[2, 2]
     if not (np.all(w > 0) or np.all(w < 0)) or not np.all(np.isfinite(m)):
         return 0
-    # along a row y: s(x) = (a + b x) / (c + d x), s' = (b c - a d) / W^2, s'' = -2 d s' / W
+    # along a row y: s(x) = (a + b x) / (c + d x), s' = (b c - a d) / W^2, s'' = -2 d s' / W;
+    # W and b c - a d are linear in x and y: their extremes are at the corners
     c = m[2, 1] * ys + m[2, 2]
     d = m[2, 0]
     slopes, bend = [], 0.0
@@ -380,10 +381,10 @@ def warp_segment(m: np.ndarray, width: int, height: int, tolerance: float = WARP
     sx, sy = slopes
     if not (np.all(sx > 0) or np.all(sx < 0)) or np.any(np.abs(np.abs(sx) - 1.0) >= 0.5) or np.any(np.abs(sy) >= 0.5):
         return 0
-    # (W and b c - a d are linear in x and y: their extremes are at the corners)
-    seg = width if bend == 0 else int(math.sqrt(8.0 * tolerance / bend))
-    seg = min(seg, width)
-    return seg if seg >= 16 or seg == width else 0
+    # the chord over L px is off by at most L^2 / 8 |s''| (the kernel moves it half way to the
+    # middle's exact value, which halves that where s'' is nearly constant: a bound kept loose)
+    n = width if bend == 0 else min(int(math.sqrt(8.0 * tolerance / bend)) + 1, width)
+    return n if n >= 16 or n == width else 0
 
 
 def warp_difference(

@@ -415,8 +415,11 @@ class SpatialRevealer(Revealer):
         if self._count == 1 or self._count % p.check_every == 0:
             # the gain and the registration are judged on the registered view as it is
             aligned, diff, level = self._difference(g1, g2, 1.0)
-            if self._check(g1, g2, aligned, info) or self._applied_gain() != 1.0:
+            if self._check(g1, g2, aligned, info):
                 aligned, diff, level = self._difference(g1, g2, self._applied_gain())
+            elif self._applied_gain() != 1.0:  # (the fused pass's arithmetic, on its output)
+                aligned = apply_gain(aligned, self._applied_gain())
+                diff, level = spatial_difference(g1, aligned, self._valid), None
         else:
             aligned, diff, level = self._difference(g1, g2, gain)
         # (the views: where the outline the difference cancels is seen)
