@@ -361,7 +361,7 @@ def warp_segment(m: np.ndarray, width: int, height: int, tolerance: float = WARP
     ``m`` (first-view px -> second-view px, (3, 3)) over a ``width`` x ``height`` first view to
     stay within ``tolerance`` px; 0 when the kernel does not serve ``m``: the horizon crosses the
     view, sample positions step along a source row by less than 0.5 or more than 1.5 px per pixel
-    or across rows by 0.5 px or more (a rig turned by ~27 degrees or more, or scaled by half or
+    or across rows by 0.5 px or more (a rig turned by 30 degrees or more, or scaled by half or
     twice), or the segment would be shorter than 16 px (strong perspective)."""
     m = np.asarray(m, np.float64)
     xs = np.array([0.0, width - 1.0, 0.0, width - 1.0])

@@ -304,8 +304,12 @@ class SpatialRevealer(Revealer):
     """Stateful dual-vision revealer: caches the registration and the gain ratio across frames.
 
     Per frame: register the raw second view (:func:`align_second_view`), match its gain to the
-    first view's once (:func:`apply_gain`), subtract (:func:`spatial_difference`). Every
-    ``check_every`` frames the gain is re-measured and the registration re-qualified.
+    first view's once (:func:`apply_gain`), subtract (:func:`spatial_difference`), all three in
+    one compiled pass (:func:`imarker.kernels.warp_difference`: sample positions within
+    :data:`imarker.kernels.WARP_POSITION_TOLERANCE` of OpenCV's, which also takes the Otsu
+    histogram of the difference) where the homography suits it (:func:`imarker.kernels.warp_segment`),
+    with OpenCV's calls otherwise. Every ``check_every`` frames the gain is re-measured and the
+    registration re-qualified.
     """
 
     difference = True
