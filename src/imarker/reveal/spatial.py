@@ -472,14 +472,13 @@ class SpatialRevealer(Revealer):
             inside = valid[y0:y1, x0:x1]
             if size is None:
                 first = views.first_grey(x0, y0, x1, y1)
+                got = source(x0, y0, x1, y1)
+                if got is not None and seg:  # the fused pass on the window: the whole frame's values there
+                    return warp_difference(first, got[0], inv_m, applied, inside, seg, ww, (x0, y0), got[1], (ww, hh))[1]
                 covered = int(uncovered[y1, x1]) - int(uncovered[y0, x1]) - int(uncovered[y1, x0]) + int(uncovered[y0, x0]) == 0
                 inside = None if covered else np.ascontiguousarray(inside)
-                got = source(x0, y0, x1, y1)
                 if got is None:  # the window sees nothing of the second view
                     aligned = np.zeros(first.shape, np.uint8)
-                elif seg:  # the fused pass on the window: the whole frame's values there
-                    src, origin = got
-                    return warp_difference(first, src, inv_m, applied, valid[y0:y1, x0:x1], seg, ww, (x0, y0), origin, (ww, hh))[1]
                 else:
                     src, (rx0, ry0) = got
                     # region px -> window px: the translation to the region, h, the translation to the
