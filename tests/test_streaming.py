@@ -638,6 +638,34 @@ def test_windowed_reveal_reduced_crop_matches_the_reduced_difference(mode):
     assert np.corrcoef(small.ravel(), ref.ravel())[0, 1] > 0.8
 
 
+def test_spatial_strip_crop_converts_only_its_region_and_equals_the_whole_views_reduction():
+    from imarker.reveal import make_revealer
+    from imarker.reveal.base import reduced_map
+    from imarker.reveal.spatial import apply_gain, spatial_difference
+
+    frames, _, rig = _pan("spatial", 4)
+    rev = make_revealer(PipelineConfig(mode="spatial"), rig)
+    rev.process(rev.preprocess(frames[0]))
+    pair = rev.preprocess_windowed(frames[2])
+    out = rev.process_windowed(pair)
+    g1, g2 = rev.preprocess(frames[2])
+    for box, size in (((0, 0, 64, 360), (32, 180)), ((416, 0, 480, 360), (32, 180)), ((0, 296, 480, 360), (120, 16))):
+        got = out.crop(*box, size)
+        assert pair._whole == [None, None]  # neither view converted whole
+        # the reference: both views whole, the second reduced whole, warped and differenced
+        x0, y0, x1, y1 = box
+        small = cv2.resize(g2, (round(g2.shape[1] * size[0] / (x1 - x0)), round(g2.shape[0] * size[1] / (y1 - y0))),
+                           interpolation=cv2.INTER_AREA)
+        aligned = cv2.warpPerspective(small, reduced_map(rev.homography, g2.shape, small.shape[1::-1], box, size), size,
+                                      flags=cv2.INTER_LINEAR)
+        aligned = apply_gain(aligned, rev._gain, rev.params.gain_tolerance)
+        first = cv2.resize(g1[y0:y1, x0:x1], size, interpolation=cv2.INTER_AREA)
+        ref = spatial_difference(first, aligned, cv2.resize(rev._valid[y0:y1, x0:x1], size, interpolation=cv2.INTER_NEAREST))
+        diff = np.abs(got.astype(int) - ref)
+        # (the warp's matrix moved to the region: its float arithmetic may round a sample the other way)
+        assert diff.max() <= 1 and (diff > 0).mean() < 0.002, box
+
+
 def test_tracker_drops_a_marker_cut_by_the_image_edge():
     det = Detection(7, (SQUARE - [100.0, 0.0]).astype(np.float32), "DICT_ARUCO_ORIGINAL")  # x from 0 to 40
     left = Detection(7, (SQUARE - [103.0, 0.0]).astype(np.float32), "DICT_ARUCO_ORIGINAL")  # moving left

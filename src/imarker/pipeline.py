@@ -212,10 +212,9 @@ class Pipeline:
             raise ImarkerError(f"how must be frame, crop or windowed, got {how!r}")
         r = self._revealer
         with timings.timed("preprocessing"):
-            # a windowed reveal of a few windows may prepare less (the spatial revealer converts
-            # only the windows to grey; measured on the simulated 1024x768 pan, six tracked
-            # windows: 2.34 against 2.67 ms; with the border strips as well, whole conversions
-            # are cheaper)
+            # a windowed reveal may prepare less (the spatial revealer converts only the windows
+            # and the border strips to grey; measured on the simulated 1024x768 pan, six tracked
+            # windows: 2.34 against 2.67 ms; with a side strip as well, docs/performance.md)
             prepared = (r.preprocess_windowed if how == "windowed" and lazy else r.preprocess)(frame)
         with timings.timed("processing"):
             if how == "windowed":

@@ -20,7 +20,7 @@ from ..kernels import warp_difference, warp_segment
 from ..postprocess import otsu_of_histogram
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, Revealer, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
+from .base import RevealOutput, Revealer, _memo, check_image, ecc_warp, reduced_map, to_gray
 
 __all__ = [
     "AlignmentEstimate",
@@ -449,11 +449,11 @@ class SpatialRevealer(Revealer):
         gain = self._gain if p.gain_normalize else 1.0
         inv_m, seg, applied = self._inv, self._seg, self._applied_gain()
         hh, ww = views.shape
-        small_second = None
 
-        def source(x0: int, y0: int, x1: int, y1: int) -> tuple[np.ndarray, tuple[int, int]] | None:
+        def source(x0: int, y0: int, x1: int, y1: int, step: int = 1) -> tuple[np.ndarray, tuple[int, int]] | None:
             # the second view's grey where the window's pixels come from: its corners mapped back
-            # (plain floats: four points), 2 px more for the interpolation
+            # (plain floats: four points), 2 px more for the interpolation; with ``step``, the region's
+            # start on multiples of it and its size too (where the frame allows)
             xs, ys = [], []
             for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1)):
                 w = inv[2][0] * x + inv[2][1] * y + inv[2][2]
@@ -463,12 +463,14 @@ class SpatialRevealer(Revealer):
                 ys.append((inv[1][0] * x + inv[1][1] * y + inv[1][2]) / w)
             rx0, ry0 = max(0, math.floor(min(xs)) - 2), max(0, math.floor(min(ys)) - 2)
             rx1, ry1 = min(ww, math.ceil(max(xs)) + 3), min(hh, math.ceil(max(ys)) + 3)
+            if step > 1:
+                rx0, ry0 = rx0 - rx0 % step, ry0 - ry0 % step
+                rx1, ry1 = min(ww, rx1 + (-(rx1 - rx0)) % step), min(hh, ry1 + (-(ry1 - ry0)) % step)
             if rx1 <= rx0 or ry1 <= ry0:
                 return None
             return views.second_grey(rx0, ry0, rx1, ry1), (rx0, ry0)
 
         def crop(x0: int, y0: int, x1: int, y1: int, size: tuple[int, int] | None = None) -> np.ndarray:
-            nonlocal small_second
             inside = valid[y0:y1, x0:x1]
             if size is None:
                 first = views.first_grey(x0, y0, x1, y1)
@@ -489,15 +491,27 @@ class SpatialRevealer(Revealer):
                                   [hl[2][0], hl[2][1], c[2]]])
                     aligned = cv2.warpPerspective(src, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
             else:
-                # reduced first, then warped and differenced (the border search's scale); the strips
-                # cover a third of a frame or more: both views are converted whole, in one call each
-                g1, g2 = views.grey()
-                if small_second is None:
-                    small_second = reducer(g2)
-                src = small_second(size[0] / (x1 - x0), size[1] / (y1 - y0))
-                m = reduced_map(h, g2.shape, src.shape[1::-1], (x0, y0, x1, y1), size)
-                aligned = cv2.warpPerspective(src, m, size, flags=cv2.INTER_LINEAR)
-                first = cv2.resize(g1[y0:y1, x0:x1], size, interpolation=cv2.INTER_AREA)
+                # reduced first, then warped and differenced (the border search's scale), each view
+                # converted and reduced in the strip's region only (a side strip is an eighth of the
+                # frame: two whole conversions were most of a strip frame's reveal); at a whole
+                # reduction factor (the tracker's strips: powers of two) the second view's region
+                # starts on its multiples, so its reduced pixels are the whole view's reduced ones
+                fx, fy = size[0] / (x1 - x0), size[1] / (y1 - y0)
+                k = round(1.0 / fx)
+                step = k if k > 1 and abs(k * fx - 1.0) < 1e-9 and abs(k * fy - 1.0) < 1e-9 else 1
+                first = cv2.resize(views.first_grey(x0, y0, x1, y1), size, interpolation=cv2.INTER_AREA)
+                # (other factors: the second view reduced whole, as a region's reduction samples its
+                # texture at another phase)
+                got = source(x0, y0, x1, y1, step) if step > 1 else (views.grey()[1], (0, 0))
+                if got is None:
+                    aligned = np.zeros(first.shape, np.uint8)
+                else:
+                    src, (rx0, ry0) = got
+                    small = cv2.resize(src, (max(1, round(src.shape[1] * fx)), max(1, round(src.shape[0] * fy))),
+                                       interpolation=cv2.INTER_AREA)
+                    at = np.array([[1.0, 0.0, rx0], [0.0, 1.0, ry0], [0.0, 0.0, 1.0]])
+                    m = reduced_map(h @ at, src.shape, small.shape[1::-1], (x0, y0, x1, y1), size)
+                    aligned = cv2.warpPerspective(small, m, size, flags=cv2.INTER_LINEAR)
                 inside = cv2.resize(inside, size, interpolation=cv2.INTER_NEAREST)
             if p.gain_normalize:
                 aligned = apply_gain(aligned, gain, p.gain_tolerance)

@@ -187,7 +187,7 @@ class TrackedSearch:
         stream = config.stream
         if not plan.full and stream.window_reveal:
             motion = plan.flow if stream.window_motion == "tracks" else None
-            full = self.stages.reveal(frame, timings, "windowed", motion=motion, lazy=not plan.strips)
+            full = self.stages.reveal(frame, timings, "windowed", motion=motion, lazy=True)
         else:
             full = self.stages.reveal(frame, timings)
         pp = config.postprocess
