@@ -105,7 +105,9 @@ class MarkerDetector:
     opencv : OpenCVCandidates
         OpenCV's contour search (a candidate source, and the escalation's crop search).
     sources : tuple of CandidateSource
-        The candidate sources of every pass, their results merged in order.
+        The candidate sources of every pass, their results merged in order: the mask contours
+        (binary inputs, ``recognition.mask_candidates: contours``) or OpenCV's search; none with
+        ``candidates: own``.
     """
 
     def __init__(self, marker: MarkerParams | None = None, params: RecognitionParams | None = None, binary_input: bool = True) -> None:
@@ -125,8 +127,10 @@ class MarkerDetector:
         self._fit = edge_fit(self.params)
         self._own_fit = replace(self._fit, search_out=self.params.own.edge_search_out)
         self.opencv = OpenCVCandidates([lane.reader.dictionary for lane in self.lanes], self.params, binary_input)
-        masks = MaskContours([lane.reader for lane in self.lanes], self.params)
-        main = masks if binary_input and self.params.mask_candidates == "contours" else self.opencv
+        # revealed masks: their own borders traced (recognition.mask_candidates), grey frames: OpenCV's search
+        main: CandidateSource = self.opencv
+        if binary_input and self.params.mask_candidates == "contours":
+            main = MaskContours([lane.reader for lane in self.lanes], self.params)
         self.sources: tuple[CandidateSource, ...] = () if self.params.candidates == "own" else (main,)
         #: the own quad search, run on the grey image (a frame, or the refine image beside a revealed
         #: mask); none without the escalation pass, which reads its quads
