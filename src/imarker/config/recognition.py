@@ -291,7 +291,10 @@ class RecognitionParams(_Model):
         13, ge=3, le=255, description="largest adaptive-threshold window on grey frames, px (OpenCV's default: 23)"
     )
     grey_window_step: int = Field(16, ge=1, le=255, description="window step on grey frames, px (OpenCV's default: 10)")
-    binary_window: int = Field(15, ge=3, le=255, description="the one thresholding window on revealed binary masks, px")
+    binary_window: int = Field(
+        15, ge=3, le=255, description="the one thresholding window of OpenCV's search on revealed binary masks (mask_candidates opencv, "
+        "the escalation's crops), px",
+    )
     mask_candidates: Literal["contours", "opencv"] = Field(
         "contours",
         description="quad source of revealed binary masks: contours = their outlines traced directly and read by the direct read; "
