@@ -15,8 +15,9 @@ negative for large low-contrast outlines when nothing decoded.
 :class:`MaskContours` is the same contour search on a revealed binary mask without OpenCV's
 adaptive threshold, which a mask does not need (its dark regions' outlines and their holes are
 the quads of both polarities, :func:`mask_quads`); the quads are read by the detector's direct
-reads, in the mask. On the simulated masks of every binary mode it finds the same markers at the
-same corners as OpenCV's search in about half its time (docs/performance.md).
+reads, in the mask. On the simulated masks of every binary mode it finds the same markers as
+OpenCV's search with corners as accurate, on real photos turned into masks at least as many, in
+0.4-0.9x its time (tests/test_mask_candidates.py, docs/performance.md).
 """
 
 from __future__ import annotations
@@ -230,12 +231,12 @@ def _contours():
 def mask_quads(mask: np.ndarray, params: RecognitionParams) -> np.ndarray:
     """The convex four-sided outlines of a binary ``mask``'s dark regions and of their holes
     (bright regions inside a dark one; the borders ``cv2.findContours`` gives the mask's negative,
-    traced by :func:`~imarker.recognition._contours_compiled.dark_borders`), OpenCV's candidate
-    rules applied (``detectMarkers``'
-    ``_findMarkerContours``: a contour of ``4 x candidate_side_factor x min_side_px`` to ``4 x``
-    the longest image side points, its polygon at ``polygon_accuracy`` x its length four convex
-    corners, ``min_corner_distance`` x its length apart, none on the image's outermost pixel):
-    (K, 4, 2) float32 px, corners in any order. Dark is 0, bright any other level."""
+    traced by :func:`~imarker.recognition._contours_compiled.dark_borders`), with the candidate
+    rules of OpenCV's ``_findMarkerContours``: a contour of ``4 x candidate_side_factor x
+    min_side_px`` to ``4 x`` the longest image side points, its polygon at ``polygon_accuracy`` x
+    its length four convex corners, ``min_corner_distance`` x its length apart, none on the
+    image's outermost pixel.
+    Returns (K, 4, 2) float32 px, corners in any order. Dark is 0, bright any other level."""
     mask = np.ascontiguousarray(check_image(mask, "mask", color=False))
     hh, ww = mask.shape
     longest = float(max(hh, ww))
@@ -264,7 +265,7 @@ def mask_quads(mask: np.ndarray, params: RecognitionParams) -> np.ndarray:
 
 class MaskContours:
     """The contour search of revealed binary masks (:func:`mask_quads`), each quad read by the
-    detector's direct reads in the mask, one dictionary after another.
+    detector's direct reads in the mask, in every dictionary.
 
     Parameters
     ----------
@@ -301,5 +302,5 @@ class MaskContours:
         return Candidates(found, quads[left].astype(np.float32), tuple(which))
 
     def look_again(self, image: np.ndarray) -> np.ndarray:
-        """None: a mask's outlines are all found at full resolution."""
+        """No more quads (empty): a mask's outlines are all found at full resolution."""
         return np.zeros((0, 4, 2), np.float32)
