@@ -282,6 +282,35 @@ def _cell_grid(grey, quads, n, s, span, with_medians):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _otsu_split(v):
+    """Otsu's split of each row of sorted levels ``v`` (K, N): (threshold, low mean, high mean)
+    (K,) each, every split scored from running sums (the first best split wins)."""
+    k_n, m = v.shape
+    thr = np.empty(k_n)
+    lo = np.empty(k_n)
+    hi = np.empty(k_n)
+    for k in range(k_n):
+        total = 0.0
+        for i in range(m):
+            total += v[k, i]
+        cs = 0.0
+        best = -1.0
+        bi, blo, bhi = 1, 0.0, 0.0
+        for i in range(1, m):
+            cs += v[k, i - 1]
+            m_lo = cs / i
+            m_hi = (total - cs) / (m - i)
+            d = m_hi - m_lo
+            score = float(i * (m - i)) * (d * d)
+            if score > best:
+                best, bi, blo, bhi = score, i, m_lo, m_hi
+        thr[k] = 0.5 * (v[k, bi - 1] + v[k, bi])
+        lo[k] = blo
+        hi[k] = bhi
+    return thr, lo, hi
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _inner_spread(grey, quads, fraction, n):
     k_n = quads.shape[0]
     ident = np.empty(256)

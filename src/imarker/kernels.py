@@ -44,7 +44,7 @@ from .types import ImarkerError, check_image
 
 __all__ = [
     "EdgeFit", "borders_bright", "cell_levels", "code_read", "reidentify", "ippe_square", "rotation_vector", "clockwise", "edge_lines",
-    "hsv_outside", "hsv_value", "inner_spread", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
+    "hsv_outside", "hsv_value", "inner_spread", "otsu_split", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
     "WARP_POSITION_TOLERANCE", "warp_segment", "warp_difference",
 ]
 
@@ -254,6 +254,16 @@ def left_jacobian(rvec: np.ndarray) -> np.ndarray:
     return _jit()._left_jacobian(float(r[0]), float(r[1]), float(r[2]))
 
 
+def otsu_split(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Otsu's split of each row of ``cells`` (K, N) (N >= 2 levels): (threshold, low mean, high
+    mean), three (K,) float64 arrays (the levels sorted by numpy, ~4x numba's sort of 64 levels;
+    every split scored in one compiled pass: the first best split, as ``np.argmax``)."""
+    c = np.asarray(cells, np.float64)
+    if c.ndim != 2 or c.shape[1] < 2:
+        raise ImarkerError(f"cells must be (K, N) with N >= 2 levels, got shape {c.shape}")
+    return _jit()._otsu_split(np.sort(c, axis=1))
+
+
 def inner_spread(grey: np.ndarray, quads: np.ndarray, fraction: float, n: int = 8) -> np.ndarray:
     """(K,) standard deviation of the grey levels of n x n samples over each quad's inner part (the
     quad shrunk about its centre to ``fraction``; bilinear in its four corners). A code has
@@ -453,6 +463,7 @@ def _warm_up(jit: ModuleType) -> None:
     jit._code_read(np.zeros((1, 6, 6)), np.zeros((1, 4, 4), np.uint8))
     jit._ippe_square(quads * 0.01, quads, np.ones(1), np.eye(3), np.zeros(1, np.bool_))
     jit._inner_spread(grey, quads, 0.6, 8)
+    jit._otsu_split(np.zeros((1, 4)))
     jit._quad_sides(quads)
     jit._clockwise(quads)
     jit._borders_bright(grey, quads, 7)

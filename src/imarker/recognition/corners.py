@@ -196,21 +196,22 @@ def stayed_near(edged: np.ndarray, corners: np.ndarray, cell: np.ndarray, max_sh
 
 def own_edges(
     source: np.ndarray, got: list[tuple[int, np.ndarray]], from_exact: list[bool], fit: EdgeFit | None, cells: int,
-    max_shift: float, gamma: float = 1.0,
+    max_shift: float, gamma: float = 1.0, mirrored: list[bool] | None = None,
 ) -> list[tuple[int, np.ndarray, tuple | None]]:
     """The escalation's decodes as detector items (id, corners, edges or None); those read on an
     own quad (``from_exact``: on the outline already) get their edge lines now with ``fit``
     (searching ``own.edge_search_out`` cells outside: a glowing cut edge just outside would pull
-    the full search; None: no edge fit). ``cells``: the marker's grid with its border."""
+    the full search; None: no edge fit). ``cells``: the marker's grid with its border;
+    ``mirrored``: which decodes were read as mirror images (their corners run anticlockwise)."""
     idx = [k for k, e in enumerate(from_exact) if e]
     items: list[tuple[int, np.ndarray, tuple | None]] = [(i, c, None) for i, c in got]
     if not idx or fit is None:
         return items
     q = np.stack([got[k][1] for k in idx]).astype(np.float64)
     cell = quad_sides(q)[0] / cells
-    # the decode's corners are in the marker's own order: clockwise unless read mirrored (the
-    # flipped pass reads mirror images in the flipped image, where they are clockwise again)
-    edged, ok, dark = _edge_lines(source, q, cell, np.ones(len(q), bool), None, fit, None, gamma)
+    # the decode's corners are in the marker's own order: clockwise unless read mirrored
+    turn = np.ones(len(q), bool) if mirrored is None else ~np.asarray(mirrored, bool)[idx]
+    edged, ok, dark = _edge_lines(source, q, cell, turn, None, fit, None, gamma)
     ok &= stayed_near(edged, q, cell, max_shift)
     for j, k in enumerate(idx):
         items[k] = (got[k][0], got[k][1], (edged[j], bool(ok[j]), bool(dark[j])))

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..config import MarkerParams, RecognitionParams
 from ..dictionaries import get_dictionary, uniform_code_ids
-from ..kernels import EdgeFit, cell_levels, clockwise, code_read, quad_sides, reidentify
+from ..kernels import EdgeFit, cell_levels, clockwise, code_read, otsu_split, quad_sides, reidentify
 from ..types import Detection, ImarkerError
 from .corners import edge_fit
 
@@ -143,20 +143,6 @@ def _aligned_quads(quad: np.ndarray, n: int, align: np.ndarray) -> np.ndarray:
     return np.stack([x, y], axis=2)
 
 
-def _otsu_split(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Otsu's split of each row of ``cells`` (K, N): (threshold, low mean, high mean) per row
-    (sorted, all splits at once through cumulative sums)."""
-    v = np.sort(cells, axis=1)
-    cs = np.cumsum(v, axis=1)
-    m = v.shape[1]
-    i = np.arange(1, m)
-    m_lo_all = cs[:, :-1] / i
-    m_hi_all = (cs[:, -1:] - cs[:, :-1]) / (m - i)
-    j = np.argmax(i * (m - i) * (m_hi_all - m_lo_all) ** 2, axis=1)
-    rows = np.arange(len(cells))
-    return 0.5 * (v[rows, j] + v[rows, j + 1]), m_lo_all[rows, j], m_hi_all[rows, j]
-
-
 class CellReader:
     """The direct cell read and the identity rules of one dictionary.
 
@@ -201,10 +187,19 @@ class CellReader:
         inner bits must be within ``max_correction_rate`` of a dictionary code. ``confirm``: an
         exact read, to confirm a decode found another way.
         """
+        return self.read_views(grey, quads, (False,), confirm)[0]
+
+    def read_views(
+        self, grey: np.ndarray, quads: np.ndarray, mirrored: tuple[bool, ...], confirm: bool = False
+    ) -> list[list[Decoded | None]]:
+        """:meth:`read` of K clockwise quads from one sampling, once per entry of ``mirrored``: as
+        they are (False), or as mirror images (True: the bits' columns reversed; a mirrored code's
+        corners in its own order as it reads mirrored, what a read of the flipped image gives,
+        mapped back)."""
         rp = self.params.escalation
         k_n, n = len(quads), self.cells
         if k_n == 0:
-            return []
+            return [[] for _ in mirrored]
         cells, medians = cell_levels(grey, quads, n, rp.samples_per_cell, rp.sample_span)  # (K, N*N)
         if rp.despeckle_kernel:
             # and the median of each cell's samples: a speck of CSR glitter covers few of them
@@ -215,24 +210,30 @@ class CellReader:
             good[:] = False
         corrected = 0 if confirm else self.read_bits
         rate = (corrected + 0.5) / max(1, self.dictionary.maxCorrectionBits)
-        bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].astype(np.uint8)
-        # each read's bits as one integer: an exact read is a table look-up (OpenCV's identify
-        # compares with every code, ~17 us a call for ARUCO_ORIGINAL), the rest go to identify
-        words = bits.reshape(k_n, -1).astype(np.int64) @ (1 << np.arange((n - 2) ** 2, dtype=np.int64)[::-1])
+        plain = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].astype(np.uint8)
         exact = _exact_words(self.marker.dictionary)
+        weights = 1 << np.arange((n - 2) ** 2, dtype=np.int64)[::-1]
         k_q = len(quads)
-        out: list[Decoded | None] = [None] * k_q
-        # the mean read where it decodes, else the median read (the second K rows)
-        for k in np.flatnonzero(good):
-            if out[k % k_q] is not None:
-                continue
-            hit = exact.get(int(words[k]))
-            if hit is None and corrected > 0:
-                found, marker_id, rot = self.dictionary.identify(bits[k], rate)
-                hit = (int(marker_id), int(rot)) if found else None
-            if hit is not None:  # (np.roll by the rotation, as an index: np.roll costs ~10 us a call)
-                out[k % k_q] = (hit[0], quads[k % k_q][_ROLLED[hit[1]]].astype(np.float32))
-        return out
+        views = []
+        for mirror in mirrored:
+            bits = np.ascontiguousarray(plain[:, :, ::-1]) if mirror else plain
+            order = _MIRRORED if mirror else np.arange(4)
+            # each read's bits as one integer: an exact read is a table look-up (OpenCV's identify
+            # compares with every code, ~17 us a call for ARUCO_ORIGINAL), the rest go to identify
+            words = bits.reshape(k_n, -1).astype(np.int64) @ weights
+            out: list[Decoded | None] = [None] * k_q
+            # the mean read where it decodes, else the median read (the second K rows)
+            for k in np.flatnonzero(good):
+                if out[k % k_q] is not None:
+                    continue
+                hit = exact.get(int(words[k]))
+                if hit is None and corrected > 0:
+                    found, marker_id, rot = self.dictionary.identify(bits[k], rate)
+                    hit = (int(marker_id), int(rot)) if found else None
+                if hit is not None:  # (np.roll by the rotation, as an index: np.roll costs ~10 us a call)
+                    out[k % k_q] = (hit[0], quads[k % k_q][order][_ROLLED[hit[1]]].astype(np.float32))
+            views.append(out)
+        return views
 
     def _split(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cell levels (R, N*N) split into high and low per read (Otsu), each read's polarity from
@@ -241,7 +242,7 @@ class CellReader:
         only with ``both_polarities``): (high (R, N, N) bool, inverted (R,), good (R,))."""
         rp = self.params.escalation
         n = self.cells
-        thr, m_lo, m_hi = _otsu_split(cells)
+        thr, m_lo, m_hi = otsu_split(cells)
         high = (cells > thr[:, None]).reshape(-1, n, n)
         ring = np.ones((n, n), bool)
         ring[1:-1, 1:-1] = False
@@ -276,32 +277,44 @@ class CellReader:
         ``escalation.max_random_match``: 36h11 at 90 reads corrects 1 bit; the read is off (all
         None) where not even exact reads fit (ARUCO_ORIGINAL, 4x4 and 5x5 dictionaries) or for a
         dictionary left to OpenCV's read."""
+        return self.read_aligned_views(images, quads, align, (False,))[0]
+
+    def read_aligned_views(
+        self, images: list[np.ndarray], quads: np.ndarray, align: np.ndarray, mirrored: tuple[bool, ...]
+    ) -> list[list[Decoded | None]]:
+        """:meth:`read_aligned` from one sampling, once per entry of ``mirrored``: the quads as they
+        are (False) or as mirror images (True; as :meth:`read_views`). Each view is bound as one
+        aligned read (a read of the flipped image would be its own)."""
         rp = self.params.escalation
         k_n, n = len(quads), self.cells
-        out: list[Decoded | None] = [None] * k_n
+        outs: list[list[Decoded | None]] = [[None] * k_n for _ in mirrored]
         corrected = self.aligned_bits(self.aligned_reads(images, align))
         if k_n == 0 or not len(align) or corrected < 0:
-            return out
+            return outs
         codes = self._code_words(corrected)
         weights = 1 << np.arange((n - 2) ** 2, dtype=np.int64)[::-1]
         per = len(images) * len(align)
         cells = _aligned_cells(images, quads, n, align, rp.sample_span).reshape(k_n * per, n * n)
         high, inverted, good = self._split(cells)
-        bits = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].reshape(len(cells), -1).astype(np.int64)
-        words = bits @ weights
-        hits = [(j, codes[int(words[j])]) for j in np.flatnonzero(good) if int(words[j]) in codes]
+        plain = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1]
         rate = (corrected + 0.5) / max(1, self.dictionary.maxCorrectionBits)
-        for k in sorted(set(j // per for j, _ in hits)):
-            mine = [(j, i) for j, i in hits if j // per == k]
-            # the id read most often, at the mean of its alignments: the middle of the region of
-            # alignments that read it (the first one found may sit at its rim)
-            best = max(set(i for _, i in mine), key=lambda c: sum(i == c for _, i in mine))
-            js = [j for j, i in mine if i == best]
-            q = _aligned_quads(quads[k], n, align[np.array(js) % len(align)].mean(axis=0)[None])[0]
-            found, marker_id, rot = self.dictionary.identify(bits[js[0]].reshape(n - 2, n - 2).astype(np.uint8), rate)
-            if found and int(marker_id) == best:
-                out[k] = (best, np.roll(q, rot, axis=0).astype(np.float32))
-        return out
+        for mirror, out in zip(mirrored, outs):
+            bits = (plain[:, :, ::-1] if mirror else plain).reshape(len(cells), -1).astype(np.int64)
+            words = bits @ weights
+            hits = [(j, codes[int(words[j])]) for j in np.flatnonzero(good) if int(words[j]) in codes]
+            for k in sorted(set(j // per for j, _ in hits)):
+                mine = [(j, i) for j, i in hits if j // per == k]
+                # the id read most often, at the mean of its alignments: the middle of the region of
+                # alignments that read it (the first one found may sit at its rim)
+                best = max(set(i for _, i in mine), key=lambda c: sum(i == c for _, i in mine))
+                js = [j for j, i in mine if i == best]
+                q = _aligned_quads(quads[k], n, align[np.array(js) % len(align)].mean(axis=0)[None])[0]
+                if mirror:  # (the mirror image's grid runs from the quad's second corner, leftwards)
+                    q = q[_MIRRORED]
+                found, marker_id, rot = self.dictionary.identify(bits[js[0]].reshape(n - 2, n - 2).astype(np.uint8), rate)
+                if found and int(marker_id) == best:
+                    out[k] = (best, np.roll(q, rot, axis=0).astype(np.float32))
+        return outs
 
     def _code_words(self, corrected: int) -> dict[int, int]:
         """Every code of the dictionary in its four rotations, and every pattern ``corrected``
@@ -321,20 +334,24 @@ class CellReader:
             self._words[corrected] = words
         return self._words[corrected]
 
-    def confirmed(self, source: np.ndarray, found: list[Decoded], max_side: float = np.inf) -> list[Decoded]:
+    def confirmed(self, source: np.ndarray, found: list[Decoded], max_side: float = np.inf, mirrored: bool = False) -> list[Decoded]:
         """``found`` without the decodes up to ``max_side`` px (mean side) that an exact direct read
-        at their corners does not read as the same id: a dense dictionary's guard (a random
-        pattern is one of its codes with probability > ``max_random_match``)."""
+        at their corners does not read as the same id (read as mirror images where ``mirrored``):
+        a dense dictionary's guard (a random pattern is one of its codes with probability >
+        ``max_random_match``)."""
         quad = clockwise(np.stack([c for _, c in found]).astype(np.float64))
         keep = np.ones(len(found), bool)
         idx = np.flatnonzero(quad_sides(quad)[0] <= max_side)
-        for k, r in zip(idx, self.read(source, quad[idx], confirm=True) if len(idx) else []):
+        for k, r in zip(idx, self.read_views(source, quad[idx], (mirrored,), confirm=True)[0] if len(idx) else []):
             keep[k] = r is not None and r[0] == found[k][0]
         return [f for f, good in zip(found, keep) if good]
 
 
 #: np.roll(corners, r, axis=0) as an index, per rotation r
 _ROLLED = tuple((np.arange(4) - r) % 4 for r in range(4))
+#: a clockwise quad's corners as its mirror image's grid runs: the columns reversed (cell (r, c)
+#: of the grid from these corners is cell (r, n - 1 - c) of the quad's)
+_MIRRORED = np.array([1, 0, 3, 2])
 
 
 @lru_cache(maxsize=16)

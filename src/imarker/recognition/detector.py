@@ -36,7 +36,7 @@ from ..types import Detection, ImarkerError, check_image
 from .candidates import CandidateSource, Candidates, MaskContours, OpenCVCandidates, merged
 from .corners import borders_are_bright, edge_fit, own_edges, quads_ok, refine_detections, stayed_near
 from .decode import CellReader, random_match, decode_confidence, direct_read_bits
-from .escalation import Escalation
+from .escalation import Escalation, flip_x
 from .quads import OwnQuads, warm_up
 
 __all__ = ["MarkerDetector", "detect_markers", "deduplicate", "prepare"]
@@ -60,12 +60,6 @@ class _Lane:
         #: the chance that a random pattern is read as one of its codes (OpenCV's read, exact): the
         #: tie-break where two dictionaries read one place
         self.random_match = random_match(reader.dictionary, 0)
-
-
-def _flip_x(corners: np.ndarray, width: int) -> np.ndarray:
-    c = np.array(corners, dtype=np.float32)
-    c[..., 0] = (width - 1) - c[..., 0]
-    return c
 
 
 def deduplicate(detections: list[Detection]) -> list[Detection]:
@@ -201,13 +195,14 @@ class MarkerDetector:
 
     def _detect_once(
         self, image: np.ndarray, source: np.ndarray, gamma: float = 1.0, own: np.ndarray | None = None, opencv: bool = True,
-        n_open: int = 0,
-    ) -> tuple[list[tuple[int, _Item]], tuple[float, float, float]]:
+        n_open: int = 0, mirror_own: bool = False,
+    ) -> tuple[list[tuple[int, _Item, bool]], tuple[float, float, float]]:
         """One pass: the candidate search (the sources' when ``opencv``, every dictionary at once),
         then per dictionary lane one edge-line pass over its markers and the code-like undecoded
         quads together (the sources', then the ``own`` search's (K, 4, 2), whose first ``n_open``
-        open-side quads are read within their own budget), then its escalation.
-        Returns (lane index, item) pairs and the ms spent."""
+        open-side quads are read within their own budget), then its escalation (``mirror_own``:
+        the own quads read as mirror images too). Returns (lane index, item, read mirrored)
+        triples and the ms spent."""
         t0 = _clock()
         cand = self._candidates(image, source) if opencv else Candidates([], np.zeros((0, 4, 2), np.float32))
         found_all, rejected, which = cand.decoded, cand.quads, cand.dictionary_indices()
@@ -215,7 +210,7 @@ class MarkerDetector:
         if not found_all and opencv:
             # (OpenCV's coarse look at the negative for large low-contrast outlines)
             rejected = np.concatenate([rejected, *(s.look_again(image) for s in self.sources)])
-        out: list[tuple[int, _Item]] = []
+        out: list[tuple[int, _Item, bool]] = []
         esc = ref = 0.0
         for k, lane in enumerate(self.lanes):
             ta = _clock()
@@ -233,18 +228,20 @@ class MarkerDetector:
                 exact = np.r_[exact, np.ones(len(mine), bool)]
             t1b = _clock()
             items: list[_Item] = [(i, c, None) for i, c in found]
+            mirrored = [False] * len(items)
             t2 = t1b
             if (found and self.params.corner_refinement == "edges") or len(quads):
                 items, edged, ok = self._edge_pass(source, found, quads, gamma, lane.cells)
                 t2 = _clock()
                 if len(quads):
-                    got, from_exact = lane.escalation.run(image, source, quads, edged, ok, exact)
-                    items += own_edges(source, got, from_exact, self._own_fit if self.params.corner_refinement == "edges" else None,
-                                       lane.cells, self.params.edge_max_shift, gamma)
+                    got = lane.escalation.run(image, source, quads, edged, ok, exact, mirror_own)
+                    items += own_edges(source, got.decoded, got.exact, self._own_fit if self.params.corner_refinement == "edges" else None,
+                                       lane.cells, self.params.edge_max_shift, gamma, got.mirrored)
+                    mirrored += got.mirrored
             t3 = _clock()
             esc += t1b - ta + t3 - t2
             ref += t2 - t1b
-            out += [(k, item) for item in items]
+            out += [(k, item, m) for item, m in zip(items, mirrored)]
         # ms: the candidate search; the escalation; the shared edge-line pass (counted as refinement)
         return out, (1000.0 * (t1 - t0), 1000.0 * esc, 1000.0 * ref)
 
@@ -335,29 +332,31 @@ class MarkerDetector:
     def _passes(
         self, image: np.ndarray, grey: np.ndarray, gamma: float, own: tuple[tuple[np.ndarray, int], float] | None, opencv: bool
     ) -> tuple[list[Detection], dict[int, tuple], tuple]:
-        """The plain pass and, when mirrored markers are allowed, the mirrored one (one own search
-        serves both: a mirror image is the same quads, flipped)."""
+        """The plain pass and, when mirrored markers are allowed, the mirrored one: the sources'
+        search on the flipped image (OpenCV decodes mirror images there); the own quads are read
+        as mirror images in the plain pass, from the same samples (a mirror image is the same
+        quads, read with the grid's columns reversed)."""
         names = [lane.name for lane in self.lanes]
         w = image.shape[1]
         (quads, n_open), t_own = ((None, 0), 0.0) if own is None else own
-        found, ms = self._detect_once(image, grey, gamma, quads, opencv, n_open)
+        mirrored = self.marker.allow_mirrored
+        found, ms = self._detect_once(image, grey, gamma, quads, opencv, n_open, mirrored)
         ms = (ms[0] + t_own, ms[1], ms[2])
         pre: dict[int, tuple] = {}
         dets = []
-        for k, (i, c, e) in found:
-            dets.append(Detection(i, np.ascontiguousarray(c, np.float32), names[k]))
+        for k, (i, c, e), m in found:
+            dets.append(Detection(i, np.ascontiguousarray(c, np.float32), names[k], mirrored=m))
             if e is not None:
                 pre[id(dets[-1])] = e
-        if self.marker.allow_mirrored:
+        if mirrored and opencv:
             flipped = cv2.flip(image, 1)
             flipped_grey = flipped if grey is image else cv2.flip(grey, 1)
-            flipped_own = None if quads is None else _flip_x(quads, w).astype(np.float64)
-            found, ms2 = self._detect_once(flipped, flipped_grey, gamma, flipped_own, opencv, n_open)
+            found, ms2 = self._detect_once(flipped, flipped_grey, gamma)
             ms = tuple(a + b for a, b in zip(ms, ms2))
-            for k, (i, c, e) in found:
-                dets.append(Detection(i, _flip_x(c, w), names[k], mirrored=True))
+            for k, (i, c, e), _ in found:
+                dets.append(Detection(i, flip_x(c, w), names[k], mirrored=True))
                 if e is not None:
-                    pre[id(dets[-1])] = (_flip_x(e[0], w), e[1], e[2])
+                    pre[id(dets[-1])] = (flip_x(e[0], w), e[1], e[2])
         return dets, pre, ms
 
     def detect(

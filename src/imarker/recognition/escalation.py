@@ -10,6 +10,8 @@ CLAHE), within ``escalation.max_crops`` searches per pass (:class:`~imarker.conf
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import cv2
 import numpy as np
 
@@ -18,7 +20,23 @@ from ..kernels import clockwise, inner_spread, quad_sides
 from .candidates import OpenCVCandidates
 from .decode import CellReader, Decoded, alignments
 
-__all__ = ["Escalation"]
+__all__ = ["Escalation", "Escalated", "flip_x"]
+
+
+class Escalated(NamedTuple):
+    """The escalation pass's decodes (:meth:`Escalation.run`), with two flags each."""
+
+    decoded: list[Decoded]  #: (id, corners (4, 2) float32 in the marker's own order) per decode
+    exact: list[bool]  #: read on an own quad (on the code's outline already)
+    mirrored: list[bool]  #: read as a mirror image (corners in its own order as it reads mirrored)
+
+
+def flip_x(corners: np.ndarray, width: int) -> np.ndarray:
+    """``corners`` (..., 2) px mirrored left to right in an image ``width`` px wide (as
+    ``cv2.flip(image, 1)`` maps pixel centres), float32."""
+    c = np.array(corners, dtype=np.float32)
+    c[..., 0] = (width - 1) - c[..., 0]
+    return c
 
 
 def _near(quad: np.ndarray, decoded: list[np.ndarray]) -> bool:
@@ -80,42 +98,71 @@ class Escalation:
         return rej[order]
 
     def run(
-        self, image: np.ndarray, source: np.ndarray, quads: np.ndarray, edged: np.ndarray, ok: np.ndarray, exact: np.ndarray | None = None
-    ) -> tuple[list[Decoded], list[bool]]:
+        self, image: np.ndarray, source: np.ndarray, quads: np.ndarray, edged: np.ndarray, ok: np.ndarray, exact: np.ndarray | None = None,
+        mirrored: bool = False,
+    ) -> Escalated:
         """Decodes of the code-like ``quads`` (K, 4, 2) of ``image`` (the detector's input), read in
         ``source`` (its grey refine image) at their edge-line corners ``edged`` where ``ok``, and
         whether each came from an ``exact`` quad (K,) bool: the own search's, on the code's outline
         already, read at their own corners first (a glowing cut edge just outside pulls the edge
-        fit), then at the edge-line corners."""
-        rp = self.params.escalation
+        fit), then at the edge-line corners. ``mirrored``: the exact quads are read as mirror
+        images as well, from the same samples (direct and aligned reads; their crop searches in
+        the flipped crop): what a pass over the flipped image gives them, in ``image``'s px."""
         exact = np.zeros(len(quads), bool) if exact is None else exact
-        out: list[Decoded] = []
+        views = (False, True) if mirrored else (False,)
         # 1. direct read at edge-refined corners (the contour may sit half a cell inside)
         sides = quad_sides(quads)[0]
         use = np.where((ok & ~exact)[:, None, None], edged, quads)
-        reads = self.reader.read(source, use)
-        again = [k for k, r in enumerate(reads) if r is None and exact[k] and ok[k]]
-        for k, r in zip(again, self.reader.read(source, edged[again]) if again else []):
-            reads[k] = r
+        reads = self.reader.read_views(source, use, views)
+        if mirrored:  # (the other quads' mirror images: the flipped image's own contour search)
+            reads[1] = [r if exact[k] else None for k, r in enumerate(reads[1])]
+        again = [k for k in range(len(quads)) if exact[k] and ok[k] and any(view[k] is None for view in reads)]
+        for view, got in zip(reads, self.reader.read_views(source, edged[again], views) if again else []):
+            for k, r in zip(again, got):
+                if view[k] is None:
+                    view[k] = r
         # 1b. own quads still unread: exact reads at grid alignments about them (small blurred
         # codes whose found outline sits a fraction of a cell off; docs/faint-codes.md)
         # (not where a direct read decoded: its corners are the better ones)
-        done = [r[1] for r in reads if r is not None]
-        again = [k for k, r in enumerate(reads) if r is None and exact[k] and not _near(quads[k], done)]
+        unread = []
+        for view in reads:
+            done = [r[1] for r in view if r is not None]
+            unread.append({k for k, r in enumerate(view) if r is None and exact[k] and not _near(quads[k], done)})
+        again = sorted(set().union(*unread))
         if again and len(self.alignments):
             images = [source, cv2.medianBlur(source, 3)] if self.params.own.align_despeckled else [source]
-            for k, r in zip(again, self.reader.read_aligned(images, quads[again], self.alignments)):
-                reads[k] = r
-        out += [r for r in reads if r is not None]
-        from_exact = [bool(exact[k]) for k, r in enumerate(reads) if r is not None]
-        todo = [k for k, r in enumerate(reads) if r is None]
-        # 2. small or steep quads: a contour search in an upscaled crop (plain, negative, CLAHE);
-        # own quads of any size, within their own budget (a large faint code OpenCV's whole-frame
-        # search missed is found in its crop: the UV torch capture, despeckled and negated)
-        budgets = {False: rp.max_crops, True: self.params.own.max_crops}
+            for view, todo, got in zip(reads, unread, self.reader.read_aligned_views(images, quads[again], self.alignments, views)):
+                for k, r in zip(again, got):
+                    if k in todo:
+                        view[k] = r
+        out = Escalated([], [], [])
         # every quad's shortest and longest side at once (a call per quad cost ~30 us on textured frames)
-        side_len = np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2) if len(todo) else np.zeros((0, 4))
+        side_len = np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2)
         shortest, longest = side_len.min(axis=1, initial=np.inf), side_len.max(axis=1, initial=0.0)
+        for mirror, view in zip(views, reads):
+            got = [r for r in view if r is not None]
+            out.decoded.extend(got)
+            out.exact.extend(bool(exact[k]) for k, r in enumerate(view) if r is not None)
+            out.mirrored.extend([mirror] * len(got))
+            # (the mirror images of the exact quads only)
+            todo = [k for k, r in enumerate(view) if r is None and (exact[k] or not mirror)]
+            crops = self._crops(image, source, quads, todo, sides, shortest, longest, exact, got, mirror)
+            out.decoded.extend(crops)
+            out.exact.extend([False] * len(crops))
+            out.mirrored.extend([mirror] * len(crops))
+        return out
+
+    def _crops(
+        self, image: np.ndarray, source: np.ndarray, quads: np.ndarray, todo: list[int], sides: np.ndarray, shortest: np.ndarray,
+        longest: np.ndarray, exact: np.ndarray, decoded: list[Decoded], mirrored: bool,
+    ) -> list[Decoded]:
+        """2. Small or steep unread quads ``todo``: a contour search in an upscaled crop (plain,
+        negative, CLAHE); own quads of any size, within their own budget (a large faint code
+        OpenCV's whole-frame search missed is found in its crop: the UV torch capture, despeckled
+        and negated); not near one of the view's ``decoded``. ``mirrored``: in the flipped crop."""
+        rp = self.params.escalation
+        budgets = {False: rp.max_crops, True: self.params.own.max_crops}
+        out: list[Decoded] = []
         for k in todo:
             if budgets[False] <= 0 and budgets[True] <= 0:
                 break
@@ -127,34 +174,37 @@ class Escalation:
             own = bool(exact[k]) and not (small or steep)
             if not (small or steep or own) or budgets[own] <= 0:
                 continue
-            if _near(q, [c for _, c in out]):
+            if _near(q, [c for _, c in decoded + out]):
                 continue
-            got, budgets[own] = self._crop_search(image, source, q, short, budgets[own], native=own)
+            got, budgets[own] = self._crop_search(image, source, q, short, budgets[own], native=own, mirrored=mirrored)
             if got and self.reader.read_bits < 0:
                 # a dense dictionary (a random pattern is a code with probability > max_random_match):
                 # keep a crop-search decode only when an exact direct read at its corners agrees
                 # (a blob in a mask read as a 4x4 code does not survive this)
-                got = self.reader.confirmed(source, got)
+                got = self.reader.confirmed(source, got, mirrored=mirrored)
             out += got
-            from_exact += [False] * len(got)
-        return out, from_exact
+        return out
 
     def _crop_search(
-        self, image: np.ndarray, source: np.ndarray, q: np.ndarray, short: float, budget: int, native: bool = False
+        self, image: np.ndarray, source: np.ndarray, q: np.ndarray, short: float, budget: int, native: bool = False,
+        mirrored: bool = False,
     ) -> tuple[list[Decoded], int]:
         """OpenCV's search in an upscaled crop about quad ``q`` (plain, negative, despeckled, CLAHE:
         the first that decodes), each try one of ``budget``; the decodes in ``image``'s px and the
         budget left. ``native``: a quad already over the target side is searched at its own scale
-        (the UV torch capture's 180 px code decodes there, not at 1.5x nor shrunk)."""
+        (the UV torch capture's 180 px code decodes there, not at 1.5x nor shrunk). ``mirrored``:
+        the crop of the flipped image about the flipped quad (mirrored codes; corners mapped back)."""
         rp = self.params.escalation
         h, w = image.shape[:2]
+        if mirrored:
+            q = flip_x(q, w)
         scale = float(np.clip(rp.crop_target_side_px / max(short, 1.0), rp.crop_min_scale, rp.crop_max_scale))
         if native and short >= rp.crop_target_side_px:
             scale = 1.0
         m = short * rp.crop_margin + 4
         x0, y0 = int(max(0, q[:, 0].min() - m)), int(max(0, q[:, 1].min() - m))
         x1, y1 = int(min(w, q[:, 0].max() + m + 1)), int(min(h, q[:, 1].max() + m + 1))
-        crop = source[y0:y1, x0:x1]
+        crop = cv2.flip(source[y0:y1, w - x1 : w - x0], 1) if mirrored else source[y0:y1, x0:x1]
         if crop.shape[0] < 8 or crop.shape[1] < 8:
             return [], budget
         up = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
@@ -178,4 +228,5 @@ class Escalation:
             if got:
                 break
         sc = np.array(crop.shape[1::-1], np.float32) / np.array(up.shape[1::-1], np.float32)
-        return [(i, (c + 0.5) * sc - 0.5 + np.float32([x0, y0])) for i, c in got], budget
+        got = [(i, (c + 0.5) * sc - 0.5 + np.float32([x0, y0])) for i, c in got]
+        return ([(i, flip_x(c, w)) for i, c in got] if mirrored else got), budget
