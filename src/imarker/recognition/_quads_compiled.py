@@ -183,90 +183,6 @@ def fit_quads(
 
 
 @njit(cache=True, nogil=True)
-def _counting_order(key: np.ndarray, n_keys: int, order_in: np.ndarray) -> np.ndarray:
-    """``order_in`` stably reordered by ``key[order_in]`` (0 <= key < n_keys)."""
-    counts = np.zeros(n_keys + 1, np.int64)
-    for i in order_in:
-        counts[key[i] + 1] += 1
-    for k in range(n_keys):
-        counts[k + 1] += counts[k]
-    out = np.empty(len(order_in), np.int64)
-    for i in order_in:
-        out[counts[key[i]]] = i
-        counts[key[i]] += 1
-    return out
-
-
-@njit(cache=True, nogil=True)
-def _pair_points(binary: np.ndarray, dark: np.ndarray, n_dark: int, bright: np.ndarray, n_bright: int, min_len: int) -> tuple:
-    """The boundary points between a dark and a bright pixel (right and lower neighbours) whose
-    components both border at least ``min_len`` such points (a smaller component holds no
-    cluster that long; on textured frames this leaves out most specks): (dark label (P,), bright
-    label (P,), midpoint (P, 2) float64, unit step from the dark to the bright pixel (P, 2) int64)."""
-    h, w = binary.shape
-    n_d = np.zeros(n_dark, np.int64)
-    n_b = np.zeros(n_bright, np.int64)
-    cap = 2 * h * w
-    pd = np.empty(cap, np.int32)
-    pb = np.empty(cap, np.int32)
-    code = np.empty(cap, np.int64)
-    m = 0
-    for y in range(h):
-        for x in range(w):
-            v = binary[y, x]
-            if v == 127:
-                continue
-            for d in range(2):
-                yy = y + d
-                xx = x + 1 - d
-                if yy >= h or xx >= w:
-                    continue
-                u = binary[yy, xx]
-                if u == 127 or u == v:
-                    continue
-                if v == 0:
-                    ld, lb = dark[y, x], bright[yy, xx]
-                else:
-                    ld, lb = dark[yy, xx], bright[y, x]
-                n_d[ld] += 1
-                n_b[lb] += 1
-                pd[m] = ld
-                pb[m] = lb
-                # pixel index, direction and which side is dark
-                code[m] = ((y * w + x) * 2 + d) * 2 + (v == 0)
-                m += 1
-    keep_d = n_d >= min_len
-    keep_b = n_b >= min_len
-    n = 0
-    for i in range(m):
-        if keep_d[pd[i]] and keep_b[pb[i]]:
-            n += 1
-    out_d = np.empty(n, np.int64)
-    out_b = np.empty(n, np.int64)
-    xy = np.empty((n, 2), np.float64)
-    step = np.empty((n, 2), np.int64)
-    k = 0
-    for i in range(m):
-        if not (keep_d[pd[i]] and keep_b[pb[i]]):
-            continue
-        c = code[i]
-        dark_first = c & 1
-        d = (c >> 1) & 1
-        pix = c >> 2
-        y, x = pix // w, pix % w
-        out_d[k] = pd[i]
-        out_b[k] = pb[i]
-        if dark_first:
-            step[k, 0], step[k, 1] = 1 - d, d
-        else:
-            step[k, 0], step[k, 1] = d - 1, -d
-        xy[k, 0] = x + 0.5 * (1 - d)
-        xy[k, 1] = y + 0.5 * d
-        k += 1
-    return out_d, out_b, xy, step
-
-
-@njit(cache=True, nogil=True)
 def _angle_order(ang: np.ndarray, src: np.ndarray, cnt: int, counts: np.ndarray, out: np.ndarray) -> None:
     """``src[:cnt]`` stably sorted by ``ang[:cnt]`` (radians in [-pi, pi]) into ``out``: a counting
     sort into ``cnt`` equal buckets, then an insertion sort (about one point a bucket: linear time;
@@ -296,72 +212,98 @@ def _angle_order(ang: np.ndarray, src: np.ndarray, cnt: int, counts: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
-def _sides(pd: np.ndarray, pb: np.ndarray, xy: np.ndarray, step: np.ndarray, order: np.ndarray, min_len: int, max_len: int) -> tuple:
-    """The points of ``order`` (grouped by pair) split by side and ordered by angle: see
-    :func:`boundary_clusters`."""
-    m = len(order)
-    cl_pts = np.empty(m, np.int64)
-    starts = np.empty(2 * m + 1, np.int64)
-    bright_inside = np.empty(2 * m, np.bool_)
-    tmp_out = np.empty(m, np.int64)
-    tmp_in = np.empty(m, np.int64)
-    ang = np.empty(m)
-    bucket = np.empty(m + 1, np.int64)
-    k_n = 0
-    filled = 0
-    starts[0] = 0
-    i = 0
-    while i < m:
-        j = i
-        a, b = pd[order[i]], pb[order[i]]
-        cx = 0.0
-        cy = 0.0
-        while j < m and pd[order[j]] == a and pb[order[j]] == b:
-            cx += xy[order[j], 0]
-            cy += xy[order[j], 1]
-            j += 1
-        cnt = j - i
-        if cnt < min_len:
-            i = j
-            continue
-        cx /= cnt
-        cy /= cnt
-        n_out = 0
-        n_in = 0
-        for t in range(i, j):
-            p = order[t]
-            if (xy[p, 0] - cx) * step[p, 0] + (xy[p, 1] - cy) * step[p, 1] > 0:
-                tmp_out[n_out] = p
-                n_out += 1
-            else:
-                tmp_in[n_in] = p
-                n_in += 1
-        # the bright-inside side (the step points towards the centroid) first
-        for side in range(2):
-            src = tmp_in if side == 0 else tmp_out
-            cnt = n_in if side == 0 else n_out
-            if cnt < min_len or cnt > max_len:
+def _boundary_points(binary: np.ndarray, dark: np.ndarray, bright: np.ndarray, n_dark: int, n_bright: int, min_len: int) -> tuple:
+    """The boundary points between a dark and a bright pixel (right and lower neighbours) whose
+    components both border at least ``min_len`` such points (a smaller component holds no
+    cluster that long; on textured frames this leaves out most specks), grouped by dark label in
+    scan order: (point codes (P,) int64: y << 20 | x << 2 | direction << 1 | dark first, bright
+    labels (P,) int32, each dark label's first point (n_dark + 1,) int64)."""
+    h, w = binary.shape
+    n_d = np.zeros(n_dark, np.int64)
+    n_b = np.zeros(n_bright, np.int64)
+    cap = 2 * h * w
+    pd = np.empty(cap, np.int32)
+    pb = np.empty(cap, np.int32)
+    code = np.empty(cap, np.int64)
+    m = 0
+    for y in range(h):
+        for x in range(w):
+            v = binary[y, x]
+            if v == 127:
                 continue
-            sx = 0.0
-            sy = 0.0
-            for t in range(cnt):
-                sx += xy[src[t], 0]
-                sy += xy[src[t], 1]
-            sx /= cnt
-            sy /= cnt
-            for t in range(cnt):
-                ang[t] = math.atan2(xy[src[t], 1] - sy, xy[src[t], 0] - sx)
-            _angle_order(ang, src, cnt, bucket, cl_pts[filled : filled + cnt])
-            filled += cnt
-            bright_inside[k_n] = side == 0
-            k_n += 1
-            starts[k_n] = filled
-        i = j
-    pts = np.empty((filled, 2), np.float64)
-    for t in range(filled):
-        pts[t, 0] = xy[cl_pts[t], 0]
-        pts[t, 1] = xy[cl_pts[t], 1]
-    return pts, starts[: k_n + 1].copy(), bright_inside[:k_n].copy()
+            for d in range(2):
+                yy = y + d
+                xx = x + 1 - d
+                if yy >= h or xx >= w:
+                    continue
+                u = binary[yy, xx]
+                if u == 127 or u == v:
+                    continue
+                if v == 0:
+                    ld, lb = dark[y, x], bright[yy, xx]
+                else:
+                    ld, lb = dark[yy, xx], bright[y, x]
+                n_d[ld] += 1
+                n_b[lb] += 1
+                pd[m] = ld
+                pb[m] = lb
+                code[m] = (y << 20) | (x << 2) | (d << 1) | (1 if v == 0 else 0)
+                m += 1
+    first = np.zeros(n_dark + 1, np.int64)
+    for i in range(m):
+        if n_d[pd[i]] >= min_len and n_b[pb[i]] >= min_len:
+            first[pd[i] + 1] += 1
+    for k in range(n_dark):
+        first[k + 1] += first[k]
+    at = first[:n_dark].copy()
+    out_code = np.empty(first[n_dark], np.int64)
+    out_b = np.empty(first[n_dark], np.int32)
+    for i in range(m):
+        a = pd[i]
+        if n_d[a] >= min_len and n_b[pb[i]] >= min_len:
+            out_code[at[a]] = code[i]
+            out_b[at[a]] = pb[i]
+            at[a] += 1
+    return out_code, out_b, first
+
+
+@njit(cache=True, nogil=True)
+def _by_bright_label(code: np.ndarray, lab_b: np.ndarray, first: np.ndarray, n_bright: int) -> None:
+    """Each dark label's points (``first``) stably sorted by bright label in place: the points of
+    each component pair one run, in scan order."""
+    seen = np.full(n_bright, -1, np.int64)
+    at = np.zeros(n_bright, np.int64)
+    labels = np.empty(n_bright, np.int64)
+    tmp_code = np.empty(len(code), np.int64)
+    tmp_b = np.empty(len(code), np.int32)
+    for a in range(len(first) - 1):
+        s, e = first[a], first[a + 1]
+        if e - s < 2:
+            continue
+        n_l = 0
+        for i in range(s, e):
+            b = lab_b[i]
+            if seen[b] != a:
+                seen[b] = a
+                at[b] = 0
+                labels[n_l] = b
+                n_l += 1
+            at[b] += 1
+        if n_l == 1:
+            continue
+        lab = np.sort(labels[:n_l])
+        run = s
+        for t in range(n_l):
+            c = at[lab[t]]
+            at[lab[t]] = run
+            run += c
+        for i in range(s, e):
+            b = lab_b[i]
+            tmp_code[at[b]] = code[i]
+            tmp_b[at[b]] = b
+            at[b] += 1
+        code[s:e] = tmp_code[s:e]
+        lab_b[s:e] = tmp_b[s:e]
 
 
 @njit(cache=True, nogil=True)
@@ -372,15 +314,108 @@ def boundary_clusters(
     (0 / 127 / 255; ``dark``, ``bright`` int32 4-connected labels, 0 = none), one cluster per pair
     and side: does the dark-to-bright step point away from the pair's centroid (a dark region
     inside) or towards it. Clusters of ``min_len`` .. ``max_len`` points are kept, each ordered by
-    angle about its centroid (ties in scan order).
+    angle about its centroid (ties in scan order); the clusters by dark, then bright label.
 
     Returns (points (P, 2) float64, starts (K + 1,) int64, bright_inside (K,) bool)."""
-    pd, pb, xy, step = _pair_points(binary, dark, n_dark, bright, n_bright, min_len)
-    # by component pair (a stable two-pass counting sort: bright label, then dark label)
-    order = _counting_order(pb, n_bright, np.arange(len(pd)))
-    order = _counting_order(pd, n_dark, order)
-    # gathered once, so the pair runs are read in sequence
-    return _sides(pd[order], pb[order], xy[order], step[order], np.arange(len(order)), min_len, max_len)
+    code, lab_b, first = _boundary_points(binary, dark, bright, n_dark, n_bright, min_len)
+    _by_bright_label(code, lab_b, first, n_bright)
+    xs, ys, sx, sy = _point_coords(code)
+    return _pair_sides(xs, ys, sx, sy, lab_b, first, min_len, max_len)
+
+
+@njit(cache=True, nogil=True)
+def _point_coords(code: np.ndarray) -> tuple:
+    """Boundary point codes (:func:`_boundary_points`) as midpoints (x, y) float64 and unit steps
+    from the dark to the bright pixel (x, y) int64."""
+    m = len(code)
+    xs = np.empty(m)
+    ys = np.empty(m)
+    sx = np.empty(m, np.int64)
+    sy = np.empty(m, np.int64)
+    for i in range(m):
+        c = code[i]
+        d = (c >> 1) & 1
+        x = (c >> 2) & 0x3FFFF
+        y = c >> 20
+        xs[i] = x + 0.5 * (1 - d)
+        ys[i] = y + 0.5 * d
+        if c & 1:  # the dark pixel first: the step points right or down
+            sx[i], sy[i] = 1 - d, d
+        else:
+            sx[i], sy[i] = d - 1, -d
+    return xs, ys, sx, sy
+
+
+@njit(cache=True, nogil=True)
+def _pair_sides(
+    xs: np.ndarray, ys: np.ndarray, sx: np.ndarray, sy: np.ndarray, lab_b: np.ndarray, first: np.ndarray, min_len: int, max_len: int
+) -> tuple:
+    """The points of each component pair (runs of ``lab_b`` within each dark label's ``first``)
+    split by side and ordered by angle: see :func:`boundary_clusters`."""
+    m = len(xs)
+    cl_pts = np.empty(m, np.int64)
+    starts = np.empty(2 * m + 1, np.int64)
+    bright_inside = np.empty(2 * m, np.bool_)
+    tmp_out = np.empty(m, np.int64)
+    tmp_in = np.empty(m, np.int64)
+    ang = np.empty(m)
+    bucket = np.empty(m + 1, np.int64)
+    k_n = 0
+    filled = 0
+    starts[0] = 0
+    for a in range(len(first) - 1):
+        i = first[a]
+        e = first[a + 1]
+        while i < e:
+            j = i
+            b = lab_b[i]
+            cx = 0.0
+            cy = 0.0
+            while j < e and lab_b[j] == b:
+                cx += xs[j]
+                cy += ys[j]
+                j += 1
+            cnt = j - i
+            if cnt < min_len:
+                i = j
+                continue
+            cx /= cnt
+            cy /= cnt
+            n_out = 0
+            n_in = 0
+            for p in range(i, j):
+                if (xs[p] - cx) * sx[p] + (ys[p] - cy) * sy[p] > 0:
+                    tmp_out[n_out] = p
+                    n_out += 1
+                else:
+                    tmp_in[n_in] = p
+                    n_in += 1
+            # the bright-inside side (the step points towards the centroid) first
+            for side in range(2):
+                src = tmp_in if side == 0 else tmp_out
+                cnt = n_in if side == 0 else n_out
+                if cnt < min_len or cnt > max_len:
+                    continue
+                mx = 0.0
+                my = 0.0
+                for t in range(cnt):
+                    mx += xs[src[t]]
+                    my += ys[src[t]]
+                mx /= cnt
+                my /= cnt
+                for t in range(cnt):
+                    ang[t] = math.atan2(ys[src[t]] - my, xs[src[t]] - mx)
+                _angle_order(ang, src, cnt, bucket, cl_pts[filled : filled + cnt])
+                filled += cnt
+                bright_inside[k_n] = side == 0
+                k_n += 1
+                starts[k_n] = filled
+            i = j
+    pts = np.empty((filled, 2), np.float64)
+    for t in range(filled):
+        pts[t, 0] = xs[cl_pts[t]]
+        pts[t, 1] = ys[cl_pts[t]]
+    return pts, starts[: k_n + 1].copy(), bright_inside[:k_n].copy()
 
 
 # the 8 neighbours, clockwise on screen (y down): E, SE, S, SW, W, NW, N, NE
