@@ -140,6 +140,12 @@ def fit_quads(
     returns (K,) bool."""
     k_n = len(starts) - 1
     ok = np.zeros(k_n, np.bool_)
+    longest = 0
+    for k in range(k_n):
+        longest = max(longest, starts[k + 1] - starts[k])
+    keep_all = np.empty(longest, np.bool_)  # (scratch, shared by the contours)
+    idx = np.empty(4, np.int64)
+    lines = np.empty((4, 4))
     for k in range(k_n):
         s, e = starts[k], starts[k + 1]
         n = e - s
@@ -162,9 +168,9 @@ def fit_quads(
         diag = math.hypot(px[i2] - px[i0], py[i2] - py[i0])
         if diag < 4.0 or d1 < 0.15 * diag or d3 < 0.15 * diag:
             continue
-        idx = np.array([i0, i1, i2, i3])
-        keep = np.ones(n, np.bool_)
-        lines = np.empty((4, 4))
+        idx[0], idx[1], idx[2], idx[3] = i0, i1, i2, i3
+        keep = keep_all[:n]
+        keep[:] = True
         side_sum = 0.0
         for j in range(4):
             a, b = idx[j], idx[(j + 1) % 4]
