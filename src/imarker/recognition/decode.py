@@ -212,6 +212,9 @@ class CellReader:
         rate = (corrected + 0.5) / max(1, self.dictionary.maxCorrectionBits)
         plain = (high ^ inverted[:, None, None])[:, 1:-1, 1:-1].astype(np.uint8)
         exact = _exact_words(self.marker.dictionary)
+        # (a pattern more than ``corrected`` bits from every code needs no identify: the aligned
+        # read's table of the codes and their 1-bit neighbours says so)
+        near = self._code_words(corrected) if corrected == 1 else None
         weights = 1 << np.arange((n - 2) ** 2, dtype=np.int64)[::-1]
         k_q = len(quads)
         views = []
@@ -227,7 +230,7 @@ class CellReader:
                 if out[k % k_q] is not None:
                     continue
                 hit = exact.get(int(words[k]))
-                if hit is None and corrected > 0:
+                if hit is None and corrected > 0 and (near is None or int(words[k]) in near):
                     found, marker_id, rot = self.dictionary.identify(bits[k], rate)
                     hit = (int(marker_id), int(rot)) if found else None
                 if hit is not None:  # (np.roll by the rotation, as an index: np.roll costs ~10 us a call)

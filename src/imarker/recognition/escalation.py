@@ -41,6 +41,8 @@ def flip_x(corners: np.ndarray, width: int) -> np.ndarray:
 
 def _near(quad: np.ndarray, decoded: list[np.ndarray]) -> bool:
     """True when ``quad``'s centre is within half a diagonal of a ``decoded`` quad's centre."""
+    if not decoded:
+        return False
     centre = quad.mean(axis=0)
     return any(np.linalg.norm(c.mean(axis=0) - centre) < np.linalg.norm(c[0] - c[2]) * 0.5 for c in decoded)
 
