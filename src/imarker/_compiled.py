@@ -282,6 +282,15 @@ def _cell_grid(grey, quads, n, s, span, with_medians):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _box_means(ii, corners, area, out):
+    """``out[j] = (ii[c0] - ii[c1] - ii[c2] + ii[c3]) / area[j]`` for the four index rows of
+    ``corners`` (4, M) into the flat integral image ``ii``: M box means (the same arithmetic, in
+    the same order, as numpy's)."""
+    for j in range(corners.shape[1]):
+        out[j] = (ii[corners[0, j]] - ii[corners[1, j]] - ii[corners[2, j]] + ii[corners[3, j]]) / area[j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _otsu_split(v):
     """Otsu's split of each row of sorted levels ``v`` (K, N): (threshold, low mean, high mean)
     (K,) each, every split scored from running sums (the first best split wins)."""

@@ -44,7 +44,7 @@ from .types import ImarkerError, check_image
 
 __all__ = [
     "EdgeFit", "borders_bright", "cell_levels", "code_read", "reidentify", "ippe_square", "rotation_vector", "clockwise", "edge_lines",
-    "hsv_outside", "hsv_value", "inner_spread", "otsu_split", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
+    "hsv_outside", "hsv_value", "inner_spread", "otsu_split", "box_means", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
     "WARP_POSITION_TOLERANCE", "warp_segment", "warp_difference",
 ]
 
@@ -252,6 +252,17 @@ def left_jacobian(rvec: np.ndarray) -> np.ndarray:
     covariance kernel uses it too)."""
     r = np.asarray(rvec, np.float64).reshape(3)
     return _jit()._left_jacobian(float(r[0]), float(r[1]), float(r[2]))
+
+
+def box_means(integral: np.ndarray, corners: np.ndarray, area: np.ndarray, out: np.ndarray) -> None:
+    """M box means from a flattened float64 ``integral`` image into ``out`` (M,) float64: box j's
+    sum from the integral's entries at ``corners[:, j]`` (4, M) int64 (bottom-right, top-right,
+    bottom-left, top-left), over ``area`` (M,) float64."""
+    if corners.shape[0] != 4 or corners.dtype != np.int64 or area.shape != (corners.shape[1],) or out.shape != area.shape:
+        raise ImarkerError(
+            f"corners must be (4, M) int64 with area and out (M,), got {corners.shape} {corners.dtype}, {area.shape}, {out.shape}"
+        )
+    _jit()._box_means(integral, corners, area, out)
 
 
 def otsu_split(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -464,6 +475,7 @@ def _warm_up(jit: ModuleType) -> None:
     jit._ippe_square(quads * 0.01, quads, np.ones(1), np.eye(3), np.zeros(1, np.bool_))
     jit._inner_spread(grey, quads, 0.6, 8)
     jit._otsu_split(np.zeros((1, 4)))
+    jit._box_means(np.zeros(4), np.zeros((4, 1), np.int64), np.ones(1), np.zeros(1))
     jit._quad_sides(quads)
     jit._clockwise(quads)
     jit._borders_bright(grey, quads, 7)

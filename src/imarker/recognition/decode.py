@@ -21,7 +21,7 @@ import numpy as np
 
 from ..config import MarkerParams, RecognitionParams
 from ..dictionaries import get_dictionary, uniform_code_ids
-from ..kernels import EdgeFit, cell_levels, clockwise, code_read, otsu_split, quad_sides, reidentify
+from ..kernels import EdgeFit, box_means, cell_levels, clockwise, code_read, otsu_split, quad_sides, reidentify
 from ..types import Detection, ImarkerError
 from .corners import edge_fit
 
@@ -113,19 +113,17 @@ def _aligned_cells(images: list[np.ndarray], quads: np.ndarray, n: int, align: n
     u1 = np.clip(np.maximum(np.rint(cu + half), u0 + 1), 1, side).astype(np.int64)
     v0 = np.clip(np.rint(cv_ - half), 0, side - 1).astype(np.int64)
     v1 = np.clip(np.maximum(np.rint(cv_ + half), v0 + 1), 1, side).astype(np.int64)
-    area = ((v1 - v0)[:, :, None] * (u1 - u0)[:, None, :]).reshape(len(align), n * n).astype(np.float64)
+    area = ((v1 - v0)[:, :, None] * (u1 - u0)[:, None, :]).ravel().astype(np.float64)
     row = side + 1  # the integral image's width
-    corners = [(v1[:, :, None] * row + u1[:, None, :]).ravel(), (v0[:, :, None] * row + u1[:, None, :]).ravel(),
-               (v1[:, :, None] * row + u0[:, None, :]).ravel(), (v0[:, :, None] * row + u0[:, None, :]).ravel()]
-    out = np.empty((len(quads), len(images), len(align), n * n))
+    corners = np.stack([(v1[:, :, None] * row + u1[:, None, :]).ravel(), (v0[:, :, None] * row + u1[:, None, :]).ravel(),
+                        (v1[:, :, None] * row + u0[:, None, :]).ravel(), (v0[:, :, None] * row + u0[:, None, :]).ravel()])
+    out = np.empty((len(quads), len(images), len(align) * n * n))
     for k, quad in enumerate(quads):
         h = cv2.getPerspectiveTransform(src, np.asarray(quad, np.float32))
         for i, img in enumerate(images):
             patch = cv2.warpPerspective(img, h, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                         borderMode=cv2.BORDER_REPLICATE)
-            ii = cv2.integral(patch, sdepth=cv2.CV_64F).ravel()
-            tot = ii[corners[0]] - ii[corners[1]] - ii[corners[2]] + ii[corners[3]]
-            out[k, i] = tot.reshape(len(align), n * n) / area
+            box_means(cv2.integral(patch, sdepth=cv2.CV_64F).ravel(), corners, area, out[k, i])
     return out.reshape(len(quads), len(images) * len(align), n * n)
 
 
