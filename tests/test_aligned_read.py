@@ -17,7 +17,9 @@ from test_quads import _nearest, _scene
 from imarker.config import MarkerParams, RecognitionParams
 from imarker.dictionaries import get_dictionary
 from imarker.recognition import MarkerDetector
+from imarker.kernels import clockwise
 from imarker.recognition.decode import CellReader, alignments
+from imarker.recognition.escalation import flip_x
 from imarker.types import ImarkerError
 
 DICT = "DICT_APRILTAG_36H11"
@@ -118,3 +120,36 @@ def test_the_detector_reads_a_small_faint_speckled_code_through_the_aligned_read
     assert _nearest(found[0].corners[None].astype(np.float64), truth) < 1.0  # a third of a 3 px cell
     off = RecognitionParams(candidates="own", own={"align_grow": 0, "align_shift": 0})
     assert MarkerDetector(marker, off, binary_input=False).detect(img) == []
+
+
+def test_a_mirror_image_read_from_the_same_samples_equals_the_read_of_the_flipped_image_mapped_back():
+    grey, truth = _small_code(cell=4)
+    w = grey.shape[1]
+    seen = np.ascontiguousarray(grey[:, ::-1])  # the code as its mirror image
+    quad = clockwise(flip_x(truth, w)[None].astype(np.float64))  # its outline there, clockwise
+    back = clockwise(flip_x(quad, w).astype(np.float64))  # the same outline in the flipped (unmirrored) image
+    centre = quad[0].mean(axis=0)
+    off = centre + (quad - centre) * (1 + 2 * 0.3 / 8) + np.array([0.9, -0.8])  # an outline a fraction of a cell off
+    off_back = clockwise(flip_x(off, w).astype(np.float64))
+    r = _reader()
+    plain, mirror = r.read_views(seen, quad, (False, True))
+    want = r.read(grey, back)
+    assert plain == [None] and mirror[0][0] == want[0][0] == 7
+    assert np.abs(mirror[0][1] - flip_x(want[0][1], w)).max() < 1e-3  # the corners in the same order
+    align = alignments(0.5, 0.25, 0.25)
+    plain, mirror = r.read_aligned_views([seen, cv2.medianBlur(seen, 3)], off, align, (False, True))
+    want = r.read_aligned([grey, cv2.medianBlur(grey, 3)], off_back, align)
+    assert plain == [None] and mirror[0][0] == want[0][0] == 7
+    assert np.abs(mirror[0][1] - flip_x(want[0][1], w)).max() < 1e-3
+
+
+def test_the_detector_reads_a_faint_mirrored_code_on_an_own_quad_as_the_flipped_image_reads_the_code():
+    img, truth = _scene(side=24, levels=30, noise=2.0, specks=0.015, glow=25.0, seed=11, size=(120, 160), at=(60, 40),
+                        invert=True, marker_id=16)
+    img = cv2.GaussianBlur(img, (0, 0), 0.8)
+    seen = np.ascontiguousarray(img[:, ::-1])
+    params = RecognitionParams(candidates="own")
+    found = MarkerDetector(MarkerParams(dictionary=DICT, allow_mirrored=True), params, binary_input=False).detect(seen)
+    plain = MarkerDetector(MarkerParams(dictionary=DICT), params, binary_input=False).detect(img)
+    assert [(d.id, d.mirrored) for d in found] == [(16, True)] and [d.id for d in plain] == [16]
+    assert np.abs(found[0].corners - flip_x(plain[0].corners, img.shape[1])).max() < 0.05

@@ -11,7 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from imarker.kernels import EdgeFit, borders_bright, cell_levels, clockwise, code_read, edge_lines, inner_spread, quad_sides
+from imarker.kernels import (
+    EdgeFit, borders_bright, box_means, cell_levels, clockwise, code_read, edge_lines, inner_spread, otsu_split, quad_sides,
+)
 from imarker.types import ImarkerError
 
 
@@ -232,3 +234,45 @@ def test_borders_bright_equals_the_ring_formula_and_reads_a_white_bordered_marke
     square = np.array([[[30, 30], [69, 30], [69, 69], [30, 69]]], np.float64)
     assert borders_bright(img, square, 7).tolist() == [True]
     assert borders_bright(255 - img, square, 7).tolist() == [False]
+
+
+def _otsu_numpy(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Otsu's split of each row as a formula: every split of the sorted levels scored, the first best."""
+    v = np.sort(cells, axis=1)
+    cs = np.cumsum(v, axis=1)
+    m = v.shape[1]
+    i = np.arange(1, m)
+    lo = cs[:, :-1] / i
+    hi = (cs[:, -1:] - cs[:, :-1]) / (m - i)
+    j = np.argmax(i * (m - i) * (hi - lo) ** 2, axis=1)
+    rows = np.arange(len(cells))
+    return 0.5 * (v[rows, j] + v[rows, j + 1]), lo[rows, j], hi[rows, j]
+
+
+def test_otsu_split_equals_the_formula_bit_for_bit_with_ties_and_flat_rows():
+    rng = np.random.default_rng(3)
+    rows = np.concatenate([rng.normal(128, 20, (50, 64)), np.round(rng.normal(128, 20, (50, 64))), np.full((2, 64), 90.0),
+                           rng.choice([40.0, 200.0], (20, 64))])
+    for got, want in zip(otsu_split(rows), _otsu_numpy(rows)):
+        assert np.array_equal(got, want)
+    thr, lo, hi = otsu_split(np.array([[10.0, 10, 10, 200, 200]]))
+    assert thr[0] == 105.0 and lo[0] == 10.0 and hi[0] == 200.0
+    with pytest.raises(ImarkerError, match="cells"):
+        otsu_split(np.zeros((3, 1)))
+
+
+def test_box_means_equal_the_integral_images_four_corner_sums_over_the_area():
+    rng = np.random.default_rng(4)
+    patch = rng.integers(0, 256, (20, 20), dtype=np.uint8)
+    ii = cv2.integral(patch, sdepth=cv2.CV_64F)
+    v0, u0 = rng.integers(0, 10, 30), rng.integers(0, 10, 30)
+    v1, u1 = v0 + rng.integers(1, 10, 30), u0 + rng.integers(1, 10, 30)
+    row = ii.shape[1]
+    corners = np.stack([v1 * row + u1, v0 * row + u1, v1 * row + u0, v0 * row + u0]).astype(np.int64)
+    area = ((v1 - v0) * (u1 - u0)).astype(np.float64)
+    out = np.empty(30)
+    box_means(ii.ravel(), corners, area, out)
+    want = [patch[a:b, c:d].mean() for a, b, c, d in zip(v0, v1, u0, u1)]
+    assert np.allclose(out, want, rtol=0, atol=1e-9)
+    with pytest.raises(ImarkerError, match="corners"):
+        box_means(ii.ravel(), corners[:3], area, out)
