@@ -67,38 +67,36 @@ def _pixel(src, rx0, ry0, sw, sh, x, y):
     return _F(0.0)
 
 
+@njit(cache=True, nogil=True, boundscheck=False, fastmath=_MATH, inline="always")
+def _lerp(r0, r1, i, ax, ay, g):
+    """The gained bilinear sample between columns ``i``, ``i + 1`` of rows ``r0``, ``r1`` at
+    fractions (``ax``, ``ay``), rounded and saturated as OpenCV's warp and ``convertScaleAbs``."""
+    one = uintp(1)
+    p00, p01 = _F(r0[i]), _F(r0[i + one])
+    p10, p11 = _F(r1[i]), _F(r1[i + one])
+    v0 = p00 + ax * (p01 - p00)
+    v1 = p10 + ax * (p11 - p10)
+    return np.uint8(min(max(np.rint(np.rint(v0 + ay * (v1 - v0)) * g), _F(0.0)), _F(255.0)))
+
+
 @njit(cache=True, nogil=True, boundscheck=False, fastmath=_MATH)
 def _run(r0, r1, arow, c, x, n, step, ax0, ay0, ex, ey, k0, g):
     """``n`` aligned pixels from ``x`` of ``arow``: source columns ``c + step * j`` and the next on
     rows ``r0``, ``r1``; fractions ``ax0 + ex * (k0 + j)`` and ``ay0 + ey * (k0 + j)``."""
-    zero, top = _F(0.0), _F(255.0)
     cu, xu = uintp(c), uintp(x)
-    one = uintp(1)
     tk = _F(k0)  # (k0 + j < 2**24: the float sum is exact)
+    # (two loops, the column falling or rising: an unsigned index, without the negative-index
+    # wrap that would keep LLVM from vectorizing)
     if step < 0:
         for j in range(n):
             ju = uintp(j)
             t = tk + _F(np.int32(j))
-            i = cu - ju  # unsigned: no negative-index wrap, which would keep LLVM from vectorizing
-            p00, p01 = _F(r0[i]), _F(r0[i + one])
-            p10, p11 = _F(r1[i]), _F(r1[i + one])
-            ax = ax0 + ex * t
-            ay = ay0 + ey * t
-            v0 = p00 + ax * (p01 - p00)
-            v1 = p10 + ax * (p11 - p10)
-            arow[xu + ju] = np.uint8(min(max(np.rint(np.rint(v0 + ay * (v1 - v0)) * g), zero), top))
+            arow[xu + ju] = _lerp(r0, r1, cu - ju, ax0 + ex * t, ay0 + ey * t, g)
     else:
         for j in range(n):
             ju = uintp(j)
             t = tk + _F(np.int32(j))
-            i = cu + ju
-            p00, p01 = _F(r0[i]), _F(r0[i + one])
-            p10, p11 = _F(r1[i]), _F(r1[i + one])
-            ax = ax0 + ex * t
-            ay = ay0 + ey * t
-            v0 = p00 + ax * (p01 - p00)
-            v1 = p10 + ax * (p11 - p10)
-            arow[xu + ju] = np.uint8(min(max(np.rint(np.rint(v0 + ay * (v1 - v0)) * g), zero), top))
+            arow[xu + ju] = _lerp(r0, r1, cu + ju, ax0 + ex * t, ay0 + ey * t, g)
 
 
 @njit(cache=True, nogil=True, boundscheck=False, fastmath=_MATH)
