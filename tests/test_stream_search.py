@@ -52,7 +52,7 @@ class _FakeStages:
         self.calls: list[tuple] = []
         self.own: list[bool] = []  #: the own-search flag of every detect call
 
-    def reveal(self, frame, timings, how="frame", motion=None, lazy=False):
+    def reveal(self, frame, timings, how="frame", motion=None):
         self.calls.append(("reveal", how))
         return self.revealer.process_crop(frame.image) if how == "crop" else self.revealer.process(frame.image)
 

@@ -203,11 +203,11 @@ class Pipeline:
 
     # -- stages (the seams imarker.stream.search.Stages names) --------------------------------
     def reveal(self, frame: Frame, timings: StageTimings, how: str = "frame",
-               motion: tuple[float, float] | None = None, lazy: bool = False) -> RevealOutput:
+               motion: tuple[float, float] | None = None) -> RevealOutput:
         """The reveal of a whole frame (``how="frame"``), of a mosaic of its crops (``"crop"``: the
         revealer's state measured on whole frames is used, not updated) or of the regions asked
-        for later (``"windowed"``: ``RevealOutput.crop``, the image ``motion`` px/frame; ``lazy``:
-        prepared for a few windows only, ``Revealer.preprocess_windowed``)."""
+        for later (``"windowed"``: ``RevealOutput.crop``, the image ``motion`` px/frame, prepared
+        only where a region asks, ``Revealer.preprocess_windowed``)."""
         if how not in ("frame", "crop", "windowed"):
             raise ImarkerError(f"how must be frame, crop or windowed, got {how!r}")
         r = self._revealer
@@ -215,7 +215,7 @@ class Pipeline:
             # a windowed reveal may prepare less (the spatial revealer converts only the windows
             # and the border strips to grey; measured on the simulated 1024x768 pan, six tracked
             # windows: 2.34 against 2.67 ms; with a side strip as well, docs/performance.md)
-            prepared = (r.preprocess_windowed if how == "windowed" and lazy else r.preprocess)(frame)
+            prepared = (r.preprocess_windowed if how == "windowed" else r.preprocess)(frame)
         with timings.timed("processing"):
             if how == "windowed":
                 return r.process_windowed(prepared, motion=motion)

@@ -324,8 +324,7 @@ class CellReader:
             m = self.dictionary.markerSize
             weights = 1 << np.arange(m * m, dtype=np.int64)[::-1]
             words: dict[int, int] = {}
-            for i in range(len(self.dictionary.bytesList)):
-                b = cv2.aruco.Dictionary.getBitsFromByteList(self.dictionary.bytesList[i : i + 1], m).astype(np.int64)
+            for i, b in enumerate(_code_bits(self.marker.dictionary).astype(np.int64)):
                 for r in range(4):
                     w = int(np.rot90(b, r).ravel() @ weights)
                     words[w] = i

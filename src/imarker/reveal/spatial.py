@@ -442,11 +442,9 @@ class SpatialRevealer(Revealer):
         views = prepared if isinstance(prepared, ViewPair) else ViewPair(*prepared)
         if self._h is None or self._valid is None or self._valid.shape[:2] != views.shape:
             return self.process(views.grey())  # registration first: a whole frame
-        p = self.params
         h, valid, uncovered = self._h, self._valid, self._uncovered
         hl = h.tolist()
         inv = np.linalg.inv(h).tolist()
-        gain = self._gain if p.gain_normalize else 1.0
         inv_m, seg, applied = self._inv, self._seg, self._applied_gain()
         hh, ww = views.shape
 
@@ -513,8 +511,8 @@ class SpatialRevealer(Revealer):
                     m = reduced_map(h @ at, src.shape, small.shape[1::-1], (x0, y0, x1, y1), size)
                     aligned = cv2.warpPerspective(small, m, size, flags=cv2.INTER_LINEAR)
                 inside = cv2.resize(inside, size, interpolation=cv2.INTER_NEAREST)
-            if p.gain_normalize:
-                aligned = apply_gain(aligned, gain, p.gain_tolerance)
+            if applied != 1.0:  # (the gain beyond its tolerance, as the whole frame's)
+                aligned = apply_gain(aligned, applied)
             return spatial_difference(first, aligned, inside)
 
         return RevealOutput(None, crop=_memo(crop))

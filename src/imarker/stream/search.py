@@ -54,7 +54,7 @@ class Stages(Protocol):
     def revealer(self) -> Revealer: ...
 
     def reveal(self, frame: Frame, timings: StageTimings, how: str = "frame",
-               motion: tuple[float, float] | None = None, lazy: bool = False) -> RevealOutput: ...
+               motion: tuple[float, float] | None = None) -> RevealOutput: ...
 
     def binarize(self, out: RevealOutput, timings: StageTimings, pp: PostprocessParams | None = None,
                  roi: np.ndarray | None = None) -> tuple[np.ndarray, bool, np.ndarray | None]: ...
@@ -187,7 +187,7 @@ class TrackedSearch:
         stream = config.stream
         if not plan.full and stream.window_reveal:
             motion = plan.flow if stream.window_motion == "tracks" else None
-            full = self.stages.reveal(frame, timings, "windowed", motion=motion, lazy=True)
+            full = self.stages.reveal(frame, timings, "windowed", motion=motion)
         else:
             full = self.stages.reveal(frame, timings)
         pp = config.postprocess
