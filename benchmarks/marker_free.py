@@ -39,7 +39,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-import yaml
+from overrides import parse_sets
 
 from imarker.config import MarkerParams, PipelineConfig, RecognitionParams, with_overrides
 from imarker.recognition import MarkerDetector
@@ -65,15 +65,8 @@ def _configs(base: RecognitionParams) -> dict[str, tuple[RecognitionParams, bool
     }
 
 
-def _value(text: str):
-    """A --set value: YAML scalars (numbers, true/false, lists), but 'off'/'on' stay strings."""
-    v = yaml.safe_load(text)
-    return text if isinstance(v, bool) and text.lower() not in ("true", "false") else v
-
-
-def _recognition(sets: list[str]) -> RecognitionParams:
-    """The default recognition parameters with ``KEY=VALUE`` overrides (``recognition.own.max_quads=20``)."""
-    overrides = {k: _value(v) for k, v in (kv.split("=", 1) for kv in sets)}
+def _recognition(overrides: dict) -> RecognitionParams:
+    """The default recognition parameters with dotted-key ``overrides`` (``recognition.own.max_quads``)."""
     return with_overrides(PipelineConfig(mode="printed"), overrides).recognition if overrides else RecognitionParams()
 
 
@@ -122,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         frames.append(g)
     prepare()
     rows = None if a.rows is None else [r.strip() for r in a.rows.split(",")]
-    out = run(frames, a.dictionary, max(1, a.repeat), _recognition(a.set), rows)
+    out = run(frames, a.dictionary, max(1, a.repeat), _recognition(parse_sets(ap, a.set)), rows)
     print(f"{len(frames)} marker-free frames, {a.dictionary}, {a.repeat} passes")
     print(f"{'configuration':<15} {'median ms':>10} {'vs OpenCV':>10} {'detections':>11}")
     for k, r in out.items():

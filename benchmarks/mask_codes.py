@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from faint_codes import DICTIONARY, load_photos, score  # noqa: E402
+from overrides import parse_sets  # noqa: E402
 
 from imarker.config import MarkerParams, PipelineConfig, with_overrides  # noqa: E402
 from imarker.recognition import MarkerDetector  # noqa: E402
@@ -55,12 +56,12 @@ def speckled(mask: np.ndarray, rate: float, rng: np.random.Generator) -> np.ndar
     return out
 
 
-def run(speckles: list[float], quick: bool, overrides: dict[str, str]) -> list[dict]:
+def run(speckles: list[float], quick: bool, overrides: dict) -> list[dict]:
     photos = load_photos(quick=quick)
     marker = MarkerParams(dictionary=DICTIONARY)
     dets = {}
     for s in SOURCES:
-        cfg = with_overrides(PipelineConfig(), {**{f"recognition.{k}": v for k, v in overrides.items()}, "recognition.mask_candidates": s})
+        cfg = with_overrides(PipelineConfig(), {**overrides, "recognition.mask_candidates": s})
         dets[s] = MarkerDetector(marker, cfg.recognition, binary_input=True)
     rows: dict[tuple[str, float], dict] = {}
     for k, ph in enumerate(photos):
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="recognition override (repeatable), e.g. min_side_px=10")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
-    overrides = dict(kv.split("=", 1) for kv in args.set)
+    overrides = parse_sets(ap, args.set, "recognition.")
     print(markdown(run([float(x) for x in args.speckle.split(",")], args.quick, overrides)))
     return 0
 

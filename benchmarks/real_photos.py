@@ -38,7 +38,7 @@ from pathlib import Path
 import apriltag_peer
 import cv2
 import numpy as np
-import yaml
+from overrides import parse_sets
 
 from imarker.config import MarkerParams, PipelineConfig, with_overrides
 from imarker.dictionaries import get_dictionary, resolve_dictionary_name
@@ -57,17 +57,11 @@ def read_truth(path: Path) -> dict[str, set[int]]:
     return truth
 
 
-def _value(text: str):
-    """A --set value: YAML scalars (numbers, true/false, lists), but 'off'/'on' stay strings."""
-    v = yaml.safe_load(text)
-    return text if isinstance(v, bool) and text.lower() not in ("true", "false") else v
-
-
-def _detectors(dictionary: str, aruco3: bool, overrides: dict[str, str] | None = None) -> dict[str, Callable[[np.ndarray], list[int]]]:
+def _detectors(dictionary: str, aruco3: bool, overrides: dict | None = None) -> dict[str, Callable[[np.ndarray], list[int]]]:
     out: dict[str, Callable[[np.ndarray], list[int]]] = {}
     cfg = PipelineConfig(mode="printed", marker=MarkerParams(dictionary=dictionary))
     if overrides:
-        cfg = with_overrides(cfg, {k: _value(v) for k, v in overrides.items()})
+        cfg = with_overrides(cfg, overrides)
     pipe = Pipeline(cfg)
     out["imarker"] = lambda g: [d.id for d in pipe.process(Frame(g)).detections]
     d = get_dictionary(dictionary)
@@ -108,7 +102,7 @@ def score(found: list[int], truth: set[int]) -> tuple[int, int]:
 
 
 def run(
-    folder: Path, truth: dict[str, set[int]], dictionary: str, repeat: int, aruco3: bool, overrides: dict[str, str] | None = None
+    folder: Path, truth: dict[str, set[int]], dictionary: str, repeat: int, aruco3: bool, overrides: dict | None = None
 ) -> dict:
     names = sorted(n for n in truth if (folder / n).is_file())
     if not names:
@@ -184,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         ids = {int(s) for s in a.ids.split(",") if s.strip()}
         truth = {p.name: ids for p in sorted(a.folder.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
-    overrides = dict(kv.split("=", 1) for kv in a.set)
+    overrides = parse_sets(ap, a.set)
     out = run(a.folder, truth, resolve_dictionary_name(a.dictionary), max(1, a.repeat), a.aruco3, overrides)
     dets = out["detectors"]
     cv_ms = dets["opencv"]["median_ms"]

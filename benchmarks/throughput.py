@@ -30,6 +30,9 @@ from frames import MODES, cycle, render_mode, render_moving  # noqa: E402
 
 from imarker.types import Frame  # noqa: E402
 from naive import NaiveDetector  # noqa: E402
+from overrides import parse_sets  # noqa: E402
+
+from imarker.sim.scene import BACKGROUNDS  # noqa: E402
 
 #: the issue's targets, median ms/frame on this 2-core machine
 TARGETS_MS = {"masking": 2.5, "thresholding": 2.5, "temporal": 3.0, "spatial": 4.0}
@@ -313,12 +316,11 @@ def main(argv: list[str] | None = None) -> int:
                         "on still frames and on moving-camera sequences, with detection rate and corner error")
     p.add_argument("--moving", type=int, default=120, metavar="N", help="frames per moving-camera sequence (--compare)")
     p.add_argument("--speed", type=float, default=3.0, help="image motion of the moving sequences, px/frame (--compare)")
-    p.add_argument("--background", default="clutter",
-                   help="the still frames' simulated background: board, pattern, texture, grid, net, clutter or plain (--compare)")
+    p.add_argument("--background", default="clutter", choices=BACKGROUNDS, help="the still frames' simulated background (--compare)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="configuration override of our pipelines (repeatable; --compare), e.g. recognition.mask_candidates=opencv")
     args = p.parse_args(argv)
-    overrides = dict(kv.split("=", 1) for kv in args.set)
+    overrides = parse_sets(p, args.set)
     cv2.setNumThreads(1)
     if args.profile:
         print(profile(args.profile, args.frames, args.render))

@@ -28,6 +28,7 @@ def _load(name: str):
 
 
 _load("apriltag_peer")  # the benchmarks import it by name
+_load("overrides")  # and their --set parser
 fp = _load("faint_patches")
 _load("real_photos")  # faint_codes reads the truth files with its reader
 fc = _load("faint_codes")
