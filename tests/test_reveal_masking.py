@@ -193,9 +193,10 @@ def test_outside_range_equals_opencv_on_the_real_images():
 
 
 def test_color_revealer_equals_the_hsv_conversion_path():
-    """The revealer's mask, refine image and relative V bound are those of the HSV image's."""
+    """The revealer's mask (tested at every pixel: ``coarse_tile`` 0), refine image and relative V
+    bound are those of the HSV image's."""
     image, _ = scenes.masking_scene()
-    params = MaskingParams(value_ratio=0.75)
+    params = MaskingParams(value_ratio=0.75, coarse_tile=0)
     rev = ColorRevealer(params)
     out = rev.process(rev.preprocess(Frame(image)))
     hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)

@@ -546,8 +546,10 @@ def test_windowed_reveal_equals_the_whole_frame_reveal_in_each_window(mode):
 def test_masking_crop_reveal_keeps_the_whole_frame_bound():
     from imarker.reveal import ColorRevealer
 
+    from imarker.config import MaskingParams
+
     frames, _, _ = _pan("masking", 1)
-    rev = ColorRevealer()
+    rev = ColorRevealer(MaskingParams(coarse_tile=0))  # every pixel tested (a crop's tiles lie elsewhere)
     whole = rev.process(rev.preprocess(frames[0]))
     crop = Frame(np.ascontiguousarray(frames[0].image[40:200, 60:300]), index=1)
     out = rev.process_crop(rev.preprocess(crop))

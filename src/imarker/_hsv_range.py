@@ -30,7 +30,13 @@ _EXACT_MATH = {"nnan", "ninf", "nsz", "contract"}
 
 @njit(cache=True, nogil=True, boundscheck=False, fastmath=_EXACT_MATH)
 def _outside(flat, lim, vb, mask, val):
-    """``mask`` 255 where the pixel is outside, 0 inside; ``val`` = V. ``lim`` float32: s-product
+    """:func:`_outside_span` of every pixel."""
+    _outside_span(flat, lim, vb, mask, val, 0, mask.size)
+
+
+@njit(cache=True, nogil=True, boundscheck=False, fastmath=_EXACT_MATH, inline="always")
+def _outside_span(flat, lim, vb, mask, val, a, b):
+    """Pixels ``a`` to ``b`` (flat indices): ``mask`` 255 where the pixel is outside, 0 inside; ``val`` = V. ``lim`` float32: s-product
     bounds (lo, hi), raw-hue-product bounds (lo, hi), inverted hue, capped (an upper S or V bound
     below 255); ``vb`` uint8: V bounds. The capped test is loop-invariant: LLVM unswitches it into
     two loops, the presets' (upper S and V 255) one compare lighter."""
@@ -40,7 +46,7 @@ def _outside(flat, lim, vb, mask, val):
     vlo, vhi = vb[0], vb[1]
     one, c255 = np.float32(1.0), np.float32(255.0)
     ks, kh = np.float32(255 * 4096), np.float32(30 * 4096)
-    for k in range(mask.size):
+    for k in range(a, b):
         j = uintp(k)  # unsigned: no negative-index wrap, which would keep LLVM from vectorizing
         i = j * uintp(3)
         bi, gi, ri = flat[i], flat[i + uintp(1)], flat[i + uintp(2)]
@@ -75,10 +81,9 @@ def _raw_hue_interval(lo: int, hi: int) -> tuple[int, int, bool]:
     return hi - 179, lo - 1, True  # raw [lo, 150] and [-30, hi - 180]
 
 
-def outside(image: np.ndarray, lower: tuple[int, int, int], upper: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """(mask, value) of a C-contiguous (H, W, 3) uint8 BGR image and validated bounds (lower hue >
-    upper hue wraps around red): 255 where the pixel's HSV lies outside, and V = max(B, G, R)."""
-    h, w = image.shape[:2]
+def _limits(lower: tuple[int, int, int], upper: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_outside`'s ``lim`` and ``vb`` of validated bounds (lower hue > upper hue wraps
+    around red)."""
     hlo, hhi = lower[0], upper[0]
     if hlo <= hhi:
         a, b, inv = _raw_hue_interval(hlo, hhi)
@@ -89,11 +94,33 @@ def outside(image: np.ndarray, lower: tuple[int, int, int], upper: tuple[int, in
         a, b, inv = -30, 150, False
     capped = upper[1] < 255 or upper[2] < 255
     lim = np.array([4096 * lower[1] - 2048, 4096 * upper[1] + 2048, 4096 * a - 2048, 4096 * b + 2048, inv, capped], np.float32)
-    vb = np.array([lower[2], upper[2]], np.uint8)
-    mask = np.empty((h, w), np.uint8)
-    val = np.empty((h, w), np.uint8)
+    return lim, np.array([lower[2], upper[2]], np.uint8)
+
+
+def outside(image: np.ndarray, lower: tuple[int, int, int], upper: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(mask, value) of a C-contiguous (H, W, 3) uint8 BGR image and validated bounds (lower hue >
+    upper hue wraps around red): 255 where the pixel's HSV lies outside, and V = max(B, G, R)."""
+    lim, vb = _limits(lower, upper)
+    mask = np.empty(image.shape[:2], np.uint8)
+    val = np.empty(image.shape[:2], np.uint8)
     _outside(image.reshape(-1), lim, vb, mask.reshape(-1), val.reshape(-1))
     return mask, val
+
+
+def outside_tiled(image: np.ndarray, lower: tuple[int, int, int], upper: tuple[int, int, int],
+                  tile: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mask, value, state) of :func:`outside` with the full-resolution test only where a pass over
+    every third row sees both sides of the range within ``_REACH`` px of a ``tile`` px tile
+    (:func:`_outside_tiled`; ``state``: each tile's verdict). Every sampled row and every
+    computed tile is :func:`outside`'s; a filled tile differs from it only by pixels of the other
+    side that hold no 3 x 3 block (docs/performance.md)."""
+    h, w = image.shape[:2]
+    lim, vb = _limits(lower, upper)
+    mask = np.empty((h, w), np.uint8)
+    val = np.empty((h, w), np.uint8)
+    state = np.empty((-(-h // tile), -(-w // tile)), np.uint8)
+    _outside_tiled(image.reshape(-1), h, w, lim, vb, int(tile), mask.reshape(-1), val.reshape(-1), state)
+    return mask, val, state
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
@@ -110,3 +137,114 @@ def value(image: np.ndarray) -> np.ndarray:
     val = np.empty(image.shape[:2], np.uint8)
     _max_channel(image.reshape(-1), val.reshape(-1))
     return val
+
+
+#: the tile test's reach past a tile, px: a 3x3 opening at a pixel reads raw pixels up to 2 px
+#: away, each through a 3 x 3 block up to 2 px further (docs/performance.md)
+_REACH = 4
+#: computed segments are whole blocks of this many px
+_SPAN = 32
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def _group_bits(row, gand, gor):
+    """Per group of 4 px of ``row`` (the last one shorter): the AND and the OR of its bytes."""
+    w = row.size
+    full = w // 4
+    for k in range(full):
+        i = uintp(k) * uintp(4)
+        a, b, c, d = row[i], row[i + uintp(1)], row[i + uintp(2)], row[i + uintp(3)]
+        gand[k] = a & b & c & d
+        gor[k] = a | b | c | d
+    if full * 4 < w:
+        a, o = np.uint8(255), np.uint8(0)
+        for x in range(full * 4, w):
+            a &= row[x]
+            o |= row[x]
+        gand[full] = a
+        gor[full] = o
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def _sampled(y, h):
+    return y % 3 == 0 or y == h - 1
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def _tile_row(flat, lim, vb, mask, val, states, tile, base, w):
+    """One unsampled row (from flat pixel ``base``, ``w`` px) of a row of tiles with verdicts
+    ``states``: the filled runs, then the tested ones over whole blocks of _SPAN px (a short run
+    would fall in the vector loop's scalar remainder); where a block reaches into a filled tile,
+    the exact values overwrite the fill."""
+    ntx = states.size
+    for computed in (False, True):
+        tx = 0
+        while tx < ntx:
+            s = states[tx]
+            end = tx + 1
+            while end < ntx and states[end] == s:
+                end += 1
+            x0, x1 = tx * tile, min(w, end * tile)
+            if s == 2 and computed:
+                _outside_span(flat, lim, vb, mask, val, base + x0 // _SPAN * _SPAN, base + min(w, -(-x1 // _SPAN) * _SPAN))
+            elif s != 2 and not computed:
+                fill = np.uint8(255 * s)
+                for x in range(base + x0, base + x1):
+                    j = uintp(x)
+                    i = j * uintp(3)
+                    mask[j] = fill
+                    val[j] = max(flat[i], max(flat[i + uintp(1)], flat[i + uintp(2)]))
+            tx = end
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def _outside_tiled(flat, h, w, lim, vb, tile, mask, val, state):
+    """:func:`_outside` on every third row (and the last) of the (h, w) BGR bytes ``flat``, then
+    on the other rows only of the ``tile`` x ``tile`` px tiles (``tile`` a multiple of 4) where
+    those rows, within ``_REACH`` px of the tile, hold both 0 and 255; the other tiles' rows take
+    the one value their sampled rows hold; ``val`` (V) is every pixel's. ``state``
+    (tiles down, tiles across) uint8 gets each tile's verdict: 0 / 1 filled with 0 / 255, 2
+    computed."""
+    for y in range(h):
+        if _sampled(y, h):
+            _outside_span(flat, lim, vb, mask, val, y * w, (y + 1) * w)
+    nty, ntx = state.shape
+    ng = (w + 3) // 4
+    per = tile // 4  # (_REACH: one group of 4 px)
+    # per sampled row, each group's AND and OR (0/255 masks: equal where the group is uniform)
+    rows = np.empty(h, np.int64)
+    n = 0
+    for y in range(h):
+        if _sampled(y, h):
+            rows[n] = y
+            n += 1
+    gand = np.empty((n, ng), np.uint8)
+    gor = np.empty((n, ng), np.uint8)
+    for r in range(n):
+        y = rows[r]
+        _group_bits(mask[y * w : (y + 1) * w], gand[r], gor[r])
+    vand = np.empty(ng, np.uint8)
+    vor = np.empty(ng, np.uint8)
+    r0 = 0
+    for ty in range(nty):
+        lo, hi = ty * tile - _REACH, (ty + 1) * tile + _REACH
+        while r0 < n and rows[r0] < lo:
+            r0 += 1
+        vand[:] = 255
+        vor[:] = 0
+        r = r0
+        while r < n and rows[r] < hi:
+            for g in range(ng):
+                vand[g] &= gand[r, g]
+                vor[g] |= gor[r, g]
+            r += 1
+        for tx in range(ntx):
+            a, o = np.uint8(255), np.uint8(0)
+            for g in range(max(0, tx * per - 1), min(ng, (tx + 1) * per + 1)):
+                a &= vand[g]
+                o |= vor[g]
+            state[ty, tx] = 2 if a != o else (1 if a == 255 else 0)
+    for ty in range(nty):
+        for y in range(ty * tile, min(h, (ty + 1) * tile)):
+            if not _sampled(y, h):
+                _tile_row(flat, lim, vb, mask, val, state[ty], tile, y * w, w)

@@ -44,7 +44,8 @@ from .types import ImarkerError, check_image
 
 __all__ = [
     "EdgeFit", "borders_bright", "cell_levels", "code_read", "reidentify", "ippe_square", "rotation_vector", "clockwise", "edge_lines",
-    "hsv_outside", "hsv_value", "inner_spread", "otsu_split", "box_means", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
+    "hsv_outside", "hsv_outside_tiled", "hsv_value",
+    "inner_spread", "otsu_split", "box_means", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
     "WARP_POSITION_TOLERANCE", "warp_segment", "warp_difference",
 ]
 
@@ -339,6 +340,7 @@ def _hsv_jit() -> ModuleType:
         from . import _hsv_range
 
         _hsv_range.outside(np.zeros((2, 2, 3), np.uint8), (35, 50, 40), (95, 255, 255))
+        _hsv_range.outside_tiled(np.zeros((2, 2, 3), np.uint8), (35, 50, 40), (95, 255, 255), 4)
         _hsv_range.value(np.zeros((2, 2, 3), np.uint8))
         return _hsv_range
 
@@ -349,6 +351,14 @@ def hsv_outside(image: np.ndarray, lower: tuple[int, int, int], upper: tuple[int
     """:func:`imarker._hsv_range.outside` (validated bounds, C-contiguous BGR image): the
     mask outside the HSV range and V, bit-identical to OpenCV's conversion and ``inRange``."""
     return _hsv_jit().outside(image, lower, upper)
+
+
+def hsv_outside_tiled(image: np.ndarray, lower: tuple[int, int, int], upper: tuple[int, int, int],
+                      tile: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`imarker._hsv_range.outside_tiled` (validated bounds, C-contiguous BGR image, ``tile``
+    a positive multiple of 4): the mask tested in full only where a pass over every third row sees
+    both sides of the range, V of every pixel, and each tile's verdict."""
+    return _hsv_jit().outside_tiled(image, lower, upper, tile)
 
 
 def hsv_value(image: np.ndarray) -> np.ndarray:

@@ -49,6 +49,18 @@ class MaskingParams(_Model):
         description="also reveal target-coloured pixels darker than this fraction of the typical "
         "target-colour value (exposure-independent; the blocked CSR cells are ~0.55x the board); 0 = off",
     )
+    coarse_tile: int = Field(
+        32, ge=0, le=256,
+        description="tile px (a multiple of 4) of the range test's first pass over every third row: only tiles where it sees both "
+        "sides are tested in full; 0 = every pixel (docs/tuning.md)",
+    )
+
+    @field_validator("coarse_tile")
+    @classmethod
+    def _tile(cls, v: int) -> int:
+        if v % 4:
+            raise ValueError(f"coarse_tile must be 0 or a multiple of 4 px, got {v}")
+        return v
 
     @field_validator("color")
     @classmethod

@@ -16,11 +16,11 @@ import cv2
 import numpy as np
 
 from ..config import MaskingParams
-from ..kernels import hsv_outside, hsv_value
+from ..kernels import hsv_outside, hsv_outside_tiled, hsv_value
 from ..types import Frame, ImarkerError
 from .base import RevealOutput, Revealer, check_image
 
-__all__ = ["hsv_in_range", "outside_range", "relative_lower_bound", "reveal_color", "ColorRevealer"]
+__all__ = ["hsv_in_range", "outside_range", "outside_range_tiled", "relative_lower_bound", "reveal_color", "ColorRevealer"]
 
 _REMEASURE = 8  # frames between measurements of the board's value
 
@@ -112,6 +112,31 @@ def outside_range(image: np.ndarray, lower, upper) -> tuple[np.ndarray, np.ndarr
     return hsv_outside(image, lo, hi)
 
 
+def outside_range_tiled(image: np.ndarray, lower, upper, tile: int = 32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`outside_range` tested in full only where it matters: every third row (and the last)
+    first, then the other rows of each ``tile`` px tile (a positive multiple of 4) where those rows
+    within 4 px of it hold both sides of the range; the other tiles take the side their rows hold.
+    Returns (mask, value, state): V is every pixel's, ``state`` (tiles down, across) each tile's
+    verdict (0 / 1: filled with 0 / 255, 2: tested in full).
+
+    Every sampled row and every tested tile equals :func:`outside_range`. Any 3 x 3 block lies on a
+    sampled row, so a filled tile holds no 3 x 3 block of the other side: it misses features at
+    most two rows high. After the 3 x 3 opening of ``postprocess.despeckle`` a tile filled with 0
+    (inside the range: the board) equals the full test's, and one filled with 255 lacks only such
+    thin inside-range features (docs/performance.md).
+
+    >>> img = np.zeros((64, 64, 3), np.uint8); img[:] = (40, 160, 40); img[20:30, 20:30] = 0
+    >>> mask, value, state = outside_range_tiled(img, (35, 50, 40), (95, 255, 255), 16)
+    >>> int(mask[25, 25]), int(mask[0, 0]), state.tolist()[1]   # tiles of rows 16-31
+    (255, 0, [0, 2, 2, 0])
+    """
+    image = np.ascontiguousarray(check_image(image, "image", color=True))
+    lo, hi = _bounds(lower, upper)
+    if isinstance(tile, bool) or not isinstance(tile, (int, np.integer)) or tile <= 0 or tile % 4:
+        raise ImarkerError(f"tile must be a positive multiple of 4 px, got {tile!r}")
+    return hsv_outside_tiled(image, lo, hi, int(tile))
+
+
 def _board_lower_bound(image: np.ndarray, lower, upper, value_ratio: float) -> tuple[int, int, int]:
     """:func:`relative_lower_bound` of a BGR frame (the same subsample, the same bound)."""
     lo = _check_ratio(lower, value_ratio)
@@ -173,8 +198,13 @@ class ColorRevealer(Revealer):
 
     def _reveal(self, image: np.ndarray, lower: tuple[int, int, int]) -> RevealOutput:
         # The blocked CSR cells differ from the board mostly in value: refine corners there
-        # (V, from the same pass as the mask).
-        mask, value = outside_range(image, lower, self._upper)
+        # (V, from the same pass as the mask). With masking.coarse_tile, the full test runs only
+        # in the tiles a pass over every third row finds both sides in.
+        tile = self.params.coarse_tile
+        if tile:
+            mask, value, _ = outside_range_tiled(image, lower, self._upper, tile)
+        else:
+            mask, value = outside_range(image, lower, self._upper)
         return RevealOutput(mask, binary=True, refine=value)
 
     def refine_view(self, image: np.ndarray) -> np.ndarray:
