@@ -177,6 +177,7 @@ def _tile_row(flat, lim, vb, mask, val, states, tile, base, w):
     would fall in the vector loop's scalar remainder); where a block reaches into a filled tile,
     the exact values overwrite the fill."""
     ntx = states.size
+    span = min(_SPAN, tile)  # (a block reaches into the next tile at most: a tested one's neighbour)
     for computed in (False, True):
         tx = 0
         while tx < ntx:
@@ -186,7 +187,7 @@ def _tile_row(flat, lim, vb, mask, val, states, tile, base, w):
                 end += 1
             x0, x1 = tx * tile, min(w, end * tile)
             if s == 2 and computed:
-                _outside_span(flat, lim, vb, mask, val, base + x0 // _SPAN * _SPAN, base + min(w, -(-x1 // _SPAN) * _SPAN))
+                _outside_span(flat, lim, vb, mask, val, base + x0 // span * span, base + min(w, -(-x1 // span) * span))
             elif s != 2 and not computed:
                 fill = np.uint8(255 * s)
                 for x in range(base + x0, base + x1):
@@ -248,3 +249,4 @@ def _outside_tiled(flat, h, w, lim, vb, tile, mask, val, state):
         for y in range(ty * tile, min(h, (ty + 1) * tile)):
             if not _sampled(y, h):
                 _tile_row(flat, lim, vb, mask, val, state[ty], tile, y * w, w)
+
