@@ -614,3 +614,26 @@ def test_unknown_p_parameter_exits_2_with_one_error_line(capfd, monkeypatch):
     assert main(["ros", "--ros-args", "-p", "marker.sise:=0.05"]) == 2
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown parameter 'marker.sise'" in err[0], err
+
+
+def test_the_node_prepares_the_kernels_before_it_subscribes_and_logs_the_time(ros, monkeypatch):
+    """A first run compiles the kernels in the constructor (its notice on the node's log), not in
+    the first image's callback; the start line says how long it took."""
+    order = []
+
+    def slow_prepare(announce):
+        order.append("prepare")
+        announce("compiling")
+        return 2.0
+
+    import imarker.ros.node as node_module
+
+    real_inputs = node_module.ImageInputs
+    monkeypatch.setattr(node_module, "prepare", slow_prepare)
+    monkeypatch.setattr(node_module, "ImageInputs", lambda *a, **k: (order.append("subscriptions"), real_inputs(*a, **k))[1])
+    logged = []
+    monkeypatch.setattr("rclpy.impl.rcutils_logger.RcutilsLogger.info", lambda self, msg, *a, **k: logged.append(msg))
+    node = ros.start(cfg_for("masking"))
+    assert order == ["prepare", "subscriptions"] and node.inputs.image_subscriptions
+    assert "compiling" in logged
+    assert any("kernels compiled or loaded in 2 s" in m for m in logged)

@@ -194,7 +194,8 @@ def run(args: argparse.Namespace) -> int:
         if args.max_frames is not None and total is not None:
             total = min(total, args.max_frames)
         summary = RunSummary(tracking)
-        summary.compile_s = prepare()  # before the first frame: its times stay per-frame times
+        # before the first frame (its times stay per-frame times); a first run says why it waits
+        summary.compile_s = prepare(announce=lambda notice: print(f"note: {notice}", file=sys.stderr, flush=True))
         progress = _progress(total)
         outputs = _Outputs(args, fmt, len(cfg.marker.dictionaries) > 1)
         clean = False

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..config import PipelineConfig, resolve_tracking
 from ..pipeline import Pipeline
+from ..recognition.detector import prepare
 from ..sources import Source
 from ..types import Frame, FrameResult, ImarkerError, Mode
 from .commands import CommandQueue
@@ -229,6 +230,8 @@ class LiveSession:
 
     def _run(self) -> None:
         try:
+            # the kernels before the first frame (a first run compiles them for about a minute)
+            prepare(announce=lambda notice: log.warning("gui: %s", notice))
             while not self._stop.is_set():
                 if self.paused and self._steps == 0:
                     self._commands.serve(timeout=0.1)

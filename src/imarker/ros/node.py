@@ -48,6 +48,7 @@ from ..camera import intrinsics_from_camera_info, load_intrinsics
 from ..config import PipelineConfig, resolve_tracking
 from ..drawing import DEBUG_VIEWS
 from ..pipeline import Pipeline
+from ..recognition.detector import prepare
 from ..rosmsg import messages as m
 from ..rosmsg.calibration import NodeCalibration, image_geometry
 from ..rosmsg.convert import image_to_numpy, stamp_to_seconds
@@ -147,6 +148,9 @@ class ImarkerNode(Node):
             self.destroy_node()
             raise
         self.frames = 0  #: images processed (frames_total on /diagnostics)
+        # the kernels before the subscriptions: a first run compiles them (about a minute) here, not
+        # in the first image's callback
+        compile_s = prepare(announce=self.get_logger().info)
         #: the image and camera_info subscriptions
         self.inputs = ImageInputs(self, self._cfg, self._opts, self.calibration, self._on_frame, self._log)
         self._srv = self.create_service(_imarker_msgs_srv().DetectMarkers, "~/detect", self._on_detect)
@@ -158,7 +162,7 @@ class ImarkerNode(Node):
             f"mode {self._cfg.mode.value}, dictionary {self._cfg.marker.dictionary}, marker size {self._cfg.marker.size} m, "
             f"{self.tracking}; "
             f"listening on {', '.join(s.topic_name for s in self.inputs.image_subscriptions)} "
-            f"(qos_profile {self._opts.qos_profile})"
+            f"(qos_profile {self._opts.qos_profile})" + (f"; kernels compiled or loaded in {compile_s:.0f} s" if compile_s >= 1.0 else "")
         )
 
     # --- parameters -------------------------------------------------------------------------
