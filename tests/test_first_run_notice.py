@@ -4,46 +4,102 @@ worker and the ROS node alike."""
 
 from __future__ import annotations
 
+import logging
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import cv2
 import pytest
 
-import imarker.kernels
 import scenes as S
 from imarker.cli.main import main
-from imarker.recognition import detector
-from imarker.recognition.detector import COMPILE_NOTICE, prepare
+from imarker import warmup
+from imarker.warmup import COMPILE_NOTICE, prepare
 from imarker.types import ImarkerError
 
 
 @pytest.fixture
-def slow_kernels(monkeypatch):
-    """The kernels' preparation as slow as a first run's compile (0.4 s here)."""
+def groups(monkeypatch, tmp_path):
+    """The two kernel groups and the helper's command as fakes: the first group as slow as a
+    first run's compile (0.6 s here), the helper writing a file after 0.3 s."""
     calls = []
+    done = tmp_path / "helper-done"
 
-    def slow() -> float:
-        calls.append(time.perf_counter())
-        time.sleep(0.4)
-        return 0.4
+    def first() -> None:
+        calls.append(("first", time.perf_counter()))
+        time.sleep(0.6)
 
-    monkeypatch.setattr(imarker.kernels, "prepare", slow)
-    return calls
+    def second() -> None:
+        calls.append(("second", done.exists()))
+
+    monkeypatch.setattr(warmup, "FIRST", first)
+    monkeypatch.setattr(warmup, "SECOND", second)
+    monkeypatch.setattr(warmup, "HELPER", [sys.executable, "-c", f"import time; time.sleep(0.3); open({str(done)!r}, 'w').close()"])
+    return calls, done
 
 
-def test_a_slow_preparation_is_announced_once_while_it_runs(slow_kernels):
+def test_a_slow_first_run_is_announced_and_the_second_group_compiles_in_a_helper_meanwhile(groups):
+    calls, done = groups
     notices = []
     took = prepare(announce=lambda m: notices.append((m, time.perf_counter())), after_s=0.05)
-    assert took >= 0.4
     assert [m for m, _ in notices] == [COMPILE_NOTICE]
-    assert notices[0][1] - slow_kernels[0] < 0.35  # said while compiling, not after
+    assert notices[0][1] - calls[0][1] < 0.5  # said while compiling, not after
+    assert done.exists() and calls[1] == ("second", True)  # the helper finished before the second group loads
+    assert 0.6 <= took < 0.6 + 0.3  # the helper ran beside the first group, not after it
 
 
-def test_a_quick_preparation_is_not_announced():
-    prepare()  # the kernels loaded (or compiled) once in this process
+def test_a_quick_preparation_is_not_announced_and_starts_no_helper(groups, monkeypatch):
+    calls, done = groups
+    monkeypatch.setattr(warmup, "FIRST", lambda: calls.append(("first", 0.0)))
+    notices = []
+    prepare(announce=notices.append, after_s=5.0)
+    time.sleep(0.5)
+    assert notices == [] and not done.exists() and calls[1] == ("second", False)
+
+
+def test_a_failing_helper_leaves_the_work_here_with_a_warning(groups, monkeypatch, caplog):
+    calls, _ = groups
+    monkeypatch.setattr(warmup, "HELPER", [sys.executable, "-c", "import sys; sys.exit('boom')"])
+    with caplog.at_level(logging.WARNING, logger="imarker"):
+        prepare(after_s=0.05)
+    assert "helper process failed (exit 1: boom); compiling them here instead" in caplog.text
+    assert [c[0] for c in calls] == ["first", "second"]
+
+
+def test_an_interrupted_preparation_stops_its_helper(groups, monkeypatch, tmp_path):
+    pid_file = tmp_path / "pid"
+    monkeypatch.setattr(warmup, "HELPER", [sys.executable, "-c",
+                                           f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(60)"])
+
+    def interrupted() -> None:
+        end = time.monotonic() + 10.0
+        while not pid_file.exists() and time.monotonic() < end:
+            time.sleep(0.02)
+        time.sleep(0.1)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(warmup, "FIRST", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        prepare(after_s=0.05)
+    with pytest.raises(ProcessLookupError):
+        os.kill(int(pid_file.read_text()), 0)  # killed and reaped
+
+
+def test_the_helper_command_runs_the_second_group_of_this_package():
+    prepare()  # the kernels ready (the cache warm): the helper then only loads them
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(warmup.__file__).resolve().parents[1]),
+                                                         os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run(warmup.HELPER, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+
+
+def test_a_quick_real_preparation_is_not_announced():
+    prepare()
     notices = []
     prepare(announce=notices.append, after_s=30.0)
-    time.sleep(0.05)
     assert notices == []
 
 
@@ -52,12 +108,12 @@ def test_the_announcement_delay_must_not_be_negative():
         prepare(announce=print, after_s=-1.0)
 
 
-def test_detect_prints_the_notice_on_stderr_before_the_first_frame(slow_kernels, monkeypatch, tmp_path, capsys):
+def test_detect_prints_the_notice_on_stderr_before_the_first_frame(groups, monkeypatch, tmp_path, capsys):
     img, _ = S.masking_scene()
     path = tmp_path / "masking.png"
     cv2.imwrite(str(path), img)
     order = []
-    real_prepare = detector.prepare
+    real_prepare = warmup.prepare
     monkeypatch.setattr("imarker.cli.detect.prepare",
                         lambda announce: real_prepare(announce=lambda m: (order.append("notice"), announce(m)), after_s=0.05))
     real_process = __import__("imarker.pipeline", fromlist=["Pipeline"]).Pipeline.process

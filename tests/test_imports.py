@@ -154,6 +154,7 @@ LAYERS = {
     "imarker.pipeline": 4,
     "imarker.results_io": 4,
     "imarker.calibration": 4,
+    "imarker.warmup": 4,
     "imarker.sources": 5,
     "imarker.api": 5,
     "imarker.sim": 6,

@@ -304,16 +304,24 @@ def clockwise(quads: np.ndarray) -> np.ndarray:
     return _jit()._clockwise(_as_quads(quads))
 
 
-def prepare() -> float:
+#: the kernel modules :func:`prepare` loads, by name
+_PARTS = ("loops", "masking", "dual_vision")
+
+
+def prepare(parts: tuple[str, ...] = _PARTS) -> float:
     """Compile the kernels (or load them from the cache) now rather than in the first frame;
     returns the seconds it took (0 when they were ready), for front ends to report apart from the
-    per-frame times."""
-    if _jit.cache_info().currsize and _hsv_jit.cache_info().currsize and _warp_jit.cache_info().currsize:
+    per-frame times. ``parts``: which of them, of ``loops`` (:mod:`imarker._compiled`), ``masking``
+    (the range test) and ``dual_vision`` (the fused difference)."""
+    loaders = {"loops": _jit, "masking": _hsv_jit, "dual_vision": _warp_jit}
+    unknown = [p for p in parts if p not in loaders]
+    if unknown:
+        raise ImarkerError(f"parts must be some of {', '.join(_PARTS)}, got {unknown}")
+    if all(loaders[p].cache_info().currsize for p in parts):
         return 0.0
     t0 = time.perf_counter()
-    _jit()
-    _hsv_jit()  # the masking range test (small: a second or two on a fresh install)
-    _warp_jit()  # the dual-vision difference
+    for p in parts:
+        loaders[p]()
     return time.perf_counter() - t0
 
 

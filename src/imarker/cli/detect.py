@@ -18,7 +18,7 @@ from ..pipeline import Pipeline
 from ..results_io import CSV_HEADER, FORMATS, CsvWriter, TumWriter
 from ..types import FrameResult, ImarkerError
 from ..api import default_size_warning
-from ..recognition.detector import prepare
+from ..warmup import prepare
 from .common import add_pipeline_options, config_from_args, default_sim_uri, nothing_found_hint, open_sources, size_given
 
 log = logging.getLogger("imarker")

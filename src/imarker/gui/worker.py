@@ -19,7 +19,7 @@ import numpy as np
 
 from ..config import PipelineConfig, resolve_tracking
 from ..pipeline import Pipeline
-from ..recognition.detector import prepare
+from ..warmup import prepare
 from ..sources import Source
 from ..types import Frame, FrameResult, ImarkerError, Mode
 from .commands import CommandQueue

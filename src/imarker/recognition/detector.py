@@ -22,10 +22,8 @@ two dictionaries read the same place, the reading least likely to be a random ma
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from dataclasses import replace
-from typing import Callable
 
 import cv2
 import numpy as np
@@ -39,9 +37,9 @@ from .candidates import CandidateSource, Candidates, MaskContours, OpenCVCandida
 from .corners import borders_are_bright, edge_fit, own_edges, quads_ok, refine_detections, stayed_near
 from .decode import CellReader, random_match, decode_confidence, direct_read_bits
 from .escalation import Escalation, flip_x
-from .quads import OwnQuads, warm_up
+from .quads import OwnQuads
 
-__all__ = ["MarkerDetector", "detect_markers", "deduplicate", "prepare"]
+__all__ = ["MarkerDetector", "detect_markers", "deduplicate"]
 
 _log = logging.getLogger("imarker")
 #: the clock of ``MarkerDetector.last_timings`` (wall time, as the pipeline's stage timings)
@@ -440,32 +438,3 @@ def detect_markers(
     """One-shot convenience over :class:`MarkerDetector` (build the class once for streams)."""
     marker = MarkerParams(dictionary=dictionary, allow_mirrored=allow_mirrored)
     return MarkerDetector(marker, RecognitionParams(), binary_input=binary_input).detect(image)
-
-
-#: what :func:`prepare` announces when the kernels take a while (a first run compiles them)
-COMPILE_NOTICE = ("compiling imarker's kernels: the first run after an install takes about a minute on 2 cores, "
-                  "later runs load them from the cache in about a second")
-
-
-def prepare(announce: Callable[[str], object] | None = None, after_s: float = 2.0) -> float:
-    """Compile every loop recognition and pose run (:func:`imarker.kernels.prepare`, and the own
-    quad search's) or load them from the cache, now rather than in the first frame; returns the
-    seconds it took, for front ends to report apart from the per-frame times. ``announce`` is
-    called once with :data:`COMPILE_NOTICE`, from a timer thread, if this is still running after
-    ``after_s`` seconds (loading the cache takes about one), so a first run does not sit silent."""
-    from ..kernels import prepare as prepare_kernels
-
-    if not after_s >= 0:
-        raise ImarkerError(f"after_s must be >= 0 seconds, got {after_s!r}")
-    timer = threading.Timer(after_s, announce, (COMPILE_NOTICE,)) if announce is not None else None
-    t0 = time.perf_counter()
-    if timer is not None:
-        timer.daemon = True
-        timer.start()
-    try:
-        prepare_kernels()
-        warm_up()
-    finally:
-        if timer is not None:
-            timer.cancel()
-    return time.perf_counter() - t0

@@ -48,7 +48,7 @@ from ..camera import intrinsics_from_camera_info, load_intrinsics
 from ..config import PipelineConfig, resolve_tracking
 from ..drawing import DEBUG_VIEWS
 from ..pipeline import Pipeline
-from ..recognition.detector import prepare
+from ..warmup import prepare
 from ..rosmsg import messages as m
 from ..rosmsg.calibration import NodeCalibration, image_geometry
 from ..rosmsg.convert import image_to_numpy, stamp_to_seconds
