@@ -107,3 +107,20 @@ def test_batch_lines_say_what_is_counted_and_worker_warnings_carry_the_prefix(tm
     assert line == "photos: 2 frames, 4 detections; frames per id: 10: 2, 11: 2", line
     warnings = [x for x in rc.stderr.splitlines() if "no camera intrinsics" in x]
     assert warnings and all(x.startswith("warning: photos: no camera intrinsics") for x in warnings), rc.stderr
+
+
+def test_a_local_batch_prepares_the_kernels_once_before_its_workers_start(tmp_path, monkeypatch):
+    """The workers share this machine's kernel cache: a first run compiles once, in the caller
+    (two processes), not in every worker at once; a remote Ray cluster is left to its own."""
+    import imarker.evaluation.batch as batch
+
+    calls = []
+    monkeypatch.setattr(batch, "prepare", lambda announce: calls.append("prepare") or 0.0)
+    real = batch._run_process
+    monkeypatch.setattr(batch, "_run_process", lambda jobs, n: (calls.append("workers"), real(jobs, n))[1])
+    summaries = run_batch(INPUTS[:1], PipelineConfig(mode="printed"), tmp_path / "o", workers=1)
+    assert calls == ["prepare", "workers"] and not summaries[0].error
+    calls.clear()
+    monkeypatch.setattr(batch, "_run_ray", lambda jobs, n, address: iter(()))
+    run_batch(INPUTS[:1], PipelineConfig(mode="printed"), tmp_path / "r", engine="ray", address="ray://elsewhere:10001")
+    assert calls == []

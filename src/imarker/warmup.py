@@ -9,8 +9,10 @@ them in about a second. :func:`prepare` runs :data:`FIRST` itself; if that is st
 ``after_s`` seconds (a cold cache: loading takes about one), it says why the run waits and starts a
 helper process on :data:`SECOND`, waits for it, and then loads :data:`SECOND` from the cache. A
 helper that fails leaves the same work to this process (with a warning): the kernels are the same
-either way. Measured with ``imarker detect`` on an empty ``NUMBA_CACHE_DIR``: 46 s, against 68 s
-in one process the same day.
+either way. Measured on an empty ``NUMBA_CACHE_DIR``: ``imarker detect`` 46 s, against 68 s in one
+process the same day; ``imarker batch`` of two recordings on two workers, which prepares the
+kernels once before its workers start (they share the cache), 34 s against 57 s with every worker
+compiling its own.
 """
 
 from __future__ import annotations

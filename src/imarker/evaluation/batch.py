@@ -41,6 +41,7 @@ from ..config import PipelineConfig, config_from_dict, config_to_dict
 from ..fileio import check_output_dir, write_text
 from ..sources.base import missing_extra
 from ..types import ImarkerError
+from ..warmup import prepare
 
 __all__ = ["ENGINES", "RecordingSummary", "process_recording", "run_batch", "output_names"]
 
@@ -302,6 +303,10 @@ def run_batch(
     cfg = config_to_dict(config)
     jobs = [(spec, cfg, name) for spec, name in zip(inputs, output_names(inputs))]
     out = check_output_dir(out_dir, "out_dir")
+    if engine == "process" or address is None:
+        # the workers share this machine's kernel cache: a first run compiles the kernels once
+        # here (in two processes), not in every worker at once
+        prepare(announce=lambda notice: logging.getLogger("imarker").warning("%s", notice))
     results = _run_process(jobs, n) if engine == "process" else _run_ray(jobs, n, address)
     done: dict[int, RecordingSummary] = {}
     for k, (summary, text) in results:
