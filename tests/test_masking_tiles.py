@@ -57,8 +57,7 @@ def _claims(image: np.ndarray, lower, upper, tile: int) -> tuple[int, float]:
     assert np.array_equal(tiled_value, value)  # V: every pixel's
     assert np.array_equal(mask[sampled], full[sampled])  # every third row and the last: exact
     assert np.array_equal(mask[px == 2], full[px == 2])  # tested tiles: exact
-    # filled tiles: their side, or the exact value (where a tested run's 32 px block reaches in)
-    assert np.all((mask == full) | (px == 2) | (mask == 255 * px))
+    assert np.all(mask[px == 0] == 0) and np.all(mask[px == 1] == 255)  # filled tiles: one side
     # a filled tile holds no 3 x 3 block of the other side (any block lies on a sampled row)
     assert not np.any(_blocks(full, 255) & (px == 0))
     assert not np.any(_blocks(full, 0) & (px == 1))

@@ -142,8 +142,6 @@ def value(image: np.ndarray) -> np.ndarray:
 #: the tile test's reach past a tile, px: a 3x3 opening at a pixel reads raw pixels up to 2 px
 #: away, each through a 3 x 3 block up to 2 px further (docs/performance.md)
 _REACH = 4
-#: computed segments are whole blocks of this many px
-_SPAN = 32
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
@@ -173,29 +171,25 @@ def _sampled(y, h):
 @njit(cache=True, nogil=True, boundscheck=False)
 def _tile_row(flat, lim, vb, mask, val, states, tile, base, w):
     """One unsampled row (from flat pixel ``base``, ``w`` px) of a row of tiles with verdicts
-    ``states``: the filled runs, then the tested ones over whole blocks of _SPAN px (a short run
-    would fall in the vector loop's scalar remainder); where a block reaches into a filled tile,
-    the exact values overwrite the fill."""
+    ``states``, a run of equal verdicts at a time: tested in full, or filled (and V computed)."""
     ntx = states.size
-    span = min(_SPAN, tile)  # (a block reaches into the next tile at most: a tested one's neighbour)
-    for computed in (False, True):
-        tx = 0
-        while tx < ntx:
-            s = states[tx]
-            end = tx + 1
-            while end < ntx and states[end] == s:
-                end += 1
-            x0, x1 = tx * tile, min(w, end * tile)
-            if s == 2 and computed:
-                _outside_span(flat, lim, vb, mask, val, base + x0 // span * span, base + min(w, -(-x1 // span) * span))
-            elif s != 2 and not computed:
-                fill = np.uint8(255 * s)
-                for x in range(base + x0, base + x1):
-                    j = uintp(x)
-                    i = j * uintp(3)
-                    mask[j] = fill
-                    val[j] = max(flat[i], max(flat[i + uintp(1)], flat[i + uintp(2)]))
-            tx = end
+    tx = 0
+    while tx < ntx:
+        s = states[tx]
+        end = tx + 1
+        while end < ntx and states[end] == s:
+            end += 1
+        x0, x1 = tx * tile, min(w, end * tile)
+        if s == 2:
+            _outside_span(flat, lim, vb, mask, val, base + x0, base + x1)
+        else:
+            fill = np.uint8(255 * s)
+            for x in range(base + x0, base + x1):
+                j = uintp(x)
+                i = j * uintp(3)
+                mask[j] = fill
+                val[j] = max(flat[i], max(flat[i + uintp(1)], flat[i + uintp(2)]))
+        tx = end
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
