@@ -69,6 +69,16 @@ def test_a_failing_helper_leaves_the_work_here_with_a_warning(groups, monkeypatc
     assert [c[0] for c in calls] == ["first", "second"]
 
 
+def test_a_helper_that_cannot_start_leaves_the_work_here_with_a_warning(groups, monkeypatch, caplog):
+    calls, _ = groups
+    monkeypatch.setattr(warmup, "HELPER", ["/nonexistent/python"])
+    notices = []
+    with caplog.at_level(logging.WARNING, logger="imarker"):
+        prepare(announce=notices.append, after_s=0.05)
+    assert "could not start the kernel-compiling helper process" in caplog.text
+    assert notices == [COMPILE_NOTICE] and [c[0] for c in calls] == ["first", "second"]
+
+
 def test_an_interrupted_preparation_stops_its_helper(groups, monkeypatch, tmp_path):
     pid_file = tmp_path / "pid"
     monkeypatch.setattr(warmup, "HELPER", [sys.executable, "-c",

@@ -71,17 +71,19 @@ class _Helper:
         self.timer.daemon = True
 
     def _fire(self) -> None:
+        with self.lock:
+            if self.phase == "first":
+                env = dict(os.environ)
+                # the helper imports this very package (a source tree on PYTHONPATH or sys.path alike)
+                root = str(Path(__file__).resolve().parents[1])
+                env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+                try:
+                    self.process = subprocess.Popen(HELPER, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                                    stderr=subprocess.PIPE)
+                except OSError as exc:  # (no interpreter to start: this process compiles both groups)
+                    log.warning("could not start the kernel-compiling helper process (%s); compiling them here instead", exc)
         if self.announce is not None:
             self.announce(COMPILE_NOTICE)
-        with self.lock:
-            if self.phase != "first":
-                return
-            env = dict(os.environ)
-            # the helper imports this very package (a source tree on PYTHONPATH or sys.path alike)
-            root = str(Path(__file__).resolve().parents[1])
-            env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
-            self.process = subprocess.Popen(HELPER, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                            stderr=subprocess.PIPE)
 
     def first_done(self) -> None:
         """:data:`FIRST` is done: no helper starts any more; a running one is waited for."""
