@@ -40,6 +40,11 @@ bash scripts/build_imarker_msgs.sh .venv
 # The lint gate first (pyproject.toml [tool.ruff]: pyflakes, pycodestyle, complexity limits).
 .venv/bin/python -m ruff check .
 
+# The numba kernels compiled (or loaded) once before the test workers start: two workers compiling
+# the same kernels into one cache at once can leave a file another process then loads half-written
+# (numba's cache is not safe for concurrent writers, numba/numba#4807).
+.venv/bin/python -c "from imarker.warmup import prepare; prepare(announce=print)"
+
 # ROS 2 traffic never leaves this machine; each ROS test picks its own ROS_DOMAIN_ID.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export MPLBACKEND=Agg

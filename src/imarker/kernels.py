@@ -484,6 +484,9 @@ def _warm_up(jit: ModuleType) -> None:
     grey = np.zeros((8, 8), np.uint8)
     quads = np.array([[[1.0, 1.0], [6.0, 1.0], [6.0, 6.0], [1.0, 6.0]]])
     one, yes = np.ones(1), np.ones(1, np.bool_)
+    # first: the own quad search (imarker.warmup's helper process) calls it too, and must find it
+    # cached rather than compile and save it beside this process
+    jit._quad_sides(quads)
     jit._edge_lines(grey, quads, one, yes, False, yes.copy(), one * 0.5, 0.9, one.copy(), _t(14), 2.5, 0.25, 0.3,
                     EdgeFit().rules())
     jit._cell_levels(grey, quads, 6, 3, 0.5)
@@ -494,7 +497,6 @@ def _warm_up(jit: ModuleType) -> None:
     jit._inner_spread(grey, quads, 0.6, 8)
     jit._otsu_split(np.zeros((1, 4)))
     jit._box_means(np.zeros(4), np.zeros((4, 1), np.int64), np.ones(1), np.zeros(1))
-    jit._quad_sides(quads)
     jit._clockwise(quads)
     jit._borders_bright(grey, quads, 7)
     jit._left_jacobian(0.1, 0.2, 0.3)
