@@ -200,24 +200,21 @@ def _outside_tiled(flat, h, w, lim, vb, tile, mask, val, state):
     the one value their sampled rows hold; ``val`` (V) is every pixel's. ``state``
     (tiles down, tiles across) uint8 gets each tile's verdict: 0 / 1 filled with 0 / 255, 2
     computed."""
-    for y in range(h):
-        if _sampled(y, h):
-            _outside_span(flat, lim, vb, mask, val, y * w, (y + 1) * w)
     nty, ntx = state.shape
     ng = (w + 3) // 4
     per = tile // 4  # (_REACH: one group of 4 px)
-    # per sampled row, each group's AND and OR (0/255 masks: equal where the group is uniform)
-    rows = np.empty(h, np.int64)
+    # each sampled row tested, and per group of 4 px its AND and OR (0/255 masks: equal where the
+    # group is uniform)
+    rows = np.empty(h // 3 + 2, np.int64)
+    gand = np.empty((rows.size, ng), np.uint8)
+    gor = np.empty((rows.size, ng), np.uint8)
     n = 0
     for y in range(h):
         if _sampled(y, h):
+            _outside_span(flat, lim, vb, mask, val, y * w, (y + 1) * w)
+            _group_bits(mask[y * w : (y + 1) * w], gand[n], gor[n])
             rows[n] = y
             n += 1
-    gand = np.empty((n, ng), np.uint8)
-    gor = np.empty((n, ng), np.uint8)
-    for r in range(n):
-        y = rows[r]
-        _group_bits(mask[y * w : (y + 1) * w], gand[r], gor[r])
     vand = np.empty(ng, np.uint8)
     vor = np.empty(ng, np.uint8)
     r0 = 0
