@@ -43,7 +43,7 @@ from overrides import parse_sets
 
 from imarker.config import MarkerParams, PipelineConfig, RecognitionParams, with_overrides
 from imarker.recognition import MarkerDetector
-from imarker.recognition.detector import prepare
+from imarker.warmup import prepare
 
 REAL_DIR = Path(__file__).resolve().parents[2] / "shared" / "real"
 FRAMES = ("uv-marker-on-glass.png", "marker-detected-4.png", "ir-marker-in-hand.jpg")

@@ -29,6 +29,19 @@ from imarker.types import Frame
 REAL = Path(__file__).resolve().parents[2] / "shared" / "real-printed"
 
 
+def _score(found: list[set[int]], truth: list[set[int] | None]) -> tuple[int, int]:
+    """(markers found, false ids) of each frame's ids against its truth (None: any one id counts
+    once, nothing is false)."""
+    hits = fps = 0
+    for ids, t in zip(found, truth):
+        if t is None:
+            hits += min(1, len(ids))
+        else:
+            hits += len(ids & t)
+            fps += len(ids - t)
+    return hits, fps
+
+
 def _sets() -> dict[str, tuple[list[Path], list[set[int]]]]:
     out = {}
     swat = REAL / "swat-mapping"
@@ -59,17 +72,10 @@ def measure(name: str, files: list[Path], truth: list) -> dict:
         cv_found.append(set() if ids is None else {int(i) for i in ids.ravel()})
     row = {"set": name, "frames": len(frames)}
     for k in pipes:
-        hits = fps = 0
-        for r, t in zip(res[k], truth):
-            ids = {d.id for d in r.detections}
-            if t is None:
-                hits += min(1, len(ids))
-            else:
-                hits += len(ids & t)
-                fps += len(ids - t)
+        hits, fps = _score([{d.id for d in r.detections} for r in res[k]], truth)
         row[k] = {"found": hits, "false": fps, "median_ms": float(np.median(ms[k]))}
-    row["opencv"] = {"found": sum(min(1, len(i)) if t is None else len(i & t) for i, t in zip(cv_found, truth)),
-                     "median_ms": float(np.median(ms["opencv"]))}
+    hits, fps = _score(cv_found, truth)
+    row["opencv"] = {"found": hits, "false": fps, "median_ms": float(np.median(ms["opencv"]))}
     diffs = []
     for a, b in zip(res["full"], res["tracked"]):
         for d in a.detections:
@@ -90,14 +96,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cv2.setNumThreads(1)
     rows = [measure(n, f, t) for n, (f, t) in _sets().items()]
-    print("| set | frames | full: found / false / ms | tracked: found / false / ms | OpenCV: found / ms | OpenCV / tracked "
+    print("| set | frames | full: found / false / ms | tracked: found / false / ms | OpenCV: found / false / ms | OpenCV / tracked "
           "| windowed frames | max corner diff px |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         f, t, o = r["full"], r["tracked"], r["opencv"]
         diff = "-" if r["max_corner_diff_px"] is None else f"{r['max_corner_diff_px']:.2f}"
         print(f"| {r['set']} | {r['frames']} | {f['found']} / {f['false']} / {f['median_ms']:.1f} | "
-              f"{t['found']} / {t['false']} / {t['median_ms']:.1f} | {o['found']} / {o['median_ms']:.1f} | "
+              f"{t['found']} / {t['false']} / {t['median_ms']:.1f} | {o['found']} / {o['false']} / {o['median_ms']:.1f} | "
               f"{o['median_ms'] / t['median_ms']:.2f}x | {r['windowed_frames']} | {diff} |")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")

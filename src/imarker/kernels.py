@@ -46,7 +46,7 @@ __all__ = [
     "EdgeFit", "borders_bright", "cell_levels", "code_read", "reidentify", "ippe_square", "rotation_vector", "clockwise", "edge_lines",
     "hsv_outside", "hsv_outside_tiled", "hsv_value",
     "inner_spread", "otsu_split", "box_means", "left_jacobian", "pose_covariances", "quad_sides", "prepare",
-    "WARP_POSITION_TOLERANCE", "warp_segment", "warp_difference",
+    "WARP_POSITION_TOLERANCE", "SUBSAMPLE_FROM_PX", "warp_segment", "warp_difference",
 ]
 
 
@@ -390,6 +390,11 @@ def _warp_jit() -> ModuleType:
     return _compile_guarded(load)
 
 
+#: images of this many px or more are histogrammed on every second pixel of every second row
+#: (:func:`imarker.postprocess.sample_histogram`; the passes that take the histogram on the way
+#: subsample alike)
+SUBSAMPLE_FROM_PX = 4096
+
 #: the largest error of :func:`warp_difference`'s sample positions, px: OpenCV's fixed-point
 #: warps (before 4.11) quantised positions to 1/32 px, up to 1/64 px off
 WARP_POSITION_TOLERANCE = 1.0 / 64
@@ -449,7 +454,7 @@ def warp_difference(
     aligned = np.empty(f.shape, np.uint8)
     diff = np.empty(f.shape, np.uint8)
     counts = np.zeros(1024, np.int64)
-    hstep = (2 if f.size >= 4096 else 1) if histogram else 0  # (as sample_histogram subsamples)
+    hstep = (2 if f.size >= SUBSAMPLE_FROM_PX else 1) if histogram else 0  # (as sample_histogram subsamples)
     _warp_jit()._difference(f, src, np.ascontiguousarray(m, np.float64), float(gain), v, int(seg), int(width),
                             int(origin[0]), int(origin[1]), int(source_origin[0]), int(source_origin[1]), int(sw), int(sh),
                             aligned, diff, counts, hstep)

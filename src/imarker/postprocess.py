@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from .config import MAX_KERNEL, PostprocessParams, RoiParams
+from .kernels import SUBSAMPLE_FROM_PX
 from .types import ImarkerError, check_image
 
 __all__ = [
@@ -63,7 +64,7 @@ def sample_histogram(image: np.ndarray) -> np.ndarray:
     every second row (the whole image below 4096 px). A revealer that has it already (the
     temporal pair's judge) hands the level on instead of a second histogram of the same pixels."""
     image = _check_gray(image)
-    sub = np.ascontiguousarray(image[::2, ::2]) if image.size >= 4096 else image
+    sub = np.ascontiguousarray(image[::2, ::2]) if image.size >= SUBSAMPLE_FROM_PX else image
     return cv2.calcHist([sub], [0], None, [256], [0, 256]).ravel().astype(np.float64)
 
 

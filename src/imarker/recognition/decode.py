@@ -314,7 +314,7 @@ class CellReader:
                     q = q[_MIRRORED]
                 found, marker_id, rot = self.dictionary.identify(bits[js[0]].reshape(n - 2, n - 2).astype(np.uint8), rate)
                 if found and int(marker_id) == best:
-                    out[k] = (best, np.roll(q, rot, axis=0).astype(np.float32))
+                    out[k] = (best, q[_ROLLED[rot]].astype(np.float32))
         return outs
 
     def _code_words(self, corrected: int) -> dict[int, int]:

@@ -101,7 +101,7 @@ class Revealer:
         """Forget the state carried between frames (nothing by default)."""
 
     def preprocess_windowed(self, frame: Frame) -> Any:
-        """:meth:`preprocess` for :meth:`process_windowed` when only a few windows will be read
+        """:meth:`preprocess` for :meth:`process_windowed`: the windowed reveal reads a few windows
         (the spatial revealer converts only those to grey); by default :meth:`preprocess`."""
         return self.preprocess(frame)
 

@@ -20,7 +20,7 @@ from ..kernels import warp_difference, warp_segment
 from ..postprocess import otsu_of_histogram
 from ..rig import RigCalibration, load_rig
 from ..types import Frame, ImarkerError
-from .base import RevealOutput, Revealer, _memo, check_image, ecc_warp, reduced_map, to_gray
+from .base import RevealOutput, Revealer, _memo, check_image, ecc_warp, reduced_map, reducer, to_gray
 
 __all__ = [
     "AlignmentEstimate",
@@ -327,6 +327,7 @@ class SpatialRevealer(Revealer):
         self._valid: np.ndarray | None = None  #: first-view pixels the registered second view covers
         self._uncovered: np.ndarray | None = None  #: cv2.integral of the pixels it does not cover
         self._inv: np.ndarray | None = None
+        self._inv_rows: list | None = None  #: the homography's inverse as it is, plain floats (the windows' corners)
         self._seg = 0
         self._gain = 1.0 if self.rig is None else self.rig.gain_ratio
         self._quality0: float | None = None
@@ -378,6 +379,7 @@ class SpatialRevealer(Revealer):
         #: (:func:`imarker.kernels.warp_difference`; 0: the homography is beyond it, OpenCV's warp
         #: serves it)
         inv = np.linalg.inv(h)
+        self._inv_rows = inv.tolist()
         self._inv = inv / inv[2, 2]
         self._seg = warp_segment(self._inv, ww, hh)
 
@@ -444,9 +446,10 @@ class SpatialRevealer(Revealer):
             return self.process(views.grey())  # registration first: a whole frame
         h, valid, uncovered = self._h, self._valid, self._uncovered
         hl = h.tolist()
-        inv = np.linalg.inv(h).tolist()
+        inv = self._inv_rows
         inv_m, seg, applied = self._inv, self._seg, self._applied_gain()
         hh, ww = views.shape
+        small_second = None  # the whole second view reduced per factor (a strip at another than a whole factor)
 
         def source(x0: int, y0: int, x1: int, y1: int, step: int = 1) -> tuple[np.ndarray, tuple[int, int]] | None:
             # the second view's grey where the window's pixels come from: its corners mapped back
@@ -469,6 +472,7 @@ class SpatialRevealer(Revealer):
             return views.second_grey(rx0, ry0, rx1, ry1), (rx0, ry0)
 
         def crop(x0: int, y0: int, x1: int, y1: int, size: tuple[int, int] | None = None) -> np.ndarray:
+            nonlocal small_second
             inside = valid[y0:y1, x0:x1]
             if size is None:
                 first = views.first_grey(x0, y0, x1, y1)
@@ -505,8 +509,13 @@ class SpatialRevealer(Revealer):
                     aligned = np.zeros(first.shape, np.uint8)
                 else:
                     src, (rx0, ry0) = got
-                    small = cv2.resize(src, (max(1, round(src.shape[1] * fx)), max(1, round(src.shape[0] * fy))),
-                                       interpolation=cv2.INTER_AREA)
+                    if step > 1:
+                        small = cv2.resize(src, (max(1, round(src.shape[1] * fx)), max(1, round(src.shape[0] * fy))),
+                                           interpolation=cv2.INTER_AREA)
+                    else:  # (reduced once per factor for every strip of the frame)
+                        if small_second is None:
+                            small_second = reducer(src)
+                        small = small_second(fx, fy)
                     at = np.array([[1.0, 0.0, rx0], [0.0, 1.0, ry0], [0.0, 0.0, 1.0]])
                     m = reduced_map(h @ at, src.shape, small.shape[1::-1], (x0, y0, x1, y1), size)
                     aligned = cv2.warpPerspective(small, m, size, flags=cv2.INTER_LINEAR)

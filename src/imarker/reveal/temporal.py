@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from ..config import TemporalParams
+from ..kernels import SUBSAMPLE_FROM_PX
 from ..postprocess import otsu_of_histogram, sample_histogram
 from ..types import Frame, ImarkerError, Polarization
 from .base import RevealOutput, Revealer, _memo, check_image, ecc_first_step, ecc_warp, reduced_map, reducer, to_gray
@@ -270,7 +271,7 @@ class TemporalRevealer(Revealer):
         # the Otsu threshold's sample; the judge reads the same one (every second pixel of every
         # second row) but for a small image, which the threshold reads whole
         hist = sample_histogram(diff)
-        signal = _signal_of(hist) if diff.size >= 4096 else difference_signal(diff)
+        signal = _signal_of(hist) if diff.size >= SUBSAMPLE_FROM_PX else difference_signal(diff)
         skip = self._judge(signal, known, info)
         if skip is not None:
             return skip
